@@ -1,0 +1,131 @@
+"""The front door: validate the input, build the problem, run a solver, wrap the result."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+
+from .data.lab import LabData
+from .errors import InputError
+from .model import turntable
+from .model.parameters import INDEX, Parameters
+from .model.sensor import Sensor
+from .problem import LabProblem
+from .result import CalibrationResult
+from .solvers import SOLVERS
+
+#: Observed centroids may lie this far outside the detector (px) before they count as bad input.
+OFF_DETECTOR_MARGIN_PX = 2.0
+
+
+def calibrate(data: LabData, method: str = "lm", *, sensor: Sensor | None = None,
+              parameters: Parameters | None = None, free: Iterable[str] | None = None,
+              seed: int | None = None, weights: Any = None,
+              options: Mapping[str, Any] | None = None) -> CalibrationResult:
+    """Calibrate a star sensor from turntable data.
+
+    Parameters
+    ----------
+    data : LabData
+        Measured centroids and turntable angles.
+    method : str
+        A key of :data:`starcal.solvers.SOLVERS` (``"lm"``, ...).
+    sensor : Sensor, optional
+        Pixel size, resolution and nominal focal length (default: the paper's sensor).
+    parameters : Parameters, optional
+        Initial values, free flags and bounds; default :meth:`Parameters.nominal` of ``sensor``.
+    free : iterable of str, optional
+        Names of the parameters to estimate (overrides the flags in ``parameters``).
+    seed : int, optional
+        Seed for methods that draw random numbers (``numpy.random.default_rng(seed)``).
+    weights : array_like, shape (N,), optional
+        Per-position weights (1/σ); by default taken from ``data.sigma`` where present.
+    options : mapping, optional
+        Passed to the solver (for LM: ``ftol``, ``xtol``, ``gtol``, ``c1``, ``growth``, ...).
+
+    Returns
+    -------
+    CalibrationResult
+
+    Raises
+    ------
+    InputError
+        Unknown method, too few points, points behind the sensor or off the detector,
+        duplicate positions, a degenerate layout.
+    """
+    if method not in SOLVERS:
+        raise InputError(f"unknown method {method!r}; expected one of {', '.join(SOLVERS)}")
+    sensor = sensor or Sensor()
+    params = parameters if parameters is not None else Parameters.nominal(sensor)
+    if free is not None:
+        params = params.with_free(free)
+    if weights is None and data.sigma is not None:
+        weights = 1.0 / data.sigma
+    check_lab_data(data, sensor, params)
+    problem = LabProblem(data, params, weights)
+    solver = SOLVERS[method]
+    rng = np.random.default_rng(seed)
+    x0 = params.pack()
+    problem.residuals_and_jacobian(x0)  # loads the compiled kernels before the clock starts
+    problem.residuals(x0)
+    t0 = time.perf_counter()
+    try:
+        res = solver(problem, x0, rng=rng, **dict(options or {}))
+    except TypeError as e:  # an option the solver does not know
+        raise InputError(f"method {method}: {e}") from None
+    elapsed = time.perf_counter() - t0
+    return CalibrationResult.from_solver(method, problem, sensor, res, elapsed)
+
+
+def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
+    """Raise :class:`InputError` for data no calibration can use.
+
+    Checks, in order: enough points for the free parameters; finite values; each centroid on
+    the detector (within :data:`OFF_DETECTOR_MARGIN_PX`); no position behind the sensor (the
+    beam more than 90° from the boresight at the nominal installation); no duplicate turntable
+    positions; a layout that is not a single line.
+    """
+    n = len(data)
+    p = params.n_free
+    if p == 0:
+        raise InputError("no parameter is free: nothing to calibrate")
+    if 2 * n <= p:
+        raise InputError(f"{data.source}: {n} positions give {2 * n} equations, too few for "
+                         f"{p} free parameters (need more than {p // 2} positions)")
+    for name in ("theta1", "theta2", "x", "y"):
+        v = getattr(data, name)
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            raise InputError(f"{data.row_label(int(bad[0]))}: {name} is not a finite number")
+    off = np.flatnonzero(~sensor.contains(data.x, data.y, OFF_DETECTOR_MARGIN_PX))
+    if off.size:
+        i = int(off[0])
+        w, h = sensor.resolution_px
+        raise InputError(f"{data.row_label(i)}: centroid ({data.x[i]:g}, {data.y[i]:g}) px is off "
+                         f"the {w}x{h} detector ({off.size} such point(s)); wrong --resolution?")
+    R_rot = turntable.turntable_rotation(data.theta1, data.theta2)
+    v = params.values
+    V = turntable.beam_in_sensor(R_rot, v[INDEX["phi1"]], v[INDEX["phi2"]], v[INDEX["phi3"]],
+                                 v[INDEX["alpha"]], v[INDEX["beta"]]).V
+    behind = np.flatnonzero(V[:, 2] <= math.cos(math.radians(89.0)))
+    if behind.size:
+        i = int(behind[0])
+        raise InputError(f"{data.row_label(i)}: turntable angles ({math.degrees(data.theta1[i]):g}, "
+                         f"{math.degrees(data.theta2[i]):g}) deg put the star behind the sensor "
+                         "(more than 89 deg from the boresight)")
+    key = np.round(np.column_stack([data.theta1, data.theta2]), 12)
+    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        k = int(np.flatnonzero(counts > 1)[0])
+        dup = np.flatnonzero((key == key[first[k]]).all(axis=1))
+        raise InputError(f"{data.row_label(int(dup[1]))}: duplicate turntable position "
+                         f"(same angles as {data.row_label(int(dup[0]))}); average the frames "
+                         "of a position, or give a 'position' column")
+    xy = data.xy - data.xy.mean(axis=0)
+    s = np.linalg.svd(xy, compute_uv=False)
+    if s[0] == 0 or s[-1] <= 1e-3 * s[0]:
+        raise InputError(f"{data.source}: all centroids lie on one line (or one point); "
+                         "a calibration needs positions spread over the detector in both axes")

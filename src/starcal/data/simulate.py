@@ -1,0 +1,160 @@
+"""Simulated turntable sessions: known truth, stars spread evenly over the detector, noise.
+
+The simulator works backwards from the detector: it lays out target pixels evenly, finds with
+the *true* model the turntable angles that bring the star there, then adds Gaussian centroid
+noise.  Everything random comes from one ``numpy.random.default_rng(seed)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..model import camera, turntable
+from ..model.parameters import INDEX, Parameters
+from ..model.sensor import Sensor
+from .lab import LabData
+
+Array = NDArray[np.float64]
+
+#: Named sensor set-ups.  ``paper``: MODEL.md §6 exactly as the paper writes it (including the
+#: principal point near the corner of a 1024 px detector; φ3 is not given and is 0).
+PRESETS: dict[str, tuple[Sensor, dict[str, float]]] = {
+    "paper": (Sensor((5.5e-3, 5.5e-3), (1024, 1024), 35.042),
+              {"f": 35.042, "u0": 988.0, "v0": 997.0, "q1": -3.957e-05, "q2": 6.731e-07,
+               "p1": -4.012e-05, "p2": -3.544e-05, "phi1": -0.0032, "phi2": -4.598e-04,
+               "phi3": 0.0}),
+    # The same optics on the 2048 px detector the principal point suggests.
+    "paper-2048": (Sensor((5.5e-3, 5.5e-3), (2048, 2048), 35.042),
+                   {"f": 35.042, "u0": 988.0, "v0": 997.0, "q1": -3.957e-05, "q2": 6.731e-07,
+                    "p1": -4.012e-05, "p2": -3.544e-05, "phi1": -0.0032, "phi2": -4.598e-04,
+                    "phi3": 0.0}),
+}
+
+
+@dataclass(frozen=True)
+class Simulation:
+    """A simulated session.
+
+    Attributes
+    ----------
+    data : LabData
+        One (frame-averaged) centroid per position.
+    truth : Parameters
+        The parameters the data were made with.
+    sensor : Sensor
+    noise_px : float
+        Per-frame, per-axis centroid noise σ in px.
+    true_xy : ndarray, shape (N, 2)
+        Noise-free centroids in px.
+    frames : ndarray, shape (N, n_frames, 2)
+        Every simulated frame's centroid in px.
+    """
+
+    data: LabData
+    truth: Parameters
+    sensor: Sensor
+    noise_px: float
+    true_xy: Array
+    frames: Array
+
+
+def grid_targets(sensor: Sensor, n_points: int, margin: float = 0.02) -> Array:
+    """``n_points`` pixels spread evenly over the detector, row by row, left to right.
+
+    Rows are as many as make the spacing about equal along both axes; the points are shared
+    among the rows as evenly as possible and centred in their cells, keeping ``margin`` (a
+    fraction of each side) clear of the edges.
+
+    Returns
+    -------
+    ndarray, shape (n_points, 2)
+        Column and row in px.
+    """
+    if n_points < 1:
+        raise InputError(f"number of points must be at least 1, got {n_points}")
+    w, h = sensor.resolution_px
+    n_rows = max(1, min(n_points, round(math.sqrt(n_points * h / w))))
+    counts = np.full(n_rows, n_points // n_rows)
+    extra = n_points - counts.sum()
+    # Spread the rows that get one more point evenly too.
+    counts[np.linspace(0, n_rows - 1, extra).round().astype(int) if extra else []] += 1
+    x0, x1 = -0.5 + margin * w, w - 0.5 - margin * w
+    y0, y1 = -0.5 + margin * h, h - 0.5 - margin * h
+    out = []
+    for i, c in enumerate(counts):
+        y = y0 + (i + 0.5) / n_rows * (y1 - y0)
+        xs = x0 + (np.arange(c) + 0.5) / c * (x1 - x0)
+        out.append(np.column_stack([xs, np.full(c, y)]))
+    return np.concatenate(out)
+
+
+def angles_for_pixels(truth: Parameters, xy: Array) -> tuple[Array, Array]:
+    """Turntable angles (rad) that put the star on pixels ``xy`` (N, 2) under ``truth``."""
+    v = truth.values
+    intr = [v[INDEX[n]] for n in camera.INTRINSIC_NAMES]
+    un = camera.unproject(xy[:, 0], xy[:, 1], *intr)
+    if not un.converged.all():
+        raise InputError("the true distortion cannot be inverted over the detector "
+                         "(undistortion did not converge); the parameters are not plausible")
+    R_mr = turntable.installation_rotation(v[INDEX["phi1"]], v[INDEX["phi2"]], v[INDEX["phi3"]])
+    w = un.V @ R_mr  # R_mrᵀ V, row-wise
+    return turntable.angles_for_direction(w, v[INDEX["alpha"]], v[INDEX["beta"]])
+
+
+def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.0,
+             n_frames: int = 1, seed: int | None = None, sensor: Sensor | None = None,
+             truth: Mapping[str, float] | Parameters | None = None,
+             targets: Array | None = None) -> Simulation:
+    """Simulate a turntable session.
+
+    Parameters
+    ----------
+    preset : str
+        A key of :data:`PRESETS`; ``sensor`` and ``truth`` override its parts.
+    n_points : int
+        Turntable positions (ignored when ``targets`` is given).
+    noise_px : float
+        Gaussian centroid noise σ per frame and axis, px.
+    n_frames : int
+        Frames per position; the data hold their mean.
+    seed : int or None
+        Seed of ``numpy.random.default_rng``.
+    sensor : Sensor, optional
+    truth : mapping or Parameters, optional
+        True parameter values by MODEL.md name (missing ones from the preset).
+    targets : ndarray, shape (N, 2), optional
+        Noise-free pixels to aim at instead of the even grid.
+
+    Returns
+    -------
+    Simulation
+    """
+    if preset not in PRESETS:
+        raise InputError(f"unknown preset {preset!r}; expected one of {', '.join(PRESETS)}")
+    if not (math.isfinite(noise_px) and noise_px >= 0):
+        raise InputError(f"noise must be a finite value >= 0 px, got {noise_px!r}")
+    if n_frames < 1:
+        raise InputError(f"frames per position must be at least 1, got {n_frames}")
+    p_sensor, p_values = PRESETS[preset]
+    sensor = sensor or p_sensor
+    if isinstance(truth, Parameters):
+        true_params = truth
+    else:
+        values = dict(p_values)
+        values["Dx"], values["Dy"] = sensor.pixel_size_mm
+        values.update(truth or {})
+        true_params = Parameters.from_dict(sensor, values)
+    xy_true = grid_targets(sensor, n_points) if targets is None else np.asarray(targets, float)
+    theta1, theta2 = angles_for_pixels(true_params, xy_true)
+    rng = np.random.default_rng(seed)
+    frames = xy_true[:, None, :] + noise_px * rng.standard_normal((len(xy_true), n_frames, 2))
+    mean = frames.mean(axis=1)
+    data = LabData(theta1, theta2, mean[:, 0], mean[:, 1],
+                   n_frames=np.full(len(xy_true), n_frames), source="simulation")
+    return Simulation(data, true_params, sensor, float(noise_px), xy_true, frames)

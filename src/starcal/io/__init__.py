@@ -1,0 +1,1 @@
+"""File formats (MODEL.md §8)."""

@@ -1,0 +1,210 @@
+"""Laboratory CSV files (MODEL.md §8).
+
+One row per turntable position, header required, ``#`` lines are comments::
+
+    theta1_deg,theta2_deg,x_px,y_px[,sigma_px][,n_frames]
+
+With a ``position`` column each row is one frame: the frames of a position are averaged, and
+the position's centroid σ is estimated from their scatter (``σ_mean = s / sqrt(n)``, ``s`` the
+per-axis sample standard deviation pooled over x and y).  Every problem is reported as an
+:class:`~starcal.errors.InputError` naming the file and line.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..data.lab import LabData
+from ..errors import InputError
+from .atomic import write_text
+
+REQUIRED = ("theta1_deg", "theta2_deg", "x_px", "y_px")
+OPTIONAL = ("sigma_px", "n_frames", "position")
+
+
+def read_lab_csv(path: str | os.PathLike) -> LabData:
+    """Read a laboratory CSV file.
+
+    Parameters
+    ----------
+    path : str or path-like
+
+    Returns
+    -------
+    LabData
+        Angles converted to rad; one entry per position (frames averaged).
+
+    Raises
+    ------
+    InputError
+        Missing or misspelt columns, non-numeric or non-finite cells, rows of the wrong length,
+        non-positive ``sigma_px``, bad ``n_frames``, frames of one position at different angles.
+    """
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a folder, not a CSV file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{p}: not a text file (not UTF-8)") from None
+    except OSError as e:
+        raise InputError(f"{p}: cannot read ({e.strerror})") from None
+    return parse_lab_csv(text, str(p))
+
+
+def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
+    """Parse the text of a laboratory CSV file; see :func:`read_lab_csv`."""
+    rows: list[tuple[int, list[str]]] = []
+    header: list[str] | None = None
+    header_line = 0
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        if header is None:
+            header, header_line = cells, lineno
+        else:
+            rows.append((lineno, cells))
+    if header is None:
+        raise InputError(f"{source}: empty file (expected a header line "
+                         f"{','.join(REQUIRED)})")
+    cols = _check_header(header, source, header_line)
+    if not rows:
+        raise InputError(f"{source}: no data rows after the header")
+    values = {name: np.empty(len(rows)) for name in cols}
+    lines = np.empty(len(rows), dtype=np.int64)
+    for k, (lineno, cells) in enumerate(rows):
+        if len(cells) != len(header):
+            raise InputError(f"{source}, line {lineno}: {len(cells)} fields, expected "
+                             f"{len(header)} ({','.join(header)})")
+        lines[k] = lineno
+        for name, j in cols.items():
+            values[name][k] = _number(cells[j], name, source, lineno)
+    if "sigma_px" in values:
+        bad = np.flatnonzero(~(values["sigma_px"] > 0))
+        if bad.size:
+            raise InputError(f"{source}, line {lines[bad[0]]}: sigma_px must be > 0")
+    if "n_frames" in values:
+        nf = values["n_frames"]
+        bad = np.flatnonzero((nf < 1) | (nf != np.round(nf)))
+        if bad.size:
+            raise InputError(f"{source}, line {lines[bad[0]]}: n_frames must be a whole "
+                             "number >= 1")
+    if "position" in values:
+        return _average_frames(values, lines, source)
+    return LabData(np.radians(values["theta1_deg"]), np.radians(values["theta2_deg"]),
+                   values["x_px"], values["y_px"], values.get("sigma_px"),
+                   values["n_frames"].astype(np.int64) if "n_frames" in values else None,
+                   source, lines)
+
+
+def _check_header(header: list[str], source: str, lineno: int) -> dict[str, int]:
+    known = REQUIRED + OPTIONAL
+    seen: dict[str, int] = {}
+    for j, name in enumerate(header):
+        if name in seen:
+            raise InputError(f"{source}, line {lineno}: column {name!r} appears twice")
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise InputError(f"{source}, line {lineno}: unknown column {name!r}{hint}; "
+                             f"expected {','.join(REQUIRED)} and optionally "
+                             f"{', '.join(OPTIONAL)}")
+        seen[name] = j
+    missing = [n for n in REQUIRED if n not in seen]
+    if missing:
+        raise InputError(f"{source}, line {lineno}: missing column(s) {', '.join(missing)}; "
+                         f"the header must name {','.join(REQUIRED)}")
+    return seen
+
+
+def _number(cell: str, name: str, source: str, lineno: int) -> float:
+    try:
+        v = float(cell)
+    except ValueError:
+        raise InputError(f"{source}, line {lineno}: {name} {cell!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"{source}, line {lineno}: {name} is {cell!r}, not a finite number")
+    return v
+
+
+def _average_frames(values: dict[str, np.ndarray], lines: np.ndarray, source: str) -> LabData:
+    pos = values["position"]
+    keys, first, inverse, counts = np.unique(pos, return_index=True, return_inverse=True,
+                                             return_counts=True)
+    order = np.argsort(first)  # positions in file order
+    n = len(keys)
+    t1 = values["theta1_deg"]
+    t2 = values["theta2_deg"]
+    for k in range(n):
+        members = np.flatnonzero(inverse == k)
+        if np.ptp(t1[members]) > 1e-9 or np.ptp(t2[members]) > 1e-9:
+            bad = members[np.argmax((t1[members] != t1[members[0]]) | (t2[members] != t2[members[0]]))]
+            raise InputError(f"{source}, line {lines[bad]}: frame of position {keys[k]:g} at "
+                             f"other turntable angles than line {lines[members[0]]}")
+    sums = lambda a: np.bincount(inverse, weights=a, minlength=n)  # noqa: E731
+    x = sums(values["x_px"]) / counts
+    y = sums(values["y_px"]) / counts
+    sigma = None
+    if "sigma_px" in values:
+        # Given per-frame σ: the mean of n frames has σ / sqrt(n) (rms of the given σ).
+        sigma = np.sqrt(sums(values["sigma_px"] ** 2) / counts) / np.sqrt(counts)
+    elif counts.min() >= 2:
+        dx = values["x_px"] - x[inverse]
+        dy = values["y_px"] - y[inverse]
+        s2 = sums(dx * dx + dy * dy) / (2 * (counts - 1))  # pooled over both axes
+        sigma = np.sqrt(s2 / counts)
+        if not (sigma > 0).all():
+            k = int(np.flatnonzero(~(sigma > 0))[0])
+            raise InputError(f"{source}, line {lines[first[k]]}: the frames of position "
+                             f"{keys[k]:g} are identical, so their scatter gives no σ; give a "
+                             "sigma_px column")
+    sel = lambda a: None if a is None else a[order]  # noqa: E731
+    return LabData(np.radians(t1[first][order]), np.radians(t2[first][order]), x[order],
+                   y[order], sel(sigma), counts[order].astype(np.int64), source,
+                   lines[first][order])
+
+
+def format_lab_csv(data: LabData, comments: list[str] | None = None) -> str:
+    """The text of a laboratory CSV file for ``data`` (angles in degrees, full precision)."""
+    out = [f"# {c}" for c in (comments or [])]
+    cols = list(REQUIRED) + (["sigma_px"] if data.sigma is not None else []) + (
+        ["n_frames"] if data.n_frames is not None else [])
+    out.append(",".join(cols))
+    t1 = np.degrees(data.theta1)
+    t2 = np.degrees(data.theta2)
+    for i in range(len(data)):
+        cells = [repr(float(t1[i])), repr(float(t2[i])), f"{data.x[i]:.10f}", f"{data.y[i]:.10f}"]
+        if data.sigma is not None:
+            cells.append(f"{data.sigma[i]:.6g}")
+        if data.n_frames is not None:
+            cells.append(str(int(data.n_frames[i])))
+        out.append(",".join(cells))
+    return "\n".join(out) + "\n"
+
+
+def write_lab_csv(path: str | os.PathLike, data: LabData, comments: list[str] | None = None) -> None:
+    """Write ``data`` as a laboratory CSV file, atomically."""
+    write_text(path, format_lab_csv(data, comments))
+
+
+def format_frames_csv(theta1: np.ndarray, theta2: np.ndarray, frames: np.ndarray,
+                      comments: list[str] | None = None) -> str:
+    """Frame-level CSV (a ``position`` column): ``frames`` of shape (N, n_frames, 2) px."""
+    out = [f"# {c}" for c in (comments or [])]
+    out.append("position,theta1_deg,theta2_deg,x_px,y_px")
+    t1 = np.degrees(theta1)
+    t2 = np.degrees(theta2)
+    for i in range(frames.shape[0]):
+        a, b = repr(float(t1[i])), repr(float(t2[i]))
+        for fx, fy in frames[i]:
+            out.append(f"{i},{a},{b},{fx:.10f},{fy:.10f}")
+    return "\n".join(out) + "\n"

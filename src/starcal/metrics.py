@@ -1,0 +1,28 @@
+"""How a calibration is judged (MODEL.md §5)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+
+def rms(residuals: ArrayLike) -> float:
+    """Reprojection RMS in px: ``sqrt(mean over points of (dx² + dy²))``.
+
+    Parameters
+    ----------
+    residuals : array_like, shape (N, 2)
+        Per-point (dx, dy) in px.
+    """
+    r = np.asarray(residuals, dtype=float)
+    return float(math.sqrt(np.mean(np.sum(r * r, axis=-1))))
+
+
+def statistical_floor(sigma_px: float, n_points: int, n_free: int) -> float:
+    """Expected RMS at the least-squares optimum: ``σ sqrt((2N − P) / N)`` (the floor).
+
+    A method reporting less is over-fitting or mis-computing; more means it stopped short.
+    """
+    return float(sigma_px * math.sqrt((2 * n_points - n_free) / n_points))

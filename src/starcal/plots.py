@@ -1,0 +1,66 @@
+"""Figures (matplotlib, imported only here).  Each function writes one PNG atomically."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .io.atomic import atomic_path
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
+                 resolution: tuple[int, int], *, title: str = "Reprojection residuals",
+                 rms: float | None = None, flagged: ArrayLike | None = None) -> None:
+    """Residual vectors drawn on the detector plane, scaled, with a key (paper Fig. 7).
+
+    Parameters
+    ----------
+    path : path of the PNG
+    xy : (N, 2) observed centroids, px
+    residuals : (N, 2) model − observed, px
+    resolution : (width, height) px
+    rms : RMS to print in the title
+    flagged : (N,) bool, points drawn in red (outliers)
+    """
+    plt = _pyplot()
+    xy = np.asarray(xy, float)
+    res = np.asarray(residuals, float)
+    w, h = resolution
+    mag = np.hypot(res[:, 0], res[:, 1])
+    typical = float(np.percentile(mag, 90)) if mag.size else 1.0
+    typical = typical if typical > 0 else 1.0
+    key = float(f"{typical:.1g}")
+    # Arrow of length `key` px drawn as 8 % of the detector width.
+    scale = key / (0.08 * w)
+    fig, ax = plt.subplots(figsize=(7, 7 * h / w + 0.6), dpi=110)
+    ax.plot([-0.5, w - 0.5, w - 0.5, -0.5, -0.5], [-0.5, -0.5, h - 0.5, h - 0.5, -0.5],
+            color="0.6", lw=0.8)
+    q = ax.quiver(xy[:, 0], xy[:, 1], res[:, 0], res[:, 1], angles="xy", scale_units="xy",
+                  scale=scale, width=0.003, color="tab:blue")
+    if flagged is not None and np.any(flagged):
+        f = np.asarray(flagged, bool)
+        ax.scatter(xy[f, 0], xy[f, 1], s=40, facecolors="none", edgecolors="tab:red",
+                   label="flagged outlier")
+        ax.legend(loc="upper right")
+    ax.quiverkey(q, 0.14, 1.03, key, f"{key:g} px", labelpos="E", coordinates="axes")
+    ax.set_xlim(-0.05 * w, 1.05 * w)
+    ax.set_ylim(1.05 * h, -0.05 * h)  # row 0 at the top, as on the detector
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (column), px")
+    ax.set_ylabel("y (row), px")
+    ax.set_title(title + (f" — RMS {rms:.4f} px" if rms is not None else ""), pad=18)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -1,0 +1,186 @@
+"""A calibration problem: the model bound to measurements, seen through the free vector.
+
+Solvers see nothing but this interface (:class:`LeastSquaresProblem`): residuals of a free
+vector, their Jacobian, a batched evaluation for population methods, and the bounds.  Where the
+star directions come from (a turntable here; star catalogues and per-image attitudes elsewhere)
+is the problem's business, not the solver's.
+
+Residual vectors are component-major: ``(x̂_0 − x_0, …, x̂_{N−1} − x_{N−1}, ŷ_0 − y_0, …)``.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .data.lab import LabData
+from .model import _kernels, camera, turntable
+from .model.parameters import INDEX, INTRINSIC, Parameters
+from .model.rotations import KX, KY, rx, ry
+
+Array = NDArray[np.float64]
+
+_INTR = [INDEX[n] for n in INTRINSIC]
+_EXTR = [INDEX[n] for n in turntable.EXTRINSIC_NAMES]
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+class LeastSquaresProblem(Protocol):
+    """What a solver may ask of a problem.  ``x`` is always the free vector, shape ``(P,)``."""
+
+    parameters: Parameters
+    n_free: int
+    n_residuals: int
+    lower: Array
+    upper: Array
+
+    def residuals(self, x: Array) -> Array: ...
+    def residuals_and_jacobian(self, x: Array) -> tuple[Array, Array]: ...
+    def residuals_batch(self, X: Array) -> Array: ...
+
+
+class LabProblem:
+    """Turntable data and a parameter set: weighted residuals ``(x̂ − x) w`` in px.
+
+    Parameters
+    ----------
+    data : LabData
+        The measurements.
+    parameters : Parameters
+        Start values, free flags and bounds; fixed parameters keep their values here.
+    weights : array_like, shape (N,), optional
+        Per-position weights multiplying both residuals of a position (1/σ for known σ).
+    """
+
+    def __init__(self, data: LabData, parameters: Parameters, weights: ArrayLike | None = None):
+        self.data = data
+        self.parameters = parameters
+        n = len(data)
+        self.n_points = n
+        self.n_residuals = 2 * n
+        self.n_free = parameters.n_free
+        self.free_names = parameters.free_names
+        self.lower, self.upper = parameters.free_bounds
+        self.weights = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+        self.R_rot = turntable.turntable_rotation(data.theta1, data.theta2)  # fixed: once
+        self._obs = np.stack([data.x, data.y])  # (2, N)
+        self._beam_fixed = not ({"alpha", "beta"} & set(self.free_names))
+        if self._beam_fixed:
+            v = parameters.values
+            vs = turntable.beam_direction(v[INDEX["alpha"]], v[INDEX["beta"]])
+            self._wc = np.ascontiguousarray((self.R_rot @ vs).T)  # beam in the moving frame
+        self._no_dwc = np.zeros((2, 3, n))
+        self._free = np.flatnonzero(parameters.free)
+        # Where each free column comes from: (0, index in INTRINSIC) or (1, index in EXTRINSIC).
+        self._columns = [(0, INTRINSIC.index(n)) if n in INTRINSIC
+                         else (1, turntable.EXTRINSIC_NAMES.index(n)) for n in self.free_names]
+
+    # -- full-vector model ----------------------------------------------------------------
+    def predict(self, full: ArrayLike) -> Array:
+        """Model pixels ``(2, N)`` for one full vector (14,), ``(M, 2, N)`` for a stack (M, 14).
+
+        Points behind the sensor (V3 <= 0) come out as NaN.
+        """
+        full = np.asarray(full, dtype=float)
+        if full.ndim == 1:
+            phi1, phi2, phi3, alpha, beta = (float(full[i]) for i in _EXTR)
+            R = turntable.installation_with_derivatives(phi1, phi2, phi3, derivatives=False)[0]
+            wc = self._wc if self._beam_fixed else self._moving_frame_beam(alpha, beta)[0]
+            Vc = R @ wc  # (3, N)
+            xy = self._project(Vc, full)
+        else:
+            phi1, phi2, phi3, alpha, beta = (full[:, i] for i in _EXTR)
+            V = turntable.beam_in_sensor(self.R_rot, phi1, phi2, phi3, alpha, beta).V
+            Vc = np.moveaxis(V, -1, 0)  # (3, M, N)
+            xy = np.moveaxis(self._project(Vc, full.T[..., None]), 0, 1)  # (M, 2, N)
+        return xy
+
+    @staticmethod
+    def _project(Vc: Array, full: Array) -> Array:
+        # full: (14,) or (14, M, 1); NaN where a point is behind the sensor.
+        nd = Vc.ndim
+        behind = Vc[2] <= 0
+        if behind.any():
+            Vc = np.where(behind, np.nan, Vc)
+        f, u0, v0, q1, q2, p1, p2, Dx, Dy = (full[i] for i in _INTR)
+        return camera.project_cm(Vc, f, camera.pair(u0, v0, nd), q1, q2,
+                                 camera.pair(p1, p2, nd), camera.pair(1.0 / Dx, 1.0 / Dy, nd))
+
+    def predict_with_jacobian(self, full: ArrayLike) -> tuple[Array, Array]:
+        """Model pixels ``(2, N)`` and d(pixels)/d(free vector) ``(2, P, N)``, component-major.
+
+        Points behind the sensor (V3 <= 0) come out as NaN.
+        """
+        full = np.asarray(full, dtype=float)
+        phi1, phi2, phi3, alpha, beta = (float(full[i]) for i in _EXTR)
+        R, dR = turntable.installation_with_derivatives(phi1, phi2, phi3)
+        wc, dwc = self._moving_frame_beam(alpha, beta)
+        Vc = R @ wc  # (3, N)
+        behind = Vc[2] <= 0
+        if behind.any():
+            Vc = np.where(behind, np.nan, Vc)
+        f, u0, v0, q1, q2, p1, p2, Dx, Dy = (float(full[i]) for i in _INTR)
+        xy, dpix_dV, dpix_dintr = camera.project_with_jacobian_cm(
+            Vc, f, np.array([[u0], [v0]]), q1, q2, np.array([[p1], [p2]]),
+            np.array([[1.0 / Dx], [1.0 / Dy]]))  # (2, N), (2, 3, N), (2, 9, N)
+        J = np.empty((2, self.n_free, self.n_points))
+        for col, (kind, k) in enumerate(self._columns):
+            if kind == 0:
+                J[:, col] = dpix_dintr[:, k]
+            else:
+                # dV/dφk = dR_k w; dV/dα, dV/dβ = R_mr (R_rot dv_s).
+                dVk = dR[k] @ wc if k < 3 else R @ dwc[k - 3]  # (3, N)
+                J[:, col] = (dpix_dV * dVk).sum(axis=1)
+        return xy, J
+
+    def _moving_frame_beam(self, alpha: float, beta: float) -> tuple[Array, Array | None]:
+        """``R_rot v_s`` as (3, N) and, if α or β is free, its derivatives (2, 3, N)."""
+        if self._beam_fixed:
+            return self._wc, None
+        vs = turntable.beam_direction(alpha, beta)
+        dvs = np.stack([KY @ vs, ry(alpha) @ KX @ rx(beta) @ _EZ])
+        return (self.R_rot @ vs).T, np.einsum("nij,kj->kin", self.R_rot, dvs)
+
+    # -- free-vector interface for solvers (compiled kernels; the methods above are the
+    #    NumPy reference they are tested against) -----------------------------------------
+    def residuals(self, x: ArrayLike) -> Array:
+        """Weighted residuals ``(2N,)``; +inf where a point falls behind the sensor."""
+        full = self.parameters.unpack(x)
+        wc = self._wc if self._beam_fixed else self._moving_frame_beam(full[12], full[13])[0]
+        out = np.empty(self.n_residuals)
+        _kernels.lab_residuals(full, wc, self._obs, self.weights, out)
+        return out
+
+    def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
+        """Weighted residuals ``(2N,)`` and their Jacobian ``(2N, P)`` w.r.t. the free vector."""
+        full = self.parameters.unpack(x)
+        wc, dwc = self._moving_frame_beam(full[12], full[13])
+        if dwc is None:
+            dwc = self._no_dwc
+        r = np.empty(self.n_residuals)
+        J = np.empty((self.n_residuals, full.size))
+        _kernels.lab_residuals_and_jacobian(full, wc, dwc, self._obs, self.weights, r, J)
+        return r, J[:, self._free]
+
+    def residuals_batch(self, X: ArrayLike) -> Array:
+        """Weighted residuals of a population of free vectors: ``(M, P)`` -> ``(M, 2N)``."""
+        full = self.parameters.unpack(np.atleast_2d(X))
+        if not self._beam_fixed:
+            r = (self.predict(full) - self._obs) * self.weights
+            return _inf_where_nan(r.reshape(full.shape[0], -1))
+        out = np.empty((full.shape[0], self.n_residuals))
+        _kernels.lab_residuals_batch(full, self._wc, self._obs, self.weights, out)
+        return out
+
+    def pixel_residuals(self, x: ArrayLike) -> Array:
+        """Unweighted residuals ``x̂ − x`` in px, shape (N, 2)."""
+        return (self.predict(self.parameters.unpack(x)) - self._obs).T
+
+
+def _inf_where_nan(r: Array) -> Array:
+    # A point behind the sensor has no pixel: make the objective infinite so no solver accepts it.
+    if not np.isfinite(r).all():
+        r[np.isnan(r)] = np.inf
+    return r

@@ -1,0 +1,183 @@
+"""The calibration result: what the front door returns for every method."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .model.parameters import DESCRIPTIONS, PARAMETER_NAMES, UNITS, Parameters
+from .model.sensor import Sensor
+from .solvers.result import SolverResult
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class CalibrationResult:
+    """A calibrated sensor with its uncertainties and the fit's diagnostics.
+
+    Covariance rule: ``cov = s² (JᵀJ)⁻¹`` at the solution, ``J`` the Jacobian of the weighted
+    residuals w.r.t. the free parameters and ``s² = Σ r² / (2N − P)`` the residual variance
+    (so the stderr are right whatever the unknown noise level, provided the model is right).
+    Directions that the data do not determine (singular values below ``1e-12`` of the largest)
+    get infinite stderr and a note in :attr:`warnings`.
+
+    Attributes
+    ----------
+    method : str
+    parameters : Parameters
+        Fitted values, with the free flags and bounds used.
+    sensor : Sensor
+    params : dict[str, float]
+        Every parameter's value by MODEL.md name, MODEL.md units.
+    stderr : dict[str, float]
+        Standard error of each free parameter.
+    free_names : tuple of str
+    covariance, correlation : ndarray, shape (P, P)
+        Over the free parameters, in ``free_names`` order.
+    residuals : ndarray, shape (N, 2)
+        Unweighted ``x̂ − x`` in px.
+    rms : float
+        Reprojection RMS in px (MODEL.md §5).
+    sigma_px : float
+        Centroid noise implied by the residuals, ``sqrt(Σ r² / (2N − P))`` (in px where the
+        weights are 1).
+    n_points, n_free : int
+    cost : float
+        ``0.5 Σ r²`` of the weighted residuals.
+    x : ndarray, shape (P,)
+    jac : ndarray, shape (2N, P)
+    status : int
+    message : str
+    success : bool
+        The solver met its convergence criterion.
+    nit, nfev, njev : int
+    time_s : float
+        Wall time of the solve.
+    info : dict
+        Solver-specific extras.
+    warnings : list of str
+    """
+
+    method: str
+    parameters: Parameters
+    sensor: Sensor
+    params: dict[str, float]
+    stderr: dict[str, float]
+    free_names: tuple[str, ...]
+    covariance: Array
+    correlation: Array
+    residuals: Array
+    rms: float
+    sigma_px: float
+    n_points: int
+    n_free: int
+    cost: float
+    x: Array
+    jac: Array
+    status: int
+    message: str
+    success: bool
+    nit: int
+    nfev: int
+    njev: int
+    time_s: float
+    info: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def converged(self) -> bool:
+        """Alias of :attr:`success`."""
+        return self.success
+
+    @classmethod
+    def from_solver(cls, method: str, problem, sensor: Sensor, res: SolverResult,
+                    time_s: float) -> "CalibrationResult":
+        """Wrap a solver's answer: unpack the parameters, compute the covariance and residuals."""
+        params = problem.parameters.with_free_values(res.x)
+        r, J = problem.residuals_and_jacobian(res.x)
+        m, P = J.shape
+        dof = m - P
+        ssq = float(r @ r)
+        s2 = ssq / dof if dof > 0 else math.nan
+        warnings: list[str] = []
+        cov = _covariance(J, s2, problem.free_names, warnings)
+        sd = np.sqrt(np.diag(cov))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = cov / np.outer(sd, sd)
+        resid = problem.pixel_residuals(res.x)
+        from .metrics import rms
+        return cls(method=method, parameters=params, sensor=sensor, params=params.as_dict(),
+                   stderr=dict(zip(problem.free_names, map(float, sd))),
+                   free_names=tuple(problem.free_names), covariance=cov, correlation=corr,
+                   residuals=resid, rms=rms(resid), sigma_px=math.sqrt(s2) if dof > 0 else math.nan,
+                   n_points=problem.n_points, n_free=P, cost=0.5 * ssq, x=np.asarray(res.x),
+                   jac=J, status=res.status, message=res.message, success=res.success,
+                   nit=res.nit, nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info,
+                   warnings=warnings)
+
+    def strongly_correlated(self, threshold: float = 0.95) -> list[tuple[str, str, float]]:
+        """Pairs of free parameters whose |correlation| exceeds ``threshold``."""
+        out = []
+        n = self.free_names
+        for i in range(len(n)):
+            for j in range(i + 1, len(n)):
+                c = self.correlation[i, j]
+                if abs(c) > threshold:
+                    out.append((n[i], n[j], float(c)))
+        return out
+
+    def table(self, truth: dict[str, float] | None = None) -> str:
+        """The parameter table as text: value ± stderr and unit (and the truth, if given)."""
+        head = f"{'parameter':<10} {'value':>16} {'± stderr':>12}  {'unit':<6}"
+        if truth is not None:
+            head += f" {'truth':>16} {'error/stderr':>12}"
+        lines = [head, "-" * len(head)]
+        for name in PARAMETER_NAMES:
+            v = self.params[name]
+            se = self.stderr.get(name)
+            se_txt = f"{se:12.3g}" if se is not None else f"{'(fixed)':>12}"
+            line = f"{name:<10} {v:16.9g} {se_txt}  {UNITS[name]:<6}"
+            if truth is not None:
+                t = truth.get(name, math.nan)
+                z = (v - t) / se if se and math.isfinite(se) else math.nan
+                line += f" {t:16.9g} {z:12.2f}" if se is not None else f" {t:16.9g}"
+            lines.append(line)
+        return "\n".join(lines)
+
+    def summary(self) -> str:
+        """One paragraph: method, convergence, RMS, evaluations, time."""
+        state = "converged" if self.success else "DID NOT CONVERGE"
+        return (f"method {self.method}: {state} ({self.message}); RMS {self.rms:.5f} px over "
+                f"{self.n_points} points, {self.n_free} free parameters; implied centroid noise "
+                f"{self.sigma_px:.5f} px; {self.nit} iterations, {self.nfev} evaluations, "
+                f"{self.njev} Jacobians, {self.time_s * 1e3:.1f} ms")
+
+
+def _covariance(J: Array, s2: float, names, warnings: list[str]) -> Array:
+    # SVD rather than inverting JᵀJ: the principal point and tilts are strongly coupled, and
+    # squaring the condition number would cost half the digits.
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    tiny = S <= 1e-12 * S[0] if S.size else S
+    with np.errstate(divide="ignore"):
+        inv = np.where(tiny, np.inf, 1.0 / S**2)
+    if tiny.any():
+        for k in np.flatnonzero(tiny):
+            worst = names[int(np.argmax(np.abs(Vt[k])))]
+            warnings.append(f"the data do not determine a combination of parameters "
+                            f"(mostly {worst}); its stderr is infinite")
+        cov = np.full((len(names), len(names)), np.inf)
+        ok = ~tiny
+        cov_ok = (Vt[ok].T * inv[ok]) @ Vt[ok] * s2
+        # Parameters untouched by the undetermined directions keep finite variances.
+        touched = np.any(np.abs(Vt[tiny]) > 1e-8, axis=0)
+        keep = ~touched
+        cov[np.ix_(keep, keep)] = cov_ok[np.ix_(keep, keep)]
+        return cov
+    return (Vt.T * inv) @ Vt * s2
+
+
+__all__ = ["CalibrationResult", "DESCRIPTIONS"]
