@@ -1,4 +1,4 @@
-"""Figures (matplotlib, imported only here).  Each function writes one PNG atomically."""
+"""The residual map (paper Fig. 7)."""
 
 from __future__ import annotations
 
@@ -7,10 +7,11 @@ import os
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .io.atomic import atomic_path
+from ..io.atomic import atomic_path
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend (no screen here)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -33,7 +34,7 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
     rms : RMS to print in the title
     flagged : (N,) bool, points drawn in red (outliers)
     """
-    plt = _pyplot()
+    plt = pyplot()
     xy = np.asarray(xy, float)
     res = np.asarray(residuals, float)
     w, h = resolution
