@@ -12,9 +12,9 @@ import sys
 from typing import Sequence
 
 from ..errors import ConvergenceError, InputError
-from . import calibrate, demo, simulate
+from . import apply, calibrate, compare, demo, reproduce, simulate, sky, validate
 
-COMMANDS = [simulate, calibrate, demo]
+COMMANDS = [simulate, calibrate, compare, apply, validate, reproduce, sky, demo]
 
 EXIT_INPUT = 2
 EXIT_NOT_CONVERGED = 3
