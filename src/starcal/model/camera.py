@@ -104,7 +104,10 @@ def project(V: ArrayLike, f, u0, v0, q1, q2, p1, p2, Dx, Dy) -> tuple[Array, Arr
     x, y : ndarray, shape (...)
         Column and row in px.
     """
-    Vc = np.moveaxis(np.asarray(V, dtype=float), -1, 0)
+    V = np.asarray(V, dtype=float)
+    shape = np.broadcast_shapes(V.shape[:-1],
+                                *(np.shape(a) for a in (f, u0, v0, q1, q2, p1, p2, Dx, Dy)))
+    Vc = np.moveaxis(np.broadcast_to(V, shape + (3,)), -1, 0)
     nd = Vc.ndim
     xy = project_cm(Vc, f, pair(u0, v0, nd), q1, q2, pair(p1, p2, nd),
                     pair(1.0 / np.asarray(Dx, float), 1.0 / np.asarray(Dy, float), nd))

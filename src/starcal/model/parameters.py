@@ -70,8 +70,8 @@ class Parameters:
         if bad.any():
             n = PARAMETER_NAMES[int(np.flatnonzero(bad)[0])]
             i = INDEX[n]
-            raise InputError(f"parameter {n} = {self.values[i]!r} lies outside its bounds "
-                             f"[{self.lower[i]!r}, {self.upper[i]!r}]")
+            raise InputError(f"parameter {n} = {self.values[i]:.10g} lies outside its bounds "
+                             f"[{self.lower[i]:.10g}, {self.upper[i]:.10g}]")
 
     # -- construction ---------------------------------------------------------------------
     @classmethod

@@ -1,0 +1,73 @@
+"""LM reaches the least-squares optimum and the statistical floor; its stderr are honest.
+
+Paper preset, σ = 0.02, 0.04 and 0.14 px, 30 seeded trials each (issue 2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import least_squares
+
+from starcal.calibrate import calibrate
+from starcal.data.simulate import simulate
+from starcal.metrics import statistical_floor
+from starcal.model.parameters import Parameters
+from starcal.problem import LabProblem
+
+SIGMAS = (0.02, 0.04, 0.14)
+TRIALS = 30
+
+
+def reference_optimum(sim) -> float:
+    """RMS at the least-squares optimum: scipy's trust-region solver started at the truth."""
+    params = sim.truth.with_free(Parameters.nominal(sim.sensor).free_names)
+    pb = LabProblem(sim.data, params)
+    sol = least_squares(pb.residuals, params.pack(), jac=lambda x: pb.residuals_and_jacobian(x)[1],
+                        method="trf", x_scale="jac", ftol=1e-15, xtol=1e-15, gtol=1e-15,
+                        max_nfev=1000)
+    return float(np.sqrt(np.mean(np.sum(pb.pixel_residuals(sol.x) ** 2, axis=1))))
+
+
+@pytest.fixture(scope="module")
+def trials():
+    out = {}
+    for sigma in SIGMAS:
+        rows = []
+        for t in range(TRIALS):
+            sim = simulate("paper", noise_px=sigma, seed=1000 * int(sigma * 100) + t)
+            res = calibrate(sim.data, "lm", sensor=sim.sensor)
+            rows.append((sim, res, reference_optimum(sim)))
+        out[sigma] = rows
+    return out
+
+
+@pytest.mark.parametrize("sigma", SIGMAS)
+def test_every_trial_converges_to_the_optimum(trials, sigma):
+    for sim, res, best in trials[sigma]:
+        assert res.success, res.message
+        # Same optimum as scipy started at the truth, to 1e-4 relative (issue 2).
+        assert abs(res.rms - best) <= 1e-4 * best
+
+
+@pytest.mark.parametrize("sigma", SIGMAS)
+def test_mean_rms_at_the_floor(trials, sigma):
+    # RMS² N/σ² ~ χ²(2N − P) at the optimum, so one trial's RMS has relative sd
+    # 1/sqrt(2(2N − P)) = 3.6 % and the mean of 30 has 0.66 %: the 2 % bound is 3 sd.
+    rows = trials[sigma]
+    n, p = rows[0][1].n_points, rows[0][1].n_free
+    floor = statistical_floor(sigma, n, p)
+    mean = np.mean([res.rms for _, res, _ in rows])
+    assert abs(mean / floor - 1) < 0.02, (mean, floor)
+
+
+def test_stderr_are_honest(trials):
+    # Gaussian errors: 99.73 % of (trial, parameter) pairs should fall within 3 stderr.  Over
+    # 90 trials × 10 parameters the fraction has sd 0.17 %, so >= 97 % is far from chance.
+    inside = total = 0
+    for rows in trials.values():
+        for sim, res, _ in rows:
+            for name, se in res.stderr.items():
+                total += 1
+                inside += abs(res.params[name] - sim.truth[name]) <= 3 * se
+    assert inside / total >= 0.97, (inside, total)

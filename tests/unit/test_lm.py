@@ -1,0 +1,85 @@
+"""Levenberg-Marquardt on its own: exact recovery, the paper's loose stop, bounds, failure."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from starcal.calibrate import calibrate
+from starcal.data.simulate import simulate
+from starcal.model.parameters import Parameters
+from starcal.problem import LabProblem
+from starcal.solvers import lm
+
+
+def test_noise_free_recovery_from_nominal(paper_clean):
+    # Issue 2: relative error <= 1e-6 for f and the distortion, <= 1e-4 px for the principal
+    # point, <= 1e-9 rad for the angles, from the nominal initial values.
+    res = calibrate(paper_clean.data, "lm", sensor=paper_clean.sensor)
+    assert res.success, res.message
+    t = paper_clean.truth
+    for n in ("f", "q1", "q2", "p1", "p2"):
+        assert abs(res.params[n] - t[n]) <= 1e-6 * abs(t[n]), n
+    for n in ("u0", "v0"):
+        assert abs(res.params[n] - t[n]) <= 1e-4, n
+    for n in ("phi1", "phi2", "phi3"):
+        assert abs(res.params[n] - t[n]) <= 1e-9, n
+    assert res.rms < 1e-8
+
+
+def test_paper_stopping_rule_stops_short():
+    # The paper's settings (ε = 0.01 on the relative change of the objective, no scaling) stop
+    # wherever progress first slows; on these eight fixed seeds one of them (seed 7) stops 85 %
+    # above the optimum, while the default tolerances always reach it.
+    ratios = []
+    for seed in range(8):
+        sim = simulate("paper", noise_px=0.04, seed=seed)
+        tight = calibrate(sim.data, "lm", sensor=sim.sensor)
+        loose = calibrate(sim.data, "lm", sensor=sim.sensor, options=lm.PAPER_OPTIONS)
+        assert tight.success
+        assert loose.rms >= tight.rms * (1 - 1e-9)
+        ratios.append(loose.rms / tight.rms)
+    assert max(ratios) > 1.01
+
+
+def test_lm_counts_and_fields(paper_clean):
+    p0 = Parameters.nominal(paper_clean.sensor)
+    pb = LabProblem(paper_clean.data, p0)
+    res = lm.solve(pb, p0.pack())
+    assert res.nfev >= res.njev >= 1 and res.nit >= 1
+    assert res.fun.shape == (pb.n_residuals,)
+    assert res.jac.shape == (pb.n_residuals, pb.n_free)
+    assert res.cost == pytest.approx(0.5 * res.fun @ res.fun)
+
+
+def test_lm_respects_bounds():
+    sim = simulate("paper", noise_px=0.04, seed=1)
+    # Forbid the true focal length: the answer must sit on the bound, never beyond it.
+    p0 = Parameters.nominal(sim.sensor).replace(f=34.5).with_bounds(f=(34.0, 35.0))
+    pb = LabProblem(sim.data, p0)
+    res = lm.solve(pb, p0.pack())
+    f = res.x[list(pb.free_names).index("f")]
+    assert 34.0 <= f <= 35.0
+    assert f == pytest.approx(35.0)
+
+
+def test_lm_reports_failure_for_impossible_start():
+    sim = simulate("paper", n_points=30, noise_px=0.0, seed=1)
+    p0 = Parameters.nominal(sim.sensor).with_bounds(phi2=(-4.0, 4.0)).replace(phi2=np.pi)
+    pb = LabProblem(sim.data, p0)
+    res = lm.solve(pb, p0.pack())
+    assert not res.success
+    assert res.status == 0 and "behind the sensor" in res.message
+
+
+def test_lm_rejects_bad_growth_factor(paper_clean):
+    p0 = Parameters.nominal(paper_clean.sensor)
+    with pytest.raises(ValueError):
+        lm.solve(LabProblem(paper_clean.data, p0), p0.pack(), growth=1.0)
+
+
+def test_iteration_limit_is_not_success():
+    sim = simulate("paper", noise_px=0.04, seed=2)
+    res = calibrate(sim.data, "lm", sensor=sim.sensor, options={"max_iter": 2})
+    assert not res.success and res.status == -1
+    assert "iteration limit" in res.message
