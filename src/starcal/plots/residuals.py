@@ -54,13 +54,14 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
         ax.scatter(xy[f, 0], xy[f, 1], s=40, facecolors="none", edgecolors="tab:red",
                    label="flagged outlier")
         ax.legend(loc="upper right")
-    ax.quiverkey(q, 0.14, 1.03, key, f"{key:g} px", labelpos="E", coordinates="axes")
+    ax.quiverkey(q, 0.86, 1.025, key, f"{key:g} px", labelpos="E", coordinates="axes")
     ax.set_xlim(-0.05 * w, 1.05 * w)
     ax.set_ylim(1.05 * h, -0.05 * h)  # row 0 at the top, as on the detector
     ax.set_aspect("equal")
     ax.set_xlabel("x (column), px")
     ax.set_ylabel("y (row), px")
-    ax.set_title(title + (f" — RMS {rms:.4f} px" if rms is not None else ""), pad=18)
+    ax.set_title(title + (f" — RMS {rms:.4f} px" if rms is not None else ""), loc="left",
+                 fontsize=10, pad=10)
     fig.tight_layout()
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png")
