@@ -1,0 +1,136 @@
+"""Which distortion terms the night-sky data support: leave-one-image-out CV and BIC.
+
+Every candidate frees f and the principal point (u0, v0) and some of the distortion terms of
+MODEL.md §3.  The chosen model is the one with the least leave-one-image-out RMS (the error on
+images the fit never saw, which is what a user of the calibration meets); BIC is reported beside
+it as a second opinion.  Ties (within :data:`TIE_PX`) go to the model with fewer parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+
+from .data import SkyMatches
+from .fit import CrossValidation, SkyFit, check_sky_data, fit_sky, leave_one_image_out, model_free
+from .init import SkyStart, initialise
+
+#: Candidate models by name: the free distortion terms (f, u0, v0 always free).
+CANDIDATES: dict[str, tuple[str, ...]] = {
+    "pinhole": (),
+    "q1": ("q1",),
+    "q1q2": ("q1", "q2"),
+    "p1p2": ("p1", "p2"),
+    "q1p1p2": ("q1", "p1", "p2"),
+    "full": ("q1", "q2", "p1", "p2"),
+}
+#: Leave-one-image-out RMS differences below this (px) count as ties (1e-4 px is far below any
+#: centroid noise, so a tie means the extra terms bought nothing).
+TIE_PX = 1e-4
+
+
+@dataclass
+class Candidate:
+    """One model's joint fit and its leave-one-image-out error."""
+
+    name: str
+    fit: SkyFit
+    cv: CrossValidation | None
+
+    @property
+    def loio_rms_px(self) -> float:
+        return self.cv.rms_px if self.cv is not None else math.nan
+
+
+@dataclass
+class Selection:
+    """Every candidate and the chosen one.
+
+    Attributes
+    ----------
+    candidates : list of Candidate
+        In the order tried.
+    chosen : str
+        Least leave-one-image-out RMS (least BIC where there is only one image).
+    by_bic : str
+        The model BIC prefers.
+    start : SkyStart
+    """
+
+    candidates: list[Candidate]
+    chosen: str
+    by_bic: str
+    start: SkyStart
+
+    def __getitem__(self, name: str) -> Candidate:
+        for c in self.candidates:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    @property
+    def best(self) -> Candidate:
+        return self[self.chosen]
+
+    def table(self) -> str:
+        """The comparison as text: one row per model."""
+        bmin = min(c.fit.bic for c in self.candidates)
+        head = (f"{'model':<8} {'free intrinsics':<24} {'P':>3} {'RMS px':>8} {'RMS arcsec':>10} "
+                f"{'LOIO px':>8} {'dBIC':>7}  ")
+        lines = [head, "-" * len(head)]
+        for c in self.candidates:
+            mark = "  <- chosen" if c.name == self.chosen else ""
+            conv = "" if c.fit.success and (c.cv is None or c.cv.converged) else " (NOT CONVERGED)"
+            lines.append(f"{c.name:<8} {','.join(c.fit.free):<24} {c.fit.n_free:>3} "
+                         f"{c.fit.rms_px:8.4f} {c.fit.rms_arcsec:10.2f} {c.loio_rms_px:8.4f} "
+                         f"{c.fit.bic - bmin:7.1f}{conv}{mark}")
+        return "\n".join(lines)
+
+
+def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
+                 candidates: Mapping[str, tuple[str, ...]] = CANDIDATES,
+                 fov_deg: float | None = None, start: SkyStart | None = None,
+                 method: str = "lm", seed: int | None = None) -> Selection:
+    """Fit every candidate model, cross-validate it by images, and choose.
+
+    Parameters
+    ----------
+    matches : SkyMatches
+    resolution : (int, int)
+        Detector (width, height), px.
+    candidates : mapping of name -> distortion terms
+    fov_deg : float, optional
+        Rough horizontal field of view, deg.
+    start : SkyStart, optional
+        Shared starting values (computed once otherwise).
+    method : str
+        Solver of the joint fits.
+    seed : int, optional
+
+    Returns
+    -------
+    Selection
+    """
+    frees = {name: model_free(d) for name, d in candidates.items()}
+    check_sky_data(matches, resolution, max(len(f) for f in frees.values()))
+    start = start or initialise(matches, resolution, fov_deg, seed=seed)
+    out = []
+    for name, free in frees.items():
+        fit = fit_sky(matches, resolution, free, method=method, seed=seed, start=start)
+        cv = (leave_one_image_out(matches, resolution, free, start, method=method)
+              if matches.n_images >= 2 else None)
+        out.append(Candidate(name, fit, cv))
+    by_bic = min(out, key=lambda c: c.fit.bic).name
+    usable = [c for c in out if c.fit.success and (c.cv is None or c.cv.converged)] or out
+    if all(c.cv is not None for c in usable):
+        best = min(c.loio_rms_px for c in usable)
+        ties = [c for c in usable if c.loio_rms_px <= best + TIE_PX]
+        chosen = min(ties, key=lambda c: (c.fit.n_free, c.loio_rms_px)).name
+    else:
+        chosen = by_bic
+    return Selection(out, chosen, by_bic, start)
+
+
+__all__ = ["CANDIDATES", "Candidate", "Selection", "select_model"]
