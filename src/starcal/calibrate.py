@@ -10,6 +10,7 @@ import numpy as np
 
 from .data.lab import LabData
 from .errors import InputError
+from . import robust
 from .model import turntable
 from .model.parameters import INDEX, Parameters
 from .model.sensor import Sensor
@@ -24,7 +25,8 @@ OFF_DETECTOR_MARGIN_PX = 2.0
 def calibrate(data: LabData, method: str = "lm", *, sensor: Sensor | None = None,
               parameters: Parameters | None = None, free: Iterable[str] | None = None,
               seed: int | None = None, weights: Any = None,
-              options: Mapping[str, Any] | None = None) -> CalibrationResult:
+              options: Mapping[str, Any] | None = None, loss: str = "linear",
+              loss_scale: float | None = None) -> CalibrationResult:
     """Calibrate a star sensor from turntable data.
 
     Parameters
@@ -45,6 +47,11 @@ def calibrate(data: LabData, method: str = "lm", *, sensor: Sensor | None = None
         Per-position weights (1/σ); by default taken from ``data.sigma`` where present.
     options : mapping, optional
         Passed to the solver (for LM: ``ftol``, ``xtol``, ``gtol``, ``c1``, ``growth``, ...).
+    loss : {"linear", "huber", "cauchy"}
+        ``"linear"`` is least squares; the others bound the pull of bad centroids
+        (:mod:`starcal.robust`).  Outliers are flagged in ``result.flagged`` whatever the loss.
+    loss_scale : float, optional
+        Robust loss scale in px (default: 2 robust σ of a preliminary least-squares fit).
 
     Returns
     -------
@@ -58,6 +65,8 @@ def calibrate(data: LabData, method: str = "lm", *, sensor: Sensor | None = None
     """
     if method not in SOLVERS:
         raise InputError(f"unknown method {method!r}; expected one of {', '.join(SOLVERS)}")
+    if loss not in robust.LOSSES:
+        raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(robust.LOSSES)}")
     sensor = sensor or Sensor()
     params = parameters if parameters is not None else Parameters.nominal(sensor)
     if free is not None:
@@ -73,11 +82,17 @@ def calibrate(data: LabData, method: str = "lm", *, sensor: Sensor | None = None
     problem.residuals(x0)
     t0 = time.perf_counter()
     try:
-        res = solver(problem, x0, rng=rng, **dict(options or {}))
+        if loss == "linear":
+            res = solver(problem, x0, rng=rng, **dict(options or {}))
+        else:
+            res, problem, loss_scale = robust.solve_robust(
+                problem, solver, x0, loss=loss, loss_scale=loss_scale, rng=rng, options=options)
     except TypeError as e:  # an option the solver does not know
         raise InputError(f"method {method}: {e}") from None
     elapsed = time.perf_counter() - t0
-    return CalibrationResult.from_solver(method, problem, sensor, res, elapsed)
+    result = CalibrationResult.from_solver(method, problem, sensor, res, elapsed)
+    robust.annotate(result, problem, data, loss, loss_scale)
+    return result
 
 
 def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:

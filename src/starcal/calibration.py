@@ -9,7 +9,10 @@ File format ``starcal.calibration/1`` (MODEL.md §8)::
      "fit": {"method": ..., "rms_px": ..., "n_points": ..., "converged": ..., ...}}
 
 Further keys written here: ``sensor.focal_length_nominal_mm``, ``correlation`` (names and
-matrix of the free parameters) and, in ``fit``, the solver's status, message and counts.
+matrix of the free parameters), ``outliers`` (the flagged positions: index, file line, angles,
+centroid, residual in px and in robust σ; see :mod:`starcal.robust`) and, in ``fit``, the
+solver's status, message and counts, the loss (``loss``, ``loss_scale_px``) and
+``robust_sigma_px``.
 """
 
 from __future__ import annotations
@@ -66,6 +69,37 @@ class Calibration:
         p.setdefault("Dy", self.sensor.pixel_size_mm[1])
         return [p[n] for n in camera.INTRINSIC_NAMES]
 
+    def unproject(self, x: ArrayLike, y: ArrayLike) -> tuple[Array, NDArray[np.bool_]]:
+        """Unit directions ``(..., 3)`` of pixels and the mask ``(...)`` of those that converged.
+
+        Unlike :meth:`pixel_to_vector` this never raises, so a caller can name the bad pixels.
+        """
+        un = camera.unproject(x, y, *self._intrinsics())
+        return un.V, np.asarray(un.converged, dtype=bool)
+
+    @property
+    def has_installation(self) -> bool:
+        """Whether the file holds the installation angles (a lab calibration)."""
+        return all(n in self.parameters for n in ("phi1", "phi2", "phi3"))
+
+    def lab_parameters(self, free: Any = None):
+        """The full :class:`~starcal.model.parameters.Parameters` of a lab calibration.
+
+        ``free`` defaults to the parameters that have a stderr in the file (those the fit
+        estimated).  Raises :class:`InputError` when the installation angles are missing.
+        """
+        from .model.parameters import Parameters
+
+        if not self.has_installation:
+            raise InputError("the calibration holds no installation angles (phi1, phi2, phi3): "
+                             "it is not a lab calibration, so it cannot predict turntable data")
+        values = {k: v for k, v in self.parameters.items() if k in PARAMETER_NAMES}
+        values.setdefault("Dx", self.sensor.pixel_size_mm[0])
+        values.setdefault("Dy", self.sensor.pixel_size_mm[1])
+        if free is None:
+            free = [n for n in PARAMETER_NAMES if n in self.stderr]
+        return Parameters.from_dict(self.sensor, values, free)
+
     def pixel_to_vector(self, x: ArrayLike, y: ArrayLike) -> Array:
         """Unit directions in the sensor frame of pixels (x column, y row), shape ``(..., 3)``.
 
@@ -106,9 +140,18 @@ class Calibration:
                "converged": bool(result.success), "status": result.status,
                "message": result.message, "n_free": result.n_free,
                "sigma_px": result.sigma_px, "iterations": result.nit,
-               "function_evaluations": result.nfev, "jacobian_evaluations": result.njev}
+               "function_evaluations": result.nfev, "jacobian_evaluations": result.njev,
+               "loss": getattr(result, "loss", "linear"),
+               "loss_scale_px": getattr(result, "loss_scale", None),
+               "robust_sigma_px": getattr(result, "robust_sigma_px", None),
+               "noise_px": _noise_px(result)}
         extra = {"correlation": {"names": list(result.free_names),
                                  "matrix": _jsonable(result.correlation)}}
+        if getattr(result, "flagged", None) is not None:
+            from .robust import FLAG_THRESHOLD
+
+            extra["outliers"] = {"threshold_robust_sigma": FLAG_THRESHOLD,
+                                 "flagged": _jsonable(list(result.outliers))}
         return cls(result.sensor, dict(result.params), dict(result.stderr), fit, extra)
 
     def to_dict(self) -> dict[str, Any]:
@@ -169,12 +212,27 @@ class Calibration:
         return cls(sensor, params, dict(d.get("stderr", {})), dict(d.get("fit", {})), extra)
 
 
+def _noise_px(result) -> float:
+    # Per-axis centroid noise in px implied by the unflagged residuals, whatever the weights:
+    # RMS_in² = σ² (2 N_in − P) / N_in at the optimum (MODEL.md §5).
+    r = np.asarray(result.residuals, dtype=float)
+    flagged = getattr(result, "flagged", None)
+    if flagged is not None:
+        r = r[~np.asarray(flagged, dtype=bool)]
+    n, p = len(r), int(result.n_free)
+    if 2 * n <= p:
+        return math.nan
+    return float(math.sqrt(np.sum(r * r) / (2 * n - p)))
+
+
 def _jsonable(v: Any) -> Any:
     # JSON has no inf/NaN: an undetermined stderr is written as null.
     if isinstance(v, np.ndarray):
         return [_jsonable(x) for x in v.tolist()]
     if isinstance(v, list):
         return [_jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
     if isinstance(v, (float, np.floating)):
         return float(v) if math.isfinite(v) else None
     if isinstance(v, np.integer):

@@ -60,6 +60,8 @@ class CalibrationResult:
     info : dict
         Solver-specific extras.
     warnings : list of str
+    loss, loss_scale, flagged, robust_sigma_px, outliers
+        The robust loss used and the outlier flags (see :mod:`starcal.robust`).
     """
 
     method: str
@@ -87,6 +89,15 @@ class CalibrationResult:
     time_s: float
     info: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    #: Loss the fit minimised (``"linear"``: least squares) and its scale in px (None: linear).
+    loss: str = "linear"
+    loss_scale: float | None = None
+    #: Positions whose residual exceeds ``starcal.robust.FLAG_THRESHOLD`` robust σ, shape (N,).
+    flagged: Array | None = None
+    #: Robust (MAD) σ of the pixel residuals, px.
+    robust_sigma_px: float = math.nan
+    #: One dict per flagged position: index, line, x_px, y_px, residual_px, residual_sigma.
+    outliers: list = field(default_factory=list)
 
     @property
     def converged(self) -> bool:

@@ -6,8 +6,15 @@ One row per turntable position, header required, ``#`` lines are comments::
 
 With a ``position`` column each row is one frame: the frames of a position are averaged, and
 the position's centroid σ is estimated from their scatter (``σ_mean = s / sqrt(n)``, ``s`` the
-per-axis sample standard deviation pooled over x and y).  Every problem is reported as an
-:class:`~starcal.errors.InputError` naming the file and line.
+per-axis sample standard deviation pooled over x and y, ``2(n − 1)`` degrees of freedom).  A
+position with a single frame has no scatter of its own: it gets the per-frame σ pooled over the
+positions that have several frames.  Where the frames carry ``sigma_px`` (the per-frame σ), the
+mean's σ is ``rms(sigma_px) / sqrt(n)`` instead.  :func:`~starcal.calibrate.calibrate` weights
+each position by ``1/σ``.  Every problem is reported as an :class:`~starcal.errors.InputError`
+naming the file and line.
+
+:func:`parse_table` is the generic reader of numeric CSV tables (pixel and vector files of
+``starcal apply`` use it too).
 """
 
 from __future__ import annotations
@@ -45,22 +52,51 @@ def read_lab_csv(path: str | os.PathLike) -> LabData:
         Missing or misspelt columns, non-numeric or non-finite cells, rows of the wrong length,
         non-positive ``sigma_px``, bad ``n_frames``, frames of one position at different angles.
     """
+    return parse_lab_csv(read_text_file(path), str(Path(path)))
+
+
+def read_text_file(path: str | os.PathLike, what: str = "CSV file") -> str:
+    """The UTF-8 text of ``path``, or an :class:`InputError` naming it."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(f"{p}: no such file") from None
     except IsADirectoryError:
-        raise InputError(f"{p}: is a folder, not a CSV file") from None
+        raise InputError(f"{p}: is a folder, not a {what}") from None
     except UnicodeDecodeError:
         raise InputError(f"{p}: not a text file (not UTF-8)") from None
     except OSError as e:
         raise InputError(f"{p}: cannot read ({e.strerror})") from None
-    return parse_lab_csv(text, str(p))
 
 
-def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
-    """Parse the text of a laboratory CSV file; see :func:`read_lab_csv`."""
+def parse_table(text: str, source: str, required: tuple[str, ...],
+                optional: tuple[str, ...] = (), *, other_columns: bool = False
+                ) -> tuple[list[str], dict[str, np.ndarray], np.ndarray, list[list[str]]]:
+    """Parse a CSV table with a header and numeric columns.
+
+    ``#`` lines and blank lines are skipped; cells are split at commas and stripped.
+
+    Parameters
+    ----------
+    text : str
+    source : str
+        File name for messages.
+    required, optional : tuple of str
+        Numeric columns that must / may appear.
+    other_columns : bool
+        Accept further columns (kept as text) instead of reporting them as unknown.
+
+    Returns
+    -------
+    header : list of str
+    values : dict of str -> ndarray, shape (R,)
+        The numeric columns present (finite floats).
+    lines : ndarray of int, shape (R,)
+        File line of each row.
+    cells : list of list of str
+        Every row's cells, as text.
+    """
     rows: list[tuple[int, list[str]]] = []
     header: list[str] | None = None
     header_line = 0
@@ -75,8 +111,8 @@ def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
             rows.append((lineno, cells))
     if header is None:
         raise InputError(f"{source}: empty file (expected a header line "
-                         f"{','.join(REQUIRED)})")
-    cols = _check_header(header, source, header_line)
+                         f"{','.join(required)})")
+    cols = _check_header(header, source, header_line, required, optional, other_columns)
     if not rows:
         raise InputError(f"{source}: no data rows after the header")
     values = {name: np.empty(len(rows)) for name in cols}
@@ -88,6 +124,12 @@ def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
         lines[k] = lineno
         for name, j in cols.items():
             values[name][k] = _number(cells[j], name, source, lineno)
+    return header, values, lines, [c for _, c in rows]
+
+
+def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
+    """Parse the text of a laboratory CSV file; see :func:`read_lab_csv`."""
+    _, values, lines, _ = parse_table(text, source, REQUIRED, OPTIONAL)
     if "sigma_px" in values:
         bad = np.flatnonzero(~(values["sigma_px"] > 0))
         if bad.size:
@@ -106,23 +148,29 @@ def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
                    source, lines)
 
 
-def _check_header(header: list[str], source: str, lineno: int) -> dict[str, int]:
-    known = REQUIRED + OPTIONAL
+def _check_header(header: list[str], source: str, lineno: int,
+                  required: tuple[str, ...] = REQUIRED, optional: tuple[str, ...] = OPTIONAL,
+                  other_columns: bool = False) -> dict[str, int]:
+    known = required + optional
     seen: dict[str, int] = {}
+    names: set[str] = set()
     for j, name in enumerate(header):
-        if name in seen:
+        if name in names:
             raise InputError(f"{source}, line {lineno}: column {name!r} appears twice")
+        names.add(name)
         if name not in known:
+            if other_columns:
+                continue
             close = difflib.get_close_matches(name, known, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
+            also = f" and optionally {', '.join(optional)}" if optional else ""
             raise InputError(f"{source}, line {lineno}: unknown column {name!r}{hint}; "
-                             f"expected {','.join(REQUIRED)} and optionally "
-                             f"{', '.join(OPTIONAL)}")
+                             f"expected {','.join(required)}{also}")
         seen[name] = j
-    missing = [n for n in REQUIRED if n not in seen]
+    missing = [n for n in required if n not in seen]
     if missing:
         raise InputError(f"{source}, line {lineno}: missing column(s) {', '.join(missing)}; "
-                         f"the header must name {','.join(REQUIRED)}")
+                         f"the header must name {','.join(required)}")
     return seen
 
 
@@ -157,10 +205,15 @@ def _average_frames(values: dict[str, np.ndarray], lines: np.ndarray, source: st
     if "sigma_px" in values:
         # Given per-frame σ: the mean of n frames has σ / sqrt(n) (rms of the given σ).
         sigma = np.sqrt(sums(values["sigma_px"] ** 2) / counts) / np.sqrt(counts)
-    elif counts.min() >= 2:
+    elif counts.max() >= 2:
         dx = values["x_px"] - x[inverse]
         dy = values["y_px"] - y[inverse]
-        s2 = sums(dx * dx + dy * dy) / (2 * (counts - 1))  # pooled over both axes
+        ss = sums(dx * dx + dy * dy)
+        multi = counts >= 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s2 = ss / (2 * (counts - 1))  # per-frame variance, pooled over both axes
+        # Single-frame positions: the per-frame variance pooled over the others.
+        s2[~multi] = ss[multi].sum() / (2 * (counts[multi] - 1)).sum()
         sigma = np.sqrt(s2 / counts)
         if not (sigma > 0).all():
             k = int(np.flatnonzero(~(sigma > 0))[0])

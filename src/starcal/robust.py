@@ -1,0 +1,285 @@
+"""Robust losses and outlier flagging for any solver.
+
+A robust loss replaces the least-squares objective ``½ Σ_i |r_i|²`` (``r_i`` the weighted
+2-vector residual of position ``i``) by ``½ Σ_i s_i² ρ(|r_i|² / s_i²)`` with
+
+    linear  ρ(z) = z
+    huber   ρ(z) = z                 for z <= 1,   2 sqrt(z) − 1   beyond
+    cauchy  ρ(z) = ln(1 + z)
+
+The loss acts on a position's whole centroid (both components together): a bad centroid is
+bad in x and y at once.  :class:`RobustProblem` rewrites the objective as an ordinary least-
+squares problem with residuals ``r̃_i = g(z_i) r_i``, ``g = sqrt(ρ(z)/z)``, so that
+``Σ |r̃_i|² = Σ s_i² ρ(z_i)`` exactly, and returns the *exact* Jacobian of ``r̃``.  Every solver
+of the :class:`~starcal.problem.LeastSquaresProblem` protocol (LM, population methods through
+``residuals_batch``) then minimises the robust objective without knowing about it, and the plain
+path (``loss="linear"``) is not touched at all.
+
+Outliers are flagged after any fit: the robust σ of the weighted residuals is
+``1.4826 · median |r component|`` over all 2N components (the MAD of a Gaussian, insensitive to
+a few bad points), and a position is flagged when its residual norm exceeds
+:data:`FLAG_THRESHOLD` = 5 robust σ.  For a good point ``|r_i|²/σ²`` is χ² with 2 degrees of
+freedom, so ``P(|r_i| > 5σ) = exp(−12.5) ≈ 3.7e-6``: about one false flag in 270 000 points.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import InputError
+
+Array = NDArray[np.float64]
+
+LOSSES = ("linear", "huber", "cauchy")
+#: Flag a position whose residual norm exceeds this many robust σ (see the module docstring).
+FLAG_THRESHOLD = 5.0
+#: MAD -> σ for a Gaussian: 1 / Φ⁻¹(3/4).
+MAD_TO_SIGMA = 1.482602218505602
+#: Default loss scale in robust σ of a preliminary least-squares fit.  At 2σ a good point is
+#: down-weighted only when |r|²/σ² > 4 (probability e⁻² ≈ 14 %, and then only mildly), while a
+#: point a few σ out already has its pull capped.
+DEFAULT_SCALE_SIGMAS = 2.0
+#: Residuals below this (px) are round-off, never outliers (noise-free simulations).
+FLAG_FLOOR_PX = 1e-6
+
+
+def rho(loss: str, z: Array) -> tuple[Array, Array]:
+    """``ρ(z)`` and ``ρ'(z)`` of a loss, elementwise for ``z >= 0``."""
+    z = np.asarray(z, dtype=float)
+    if loss == "linear":
+        return z.copy(), np.ones_like(z)
+    if loss == "huber":
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sz = np.sqrt(z)
+            return (np.where(z <= 1, z, 2 * sz - 1), np.where(z <= 1, 1.0, 1.0 / sz))
+    if loss == "cauchy":
+        return np.log1p(z), 1.0 / (1.0 + z)
+    raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(LOSSES)}")
+
+
+def _g_and_dg(loss: str, z: Array) -> tuple[Array, Array]:
+    # g = sqrt(ρ/z) and dg/dz, with the z -> 0 limits (g -> 1) evaluated by series where the
+    # closed form would cancel catastrophically.
+    r, dr = rho(loss, z)
+    small = z < 1e-5
+    zs = np.where(small, 1.0, z)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g = np.sqrt(np.where(small, 1.0, r / zs))
+        dg = (dr * zs - np.where(small, zs, r)) / (2 * zs * zs * g)
+    if loss == "cauchy":
+        # sqrt(ln(1+z)/z) = 1 − z/4 + 13 z²/96 − ...
+        g = np.where(small, 1 - z / 4 + 13 * z * z / 96, g)
+        dg = np.where(small, -0.25 + 13 * z / 48, dg)
+    else:  # linear and huber are exactly ρ = z near 0
+        g = np.where(small, 1.0, g)
+        dg = np.where(small, 0.0, dg)
+    if loss == "huber":
+        dg = np.where(z <= 1, 0.0, dg)
+    return g, dg
+
+
+class RobustProblem:
+    """A least-squares problem seen through a robust loss; the same protocol as the problem.
+
+    Parameters
+    ----------
+    problem : LeastSquaresProblem
+        With component-major residuals of ``N`` positions (all x, then all y).
+    loss : {"linear", "huber", "cauchy"}
+    scale : array_like, shape (N,) or scalar
+        Per-position scale ``s_i`` in the units of the weighted residuals (for weights ``w_i``
+        and a scale ``c`` in px, ``s_i = c w_i``).
+
+    Other attributes (``parameters``, ``pixel_residuals``, ``predict``, ...) are the wrapped
+    problem's.
+    """
+
+    def __init__(self, problem, loss: str, scale: ArrayLike):
+        if loss not in LOSSES:
+            raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(LOSSES)}")
+        self.problem = problem
+        self.loss = loss
+        n = problem.n_residuals // 2
+        self.scale = np.broadcast_to(np.asarray(scale, dtype=float), (n,)).copy()
+        if not (np.isfinite(self.scale).all() and (self.scale > 0).all()):
+            raise InputError("the loss scale must be a positive finite number")
+        self._n = n
+
+    def __getattr__(self, name: str) -> Any:  # parameters, n_free, bounds, predict, ...
+        return getattr(self.__dict__["problem"], name)
+
+    def _transform(self, r: Array) -> Array:
+        # r: (..., 2N) -> r̃ with the same shape; inf stays inf (a point behind the sensor).
+        n = self._n
+        rx, ry = r[..., :n], r[..., n:]
+        z = (rx * rx + ry * ry) / (self.scale * self.scale)
+        finite = np.isfinite(z)
+        g, _ = _g_and_dg(self.loss, np.where(finite, z, 0.0))
+        out = r * np.concatenate([g, g], axis=-1)
+        if not finite.all():
+            out[~np.isfinite(np.concatenate([z, z], axis=-1))] = np.inf
+        return out
+
+    def residuals(self, x: ArrayLike) -> Array:
+        return self._transform(self.problem.residuals(x))
+
+    def residuals_batch(self, X: ArrayLike) -> Array:
+        return self._transform(self.problem.residuals_batch(X))
+
+    def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
+        """``r̃`` and its exact Jacobian ``(g I + 2 g' r rᵀ / s²) J`` per position."""
+        r, J = self.problem.residuals_and_jacobian(x)
+        n = self._n
+        rx, ry = r[:n], r[n:]
+        s2 = self.scale * self.scale
+        z = (rx * rx + ry * ry) / s2
+        if not np.isfinite(z).all():
+            return np.full_like(r, np.inf), J
+        g, dg = _g_and_dg(self.loss, z)
+        h = 2 * dg / s2
+        rJ = rx[:, None] * J[:n] + ry[:, None] * J[n:]  # d(|r|²/2)/dx per position, (N, P)
+        Jt = np.empty_like(J)
+        Jt[:n] = g[:, None] * J[:n] + (h * rx)[:, None] * rJ
+        Jt[n:] = g[:, None] * J[n:] + (h * ry)[:, None] * rJ
+        return np.concatenate([g * rx, g * ry]), Jt
+
+
+def robust_sigma(residuals: ArrayLike) -> float:
+    """Robust per-axis σ of residuals: ``1.4826 · median |component|``.
+
+    Parameters
+    ----------
+    residuals : array_like, shape (N, 2)
+        Residuals (weighted or in px); the median is over all 2N components.
+    """
+    r = np.abs(np.asarray(residuals, dtype=float)).ravel()
+    return float(MAD_TO_SIGMA * np.median(r)) if r.size else math.nan
+
+
+@dataclass(frozen=True)
+class Flags:
+    """Outlier flags of a fit.
+
+    Attributes
+    ----------
+    flagged : ndarray of bool, shape (N,)
+    sigma : float
+        Robust σ of the weighted residuals (px where the weights are 1).
+    sigma_px : float
+        Robust σ of the pixel residuals, px.
+    normalized : ndarray, shape (N,)
+        Each position's weighted residual norm in robust σ.
+    threshold : float
+    """
+
+    flagged: NDArray[np.bool_]
+    sigma: float
+    sigma_px: float
+    normalized: Array
+    threshold: float
+
+
+def flag_outliers(weighted: ArrayLike, pixel: ArrayLike,
+                  threshold: float = FLAG_THRESHOLD) -> Flags:
+    """Flag positions whose residual is far beyond the noise.
+
+    Parameters
+    ----------
+    weighted : array_like, shape (N, 2)
+        Weighted residuals (``w_i`` times the pixel residual).
+    pixel : array_like, shape (N, 2)
+        Pixel residuals, px (for the round-off floor :data:`FLAG_FLOOR_PX`).
+    threshold : float
+        In robust σ; see the module docstring for the false-flag rate.
+    """
+    w = np.asarray(weighted, dtype=float)
+    p = np.asarray(pixel, dtype=float)
+    sigma = robust_sigma(w)
+    norm_w = np.hypot(w[:, 0], w[:, 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normalized = norm_w / sigma if sigma > 0 else np.where(norm_w > 0, np.inf, 0.0)
+    flagged = (normalized > threshold) & (np.hypot(p[:, 0], p[:, 1]) > FLAG_FLOOR_PX)
+    return Flags(flagged, sigma, robust_sigma(p), normalized, float(threshold))
+
+
+def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
+                 loss_scale: float | None, rng=None,
+                 options: Mapping[str, Any] | None = None):
+    """Minimise the robust objective of ``problem`` with ``solver``.
+
+    Without ``loss_scale`` the scale is :data:`DEFAULT_SCALE_SIGMAS` robust σ of a preliminary
+    least-squares fit's pixel residuals (that fit's solution also starts the robust one).
+
+    Returns
+    -------
+    (SolverResult, RobustProblem, float)
+        The solver's answer, the problem it solved, and the loss scale used, px.
+    """
+    opts = dict(options or {})
+    if loss_scale is not None and not (math.isfinite(loss_scale) and loss_scale > 0):
+        raise InputError(f"loss scale must be a positive finite number of px, got {loss_scale!r}")
+    if loss_scale is None:
+        pre = solver(problem, x0, rng=rng, **opts)
+        x0 = pre.x
+        sig = robust_sigma(problem.pixel_residuals(pre.x))
+        loss_scale = DEFAULT_SCALE_SIGMAS * sig if sig > 0 else FLAG_FLOOR_PX
+    rp = RobustProblem(problem, loss, loss_scale * problem.weights)
+    return solver(rp, x0, rng=rng, **opts), rp, float(loss_scale)
+
+
+def annotate(result, problem, data, loss: str = "linear",
+             loss_scale: float | None = None) -> None:
+    """Flag the outliers of a finished fit, in place, and fix a robust fit's covariance.
+
+    ``result`` is a :class:`~starcal.result.CalibrationResult` made from ``problem`` (a
+    :class:`RobustProblem` for a robust loss).  For a robust fit the covariance keeps the robust
+    Jacobian (flagged points, down-weighted, hardly count) but takes the residual variance from
+    the unflagged positions only, ``s² = Σ_inliers |r_w|² / (2 N_in − P)``: one 5 px point would
+    otherwise inflate every stderr.
+    """
+    from .result import _covariance
+
+    weights = np.asarray(problem.weights, dtype=float)
+    fl = flag_outliers(result.residuals * weights[:, None], result.residuals)
+    result.flagged = fl.flagged
+    result.robust_sigma_px = fl.sigma_px
+    result.loss = loss
+    result.loss_scale = None if loss == "linear" else loss_scale
+    result.outliers = [
+        {"index": int(i), "line": None if data.rows is None else int(data.rows[i]),
+         "theta1_deg": math.degrees(float(data.theta1[i])),
+         "theta2_deg": math.degrees(float(data.theta2[i])),
+         "x_px": float(data.x[i]), "y_px": float(data.y[i]),
+         "residual_px": float(np.hypot(*result.residuals[i])),
+         "residual_sigma": float(fl.normalized[i])}
+        for i in np.flatnonzero(fl.flagged)]
+    if loss == "linear":
+        if fl.flagged.any():
+            result.warnings.append(
+                f"{int(fl.flagged.sum())} position(s) lie more than {fl.threshold:g} robust σ "
+                f"({fl.sigma_px:.3g} px) from the model and pull this least-squares fit; "
+                "remove them or use a robust loss (--loss huber)")
+        return
+    keep = ~fl.flagged
+    rw = result.residuals[keep] * weights[keep, None]
+    dof = 2 * int(keep.sum()) - result.n_free
+    if dof <= 0:
+        return
+    s2 = float(np.sum(rw * rw)) / dof
+    warnings: list[str] = []
+    cov = _covariance(result.jac, s2, result.free_names, warnings)
+    sd = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        result.correlation = cov / np.outer(sd, sd)
+    result.covariance = cov
+    result.stderr = dict(zip(result.free_names, map(float, sd)))
+    result.sigma_px = math.sqrt(s2)
+
+
+__all__ = ["DEFAULT_SCALE_SIGMAS", "FLAG_THRESHOLD", "Flags", "LOSSES", "annotate", "RobustProblem",
+           "flag_outliers", "rho", "robust_sigma", "solve_robust"]

@@ -1,0 +1,276 @@
+"""How well a calibration predicts data it was not fitted to: validation and K-fold CV.
+
+Expected held-out error.  For a held-out position ``i`` with centroid noise σ_i per axis, the
+prediction error ``e_i = x̂_i − x_i`` of a least-squares fit has (linearised model)
+
+    E|e_i|² = 2 σ_i² + tr(G_i C G_iᵀ)
+
+with ``G_i`` the (2, P) pixel Jacobian of position ``i`` and ``C`` the fit's parameter
+covariance: the point's own noise plus the fit's uncertainty propagated to it.  The second term
+is why held-out errors exceed in-sample ones (which are *smaller* than σ√2 by the floor's factor
+``(2N − P)/(2N)``, MODEL.md §5).  Where the held-out points are spread like the training points,
+``Σ_train tr(G_i C G_iᵀ) = σ² P`` exactly, so on average
+
+    E[RMS²_cv] ≈ 2 σ² (1 + P / (2 N_train))
+
+(:func:`expected_cv_rms`).  :func:`cross_validate` reports both that closed form and the
+linearised sum evaluated point by point; :func:`validate` the point-by-point one, with the
+covariance stored in the calibration file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .calibration import Calibration
+from .data.lab import LabData
+from .errors import InputError
+from .metrics import rms
+from .problem import LabProblem
+from .robust import Flags, flag_outliers
+
+Array = NDArray[np.float64]
+
+
+def expected_cv_rms(sigma_px: float, n_train: float, n_free: int) -> float:
+    """Closed-form expected held-out RMS, ``σ sqrt(2 (1 + P / (2 N_train)))`` px."""
+    return float(sigma_px * math.sqrt(2.0 * (1.0 + n_free / (2.0 * n_train))))
+
+
+def _prediction_variance(problem: LabProblem, x: Array, cov: Array) -> Array:
+    # tr(G_i C G_iᵀ) per position, px², from the unweighted Jacobian.
+    _, J = problem.residuals_and_jacobian(x)
+    n = problem.n_points
+    q = np.einsum("ij,jk,ik->i", J, cov, J)
+    return q[:n] + q[n:]
+
+
+# -- validation on independent data -----------------------------------------------------------
+@dataclass(frozen=True)
+class Validation:
+    """Reprojection error of a calibration on independent turntable data.
+
+    Attributes
+    ----------
+    rms : float
+        Reprojection RMS over the positions, px.
+    residuals : ndarray, shape (N, 2)
+        ``x̂ − x``, px.
+    n_points : int
+    sigma_px : float
+        Centroid noise the expectation assumes (NaN where unknown), px.
+    expected_rms : float
+        ``sqrt(mean(2 σ_i² + tr(G_i C G_iᵀ)))``, px; NaN where σ is unknown.
+    flags : Flags
+        Positions beyond 5 robust σ (:func:`starcal.robust.flag_outliers`).
+    source : str
+    """
+
+    rms: float
+    residuals: Array
+    n_points: int
+    sigma_px: float
+    expected_rms: float
+    flags: Flags
+    source: str
+
+    @property
+    def max_residual_px(self) -> float:
+        return float(np.hypot(self.residuals[:, 0], self.residuals[:, 1]).max())
+
+
+def validate(calibration: Calibration, data: LabData, *,
+             sigma_px: float | None = None) -> Validation:
+    """Reprojection error of ``calibration`` on turntable ``data`` not used in its fit.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        A lab calibration (it must hold the installation angles φ1, φ2, φ3).
+    data : LabData
+    sigma_px : float, optional
+        Centroid noise of ``data`` per axis, px, for the expected RMS.  Default: the data's
+        ``sigma`` column, else the calibration's ``fit.noise_px`` (the noise of its own data).
+
+    Raises
+    ------
+    InputError
+        Not a lab calibration; a position off the detector or behind the sensor.
+    """
+    from .calibrate import OFF_DETECTOR_MARGIN_PX
+
+    params = calibration.lab_parameters()
+    sensor = calibration.sensor
+    off = np.flatnonzero(~sensor.contains(data.x, data.y, OFF_DETECTOR_MARGIN_PX))
+    if off.size:
+        i = int(off[0])
+        w, h = sensor.resolution_px
+        raise InputError(f"{data.row_label(i)}: centroid ({data.x[i]:g}, {data.y[i]:g}) px is "
+                         f"off the calibration's {w}x{h} detector ({off.size} such point(s))")
+    problem = LabProblem(data, params)
+    pred = problem.predict(params.values)
+    bad = np.flatnonzero(~np.isfinite(pred).all(axis=0))
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(f"{data.row_label(i)}: turntable angles ({math.degrees(data.theta1[i]):g}, "
+                         f"{math.degrees(data.theta2[i]):g}) deg put the star behind the sensor")
+    resid = (pred - problem._obs).T
+    if sigma_px is not None:
+        sig = np.full(len(data), float(sigma_px))
+    elif data.sigma is not None:
+        sig = data.sigma
+    else:
+        sig = np.full(len(data), float(calibration.fit.get("noise_px") or math.nan))
+    q = np.zeros(len(data))
+    cov = _file_covariance(calibration, params.free_names)
+    if cov is not None and params.n_free:
+        q = _prediction_variance(problem, params.pack(), cov)
+    expected = float(math.sqrt(np.mean(2 * sig * sig + q)))
+    return Validation(rms(resid), resid, len(data), float(np.sqrt(np.mean(sig * sig))),
+                      expected, flag_outliers(resid, resid), data.source)
+
+
+def _file_covariance(calibration: Calibration, names: tuple[str, ...]) -> Array | None:
+    # cov = corr ∘ (sd sdᵀ) from the file; None where either is missing or not finite.
+    corr = calibration.extra.get("correlation")
+    try:
+        cn = list(corr["names"])
+        m = np.asarray(corr["matrix"], dtype=float)
+        sd = np.array([float(calibration.stderr[n]) for n in cn])
+    except (KeyError, TypeError, ValueError):
+        return None
+    if list(names) != cn or m.shape != (len(cn), len(cn)) or not np.isfinite(m).all() \
+            or not np.isfinite(sd).all():
+        return None
+    return m * np.outer(sd, sd)
+
+
+# -- K-fold cross-validation ------------------------------------------------------------------
+@dataclass(frozen=True)
+class CrossValidation:
+    """K-fold cross-validated reprojection error.
+
+    Attributes
+    ----------
+    k : int
+    rms : float
+        RMS over every position of its error when held out, px.
+    rms_inliers : float
+        The same without the positions the full fit flagged as outliers, px.
+    fold_rms : ndarray, shape (K,)
+    fold : ndarray of int, shape (N,)
+        The fold each position was held out in.
+    residuals : ndarray, shape (N, 2)
+        Held-out residuals ``x̂ − x``, px.
+    sigma_px : float
+        Noise of the full fit (``sqrt(Σ r_w² / (2N − P))`` times ``1/w_i``), px, RMS over positions.
+    n_free : int
+    n_train : float
+        Mean training-set size.
+    expected_rms : float
+        Linearised expectation ``sqrt(mean(2 σ_i² + tr(G_i C_k G_iᵀ)))``, px.
+    expected_rms_simple : float
+        ``σ sqrt(2 (1 + P / (2 N_train)))`` (:func:`expected_cv_rms`), px.
+    converged : bool
+        Every fold's fit converged.
+    """
+
+    k: int
+    rms: float
+    rms_inliers: float
+    fold_rms: Array
+    fold: NDArray[np.int64]
+    residuals: Array
+    sigma_px: float
+    n_free: int
+    n_train: float
+    expected_rms: float
+    expected_rms_simple: float
+    converged: bool
+
+    def summary(self) -> str:
+        return (f"{self.k}-fold cross-validation: held-out RMS {self.rms:.5f} px "
+                f"(expected {self.expected_rms:.5f} px from the fit's noise "
+                f"{self.sigma_px:.5f} px; ratio {self.rms / self.expected_rms:.3f})"
+                + ("" if self.converged else "; SOME FOLDS DID NOT CONVERGE"))
+
+
+def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | None = None,
+                   full: Any = None, **calibrate_options: Any) -> CrossValidation:
+    """K-fold cross-validated reprojection error of a calibration method on ``data``.
+
+    The positions are shuffled with ``numpy.random.default_rng(seed)`` and dealt into ``k``
+    folds of sizes differing by at most one; each fold is predicted by a fit to the others.
+
+    Parameters
+    ----------
+    data : LabData
+    k : int
+        Folds, ``2 <= k <= N``.
+    method : str
+    seed : int, optional
+        Seeds the shuffle and the fits.
+    full : CalibrationResult, optional
+        The fit to all of ``data`` with the same options (computed when not given); it supplies
+        the noise level of the expectation and the outlier flags.
+    **calibrate_options
+        Passed to :func:`~starcal.calibrate.calibrate` (``sensor``, ``parameters``, ``free``,
+        ``loss``, ``loss_scale``, ``options``, ``weights``).
+
+    Raises
+    ------
+    InputError
+        ``k`` out of range, or a training set no calibration can use.
+    """
+    from .calibrate import calibrate
+
+    n = len(data)
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 2 <= k <= n:
+        raise InputError(f"cross-validation needs 2 <= K <= {n} (the number of positions), "
+                         f"got K = {k!r}")
+    k = int(k)
+    if full is None:
+        full = calibrate(data, method, seed=seed, **calibrate_options)
+    weights = calibrate_options.get("weights")
+    if weights is None:
+        weights = 1.0 / data.sigma if data.sigma is not None else np.ones(n)
+    weights = np.broadcast_to(np.asarray(weights, dtype=float), (n,))
+    sig = full.sigma_px / weights  # px noise per position implied by the full fit
+    rng = np.random.default_rng(seed)
+    fold = np.empty(n, dtype=np.int64)
+    fold[rng.permutation(n)] = np.arange(n) % k
+    resid = np.empty((n, 2))
+    q = np.empty(n)
+    fold_rms = np.empty(k)
+    converged = True
+    opts = dict(calibrate_options)
+    opts["weights"] = None
+    for j in range(k):
+        test = fold == j
+        train = data.subset(~test)
+        opts["weights"] = weights[~test]
+        try:
+            fit = calibrate(train, method, seed=seed, **opts)
+        except InputError as e:
+            raise InputError(f"cross-validation fold {j + 1} of {k}: {e}") from None
+        converged &= bool(fit.success)
+        tp = LabProblem(data.subset(test), fit.parameters)
+        resid[test] = tp.pixel_residuals(fit.x)
+        scale = (full.sigma_px / fit.sigma_px) ** 2 if fit.sigma_px > 0 else 1.0
+        q[test] = _prediction_variance(tp, fit.x, fit.covariance * scale)
+        fold_rms[j] = rms(resid[test])
+    inl = ~full.flagged if full.flagged is not None else np.ones(n, bool)
+    n_train = n * (k - 1) / k
+    sigma_rms = float(np.sqrt(np.mean(sig * sig)))
+    return CrossValidation(k, rms(resid), rms(resid[inl]) if inl.any() else math.nan, fold_rms,
+                           fold, resid, sigma_rms, full.n_free, n_train,
+                           float(np.sqrt(np.mean((2 * sig * sig + q)[inl]))),
+                           expected_cv_rms(sigma_rms, n_train, full.n_free), converged)
+
+
+__all__ = ["CrossValidation", "Validation", "cross_validate", "expected_cv_rms", "validate"]
