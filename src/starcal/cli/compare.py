@@ -1,16 +1,60 @@
-"""``starcal compare``: placeholder registered early so that cli/__init__.py needs no concurrent edits;
-its owner replaces this whole file."""
+"""``starcal compare``: every method on the same lab CSV, one table (the paper's Table 2)."""
 
 from __future__ import annotations
 
+import argparse
+from pathlib import Path
+
+from ..compare import METHODS, compare, format_table
+from ..errors import InputError
+from ..io.labcsv import read_lab_csv
+from ..model.parameters import Parameters
+from ..solvers import SOLVERS
+from ._common import add_sensor_options, positive_float, sensor_from_args, warn
+
 
 def add_parser(sub) -> None:
-    name = "calibrate-sky" if "compare" == "sky" else "compare"
-    p = sub.add_parser(name, help="(not available yet)")
+    p = sub.add_parser("compare", help="run every method on the same data, print the table",
+                       description="Calibrate lab CSV (MODEL.md §8) with each method and print "
+                       "RMS, RMS / statistical floor, time, evaluations and convergence per "
+                       "method.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
+    p.add_argument("--methods", default=",".join(METHODS), metavar="NAMES",
+                   help=f"comma-separated methods (of {', '.join(SOLVERS)})")
+    p.add_argument("--seed", type=int, default=0, help="seed for the randomised methods")
+    p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
+                   help="known centroid σ, px, for the floor (default: the file's sigma_px, "
+                   "else estimated from the best fit)")
+    p.add_argument("--plot", metavar="DIR", help="folder for one residual map per method")
+    add_sensor_options(p)
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
-    from ..errors import InputError
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in SOLVERS]
+    if bad or not methods:
+        raise InputError(f"--methods: unknown method {bad[0]!r}; expected some of "
+                         f"{', '.join(SOLVERS)}" if bad else "--methods: no method given")
+    sensor = sensor_from_args(args)
+    data = read_lab_csv(args.data)
+    comp = compare(data, methods, sensor=sensor, parameters=Parameters.nominal(sensor),
+                   seed=args.seed, noise_px=args.noise)
+    print(format_table(comp))
+    for r in comp.rows:
+        if not r.converged and r.method != "woa":
+            warn(f"{r.method} DID NOT CONVERGE: {r.message}")
+    if args.plot:
+        out = Path(args.plot)
+        if out.exists() and not out.is_dir():
+            raise InputError(f"--plot {out}: exists and is not a folder")
+        out.mkdir(parents=True, exist_ok=True)
+        from ..plots import residual_map
 
-    raise InputError("this command is not available yet")
+        for r in comp.rows:
+            png = out / f"residuals_{r.method}.png"
+            residual_map(png, data.xy, r.result.residuals, sensor.resolution_px,
+                         title=f"Residuals, {r.method}", rms=r.rms)
+            print(f"wrote {png}")
+    return 0

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from . import lm
+from . import hybrid, li, lm, twostep, woa
 from .result import STATUS, SolverResult
 
 Solver = Callable[..., SolverResult]
@@ -17,6 +17,10 @@ Solver = Callable[..., SolverResult]
 #: Registered solvers by method name.
 SOLVERS: dict[str, Solver] = {
     "lm": lm.solve,
+    "woa": woa.solve,
+    "woa-lm": hybrid.solve,
+    "li": li.solve,
+    "two-step": twostep.solve,
 }
 
 __all__ = ["SOLVERS", "STATUS", "Solver", "SolverResult"]
