@@ -74,16 +74,17 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
     c = c1
     status = -1
     nit = 0
-    diag = np.arange(P)
+    eye = np.eye(P)
     while True:
         JtJ = J.T @ J
         if scale:
-            D = np.maximum(D, np.sqrt(JtJ[diag, diag]))
-            D[D == 0] = 1.0
+            D = np.maximum(D, np.sqrt(JtJ.diagonal()))
+            if not D.all():
+                D[D == 0] = 1.0
         else:
             D = np.ones(P)
         Dinv = 1.0 / D
-        A = JtJ * np.outer(Dinv, Dinv)
+        A = JtJ * (Dinv[:, None] * Dinv)
         g = (J.T @ r) * Dinv
         if cost == 0.0:
             status = 4
@@ -97,9 +98,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         accepted = False
         while nit < max_iter:
             nit += 1
-            Ac = A.copy()
-            Ac[diag, diag] += c
-            _, hs, info = _posv(Ac, -g)
+            _, hs, info = _posv(A + c * eye, -g, overwrite_a=1)
             if info != 0:  # not positive definite at this damping
                 c *= growth
                 continue
