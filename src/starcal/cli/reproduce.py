@@ -1,16 +1,120 @@
-"""``starcal reproduce``: placeholder registered early so that cli/__init__.py needs no concurrent edits;
-its owner replaces this whole file."""
+"""``starcal reproduce``: the paper's experiments, figures and report, beside the floor."""
 
 from __future__ import annotations
 
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from ..errors import InputError
+from ..experiments.paper import DEFAULT_METHODS
+from ._common import warn
+
 
 def add_parser(sub) -> None:
-    name = "calibrate-sky" if "reproduce" == "sky" else "reproduce"
-    p = sub.add_parser(name, help="(not available yet)")
+    p = sub.add_parser("reproduce", help="rerun the paper's experiments; figures and report",
+                       description="Run the paper's experiments (noise sweep, data-size sweep, "
+                       "Table-2 style comparison, residual map) and two beyond it (model error "
+                       "against its Cramér-Rao limit, success rate against the initial-guess "
+                       "error) with every registered method; write PNG figures, trials.csv, "
+                       "summary.csv, report.md and a self-contained report.html into DIR.  "
+                       "Results for a seed do not depend on --workers or --dask.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--trials", type=int, default=30, help="data sets per sweep point")
+    p.add_argument("--seed", type=int, default=0, help="seed of the whole run")
+    p.add_argument("--out", default="reproduce-output", metavar="DIR", help="output folder")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes (default: the CPUs available; 1 runs in-process)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="run the trials on the Dask cluster at ADDRESS (tcp://host:8786); "
+                   "needs pip install 'starcal[dask]'")
+    p.add_argument("--methods", default=None, metavar="NAMES",
+                   help=f"comma-separated methods (default {','.join(DEFAULT_METHODS)}, "
+                   "those registered)")
+    p.add_argument("--experiments", default=None, metavar="NAMES",
+                   help="comma-separated subset of noise,size,table2,guess (default all)")
     p.set_defaults(run=run)
 
 
-def run(args) -> int:
-    from ..errors import InputError
+class ProgressBar:
+    """A plain-text progress bar on stderr (redrawn in place on a terminal, else every 10 %)."""
 
-    raise InputError("this command is not available yet")
+    def __init__(self, stream=None, width: int = 30) -> None:
+        self.stream = stream or sys.stderr
+        self.width = width
+        self.t0 = time.perf_counter()
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._last_decile = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        frac = done / total if total else 1.0
+        el = time.perf_counter() - self.t0
+        eta = el / frac - el if frac > 0 else float("nan")
+        n = int(round(frac * self.width))
+        line = (f"[{'#' * n}{'.' * (self.width - n)}] {done}/{total} data sets "
+                f"{el:5.1f} s elapsed, ~{eta:4.0f} s left")
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if done >= total else ""))
+            self.stream.flush()
+        elif int(frac * 10) > self._last_decile or done >= total:
+            self._last_decile = int(frac * 10)
+            self.stream.write(line + "\n")
+            self.stream.flush()
+
+
+def _names(text: str | None, option: str) -> list[str] | None:
+    if text is None:
+        return None
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise InputError(f"{option} {text!r}: expected comma-separated names")
+    return names
+
+
+def _check_out(out: str) -> None:
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    parent = path
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK):
+        raise InputError(f"--out {out}: cannot create files under {parent}")
+
+
+def run(args) -> int:
+    from ..experiments import EXPERIMENTS, default_workers, reproduce
+    from ..reports.experiments import headline_check, write_outputs
+
+    if args.trials < 1:
+        raise InputError(f"--trials must be at least 1, got {args.trials}")
+    workers = default_workers() if args.workers is None else args.workers
+    if workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
+    experiments = _names(args.experiments, "--experiments") or list(EXPERIMENTS)
+    _check_out(args.out)  # before the long run, not after it
+    t0 = time.perf_counter()
+    res = reproduce(args.trials, args.seed, methods=_names(args.methods, "--methods"),
+                    experiments=experiments, workers=workers, dask_address=args.dask,
+                    progress=ProgressBar())
+    for n in res.notes:
+        print(f"note: {n}", file=sys.stderr)
+    written = write_outputs(res, args.out)
+    took = time.perf_counter() - t0
+    where = f"Dask cluster {args.dask}" if args.dask else f"{workers} worker process(es)"
+    print(f"ran {len(res.rows)} calibrations ({len(res.methods)} methods: "
+          f"{', '.join(res.methods)}) on {where}")
+    hc = headline_check(res)
+    if hc["where"] is not None:
+        e, x = hc["where"]
+        print(f"{res.headline}: worst distance from the floor over both sweeps "
+              f"{hc['worst']:.2%} ({e} = {x:g}; sampling sd {hc['ratio_sd']:.2%})")
+    print(f"wrote {len(written)} files to {args.out}/ (report: {args.out}/report.html)")
+    print(f"reproduce took {took:.1f} s")
+    fails = res.failures()
+    if fails:
+        warn(f"{len(fails)} calibration(s) raised an error and are left out of the means; "
+             f"first: {fails[0]['method']}: {fails[0]['error']}")
+    return 0
