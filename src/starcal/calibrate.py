@@ -51,7 +51,8 @@ def calibrate(data: LabData, method: str = "lm", *, sensor: Sensor | None = None
         ``"linear"`` is least squares; the others bound the pull of bad centroids
         (:mod:`starcal.robust`).  Outliers are flagged in ``result.flagged`` whatever the loss.
     loss_scale : float, optional
-        Robust loss scale in px (default: 2 robust σ of a preliminary least-squares fit).
+        Robust loss scale in px (default: 1.345 (huber) or 2.385 (cauchy) robust σ of a
+        preliminary least-squares fit; :data:`starcal.robust.DEFAULT_SCALE_SIGMAS`).
 
     Returns
     -------

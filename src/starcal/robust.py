@@ -40,10 +40,13 @@ LOSSES = ("linear", "huber", "cauchy")
 FLAG_THRESHOLD = 5.0
 #: MAD -> σ for a Gaussian: 1 / Φ⁻¹(3/4).
 MAD_TO_SIGMA = 1.482602218505602
-#: Default loss scale in robust σ of a preliminary least-squares fit.  At 2σ a good point is
-#: down-weighted only when |r|²/σ² > 4 (probability e⁻² ≈ 14 %, and then only mildly), while a
-#: point a few σ out already has its pull capped.
-DEFAULT_SCALE_SIGMAS = 2.0
+#: Default loss scale in robust σ of a preliminary least-squares fit: the classical constants
+#: of 95 % efficiency under Gaussian noise (Huber 1.345, Cauchy 2.385).  Huber's pull on an
+#: outlier never vanishes (it is capped at the scale), so its scale is kept small: at 2σ one
+#: 5 px centroid in a corner of the detector (high leverage) moved the paper preset's parameters
+#: by up to 1.9 stderr, at 1.345σ by about two thirds of that.  Cauchy's pull falls to zero far
+#: out, which makes it the better choice against gross outliers (hot pixels).
+DEFAULT_SCALE_SIGMAS = {"huber": 1.345, "cauchy": 2.385}
 #: Residuals below this (px) are round-off, never outliers (noise-free simulations).
 FLAG_FLOOR_PX = 1e-6
 
@@ -212,8 +215,11 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
                  options: Mapping[str, Any] | None = None):
     """Minimise the robust objective of ``problem`` with ``solver``.
 
-    Without ``loss_scale`` the scale is :data:`DEFAULT_SCALE_SIGMAS` robust σ of a preliminary
-    least-squares fit's pixel residuals (that fit's solution also starts the robust one).
+    A preliminary least-squares fit starts the robust one: from far away (nominal values,
+    residuals of hundreds of px) a loss scale of a few hundredths of a px would make the robust
+    objective nearly L1 everywhere, which Gauss-Newton steps handle badly.  Without
+    ``loss_scale`` the scale is :data:`DEFAULT_SCALE_SIGMAS` (per loss) robust σ of that fit's
+    pixel residuals.
 
     Returns
     -------
@@ -223,11 +229,12 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     opts = dict(options or {})
     if loss_scale is not None and not (math.isfinite(loss_scale) and loss_scale > 0):
         raise InputError(f"loss scale must be a positive finite number of px, got {loss_scale!r}")
-    if loss_scale is None:
-        pre = solver(problem, x0, rng=rng, **opts)
+    pre = solver(problem, x0, rng=rng, **opts)
+    if np.isfinite(pre.cost):
         x0 = pre.x
+    if loss_scale is None:
         sig = robust_sigma(problem.pixel_residuals(pre.x))
-        loss_scale = DEFAULT_SCALE_SIGMAS * sig if sig > 0 else FLAG_FLOOR_PX
+        loss_scale = DEFAULT_SCALE_SIGMAS[loss] * sig if sig > 0 else FLAG_FLOOR_PX
     rp = RobustProblem(problem, loss, loss_scale * problem.weights)
     return solver(rp, x0, rng=rng, **opts), rp, float(loss_scale)
 
@@ -281,5 +288,5 @@ def annotate(result, problem, data, loss: str = "linear",
     result.sigma_px = math.sqrt(s2)
 
 
-__all__ = ["DEFAULT_SCALE_SIGMAS", "FLAG_THRESHOLD", "Flags", "LOSSES", "annotate", "RobustProblem",
+__all__ = ["DEFAULT_SCALE_SIGMAS", "FLAG_THRESHOLD", "Flags", "LOSSES", "RobustProblem", "annotate",
            "flag_outliers", "rho", "robust_sigma", "solve_robust"]

@@ -1,16 +1,98 @@
-"""``starcal apply``: placeholder registered early so that cli/__init__.py needs no concurrent edits;
-its owner replaces this whole file."""
+"""``starcal apply``: use a calibration — pixels to sensor-frame unit vectors and back."""
 
 from __future__ import annotations
 
+import argparse
+import sys
+
+import numpy as np
+
+from ..calibration import Calibration
+from ..errors import InputError
+from ..io.atomic import write_text
+from ..io.labcsv import parse_table, read_text_file
+from ._common import warn
+
+PIXEL_COLUMNS = ("x_px", "y_px")
+VECTOR_COLUMNS = ("v1", "v2", "v3")
+
 
 def add_parser(sub) -> None:
-    name = "calibrate-sky" if "apply" == "sky" else "apply"
-    p = sub.add_parser(name, help="(not available yet)")
+    p = sub.add_parser("apply", help="pixels <-> unit vectors with a calibration",
+                       description="Apply a calibration (JSON from starcal calibrate or "
+                       "calibrate-sky).  --to-vectors reads a CSV with columns x_px,y_px "
+                       "(x the column, y the row, (0, 0) the centre of the top-left pixel) and "
+                       "writes v1,v2,v3: unit directions in the sensor frame (boresight +z).  "
+                       "--to-pixels reads v1,v2,v3 (any length, v3 > 0) and writes x_px,y_px.  "
+                       "Other columns (a star id, ...) are copied through.  Exit code 2 for bad "
+                       "input; nothing is written then.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("calibration", metavar="CALIB.json", help="calibration file")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--to-vectors", metavar="PIXELS.csv", help="CSV with x_px,y_px")
+    g.add_argument("--to-pixels", metavar="VECTORS.csv", help="CSV with v1,v2,v3")
+    p.add_argument("-o", "--output", metavar="CSV", help="CSV to write (default: stdout)")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
-    from ..errors import InputError
+    cal = Calibration.load(args.calibration)
+    if args.to_vectors:
+        text = to_vectors_csv(cal, read_text_file(args.to_vectors), args.to_vectors)
+    else:
+        text = to_pixels_csv(cal, read_text_file(args.to_pixels), args.to_pixels)
+    if args.output:
+        write_text(args.output, text)
+        print(f"wrote {args.output}", file=sys.stderr)
+    else:
+        sys.stdout.write(text)
+    return 0
 
-    raise InputError("this command is not available yet")
+
+def _passthrough(header: list[str], cells: list[list[str]], numeric: tuple[str, ...]):
+    keep = [j for j, h in enumerate(header) if h not in numeric]
+    return [header[j] for j in keep], [[row[j] for j in keep] for row in cells]
+
+
+def _format(names: list[str], kept: list[list[str]], cols: list[np.ndarray]) -> str:
+    out = [",".join(names)]
+    for i, row in enumerate(kept):
+        out.append(",".join(row + [repr(float(c[i])) for c in cols]))
+    return "\n".join(out) + "\n"
+
+
+def to_vectors_csv(cal: Calibration, text: str, source: str) -> str:
+    """The output CSV of ``--to-vectors`` for the text of a pixel CSV."""
+    header, values, lines, cells = parse_table(text, source, PIXEL_COLUMNS, other_columns=True)
+    x, y = values["x_px"], values["y_px"]
+    V, ok = cal.unproject(x, y)
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
+        raise InputError(f"{source}, line {lines[i]}: pixel ({x[i]:g}, {y[i]:g}) lies where the "
+                         f"distortion model cannot be inverted ({int((~ok).sum())} such "
+                         "pixel(s)); is it on this sensor's detector?")
+    off = ~cal.sensor.contains(x, y)
+    if off.any():
+        warn(f"{source}: {int(off.sum())} pixel(s) lie off the "
+             f"{cal.sensor.resolution_px[0]}x{cal.sensor.resolution_px[1]} detector (first on "
+             f"line {lines[int(np.flatnonzero(off)[0])]}); the distortion model is extrapolated")
+    names, kept = _passthrough(header, cells, PIXEL_COLUMNS)
+    return _format(names + list(VECTOR_COLUMNS), kept, [V[:, 0], V[:, 1], V[:, 2]])
+
+
+def to_pixels_csv(cal: Calibration, text: str, source: str) -> str:
+    """The output CSV of ``--to-pixels`` for the text of a vector CSV."""
+    header, values, lines, cells = parse_table(text, source, VECTOR_COLUMNS, other_columns=True)
+    V = np.column_stack([values[c] for c in VECTOR_COLUMNS])
+    behind = np.flatnonzero(~(V[:, 2] > 0))
+    if behind.size:
+        i = int(behind[0])
+        raise InputError(f"{source}, line {lines[i]}: v3 = {V[i, 2]:g}: the direction is not "
+                         "in front of the sensor (v3 must be > 0)")
+    xy = cal.vector_to_pixel(V)
+    off = ~cal.sensor.contains(xy[:, 0], xy[:, 1])
+    if off.any():
+        warn(f"{source}: {int(off.sum())} direction(s) fall off the detector (first on line "
+             f"{lines[int(np.flatnonzero(off)[0])]}); their pixels are extrapolated")
+    names, kept = _passthrough(header, cells, VECTOR_COLUMNS)
+    return _format(names + list(PIXEL_COLUMNS), kept, [xy[:, 0], xy[:, 1]])

@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import argparse
 
+from pathlib import Path
+
 from ..calibrate import calibrate
 from ..calibration import Calibration
+from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
+from ..robust import FLAG_THRESHOLD, LOSSES
 from ..solvers import SOLVERS
 from ._common import add_sensor_options, positive_float, sensor_from_args, warn
 
@@ -19,11 +23,25 @@ def add_parser(sub) -> None:
                        "MODEL.md §8).  Prints the parameter table (value ± stderr) and the "
                        "RMS; writes the calibration JSON.  Exit code 2 for bad input, 3 when "
                        "the calibration did not converge (the JSON is still written, marked "
-                       "\"converged\": false).",
+                       "\"converged\": false).  Positions whose residual exceeds "
+                       f"{FLAG_THRESHOLD:g} robust σ are listed as outliers (and in the JSON); "
+                       "--loss huber or cauchy keeps them from pulling the fit.",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
     p.add_argument("--method", choices=sorted(SOLVERS), default="lm", help="calibration method")
     add_sensor_options(p)
+    p.add_argument("--sensor", metavar="TOML", help="sensor description file (pixel size, "
+                   "resolution, nominal values, free parameters, bounds); excludes "
+                   "--pixel-size, --resolution, --focal-length.  Example: "
+                   "src/starcal/examples/sensor.toml")
+    p.add_argument("--loss", choices=LOSSES, default="linear",
+                   help="linear: least squares; huber, cauchy: robust against bad centroids")
+    p.add_argument("--loss-scale", type=positive_float("--loss-scale"), default=None,
+                   metavar="PX", help="robust loss scale in px (default: 1.345 (huber) or 2.385 "
+                   "(cauchy) robust σ of a preliminary least-squares fit)")
+    p.add_argument("--cv", type=int, default=None, metavar="K",
+                   help="also report the K-fold cross-validated reprojection error")
+    p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
     p.add_argument("--plot", metavar="PNG", help="residual map to write")
     p.add_argument("--seed", type=int, default=None, help="seed for randomised methods")
@@ -40,16 +58,54 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+def _check_outputs(args) -> None:
+    # Refuse before any work, so that a bad path never leaves some files written.
+    outs = [(o, v) for o, v in (("-o", args.output), ("--plot", args.plot),
+                                ("--report", args.report)) if v]
+    for opt, v in outs:
+        folder = Path(v).parent
+        if not folder.is_dir():
+            raise InputError(f"{opt} {v}: folder {folder} does not exist")
+        if Path(v).is_dir():
+            raise InputError(f"{opt} {v}: is a folder")
+    paths = [Path(v).resolve() for _, v in outs]
+    if len(set(paths)) != len(paths):
+        raise InputError("-o, --plot and --report must name different files")
+
+
 def run(args) -> int:
-    sensor = sensor_from_args(args)
+    if args.sensor and any(getattr(args, a) is not None
+                           for a in ("pixel_size", "resolution", "focal_length")):
+        raise InputError("--sensor describes the sensor: give it without --pixel-size, "
+                         "--resolution or --focal-length")
+    if args.loss_scale is not None and args.loss == "linear":
+        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    _check_outputs(args)
+    if args.sensor:
+        from ..io.sensor_toml import read_sensor_toml
+
+        desc = read_sensor_toml(args.sensor)
+        sensor, params = desc.sensor, desc.parameters
+    else:
+        sensor = sensor_from_args(args)
+        params = Parameters.nominal(sensor)
     data = read_lab_csv(args.data)
+    if args.cv is not None and not 2 <= args.cv <= len(data):
+        raise InputError(f"--cv {args.cv}: K must be from 2 to {len(data)} (the number of "
+                         "positions)")
     free = [s.strip() for s in args.free.split(",") if s.strip()] if args.free else None
-    params = Parameters.nominal(sensor)
     options = {}
     if args.ftol is not None:
         options["ftol"] = args.ftol
     res = calibrate(data, args.method, sensor=sensor, parameters=params, free=free,
-                    seed=args.seed, options=options)
+                    seed=args.seed, options=options, loss=args.loss, loss_scale=args.loss_scale)
+    cv = None
+    if args.cv is not None:
+        from ..validation import cross_validate
+
+        cv = cross_validate(data, args.cv, args.method, seed=args.seed, full=res,
+                            sensor=sensor, parameters=params, free=free, options=options,
+                            loss=args.loss, loss_scale=res.loss_scale)
     truth = Calibration.load(args.truth).parameters if args.truth else None
     print(res.table(truth))
     print()
@@ -58,19 +114,43 @@ def run(args) -> int:
         fl = statistical_floor(args.noise, res.n_points, res.n_free)
         print(f"statistical floor at σ = {args.noise:g} px: {fl:.5f} px; RMS / floor = "
               f"{res.rms / fl:.4f}")
+    if res.loss != "linear":
+        print(f"loss {res.loss}, scale {res.loss_scale:.4g} px")
+    if res.outliers:
+        print(f"outliers: {len(res.outliers)} position(s) beyond {FLAG_THRESHOLD:g} robust σ "
+              f"({res.robust_sigma_px:.4g} px):")
+        for o in res.outliers:
+            where = f"line {o['line']}" if o["line"] is not None else f"position {o['index']}"
+            print(f"  {where}: theta ({o['theta1_deg']:.6g}, {o['theta2_deg']:.6g}) deg, "
+                  f"centroid ({o['x_px']:.3f}, {o['y_px']:.3f}) px, residual "
+                  f"{o['residual_px']:.4g} px = {o['residual_sigma']:.3g} σ")
+    else:
+        print(f"outliers: none beyond {FLAG_THRESHOLD:g} robust σ ({res.robust_sigma_px:.4g} px)")
+    if cv is not None:
+        print(cv.summary())
     for a, b, c in res.strongly_correlated():
         print(f"note: {a} and {b} are strongly correlated ({c:+.3f}); the data barely separate them")
     for w in res.warnings:
         warn(w)
     if args.output:
-        Calibration.from_result(res).save(args.output)
+        cal = Calibration.from_result(res)
+        if cv is not None:
+            cal.extra["cross_validation"] = {"k": cv.k, "rms_px": cv.rms,
+                                             "expected_rms_px": cv.expected_rms,
+                                             "fold_rms_px": [float(v) for v in cv.fold_rms]}
+        cal.save(args.output)
         print(f"wrote {args.output}")
     if args.plot:
         from ..plots import residual_map
 
         residual_map(args.plot, data.xy, res.residuals, sensor.resolution_px,
-                     title=f"Residuals, {res.method}", rms=res.rms)
+                     title=f"Residuals, {res.method}", rms=res.rms, flagged=res.flagged)
         print(f"wrote {args.plot}")
+    if args.report:
+        from ..reports.calibration import write_report
+
+        write_report(args.report, res, data, cv=cv, source=args.data)
+        print(f"wrote {args.report}")
     if not res.success:
         warn(f"the calibration DID NOT CONVERGE: {res.message}")
         return 3

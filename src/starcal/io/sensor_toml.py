@@ -33,8 +33,6 @@ import sys
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from ..errors import InputError
 from ..model.parameters import DEFAULT_FREE, INDEX, PARAMETER_NAMES, Parameters, default_bounds
 from ..model.sensor import Sensor
@@ -153,12 +151,13 @@ def parse_sensor_toml(text: str, source: str = "<sensor.toml>") -> SensorDescrip
         given.add(n)
     for n in PARAMETER_NAMES:
         i = INDEX[n]
-        if not lo[i] <= v[i] <= hi[i]:
+        vi, li, hi_ = float(v[i]), float(lo[i]), float(hi[i])
+        if not li <= vi <= hi_:
             where = ("parameters.bounds" if n in given else "the default bounds (set "
                      f"parameters.bounds.{n} to change them)")
-            what = (f"parameters.values.{n} = {v[i]!r}" if n in values
-                    else f"the design value of {n}, {v[i]!r},")
-            raise InputError(f"{source}: {what} lies outside {where} [{lo[i]!r}, {hi[i]!r}]")
+            what = (f"parameters.values.{n} = {vi!r}" if n in values
+                    else f"the design value of {n}, {vi!r},")
+            raise InputError(f"{source}: {what} lies outside {where} [{li!r}, {hi_!r}]")
     params = Parameters(v, start.with_free(free).free, lo, hi)
     return SensorDescription(sensor, params, name, source)
 

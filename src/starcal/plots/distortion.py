@@ -1,0 +1,89 @@
+"""The distortion field of a calibration: where the lens moves a star, over the detector."""
+
+from __future__ import annotations
+
+import os
+from typing import Mapping
+
+import numpy as np
+
+from ..io.atomic import atomic_path
+from ..model import camera
+from .residuals import pyplot
+
+
+def distortion_grid(params: Mapping[str, float], resolution: tuple[int, int],
+                    n: int = 15) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of an ``n × n`` grid over the detector and the distortion there.
+
+    Parameters
+    ----------
+    params : mapping
+        ``f, u0, v0, q1, q2, p1, p2, Dx, Dy`` by MODEL.md name.
+    resolution : (width, height) px
+    n : int
+        Grid points per side.
+
+    Returns
+    -------
+    xy : ndarray, shape (n*n, 2)
+        Ideal (undistorted) pixel positions, px.
+    d : ndarray, shape (n*n, 2)
+        Distortion (δx/Dx, δy/Dy) at them, px: the distorted pixel is ``xy + d``.
+    """
+    w, h = resolution
+    gx, gy = np.meshgrid(np.linspace(-0.5, w - 0.5, n), np.linspace(-0.5, h - 0.5, n))
+    x, y = gx.ravel(), gy.ravel()
+    Dx, Dy = params["Dx"], params["Dy"]
+    X = (x - params["u0"]) * Dx
+    Y = (y - params["v0"]) * Dy
+    dx, dy = camera.distortion(X, Y, params["q1"], params["q2"], params["p1"], params["p2"])
+    return np.column_stack([x, y]), np.column_stack([dx / Dx, dy / Dy])
+
+
+def distortion_field(path: str | os.PathLike, params: Mapping[str, float],
+                     resolution: tuple[int, int], *, n: int = 15,
+                     title: str = "Distortion field") -> float:
+    """Draw the distortion as arrows over the detector, its magnitude as contours; write a PNG.
+
+    Parameters
+    ----------
+    path : path of the PNG (written atomically)
+    params : mapping of the intrinsics by MODEL.md name
+    resolution : (width, height) px
+    n : grid points per side for the arrows
+
+    Returns
+    -------
+    float
+        The largest distortion over the detector (on a fine grid), px.
+    """
+    plt = pyplot()
+    w, h = resolution
+    xy, d = distortion_grid(params, resolution, n)
+    fxy, fd = distortion_grid(params, resolution, 81)
+    mag = np.hypot(fd[:, 0], fd[:, 1]).reshape(81, 81)
+    biggest = float(mag.max())
+    fig, ax = plt.subplots(figsize=(7, 7 * h / w + 0.6), dpi=110)
+    cs = ax.contourf(fxy[:, 0].reshape(81, 81), fxy[:, 1].reshape(81, 81), mag, levels=12,
+                     cmap="viridis", alpha=0.55)
+    fig.colorbar(cs, ax=ax, label="|distortion|, px", shrink=0.8)
+    m = np.hypot(d[:, 0], d[:, 1])
+    typical = float(np.percentile(m, 90)) if m.size and m.max() > 0 else 1.0
+    key = float(f"{typical:.1g}") if typical > 0 else 1.0
+    q = ax.quiver(xy[:, 0], xy[:, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy",
+                  scale=key / (0.06 * w), width=0.003, color="k")
+    ax.quiverkey(q, 0.14, 1.03, key, f"{key:g} px", labelpos="E", coordinates="axes")
+    ax.plot(params["u0"], params["v0"], "r+", ms=12, label="principal point")
+    ax.legend(loc="upper right")
+    ax.set_xlim(-0.05 * w, 1.05 * w)
+    ax.set_ylim(1.05 * h, -0.05 * h)  # row 0 at the top, as on the detector
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (column), px")
+    ax.set_ylabel("y (row), px")
+    ax.set_title(f"{title} — up to {biggest:.3g} px", pad=18)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+    return biggest
