@@ -46,7 +46,11 @@ class SkyFit:
     """A night-sky calibration: intrinsics, attitudes, uncertainties and diagnostics.
 
     Covariance: ``s² (JᵀJ)⁻¹`` over every free parameter (intrinsics and attitudes) with
-    ``s² = Σ r² / (2N − P)``, as in :class:`starcal.result.CalibrationResult`.
+    ``s² = Σ r² / (2N − P)``, as in :class:`starcal.result.CalibrationResult`.  It is the
+    linearised (Cramér-Rao) value: in simulations like the real matches (5 images x 24 stars,
+    σ 0.15 px) it covers f, u0, v0, q1 as stated, but with q2, p1, p2 free as well the stderr of
+    u0, v0, p1, p2 come out 10-20 % too small, because the principal point trades with each
+    image's tilt nonlinearly; at σ 0.05 px they are right to a few %.
 
     Attributes
     ----------

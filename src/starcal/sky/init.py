@@ -8,7 +8,8 @@
    directions; the rotation that best maps the catalogue directions onto them is Wahba's
    problem, solved by :func:`kabsch` (SVD).
 3. Per image, LM refines f and the attitude (pinhole, centre fixed).  Where that fails (a rough
-   guess too poor for LM) and a global method is registered as ``"woa-lm"``, that is tried.
+   guess too poor for LM), it is retried from the star pairs' own f, and where a global method
+   is registered as ``"woa-lm"``, that is tried too.
 
 The joint start is the median of the per-image focal lengths and each image's refined rotation.
 """
@@ -169,8 +170,11 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
         Seed of the global method, where one is needed.
     """
     centre = Sensor((1.0, 1.0), tuple(resolution), 1.0).centre_px
-    f_guess = (focal_from_fov(fov_deg, resolution[0]) if fov_deg is not None
-               else focal_from_pairs(matches, centre))
+    f_pairs = focal_from_pairs(matches, centre)
+    # A given FOV goes first; the star pairs' own f is the fallback for images where it fails
+    # (a FOV off by more than the factor-2 bound of f, say).
+    guesses = [focal_from_fov(fov_deg, resolution[0]), f_pairs] if fov_deg is not None \
+        else [f_pairs]
     K = matches.n_images
     R0 = np.empty((K, 3, 3))
     f_img = np.empty(K)
@@ -179,16 +183,14 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
     rng = np.random.default_rng(seed)
     for k in range(K):
         m = matches.images([k])
-        Rk = kabsch(m.directions, pinhole_directions(m.xy, f_guess, centre))
-        prob = SkyProblem(m, sky_parameters(resolution, f_guess, free=("f",)), Rk[None])
-        res = lm.solve(prob, prob.x0())
-        used = "lm"
-        r = rms(prob.pixel_residuals(res.x)) if np.isfinite(res.cost) else math.inf
-        if (not res.success or r > POOR_START_PX) and GLOBAL_METHOD in SOLVERS:
-            res2 = SOLVERS[GLOBAL_METHOD](prob, prob.x0(), rng=rng)
-            r2 = rms(prob.pixel_residuals(res2.x)) if np.isfinite(res2.cost) else math.inf
-            if r2 < r:
-                res, r, used = res2, r2, GLOBAL_METHOD
+        best = None
+        for g in guesses:
+            prob, res, r, used = _refine_image(m, resolution, g, centre, rng)
+            if best is None or r < best[2]:
+                best = (prob, res, r, used)
+            if r <= POOR_START_PX:
+                break
+        prob, res, r, used = best
         if not math.isfinite(r) or r > POOR_START_PX:
             notes.append(f"image {m.names[0]!r}: the pinhole start fits only to {r:.3g} px "
                          "(wrong --fov-deg, --resolution or mismatched stars?)")
@@ -196,4 +198,28 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
         R0[k] = prob.attitudes(res.x)[0]
         rms_img[k] = r
         methods.append(used)
-    return SkyStart(float(np.median(f_img)), R0, f_img, rms_img, f_guess, methods, notes)
+    if fov_deg is not None and not 0.8 < guesses[0] / float(np.median(f_img)) < 1.25:
+        notes.append(f"--fov-deg {fov_deg:g} implies f = {guesses[0]:.0f} px but the stars give "
+                     f"{np.median(f_img):.0f} px (a horizontal FOV of "
+                     f"{math.degrees(2 * math.atan(resolution[0] / 2 / np.median(f_img))):.2f} deg)")
+    return SkyStart(float(np.median(f_img)), R0, f_img, rms_img, guesses[0], methods, notes)
+
+
+def _refine_image(m: SkyMatches, resolution: tuple[int, int], f_guess: float,
+                  centre: tuple[float, float], rng: np.random.Generator):
+    """Kabsch then LM over f and the attitude of one image; the global method where LM fails."""
+    Rk = kabsch(m.directions, pinhole_directions(m.xy, f_guess, centre))
+    prob = SkyProblem(m, sky_parameters(resolution, f_guess, free=("f",)), Rk[None])
+    res = lm.solve(prob, prob.x0())
+    used = "lm"
+    r = _rms_of(prob, res)
+    if (not res.success or r > POOR_START_PX) and GLOBAL_METHOD in SOLVERS:
+        res2 = SOLVERS[GLOBAL_METHOD](prob, prob.x0(), rng=rng)
+        r2 = _rms_of(prob, res2)
+        if r2 < r:
+            res, r, used = res2, r2, GLOBAL_METHOD
+    return prob, res, r, used
+
+
+def _rms_of(prob: SkyProblem, res) -> float:
+    return rms(prob.pixel_residuals(res.x)) if np.isfinite(res.cost) else math.inf
