@@ -25,9 +25,12 @@ The paper says WOA and LM are fused "dynamically" without saying how.  The rule 
      ``W ≥ whiteness_min`` (0.5: five spreads below 1, yet a wrong optimum only passes if its
      systematic error is below the noise);
    - an RMS below ``exact_rms`` (noise-free data) is accepted outright;
-   - an answer reached by two probes from different rounds (same cost to 1e-9, relative) is
-     accepted as *confirmed* even when it fails the whiteness test: that is what real data with
-     a model error look like, and the result says so.
+   - an answer reached in ``confirm_rounds`` (4) different rounds (same cost to 1e-9,
+     relative) is accepted as *confirmed* even when it fails the test: that is what real data
+     with a model error look like (every start ends there), and the result says so.  Four,
+     not two: a wrong local minimum can be a strong attractor (measured: one of 100 random
+     sensors has one that catches 20 % of the rounds; two rounds in a row confirmed it once in
+     100 runs), and a round that misses is cheap.
 4. **Back to the population.**  A rejected answer sends the search back to the population: LM
    probes the next-best whales that lie outside the rejected starts' neighbourhood (``probes``
    per round), then a new round starts with a fresh population drawn from the same generator.
@@ -111,7 +114,7 @@ class Judge:
 def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None,
           n_whales: int = 30, round_iter: int = 100, min_iter: int = 10, patience: int = 10,
           stall_tol: float = 0.01, probes: int = 3, max_rounds: int = 8,
-          probe_max_iter: int = 50, min_separation: float = 0.1,
+          probe_max_iter: int = 50, min_separation: float = 0.1, confirm_rounds: int = 4,
           noise_px: float | None = None, whiteness_min: float = 0.5, exact_rms: float = 1e-6,
           include_x0: bool = False, lm_options: dict | None = None,
           woa_options: dict | None = None) -> SolverResult:
@@ -135,6 +138,8 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
         Fresh populations at most.
     probe_max_iter : int
         LM iterations allowed per probe.
+    confirm_rounds : int
+        Rounds that must reach the same answer before one that fails the test is confirmed.
     min_separation : float
         A whale is a new start if it differs from every earlier start of the round by more
         than this in some coordinate, as a fraction of the box.
@@ -153,8 +158,9 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
         ``info``: ``log`` (one dict per probe), ``verdict`` (``"accepted"``, ``"confirmed"``
         or ``"unverified"``), ``rounds``, ``woa_iterations``, ``lm_probes``, ``woa_nfev``.
     """
-    if probes < 1 or max_rounds < 1 or probe_max_iter < 1:
-        raise InputError("woa-lm options probes, max_rounds and probe_max_iter must be >= 1")
+    if min(probes, max_rounds, probe_max_iter, confirm_rounds) < 1:
+        raise InputError("woa-lm options probes, max_rounds, probe_max_iter and confirm_rounds "
+                         "must be >= 1")
     if noise_px is not None and not (math.isfinite(noise_px) and noise_px > 0):
         raise InputError(f"woa-lm option noise_px must be a positive number, got {noise_px!r}")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
@@ -181,7 +187,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
             njev += res.njev
             nit += res.nit
             entry = {"round": rnd, "woa_iter": swarm.t, "start_cost": 0.5 * _ssq(problem, x_start),
-                     "lm_status": res.status, "lm_nit": res.nit,
+                     "lm_status": res.status, "lm_nit": res.nit, "lm_nfev": res.nfev,
                      "rms": math.sqrt(2.0 * res.cost / judge.n) if math.isfinite(res.cost) else math.inf}
             nfev += 1
             if not res.success:
@@ -196,11 +202,12 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
                 log.append(entry)
                 chosen = (res, "accepted", why)
                 break
-            twin = next((f for f in found if f[1] != rnd
-                         and abs(f[0].cost - res.cost) <= 1e-9 * max(res.cost, 1e-300)), None)
             found.append((res, rnd, why))
-            if twin is not None:
-                entry["verdict"] = f"confirmed: also reached in round {twin[1]}; " + why
+            same = sorted({f[1] for f in found
+                           if abs(f[0].cost - res.cost) <= 1e-9 * max(res.cost, 1e-300)})
+            if len(same) >= confirm_rounds:
+                entry["verdict"] = (f"confirmed: reached in rounds {', '.join(map(str, same))}; "
+                                    + why)
                 log.append(entry)
                 chosen = (res, "confirmed", why)
                 break
@@ -213,7 +220,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
     if chosen is not None:
         res, verdict, why = chosen
         msg = (f"{res.message}; global optimum {verdict} ({why})" if verdict == "accepted" else
-               f"{res.message}; optimum confirmed from two independent starts, but {why}: "
+               f"{res.message}; optimum confirmed from {confirm_rounds} independent rounds, but {why}: "
                "the model may not describe the data")
         success = True
     elif found:

@@ -27,6 +27,12 @@ The reference formulation leaves choices open; each is an option (defaults in br
   mixes millimetres, pixels and mm⁻⁴ over 10 orders of magnitude; in the unit box every
   parameter is treated alike.  ``False`` runs in raw units, as the reference does.
 
+A property of the reference update worth knowing: when a whale sits on the leader,
+``|C·X* − X| = |C − 1|·|X*|`` is not zero unless ``X*`` is the origin, so encircling whales keep
+scattering by about ``a·|X*|`` and settle only as ``a → 0``.  WOA alone is therefore a coarse
+optimiser (on the paper's problem, 30 × 500 leaves tens of px of RMS); it is a global search
+to hand over to LM, which :mod:`.hybrid` does.
+
 :func:`solve` is the vectorised implementation; :func:`solve_plain` is the same algorithm
 written the plain way (one whale and one coordinate at a time, one model call per whale).  Both
 draw the same random numbers in the same order, so with the same seed they follow the same
