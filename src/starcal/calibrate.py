@@ -22,7 +22,7 @@ from .solvers import SOLVERS
 OFF_DETECTOR_MARGIN_PX = 2.0
 
 
-def calibrate(data: LabData, method: str = "lm", *, sensor: Sensor | None = None,
+def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = None,
               parameters: Parameters | None = None, free: Iterable[str] | None = None,
               seed: int | None = None, weights: Any = None,
               options: Mapping[str, Any] | None = None, loss: str = "linear",

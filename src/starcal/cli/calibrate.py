@@ -28,7 +28,7 @@ def add_parser(sub) -> None:
                        "--loss huber or cauchy keeps them from pulling the fit.",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
-    p.add_argument("--method", choices=sorted(SOLVERS), default="lm", help="calibration method")
+    p.add_argument("--method", choices=sorted(SOLVERS), default="woa-lm", help="calibration method")
     add_sensor_options(p)
     p.add_argument("--sensor", metavar="TOML", help="sensor description file (pixel size, "
                    "resolution, nominal values, free parameters, bounds); excludes "
