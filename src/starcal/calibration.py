@@ -73,9 +73,26 @@ class Calibration:
         """Unit directions ``(..., 3)`` of pixels and the mask ``(...)`` of those that converged.
 
         Unlike :meth:`pixel_to_vector` this never raises, so a caller can name the bad pixels.
+        A solution beyond a fold of the distortion (where the mapping ideal -> distorted has a
+        non-positive Jacobian determinant, or mirrors the point) is a root of the polynomial but
+        not the star's direction: it counts as not converged.
         """
-        un = camera.unproject(x, y, *self._intrinsics())
-        return un.V, np.asarray(un.converged, dtype=bool)
+        intr = self._intrinsics()
+        un = camera.unproject(x, y, *intr)
+        f, _, _, q1, q2, p1, p2, _, _ = intr
+        V = un.V
+        with np.errstate(invalid="ignore", divide="ignore"):
+            X, Y = f * V[..., 0] / V[..., 2], f * V[..., 1] / V[..., 2]
+        r2 = X * X + Y * Y
+        k = q1 * r2 + q2 * r2 * r2
+        dk = 2.0 * (q1 + 2.0 * q2 * r2)
+        a11 = 1 + k + dk * X * X + 6 * p1 * X + 2 * p2 * Y
+        a12 = dk * X * Y + 2 * p1 * Y + 2 * p2 * X
+        a22 = 1 + k + dk * Y * Y + 6 * p2 * Y + 2 * p1 * X
+        det = a11 * a22 - a12 * a12  # a21 = a12 for this distortion model
+        # Beyond both folds det > 0 again, but there the radial factor 1 + k is negative and
+        # the root mirrors the point through the principal point.
+        return V, np.asarray(un.converged & (det > 0) & (1 + k > 0), dtype=bool)
 
     @property
     def has_installation(self) -> bool:
@@ -109,12 +126,12 @@ class Calibration:
             Where the iterative undistortion did not converge (a pixel far outside the
             region where the distortion model is invertible).
         """
-        un = camera.unproject(x, y, *self._intrinsics())
-        if not np.all(un.converged):
-            bad = int(np.size(un.converged) - np.count_nonzero(un.converged))
+        V, ok = self.unproject(x, y)
+        if not np.all(ok):
+            bad = int(np.size(ok) - np.count_nonzero(ok))
             raise ConvergenceError(f"undistortion did not converge for {bad} pixel(s); they lie "
                                    "where the distortion model cannot be inverted")
-        return un.V
+        return V
 
     def vector_to_pixel(self, V: ArrayLike) -> Array:
         """Pixels (x, y) of sensor-frame directions ``V`` (..., 3), shape ``(..., 2)``.

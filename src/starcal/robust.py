@@ -215,7 +215,8 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
                  options: Mapping[str, Any] | None = None):
     """Minimise the robust objective of ``problem`` with ``solver``.
 
-    A preliminary least-squares fit starts the robust one: from far away (nominal values,
+    A preliminary least-squares fit with ``solver`` (converged or not; plain LM's answer where
+    that is better) starts the robust one: from far away (nominal values,
     residuals of hundreds of px) a loss scale of a few hundredths of a px would make the robust
     objective nearly L1 everywhere, which Gauss-Newton steps handle badly.  Without
     ``loss_scale`` the scale is :data:`DEFAULT_SCALE_SIGMAS` (per loss) robust σ of that fit's
@@ -230,6 +231,15 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     if loss_scale is not None and not (math.isfinite(loss_scale) and loss_scale > 0):
         raise InputError(f"loss scale must be a positive finite number of px, got {loss_scale!r}")
     pre = solver(problem, x0, rng=rng, **opts)
+    if not pre.success:
+        # Least squares with a gross outlier is a hard problem of its own (a method may refuse
+        # non-white residuals, LM may crawl along the u0/φ2 valley): the start and the scale
+        # need only a rough fit, so take the better of that answer and plain LM's.
+        from .solvers import lm
+
+        alt = lm.solve(problem, x0)
+        if not np.isfinite(pre.cost) or alt.cost < pre.cost:
+            pre = alt
     if np.isfinite(pre.cost):
         x0 = pre.x
     if loss_scale is None:
