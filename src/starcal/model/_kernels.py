@@ -35,34 +35,44 @@ def _rotation(phi1, phi2, phi3, R, dR):
 
 
 @njit(cache=True)
+def _rotation_only(phi1, phi2, phi3):
+    # R_mr = Rx(φ1) Ry(φ2) Rz(φ3) as nine scalars, no allocation (population hot path).
+    c1, s1 = math.cos(phi1), math.sin(phi1)
+    c2, s2 = math.cos(phi2), math.sin(phi2)
+    c3, s3 = math.cos(phi3), math.sin(phi3)
+    return (c2 * c3, -c2 * s3, s2,
+            s1 * s2 * c3 + c1 * s3, -s1 * s2 * s3 + c1 * c3, -s1 * c2,
+            -c1 * s2 * c3 + s1 * s3, c1 * s2 * s3 + s1 * c3, c1 * c2)
+
+
+@njit(cache=True)
 def lab_residuals(full, wc, obs, weights, out):
     """Weighted residuals (component-major, length 2N) of one full vector; +inf behind the sensor.
 
     ``wc`` (3, N): the beam in the turntable's moving frame; ``obs`` (2, N) observed px.
     """
     n = wc.shape[1]
-    R = np.empty((3, 3))
-    dR = np.empty((3, 3, 3))
-    _rotation(full[7], full[8], full[9], R, dR)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation_only(full[7], full[8], full[9])
     f, u0, v0, q1, q2, p1, p2 = full[0], full[1], full[2], full[3], full[4], full[5], full[6]
     sx, sy = 1.0 / full[10], 1.0 / full[11]
     for i in range(n):
         w0, w1, w2 = wc[0, i], wc[1, i], wc[2, i]
-        V0 = R[0, 0] * w0 + R[0, 1] * w1 + R[0, 2] * w2
-        V1 = R[1, 0] * w0 + R[1, 1] * w1 + R[1, 2] * w2
-        V2 = R[2, 0] * w0 + R[2, 1] * w1 + R[2, 2] * w2
+        V2 = r20 * w0 + r21 * w1 + r22 * w2
         if not V2 > 0.0:
             out[i] = np.inf
             out[n + i] = np.inf
             continue
-        X = f * V0 / V2
-        Y = f * V1 / V2
-        r2 = X * X + Y * Y
+        s = f / V2
+        X = s * (r00 * w0 + r01 * w1 + r02 * w2)
+        Y = s * (r10 * w0 + r11 * w1 + r12 * w2)
+        XX, YY, XY = X * X, Y * Y, X * Y
+        r2 = XX + YY
         k = 1.0 + r2 * (q1 + q2 * r2)
-        xd = X * k + p1 * (r2 + 2.0 * X * X) + 2.0 * p2 * X * Y
-        yd = Y * k + p2 * (r2 + 2.0 * Y * Y) + 2.0 * p1 * X * Y
-        out[i] = (u0 + xd * sx - obs[0, i]) * weights[i]
-        out[n + i] = (v0 + yd * sy - obs[1, i]) * weights[i]
+        xd = X * k + p1 * (r2 + 2.0 * XX) + 2.0 * p2 * XY
+        yd = Y * k + p2 * (r2 + 2.0 * YY) + 2.0 * p1 * XY
+        wt = weights[i]
+        out[i] = (u0 + xd * sx - obs[0, i]) * wt
+        out[n + i] = (v0 + yd * sy - obs[1, i]) * wt
 
 
 @njit(cache=True)
