@@ -170,11 +170,18 @@ class CalibrationResult:
 
 def _covariance(J: Array, s2: float, names, warnings: list[str]) -> Array:
     # SVD rather than inverting JᵀJ: the principal point and tilts are strongly coupled, and
-    # squaring the condition number would cost half the digits.
-    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    # squaring the condition number would cost half the digits.  Columns are scaled to unit
+    # norm first, so that "undetermined" means a near-dependence of the columns, not units
+    # (a q2 column in mm⁻⁴ is 1e14 times an f column in mm).
+    norms = np.sqrt(np.einsum("ij,ij->j", J, J))
+    zero = norms == 0
+    norms[zero] = 1.0
+    U, S, Vt = np.linalg.svd(J / norms, full_matrices=False)
     tiny = S <= 1e-12 * S[0] if S.size else S
+    tiny = tiny | np.any(np.abs(Vt[:, zero]) > 0.5, axis=1) if zero.any() else tiny
     with np.errstate(divide="ignore"):
         inv = np.where(tiny, np.inf, 1.0 / S**2)
+    scale = np.outer(1.0 / norms, 1.0 / norms)
     if tiny.any():
         for k in np.flatnonzero(tiny):
             worst = names[int(np.argmax(np.abs(Vt[k])))]
@@ -182,13 +189,13 @@ def _covariance(J: Array, s2: float, names, warnings: list[str]) -> Array:
                             f"(mostly {worst}); its stderr is infinite")
         cov = np.full((len(names), len(names)), np.inf)
         ok = ~tiny
-        cov_ok = (Vt[ok].T * inv[ok]) @ Vt[ok] * s2
+        cov_ok = (Vt[ok].T * inv[ok]) @ Vt[ok] * s2 * scale
         # Parameters untouched by the undetermined directions keep finite variances.
         touched = np.any(np.abs(Vt[tiny]) > 1e-8, axis=0)
         keep = ~touched
         cov[np.ix_(keep, keep)] = cov_ok[np.ix_(keep, keep)]
         return cov
-    return (Vt.T * inv) @ Vt * s2
+    return (Vt.T * inv) @ Vt * s2 * scale
 
 
 __all__ = ["CalibrationResult", "DESCRIPTIONS"]
