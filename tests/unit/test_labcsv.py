@@ -48,6 +48,11 @@ def test_per_frame_sigma_column_is_honoured():
     np.testing.assert_allclose(d.sigma, [0.05])  # 0.1 / sqrt(4)
 
 
+def test_huge_per_frame_sigma_does_not_overflow():
+    text = "\n".join(["position," + HEADER + ",sigma_px", "0,0,0,1,1,1e200", "0,0,0,1,1,1e200"])
+    np.testing.assert_allclose(parse_lab_csv(text).sigma, [1e200 / np.sqrt(2)])
+
+
 def test_sigma_column_without_positions_is_kept():
     d = parse_lab_csv(HEADER + ",sigma_px\n0,0,1,1,0.03\n1,1,2,2,0.05\n")
     np.testing.assert_allclose(d.sigma, [0.03, 0.05])

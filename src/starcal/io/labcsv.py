@@ -204,7 +204,11 @@ def _average_frames(values: dict[str, np.ndarray], lines: np.ndarray, source: st
     sigma = None
     if "sigma_px" in values:
         # Given per-frame σ: the mean of n frames has σ / sqrt(n) (rms of the given σ).
-        sigma = np.sqrt(sums(values["sigma_px"] ** 2) / counts) / np.sqrt(counts)
+        # (scaled by each position's largest σ, so that huge values cannot overflow)
+        big = np.zeros(n)
+        np.maximum.at(big, inverse, values["sigma_px"])
+        rel = values["sigma_px"] / big[inverse]
+        sigma = big * np.sqrt(sums(rel * rel) / counts) / np.sqrt(counts)
     elif counts.max() >= 2:
         dx = values["x_px"] - x[inverse]
         dy = values["y_px"] - y[inverse]

@@ -1,0 +1,133 @@
+"""The HTML report: self-contained, and rendered by a real browser (headless Chromium).
+
+The page is loaded from a copy with a probe script appended; the probe waits for the images
+to decode and writes what the browser sees (image sizes, table sizes, the warning) into the
+DOM, which ``--dump-dom`` prints.  Skipped, with the reason shown by ``-ra``, when no Chromium
+is installed (``.ci/run`` installs Debian's ``chromium``).
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from starcal import calibrate, simulate
+from starcal.cli import main
+from starcal.data.lab import LabData
+from starcal.reports.calibration import render_html, write_report
+from starcal.validation import cross_validate
+
+CHROMIUM = next((p for p in (shutil.which("chromium"), shutil.which("chromium-browser"),
+                             shutil.which("google-chrome")) if p), None)
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+PROBE = """
+<script>
+window.addEventListener("load", function () {
+  var out = [];
+  document.querySelectorAll("img").forEach(function (im) {
+    out.push(im.id + ":" + im.naturalWidth + "x" + im.naturalHeight + ":" + im.complete);
+  });
+  var corr = document.getElementById("correlation");
+  var par = document.getElementById("parameters");
+  var warn = document.getElementById("correlation-warnings");
+  var p = document.createElement("pre");
+  p.id = "probe";
+  p.textContent = "images=" + out.join(",") + ";params_rows=" + par.rows.length +
+      ";corr_rows=" + corr.rows.length + ";warning_visible=" + (warn && warn.offsetHeight > 0);
+  document.body.appendChild(p);
+});
+</script>
+"""
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    sim = simulate("paper", n_points=197, noise_px=0.04, seed=3)
+    d = sim.data
+    x = d.x.copy()
+    x[42] += 5.0
+    bad = LabData(d.theta1, d.theta2, x, d.y, source="sim.csv")
+    res = calibrate(bad, "lm", loss="huber")
+    return res, bad, cross_validate(bad, 4, seed=1, full=res, loss="huber")
+
+
+def test_page_is_self_contained_and_has_its_parts(fitted, tmp_path):
+    res, data, cv = fitted
+    path = tmp_path / "r.html"
+    write_report(path, res, data, cv=cv)
+    text = path.read_text()
+    # No external resource of any kind: no URL except the embedded data URIs.
+    assert not re.search(r"(src|href)=\"(?!data:)", text)
+    assert "http://" not in text and "https://" not in text
+    assert text.count("data:image/png;base64,") == 2
+    for part in ('id="parameters"', 'id="correlation"', 'id="correlation-warnings"',
+                 'id="outliers"', 'id="residual-map"', 'id="distortion-field"',
+                 'id="cross-validation"'):
+        assert part in text, part
+    # The warning names the pairs the paper's geometry cannot separate.
+    warn = text.split('id="correlation-warnings"')[1].split("</div>")[0]
+    assert "u0 and phi2" in warn and "v0 and phi1" in warn
+    assert "1 position(s)" in text  # the 5 px centroid is listed
+    assert "not-converged" not in text
+
+
+def test_not_converged_is_loud(fitted):
+    res, data, _ = fitted
+    import dataclasses
+
+    failed = dataclasses.replace(res, success=False, message="stopped: iteration limit")
+    html = render_html(failed, data, {"residuals": "data:,", "distortion": "data:,"},
+                       title="t")
+    assert 'class="error" id="not-converged"' in html and "Do not use" in html
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no Chromium found (install Debian's chromium "
+                    "package to render the report in a browser)")
+def test_chromium_renders_every_part(fitted, tmp_path):
+    res, data, cv = fitted
+    page = tmp_path / "report.html"
+    write_report(page, res, data, cv=cv)
+    probe = tmp_path / "probe.html"
+    probe.write_text(page.read_text().replace("</body>", PROBE + "</body>"))
+    base = [CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'profile'}"]
+    run = subprocess.run(base + ["--virtual-time-budget=10000", "--dump-dom", probe.as_uri()],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-2000:]
+    m = re.search(r'<pre id="probe">([^<]*)</pre>', run.stdout)
+    assert m, "the probe did not run: " + run.stdout[:500]
+    fields = dict(kv.split("=", 1) for kv in m.group(1).split(";"))
+    images = dict((s.split(":")[0], s.split(":")[1:]) for s in fields["images"].split(","))
+    for name in ("residual-map", "distortion-field"):
+        w, h = map(int, images[name][0].split("x"))
+        assert w > 300 and h > 300 and images[name][1] == "true", (name, images[name])
+    assert int(fields["params_rows"]) == 15  # header + 14 parameters
+    assert int(fields["corr_rows"]) == 1 + res.n_free
+    assert fields["warning_visible"] == "true"
+    # And the page as a picture: not blank.
+    shot = tmp_path / "shot.png"
+    run = subprocess.run(base + ["--window-size=1000,3000", f"--screenshot={shot}",
+                                 page.as_uri()], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and shot.exists(), run.stderr[-2000:]
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(shot)
+    assert img.shape[0] == 3000 and img.shape[1] == 1000
+    assert float(np.std(img[..., :3])) > 0.05  # text, tables and figures, not a white page
+
+
+def test_cli_report(tmp_path, capsys):
+    data = tmp_path / "d.csv"
+    assert main(["simulate", "--noise", "0.04", "--seed", "8", "--points", "120",
+                 "-o", str(data)]) == 0
+    rep = tmp_path / "r.html"
+    assert main(["calibrate", str(data), "--method", "lm", "--cv", "3", "--report",
+                 str(rep)]) == 0
+    assert f"wrote {rep}" in capsys.readouterr().out
+    text = rep.read_text()
+    assert 'id="cross-validation"' in text and text.count("data:image/png;base64,") == 2
