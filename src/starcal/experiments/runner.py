@@ -25,9 +25,9 @@ def default_workers() -> int:
 
 
 def _batches(tasks: Sequence[Task], n_workers: int) -> list[list[Task]]:
-    # About 8 batches per worker: few enough to keep the hand-over cheap, enough to balance
+    # About 20 batches per worker: few enough to keep the hand-over cheap, enough to balance
     # slow and fast experiments and to move the progress bar.
-    size = max(1, len(tasks) // (8 * max(1, n_workers)))
+    size = max(1, len(tasks) // (20 * max(1, n_workers)))
     return [list(tasks[i:i + size]) for i in range(0, len(tasks), size)]
 
 

@@ -104,7 +104,9 @@ def sweep_figure(path: str | os.PathLike, result, experiment: str) -> None:
             continue
         c, mk = style(m)
         ms, dodge = _nested(result, m)
-        x = np.array([r["x"] for r in rows], float) + dodge * span
+        # Dodged sideways only in the flat ratio panel: on a rising curve a sideways shift
+        # would read as a vertical one.
+        x = np.array([r["x"] for r in rows], float)
         y = np.array([r["rms_px"] for r in rows], float)
         ratio = y / np.array([r["floor_px"] for r in rows])
         lab = f"{label(m)} (ours)"
@@ -115,7 +117,7 @@ def sweep_figure(path: str | os.PathLike, result, experiment: str) -> None:
             over.append(f"{label(m)} (up to {r:,.0f}×)" if r >= 100 else
                         f"{label(m)} (up to {r:.2f}×)")
         ax.plot(x, y, color=c, marker=mk, ms=ms, lw=1.3, label=lab)
-        ax2.plot(x, ratio, color=c, marker=mk, ms=ms, lw=1.3)
+        ax2.plot(x + dodge * span, ratio, color=c, marker=mk, ms=ms, lw=1.3)
     any_paper = False
     # The paper's end points, also for methods not run here (then labelled "paper only").
     for m, pts in paper_curves.items():
@@ -196,9 +198,8 @@ def model_error_figure(path: str | os.PathLike, result) -> None:
         for m in result.methods:
             rows = _rows(result, e, m)
             c, mk = style(m)
-            ms, dodge = _nested(result, m)
+            ms, _ = _nested(result, m)  # nested markers, no dodge: these curves rise
             x = np.array([r["x"] for r in rows], float)
-            x = x + dodge * (x.max() - x.min() if x.size > 1 else 1.0)
             ax.plot(x, [r["model_error_px"] for r in rows], color=c, marker=mk, ms=ms,
                     lw=1.3, label=label(m))
         _floor_line(ax, _rows(result, e, result.methods[0]), "crb_px",

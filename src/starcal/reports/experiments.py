@@ -272,6 +272,26 @@ def _reading(result: ReproduceResult) -> list[str]:
                    f"{me['model_error_over_crb']:.2f}× its Cramér-Rao limit"
                    + (f"; {_WHY[m]}." if short else
                       f", so it reaches the optimum within {FLOOR_TOLERANCE:.0%} here."))
+    guess = _rows(result, "guess")
+    if guess:
+        parts = []
+        for m in result.methods:
+            g = [s for s in guess if s["method"] == m]
+            ok = [s["x"] for s in g if s["success_rate"] >= 0.9]
+            if g and g[0]["success_rate"] < 0.9:
+                parts.append(f"{_label(m)} does not reach the optimum even from the truth "
+                             f"({g[0]['success_rate']:.0%} of trials), so its failures are not "
+                             "about the start")
+            elif len(ok) == len(g):
+                parts.append(f"{_label(m)} reaches it in at least 90 % of trials from every "
+                             f"start tried, up to {g[-1]['x']:g} (anywhere in the box)")
+            else:
+                first_bad = next(s["x"] for s in g if s["success_rate"] < 0.9)
+                parts.append(f"{_label(m)} drops below 90 % from a guess error of "
+                             f"{first_bad:g}")
+        out.append("Initial guess: " + "; ".join(parts) + ". The paper's case for WOA-LM is "
+                   "that LM depends on its start; where LM reaches the optimum from anywhere in "
+                   "the box, that dependence does not show on this problem.")
     t2 = {s["method"]: s for s in _rows(result, "table2")}
     if t2:
         any_row = next(iter(t2.values()))
