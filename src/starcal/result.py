@@ -115,6 +115,11 @@ class CalibrationResult:
         ssq = float(r @ r)
         s2 = ssq / dof if dof > 0 else math.nan
         warnings: list[str] = []
+        x = np.asarray(res.x)
+        for i in np.flatnonzero((x <= problem.lower) | (x >= problem.upper)):
+            warnings.append(f"{problem.free_names[i]} = {x[i]:.6g} ended on its bound: the "
+                            "least-squares optimum lies outside the search box (bad points? "
+                            "wrong nominal values?); its stderr assumes the bound is exact")
         cov = _covariance(J, s2, problem.free_names, warnings)
         sd = np.sqrt(np.diag(cov))
         with np.errstate(invalid="ignore", divide="ignore"):

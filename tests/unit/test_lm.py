@@ -83,3 +83,25 @@ def test_iteration_limit_is_not_success():
     res = calibrate(sim.data, "lm", sensor=sim.sensor, options={"max_iter": 2})
     assert not res.success and res.status == -1
     assert "iteration limit" in res.message
+
+
+def test_optimum_outside_the_box_converges_on_the_bound():
+    # One corner centroid 5 px off pulls the least-squares principal point past the detector's
+    # edge (the paper's u0 = 988 is 35 px from it).  LM's active set must hold u0 on its bound
+    # and converge, instead of crawling along the bound until the iteration limit, and the
+    # result must say that u0 is pinned.
+    from starcal.data.lab import LabData
+
+    sim = simulate("paper", n_points=120, noise_px=0.04, seed=1)
+    d = sim.data
+    x = d.x.copy()
+    x[0] += 5.0
+    bad = LabData(d.theta1, d.theta2, x, d.y, source="corner")
+    res = calibrate(bad, "lm", sensor=sim.sensor)
+    assert res.success, res.message
+    assert res.nit < 200
+    assert res.params["u0"] == pytest.approx(1023.5)
+    assert any(w.startswith("u0 = 1023.5 ended on its bound") for w in res.warnings)
+    # Within the box it is the optimum: the hybrid finds the same cost from no guess.
+    hyb = calibrate(bad, "woa-lm", sensor=sim.sensor, seed=3)
+    assert hyb.success and hyb.cost == pytest.approx(res.cost, rel=1e-9)

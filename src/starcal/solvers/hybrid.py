@@ -30,7 +30,9 @@ The paper says WOA and LM are fused "dynamically" without saying how.  The rule 
      with a model error look like (every start ends there), and the result says so.  Four,
      not two: a wrong local minimum can be a strong attractor (measured: one of 100 random
      sensors has one that catches 20 % of the rounds; two rounds in a row confirmed it once in
-     100 runs), and a round that misses is cheap.
+     100 runs), and a round that misses is cheap.  An answer with parameters pinned on the
+     box's bounds is never confirmed: since LM holds such parameters on the bound (active
+     set) it converges there, and a non-white answer on a bound is a trap of the box.
 4. **Back to the population.**  A rejected answer sends the search back to the population: LM
    probes the next-best whales that lie outside the rejected starts' neighbourhood (``probes``
    per round), then a new round starts with a fresh population drawn from the same generator.
@@ -203,8 +205,14 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
                 chosen = (res, "accepted", why)
                 break
             found.append((res, rnd, why))
-            same = sorted({f[1] for f in found
-                           if abs(f[0].cost - res.cost) <= 1e-9 * max(res.cost, 1e-300)})
+            # A non-white answer pinned on a bound of the box is a trap of the box, not a model
+            # error (LM's active set lets it converge there): it never counts as confirmed.
+            pinned = bool(res.info.get("active"))
+            same = [] if pinned else sorted(
+                {f[1] for f in found if not f[0].info.get("active")
+                 and abs(f[0].cost - res.cost) <= 1e-9 * max(res.cost, 1e-300)})
+            if pinned:
+                why += "; parameters pinned on the box's bounds"
             if len(same) >= confirm_rounds:
                 entry["verdict"] = (f"confirmed: reached in rounds {', '.join(map(str, same))}; "
                                     + why)

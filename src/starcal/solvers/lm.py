@@ -10,7 +10,11 @@ damping mean the same for a focal length in mm and a distortion coefficient in m
 The paper stops when the relative change of the objective falls below ε = 0.01; that stops far
 short of the least-squares optimum, so the defaults here are tight (``ftol = xtol = 1e-12``)
 and the paper's setting stays available as ``ftol=0.01`` (or ``PAPER_OPTIONS``).
-Steps are projected onto the parameter bounds.
+Bounds are honoured by an active set: a parameter sitting on a bound that the gradient
+pushes outward is held there for the step, and the damped system is solved for the others.
+(Merely clipping the full step makes LM crawl along the bound for thousands of iterations
+when the optimum lies outside the box.)  ``info["active"]`` lists the indices of free
+parameters that ended on a bound.
 """
 
 from __future__ import annotations
@@ -89,8 +93,14 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         if cost == 0.0:
             status = 4
             break
+        # Active set: on a bound, with the descent direction −g pointing out of the box.
+        active = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+        inner = ~active if active.any() else None
+        g_in = g if inner is None else g[inner]
+        A_in = A if inner is None else A[np.ix_(inner, inner)]
+        eye_in = eye if inner is None else eye[: g_in.size, : g_in.size]
         # gtol: the largest cosine between the residual and a Jacobian column (as in MINPACK).
-        if gtol > 0 and np.abs(g).max() <= gtol * (2 * cost) ** 0.5:
+        if gtol > 0 and (g_in.size == 0 or np.abs(g_in).max() <= gtol * (2 * cost) ** 0.5):
             status = 1
             break
         if nit >= max_iter:
@@ -98,10 +108,15 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         accepted = False
         while nit < max_iter:
             nit += 1
-            _, hs, info = _posv(A + c * eye, -g, overwrite_a=1)
+            _, h_in, info = _posv(A_in + c * eye_in, -g_in, overwrite_a=1)
             if info != 0:  # not positive definite at this damping
                 c *= growth
                 continue
+            if inner is None:
+                hs = h_in
+            else:
+                hs = np.zeros(P)
+                hs[inner] = h_in
             x_new = np.minimum(np.maximum(x + hs * Dinv, lo), hi)
             r_new = problem.residuals(x_new)
             nfev += 1
@@ -113,8 +128,8 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
             if c > 1e16:
                 # No step reduces the objective.  At the optimum that is round-off, not failure:
                 # accept it when the undamped step predicts less than ftol of relative decrease.
-                h = np.linalg.lstsq(A, -g, rcond=None)[0]
-                predicted = -(g @ h) - 0.5 * (h @ A @ h)
+                h = np.linalg.lstsq(A_in, -g_in, rcond=None)[0]
+                predicted = -(g_in @ h) - 0.5 * (h @ A_in @ h)
                 status = 2 if predicted <= max(ftol, 1e-14) * cost else 0
                 break
         if not accepted:
@@ -136,4 +151,6 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
             status = 3
             break
     success = status > 0
-    return SolverResult(x, cost, r, J, status, STATUS[status], success, nit, nfev, njev)
+    on_bound = np.flatnonzero((x <= lo) | (x >= hi))
+    return SolverResult(x, cost, r, J, status, STATUS[status], success, nit, nfev, njev,
+                        info={"active": [int(i) for i in on_bound]})
