@@ -77,22 +77,8 @@ class Calibration:
         non-positive Jacobian determinant, or mirrors the point) is a root of the polynomial but
         not the star's direction: it counts as not converged.
         """
-        intr = self._intrinsics()
-        un = camera.unproject(x, y, *intr)
-        f, _, _, q1, q2, p1, p2, _, _ = intr
-        V = un.V
-        with np.errstate(invalid="ignore", divide="ignore"):
-            X, Y = f * V[..., 0] / V[..., 2], f * V[..., 1] / V[..., 2]
-        r2 = X * X + Y * Y
-        k = q1 * r2 + q2 * r2 * r2
-        dk = 2.0 * (q1 + 2.0 * q2 * r2)
-        a11 = 1 + k + dk * X * X + 6 * p1 * X + 2 * p2 * Y
-        a12 = dk * X * Y + 2 * p1 * Y + 2 * p2 * X
-        a22 = 1 + k + dk * Y * Y + 6 * p2 * Y + 2 * p1 * X
-        det = a11 * a22 - a12 * a12  # a21 = a12 for this distortion model
-        # Beyond both folds det > 0 again, but there the radial factor 1 + k is negative and
-        # the root mirrors the point through the principal point.
-        return V, np.asarray(un.converged & (det > 0) & (1 + k > 0), dtype=bool)
+        un = camera.unproject(x, y, *self._intrinsics())  # its mask excludes roots beyond a fold
+        return un.V, np.asarray(un.converged, dtype=bool)
 
     @property
     def has_installation(self) -> bool:

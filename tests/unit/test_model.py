@@ -114,6 +114,20 @@ def test_unproject_reports_non_convergence():
     assert not un.converged.all()
 
 
+def test_unproject_refuses_roots_beyond_a_fold():
+    # Barrel distortion q1 = −1e-3 mm⁻², q2 = 0: the distorted radius X(1 + q1 X²) peaks at
+    # r = 1/sqrt(3 |q1|) = 18.3 mm ideal (12.2 mm distorted).  Newton started at a distorted
+    # point beyond the peak finds a mirrored root (1 + k < 0) or none: either way not converged,
+    # while a point inside stays converged and round-trips.
+    intr = paper_intrinsics(q1=-1e-3, q2=0.0, p1=0.0, p2=0.0, u0=0.0, v0=0.0)
+    inside = camera.unproject(1500.0, 1500.0, *intr)  # 11.7 mm distorted radius
+    assert inside.converged
+    xb, yb = camera.project(inside.V, *intr)
+    assert abs(xb - 1500.0) < 1e-9 and abs(yb - 1500.0) < 1e-9
+    for p in (3e3, 1e4):
+        assert not camera.unproject(p, p, *intr).converged
+
+
 def test_project_broadcasts_a_population():
     rng = np.random.default_rng(3)
     V = rng.normal(size=(50, 3)) * [0.1, 0.1, 0] + [0, 0, 1]

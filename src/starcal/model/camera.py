@@ -214,7 +214,8 @@ def undistort(xd: ArrayLike, yd: ArrayLike, q1, q2, p1, p2, *, tol: float = 1e-1
     X, Y : ndarray
         Ideal coordinates in mm.
     converged : ndarray of bool
-        ``|correction| <= tol * (1 + |X|)`` reached at each point.
+        ``|correction| <= tol * (1 + |X| + |Y|)`` reached at each point, on the near side of
+        any fold of the distortion.
     iterations : int
     """
     xd = np.asarray(xd, dtype=float)
@@ -242,7 +243,18 @@ def undistort(xd: ArrayLike, yd: ArrayLike, q1, q2, p1, p2, *, tol: float = 1e-1
         converged = np.abs(sx) + np.abs(sy) <= tol * (1.0 + np.abs(X) + np.abs(Y))
         if converged.all():
             break
-    converged &= np.isfinite(X) & np.isfinite(Y)
+    # A root beyond a fold of the distortion (non-positive Jacobian determinant, or beyond both
+    # folds where the radial factor 1 + k turns negative and mirrors the point through the
+    # principal point) solves the polynomial but is not the star's direction.
+    r2 = X * X + Y * Y
+    k = q1 * r2 + q2 * r2 * r2
+    dk = 2.0 * (q1 + 2.0 * q2 * r2)
+    a11 = 1 + k + dk * X * X + 6 * p1 * X + 2 * p2 * Y
+    a12 = dk * X * Y + 2 * p1 * Y + 2 * p2 * X  # the Jacobian is symmetric
+    a22 = 1 + k + dk * Y * Y + 6 * p2 * Y + 2 * p1 * X
+    with np.errstate(invalid="ignore"):
+        converged &= (np.isfinite(X) & np.isfinite(Y) & (a11 * a22 - a12 * a12 > 0)
+                      & (1 + k > 0))
     return X, Y, converged, it
 
 
