@@ -98,6 +98,9 @@ class CalibrationResult:
     robust_sigma_px: float = math.nan
     #: One dict per flagged position: index, line, x_px, y_px, residual_px, residual_sigma.
     outliers: list = field(default_factory=list)
+    #: Whether the fit weighted the positions (then ``sigma_px`` is a scale factor, ≈ 1 when
+    #: the given σ are right, not a noise in px).
+    weighted: bool = False
 
     @property
     def converged(self) -> bool:
@@ -133,7 +136,8 @@ class CalibrationResult:
                    n_points=problem.n_points, n_free=P, cost=0.5 * ssq, x=np.asarray(res.x),
                    jac=J, status=res.status, message=res.message, success=res.success,
                    nit=res.nit, nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info,
-                   warnings=warnings)
+                   warnings=warnings,
+                   weighted=not np.all(np.asarray(getattr(problem, "weights", 1.0)) == 1.0))
 
     def strongly_correlated(self, threshold: float = 0.95) -> list[tuple[str, str, float]]:
         """Pairs of free parameters whose |correlation| exceeds ``threshold``."""
@@ -167,10 +171,12 @@ class CalibrationResult:
     def summary(self) -> str:
         """One paragraph: method, convergence, RMS, evaluations, time."""
         state = "converged" if self.success else "DID NOT CONVERGE"
+        noise = (f"weighted residual scale {self.sigma_px:.4f} (1 when the given σ are right)"
+                 if self.weighted else f"implied centroid noise {self.sigma_px:.5f} px")
         return (f"method {self.method}: {state} ({self.message}); RMS {self.rms:.5f} px over "
-                f"{self.n_points} points, {self.n_free} free parameters; implied centroid noise "
-                f"{self.sigma_px:.5f} px; {self.nit} iterations, {self.nfev} evaluations, "
-                f"{self.njev} Jacobians, {self.time_s * 1e3:.1f} ms")
+                f"{self.n_points} points, {self.n_free} free parameters; {noise}; "
+                f"{self.nit} iterations, {self.nfev} evaluations, {self.njev} Jacobians, "
+                f"{self.time_s * 1e3:.1f} ms")
 
 
 def _covariance(J: Array, s2: float, names, warnings: list[str]) -> Array:
