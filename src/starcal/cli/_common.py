@@ -10,6 +10,16 @@ from ..errors import InputError
 from ..model.sensor import Sensor, parse_resolution
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default only where it has one and the help does not say it already."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return super()._get_help_string(action)
+
+
 def positive_float(name: str):
     def parse(text: str) -> float:
         try:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 
 from pathlib import Path
 
@@ -14,7 +13,7 @@ from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
 from ..robust import FLAG_THRESHOLD, LOSSES
 from ..solvers import SOLVERS
-from ._common import add_sensor_options, positive_float, sensor_from_args, warn
+from ._common import HelpFormatter, add_sensor_options, positive_float, sensor_from_args, warn
 
 
 def add_parser(sub) -> None:
@@ -26,7 +25,7 @@ def add_parser(sub) -> None:
                        "\"converged\": false).  Positions whose residual exceeds "
                        f"{FLAG_THRESHOLD:g} robust σ are listed as outliers (and in the JSON); "
                        "--loss huber or cauchy keeps them from pulling the fit.",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=HelpFormatter)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
     p.add_argument("--method", choices=sorted(SOLVERS), default="woa-lm", help="calibration method")
     add_sensor_options(p)

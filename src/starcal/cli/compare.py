@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from ..compare import METHODS, compare, format_table
@@ -10,7 +9,7 @@ from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..model.parameters import Parameters
 from ..solvers import SOLVERS
-from ._common import add_sensor_options, positive_float, sensor_from_args, warn
+from ._common import HelpFormatter, add_sensor_options, positive_float, sensor_from_args, warn
 
 
 def add_parser(sub) -> None:
@@ -18,7 +17,7 @@ def add_parser(sub) -> None:
                        description="Calibrate lab CSV (MODEL.md §8) with each method and print "
                        "RMS, RMS / statistical floor, time, evaluations and convergence per "
                        "method.",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=HelpFormatter)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
     p.add_argument("--methods", default=",".join(METHODS), metavar="NAMES",
                    help=f"comma-separated methods (of {', '.join(SOLVERS)})")

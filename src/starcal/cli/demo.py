@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from ..calibrate import calibrate
 from ..data.simulate import simulate
 from ..metrics import statistical_floor
 from ..solvers import SOLVERS
-from ._common import warn
+from ._common import HelpFormatter, warn
 
 
 def add_parser(sub) -> None:
@@ -17,7 +16,7 @@ def add_parser(sub) -> None:
                        description="Simulate the paper's set-up (MODEL.md §6), calibrate it, "
                        "print the parameters with uncertainties beside the truth and the RMS "
                        "beside the statistical floor, and write a residual plot.",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=HelpFormatter)
     p.add_argument("--noise", type=float, default=0.04, metavar="PX", help="centroid σ, px")
     p.add_argument("--points", type=int, default=197, help="turntable positions")
     p.add_argument("--seed", type=int, default=1, help="random seed")

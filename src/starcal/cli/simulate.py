@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
-import argparse
 
 from ..calibration import Calibration
 from ..data.simulate import PRESETS, simulate
 from ..io.atomic import write_text
 from ..io.labcsv import format_frames_csv, write_lab_csv
 
+from ._common import HelpFormatter
+
 
 def add_parser(sub) -> None:
     p = sub.add_parser("simulate", help="simulate a turntable session (lab CSV)",
                        description="Simulate a turntable calibration session: stars spread "
                        "evenly over the detector, Gaussian centroid noise, a seed.",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=HelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper",
                    help="sensor and true parameters (paper: MODEL.md §6 as written)")
     p.add_argument("--noise", type=float, default=0.04, metavar="PX",

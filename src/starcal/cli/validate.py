@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 
 from ..calibration import Calibration
 from ..io.labcsv import read_lab_csv
 from ..robust import FLAG_THRESHOLD
 from ..validation import validate
-from ._common import positive_float, warn
+from ._common import HelpFormatter, positive_float, warn
 
 
 def add_parser(sub) -> None:
@@ -17,7 +16,7 @@ def add_parser(sub) -> None:
                        "a lab calibration (it holds the installation angles) and report the "
                        "reprojection RMS, beside the RMS expected from the calibration's noise "
                        "and covariance: sqrt(mean(2 σ² + tr(G C Gᵀ))), G the pixel Jacobian.",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=HelpFormatter)
     p.add_argument("calibration", metavar="CALIB.json", help="lab calibration file")
     p.add_argument("data", metavar="DATA.csv", help="lab CSV not used in the fit")
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
