@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -20,11 +19,10 @@ def add_parser(sub) -> None:
                        "against its Cramér-Rao limit, success rate against the initial-guess "
                        "error) with every registered method; write PNG figures, trials.csv, "
                        "summary.csv, report.md and a self-contained report.html into DIR.  "
-                       "Results for a seed do not depend on --workers or --dask.",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--trials", type=int, default=30, help="data sets per sweep point")
-    p.add_argument("--seed", type=int, default=0, help="seed of the whole run")
-    p.add_argument("--out", default="reproduce-output", metavar="DIR", help="output folder")
+                       "Results for a seed do not depend on --workers or --dask.")
+    p.add_argument("--trials", type=int, default=30, help="data sets per sweep point (default 30, as the paper)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the whole run (default 0)")
+    p.add_argument("--out", default="reproduce-output", metavar="DIR", help="output folder (default reproduce-output)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="worker processes (default: the CPUs available; 1 runs in-process)")
     p.add_argument("--dask", default=None, metavar="ADDRESS",
@@ -32,7 +30,7 @@ def add_parser(sub) -> None:
                    "needs pip install 'starcal[dask]'")
     p.add_argument("--methods", default=None, metavar="NAMES",
                    help=f"comma-separated methods (default {','.join(DEFAULT_METHODS)}, "
-                   "those registered)")
+                   "where registered)")
     p.add_argument("--experiments", default=None, metavar="NAMES",
                    help="comma-separated subset of noise,size,table2,guess (default all)")
     p.set_defaults(run=run)
@@ -112,7 +110,8 @@ def run(args) -> int:
         print(f"{res.headline}: worst distance from the floor over both sweeps "
               f"{hc['worst']:.2%} ({e} = {x:g}; sampling sd {hc['ratio_sd']:.2%})")
     print(f"wrote {len(written)} files to {args.out}/ (report: {args.out}/report.html)")
-    print(f"reproduce took {took:.1f} s")
+    print(f"reproduce took {took:.1f} s (the trials {res.elapsed_s:.1f} s, the rest summary, "
+          "figures and report)")
     fails = res.failures()
     if fails:
         warn(f"{len(fails)} calibration(s) raised an error and are left out of the means; "

@@ -228,7 +228,10 @@ def _reading(result: ReproduceResult) -> list[str]:
                    f"from it, where sampling alone gives the {result.trials}-trial mean a "
                    f"standard deviation of {hc['ratio_sd']:.2%}. Against each data set's own "
                    f"least-squares optimum (no sampling noise in that comparison) its RMS is "
-                   f"at most {opt:.5f}× the optimum's.")
+                   f"at most {opt:.5f}× the optimum's"
+                   + (f", so the gap is the sampling of the {result.trials} data sets "
+                      f"({hc['worst'] / hc['ratio_sd']:.1f} standard deviations), not the "
+                      "method." if not hc["within"] and opt <= 1.001 else "."))
     noise = _by(result, "noise")
     xs = _xs(result, "noise")
     if xs:
@@ -265,13 +268,16 @@ def _reading(result: ReproduceResult) -> list[str]:
         if not rows:
             continue
         worst = max(rows, key=lambda s: s["rms_over_floor"])
+        opt = max(rows, key=lambda s: s["rms_over_optimum"])
         me = max(rows, key=lambda s: s["model_error_over_crb"])
-        short = worst["rms_over_floor"] > 1 + FLOOR_TOLERANCE
-        out.append(f"{_label(m)}: up to {worst['rms_over_floor']:.2f}× the floor "
-                   f"({worst['experiment']} = {worst['x']:g}) and a model error up to "
-                   f"{me['model_error_over_crb']:.2f}× its Cramér-Rao limit"
+        # Judged against each data set's own optimum: the floor comparison carries sampling.
+        short = opt["rms_over_optimum"] > SUCCESS_TOLERANCE
+        out.append(f"{_label(m)}: RMS up to {opt['rms_over_optimum']:.4g}× the same data "
+                   f"set's optimum ({opt['experiment']} = {opt['x']:g}) and "
+                   f"{worst['rms_over_floor']:.3g}× the floor; model error up to "
+                   f"{me['model_error_over_crb']:.3g}× its Cramér-Rao limit"
                    + (f"; {_WHY[m]}." if short else
-                      f", so it reaches the optimum within {FLOOR_TOLERANCE:.0%} here."))
+                      f", so it reaches the optimum (within {SUCCESS_TOLERANCE - 1:.0%})."))
     guess = _rows(result, "guess")
     if guess:
         parts = []
@@ -283,7 +289,7 @@ def _reading(result: ReproduceResult) -> list[str]:
                              f"({g[0]['success_rate']:.0%} of trials), so its failures are not "
                              "about the start")
             elif len(ok) == len(g):
-                parts.append(f"{_label(m)} reaches it in at least 90 % of trials from every "
+                parts.append(f"{_label(m)} reaches the optimum in at least 90 % of trials from every "
                              f"start tried, up to {g[-1]['x']:g} (anywhere in the box)")
             else:
                 first_bad = next(s["x"] for s in g if s["success_rate"] < 0.9)
