@@ -10,7 +10,7 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import InputError
 from ..io.atomic import write_text
-from ..io.labcsv import parse_table, read_text_file
+from ..io.table import parse_table, read_text_file
 from ._common import warn
 
 PIXEL_COLUMNS = ("x_px", "y_px")

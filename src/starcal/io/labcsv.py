@@ -13,14 +13,12 @@ mean's σ is ``rms(sigma_px) / sqrt(n)`` instead.  :func:`~starcal.calibrate.cal
 each position by ``1/σ``.  Every problem is reported as an :class:`~starcal.errors.InputError`
 naming the file and line.
 
-:func:`parse_table` is the generic reader of numeric CSV tables (pixel and vector files of
-``starcal apply`` use it too).
+:func:`~starcal.io.table.parse_table` (the generic reader of numeric CSV tables, shared with
+``starcal apply`` and the night-sky reader) does the reading.
 """
 
 from __future__ import annotations
 
-import difflib
-import math
 import os
 from pathlib import Path
 
@@ -29,6 +27,7 @@ import numpy as np
 from ..data.lab import LabData
 from ..errors import InputError
 from .atomic import write_text
+from .table import parse_table, read_text_file  # re-exported: they used to live here
 
 REQUIRED = ("theta1_deg", "theta2_deg", "x_px", "y_px")
 OPTIONAL = ("sigma_px", "n_frames", "position")
@@ -55,78 +54,6 @@ def read_lab_csv(path: str | os.PathLike) -> LabData:
     return parse_lab_csv(read_text_file(path), str(Path(path)))
 
 
-def read_text_file(path: str | os.PathLike, what: str = "CSV file") -> str:
-    """The UTF-8 text of ``path``, or an :class:`InputError` naming it."""
-    p = Path(path)
-    try:
-        return p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a folder, not a {what}") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{p}: not a text file (not UTF-8)") from None
-    except OSError as e:
-        raise InputError(f"{p}: cannot read ({e.strerror})") from None
-
-
-def parse_table(text: str, source: str, required: tuple[str, ...],
-                optional: tuple[str, ...] = (), *, other_columns: bool = False
-                ) -> tuple[list[str], dict[str, np.ndarray], np.ndarray, list[list[str]]]:
-    """Parse a CSV table with a header and numeric columns.
-
-    ``#`` lines and blank lines are skipped; cells are split at commas and stripped.
-
-    Parameters
-    ----------
-    text : str
-    source : str
-        File name for messages.
-    required, optional : tuple of str
-        Numeric columns that must / may appear.
-    other_columns : bool
-        Accept further columns (kept as text) instead of reporting them as unknown.
-
-    Returns
-    -------
-    header : list of str
-    values : dict of str -> ndarray, shape (R,)
-        The numeric columns present (finite floats).
-    lines : ndarray of int, shape (R,)
-        File line of each row.
-    cells : list of list of str
-        Every row's cells, as text.
-    """
-    rows: list[tuple[int, list[str]]] = []
-    header: list[str] | None = None
-    header_line = 0
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
-        cells = [c.strip() for c in line.split(",")]
-        if header is None:
-            header, header_line = cells, lineno
-        else:
-            rows.append((lineno, cells))
-    if header is None:
-        raise InputError(f"{source}: empty file (expected a header line "
-                         f"{','.join(required)})")
-    cols = _check_header(header, source, header_line, required, optional, other_columns)
-    if not rows:
-        raise InputError(f"{source}: no data rows after the header")
-    values = {name: np.empty(len(rows)) for name in cols}
-    lines = np.empty(len(rows), dtype=np.int64)
-    for k, (lineno, cells) in enumerate(rows):
-        if len(cells) != len(header):
-            raise InputError(f"{source}, line {lineno}: {len(cells)} fields, expected "
-                             f"{len(header)} ({','.join(header)})")
-        lines[k] = lineno
-        for name, j in cols.items():
-            values[name][k] = _number(cells[j], name, source, lineno)
-    return header, values, lines, [c for _, c in rows]
-
-
 def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
     """Parse the text of a laboratory CSV file; see :func:`read_lab_csv`."""
     _, values, lines, _ = parse_table(text, source, REQUIRED, OPTIONAL)
@@ -146,42 +73,6 @@ def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
                    values["x_px"], values["y_px"], values.get("sigma_px"),
                    values["n_frames"].astype(np.int64) if "n_frames" in values else None,
                    source, lines)
-
-
-def _check_header(header: list[str], source: str, lineno: int,
-                  required: tuple[str, ...] = REQUIRED, optional: tuple[str, ...] = OPTIONAL,
-                  other_columns: bool = False) -> dict[str, int]:
-    known = required + optional
-    seen: dict[str, int] = {}
-    names: set[str] = set()
-    for j, name in enumerate(header):
-        if name in names:
-            raise InputError(f"{source}, line {lineno}: column {name!r} appears twice")
-        names.add(name)
-        if name not in known:
-            if other_columns:
-                continue
-            close = difflib.get_close_matches(name, known, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            also = f" and optionally {', '.join(optional)}" if optional else ""
-            raise InputError(f"{source}, line {lineno}: unknown column {name!r}{hint}; "
-                             f"expected {','.join(required)}{also}")
-        seen[name] = j
-    missing = [n for n in required if n not in seen]
-    if missing:
-        raise InputError(f"{source}, line {lineno}: missing column(s) {', '.join(missing)}; "
-                         f"the header must name {','.join(required)}")
-    return seen
-
-
-def _number(cell: str, name: str, source: str, lineno: int) -> float:
-    try:
-        v = float(cell)
-    except ValueError:
-        raise InputError(f"{source}, line {lineno}: {name} {cell!r} is not a number") from None
-    if not math.isfinite(v):
-        raise InputError(f"{source}, line {lineno}: {name} is {cell!r}, not a finite number")
-    return v
 
 
 def _average_frames(values: dict[str, np.ndarray], lines: np.ndarray, source: str) -> LabData:

@@ -36,7 +36,7 @@ from typing import Any
 from ..errors import InputError
 from ..model.parameters import DEFAULT_FREE, INDEX, PARAMETER_NAMES, Parameters, default_bounds
 from ..model.sensor import Sensor
-from .labcsv import read_text_file
+from .table import read_text_file
 
 if sys.version_info >= (3, 11):
     import tomllib

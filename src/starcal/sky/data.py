@@ -12,7 +12,6 @@ same size.  Every problem is an :class:`~starcal.errors.InputError` naming the f
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 from dataclasses import dataclass, field
@@ -22,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
-from ..io.labcsv import _number
+from ..io.table import parse_number, read_table, read_text_file
 
 REQUIRED = ("image", "x_px", "y_px", "ra_deg", "dec_deg")
 OPTIONAL = ("mag", "width_px", "height_px")
@@ -156,55 +155,27 @@ def read_matches_csv(path: str | os.PathLike) -> SkyMatches:
         outside [−90, 90] deg; images of different sizes; the same star or centroid twice in
         one image.
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a folder, not a CSV file") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{p}: not a text file (not UTF-8)") from None
-    except OSError as e:
-        raise InputError(f"{p}: cannot read ({e.strerror})") from None
-    return parse_matches_csv(text, str(p))
+    return parse_matches_csv(read_text_file(path), str(Path(path)))
 
 
 def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
     """Parse the text of a matches CSV file; see :func:`read_matches_csv`."""
-    header: list[str] | None = None
-    header_line = 0
-    rows: list[tuple[int, list[str]]] = []
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
-        cells = [c.strip() for c in line.split(",")]
-        if header is None:
-            header, header_line = cells, lineno
-        else:
-            rows.append((lineno, cells))
-    if header is None:
-        raise InputError(f"{source}: empty file (expected a header line {','.join(REQUIRED)})")
-    cols = _check_header(header, source, header_line)
-    if not rows:
-        raise InputError(f"{source}: no data rows after the header")
+    t = read_table(text, source, REQUIRED, OPTIONAL, paired=(("width_px", "height_px"),))
+    cols = t.columns
     numeric = [c for c in cols if c != "image"]
-    values = {c: np.empty(len(rows)) for c in numeric}
-    lines = np.empty(len(rows), dtype=np.int64)
+    values = {c: np.empty(len(t)) for c in numeric}
+    lines = np.empty(len(t), dtype=np.int64)
     names: dict[str, int] = {}
-    image = np.empty(len(rows), dtype=np.int64)
-    for k, (lineno, cells) in enumerate(rows):
-        if len(cells) != len(header):
-            raise InputError(f"{source}, line {lineno}: {len(cells)} fields, expected "
-                             f"{len(header)} ({','.join(header)})")
+    image = np.empty(len(t), dtype=np.int64)
+    # Row by row, so that the first bad line of the file is the one reported.
+    for k, lineno, cells in t.records():
         lines[k] = lineno
         name = cells[cols["image"]]
         if not name:
             raise InputError(f"{source}, line {lineno}: empty image name")
         image[k] = names.setdefault(name, len(names))
         for c in numeric:
-            values[c][k] = _number(cells[cols[c]], c, source, lineno)
+            values[c][k] = parse_number(cells[cols[c]], c, source, lineno)
         ra, dec = values["ra_deg"][k], values["dec_deg"][k]
         if not 0.0 <= ra <= 360.0:
             raise InputError(f"{source}, line {lineno}: ra_deg {cells[cols['ra_deg']]} is "
@@ -238,27 +209,6 @@ def check_duplicates(m: SkyMatches) -> None:
                 raise InputError(f"{m.row_label(int(idx[j]))}: the same {what} as "
                                  f"{m.row_label(int(idx[i]))}, in image {m.names[k]!r}; "
                                  "each star may be matched once per image")
-
-
-def _check_header(header: list[str], source: str, lineno: int) -> dict[str, int]:
-    known = REQUIRED + OPTIONAL
-    seen: dict[str, int] = {}
-    for j, name in enumerate(header):
-        if name in seen:
-            raise InputError(f"{source}, line {lineno}: column {name!r} appears twice")
-        if name not in known:
-            close = difflib.get_close_matches(name, known, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise InputError(f"{source}, line {lineno}: unknown column {name!r}{hint}; "
-                             f"expected {','.join(REQUIRED)} and optionally {', '.join(OPTIONAL)}")
-        seen[name] = j
-    missing = [n for n in REQUIRED if n not in seen]
-    if missing:
-        raise InputError(f"{source}, line {lineno}: missing column(s) {', '.join(missing)}; "
-                         f"the header must name {','.join(REQUIRED)}")
-    if ("width_px" in seen) != ("height_px" in seen):
-        raise InputError(f"{source}, line {lineno}: give both width_px and height_px, or neither")
-    return seen
 
 
 def _common_size(values: dict[str, Array], lines: NDArray[np.int64], image: NDArray[np.int64],

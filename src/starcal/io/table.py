@@ -1,0 +1,311 @@
+"""Reading CSV tables of numbers: the layer shared by every CSV reader of starcal.
+
+A table is UTF-8 text; ``#`` lines and blank lines are comments; the first other line is the
+header; cells are split at commas and stripped.  Every problem is one
+:class:`~starcal.errors.InputError` naming the file (and the line, where there is one).
+
+:func:`read_table` splits the text and checks the header (:func:`check_header`);
+:meth:`Table.records` walks the data rows, checking their length; :func:`parse_number` turns a
+cell into a finite float.  :func:`parse_table` puts them together for tables whose columns are
+all numeric (``starcal apply``'s pixel and vector files, the laboratory CSV).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+
+
+def read_text_file(path: str | os.PathLike, what: str = "CSV file") -> str:
+    """The UTF-8 text of a file.
+
+    Parameters
+    ----------
+    path : str or path-like
+    what : str
+        What the file should be, for the message when ``path`` is a folder.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    InputError
+        Naming ``path``: missing, a folder, not UTF-8, or unreadable.
+    """
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a folder, not a {what}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{p}: not a text file (not UTF-8)") from None
+    except OSError as e:
+        raise InputError(f"{p}: cannot read ({e.strerror})") from None
+
+
+def _squash(name: str) -> str:
+    return "".join(ch for ch in name if ch.isalnum()).casefold()
+
+
+def closest_name(name: str, known: Iterable[str]) -> str | None:
+    """The known name that ``name`` most likely misspells, or None.
+
+    Names are first compared with everything but letters and digits removed (and case
+    ignored), so that a misplaced underscore finds its name: ``theta_1deg`` -> ``theta1_deg``
+    (:func:`difflib.get_close_matches` alone would say ``theta2_deg``).  Failing a single such
+    match, the closest by :func:`difflib.get_close_matches`.
+
+    Parameters
+    ----------
+    name : str
+        The unknown name.
+    known : iterable of str
+        The valid names.
+
+    Returns
+    -------
+    str or None
+    """
+    known = list(known)
+    key = _squash(name)
+    same = [k for k in known if _squash(k) == key]
+    if len(same) == 1:
+        return same[0]
+    close = difflib.get_close_matches(name, known, n=1)
+    return close[0] if close else None
+
+
+def check_header(header: list[str], source: str, lineno: int, required: tuple[str, ...],
+                 optional: tuple[str, ...] = (), *, other_columns: bool = False,
+                 paired: tuple[tuple[str, str], ...] = ()) -> dict[str, int]:
+    """Check a table's header and find its known columns.
+
+    Parameters
+    ----------
+    header : list of str
+        The header's cells.
+    source : str
+        File name for messages.
+    lineno : int
+        The header's line in the file.
+    required, optional : tuple of str
+        Columns that must / may appear.
+    other_columns : bool
+        Accept further columns instead of reporting them as unknown.
+    paired : tuple of (str, str)
+        Optional columns that come both or neither (``width_px`` and ``height_px``).
+
+    Returns
+    -------
+    dict of str -> int
+        Index in ``header`` of each of ``required`` and ``optional`` present, in header order.
+
+    Raises
+    ------
+    InputError
+        A column named twice, an unknown column (with the closest known name), a missing
+        required column, one of a pair without the other.
+    """
+    known = required + optional
+    seen: dict[str, int] = {}
+    names: set[str] = set()
+    for j, name in enumerate(header):
+        if name in names:
+            raise InputError(f"{source}, line {lineno}: column {name!r} appears twice")
+        names.add(name)
+        if name not in known:
+            if other_columns:
+                continue
+            close = closest_name(name, known)
+            hint = f" (did you mean {close!r}?)" if close else ""
+            also = f" and optionally {', '.join(optional)}" if optional else ""
+            raise InputError(f"{source}, line {lineno}: unknown column {name!r}{hint}; "
+                             f"expected {','.join(required)}{also}")
+        seen[name] = j
+    missing = [n for n in required if n not in seen]
+    if missing:
+        raise InputError(f"{source}, line {lineno}: missing column(s) {', '.join(missing)}; "
+                         f"the header must name {','.join(required)}")
+    for a, b in paired:
+        if (a in seen) != (b in seen):
+            raise InputError(f"{source}, line {lineno}: give both {a} and {b}, or neither")
+    return seen
+
+
+def parse_number(cell: str, name: str, source: str, lineno: int) -> float:
+    """The finite float in a cell.
+
+    Parameters
+    ----------
+    cell : str
+        The cell's text (stripped).
+    name : str
+        Its column, for messages.
+    source : str
+        File name for messages.
+    lineno : int
+        Its line in the file.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    InputError
+        Not a number, or not finite (``nan``, ``inf``, or too large for a float).
+    """
+    try:
+        v = float(cell)
+    except ValueError:
+        raise InputError(f"{source}, line {lineno}: {name} {cell!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"{source}, line {lineno}: {name} is {cell!r}, not a finite number")
+    return v
+
+
+@dataclass(frozen=True)
+class Table:
+    """A CSV table split into cells, its header checked; see :func:`read_table`.
+
+    Attributes
+    ----------
+    source : str
+        File name for messages.
+    header : list of str
+        The header's cells.
+    header_line : int
+        The header's line in the file.
+    columns : dict of str -> int
+        Index in ``header`` of each known column present (from :func:`check_header`).
+    rows : list of (int, list of str)
+        File line and cells of each data row, not yet checked for length.
+    """
+
+    source: str
+    header: list[str]
+    header_line: int
+    columns: dict[str, int]
+    rows: list[tuple[int, list[str]]]
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def records(self) -> Iterator[tuple[int, int, list[str]]]:
+        """The data rows as ``(index, line, cells)``, each checked for its number of cells.
+
+        Lazy, so that a reader checking its cells row by row reports the first bad row of the
+        file, whatever is wrong with it.
+
+        Raises
+        ------
+        InputError
+            A row whose number of cells differs from the header's.
+        """
+        n = len(self.header)
+        for k, (lineno, cells) in enumerate(self.rows):
+            if len(cells) != n:
+                raise InputError(f"{self.source}, line {lineno}: {len(cells)} fields, expected "
+                                 f"{n} ({','.join(self.header)})")
+            yield k, lineno, cells
+
+
+def read_table(text: str, source: str, required: tuple[str, ...],
+               optional: tuple[str, ...] = (), *, other_columns: bool = False,
+               paired: tuple[tuple[str, str], ...] = ()) -> Table:
+    """Split the text of a CSV table into cells and check its header.
+
+    Parameters
+    ----------
+    text : str
+    source : str
+        File name for messages.
+    required, optional, other_columns, paired
+        As for :func:`check_header`.
+
+    Returns
+    -------
+    Table
+
+    Raises
+    ------
+    InputError
+        No header, a bad header (see :func:`check_header`), no data rows.
+    """
+    rows: list[tuple[int, list[str]]] = []
+    header: list[str] | None = None
+    header_line = 0
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        if header is None:
+            header, header_line = cells, lineno
+        else:
+            rows.append((lineno, cells))
+    if header is None:
+        raise InputError(f"{source}: empty file (expected a header line "
+                         f"{','.join(required)})")
+    cols = check_header(header, source, header_line, required, optional,
+                        other_columns=other_columns, paired=paired)
+    # Header mistakes first: they explain an empty table better than "no data rows".
+    if not rows:
+        raise InputError(f"{source}: no data rows after the header")
+    return Table(source, header, header_line, cols, rows)
+
+
+def parse_table(text: str, source: str, required: tuple[str, ...],
+                optional: tuple[str, ...] = (), *, other_columns: bool = False
+                ) -> tuple[list[str], dict[str, np.ndarray], np.ndarray, list[list[str]]]:
+    """Parse a CSV table with a header and numeric columns.
+
+    Parameters
+    ----------
+    text : str
+    source : str
+        File name for messages.
+    required, optional : tuple of str
+        Numeric columns that must / may appear.
+    other_columns : bool
+        Accept further columns (kept as text) instead of reporting them as unknown.
+
+    Returns
+    -------
+    header : list of str
+    values : dict of str -> ndarray, shape (R,)
+        The numeric columns present (finite floats).
+    lines : ndarray of int, shape (R,)
+        File line of each row.
+    cells : list of list of str
+        Every row's cells, as text.
+
+    Raises
+    ------
+    InputError
+        See :func:`read_table`, :meth:`Table.records` and :func:`parse_number`.
+    """
+    t = read_table(text, source, required, optional, other_columns=other_columns)
+    values = {name: np.empty(len(t)) for name in t.columns}
+    lines = np.empty(len(t), dtype=np.int64)
+    for k, lineno, cells in t.records():
+        lines[k] = lineno
+        for name, j in t.columns.items():
+            values[name][k] = parse_number(cells[j], name, source, lineno)
+    return t.header, values, lines, [c for _, c in t.rows]
+
+
+__all__ = ["Table", "check_header", "closest_name", "parse_number", "parse_table",
+           "read_table", "read_text_file"]
