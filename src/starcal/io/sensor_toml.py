@@ -26,7 +26,6 @@ value — is one :class:`~starcal.errors.InputError` naming the file and the key
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 import sys
@@ -36,7 +35,7 @@ from typing import Any
 from ..errors import InputError
 from ..model.parameters import DEFAULT_FREE, INDEX, PARAMETER_NAMES, Parameters, default_bounds
 from ..model.sensor import Sensor
-from .table import read_text_file
+from .table import closest_name, read_text_file
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -176,16 +175,16 @@ def _table(doc: dict, key: str, source: str, *, required: bool, prefix: str = ""
 def _known_keys(t: dict, known: tuple[str, ...], source: str, prefix: str) -> None:
     for k in t:
         if k not in known:
-            close = difflib.get_close_matches(k, known, n=1)
-            hint = f" (did you mean {prefix}{close[0]}?)" if close else ""
+            close = closest_name(k, known)
+            hint = f" (did you mean {prefix}{close}?)" if close else ""
             raise InputError(f"{source}: unknown key {prefix}{k}{hint}; expected "
                              f"{', '.join(prefix + n for n in known)}")
 
 
 def _name(n: str, source: str, where: str) -> None:
     if n not in INDEX:
-        close = difflib.get_close_matches(n, PARAMETER_NAMES, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        close = closest_name(n, PARAMETER_NAMES)
+        hint = f" (did you mean {close!r}?)" if close else ""
         raise InputError(f"{source}: {where}: unknown parameter {n!r}{hint}; expected one of "
                          f"{', '.join(PARAMETER_NAMES)}")
 
