@@ -137,3 +137,21 @@ def test_read_text_file(tmp_path):
     b.write_bytes(b"\xff\xfe\x00bad")
     with pytest.raises(InputError, match=r"b\.csv: not a text file \(not UTF-8\)$"):
         read_text_file(b)
+
+
+# The dataclasses the readers build share their array checks too (data.lab.set_float_columns).
+
+def test_lab_and_sky_data_check_array_shapes():
+    from starcal.data.lab import LabData
+    from starcal.sky.data import SkyMatches
+
+    d = LabData([0, 1], [0, 1], [1, 2], [3, 4], sigma=None)
+    assert d.x.dtype == np.float64 and d.sigma is None
+    with pytest.raises(ValueError, match=r"^y has shape \(3,\), expected \(2,\)$"):
+        LabData([0, 1], [0, 1], [1, 2], [3, 4, 5])
+    m = SkyMatches([0, 0], ("a",), [1, 2], [3, 4], [0.1, 0.2], [0.3, 0.4])
+    assert m.ra.dtype == np.float64 and m.mag is None
+    with pytest.raises(ValueError, match=r"^mag has shape \(1,\), expected \(2,\)$"):
+        SkyMatches([0, 0], ("a",), [1, 2], [3, 4], [0.1, 0.2], [0.3, 0.4], mag=[1.0])
+    with pytest.raises(ValueError, match=r"^image has shape \(1,\), expected \(2,\)$"):
+        SkyMatches([0], ("a",), [1, 2], [3, 4], [0.1, 0.2], [0.3, 0.4])

@@ -2,12 +2,40 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+
+
+def set_float_columns(obj: object, names: Iterable[str], n: int) -> None:
+    """Make attributes of a frozen dataclass float arrays of one length (for ``__post_init__``).
+
+    Parameters
+    ----------
+    obj : object
+        The (frozen) dataclass instance.
+    names : iterable of str
+        Attributes to convert; those that are None (optional, absent) stay None.
+    n : int
+        The length each must have.
+
+    Raises
+    ------
+    ValueError
+        An attribute whose shape is not ``(n,)``.
+    """
+    for a in names:
+        v = getattr(obj, a)
+        if v is not None:
+            v = np.asarray(v, dtype=float)
+            if v.shape != (n,):
+                raise ValueError(f"{a} has shape {v.shape}, expected ({n},)")
+            # Frozen dataclasses refuse ordinary assignment, even in __post_init__.
+            object.__setattr__(obj, a, v)
 
 
 @dataclass(frozen=True)
@@ -40,14 +68,7 @@ class LabData:
     rows: NDArray[np.int64] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
-        n = len(self.theta1)
-        for a in ("theta1", "theta2", "x", "y", "sigma"):
-            v = getattr(self, a)
-            if v is not None:
-                v = np.asarray(v, dtype=float)
-                if v.shape != (n,):
-                    raise ValueError(f"{a} has shape {v.shape}, expected ({n},)")
-                object.__setattr__(self, a, v)
+        set_float_columns(self, ("theta1", "theta2", "x", "y", "sigma"), len(self.theta1))
         for a in ("n_frames", "rows"):
             v = getattr(self, a)
             if v is not None:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..data.lab import set_float_columns
 from ..errors import InputError
 from ..io.table import parse_number, read_table, read_text_file
 
@@ -73,13 +74,7 @@ class SkyMatches:
         n = len(self.x)
         object.__setattr__(self, "image", np.asarray(self.image, dtype=np.int64))
         object.__setattr__(self, "names", tuple(self.names))
-        for a in ("x", "y", "ra", "dec", "mag"):
-            v = getattr(self, a)
-            if v is not None:
-                v = np.asarray(v, dtype=float)
-                if v.shape != (n,):
-                    raise ValueError(f"{a} has shape {v.shape}, expected ({n},)")
-                object.__setattr__(self, a, v)
+        set_float_columns(self, ("x", "y", "ra", "dec", "mag"), n)
         if self.image.shape != (n,):
             raise ValueError(f"image has shape {self.image.shape}, expected ({n},)")
         if self.rows is not None:
