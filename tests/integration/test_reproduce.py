@@ -110,6 +110,12 @@ def test_headline_method_sits_on_the_floor(run_dir):
         ratio, sd = float(s["rms_over_floor"]), float(s["ratio_sd"])
         assert abs(ratio - 1) <= 0.02 + 3.5 * sd, s
         assert float(s["rms_over_optimum"]) <= 1.001, s
+        # The control-variate estimate of E[RMS]: per trial its RMS²/floor² has sd about
+        # sqrt(2P)/(2N−P) (χ²(P)-like), so over T = 2 trials the ratio's sd is at most
+        # ½·sqrt(20)/110/sqrt(2) = 1.4 % (N = 60); same allowance of 2 % + 3.5 sd.
+        n = int(s["n_points"])
+        cv_sd = 0.5 * (2 * 10) ** 0.5 / (2 * n - 10) / 2 ** 0.5
+        assert abs(float(s["cv_over_floor"]) - 1) <= 0.02 + 3.5 * cv_sd, s
         # Model error: at the limit within sampling (a few λ of χ²: generous factor 2).
         assert 0.5 < float(s["model_error_over_crb"]) < 2.0, s
 

@@ -180,3 +180,20 @@ def test_summary_aggregates_trials():
     assert s["crb_px"] == pytest.approx(grid_for_preset("paper").cramer_rao(
         layout_for("paper", 60), 0.04))
     assert s["success_rate"] == 1.0 and s["paper_rms_px"] is None
+
+
+def test_control_variate_is_unbiased_and_cuts_the_sampling_spread():
+    # 30 LM trials at N = 60, σ = 0.04 px.  Plain: RMS²/floor² ~ χ²(2N−P)/(2N−P), per-trial
+    # sd sqrt(2/110) = 13.5 %.  With the noise's own mean square as control variate only a
+    # χ²(P)-like part is left, sd about sqrt(2P)/(2N−P) = 4.1 %: the spread must shrink at least
+    # 2× (observed ≈ 3×), and the estimate stays on the floor within 3.5 of its standard errors
+    # plus the 0.3 % curvature bias of a nonlinear model.
+    rows = [r for k in range(30)
+            for r in run_task(_task(trial=k, n_points=60, noise_px=0.04, methods=("lm",))).rows]
+    s = summarize(rows)[0]
+    plain = np.array([r["rms_px"] ** 2 for r in rows]) / s["floor_px"] ** 2
+    cv = (np.array([r["rms_px"] ** 2 - (r["noise_ms_px2"] - 2 * 0.04**2) for r in rows])
+          / s["floor_px"] ** 2)
+    assert cv.std(ddof=1) < 0.5 * plain.std(ddof=1)
+    assert abs(s["cv_over_floor"] - 1) <= 3.5 * s["cv_ratio_sd"] + 0.003
+    assert s["cv_ratio_sd"] < s["ratio_sd"]

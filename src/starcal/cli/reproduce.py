@@ -107,8 +107,12 @@ def run(args) -> int:
     hc = headline_check(res)
     if hc["where"] is not None:
         e, x = hc["where"]
+        ce, cx = hc["cv_where"]
         print(f"{res.headline}: worst distance from the floor over both sweeps "
-              f"{hc['worst']:.2%} ({e} = {x:g}; sampling sd {hc['ratio_sd']:.2%})")
+              f"{hc['worst']:.2%} ({e} = {x:g}; sampling sd {hc['ratio_sd']:.2%}); "
+              f"control-variate estimate of E[RMS]: worst {hc['cv_worst']:.2%} ({ce} = {cx:g}; "
+              f"sd {hc['cv_ratio_sd']:.2%}) — "
+              + ("within" if hc["cv_within"] else "NOT within") + " 2 % everywhere")
     print(f"wrote {len(written)} files to {args.out}/ (report: {args.out}/report.html)")
     print(f"reproduce took {took:.1f} s (the trials {res.elapsed_s:.1f} s, the rest summary, "
           "figures and report)")

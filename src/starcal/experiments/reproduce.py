@@ -203,7 +203,17 @@ def summarize(rows: Sequence[dict[str, Any]], preset: str = "paper") -> list[dic
     ``RMS²/floor² ~ χ²(2N−P)/(2N−P)``, so about ``½ sqrt(2 / ((2N−P) T))``),
     ``optimum_rms_px``, ``rms_over_optimum`` (mean of the per-trial ratios), ``model_error_px``
     (quadratic mean), ``crb_px`` (its Cramér-Rao limit), ``model_error_over_crb``,
-    ``success_rate``, ``converged_rate``, ``time_ms`` (median), ``paper_rms_px`` (or None).
+    ``success_rate``, ``converged_rate``, ``time_ms`` (median), ``paper_rms_px`` (or None),
+    and the control-variate estimate of the expected RMS: ``rms_cv_px``, ``cv_over_floor``,
+    ``cv_ratio_sd``.
+
+    Control variate: a trial's simulated noise ε has ``E[|ε|²/N] = 2σ²`` exactly, and
+    ``RMS² ≈ |ε|²/N − |Hε|²/N`` at the optimum (H: the projection onto the fitted directions),
+    so ``RMS² − (|ε|²/N − 2σ²)`` is an unbiased estimate of ``E[RMS²]`` for any method whose
+    sampling spread shrinks from χ²(2N−P) to about χ²(P): at N = 60 the sd of a 30-trial
+    comparison with the floor falls from 1.2 % to about 0.4 %.  ``cv_ratio_sd`` is its empirical
+    standard deviation (of ``rms_cv_px / floor``).  The plain ``rms_px`` is what the method did
+    on these data sets; ``rms_cv_px`` estimates what it does on average.
     """
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
@@ -225,6 +235,11 @@ def summarize(rows: Sequence[dict[str, Any]], preset: str = "paper") -> list[dic
         rms = _qmean(col("rms_px"))
         me = _qmean(col("model_error_px"))
         dof = 2 * n - n_free
+        cv2 = col("rms_px") ** 2 - (col("noise_ms_px2") - 2.0 * sigma**2)
+        cv2 = cv2[np.isfinite(cv2)]
+        rms_cv = math.sqrt(max(float(np.mean(cv2)), 0.0)) if cv2.size else math.nan
+        cv_sd = (0.5 * float(np.std(cv2, ddof=1)) / math.sqrt(cv2.size) / floor**2
+                 if cv2.size > 1 else math.nan)
         out.append({
             "experiment": exp, "point": point, "x": first["x"], "method": method,
             "n_points": n, "effective_noise_px": sigma, "n_trials": len(g),
@@ -241,5 +256,6 @@ def summarize(rows: Sequence[dict[str, Any]], preset: str = "paper") -> list[dic
             "time_ms": float(np.median(col("time_ms"))) if ok else math.nan,
             "paper_rms_px": paper_value(exp, method, first["x"]
                                         if exp != "size" else int(first["x"])),
+            "rms_cv_px": rms_cv, "cv_over_floor": rms_cv / floor, "cv_ratio_sd": cv_sd,
         })
     return out

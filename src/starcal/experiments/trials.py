@@ -122,6 +122,11 @@ def run_task(task: Task) -> TaskResult:
     ref = calibrate(sim.data, "lm", sensor=sim.sensor, parameters=sim.truth.with_free(
         nominal.free_names))
     sigma = task.effective_noise_px
+    # The simulated noise itself (known here, never in a lab): its mean square over positions
+    # has expectation exactly 2σ², which makes it a control variate for the RMS² of any method
+    # (see ``summarize``).
+    noise = sim.data.xy - sim.true_xy
+    noise_ms = float(np.mean(np.sum(noise * noise, axis=1)))
     rows, keep = [], {}
     for method in task.methods:
         row: dict[str, Any] = {
@@ -129,7 +134,7 @@ def run_task(task: Task) -> TaskResult:
             "trial": task.trial, "method": method, "noise_px": task.noise_px,
             "n_frames": task.n_frames, "effective_noise_px": sigma, "n_points": task.n_points,
             "guess_error": task.guess_error, "data_seed": data_seed, "solver_seed": solver_seed,
-            "optimum_rms_px": ref.rms,
+            "optimum_rms_px": ref.rms, "noise_ms_px2": noise_ms,
         }
         t0 = time.perf_counter()
         try:

@@ -118,6 +118,10 @@ def sweep_figure(path: str | os.PathLike, result, experiment: str) -> None:
                         f"{label(m)} (up to {r:.2f}×)")
         ax.plot(x, y, color=c, marker=mk, ms=ms, lw=1.3, label=lab)
         ax2.plot(x + dodge * span, ratio, color=c, marker=mk, ms=ms, lw=1.3)
+        if m == result.headline:
+            cv = np.array([r["cv_over_floor"] for r in rows], float)
+            ax2.plot(x, cv, color="black", ls="-.", marker="x", ms=8, mew=2, lw=1.2,
+                     zorder=5, label=f"{label(m)}: control-variate estimate of E[RMS] / floor")
     any_paper = False
     # The paper's end points, also for methods not run here (then labelled "paper only").
     for m, pts in paper_curves.items():
@@ -146,6 +150,7 @@ def sweep_figure(path: str | os.PathLike, result, experiment: str) -> None:
     ax2.set_ylabel("RMS / floor")
     ax2.set_xlabel(xlabel)
     ax2.grid(alpha=0.3)
+    ax2.legend(fontsize=7.5, loc="upper right")
     ax2.set_title("RMS / floor, zoomed on the floor" + (
         "; above this panel: " + ", ".join(over) if over else ""), fontsize=8.5)
     _save(fig, path)

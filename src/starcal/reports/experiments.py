@@ -25,13 +25,14 @@ from ..io.atomic import write_text
 #: Columns of trials.csv, in order.
 TRIAL_COLUMNS = ("experiment", "point", "x", "trial", "method", "noise_px", "n_frames",
                  "effective_noise_px", "n_points", "guess_error", "data_seed", "solver_seed",
-                 "rms_px", "floor_px", "optimum_rms_px", "model_error_px", "converged",
+                 "rms_px", "floor_px", "optimum_rms_px", "noise_ms_px2", "model_error_px",
+                 "converged",
                  "success", "nit", "nfev", "time_ms", "error")
 SUMMARY_COLUMNS = ("experiment", "point", "x", "method", "n_points", "effective_noise_px",
                    "n_trials", "n_failed", "rms_px", "rms_sd_px", "floor_px", "rms_over_floor",
                    "ratio_sd", "optimum_rms_px", "rms_over_optimum", "model_error_px", "crb_px",
                    "model_error_over_crb", "success_rate", "converged_rate", "time_ms",
-                   "paper_rms_px")
+                   "paper_rms_px", "rms_cv_px", "cv_over_floor", "cv_ratio_sd")
 
 #: How far the headline curve may sit from the floor (the issue's criterion).
 FLOOR_TOLERANCE = 0.02
@@ -200,15 +201,20 @@ def headline_check(result: ReproduceResult) -> dict[str, Any]:
     ``within`` (worst ≤ :data:`FLOOR_TOLERANCE`), ``ratio_sd`` (sampling sd of the ratio at
     that point), and ``points`` (all (experiment, x, ratio)).
     """
-    pts = [(s["experiment"], s["x"], s["rms_over_floor"], s["ratio_sd"])
+    pts = [(s["experiment"], s["x"], s["rms_over_floor"], s["ratio_sd"], s["cv_over_floor"],
+            s["cv_ratio_sd"])
            for s in result.summary if s["method"] == result.headline
            and s["experiment"] in ("noise", "size")]
     if not pts:
         return {"worst": math.nan, "where": None, "within": False, "ratio_sd": math.nan,
-                "points": []}
-    e, x, r, sd = max(pts, key=lambda p: abs(p[2] - 1))
+                "points": [], "cv_worst": math.nan, "cv_where": None, "cv_within": False,
+                "cv_ratio_sd": math.nan}
+    e, x, r, sd, _, _ = max(pts, key=lambda p: abs(p[2] - 1))
+    ce, cx, _, _, cr, csd = max(pts, key=lambda p: abs(p[4] - 1))
     return {"worst": abs(r - 1), "where": (e, x), "within": abs(r - 1) <= FLOOR_TOLERANCE,
-            "ratio_sd": sd, "points": [(p[0], p[1], p[2]) for p in pts]}
+            "ratio_sd": sd, "points": [(p[0], p[1], p[2]) for p in pts],
+            "cv_worst": abs(cr - 1), "cv_where": (ce, cx),
+            "cv_within": abs(cr - 1) <= FLOOR_TOLERANCE, "cv_ratio_sd": csd}
 
 
 def _reading(result: ReproduceResult) -> list[str]:
@@ -232,6 +238,15 @@ def _reading(result: ReproduceResult) -> list[str]:
                    + (f", so the gap is the sampling of the {result.trials} data sets "
                       f"({hc['worst'] / hc['ratio_sd']:.1f} standard deviations), not the "
                       "method." if not hc["within"] and opt <= 1.001 else "."))
+        ce, cx = hc["cv_where"]
+        out.append(f"The floor is an expectation, so the fairer comparison removes the sampling "
+                   f"of the {result.trials} data sets with a control variate (the simulated "
+                   f"noise's own mean square, whose expectation 2σ² is known exactly; unbiased, "
+                   f"see the method notes): this estimate of {head}'s expected RMS "
+                   + ("lies" if hc["cv_within"] else "does NOT lie")
+                   + f" within {FLOOR_TOLERANCE:.0%} of the floor at every point; its worst point "
+                   f"is {ce} = {cx:g}, {hc['cv_worst']:.2%} from it (standard deviation "
+                   f"{hc['cv_ratio_sd']:.2%}).")
     noise = _by(result, "noise")
     xs = _xs(result, "noise")
     if xs:
