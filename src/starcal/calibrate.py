@@ -42,9 +42,12 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     free : iterable of str, optional
         Names of the parameters to estimate (overrides the flags in ``parameters``).
     seed : int, optional
-        Seed for methods that draw random numbers (``numpy.random.default_rng(seed)``).
+        Seed for methods that draw random numbers (``numpy.random.default_rng(seed)``); when
+        None one is drawn and recorded in ``result.seed``.
     weights : array_like, shape (N,), optional
-        Per-position weights (1/σ); by default taken from ``data.sigma`` where present.
+        Per-position weights (1/σ; finite, > 0, only their ratios matter); by default 1/σ from
+        ``data.sigma`` where present, else √n_frames where the positions average different
+        numbers of frames.
     options : mapping, optional
         Passed to the solver (for LM: ``ftol``, ``xtol``, ``gtol``, ``c1``, ``growth``, ...).
     loss : {"linear", "huber", "cauchy"}
@@ -72,11 +75,14 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     params = parameters if parameters is not None else Parameters.nominal(sensor)
     if free is not None:
         params = params.with_free(free)
-    if weights is None and data.sigma is not None:
-        weights = 1.0 / data.sigma
     check_lab_data(data, sensor, params)
+    weights = _weights(data, weights)
     problem = LabProblem(data, params, weights)
     solver = SOLVERS[method]
+    if seed is None:  # draw one, so that the result can say which and be reproduced
+        seed = int(np.random.SeedSequence().generate_state(1)[0])
+    elif not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise InputError(f"seed must be a whole number >= 0, got {seed!r}")
     rng = np.random.default_rng(seed)
     x0 = params.pack()
     problem.residuals_and_jacobian(x0)  # loads the compiled kernels before the clock starts
@@ -92,8 +98,33 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
         raise InputError(f"method {method}: {e}") from None
     elapsed = time.perf_counter() - t0
     result = CalibrationResult.from_solver(method, problem, sensor, res, elapsed)
+    result.seed = int(seed)
     robust.annotate(result, problem, data, loss, loss_scale)
     return result
+
+
+def _weights(data: LabData, weights: Any) -> np.ndarray | None:
+    """Per-position weights: given ones (checked), else 1/σ from the data, else √n_frames.
+
+    Weights are relative: the covariance rule rescales by the residual variance, so only their
+    ratios matter.  Without σ, a position averaged over n frames has σ/√n, hence √n.
+    """
+    n = len(data)
+    if weights is not None:
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (n,):
+            raise InputError(f"weights must have one value per position, shape ({n},); got "
+                             f"shape {w.shape}")
+        bad = np.flatnonzero(~(np.isfinite(w) & (w > 0)))
+        if bad.size:
+            raise InputError(f"weights must be finite and > 0; {data.row_label(int(bad[0]))} "
+                             f"has {w[bad[0]]:g}")
+        return w
+    if data.sigma is not None:
+        return 1.0 / data.sigma
+    if data.n_frames is not None and np.ptp(data.n_frames) > 0:
+        return np.sqrt(data.n_frames.astype(float))
+    return None
 
 
 def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
@@ -116,6 +147,20 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
             raise InputError(f"{data.row_label(int(bad[0]))}: {name} is not a finite number")
+    for name in ("theta1", "theta2"):
+        bad = np.flatnonzero(np.abs(getattr(data, name)) > 2 * math.pi)
+        if bad.size:
+            i = int(bad[0])
+            raise InputError(f"{data.row_label(i)}: turntable angle {name} = "
+                             f"{math.degrees(getattr(data, name)[i]):g} deg is beyond ±360 deg")
+    if data.sigma is not None:
+        bad = np.flatnonzero(~(np.isfinite(data.sigma) & (data.sigma > 0)))
+        if bad.size:
+            raise InputError(f"{data.row_label(int(bad[0]))}: sigma must be finite and > 0")
+    if data.n_frames is not None:
+        bad = np.flatnonzero(data.n_frames < 1)
+        if bad.size:
+            raise InputError(f"{data.row_label(int(bad[0]))}: n_frames must be >= 1")
     off = np.flatnonzero(~sensor.contains(data.x, data.y, OFF_DETECTOR_MARGIN_PX))
     if off.size:
         i = int(off[0])

@@ -101,6 +101,9 @@ class CalibrationResult:
     #: Whether the fit weighted the positions (then ``sigma_px`` is a scale factor, ≈ 1 when
     #: the given σ are right, not a noise in px).
     weighted: bool = False
+    #: The seed the method's random numbers came from (None where the caller bypassed the
+    #: front door); with the same data and options it reproduces the result.
+    seed: int | None = None
 
     @property
     def converged(self) -> bool:

@@ -63,10 +63,10 @@ def parse_lab_csv(text: str, source: str = "<text>") -> LabData:
             raise InputError(f"{source}, line {lines[bad[0]]}: sigma_px must be > 0")
     if "n_frames" in values:
         nf = values["n_frames"]
-        bad = np.flatnonzero((nf < 1) | (nf != np.round(nf)))
+        bad = np.flatnonzero((nf < 1) | (nf > 1e9) | (nf != np.round(nf)))
         if bad.size:
             raise InputError(f"{source}, line {lines[bad[0]]}: n_frames must be a whole "
-                             "number >= 1")
+                             "number from 1 to 1e9")
     if "position" in values:
         return _average_frames(values, lines, source)
     return LabData(np.radians(values["theta1_deg"]), np.radians(values["theta2_deg"]),

@@ -1,0 +1,91 @@
+"""The front door, ``calibrate()``: what it refuses, what it records, how it weights."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from starcal.calibrate import calibrate
+from starcal.data.lab import LabData
+from starcal.data.simulate import simulate
+from starcal.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return simulate("paper", n_points=80, noise_px=0.04, seed=4)
+
+
+@pytest.mark.parametrize("weights, text", [
+    (np.zeros(80), "finite and > 0"),
+    (np.full(80, np.nan), "finite and > 0"),
+    (-np.ones(80), "finite and > 0"),
+    (np.ones(5), "one value per position"),
+])
+def test_bad_weights_are_refused(sim, weights, text):
+    with pytest.raises(InputError, match=text):
+        calibrate(sim.data, "lm", sensor=sim.sensor, weights=weights)
+
+
+def _with(data, **kw):
+    d = dict(theta1=data.theta1, theta2=data.theta2, x=data.x, y=data.y, sigma=data.sigma,
+             n_frames=data.n_frames, source="test")
+    d.update(kw)
+    return LabData(**d)
+
+
+def test_bad_sigma_and_angles_are_refused(sim):
+    with pytest.raises(InputError, match="sigma must be finite and > 0"):
+        calibrate(_with(sim.data, sigma=np.r_[np.ones(79), 0.0]), "lm", sensor=sim.sensor)
+    t1 = sim.data.theta1.copy()
+    t1[3] = np.radians(400.0)
+    with pytest.raises(InputError, match="position 3: turntable angle theta1 = 400 deg"):
+        calibrate(_with(sim.data, theta1=t1), "lm", sensor=sim.sensor)
+
+
+def test_bad_seed_is_refused(sim):
+    with pytest.raises(InputError, match="seed"):
+        calibrate(sim.data, "woa-lm", sensor=sim.sensor, seed=-1)
+
+
+def test_the_seed_is_recorded_and_reproduces(sim):
+    a = calibrate(sim.data, "woa-lm", sensor=sim.sensor)  # no seed: one is drawn
+    assert isinstance(a.seed, int) and a.seed >= 0
+    b = calibrate(sim.data, "woa-lm", sensor=sim.sensor, seed=a.seed)
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.nfev == b.nfev
+
+
+def test_frames_weight_the_positions_when_no_sigma_is_given():
+    # Half the positions average 100 frames, half 1: the 100-frame means are 10× more precise,
+    # so weights √n_frames must be used; with them f's stderr is about 3× smaller than when
+    # every position counts alike (the 1-frame half then dominates the scatter).
+    s = simulate("paper", n_points=120, noise_px=0.1, seed=2)
+    rng = np.random.default_rng(0)
+    nf = np.where(np.arange(120) % 2 == 0, 100, 1)
+    noise = 0.1 / np.sqrt(nf)[:, None] * rng.standard_normal((120, 2))
+    xy = s.true_xy + noise
+    d = LabData(s.data.theta1, s.data.theta2, xy[:, 0], xy[:, 1], n_frames=nf, source="frames")
+    weighted = calibrate(d, "lm", sensor=s.sensor)
+    plain = calibrate(d, "lm", sensor=s.sensor, weights=np.ones(120))
+    assert weighted.weighted and not plain.weighted
+    assert weighted.stderr["f"] < 0.5 * plain.stderr["f"]
+    # The weighted fit is also the better one: closer to the truth in its own stderr units on
+    # average over the parameters (a fixed seed; the plain fit's errors are ~3× larger).
+    err_w = np.mean([abs(weighted.params[n] - s.truth[n]) for n in ("u0", "v0")])
+    err_p = np.mean([abs(plain.params[n] - s.truth[n]) for n in ("u0", "v0")])
+    assert err_w < err_p
+
+
+def test_robust_loss_with_the_default_method_on_clean_data():
+    # The robust stage is an LM refinement of the method's least-squares answer: with the
+    # global default method it must not restart from random whales (it did, and failed 6 of 10
+    # clean data sets).  Clean data: the Huber fit lands on the least-squares optimum's RMS to
+    # within 1 % (Huber barely changes a fit without outliers).
+    for seed in range(5):
+        s = simulate("paper", noise_px=0.04, seed=seed)
+        ls = calibrate(s.data, "lm", sensor=s.sensor)
+        rb = calibrate(s.data, "woa-lm", sensor=s.sensor, seed=seed, loss="huber")
+        assert rb.success, rb.message
+        assert "LM refinement" in rb.message
+        assert rb.rms <= 1.01 * ls.rms
