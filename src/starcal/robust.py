@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputError
+from .solvers.result import SolverResult
 
 Array = NDArray[np.float64]
 
@@ -216,7 +217,7 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     """Minimise the robust objective of ``problem`` with ``solver``.
 
     A preliminary least-squares fit with ``solver`` (converged or not; plain LM's answer where
-    that is better) starts the robust one: from far away (nominal values,
+    that is better) starts the robust one, which is an LM refinement whatever the method: from far away (nominal values,
     residuals of hundreds of px) a loss scale of a few hundredths of a px would make the robust
     objective nearly L1 everywhere, which Gauss-Newton steps handle badly.  Without
     ``loss_scale`` the scale is :data:`DEFAULT_SCALE_SIGMAS` (per loss) robust σ of that fit's
@@ -246,7 +247,17 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
         sig = robust_sigma(problem.pixel_residuals(pre.x))
         loss_scale = DEFAULT_SCALE_SIGMAS[loss] * sig if sig > 0 else FLAG_FLOOR_PX
     rp = RobustProblem(problem, loss, loss_scale * problem.weights)
-    return solver(rp, x0, rng=rng, **opts), rp, float(loss_scale)
+    # The robust stage refines an answer that is already close, so it is LM's job whatever the
+    # method: global methods ignore x0 and would restart from random whales, where residuals of
+    # hundreds of px make a scale of a few hundredths of a px turn the objective into L1.
+    from .solvers import lm
+
+    ref = lm.solve(rp, x0, **(opts if solver is lm.solve else {}))
+    res = SolverResult(ref.x, ref.cost, ref.fun, ref.jac, ref.status,
+                       f"{loss} loss, LM refinement of the least-squares answer: {ref.message}",
+                       ref.success, pre.nit + ref.nit, pre.nfev + ref.nfev, pre.njev + ref.njev,
+                       {"least_squares": pre.info, "refinement": ref.info})
+    return res, rp, float(loss_scale)
 
 
 def annotate(result, problem, data, loss: str = "linear",
