@@ -4,6 +4,8 @@ population, and saying so when nothing is verified."""
 from __future__ import annotations
 
 import numpy as np
+
+from starcal.solvers.result import STATUS
 import pytest
 
 from starcal.data.simulate import simulate
@@ -92,6 +94,7 @@ def test_goes_back_to_the_population_and_says_so_when_nothing_verifies(problem):
     # the next-best distinct whales, then fresh populations, and finally reports failure.
     r = hybrid.solve(problem, None, rng=5, probe_max_iter=1, probes=2, max_rounds=3)
     assert not r.success and r.info["verdict"] == "unverified"
+    assert r.status == 6 and "unverified" in STATUS[r.status]
     log = r.info["log"]
     assert [e["round"] for e in log] == [0, 0, 1, 1, 2, 2]
     assert all(e["verdict"].startswith("rejected: LM did not converge") for e in log)

@@ -245,7 +245,9 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
         msg = (f"no LM probe converged in {max_rounds} rounds; returning the best whale, "
                "which is not an optimum")
     info["verdict"] = verdict
-    return SolverResult(res.x, res.cost, res.fun, res.jac, res.status, msg, success,
+    # An unverified answer is not LM's "converged", whatever the probe said: status 6.
+    status = res.status if success else 6
+    return SolverResult(res.x, res.cost, res.fun, res.jac, status, msg, success,
                         nit + woa_iter, nfev + woa_nfev, njev, info)
 
 

@@ -18,6 +18,7 @@ STATUS = {
     3: "converged: relative step below xtol",
     4: "converged: objective reached zero",
     5: "finished: population budget spent",
+    6: "unverified: no answer passed the test of being the global optimum",
 }
 
 
