@@ -29,18 +29,29 @@ class Sensor:
 
     def __post_init__(self) -> None:
         dx, dy = self.pixel_size_mm
+        # Pixel units (night sky) use 1; physical pixels are micrometres.  Outside this range
+        # the distortion bounds (∝ diagonal⁻⁴) underflow or overflow.
         for name, v in (("Dx", dx), ("Dy", dy)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v <= 10):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+                    and math.isfinite(v) and 1e-6 <= v <= 10):
                 raise InputError(f"pixel size {name} = {v!r} mm makes no sense "
-                                 "(expected a finite value in (0, 10] mm)")
+                                 "(expected a value from 1e-6 to 10 mm)")
         w, h = self.resolution_px
         for name, v in (("width", w), ("height", h)):
             if not (isinstance(v, int) and not isinstance(v, bool) and 2 <= v <= 1_000_000):
                 raise InputError(f"resolution {name} = {v!r} px makes no sense "
                                  "(expected an integer from 2 to 1000000)")
         f = self.focal_length_mm
-        if not (isinstance(f, (int, float)) and math.isfinite(f) and f > 0):
+        if not (isinstance(f, (int, float)) and not isinstance(f, bool) and math.isfinite(f)
+                and f > 0):
             raise InputError(f"focal length {f!r} makes no sense (expected a positive finite value)")
+        # A star sensor sees less than a hemisphere and more than a speck: the half-diagonal
+        # field of view must lie between 0.01° and 80°.
+        half = math.degrees(math.atan(math.hypot(w * dx, h * dy) / 2.0 / f))
+        if not 0.01 <= half <= 80.0:
+            raise InputError(f"focal length {f:g} with a {w}x{h} detector of {dx:g} x {dy:g} mm "
+                             f"pixels gives a half field of view of {half:.3g} deg; expected "
+                             "0.01 to 80 deg (wrong units?)")
         object.__setattr__(self, "pixel_size_mm", (float(dx), float(dy)))
         object.__setattr__(self, "focal_length_mm", float(f))
 

@@ -166,7 +166,9 @@ def check_sky_data(matches: SkyMatches, resolution: tuple[int, int], n_intrinsic
         bad = np.flatnonzero(~np.isfinite(getattr(matches, name)))
         if bad.size:
             raise InputError(f"{matches.row_label(int(bad[0]))}: {name} is not a finite number")
-    sensor = Sensor((1.0, 1.0), tuple(resolution), 1.0)
+    # Only the detector's geometry matters here; f = the larger side is a placeholder that
+    # any sensor validation accepts (a field of about 60°).
+    sensor = Sensor((1.0, 1.0), tuple(resolution), float(max(resolution)))
     off = np.flatnonzero(~sensor.contains(matches.x, matches.y, OFF_DETECTOR_MARGIN_PX))
     if off.size:
         i = int(off[0])

@@ -169,7 +169,7 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
     seed : int, optional
         Seed of the global method, where one is needed.
     """
-    centre = Sensor((1.0, 1.0), tuple(resolution), 1.0).centre_px
+    centre = Sensor((1.0, 1.0), tuple(resolution), float(max(resolution))).centre_px
     f_pairs = focal_from_pairs(matches, centre)
     # A given FOV goes first; the star pairs' own f is the fallback for images where it fails
     # (a FOV off by more than the factor-2 bound of f, say).
