@@ -30,7 +30,7 @@ DESCRIPTIONS = {"f": "focal length", "u0": "principal point, column", "v0": "pri
                 "alpha": "beam azimuth", "beta": "beam inclination"}
 INDEX = {n: i for i, n in enumerate(PARAMETER_NAMES)}
 #: Estimated unless the user says otherwise (MODEL.md §4): the data fix only f/Dx and f/Dy,
-#: and the beam angles are degenerate with the installation unless the user frees them.
+#: and the beam angles are strongly correlated with the installation angles (weakly determined).
 DEFAULT_FREE = ("f", "u0", "v0", "q1", "q2", "p1", "p2", "phi1", "phi2", "phi3")
 INTRINSIC = ("f", "u0", "v0", "q1", "q2", "p1", "p2", "Dx", "Dy")
 DISTORTION = ("q1", "q2", "p1", "p2")
