@@ -146,3 +146,27 @@ def test_unbounded_box_is_refused():
     q = Quadratic([0.0], [-np.inf], [1.0])
     with pytest.raises(InputError, match="finite bounds"):
         woa.solve(q, None, rng=0)
+
+
+def test_woa_stays_short_of_the_floor_even_in_a_box_around_the_truth():
+    # The claim printed by `starcal compare` and the reproduce report: with the paper-sized
+    # budget, WOA in a box 1/100 as wide as the default one, centred on the truth, still ends
+    # several times above the floor (measured 0.29-0.65 px for seeds 0-2 at σ = 0.04 px,
+    # floor 0.056 px).
+    from starcal.calibrate import calibrate
+    from starcal.data.simulate import simulate
+    from starcal.metrics import statistical_floor
+    from starcal.model.parameters import Parameters
+
+    sim = simulate("paper", noise_px=0.04, seed=1)
+    nominal = Parameters.nominal(sim.sensor)
+    half = (nominal.upper - nominal.lower) / 2 * 0.01
+    v = sim.truth.values
+    box = {n: (v[i] - half[i], v[i] + half[i])
+           for i, n in enumerate(nominal.names) if nominal.free[i]}
+    params = sim.truth.with_free(nominal.free_names).with_bounds(**box)
+    floor = statistical_floor(0.04, 197, 10)
+    for seed in range(3):
+        r = calibrate(sim.data, "woa", sensor=sim.sensor, parameters=params, seed=seed)
+        assert 3 * floor < r.rms < 2.0, r.rms
+        assert not r.success

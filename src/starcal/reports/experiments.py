@@ -39,7 +39,11 @@ FLOOR_TOLERANCE = 0.02
 
 _WHY = {
     "woa": "WOA alone is a population search that spends its budget without a local "
-           "refinement, so it stops short of the optimum",
+           "refinement, so it stops short of the optimum; here it searches the whole default "
+           "box of an unknown sensor (φ3 over the circle, the principal point anywhere), and "
+           "even a box 1/100 as wide centred on the truth leaves it at 0.3–0.6 px (measured, "
+           "σ = 0.04 px), so the paper's 0.12–0.17 px implies a box set close around the "
+           "answer, which the paper does not give",
     "li": "Li's method evaluates the distortion at the observed (distorted) points rather than "
           "the ideal ones, a model bias that more data do not remove",
     "two-step": "the two-step method fits f, principal point and tilts without distortion and "
