@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,8 +58,8 @@ class CalibrationResult:
     nit, nfev, njev : int
     time_s : float
         Wall time of the solve.
-    info : dict
-        Solver-specific extras.
+    info : object or None
+        The solver's own record (see :class:`~starcal.solvers.result.SolverResult`).
     warnings : list of str
     loss, loss_scale, flagged, robust_sigma_px, outliers
         The robust loss used and the outlier flags (see :mod:`starcal.robust`).
@@ -87,7 +88,7 @@ class CalibrationResult:
     nfev: int
     njev: int
     time_s: float
-    info: dict = field(default_factory=dict)
+    info: Any = None
     warnings: list[str] = field(default_factory=list)
     #: Loss the fit minimised (``"linear"``: least squares) and its scale in px (None: linear).
     loss: str = "linear"

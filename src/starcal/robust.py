@@ -211,6 +211,15 @@ def flag_outliers(weighted: ArrayLike, pixel: ArrayLike,
     return Flags(flagged, sigma, robust_sigma(p), normalized, float(threshold))
 
 
+@dataclass(frozen=True)
+class RobustInfo:
+    """A robust fit's extras: the method's least-squares answer that started it, and the LM
+    refinement's own record."""
+
+    least_squares: SolverResult
+    refinement: Any
+
+
 def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
                  loss_scale: float | None, rng=None,
                  options: Mapping[str, Any] | None = None):
@@ -256,7 +265,7 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     res = SolverResult(ref.x, ref.cost, ref.fun, ref.jac, ref.status,
                        f"{loss} loss, LM refinement of the least-squares answer: {ref.message}",
                        ref.success, pre.nit + ref.nit, pre.nfev + ref.nfev, pre.njev + ref.njev,
-                       {"least_squares": pre.info, "refinement": ref.info})
+                       RobustInfo(pre, ref.info))
     return res, rp, float(loss_scale)
 
 

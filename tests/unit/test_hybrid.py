@@ -66,13 +66,13 @@ def test_an_exact_fit_is_accepted(paper_clean):
 
 def test_accepts_the_optimum_and_logs_the_hand_off(problem, optimum):
     r = hybrid.solve(problem, None, rng=3)
-    assert r.success and r.info["verdict"] == "accepted"
+    assert r.success and r.info.verdict == "accepted"
     assert r.cost == pytest.approx(optimum.cost, rel=1e-9)
-    last = r.info["log"][-1]
-    assert last["verdict"].startswith("accepted") and last["lm_status"] > 0
+    last = r.info.log[-1]
+    assert last.verdict.startswith("accepted") and last.lm_status > 0
     # Every evaluation is counted: the whales, each probe's LM, and each probe's start.
-    assert r.info["woa_nfev"] % 30 == 0
-    assert r.nfev == r.info["woa_nfev"] + sum(e["lm_nfev"] + 1 for e in r.info["log"])
+    assert r.info.woa_nfev % 30 == 0
+    assert r.nfev == r.info.woa_nfev + sum(e.lm_nfev + 1 for e in r.info.log)
 
 
 def test_stagnation_hands_over_early(problem):
@@ -93,11 +93,11 @@ def test_goes_back_to_the_population_and_says_so_when_nothing_verifies(problem):
     # Probes given one LM iteration never converge: every start is rejected, the hybrid tries
     # the next-best distinct whales, then fresh populations, and finally reports failure.
     r = hybrid.solve(problem, None, rng=5, probe_max_iter=1, probes=2, max_rounds=3)
-    assert not r.success and r.info["verdict"] == "unverified"
+    assert not r.success and r.info.verdict == "unverified"
     assert r.status == 6 and "unverified" in STATUS[r.status]
-    log = r.info["log"]
-    assert [e["round"] for e in log] == [0, 0, 1, 1, 2, 2]
-    assert all(e["verdict"].startswith("rejected: LM did not converge") for e in log)
+    log = r.info.log
+    assert [e.round for e in log] == [0, 0, 1, 1, 2, 2]
+    assert all(e.verdict.startswith("rejected: LM did not converge") for e in log)
     assert "no LM probe converged" in r.message
 
 
@@ -114,18 +114,18 @@ def test_a_model_error_is_confirmed_not_accepted():
     p = LabProblem(sim.data, params)
     best = lm.solve(p, params.pack())
     r = hybrid.solve(p, None, rng=2)
-    assert r.success and r.info["verdict"] == "confirmed"
+    assert r.success and r.info.verdict == "confirmed"
     assert r.cost == pytest.approx(best.cost, rel=1e-9)
-    verdicts = [e["verdict"] for e in r.info["log"]]
+    verdicts = [e.verdict for e in r.info.log]
     assert any("systematic residuals" in v for v in verdicts)
     assert verdicts[-1].startswith("confirmed")
-    assert len({e["round"] for e in r.info["log"]}) >= 4
+    assert len({e.round for e in r.info.log}) >= 4
     assert "may not describe the data" in r.message
 
 
 def test_wrong_known_noise_is_confirmed_with_a_warning(problem, optimum):
     r = hybrid.solve(problem, None, rng=1, noise_px=SIGMA / 3)
-    assert r.info["verdict"] == "confirmed" and r.cost == pytest.approx(optimum.cost, rel=1e-9)
+    assert r.info.verdict == "confirmed" and r.cost == pytest.approx(optimum.cost, rel=1e-9)
 
 
 def test_neighbours_fall_back_to_order_without_positions():

@@ -117,7 +117,7 @@ class TestWOA(SolverContract):
         # WOA promises no optimum; what it does promise is a leader that never gets worse and
         # improves on the initial population.
         r = self.run(_problem(clean))
-        h = r.info["history"]
+        h = r.info.history
         assert np.all(np.diff(h) <= 0) and h[-1] < h[0]
         assert r.cost == pytest.approx(0.5 * h[-1], rel=1e-9)
 

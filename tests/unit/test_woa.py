@@ -55,7 +55,7 @@ def test_vectorised_equals_plain(lab, variant):
     b = woa.solve_plain(lab, None, rng=9, max_iter=25, **variant)
     # Same random numbers in the same order and the same arithmetic: the same trajectory.
     np.testing.assert_allclose(a.x, b.x, rtol=1e-12, atol=0)
-    np.testing.assert_allclose(a.info["history"], b.info["history"], rtol=1e-12)
+    np.testing.assert_allclose(a.info.history, b.info.history, rtol=1e-12)
     assert a.nfev == b.nfev == 30 * 25 + 1
 
 

@@ -40,13 +40,14 @@ The paper says WOA and LM are fused "dynamically" without saying how.  The rule 
 5. After ``max_rounds`` the best converged answer is returned; ``success`` is True only if it
    was accepted or confirmed, and the message says which.
 
-``info["log"]`` records every probe: round, WOA iterations, start fitness, LM status and RMS,
-the test statistic and the verdict.
+``info`` is a :class:`HybridInfo`; its ``log`` records every probe (:class:`Probe`): round,
+WOA iterations, start fitness, LM status and RMS, the test statistic and the verdict.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -58,6 +59,57 @@ from .result import SolverResult
 from .woa import Swarm
 
 Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Probe:
+    """One LM probe of the hybrid.
+
+    Attributes
+    ----------
+    round, woa_iter : int
+        The population round and its WOA iterations before the hand-off.
+    start_cost : float
+        ``0.5 Σ r²`` at the whale LM started from.
+    lm_status, lm_nit, lm_nfev : int
+        LM's status code, iterations and residual evaluations.
+    rms : float
+        RMS of the weighted residuals LM ended at.
+    statistic : float
+        The acceptance test's statistic (NaN when LM did not converge).
+    verdict : str
+        ``"accepted: ..."``, ``"confirmed: ..."`` or ``"rejected: ..."`` with the reason.
+    """
+
+    round: int
+    woa_iter: int
+    start_cost: float
+    lm_status: int
+    lm_nit: int
+    lm_nfev: int
+    rms: float
+    statistic: float
+    verdict: str
+
+
+@dataclass(frozen=True)
+class HybridInfo:
+    """The hybrid's extras: every probe, the verdict and the budget spent.
+
+    Attributes
+    ----------
+    log : tuple of Probe
+    verdict : str
+        ``"accepted"``, ``"confirmed"`` or ``"unverified"``.
+    rounds, woa_iterations, lm_probes, woa_nfev : int
+    """
+
+    log: tuple[Probe, ...]
+    verdict: str
+    rounds: int
+    woa_iterations: int
+    lm_probes: int
+    woa_nfev: int
 
 
 class Judge:
@@ -157,8 +209,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
     Returns
     -------
     SolverResult
-        ``info``: ``log`` (one dict per probe), ``verdict`` (``"accepted"``, ``"confirmed"``
-        or ``"unverified"``), ``rounds``, ``woa_iterations``, ``lm_probes``, ``woa_nfev``.
+        ``info``: a :class:`HybridInfo`.
     """
     if min(probes, max_rounds, probe_max_iter, confirm_rounds) < 1:
         raise InputError("woa-lm options probes, max_rounds, probe_max_iter and confirm_rounds "
@@ -169,7 +220,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
     lm_opts = dict(lm_options or {})
     lm_opts["max_iter"] = min(int(lm_opts.get("max_iter", probe_max_iter)), probe_max_iter)
     judge = Judge(problem, noise_px=noise_px, whiteness_min=whiteness_min, exact_rms=exact_rms)
-    log: list[dict] = []
+    log: list[Probe] = []
     found: list[tuple[SolverResult, int, str]] = []  # converged answers, round, verdict
     nfev = njev = nit = woa_iter = woa_nfev = 0
     chosen: tuple[SolverResult, str, str] | None = None
@@ -188,43 +239,39 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
             nfev += res.nfev
             njev += res.njev
             nit += res.nit
-            entry = {"round": rnd, "woa_iter": swarm.t, "start_cost": 0.5 * _ssq(problem, x_start),
-                     "lm_status": res.status, "lm_nit": res.nit, "lm_nfev": res.nfev,
-                     "rms": math.sqrt(2.0 * res.cost / judge.n) if math.isfinite(res.cost) else math.inf}
+            rms = math.sqrt(2.0 * res.cost / judge.n) if math.isfinite(res.cost) else math.inf
+            start_ssq = _ssq(problem, x_start)
             nfev += 1
+
+            def probe(statistic: float, verdict: str) -> Probe:
+                return Probe(rnd, swarm.t, 0.5 * start_ssq, res.status, res.nit, res.nfev, rms,
+                             statistic, verdict)
+
             if not res.success:
-                entry.update(statistic=math.nan, verdict="rejected: LM did not converge "
-                             f"({res.message})")
-                log.append(entry)
+                log.append(probe(math.nan, f"rejected: LM did not converge ({res.message})"))
                 continue
             ok, stat, why = judge(res)
-            entry["statistic"] = stat
             if ok:
-                entry["verdict"] = "accepted: " + why
-                log.append(entry)
+                log.append(probe(stat, "accepted: " + why))
                 chosen = (res, "accepted", why)
                 break
             found.append((res, rnd, why))
             # A non-white answer pinned on a bound of the box is a trap of the box, not a model
             # error (LM's active set lets it converge there): it never counts as confirmed.
-            pinned = bool(res.info.get("active"))
+            pinned = bool(res.info.active)
             same = [] if pinned else sorted(
-                {f[1] for f in found if not f[0].info.get("active")
+                {f[1] for f in found if not f[0].info.active
                  and abs(f[0].cost - res.cost) <= 1e-9 * max(res.cost, 1e-300)})
             if pinned:
                 why += "; parameters pinned on the box's bounds"
             if len(same) >= confirm_rounds:
-                entry["verdict"] = (f"confirmed: reached in rounds {', '.join(map(str, same))}; "
-                                    + why)
-                log.append(entry)
+                log.append(probe(stat, f"confirmed: reached in rounds "
+                                       f"{', '.join(map(str, same))}; " + why))
                 chosen = (res, "confirmed", why)
                 break
-            entry["verdict"] = "rejected: " + why
-            log.append(entry)
+            log.append(probe(stat, "rejected: " + why))
         if chosen is not None:
             break
-    info = {"log": log, "rounds": rnd + 1, "woa_iterations": woa_iter, "lm_probes": len(log),
-            "woa_nfev": woa_nfev}
     if chosen is not None:
         res, verdict, why = chosen
         msg = (f"{res.message}; global optimum {verdict} ({why})" if verdict == "accepted" else
@@ -244,7 +291,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
         res = SolverResult(x, 0.5 * float(r @ r), r, None, -1, "", False)
         msg = (f"no LM probe converged in {max_rounds} rounds; returning the best whale, "
                "which is not an optimum")
-    info["verdict"] = verdict
+    info = HybridInfo(tuple(log), verdict, rnd + 1, woa_iter, len(log), woa_nfev)
     # An unverified answer is not LM's "converged", whatever the probe said: status 6.
     status = res.status if success else 6
     return SolverResult(res.x, res.cost, res.fun, res.jac, status, msg, success,

@@ -10,10 +10,12 @@ method evaluates the distortion at the *observed* point instead,
 (:mod:`.lm`) from the given initial values (the nominal ones at the front door), so it also
 shares LM's dependence on them.  The result is reported in the complete model: ``fun`` and
 ``cost`` are the complete model's residuals at Li's answer (Li's own objective is in
-``info["li_cost"]``), so comparisons show the bias honestly.
+``info.li_cost``), so comparisons show the bias honestly.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -131,11 +133,18 @@ def solve(problem: LabProblem, x0: ArrayLike, *, rng=None, **lm_options) -> Solv
     -------
     SolverResult
         ``x`` Li's estimate; ``fun``, ``cost``, ``jac`` of the complete model there;
-        ``info["li_cost"]`` Li's own objective.
+        ``info`` a :class:`LiInfo` holding Li's own objective.
     """
     problem = require_lab(problem, "li")
     lp = LiProblem(problem)
     res = lm.solve(lp, x0, **lm_options)
     r, J = problem.residuals_and_jacobian(res.x)
     return SolverResult(res.x, 0.5 * float(r @ r), r, J, res.status, res.message, res.success,
-                        res.nit, res.nfev + 1, res.njev + 1, info={"li_cost": res.cost})
+                        res.nit, res.nfev + 1, res.njev + 1, info=LiInfo(res.cost))
+
+
+@dataclass(frozen=True)
+class LiInfo:
+    """Li's extras: ``li_cost``, its own objective (distortion at the observed points)."""
+
+    li_cost: float

@@ -13,11 +13,13 @@ and the paper's setting stays available as ``ftol=0.01`` (or ``PAPER_OPTIONS``).
 Bounds are honoured by an active set: a parameter sitting on a bound that the gradient
 pushes outward is held there for the step, and the damped system is solved for the others.
 (Merely clipping the full step makes LM crawl along the bound for thousands of iterations
-when the optimum lies outside the box.)  ``info["active"]`` lists the indices of free
+when the optimum lies outside the box.)  ``info.active`` lists the indices of free
 parameters that ended on a bound.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -26,6 +28,13 @@ from scipy.linalg.lapack import dposv as _posv
 
 from ..problem import LeastSquaresProblem
 from .result import STATUS, SolverResult
+
+@dataclass(frozen=True)
+class LMInfo:
+    """LM's extras: ``active``, the indices of free parameters that ended on a bound."""
+
+    active: tuple[int, ...] = ()
+
 
 #: The paper's settings: stop on a relative change of the objective below 0.01, no scaling.
 PAPER_OPTIONS = {"ftol": 0.01, "xtol": 0.0, "gtol": 0.0, "scale": False}
@@ -153,4 +162,4 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
     success = status > 0
     on_bound = np.flatnonzero((x <= lo) | (x >= hi))
     return SolverResult(x, cost, r, J, status, STATUS[status], success, nit, nfev, njev,
-                        info={"active": [int(i) for i in on_bound]})
+                        info=LMInfo(tuple(int(i) for i in on_bound)))

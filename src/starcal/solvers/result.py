@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,8 +46,9 @@ class SolverResult:
     nit, nfev, njev : int
         Iterations, residual evaluations (one per parameter vector, so a population of 30 costs
         30) and Jacobian evaluations.
-    info : dict
-        Solver-specific extras (for example the hybrid's switching log), documented by each solver.
+    info : object or None
+        A solver-specific record, a frozen dataclass documented by its solver (``LMInfo``,
+        ``WOAInfo``, ``HybridInfo``, ``LiInfo``, ``TwoStepInfo``, ``RobustInfo``).
     """
 
     x: Array
@@ -59,4 +61,4 @@ class SolverResult:
     nit: int = 0
     nfev: int = 0
     njev: int = 0
-    info: dict = field(default_factory=dict)
+    info: Any = None

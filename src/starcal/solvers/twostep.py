@@ -14,7 +14,7 @@ how much.  ``fun``/``cost``/``jac`` are those of the complete model at the two-s
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -44,9 +44,8 @@ def solve(problem: LabProblem, x0: ArrayLike, *, rng=None, **lm_options) -> Solv
     Returns
     -------
     SolverResult
-        ``success`` is step 1's convergence (step 2 is exact).  ``info``: ``step1_cost`` (the
-        distortion-free objective), ``distortion_rank`` (rank of step 2's design matrix) and
-        ``clipped`` (distortion coefficients pulled back to their bounds).
+        ``success`` is step 1's convergence (step 2 is exact).  ``info``: a
+        :class:`TwoStepInfo`.
     """
     problem = require_lab(problem, "two-step")
     x0 = np.asarray(x0, dtype=float)
@@ -60,7 +59,7 @@ def solve(problem: LabProblem, x0: ArrayLike, *, rng=None, **lm_options) -> Solv
         nfev, njev, nit, step1_cost = s1.nfev, s1.njev, s1.nit, s1.cost
     else:
         status, message, success, step1_cost = 3, STATUS[3], True, float("nan")
-    info = {"step1_cost": step1_cost, "distortion_rank": 0, "clipped": []}
+    rank, clipped_names = 0, ()
     if dist.size:
         full = inner.parameters.unpack(x[keep])
         ideal = inner.predict(full)  # (2, N) px without distortion
@@ -79,14 +78,33 @@ def solve(problem: LabProblem, x0: ArrayLike, *, rng=None, **lm_options) -> Solv
         if fixed_k:  # fixed distortion keeps its value: move its effect to the right-hand side
             b = b - A[:, fixed_k] @ np.array([vals[INDEX[DISTORTION[k]]] for k in fixed_k])
         coef, _, rank, _ = np.linalg.lstsq(A[:, free_k], b, rcond=None)
-        info["distortion_rank"] = int(rank)
+        rank = int(rank)
         lo, hi = problem.lower[dist], problem.upper[dist]
         clipped = np.minimum(np.maximum(coef, lo), hi)
-        info["clipped"] = [names[k] for k, c, d in zip(dist, coef, clipped) if c != d]
+        clipped_names = tuple(names[k] for k, c, d in zip(dist, coef, clipped) if c != d)
         x[dist] = clipped
     r, J = problem.residuals_and_jacobian(x)
     return SolverResult(x, 0.5 * float(r @ r), r, J, status, message, success, nit,
-                        nfev + 1, njev + 1, info)
+                        nfev + 1, njev + 1, TwoStepInfo(step1_cost, rank, clipped_names))
+
+
+@dataclass(frozen=True)
+class TwoStepInfo:
+    """The two-step method's extras.
+
+    Attributes
+    ----------
+    step1_cost : float
+        The distortion-free objective after step 1.
+    distortion_rank : int
+        Rank of step 2's linear design matrix.
+    clipped : tuple of str
+        Distortion coefficients pulled back to their bounds.
+    """
+
+    step1_cost: float
+    distortion_rank: int
+    clipped: tuple[str, ...]
 
 
 # -- helpers shared with Li's method (both need the lab model's structure) --------------

@@ -41,6 +41,8 @@ trajectory; the plain one exists to test the fast one and to show the speed rati
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import math
 
 import numpy as np
@@ -219,7 +221,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
     -------
     SolverResult
         The leader.  ``status`` 5 and ``success`` False: a population method that spent its
-        budget cannot claim an optimum.  ``info["history"]`` (T,) is the best sum of squares
+        budget cannot claim an optimum.  ``info.history`` (T,) is the best sum of squares
         after each iteration.
     """
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
@@ -333,16 +335,35 @@ def _move(U, star, D, a, a2, b, vector, shrinking, per_dim, lo, hi, out):
             out[i, j] = min(max(v, lo[j]), hi[j])
 
 
+@dataclass(frozen=True)
+class WOAInfo:
+    """WOA's extras.
+
+    Attributes
+    ----------
+    history : ndarray, shape (T,)
+        Best sum of squares after each iteration.
+    n_whales : int
+    coefficients, spiral, random_whale : str
+        The variant used (see :func:`solve`).
+    normalize : bool
+    """
+
+    history: np.ndarray
+    n_whales: int
+    coefficients: str
+    spiral: str
+    random_whale: str
+    normalize: bool
+
+
 def _result(problem: LeastSquaresProblem, swarm: Swarm) -> SolverResult:
     x = swarm.best_x
     r = problem.residuals(x)
     cost = 0.5 * float(r @ r)
     return SolverResult(x, cost, r, None, 5, STATUS[5], False, swarm.t, swarm.nfev + 1, 0,
-                        info={"history": np.array(swarm.history), "n_whales": swarm.M,
-                              "variant": {"coefficients": swarm.coefficients,
-                                          "spiral": swarm.spiral,
-                                          "random_whale": swarm.random_whale,
-                                          "normalize": swarm.normalize}})
+                        info=WOAInfo(np.array(swarm.history), swarm.M, swarm.coefficients,
+                                     swarm.spiral, swarm.random_whale, swarm.normalize))
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
