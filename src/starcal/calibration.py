@@ -11,8 +11,9 @@ File format ``starcal.calibration/1`` (MODEL.md §8)::
 Further keys written here: ``sensor.focal_length_nominal_mm``, ``correlation`` (names and
 matrix of the free parameters), ``outliers`` (the flagged positions: index, file line, angles,
 centroid, residual in px and in robust σ; see :mod:`starcal.robust`) and, in ``fit``, the
-solver's status, message and counts, the loss (``loss``, ``loss_scale_px``) and
-``robust_sigma_px``.
+solver's status, message and counts, the seed of its random numbers (``seed``), the residual
+scale (``sigma_px`` in px, or ``residual_scale``, dimensionless, for a weighted fit), the loss
+(``loss``, ``loss_scale_px``) and ``robust_sigma_px``.
 """
 
 from __future__ import annotations
@@ -49,7 +50,8 @@ class Calibration:
     sensor : Sensor
     parameters : dict[str, float]
         By MODEL.md name and unit.
-    stderr : dict[str, float]
+    stderr : dict[str, float or None]
+        Of the free parameters; None where the data did not determine it.
     fit : dict
         How it was obtained (method, rms_px, n_points, converged, ...).
     extra : dict
@@ -58,7 +60,7 @@ class Calibration:
 
     sensor: Sensor
     parameters: dict[str, float]
-    stderr: dict[str, float] = field(default_factory=dict)
+    stderr: dict[str, float | None] = field(default_factory=dict)
     fit: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -137,12 +139,21 @@ class Calibration:
 
     # -- files ----------------------------------------------------------------------------
     @classmethod
-    def from_result(cls, result) -> "Calibration":
-        """The calibration a :class:`~starcal.result.CalibrationResult` found."""
+    def from_result(cls, result) -> Calibration:
+        """The calibration a :class:`~starcal.result.CalibrationResult` found.
+
+        ``fit`` records the seed of the method's random numbers (``seed``), so that the fit
+        can be repeated, and the residual scale: ``sigma_px`` (px) for an unweighted fit,
+        ``residual_scale`` (dimensionless, about 1 when the given σ are right) for a weighted
+        one.
+        """
+        seed = getattr(result, "seed", None)
+        scale_key = "residual_scale" if getattr(result, "weighted", False) else "sigma_px"
         fit = {"method": result.method, "rms_px": result.rms, "n_points": result.n_points,
                "converged": bool(result.success), "status": result.status,
                "message": result.message, "n_free": result.n_free,
-               "sigma_px": result.sigma_px, "iterations": result.nit,
+               "seed": int(seed) if seed is not None else None,
+               scale_key: result.sigma_px, "iterations": result.nit,
                "function_evaluations": result.nfev, "jacobian_evaluations": result.njev,
                "loss": getattr(result, "loss", "linear"),
                "loss_scale_px": getattr(result, "loss_scale", None),
@@ -170,18 +181,24 @@ class Calibration:
         d.update(self.extra)
         return d
 
+    def to_json(self) -> str:
+        """The text of the JSON file (no NaN or infinity: those are written as null)."""
+        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+
     def save(self, path: str | os.PathLike) -> None:
         """Write the JSON file atomically."""
-        write_text(path, json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n")
+        write_text(path, self.to_json())
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Calibration":
+    def load(cls, path: str | os.PathLike) -> Calibration:
         """Read a ``starcal.calibration/1`` JSON file, with a clear error for anything amiss."""
         p = Path(path)
         try:
-            d = json.loads(p.read_text(encoding="utf-8"))
+            d = json.loads(p.read_text(encoding="utf-8-sig"))  # a BOM from an editor is harmless
         except FileNotFoundError:
             raise InputError(f"{p}: no such file") from None
+        except IsADirectoryError:
+            raise InputError(f"{p}: is a folder, not a calibration JSON file") from None
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             raise InputError(f"{p}: not a JSON file ({e})") from None
         except OSError as e:
@@ -189,30 +206,149 @@ class Calibration:
         return cls.from_dict(d, str(p))
 
     @classmethod
-    def from_dict(cls, d: Any, source: str = "<calibration>") -> "Calibration":
+    def from_dict(cls, d: Any, source: str = "<calibration>") -> Calibration:
+        """A calibration from the parsed JSON of a ``starcal.calibration/1`` file.
+
+        Every section is type-checked, so that a malformed file is one :class:`InputError`
+        naming ``source`` and the key, never a crash later or a silently changed value.
+
+        Parameters
+        ----------
+        d : any
+            The parsed JSON.
+        source : str
+            File name for messages.
+
+        Returns
+        -------
+        Calibration
+
+        Raises
+        ------
+        InputError
+            Not a calibration; a section that is not an object; a sensor that is not
+            ``pixel_size_mm`` 2 positive finite numbers and ``resolution_px`` 2 whole numbers; a
+            parameter missing, not a finite number, or ``f`` (``Dx``, ``Dy``) not positive; a
+            stderr that is not a number >= 0 or null, or names no parameter; a ``fit`` entry of
+            the wrong type.
+        """
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise InputError(f"{source}: not a starcal calibration (expected \"format\": "
                              f"\"{FORMAT}\")")
-        try:
-            s = d["sensor"]
-            sensor = Sensor(tuple(float(v) for v in s["pixel_size_mm"]),
-                            tuple(int(v) for v in s["resolution_px"]),
-                            float(s.get("focal_length_nominal_mm",
-                                        d["parameters"].get("f", 1.0))))
-            params = {k: float(v) for k, v in d["parameters"].items()}
-        except (KeyError, TypeError, ValueError) as e:
-            raise InputError(f"{source}: malformed sensor or parameters ({e!r})") from None
-        unknown = [k for k in params if k not in PARAMETER_NAMES]
+        s = _section(d, "sensor", source, required=True)
+        p = _section(d, "parameters", source, required=True)
+        params: dict[str, float] = {}
+        for k, v in p.items():
+            params[k] = _number(v, f"parameters.{k}", source,
+                                positive=k in _POSITIVE_PARAMETERS)
         missing = [k for k in _REQUIRED if k not in params]
         if missing:
             raise InputError(f"{source}: parameters lack {', '.join(missing)}")
-        if any(not math.isfinite(v) for v in params.values()):
-            raise InputError(f"{source}: a parameter is not a finite number")
+        pixel = _pair(s, "pixel_size_mm", source, lambda v, w: _number(v, w, source,
+                                                                       positive=True))
+        res = _pair(s, "resolution_px", source, lambda v, w: _whole(v, w, source))
+        f_nominal = (_number(s["focal_length_nominal_mm"], "sensor.focal_length_nominal_mm",
+                             source, positive=True)
+                     if s.get("focal_length_nominal_mm") is not None else params["f"])
+        try:
+            sensor = Sensor(pixel, res, f_nominal)
+        except InputError as e:  # a range the Sensor refuses (e.g. a 1-px detector)
+            raise InputError(f"{source}: sensor: {e}") from None
+        stderr: dict[str, float | None] = {}
+        for k, v in _section(d, "stderr", source).items():
+            if k not in params:
+                raise InputError(f"{source}: stderr.{k}: no such parameter in \"parameters\"")
+            stderr[k] = None if v is None else _number(v, f"stderr.{k}", source, nonneg=True)
+        fit = _section(d, "fit", source)
+        for k, kind in _FIT_TYPES.items():
+            if fit.get(k) is not None:
+                _check_fit_value(fit[k], k, kind, source)
+        unknown = [k for k in params if k not in PARAMETER_NAMES]
         extra = {k: v for k, v in d.items()
                  if k not in ("format", "sensor", "parameters", "stderr", "fit")}
         if unknown:
             extra.setdefault("unknown_parameters", unknown)
-        return cls(sensor, params, dict(d.get("stderr", {})), dict(d.get("fit", {})), extra)
+        return cls(sensor, params, stderr, dict(fit), extra)
+
+
+#: Parameters that are lengths or scales: zero or negative is nonsense (f = -35 mm).
+_POSITIVE_PARAMETERS = frozenset({"f", "Dx", "Dy"})
+
+#: Types of the ``fit`` entries that code reads or MODEL.md §8 lists; each may also be null.
+_FIT_TYPES = {"method": "str", "rms_px": "nonneg", "n_points": "count", "converged": "bool",
+              "noise_px": "nonneg", "sigma_px": "nonneg", "residual_scale": "nonneg",
+              "n_free": "count", "seed": "count"}
+
+
+def _type_name(v: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean",
+            type(None): "null"}.get(type(v), type(v).__name__)
+
+
+def _section(d: dict, key: str, source: str, required: bool = False) -> dict:
+    # A section must be a JSON object; optional ones may be absent.
+    if key not in d:
+        if required:
+            raise InputError(f"{source}: no \"{key}\" section")
+        return {}
+    v = d[key]
+    if not isinstance(v, dict):
+        raise InputError(f"{source}: \"{key}\" must be an object, got {_type_name(v)}")
+    return v
+
+
+def _number(v: Any, where: str, source: str, *, positive: bool = False,
+            nonneg: bool = False) -> float:
+    # JSON true/false are ints to Python: refuse them, or "f": true would be 1 mm.
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(f"{source}: {where} must be a number, got {_type_name(v)} {v!r}")
+    try:
+        x = float(v)
+    except OverflowError:  # an integer beyond float range
+        x = math.inf
+    if not math.isfinite(x):
+        raise InputError(f"{source}: {where} is {v!r}, not a finite number")
+    if positive and not x > 0:
+        raise InputError(f"{source}: {where} must be > 0, got {v!r}")
+    if nonneg and x < 0:
+        raise InputError(f"{source}: {where} must be >= 0, got {v!r}")
+    return x
+
+
+def _whole(v: Any, where: str, source: str) -> int:
+    # 1024.0 is a whole number; 1024.7 must not be truncated to 1024 without a word.
+    if isinstance(v, float) and math.isfinite(v) and v.is_integer():
+        return int(v)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise InputError(f"{source}: {where} must be a whole number, got {v!r}")
+    return v
+
+
+def _pair(s: dict, key: str, source: str, item) -> tuple:
+    where = f"sensor.{key}"
+    if key not in s:
+        raise InputError(f"{source}: {where} is missing")
+    v = s[key]
+    if not isinstance(v, list) or len(v) != 2:
+        raise InputError(f"{source}: {where} must be a list of 2 numbers, got {v!r}")
+    return tuple(item(x, f"{where}[{i}]") for i, x in enumerate(v))
+
+
+def _check_fit_value(v: Any, key: str, kind: str, source: str) -> None:
+    where = f"fit.{key}"
+    if kind == "str":
+        ok = isinstance(v, str)
+    elif kind == "bool":
+        ok = isinstance(v, bool)
+    elif kind == "count":
+        ok = isinstance(v, int) and not isinstance(v, bool) and v >= 0
+    else:
+        _number(v, where, source, nonneg=True)
+        return
+    if not ok:
+        want = {"str": "a string", "bool": "true or false",
+                "count": "a whole number >= 0"}[kind]
+        raise InputError(f"{source}: {where} must be {want} or null, got {v!r}")
 
 
 def _noise_px(result) -> float:

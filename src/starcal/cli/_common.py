@@ -1,13 +1,18 @@
-"""Options and printing shared by subcommands."""
+"""Options, output checks and printing shared by subcommands."""
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
+from collections.abc import Callable, Mapping
+from pathlib import Path
 
 from ..errors import InputError
 from ..model.sensor import Sensor, parse_resolution
+
+PathLike = str | os.PathLike
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -20,7 +25,19 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def positive_float(name: str):
+def positive_float(name: str) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number > 0.
+
+    Parameters
+    ----------
+    name : str
+        The option, for the message (``--noise``).
+
+    Returns
+    -------
+    callable
+        ``str -> float``, raising :class:`argparse.ArgumentTypeError` for anything else.
+    """
     def parse(text: str) -> float:
         try:
             v = float(text)
@@ -31,6 +48,162 @@ def positive_float(name: str):
                                              f"got {text!r}")
         return v
     return parse
+
+
+def nonneg_float(name: str) -> Callable[[str], float]:
+    """An argparse ``type``: a finite number >= 0 (a noise level that may be zero).
+
+    Parameters
+    ----------
+    name : str
+        The option, for the message.
+
+    Returns
+    -------
+    callable
+        ``str -> float``, raising :class:`argparse.ArgumentTypeError` for anything else.
+    """
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
+        if not (math.isfinite(v) and v >= 0):  # also refuses nan, which compares False
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number >= 0, "
+                                             f"got {text!r}")
+        return v
+    return parse
+
+
+def _int_at_least(name: str, lo: int, what: str) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a whole number") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}")
+        return v
+    return parse
+
+
+def nonneg_int(name: str) -> Callable[[str], int]:
+    """An argparse ``type``: a whole number >= 0 (a seed: numpy refuses negative ones).
+
+    Parameters
+    ----------
+    name : str
+        The option, for the message (``--seed``).
+
+    Returns
+    -------
+    callable
+        ``str -> int``, raising :class:`argparse.ArgumentTypeError` for anything else.
+    """
+    return _int_at_least(name, 0, "a whole number >= 0")
+
+
+def positive_int(name: str) -> Callable[[str], int]:
+    """An argparse ``type``: a whole number >= 1 (a count of points, frames, trials).
+
+    Parameters
+    ----------
+    name : str
+        The option, for the message (``--points``).
+
+    Returns
+    -------
+    callable
+        ``str -> int``, raising :class:`argparse.ArgumentTypeError` for anything else.
+    """
+    return _int_at_least(name, 1, "at least 1")
+
+
+def _same(a: Path, b: Path) -> bool:
+    # Resolved paths catch ./x vs x and symlinks; samefile also catches hard links.
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one does not exist (yet): then only the resolved paths can tell
+        return False
+
+
+def check_outputs(inputs: Mapping[str, PathLike | None],
+                  outputs: Mapping[str, PathLike | None],
+                  folders: Mapping[str, PathLike | None] | None = None) -> None:
+    """Refuse, before any work, output paths that would fail or destroy something.
+
+    Run before reading or computing anything, so that a bad path never leaves some outputs
+    written and others not, nor overwrites an input.
+
+    Parameters
+    ----------
+    inputs : mapping of str -> path or None
+        The files read, by the option or argument that names them (``"DATA.csv"``,
+        ``"--truth"``); None entries are skipped.
+    outputs : mapping of str -> path or None
+        The files to write, by option (``"-o"``, ``"--plot"``); None entries are skipped.
+    folders : mapping of str -> path or None, optional
+        Folders to write into (created where missing), by option (``"--out"``).
+
+    Raises
+    ------
+    InputError
+        Naming the option(s): an output that is an input or another output, an output that is
+        a folder or whose folder does not exist or is not writable, a folder option that is an
+        existing file or cannot be created.
+    """
+    ins = [(k, Path(v)) for k, v in inputs.items() if v is not None]
+    files = [(k, Path(v)) for k, v in outputs.items() if v is not None]
+    dirs = [(k, Path(v)) for k, v in (folders or {}).items() if v is not None]
+    written = files + dirs
+    for opt, path in written:
+        for label, inp in ins:
+            if _same(path, inp):
+                raise InputError(f"{opt} {path}: that is the input {label}; refusing to "
+                                 "overwrite it (write the output elsewhere)")
+    for i, (a, pa) in enumerate(written):
+        for b, pb in written[i + 1:]:
+            if _same(pa, pb):
+                raise InputError(f"{a} and {b} must name different files (both are {pa})")
+    for opt, path in files:
+        if path.is_dir():
+            raise InputError(f"{opt} {path}: is a folder; give a file name")
+        folder = path.parent
+        if not folder.is_dir():
+            raise InputError(f"{opt} {path}: folder {folder} does not exist")
+        if not os.access(folder, os.W_OK | os.X_OK):
+            raise InputError(f"{opt} {path}: folder {folder} is not writable")
+    for opt, path in dirs:
+        if path.exists() and not path.is_dir():
+            raise InputError(f"{opt} {path}: exists and is not a folder")
+        parent = path
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent  # the nearest existing ancestor is where mkdir starts
+        if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+            raise InputError(f"{opt} {path}: cannot create files under {parent}")
+
+
+def make_folder(opt: str, path: PathLike) -> Path:
+    """Create a folder option's folder (after :func:`check_outputs` passed), as an InputError.
+
+    Parameters
+    ----------
+    opt : str
+        The option, for the message.
+    path : path-like
+
+    Returns
+    -------
+    Path
+    """
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{opt} {p}: cannot create the folder ({e.strerror or e})") from None
+    return p
 
 
 def add_sensor_options(p: argparse.ArgumentParser) -> None:

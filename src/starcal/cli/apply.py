@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import numpy as np
@@ -11,7 +10,7 @@ from ..calibration import Calibration
 from ..errors import InputError
 from ..io.atomic import write_text
 from ..io.table import parse_table, read_text_file
-from ._common import warn
+from ._common import HelpFormatter, check_outputs, warn
 
 PIXEL_COLUMNS = ("x_px", "y_px")
 VECTOR_COLUMNS = ("v1", "v2", "v3")
@@ -26,7 +25,7 @@ def add_parser(sub) -> None:
                        "--to-pixels reads v1,v2,v3 (any length, v3 > 0) and writes x_px,y_px.  "
                        "Other columns (a star id, ...) are copied through.  Exit code 2 for bad "
                        "input; nothing is written then.",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=HelpFormatter)
     p.add_argument("calibration", metavar="CALIB.json", help="calibration file")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--to-vectors", metavar="PIXELS.csv", help="CSV with x_px,y_px")
@@ -36,6 +35,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    check_outputs({"CALIB.json": args.calibration, "--to-vectors": args.to_vectors,
+                   "--to-pixels": args.to_pixels}, {"-o": args.output})
     cal = Calibration.load(args.calibration)
     if args.to_vectors:
         text = to_vectors_csv(cal, read_text_file(args.to_vectors), args.to_vectors)

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-
-from pathlib import Path
-
 from ..calibrate import calibrate
 from ..calibration import Calibration
 from ..errors import InputError
@@ -13,7 +10,12 @@ from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
 from ..robust import FLAG_THRESHOLD, LOSSES
 from ..solvers import SOLVERS
-from ._common import HelpFormatter, add_sensor_options, positive_float, sensor_from_args, warn
+from ._common import (HelpFormatter, add_sensor_options, check_outputs, nonneg_int, positive_float,
+                      sensor_from_args, warn)
+
+#: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7: the
+#: paper's ε = 0.01 is far too loose to reach the statistical floor).
+LOOSE_FTOL = 1e-6
 
 
 def add_parser(sub) -> None:
@@ -43,33 +45,20 @@ def add_parser(sub) -> None:
     p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
     p.add_argument("--plot", metavar="PNG", help="residual map to write")
-    p.add_argument("--seed", type=int, default=None, help="seed for randomised methods")
+    p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
+                   help="seed for randomised methods (default: one drawn and written in the "
+                   "JSON)")
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
                    help="known centroid σ, px: prints the statistical floor beside the RMS")
     p.add_argument("--free", default=None, metavar="NAMES",
                    help="comma-separated parameters to estimate (default "
                    f"{','.join(DEFAULT_FREE)}; also {', '.join(n for n in PARAMETER_NAMES if n not in DEFAULT_FREE)})")
-    p.add_argument("--ftol", type=float, default=None,
-                   help="LM: stop on this relative change of the objective (paper: 0.01; "
-                   "default 1e-12)")
+    p.add_argument("--ftol", type=positive_float("--ftol"), default=None,
+                   help="LM: stop on this relative change of the objective (paper: 0.01, too "
+                   f"loose: a warning above {LOOSE_FTOL:g}; default 1e-12)")
     p.add_argument("--truth", metavar="JSON", help="true parameters (from simulate --truth), "
                    "printed beside the estimates")
     p.set_defaults(run=run)
-
-
-def _check_outputs(args) -> None:
-    # Refuse before any work, so that a bad path never leaves some files written.
-    outs = [(o, v) for o, v in (("-o", args.output), ("--plot", args.plot),
-                                ("--report", args.report)) if v]
-    for opt, v in outs:
-        folder = Path(v).parent
-        if not folder.is_dir():
-            raise InputError(f"{opt} {v}: folder {folder} does not exist")
-        if Path(v).is_dir():
-            raise InputError(f"{opt} {v}: is a folder")
-    paths = [Path(v).resolve() for _, v in outs]
-    if len(set(paths)) != len(paths):
-        raise InputError("-o, --plot and --report must name different files")
 
 
 def run(args) -> int:
@@ -79,7 +68,9 @@ def run(args) -> int:
                          "--resolution or --focal-length")
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
-    _check_outputs(args)
+    # Before any work, so that a bad path never leaves some files written or an input lost.
+    check_outputs({"DATA.csv": args.data, "--sensor": args.sensor, "--truth": args.truth},
+                  {"-o": args.output, "--plot": args.plot, "--report": args.report})
     if args.sensor:
         from ..io.sensor_toml import read_sensor_toml
 
@@ -131,6 +122,10 @@ def run(args) -> int:
         print(f"note: {a} and {b} are strongly correlated ({c:+.3f}); the data barely separate them")
     for w in res.warnings:
         warn(w)
+    if args.ftol is not None and args.ftol > LOOSE_FTOL:
+        # After the fit, not before: an input error must stay the only line on stderr.
+        warn(f"--ftol {args.ftol:g} is loose: the fit may stop short of the least-squares "
+             f"optimum (use <= {LOOSE_FTOL:g}; MODEL.md §7)")
     if args.output:
         cal = Calibration.from_result(res)
         if cv is not None:

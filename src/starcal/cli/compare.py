@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from ..compare import METHODS, compare, format_table
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..model.parameters import Parameters
 from ..solvers import SOLVERS
-from ._common import HelpFormatter, add_sensor_options, positive_float, sensor_from_args, warn
+from ._common import (HelpFormatter, add_sensor_options, check_outputs, make_folder, nonneg_int,
+                      positive_float, sensor_from_args, warn)
 
 
 def add_parser(sub) -> None:
@@ -21,7 +20,7 @@ def add_parser(sub) -> None:
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
     p.add_argument("--methods", default=",".join(METHODS), metavar="NAMES",
                    help=f"comma-separated methods (of {', '.join(SOLVERS)})")
-    p.add_argument("--seed", type=int, default=0, help="seed for the randomised methods")
+    p.add_argument("--seed", type=nonneg_int("--seed"), default=0, help="seed for the randomised methods")
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
                    help="known centroid σ, px, for the floor (default: the file's sigma_px, "
                    "else estimated from the best fit)")
@@ -36,6 +35,8 @@ def run(args) -> int:
     if bad or not methods:
         raise InputError(f"--methods: unknown method {bad[0]!r}; expected some of "
                          f"{', '.join(SOLVERS)}" if bad else "--methods: no method given")
+    # The folder is checked now and created after the fits, so that bad input leaves none.
+    check_outputs({"DATA.csv": args.data}, {}, folders={"--plot": args.plot})
     sensor = sensor_from_args(args)
     data = read_lab_csv(args.data)
     comp = compare(data, methods, sensor=sensor, parameters=Parameters.nominal(sensor),
@@ -45,10 +46,7 @@ def run(args) -> int:
         if not r.converged and r.method != "woa":
             warn(f"{r.method} DID NOT CONVERGE: {r.message}")
     if args.plot:
-        out = Path(args.plot)
-        if out.exists() and not out.is_dir():
-            raise InputError(f"--plot {out}: exists and is not a folder")
-        out.mkdir(parents=True, exist_ok=True)
+        out = make_folder("--plot", args.plot)
         from ..plots import residual_map
 
         for r in comp.rows:

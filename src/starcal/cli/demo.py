@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from ..calibrate import calibrate
 from ..data.simulate import simulate
 from ..metrics import statistical_floor
 from ..solvers import SOLVERS
-from ._common import HelpFormatter, warn
+from ._common import (HelpFormatter, check_outputs, make_folder, nonneg_float, nonneg_int,
+                      positive_int, warn)
 
 
 def add_parser(sub) -> None:
@@ -17,9 +16,11 @@ def add_parser(sub) -> None:
                        "print the parameters with uncertainties beside the truth and the RMS "
                        "beside the statistical floor, and write a residual plot.",
                        formatter_class=HelpFormatter)
-    p.add_argument("--noise", type=float, default=0.04, metavar="PX", help="centroid σ, px")
-    p.add_argument("--points", type=int, default=197, help="turntable positions")
-    p.add_argument("--seed", type=int, default=1, help="random seed")
+    p.add_argument("--noise", type=nonneg_float("--noise"), default=0.04, metavar="PX",
+                   help="centroid σ, px")
+    p.add_argument("--points", type=positive_int("--points"), default=197,
+                   help="turntable positions")
+    p.add_argument("--seed", type=nonneg_int("--seed"), default=1, help="random seed")
     p.add_argument("--method", choices=sorted(SOLVERS), default=_default_method(),
                    help="calibration method")
     p.add_argument("--out", default="demo-output", metavar="DIR",
@@ -32,6 +33,7 @@ def _default_method() -> str:
 
 
 def run(args) -> int:
+    check_outputs({}, {}, folders={"--out": args.out})  # checked now, created after the fit
     sim = simulate("paper", n_points=args.points, noise_px=args.noise, seed=args.seed)
     res = calibrate(sim.data, args.method, sensor=sim.sensor, seed=args.seed)
     print(f"Simulated the paper's sensor: {len(sim.data)} positions, centroid noise "
@@ -45,8 +47,7 @@ def run(args) -> int:
               f"{fl:.5f} px (ratio {res.rms / fl:.4f})")
     for a, b, c in res.strongly_correlated():
         print(f"note: {a} and {b} are strongly correlated ({c:+.3f})")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_folder("--out", args.out)
     from ..plots import residual_map
 
     png = out / "residuals.png"

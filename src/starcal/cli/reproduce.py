@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import sys
 import time
-from pathlib import Path
 
 from ..errors import InputError
 from ..experiments.paper import DEFAULT_METHODS
-from ._common import warn
+from ._common import HelpFormatter, check_outputs, nonneg_int, positive_int, warn
 
 
 def add_parser(sub) -> None:
@@ -19,11 +17,14 @@ def add_parser(sub) -> None:
                        "against its Cramér-Rao limit, success rate against the initial-guess "
                        "error) with every registered method; write PNG figures, trials.csv, "
                        "summary.csv, report.md and a self-contained report.html into DIR.  "
-                       "Results for a seed do not depend on --workers or --dask.")
-    p.add_argument("--trials", type=int, default=30, help="data sets per sweep point (default 30, as the paper)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the whole run (default 0)")
+                       "Results for a seed do not depend on --workers or --dask.",
+                       formatter_class=HelpFormatter)
+    p.add_argument("--trials", type=positive_int("--trials"), default=30,
+                   help="data sets per sweep point (default 30, as the paper)")
+    p.add_argument("--seed", type=nonneg_int("--seed"), default=0,
+                   help="seed of the whole run (default 0)")
     p.add_argument("--out", default="reproduce-output", metavar="DIR", help="output folder (default reproduce-output)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
+    p.add_argument("--workers", type=positive_int("--workers"), default=None, metavar="N",
                    help="worker processes (default: the CPUs available; 1 runs in-process)")
     p.add_argument("--dask", default=None, metavar="ADDRESS",
                    help="run the trials on the Dask cluster at ADDRESS (tcp://host:8786); "
@@ -71,17 +72,6 @@ def _names(text: str | None, option: str) -> list[str] | None:
     return names
 
 
-def _check_out(out: str) -> None:
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
-    parent = path
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK):
-        raise InputError(f"--out {out}: cannot create files under {parent}")
-
-
 def run(args) -> int:
     from ..experiments import EXPERIMENTS, default_workers, reproduce
     from ..reports.experiments import headline_check, write_outputs
@@ -92,7 +82,7 @@ def run(args) -> int:
     if workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
     experiments = _names(args.experiments, "--experiments") or list(EXPERIMENTS)
-    _check_out(args.out)  # before the long run, not after it
+    check_outputs({}, {}, folders={"--out": args.out})  # before the long run, not after it
     t0 = time.perf_counter()
     res = reproduce(args.trials, args.seed, methods=_names(args.methods, "--methods"),
                     experiments=experiments, workers=workers, dask_address=args.dask,

@@ -2,31 +2,37 @@
 
 from __future__ import annotations
 
+import contextlib
+
+import numpy as np
 
 from ..calibration import Calibration
 from ..data.simulate import PRESETS, simulate
-from ..io.atomic import write_text
-from ..io.labcsv import format_frames_csv, write_lab_csv
-
-from ._common import HelpFormatter
+from ..io.atomic import atomic_path
+from ..io.labcsv import format_frames_csv, format_lab_csv
+from ._common import HelpFormatter, check_outputs, nonneg_float, nonneg_int, positive_int
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("simulate", help="simulate a turntable session (lab CSV)",
                        description="Simulate a turntable calibration session: stars spread "
-                       "evenly over the detector, Gaussian centroid noise, a seed.",
+                       "evenly over the detector, Gaussian centroid noise, a seed.  The CSV's "
+                       "first comment is the command that regenerates it (with the seed drawn, "
+                       "where none was given).",
                        formatter_class=HelpFormatter)
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper",
                    help="sensor and true parameters (paper: MODEL.md §6 as written)")
-    p.add_argument("--noise", type=float, default=0.04, metavar="PX",
+    p.add_argument("--noise", type=nonneg_float("--noise"), default=0.04, metavar="PX",
                    help="Gaussian centroid noise σ per frame and axis, px")
-    p.add_argument("--points", type=int, default=197, metavar="N",
+    p.add_argument("--points", type=positive_int("--points"), default=197, metavar="N",
                    help="turntable positions, spread evenly over the detector")
-    p.add_argument("--frames", type=int, default=1, metavar="K",
+    p.add_argument("--frames", type=positive_int("--frames"), default=1, metavar="K",
                    help="frames per position (the CSV holds their mean)")
     p.add_argument("--frame-level", action="store_true",
                    help="write every frame with a position column instead of the means")
-    p.add_argument("--seed", type=int, default=None, help="random seed (default: fresh entropy)")
+    p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
+                   help="random seed (default: one drawn from fresh entropy, written in the "
+                   "CSV and the truth)")
     p.add_argument("-o", "--output", required=True, metavar="CSV", help="lab CSV to write")
     p.add_argument("--truth", metavar="JSON", help="also write the true parameters "
                    "(calibration JSON format)")
@@ -34,25 +40,36 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
-    from ..errors import InputError
-
-    if args.points < 1:
-        raise InputError(f"--points must be at least 1, got {args.points}")
-    if args.noise < 0:
-        raise InputError(f"--noise must be >= 0 px, got {args.noise:g}")
+    check_outputs({}, {"-o": args.output, "--truth": args.truth})
+    # Draw the seed here rather than leave it to numpy, so that the files can say which.
+    seed = (args.seed if args.seed is not None
+            else int(np.random.SeedSequence().generate_state(1)[0]))
     sim = simulate(args.preset, n_points=args.points, noise_px=args.noise,
-                   n_frames=args.frames, seed=args.seed)
+                   n_frames=args.frames, seed=seed)
     comments = [f"starcal simulate --preset {args.preset} --noise {args.noise:g} "
-                f"--points {args.points} --frames {args.frames} --seed {args.seed}"]
-    if args.frame_level:
-        write_text(args.output, format_frames_csv(sim.data.theta1, sim.data.theta2,
-                                                  sim.frames, comments))
-    else:
-        write_lab_csv(args.output, sim.data, comments)
+                f"--points {args.points} --frames {args.frames} --seed {seed}"
+                + (" --frame-level" if args.frame_level else "")]
+    texts = {args.output: (format_frames_csv(sim.data.theta1, sim.data.theta2, sim.frames,
+                                             comments)
+                           if args.frame_level else format_lab_csv(sim.data, comments))}
     if args.truth:
-        Calibration(sim.sensor, sim.truth.as_dict(), {},
-                    {"method": "simulation truth", "noise_px": args.noise,
-                     "n_points": args.points, "seed": args.seed}).save(args.truth)
+        # rms_px and converged as MODEL.md §8 lists them: the truth fits itself exactly.
+        texts[args.truth] = Calibration(
+            sim.sensor, sim.truth.as_dict(), {},
+            {"method": "simulation truth", "rms_px": 0.0, "n_points": len(sim.data),
+             "converged": True, "noise_px": args.noise, "n_frames": args.frames,
+             "seed": seed}).to_json()
+    _write_all(texts)
     print(f"wrote {len(sim.data)} positions to {args.output}"
-          + (f" and the truth to {args.truth}" if args.truth else ""))
+          + (f" and the truth to {args.truth}" if args.truth else "")
+          + ("" if args.seed is not None else f" (seed {seed})"))
     return 0
+
+
+def _write_all(texts: dict[str, str]) -> None:
+    # Every temporary file is written before any is renamed into place, so that a failure
+    # (disk full, permissions) leaves neither the CSV nor the truth behind, not one of them.
+    with contextlib.ExitStack() as stack:
+        for path, text in texts.items():
+            tmp = stack.enter_context(atomic_path(path))
+            tmp.write_text(text, encoding="utf-8")

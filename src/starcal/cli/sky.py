@@ -2,19 +2,20 @@
 
 from __future__ import annotations
 
-import argparse
 import math
+
+import numpy as np
 
 from ..calibration import Calibration
 from ..errors import InputError
 from ..model.sensor import parse_resolution
-from ..solvers import SOLVERS
 from ..sky.data import read_matches_csv
 from ..sky.fit import (ARCSEC_PER_RAD, SkyFit, check_sky_data, fit_sky, leave_one_image_out,
                        model_free)
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
-from ._common import positive_float, warn
+from ..solvers import SOLVERS
+from ._common import HelpFormatter, check_outputs, nonneg_int, positive_float, warn
 
 #: Units of the intrinsics in pixel units (Dx = Dy = 1), written into the JSON.
 UNITS_PX = {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4", "p1": "px^-1",
@@ -30,7 +31,7 @@ def add_parser(sub) -> None:
                        "one with the least leave-one-image-out error is kept.  Exit code 2 for "
                        "bad input, 3 when the calibration did not converge (the JSON is still "
                        "written, marked \"converged\": false).",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                       formatter_class=HelpFormatter)
     p.add_argument("data", metavar="MATCHES.csv", help="plate-solver matches")
     p.add_argument("--resolution", default=None, metavar="WxH",
                    help="image size in px (required unless the file has width_px,height_px)")
@@ -40,12 +41,15 @@ def add_parser(sub) -> None:
                    help="distortion model; auto chooses by leave-one-image-out error")
     p.add_argument("--method", choices=sorted(SOLVERS), default="lm",
                    help="solver of the joint fit")
-    p.add_argument("--seed", type=int, default=None, help="seed for randomised methods")
+    p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
+                   help="seed for randomised methods (default: one drawn and written in the "
+                   "JSON)")
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
+    check_outputs({"MATCHES.csv": args.data}, {"-o": args.output})
     matches = read_matches_csv(args.data)
     if args.resolution:
         resolution = parse_resolution(args.resolution)
@@ -56,11 +60,14 @@ def run(args) -> int:
     n_intr = max(len(model_free(d)) for d in CANDIDATES.values()) if args.model == "auto" \
         else len(model_free(CANDIDATES[args.model]))
     check_sky_data(matches, resolution, n_intr)
-    start = initialise(matches, resolution, args.fov_deg, seed=args.seed)
+    # Draw the seed here rather than leave it to numpy, so that the JSON can say which.
+    seed = (args.seed if args.seed is not None
+            else int(np.random.SeedSequence().generate_state(1)[0]))
+    start = initialise(matches, resolution, args.fov_deg, seed=seed)
     selection = None
     if args.model == "auto":
         selection = select_model(matches, resolution, start=start, method=args.method,
-                                 seed=args.seed)
+                                 seed=seed)
         fit = selection.best.fit
         cv = selection.best.cv
         print("model selection (LOIO: leave-one-image-out RMS; dBIC: BIC minus the least):")
@@ -69,7 +76,7 @@ def run(args) -> int:
         print()
     else:
         free = model_free(CANDIDATES[args.model])
-        fit = fit_sky(matches, resolution, free, method=args.method, seed=args.seed, start=start)
+        fit = fit_sky(matches, resolution, free, method=args.method, seed=seed, start=start)
         cv = (leave_one_image_out(matches, resolution, free, start, method=args.method)
               if matches.n_images >= 2 else None)
     print(_table(fit))
@@ -85,7 +92,7 @@ def run(args) -> int:
     for w in fit.warnings:
         warn(w)
     if args.output:
-        _calibration(fit, cv, selection).save(args.output)
+        _calibration(fit, cv, selection, seed).save(args.output)
         print(f"wrote {args.output}")
     not_converged = not fit.success or (cv is not None and not cv.converged)
     if not_converged:
@@ -118,7 +125,7 @@ def _images(fit: SkyFit, cv) -> str:
     return "\n".join(lines)
 
 
-def _calibration(fit: SkyFit, cv, selection) -> Calibration:
+def _calibration(fit: SkyFit, cv, selection, seed: int | None = None) -> Calibration:
     ra, dec = fit.boresights()
     attitudes = []
     for k, name in enumerate(fit.matches.names):
@@ -135,7 +142,8 @@ def _calibration(fit: SkyFit, cv, selection) -> Calibration:
                 "status": fit.status, "message": fit.message, "n_free": fit.n_free,
                 "sigma_px": fit.sigma_px, "bic": fit.bic, "iterations": fit.nit,
                 "loio_rms_px": cv.rms_px if cv is not None else None,
-                "loio_converged": bool(cv.converged) if cv is not None else None}
+                "loio_converged": bool(cv.converged) if cv is not None else None,
+                "seed": seed}
     extra = {"units": dict(UNITS_PX, note="pixel units: the pixel size is unknown, so "
                            "pixel_size_mm is [1, 1] and f is in px"),
              "attitudes": attitudes,

@@ -1,6 +1,6 @@
 """Reading CSV tables of numbers: the layer shared by every CSV reader of starcal.
 
-A table is UTF-8 text; ``#`` lines and blank lines are comments; the first other line is the
+A table is UTF-8 text (a leading byte-order mark is dropped); ``#`` lines and blank lines are comments; the first other line is the
 header; cells are split at commas and stripped.  Every problem is one
 :class:`~starcal.errors.InputError` naming the file (and the line, where there is one).
 
@@ -25,7 +25,10 @@ from ..errors import InputError
 
 
 def read_text_file(path: str | os.PathLike, what: str = "CSV file") -> str:
-    """The UTF-8 text of a file.
+    """The UTF-8 text of a file, without a leading byte-order mark.
+
+    Spreadsheets' "CSV UTF-8" export (Excel, LibreOffice) starts the file with a BOM, which
+    would otherwise stick to the first header cell (``'\ufefftheta1_deg'``).
 
     Parameters
     ----------
@@ -44,7 +47,7 @@ def read_text_file(path: str | os.PathLike, what: str = "CSV file") -> str:
     """
     p = Path(path)
     try:
-        return p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise InputError(f"{p}: no such file") from None
     except IsADirectoryError:
