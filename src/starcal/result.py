@@ -127,7 +127,7 @@ class CalibrationResult:
             warnings.append(f"{problem.free_names[i]} = {x[i]:.6g} ended on its bound: the "
                             "least-squares optimum lies outside the search box (bad points? "
                             "wrong nominal values?); its stderr assumes the bound is exact")
-        cov = _covariance(J, s2, problem.free_names, warnings)
+        cov = covariance_from_jacobian(J, s2, problem.free_names, warnings)
         sd = np.sqrt(np.diag(cov))
         with np.errstate(invalid="ignore", divide="ignore"):
             corr = cov / np.outer(sd, sd)
@@ -183,7 +183,12 @@ class CalibrationResult:
                 f"{self.time_s * 1e3:.1f} ms")
 
 
-def _covariance(J: Array, s2: float, names, warnings: list[str]) -> Array:
+def covariance_from_jacobian(J: Array, s2: float, names, warnings: list[str]) -> Array:
+    """``s² (JᵀJ)⁻¹`` by the SVD of the column-scaled Jacobian ``J`` (m, P).
+
+    Directions the data do not determine (singular values below 1e-12 of the largest, on
+    unit-norm columns) get infinite variance, and one line each is appended to ``warnings``.
+    """
     # SVD rather than inverting JᵀJ: the principal point and tilts are strongly coupled, and
     # squaring the condition number would cost half the digits.  Columns are scaled to unit
     # norm first, so that "undetermined" means a near-dependence of the columns, not units

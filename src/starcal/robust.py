@@ -279,7 +279,7 @@ def annotate(result, problem, data, loss: str = "linear",
     the unflagged positions only, ``s² = Σ_inliers |r_w|² / (2 N_in − P)``: one 5 px point would
     otherwise inflate every stderr.
     """
-    from .result import _covariance
+    from .result import covariance_from_jacobian
 
     weights = np.asarray(problem.weights, dtype=float)
     fl = flag_outliers(result.residuals * weights[:, None], result.residuals)
@@ -309,7 +309,7 @@ def annotate(result, problem, data, loss: str = "linear",
         return
     s2 = float(np.sum(rw * rw)) / dof
     warnings: list[str] = []
-    cov = _covariance(result.jac, s2, result.free_names, warnings)
+    cov = covariance_from_jacobian(result.jac, s2, result.free_names, warnings)
     sd = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         result.correlation = cov / np.outer(sd, sd)

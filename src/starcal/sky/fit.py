@@ -23,7 +23,7 @@ from ..metrics import rms
 from ..model import camera
 from ..model.parameters import INTRINSIC, Parameters
 from ..model.sensor import Sensor
-from ..result import _covariance
+from ..result import covariance_from_jacobian
 from ..solvers import SOLVERS, lm
 from .data import SkyMatches, vector_to_radec
 from .init import SkyStart, initialise, kabsch, sky_parameters
@@ -214,11 +214,8 @@ def _wrap(problem: SkyProblem, res, method: str, elapsed: float,
     dof = n2 - P
     s2 = ssq / dof if dof > 0 else math.nan
     warnings: list[str] = []
-    # Scale the columns first: q2 in px⁻⁴ has a column ~1e14 times f's, which the shared
-    # rank test (singular values below 1e-12 of the largest) would take for a degeneracy.
-    D = np.linalg.norm(J, axis=0)
-    D[D == 0] = 1.0
-    cov = _covariance(J / D, s2, problem.free_names, warnings) / np.outer(D, D)
+    # The shared rule scales the columns itself (q2 in px⁻⁴ has a column ~1e14 times f's).
+    cov = covariance_from_jacobian(J, s2, problem.free_names, warnings)
     sd = np.sqrt(np.diag(cov))
     ni = problem.n_intrinsic
     params = problem.parameters.with_free_values(res.x[:ni])
