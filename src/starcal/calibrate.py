@@ -97,10 +97,11 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     except TypeError as e:  # an option the solver does not know
         raise InputError(f"method {method}: {e}") from None
     elapsed = time.perf_counter() - t0
-    result = CalibrationResult.from_solver(method, problem, sensor, res, elapsed)
-    result.seed = int(seed)
-    robust.annotate(result, problem, data, loss, loss_scale)
-    return result
+    plain = problem.problem if loss != "linear" else problem  # the robust wrapper's inner one
+    assessment = robust.assess(plain, res.x, data, loss)
+    return CalibrationResult.from_solver(method, problem, sensor, res, elapsed,
+                                         assessment=assessment, loss=loss,
+                                         loss_scale=loss_scale, seed=int(seed))
 
 
 def _weights(data: LabData, weights: Any) -> np.ndarray | None:

@@ -18,6 +18,7 @@ scale (``sigma_px`` in px, or ``residual_scale``, dimensionless, for a weighted 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -165,7 +166,8 @@ class Calibration:
             from .robust import FLAG_THRESHOLD
 
             extra["outliers"] = {"threshold_robust_sigma": FLAG_THRESHOLD,
-                                 "flagged": _jsonable(list(result.outliers))}
+                                 "flagged": [_jsonable(dataclasses.asdict(o))
+                                             for o in result.outliers]}
         return cls(result.sensor, dict(result.params), dict(result.stderr), fit, extra)
 
     def to_dict(self) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .metrics import rms
 from .model.parameters import DESCRIPTIONS, PARAMETER_NAMES, UNITS, Parameters
 from .model.sensor import Sensor
 from .solvers.result import SolverResult
@@ -97,7 +98,7 @@ class CalibrationResult:
     flagged: Array | None = None
     #: Robust (MAD) σ of the pixel residuals, px.
     robust_sigma_px: float = math.nan
-    #: One dict per flagged position: index, line, x_px, y_px, residual_px, residual_sigma.
+    #: The flagged positions (:class:`starcal.robust.Outlier`).
     outliers: list = field(default_factory=list)
     #: Whether the fit weighted the positions (then ``sigma_px`` is a scale factor, ≈ 1 when
     #: the given σ are right, not a noise in px).
@@ -113,14 +114,23 @@ class CalibrationResult:
 
     @classmethod
     def from_solver(cls, method: str, problem, sensor: Sensor, res: SolverResult,
-                    time_s: float) -> "CalibrationResult":
-        """Wrap a solver's answer: unpack the parameters, compute the covariance and residuals."""
+                    time_s: float, *, assessment=None, loss: str = "linear",
+                    loss_scale: float | None = None,
+                    seed: int | None = None) -> "CalibrationResult":
+        """Wrap a solver's answer: unpack the parameters, compute the covariance and residuals.
+
+        ``problem`` is the one the solver minimised (a robust wrapper for a robust loss);
+        ``assessment`` (:func:`starcal.robust.assess`) supplies the outliers and, for a robust
+        fit, the inlier residual variance that replaces ``Σr²/(2N − P)``.
+        """
         params = problem.parameters.with_free_values(res.x)
         r, J = problem.residuals_and_jacobian(res.x)
         m, P = J.shape
         dof = m - P
         ssq = float(r @ r)
         s2 = ssq / dof if dof > 0 else math.nan
+        if assessment is not None and assessment.inlier_s2 is not None:
+            s2 = assessment.inlier_s2
         warnings: list[str] = []
         x = np.asarray(res.x)
         for i in np.flatnonzero((x <= problem.lower) | (x >= problem.upper)):
@@ -132,16 +142,23 @@ class CalibrationResult:
         with np.errstate(invalid="ignore", divide="ignore"):
             corr = cov / np.outer(sd, sd)
         resid = problem.pixel_residuals(res.x)
-        from .metrics import rms
+        if assessment is not None:
+            warnings += assessment.warnings
+        flags = assessment.flags if assessment is not None else None
         return cls(method=method, parameters=params, sensor=sensor, params=params.as_dict(),
                    stderr=dict(zip(problem.free_names, map(float, sd))),
                    free_names=tuple(problem.free_names), covariance=cov, correlation=corr,
-                   residuals=resid, rms=rms(resid), sigma_px=math.sqrt(s2) if dof > 0 else math.nan,
+                   residuals=resid, rms=rms(resid),
+                   sigma_px=math.sqrt(s2) if math.isfinite(s2) else math.nan,
                    n_points=problem.n_points, n_free=P, cost=0.5 * ssq, x=np.asarray(res.x),
                    jac=J, status=res.status, message=res.message, success=res.success,
                    nit=res.nit, nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info,
                    warnings=warnings,
-                   weighted=not np.all(np.asarray(getattr(problem, "weights", 1.0)) == 1.0))
+                   weighted=not np.all(np.asarray(getattr(problem, "weights", 1.0)) == 1.0),
+                   seed=seed, loss=loss, loss_scale=None if loss == "linear" else loss_scale,
+                   flagged=None if flags is None else flags.flagged,
+                   robust_sigma_px=math.nan if flags is None else flags.sigma_px,
+                   outliers=[] if assessment is None else list(assessment.outliers))
 
     def strongly_correlated(self, threshold: float = 0.95) -> list[tuple[str, str, float]]:
         """Pairs of free parameters whose |correlation| exceeds ``threshold``."""

@@ -269,54 +269,80 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     return res, rp, float(loss_scale)
 
 
-def annotate(result, problem, data, loss: str = "linear",
-             loss_scale: float | None = None) -> None:
-    """Flag the outliers of a finished fit, in place, and fix a robust fit's covariance.
+@dataclass(frozen=True)
+class Outlier:
+    """A flagged position.
 
-    ``result`` is a :class:`~starcal.result.CalibrationResult` made from ``problem`` (a
-    :class:`RobustProblem` for a robust loss).  For a robust fit the covariance keeps the robust
-    Jacobian (flagged points, down-weighted, hardly count) but takes the residual variance from
-    the unflagged positions only, ``s² = Σ_inliers |r_w|² / (2 N_in − P)``: one 5 px point would
-    otherwise inflate every stderr.
+    Attributes
+    ----------
+    index : int
+        Position index in the data.
+    line : int or None
+        Its line in the input file, where known.
+    theta1_deg, theta2_deg : float
+        Turntable angles, degrees.
+    x_px, y_px : float
+        Observed centroid, px.
+    residual_px : float
+        Length of its residual vector, px.
+    residual_sigma : float
+        The same in robust σ of the weighted residuals.
     """
-    from .result import covariance_from_jacobian
 
+    index: int
+    line: int | None
+    theta1_deg: float
+    theta2_deg: float
+    x_px: float
+    y_px: float
+    residual_px: float
+    residual_sigma: float
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """What a finished fit says about its data: outliers and the residual variance to use.
+
+    Attributes
+    ----------
+    flags : Flags
+    outliers : tuple of Outlier
+    inlier_s2 : float or None
+        For a robust fit, the residual variance from the unflagged positions only,
+        ``Σ_inliers |r_w|² / (2 N_in − P)`` (one 5 px point would otherwise inflate every
+        stderr); None for least squares, where the usual rule applies.
+    warnings : tuple of str
+    """
+
+    flags: Flags
+    outliers: tuple[Outlier, ...]
+    inlier_s2: float | None
+    warnings: tuple[str, ...]
+
+
+def assess(problem, x: Array, data, loss: str = "linear") -> Assessment:
+    """Flag the outliers of the fit ``x`` of ``problem`` (the plain problem, not its robust
+    wrapper) and, for a robust loss, the inlier residual variance for the covariance."""
     weights = np.asarray(problem.weights, dtype=float)
-    fl = flag_outliers(result.residuals * weights[:, None], result.residuals)
-    result.flagged = fl.flagged
-    result.robust_sigma_px = fl.sigma_px
-    result.loss = loss
-    result.loss_scale = None if loss == "linear" else loss_scale
-    result.outliers = [
-        {"index": int(i), "line": None if data.rows is None else int(data.rows[i]),
-         "theta1_deg": math.degrees(float(data.theta1[i])),
-         "theta2_deg": math.degrees(float(data.theta2[i])),
-         "x_px": float(data.x[i]), "y_px": float(data.y[i]),
-         "residual_px": float(np.hypot(*result.residuals[i])),
-         "residual_sigma": float(fl.normalized[i])}
-        for i in np.flatnonzero(fl.flagged)]
+    resid = problem.pixel_residuals(x)
+    fl = flag_outliers(resid * weights[:, None], resid)
+    outliers = tuple(
+        Outlier(int(i), None if data.rows is None else int(data.rows[i]),
+                math.degrees(float(data.theta1[i])), math.degrees(float(data.theta2[i])),
+                float(data.x[i]), float(data.y[i]), float(np.hypot(*resid[i])),
+                float(fl.normalized[i]))
+        for i in np.flatnonzero(fl.flagged))
+    warnings: tuple[str, ...] = ()
+    s2 = None
     if loss == "linear":
         if fl.flagged.any():
-            result.warnings.append(
-                f"{int(fl.flagged.sum())} position(s) lie more than {fl.threshold:g} robust σ "
-                f"({fl.sigma_px:.3g} px) from the model and pull this least-squares fit; "
-                "remove them or use a robust loss (--loss huber)")
-        return
-    keep = ~fl.flagged
-    rw = result.residuals[keep] * weights[keep, None]
-    dof = 2 * int(keep.sum()) - result.n_free
-    if dof <= 0:
-        return
-    s2 = float(np.sum(rw * rw)) / dof
-    warnings: list[str] = []
-    cov = covariance_from_jacobian(result.jac, s2, result.free_names, warnings)
-    sd = np.sqrt(np.diag(cov))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        result.correlation = cov / np.outer(sd, sd)
-    result.covariance = cov
-    result.stderr = dict(zip(result.free_names, map(float, sd)))
-    result.sigma_px = math.sqrt(s2)
-
-
-__all__ = ["DEFAULT_SCALE_SIGMAS", "FLAG_THRESHOLD", "Flags", "LOSSES", "RobustProblem", "annotate",
-           "flag_outliers", "rho", "robust_sigma", "solve_robust"]
+            warnings = (f"{int(fl.flagged.sum())} position(s) lie more than {fl.threshold:g} "
+                        f"robust σ ({fl.sigma_px:.3g} px) from the model and pull this "
+                        "least-squares fit; remove them or use a robust loss (--loss huber)",)
+    else:
+        keep = ~fl.flagged
+        rw = resid[keep] * weights[keep, None]
+        dof = 2 * int(keep.sum()) - int(np.size(x))
+        if dof > 0:
+            s2 = float(np.sum(rw * rw)) / dof
+    return Assessment(fl, outliers, s2, warnings)

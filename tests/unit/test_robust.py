@@ -137,7 +137,7 @@ def test_one_bad_centroid_does_not_spoil_the_fit(session, loss, k, dx, dy):
     # Least squares flags the bad point too, but (a corner point has high leverage) it can drag
     # its neighbours beyond 5σ as well: only the robust fit's flags are exact.
     assert plain.flagged[k]
-    assert robust.outliers[0]["index"] == k and robust.outliers[0]["residual_px"] > 4.0
+    assert robust.outliers[0].index == k and robust.outliers[0].residual_px > 4.0
     assert any("robust loss" in w for w in plain.warnings)
     # The inlier-based noise estimate is not inflated by the outlier (clean: ~0.04 px;
     # the two fits see the same 196 good points, so they agree to a few percent).

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 from ..calibrate import calibrate
 from ..calibration import Calibration
 from ..errors import InputError
@@ -110,10 +112,10 @@ def run(args) -> int:
         print(f"outliers: {len(res.outliers)} position(s) beyond {FLAG_THRESHOLD:g} robust σ "
               f"({res.robust_sigma_px:.4g} px):")
         for o in res.outliers:
-            where = f"line {o['line']}" if o["line"] is not None else f"position {o['index']}"
-            print(f"  {where}: theta ({o['theta1_deg']:.6g}, {o['theta2_deg']:.6g}) deg, "
-                  f"centroid ({o['x_px']:.3f}, {o['y_px']:.3f}) px, residual "
-                  f"{o['residual_px']:.4g} px = {o['residual_sigma']:.3g} σ")
+            where = f"line {o.line}" if o.line is not None else f"position {o.index}"
+            print(f"  {where}: theta ({o.theta1_deg:.6g}, {o.theta2_deg:.6g}) deg, "
+                  f"centroid ({o.x_px:.3f}, {o.y_px:.3f}) px, residual "
+                  f"{o.residual_px:.4g} px = {o.residual_sigma:.3g} σ")
     else:
         print(f"outliers: none beyond {FLAG_THRESHOLD:g} robust σ ({res.robust_sigma_px:.4g} px)")
     if cv is not None:
@@ -129,9 +131,9 @@ def run(args) -> int:
     if args.output:
         cal = Calibration.from_result(res)
         if cv is not None:
-            cal.extra["cross_validation"] = {"k": cv.k, "rms_px": cv.rms,
-                                             "expected_rms_px": cv.expected_rms,
-                                             "fold_rms_px": [float(v) for v in cv.fold_rms]}
+            cal = dataclasses.replace(cal, extra={**cal.extra, "cross_validation": {
+                "k": cv.k, "rms_px": cv.rms, "expected_rms_px": cv.expected_rms,
+                "fold_rms_px": [float(v) for v in cv.fold_rms]}})
         cal.save(args.output)
         print(f"wrote {args.output}")
     if args.plot:

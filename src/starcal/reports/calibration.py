@@ -121,10 +121,10 @@ def render_html(result, data, images: dict[str, str], *, title: str, cv: Any = N
         out.append("<table><tr><th>line</th><th>θ1, deg</th><th>θ2, deg</th><th>x, px</th>"
                    "<th>y, px</th><th>residual, px</th><th>robust σ</th></tr>")
         for o in flagged:
-            out.append(f"<tr><td>{o['line'] if o['line'] is not None else o['index']}</td>"
-                       f"<td>{o['theta1_deg']:.6g}</td><td>{o['theta2_deg']:.6g}</td>"
-                       f"<td>{o['x_px']:.3f}</td><td>{o['y_px']:.3f}</td>"
-                       f"<td>{o['residual_px']:.4g}</td><td>{o['residual_sigma']:.3g}</td></tr>")
+            out.append(f"<tr><td>{o.line if o.line is not None else o.index}</td>"
+                       f"<td>{o.theta1_deg:.6g}</td><td>{o.theta2_deg:.6g}</td>"
+                       f"<td>{o.x_px:.3f}</td><td>{o.y_px:.3f}</td>"
+                       f"<td>{o.residual_px:.4g}</td><td>{o.residual_sigma:.3g}</td></tr>")
         out.append("</table>")
     else:
         out.append(f"<p id=\"outliers\">No position lies more than {FLAG_THRESHOLD:g} robust σ "
