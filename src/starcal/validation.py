@@ -119,7 +119,7 @@ def validate(calibration: Calibration, data: LabData, *,
         i = int(bad[0])
         raise InputError(f"{data.row_label(i)}: turntable angles ({math.degrees(data.theta1[i]):g}, "
                          f"{math.degrees(data.theta2[i]):g}) deg put the star behind the sensor")
-    resid = (pred - problem._obs).T
+    resid = pred.T - data.xy
     if sigma_px is not None:
         sig = np.full(len(data), float(sigma_px))
     elif data.sigma is not None:

@@ -132,7 +132,7 @@ def format_lab_csv(data: LabData, comments: list[str] | None = None) -> str:
     for i in range(len(data)):
         cells = [repr(float(t1[i])), repr(float(t2[i])), f"{data.x[i]:.10f}", f"{data.y[i]:.10f}"]
         if data.sigma is not None:
-            cells.append(f"{data.sigma[i]:.6g}")
+            cells.append(repr(float(data.sigma[i])))
         if data.n_frames is not None:
             cells.append(str(int(data.n_frames[i])))
         out.append(",".join(cells))
