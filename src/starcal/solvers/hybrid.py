@@ -240,19 +240,17 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
             njev += res.njev
             nit += res.nit
             rms = math.sqrt(2.0 * res.cost / judge.n) if math.isfinite(res.cost) else math.inf
-            start_ssq = _ssq(problem, x_start)
+            base = {"round": rnd, "woa_iter": swarm.t, "start_cost": 0.5 * _ssq(problem, x_start),
+                    "lm_status": res.status, "lm_nit": res.nit, "lm_nfev": res.nfev, "rms": rms}
             nfev += 1
 
-            def probe(statistic: float, verdict: str) -> Probe:
-                return Probe(rnd, swarm.t, 0.5 * start_ssq, res.status, res.nit, res.nfev, rms,
-                             statistic, verdict)
-
             if not res.success:
-                log.append(probe(math.nan, f"rejected: LM did not converge ({res.message})"))
+                log.append(Probe(**base, statistic=math.nan,
+                                 verdict=f"rejected: LM did not converge ({res.message})"))
                 continue
             ok, stat, why = judge(res)
             if ok:
-                log.append(probe(stat, "accepted: " + why))
+                log.append(Probe(**base, statistic=stat, verdict="accepted: " + why))
                 chosen = (res, "accepted", why)
                 break
             found.append((res, rnd, why))
@@ -265,11 +263,11 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
             if pinned:
                 why += "; parameters pinned on the box's bounds"
             if len(same) >= confirm_rounds:
-                log.append(probe(stat, f"confirmed: reached in rounds "
-                                       f"{', '.join(map(str, same))}; " + why))
+                log.append(Probe(**base, statistic=stat, verdict=(
+                    f"confirmed: reached in rounds {', '.join(map(str, same))}; " + why)))
                 chosen = (res, "confirmed", why)
                 break
-            log.append(probe(stat, "rejected: " + why))
+            log.append(Probe(**base, statistic=stat, verdict="rejected: " + why))
         if chosen is not None:
             break
     if chosen is not None:
