@@ -104,6 +104,28 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
                                          loss_scale=loss_scale, seed=int(seed))
 
 
+def check_on_detector(x, y, sensor: Sensor, row_label, whose: str = "the",
+                      hint: str = "; wrong --resolution?") -> None:
+    """Raise :class:`InputError` naming the first centroid off the detector.
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (N,)
+        Centroids, px.
+    sensor : Sensor
+    row_label : callable
+        ``i -> str`` naming point ``i`` (file and line) in the message.
+    whose, hint : str
+        Words around the detector in the message ("the calibration's", a hint to append).
+    """
+    off = np.flatnonzero(~sensor.contains(x, y, OFF_DETECTOR_MARGIN_PX))
+    if off.size:
+        i = int(off[0])
+        w, h = sensor.resolution_px
+        raise InputError(f"{row_label(i)}: centroid ({x[i]:g}, {y[i]:g}) px is off {whose} "
+                         f"{w}x{h} detector ({off.size} such point(s)){hint}")
+
+
 def _weights(data: LabData, weights: Any) -> np.ndarray | None:
     """Per-position weights: given ones (checked), else 1/σ from the data, else √n_frames.
 
@@ -162,12 +184,7 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
         bad = np.flatnonzero(data.n_frames < 1)
         if bad.size:
             raise InputError(f"{data.row_label(int(bad[0]))}: n_frames must be >= 1")
-    off = np.flatnonzero(~sensor.contains(data.x, data.y, OFF_DETECTOR_MARGIN_PX))
-    if off.size:
-        i = int(off[0])
-        w, h = sensor.resolution_px
-        raise InputError(f"{data.row_label(i)}: centroid ({data.x[i]:g}, {data.y[i]:g}) px is off "
-                         f"the {w}x{h} detector ({off.size} such point(s)); wrong --resolution?")
+    check_on_detector(data.x, data.y, sensor, data.row_label)
     R_rot = turntable.turntable_rotation(data.theta1, data.theta2)
     v = params.values
     V = turntable.beam_in_sensor(R_rot, v[INDEX["phi1"]], v[INDEX["phi2"]], v[INDEX["phi3"]],

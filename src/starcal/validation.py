@@ -102,16 +102,11 @@ def validate(calibration: Calibration, data: LabData, *,
     InputError
         Not a lab calibration; a position off the detector or behind the sensor.
     """
-    from .calibrate import OFF_DETECTOR_MARGIN_PX
+    from .calibrate import check_on_detector
 
     params = calibration.lab_parameters()
     sensor = calibration.sensor
-    off = np.flatnonzero(~sensor.contains(data.x, data.y, OFF_DETECTOR_MARGIN_PX))
-    if off.size:
-        i = int(off[0])
-        w, h = sensor.resolution_px
-        raise InputError(f"{data.row_label(i)}: centroid ({data.x[i]:g}, {data.y[i]:g}) px is "
-                         f"off the calibration's {w}x{h} detector ({off.size} such point(s))")
+    check_on_detector(data.x, data.y, sensor, data.row_label, "the calibration's", "")
     problem = LabProblem(data, params)
     pred = problem.predict(params.values)
     bad = np.flatnonzero(~np.isfinite(pred).all(axis=0))

@@ -23,6 +23,7 @@ from ..metrics import rms
 from ..model import camera
 from ..model.parameters import INTRINSIC, Parameters
 from ..model.sensor import Sensor
+from ..calibrate import check_on_detector
 from ..result import covariance_from_jacobian
 from ..solvers import SOLVERS, lm
 from .data import SkyMatches, vector_to_radec
@@ -35,8 +36,6 @@ ARCSEC_PER_RAD = 180.0 * 3600.0 / math.pi
 #: Fewest stars an image may have: 3 attitude parameters need 2 stars, and 4 leave every image
 #: at least 5 equations towards the shared intrinsics (and a held-out image a real test).
 MIN_STARS_PER_IMAGE = 4
-#: Centroids may lie this far outside the detector (px) before they count as bad input.
-OFF_DETECTOR_MARGIN_PX = 2.0
 #: Distortion terms MODEL.md §3 offers; a model names the ones it frees besides f, u0, v0.
 DISTORTION = ("q1", "q2", "p1", "p2")
 
@@ -169,12 +168,7 @@ def check_sky_data(matches: SkyMatches, resolution: tuple[int, int], n_intrinsic
     # Only the detector's geometry matters here; f = the larger side is a placeholder that
     # any sensor validation accepts (a field of about 60°).
     sensor = Sensor((1.0, 1.0), tuple(resolution), float(max(resolution)))
-    off = np.flatnonzero(~sensor.contains(matches.x, matches.y, OFF_DETECTOR_MARGIN_PX))
-    if off.size:
-        i = int(off[0])
-        raise InputError(f"{matches.row_label(i)}: centroid ({matches.x[i]:g}, {matches.y[i]:g}) "
-                         f"px is off the {resolution[0]}x{resolution[1]} detector ({off.size} "
-                         "such star(s)); wrong --resolution?")
+    check_on_detector(matches.x, matches.y, sensor, matches.row_label)
     for k in range(matches.n_images):
         idx = np.flatnonzero(matches.image == k)
         xy = matches.xy[idx] - matches.xy[idx].mean(axis=0)
