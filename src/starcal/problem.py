@@ -160,9 +160,10 @@ class LabProblem:
         if dwc is None:
             dwc = self._no_dwc
         r = np.empty(self.n_residuals)
-        J = np.empty((self.n_residuals, full.size))
-        _kernels.lab_residuals_and_jacobian(full, wc, dwc, self._obs, self.weights, r, J)
-        return r, J[:, self._free]
+        J = np.empty((self.n_residuals, self.n_free))
+        _kernels.lab_residuals_and_jacobian(full, wc, dwc, self._obs, self.weights, self._free,
+                                            r, J)
+        return r, J
 
     def residuals_batch(self, X: ArrayLike) -> Array:
         """Weighted residuals of a population of free vectors: ``(M, P)`` -> ``(M, 2N)``."""

@@ -83,8 +83,9 @@ def lab_residuals_batch(F, wc, obs, weights, out):
 
 
 @njit(cache=True)
-def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, r, J):
-    """Weighted residuals ``r`` (2N,) and their Jacobian ``J`` (2N, 14) w.r.t. the full vector.
+def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, cols, r, J):
+    """Weighted residuals ``r`` (2N,) and their Jacobian ``J`` (2N, P) w.r.t. the parameters
+    ``cols`` (P,) (indices into the full vector: the free ones).
 
     ``dwc`` (2, 3, N): d(beam in the moving frame)/d(α, β).  Rows of points behind the
     sensor get +inf residuals and zero derivatives.
@@ -96,6 +97,8 @@ def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, r, J):
     f, u0, v0, q1, q2, p1, p2 = full[0], full[1], full[2], full[3], full[4], full[5], full[6]
     sx, sy = 1.0 / full[10], 1.0 / full[11]
     dV = np.empty((5, 3))
+    jx = np.zeros(14)  # one point's full Jacobian rows; copied to the free columns below
+    jy = np.zeros(14)
     for i in range(n):
         w0, w1, w2 = wc[0, i], wc[1, i], wc[2, i]
         V0 = R[0, 0] * w0 + R[0, 1] * w1 + R[0, 2] * w2
@@ -131,24 +134,24 @@ def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, r, J):
         gx = xX * a + c * b
         gy = c * a + yY * b
         ax, ay = sx * wt, sy * wt
-        J[i, 0] = ax * gx
-        J[n + i, 0] = ay * gy
-        J[i, 1] = wt
-        J[n + i, 1] = 0.0
-        J[i, 2] = 0.0
-        J[n + i, 2] = wt
-        J[i, 3] = ax * X * r2
-        J[n + i, 3] = ay * Y * r2
-        J[i, 4] = ax * X * r4
-        J[n + i, 4] = ay * Y * r4
-        J[i, 5] = ax * t1
-        J[n + i, 5] = ay * 2.0 * XY
-        J[i, 6] = ax * 2.0 * XY
-        J[n + i, 6] = ay * t2
-        J[i, 10] = -xd * sx * ax
-        J[n + i, 10] = 0.0
-        J[i, 11] = 0.0
-        J[n + i, 11] = -yd * sy * ay
+        jx[0] = ax * gx
+        jy[0] = ay * gy
+        jx[1] = wt
+        jy[1] = 0.0
+        jx[2] = 0.0
+        jy[2] = wt
+        jx[3] = ax * X * r2
+        jy[3] = ay * Y * r2
+        jx[4] = ax * X * r4
+        jy[4] = ay * Y * r4
+        jx[5] = ax * t1
+        jy[5] = ay * 2.0 * XY
+        jx[6] = ax * 2.0 * XY
+        jy[6] = ay * t2
+        jx[10] = -xd * sx * ax
+        jy[10] = 0.0
+        jx[11] = 0.0
+        jy[11] = -yd * sy * ay
         # Angles: dV/dφk = dR_k w, dV/dα,β = R dw.
         for k in range(3):
             for j in range(3):
@@ -161,5 +164,8 @@ def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, r, J):
         fy = f * inv3 * ay
         for k in range(5):
             col = 7 + k if k < 3 else 9 + k
-            J[i, col] = fx * (xX * dV[k, 0] + c * dV[k, 1] - gx * dV[k, 2])
-            J[n + i, col] = fy * (c * dV[k, 0] + yY * dV[k, 1] - gy * dV[k, 2])
+            jx[col] = fx * (xX * dV[k, 0] + c * dV[k, 1] - gx * dV[k, 2])
+            jy[col] = fy * (c * dV[k, 0] + yY * dV[k, 1] - gy * dV[k, 2])
+        for k in range(cols.size):
+            J[i, k] = jx[cols[k]]
+            J[n + i, k] = jy[cols[k]]

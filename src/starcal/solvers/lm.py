@@ -19,12 +19,12 @@ parameters that ended on a bound.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike
-
-from scipy.linalg.lapack import dposv as _posv
 
 from ..problem import LeastSquaresProblem
 from .result import STATUS, SolverResult
@@ -84,32 +84,22 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
                             "or give non-finite residuals", False, 0, nfev, njev)
     P = x.size
     D = np.zeros(P)
+    A = np.empty((P, P))
+    g = np.empty(P)
+    x_new = np.empty(P)
     c = c1
     status = -1
     nit = 0
-    eye = np.eye(P)
     while True:
-        JtJ = J.T @ J
-        if scale:
-            D = np.maximum(D, np.sqrt(JtJ.diagonal()))
-            if not D.all():
-                D[D == 0] = 1.0
-        else:
-            D = np.ones(P)
-        Dinv = 1.0 / D
-        A = JtJ * (Dinv[:, None] * Dinv)
-        g = (J.T @ r) * Dinv
+        # A = D⁻¹JᵀJD⁻¹, g = D⁻¹Jᵀr; D the running maximum of the column norms (or 1).
+        _normal_equations(J, r, D, scale, A, g)
         if cost == 0.0:
             status = 4
             break
         # Active set: on a bound, with the descent direction −g pointing out of the box.
-        active = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
-        inner = ~active if active.any() else None
-        g_in = g if inner is None else g[inner]
-        A_in = A if inner is None else A[np.ix_(inner, inner)]
-        eye_in = eye if inner is None else eye[: g_in.size, : g_in.size]
+        inner = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
         # gtol: the largest cosine between the residual and a Jacobian column (as in MINPACK).
-        if gtol > 0 and (g_in.size == 0 or np.abs(g_in).max() <= gtol * (2 * cost) ** 0.5):
+        if gtol > 0 and _max_abs(g, inner) <= gtol * (2 * cost) ** 0.5:
             status = 1
             break
         if nit >= max_iter:
@@ -117,16 +107,9 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         accepted = False
         while nit < max_iter:
             nit += 1
-            _, h_in, info = _posv(A_in + c * eye_in, -g_in, overwrite_a=1)
-            if info != 0:  # not positive definite at this damping
-                c *= growth
+            if not _damped_step(A, g, c, inner, D, x, lo, hi, x_new):
+                c *= growth  # not positive definite at this damping
                 continue
-            if inner is None:
-                hs = h_in
-            else:
-                hs = np.zeros(P)
-                hs[inner] = h_in
-            x_new = np.minimum(np.maximum(x + hs * Dinv, lo), hi)
             r_new = problem.residuals(x_new)
             nfev += 1
             cost_new = 0.5 * float(r_new @ r_new)
@@ -137,15 +120,16 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
             if c > 1e16:
                 # No step reduces the objective.  At the optimum that is round-off, not failure:
                 # accept it when the undamped step predicts less than ftol of relative decrease.
+                A_in, g_in = A[np.ix_(inner, inner)], g[inner]
                 h = np.linalg.lstsq(A_in, -g_in, rcond=None)[0]
                 predicted = -(g_in @ h) - 0.5 * (h @ A_in @ h)
                 status = 2 if predicted <= max(ftol, 1e-14) * cost else 0
                 break
         if not accepted:
             break
-        step = np.abs(x_new - x) * D
+        step, size = _scaled_step(x, x_new, D)
         rel_change = (cost - cost_new) / cost
-        x, cost = x_new, cost_new
+        x, cost = x_new.copy(), cost_new
         r, J = problem.residuals_and_jacobian(x)
         njev += 1
         nfev += 1
@@ -156,10 +140,98 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         if rel_change < ftol:
             status = 2
             break
-        if step.max() <= xtol * (np.abs(x * D).max() + xtol):
+        if step <= xtol * (size + xtol):
             status = 3
             break
     success = status > 0
     on_bound = np.flatnonzero((x <= lo) | (x >= hi))
     return SolverResult(x, cost, r, J, status, STATUS[status], success, nit, nfev, njev,
                         info=LMInfo(tuple(int(i) for i in on_bound)))
+
+
+@njit(cache=True)
+def _normal_equations(J, r, D, scale, A, g):
+    # In place: D <- max(D, column norms) (or 1), A <- D⁻¹ JᵀJ D⁻¹, g <- D⁻¹ Jᵀ r.
+    m, P = J.shape
+    for a in range(P):
+        for b in range(a, P):
+            s = 0.0
+            for i in range(m):
+                s += J[i, a] * J[i, b]
+            A[a, b] = s
+            A[b, a] = s
+        s = 0.0
+        for i in range(m):
+            s += J[i, a] * r[i]
+        g[a] = s
+    for a in range(P):
+        if scale:
+            n = math.sqrt(A[a, a])
+            if n > D[a]:
+                D[a] = n
+            if D[a] == 0.0:
+                D[a] = 1.0
+        else:
+            D[a] = 1.0
+    for a in range(P):
+        g[a] /= D[a]
+        for b in range(P):
+            A[a, b] /= D[a] * D[b]
+
+
+@njit(cache=True)
+def _max_abs(g, inner):
+    m = 0.0
+    for a in range(g.size):
+        if inner[a] and abs(g[a]) > m:
+            m = abs(g[a])
+    return m
+
+
+@njit(cache=True)
+def _damped_step(A, g, c, inner, D, x, lo, hi, x_new):
+    # Solve (A + c I) h = −g over the inner (not held) parameters by Cholesky, then
+    # x_new = clip(x + h / D).  False when A + c I is not positive definite.
+    idx = np.flatnonzero(inner)
+    k = idx.size
+    L = np.zeros((k, k))
+    for a in range(k):
+        for b in range(a + 1):
+            s = A[idx[a], idx[b]] + (c if a == b else 0.0)
+            for j in range(b):
+                s -= L[a, j] * L[b, j]
+            if a == b:
+                if not s > 0.0:
+                    return False
+                L[a, a] = math.sqrt(s)
+            else:
+                L[a, b] = s / L[b, b]
+    y = np.empty(k)
+    for a in range(k):
+        s = -g[idx[a]]
+        for j in range(a):
+            s -= L[a, j] * y[j]
+        y[a] = s / L[a, a]
+    h = np.empty(k)
+    for a in range(k - 1, -1, -1):
+        s = y[a]
+        for j in range(a + 1, k):
+            s -= L[j, a] * h[j]
+        h[a] = s / L[a, a]
+    x_new[:] = x
+    for a in range(k):
+        i = idx[a]
+        v = x[i] + h[a] / D[i]
+        x_new[i] = min(max(v, lo[i]), hi[i])
+    return True
+
+
+@njit(cache=True)
+def _scaled_step(x, x_new, D):
+    # (max |Δx| D, max |x_new| D): the xtol test in scaled units.
+    step = 0.0
+    size = 0.0
+    for a in range(x.size):
+        step = max(step, abs(x_new[a] - x[a]) * D[a])
+        size = max(size, abs(x_new[a]) * D[a])
+    return step, size
