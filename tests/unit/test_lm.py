@@ -105,3 +105,30 @@ def test_optimum_outside_the_box_converges_on_the_bound():
     # Within the box it is the optimum: the hybrid finds the same cost from no guess.
     hyb = calibrate(bad, "woa-lm", sensor=sim.sensor, seed=3)
     assert hyb.success and hyb.cost == pytest.approx(res.cost, rel=1e-9)
+
+
+def test_compiled_step_matches_numpy(rng):
+    # LM's compiled helpers against the plain NumPy formulas: scaled normal equations, and the
+    # Cholesky step over the parameters not held on a bound, clipped into the box.
+    J = rng.normal(size=(60, 6)) * np.array([1.0, 1e3, 1e-3, 5.0, 1e6, 0.1])
+    r = rng.normal(size=60)
+    D = np.zeros(6)
+    A = np.empty((6, 6))
+    g = np.empty(6)
+    lm._normal_equations(J, r, D, True, A, g)
+    norms = np.linalg.norm(J, axis=0)
+    np.testing.assert_allclose(D, norms, rtol=1e-13)
+    np.testing.assert_allclose(A, (J.T @ J) / np.outer(norms, norms), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(g, (J.T @ r) / norms, rtol=1e-12)
+    inner = np.array([True, True, False, True, True, True])
+    x = rng.normal(size=6)
+    lo, hi = x - 10.0, x + 10.0
+    out = np.empty(6)
+    assert lm._damped_step(A, g, 0.01, inner, D, x, lo, hi, out)
+    k = np.flatnonzero(inner)
+    h = np.linalg.solve(A[np.ix_(k, k)] + 0.01 * np.eye(k.size), -g[k])
+    want = x.copy()
+    want[k] += h / D[k]
+    np.testing.assert_allclose(out, np.clip(want, lo, hi), rtol=1e-10, atol=1e-14)
+    # Not positive definite: refused, so that LM raises the damping instead.
+    assert not lm._damped_step(-np.eye(6), g, 0.01, inner, D, x, lo, hi, out)
