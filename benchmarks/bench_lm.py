@@ -9,7 +9,6 @@ from __future__ import annotations
 import statistics
 import time
 
-import numpy as np
 from scipy.optimize import least_squares
 
 from starcal.calibrate import calibrate
