@@ -18,6 +18,8 @@ from .problem import LabProblem
 from .result import CalibrationResult
 from .solvers import SOLVERS
 
+#: Methods whose robust variant (an LM refinement of their least-squares answer) is still them.
+ROBUST_METHODS = ("lm", "woa-lm")
 #: Observed centroids may lie this far outside the detector (px) before they count as bad input.
 OFF_DETECTOR_MARGIN_PX = 2.0
 
@@ -71,17 +73,22 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
         raise InputError(f"unknown method {method!r}; expected one of {', '.join(SOLVERS)}")
     if loss not in robust.LOSSES:
         raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(robust.LOSSES)}")
+    if loss != "linear" and method not in ROBUST_METHODS:
+        # The robust stage is an LM refinement; it would turn WOA, Li or two-step into LM
+        # under their own names.
+        raise InputError(f"loss {loss!r} needs a method that ends in LM "
+                         f"({' or '.join(ROBUST_METHODS)}), not {method!r}")
     sensor = sensor or Sensor()
     params = parameters if parameters is not None else Parameters.nominal(sensor)
     if free is not None:
         params = params.with_free(free)
     check_lab_data(data, sensor, params)
-    weights = _weights(data, weights)
+    weights, weight_source = default_weights(data, weights)
     problem = LabProblem(data, params, weights)
     solver = SOLVERS[method]
     if seed is None:  # draw one, so that the result can say which and be reproduced
         seed = int(np.random.SeedSequence().generate_state(1)[0])
-    elif not (isinstance(seed, (int, np.integer)) and seed >= 0):
+    elif isinstance(seed, bool) or not (isinstance(seed, (int, np.integer)) and seed >= 0):
         raise InputError(f"seed must be a whole number >= 0, got {seed!r}")
     rng = np.random.default_rng(seed)
     x0 = params.pack()
@@ -101,7 +108,8 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     assessment = robust.assess(plain, res.x, data, loss)
     return CalibrationResult.from_solver(method, problem, sensor, res, elapsed,
                                          assessment=assessment, loss=loss,
-                                         loss_scale=loss_scale, seed=int(seed))
+                                         loss_scale=loss_scale, seed=int(seed),
+                                         weight_source=weight_source)
 
 
 def check_on_detector(x, y, sensor: Sensor, row_label, whose: str = "the",
@@ -126,11 +134,20 @@ def check_on_detector(x, y, sensor: Sensor, row_label, whose: str = "the",
                          f"{w}x{h} detector ({off.size} such point(s)){hint}")
 
 
-def _weights(data: LabData, weights: Any) -> np.ndarray | None:
-    """Per-position weights: given ones (checked), else 1/σ from the data, else √n_frames.
+def default_weights(data: LabData, weights: Any = None) -> tuple[np.ndarray | None, str | None]:
+    """Per-position weights and where they come from.
 
-    Weights are relative: the covariance rule rescales by the residual variance, so only their
-    ratios matter.  Without σ, a position averaged over n frames has σ/√n, hence √n.
+    Given ones (checked) are ``"given"``; else 1/σ from the data, ``"sigma"``; else √n_frames
+    where the positions average different numbers of frames, ``"frames"`` (a mean of n frames
+    has σ/√n); else none.  Weights are relative: the covariance rule rescales by the residual
+    variance.  The fit's ``sigma_px`` then means: a dimensionless scale of the given σ
+    (given, sigma), the per-frame σ in px (frames: position i has ``sigma_px / √n_i``), or the
+    per-position σ in px (none).
+
+    Returns
+    -------
+    weights : ndarray, shape (N,), or None
+    source : {"given", "sigma", "frames"} or None
     """
     n = len(data)
     if weights is not None:
@@ -142,12 +159,12 @@ def _weights(data: LabData, weights: Any) -> np.ndarray | None:
         if bad.size:
             raise InputError(f"weights must be finite and > 0; {data.row_label(int(bad[0]))} "
                              f"has {w[bad[0]]:g}")
-        return w
+        return w, "given"
     if data.sigma is not None:
-        return 1.0 / data.sigma
+        return 1.0 / data.sigma, "sigma"
     if data.n_frames is not None and np.ptp(data.n_frames) > 0:
-        return np.sqrt(data.n_frames.astype(float))
-    return None
+        return np.sqrt(data.n_frames.astype(float)), "frames"
+    return None, None
 
 
 def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:

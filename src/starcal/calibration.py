@@ -144,16 +144,17 @@ class Calibration:
         """The calibration a :class:`~starcal.result.CalibrationResult` found.
 
         ``fit`` records the seed of the method's random numbers (``seed``), so that the fit
-        can be repeated, and the residual scale: ``sigma_px`` (px) for an unweighted fit,
-        ``residual_scale`` (dimensionless, about 1 when the given σ are right) for a weighted
-        one.
+        can be repeated, and the residual scale: ``sigma_px`` (px; per frame when positions are
+        weighted by their frame counts) or ``residual_scale`` (dimensionless, about 1 when the
+        given σ are right) for a fit weighted by σ; ``weights`` says which.
         """
         seed = getattr(result, "seed", None)
-        scale_key = "residual_scale" if getattr(result, "weighted", False) else "sigma_px"
+        scale_key = "residual_scale" if getattr(result, "sigma_is_scale", False) else "sigma_px"
         fit = {"method": result.method, "rms_px": result.rms, "n_points": result.n_points,
                "converged": bool(result.success), "status": result.status,
                "message": result.message, "n_free": result.n_free,
                "seed": int(seed) if seed is not None else None,
+               "weights": getattr(result, "weight_source", None),
                scale_key: result.sigma_px, "iterations": result.nit,
                "function_evaluations": result.nfev, "jacobian_evaluations": result.njev,
                "loss": getattr(result, "loss", "linear"),

@@ -128,6 +128,8 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
     else:
         best = min(results, key=lambda r: r.cost)
         sigma, source = best.sigma_px, "estimated"
+        if best.weight_source == "frames":  # per-frame σ: a position's is σ/√n_i
+            sigma = best.sigma_px * math.sqrt(float(np.mean(1.0 / data.n_frames)))
     floor = statistical_floor(sigma, n, p)
     rows = [ComparisonRow(r.method, r.rms, r.rms / floor if floor > 0 else math.inf, r.time_s,
                           r.nfev, r.njev, r.success, r.message, r) for r in results]

@@ -100,12 +100,22 @@ class CalibrationResult:
     robust_sigma_px: float = math.nan
     #: The flagged positions (:class:`starcal.robust.Outlier`).
     outliers: list = field(default_factory=list)
-    #: Whether the fit weighted the positions (then ``sigma_px`` is a scale factor, ≈ 1 when
-    #: the given σ are right, not a noise in px).
-    weighted: bool = False
+    #: Where the positions' weights came from (:func:`starcal.calibrate.default_weights`):
+    #: "given", "sigma", "frames" or None (unweighted).  It says what ``sigma_px`` means.
+    weight_source: str | None = None
     #: The seed the method's random numbers came from (None where the caller bypassed the
     #: front door); with the same data and options it reproduces the result.
     seed: int | None = None
+
+    @property
+    def weighted(self) -> bool:
+        """Whether the positions were weighted."""
+        return self.weight_source is not None
+
+    @property
+    def sigma_is_scale(self) -> bool:
+        """``sigma_px`` is a dimensionless scale of given σ (≈ 1 when they are right)."""
+        return self.weight_source in ("given", "sigma")
 
     @property
     def converged(self) -> bool:
@@ -116,7 +126,8 @@ class CalibrationResult:
     def from_solver(cls, method: str, problem, sensor: Sensor, res: SolverResult,
                     time_s: float, *, assessment=None, loss: str = "linear",
                     loss_scale: float | None = None,
-                    seed: int | None = None) -> "CalibrationResult":
+                    seed: int | None = None,
+                    weight_source: str | None = None) -> "CalibrationResult":
         """Wrap a solver's answer: unpack the parameters, compute the covariance and residuals.
 
         ``problem`` is the one the solver minimised (a robust wrapper for a robust loss);
@@ -154,8 +165,7 @@ class CalibrationResult:
                    jac=J, status=res.status, message=res.message, success=res.success,
                    nit=res.nit, nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info,
                    warnings=warnings,
-                   weighted=not np.all(np.asarray(getattr(problem, "weights", 1.0)) == 1.0),
-                   seed=seed, loss=loss, loss_scale=None if loss == "linear" else loss_scale,
+                   weight_source=weight_source, seed=seed, loss=loss, loss_scale=None if loss == "linear" else loss_scale,
                    flagged=None if flags is None else flags.flagged,
                    robust_sigma_px=math.nan if flags is None else flags.sigma_px,
                    outliers=[] if assessment is None else list(assessment.outliers))
@@ -192,8 +202,13 @@ class CalibrationResult:
     def summary(self) -> str:
         """One paragraph: method, convergence, RMS, evaluations, time."""
         state = "converged" if self.success else "DID NOT CONVERGE"
-        noise = (f"weighted residual scale {self.sigma_px:.4f} (1 when the given σ are right)"
-                 if self.weighted else f"implied centroid noise {self.sigma_px:.5f} px")
+        if self.sigma_is_scale:
+            noise = f"weighted residual scale {self.sigma_px:.4f} (1 when the given σ are right)"
+        elif self.weight_source == "frames":
+            noise = (f"implied per-frame centroid noise {self.sigma_px:.5f} px (positions "
+                     "weighted by √n_frames)")
+        else:
+            noise = f"implied centroid noise {self.sigma_px:.5f} px"
         return (f"method {self.method}: {state} ({self.message}); RMS {self.rms:.5f} px over "
                 f"{self.n_points} points, {self.n_free} free parameters; {noise}; "
                 f"{self.nit} iterations, {self.nfev} evaluations, {self.njev} Jacobians, "

@@ -241,6 +241,7 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     if loss_scale is not None and not (math.isfinite(loss_scale) and loss_scale > 0):
         raise InputError(f"loss scale must be a positive finite number of px, got {loss_scale!r}")
     pre = solver(problem, x0, rng=rng, **opts)
+    first = pre
     if not pre.success:
         # Least squares with a gross outlier is a hard problem of its own (a method may refuse
         # non-white residuals, LM may crawl along the u0/φ2 valley): the start and the scale
@@ -262,10 +263,11 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     from .solvers import lm
 
     ref = lm.solve(rp, x0, **(opts if solver is lm.solve else {}))
+    stages = (first,) + ((pre,) if pre is not first else ()) + (ref,)
     res = SolverResult(ref.x, ref.cost, ref.fun, ref.jac, ref.status,
                        f"{loss} loss, LM refinement of the least-squares answer: {ref.message}",
-                       ref.success, pre.nit + ref.nit, pre.nfev + ref.nfev, pre.njev + ref.njev,
-                       RobustInfo(pre, ref.info))
+                       ref.success, sum(s.nit for s in stages), sum(s.nfev for s in stages),
+                       sum(s.njev for s in stages), RobustInfo(pre, ref.info))
     return res, rp, float(loss_scale)
 
 

@@ -222,7 +222,7 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
     InputError
         ``k`` out of range, or a training set no calibration can use.
     """
-    from .calibrate import calibrate
+    from .calibrate import calibrate, default_weights
 
     n = len(data)
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 2 <= k <= n:
@@ -231,10 +231,9 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
     k = int(k)
     if full is None:
         full = calibrate(data, method, seed=seed, **calibrate_options)
-    weights = calibrate_options.get("weights")
-    if weights is None:
-        weights = 1.0 / data.sigma if data.sigma is not None else np.ones(n)
-    weights = np.broadcast_to(np.asarray(weights, dtype=float), (n,))
+    # The same weights the full fit used, so that its sigma_px means the same thing here.
+    weights = default_weights(data, calibrate_options.get("weights"))[0]
+    weights = np.ones(n) if weights is None else weights
     sig = full.sigma_px / weights  # px noise per position implied by the full fit
     rng = np.random.default_rng(seed)
     fold = np.empty(n, dtype=np.int64)

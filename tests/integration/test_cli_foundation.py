@@ -166,3 +166,10 @@ def test_console_script_prints_no_traceback(tmp_path):
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
     assert proc.stderr.startswith("starcal: error:") and "y_px" in proc.stderr
+
+
+def test_ftol_reaches_the_lm_stage(good_csv, tmp_path, capsys):
+    # --ftol is LM's rule: the default woa-lm passes it to its LM probes, pure WOA refuses it.
+    assert main(["calibrate", str(good_csv), "--ftol", "1e-8", "--seed", "1"]) == 0
+    assert main(["calibrate", str(good_csv), "--method", "woa", "--ftol", "1e-8"]) == 2
+    assert "no LM stage" in capsys.readouterr().err

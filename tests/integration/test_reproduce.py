@@ -195,3 +195,11 @@ def test_out_that_is_a_file_is_refused_before_running(tmp_path, capsys):
     assert main(["reproduce", "--trials", "1", "--out", str(f)]) == 2
     assert "is not a folder" in capsys.readouterr().err
     assert f.read_text() == "x"
+
+
+def test_few_trials_are_not_judged_against_the_floor(run_dir):
+    # With 2 trials per point the empirical sd of the control variate means nothing: the
+    # verdict must say "not judged", never "within 2 %".
+    out, code, stdout, _ = run_dir
+    assert "not judged" in stdout and "within 2 % everywhere" not in stdout
+    assert "not judged below 10 trials" in (out / "report.md").read_text(encoding="utf-8")

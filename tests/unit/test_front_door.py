@@ -68,7 +68,9 @@ def test_frames_weight_the_positions_when_no_sigma_is_given():
     d = LabData(s.data.theta1, s.data.theta2, xy[:, 0], xy[:, 1], n_frames=nf, source="frames")
     weighted = calibrate(d, "lm", sensor=s.sensor)
     plain = calibrate(d, "lm", sensor=s.sensor, weights=np.ones(120))
-    assert weighted.weighted and not plain.weighted
+    assert weighted.weight_source == "frames" and plain.weight_source == "given"
+    assert not weighted.sigma_is_scale  # sigma_px is the per-frame noise in px
+    assert abs(weighted.sigma_px / 0.1 - 1) < 0.15  # 240 residuals: sd of the ratio ~5 %
     assert weighted.stderr["f"] < 0.5 * plain.stderr["f"]
     # The weighted fit is also the better one: closer to the truth in its own stderr units on
     # average over the parameters (a fixed seed; the plain fit's errors are ~3× larger).
@@ -89,3 +91,39 @@ def test_robust_loss_with_the_default_method_on_clean_data():
         assert rb.success, rb.message
         assert "LM refinement" in rb.message
         assert rb.rms <= 1.01 * ls.rms
+
+
+def test_frame_weights_mean_the_same_downstream():
+    # With frame counts from 1 to 29 and no σ column, the fit weights by √n_frames and its
+    # sigma_px is the per-frame σ; cross-validation and compare must read it that way.
+    # Held-out RMS / expectation has sd ~ 1/sqrt(2·197) ≈ 5 % per draw: 15 % is 3 sd; the
+    # comparison's floor uses the per-position σ_i = σ/√n_i in the RMS sense, and the fit
+    # sits at the optimum, so RMS/floor is 1 within the same ~5 % (and far from the 0.36 the
+    # frame-blind reading gave).
+    from dataclasses import replace
+
+    from starcal.compare import compare
+    from starcal.validation import cross_validate
+
+    rng = np.random.default_rng(5)
+    s = simulate("paper", n_points=197, noise_px=0.0, seed=1)
+    nf = rng.integers(1, 30, len(s.data))
+    noise = 0.3 * rng.standard_normal((len(s.data), 2)) / np.sqrt(nf)[:, None]
+    d = replace(s.data, x=s.true_xy[:, 0] + noise[:, 0], y=s.true_xy[:, 1] + noise[:, 1],
+                n_frames=nf)
+    cv = cross_validate(d, 5, "lm", seed=1, sensor=s.sensor)
+    assert abs(cv.rms / cv.expected_rms - 1) < 0.15, (cv.rms, cv.expected_rms)
+    c = compare(d, ["lm"], sensor=s.sensor)
+    assert abs(c.rows[0].rms_over_floor - 1) < 0.15, c.rows[0].rms_over_floor
+
+
+@pytest.mark.parametrize("method", ["woa", "li", "two-step"])
+def test_robust_loss_needs_a_method_that_ends_in_lm(sim, method):
+    # The robust stage is an LM refinement: with these methods it would quietly become LM.
+    with pytest.raises(InputError, match="needs a method that ends in LM"):
+        calibrate(sim.data, method, sensor=sim.sensor, loss="huber")
+
+
+def test_seed_true_is_refused(sim):
+    with pytest.raises(InputError, match="seed"):
+        calibrate(sim.data, "lm", sensor=sim.sensor, seed=True)

@@ -132,3 +132,21 @@ def test_compiled_step_matches_numpy(rng):
     np.testing.assert_allclose(out, np.clip(want, lo, hi), rtol=1e-10, atol=1e-14)
     # Not positive definite: refused, so that LM raises the damping instead.
     assert not lm._damped_step(-np.eye(6), g, 0.01, inner, D, x, lo, hi, out)
+
+
+def test_started_at_an_exact_optimum_is_converged(paper_clean):
+    # Noise-free data, one free parameter, started at the truth: no step can reduce a cost of
+    # round-off size; that is convergence (status 2), not "damping grew without bound".
+    for name in ("u0", "q1", "Dx"):
+        params = paper_clean.truth.with_free([name])
+        res = lm.solve(LabProblem(paper_clean.data, params), params.pack())
+        assert res.success, (name, res.message)
+
+
+def test_everything_held_on_bounds_stops_at_once(paper_clean):
+    # Every free parameter on a bound that the gradient pushes against: nothing can move.
+    p = paper_clean.truth.with_free(["f"])
+    p = p.replace(f=34.0).with_bounds(f=(30.0, 34.0))  # the truth 35.042 is above the box
+    res = lm.solve(LabProblem(paper_clean.data, p), p.pack(), gtol=0.0)
+    assert res.success and res.status == 1 and res.nit == 0
+    assert res.info.active == (0,)

@@ -88,14 +88,18 @@ def run(args) -> int:
     free = [s.strip() for s in args.free.split(",") if s.strip()] if args.free else None
     options = {}
     if args.ftol is not None:
-        options["ftol"] = args.ftol
+        # --ftol is LM's stopping rule: woa-lm passes it to its LM probes; pure WOA has none.
+        if args.method == "woa":
+            raise InputError("--ftol is LM's stopping rule; method woa has no LM stage")
+        options = ({"lm_options": {"ftol": args.ftol}} if args.method == "woa-lm"
+                   else {"ftol": args.ftol})
     res = calibrate(data, args.method, sensor=sensor, parameters=params, free=free,
                     seed=args.seed, options=options, loss=args.loss, loss_scale=args.loss_scale)
     cv = None
     if args.cv is not None:
         from ..validation import cross_validate
 
-        cv = cross_validate(data, args.cv, args.method, seed=args.seed, full=res,
+        cv = cross_validate(data, args.cv, args.method, seed=res.seed, full=res,
                             sensor=sensor, parameters=params, free=free, options=options,
                             loss=args.loss, loss_scale=res.loss_scale)
     truth = Calibration.load(args.truth).parameters if args.truth else None

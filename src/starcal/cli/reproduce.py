@@ -102,7 +102,8 @@ def run(args) -> int:
               f"{hc['worst']:.2%} ({e} = {x:g}; sampling sd {hc['ratio_sd']:.2%}); "
               f"control-variate estimate of E[RMS]: worst {hc['cv_worst']:.2%} ({ce} = {cx:g}; "
               f"sd {hc['cv_ratio_sd']:.2%}) — "
-              + ("within" if hc["cv_within"] else "NOT within") + " 2 % everywhere")
+              + {True: "within 2 % everywhere", False: "NOT within 2 % everywhere",
+                 None: "not judged: too few trials for its sd"}[hc["cv_within"]])
     print(f"wrote {len(written)} files to {args.out}/ (report: {args.out}/report.html)")
     print(f"reproduce took {took:.1f} s (the trials {res.elapsed_s:.1f} s, the rest summary, "
           "figures and report)")

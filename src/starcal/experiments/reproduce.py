@@ -238,8 +238,9 @@ def summarize(rows: Sequence[dict[str, Any]], preset: str = "paper") -> list[dic
         cv2 = col("rms_px") ** 2 - (col("noise_ms_px2") - 2.0 * sigma**2)
         cv2 = cv2[np.isfinite(cv2)]
         rms_cv = math.sqrt(max(float(np.mean(cv2)), 0.0)) if cv2.size else math.nan
-        cv_sd = (0.5 * float(np.std(cv2, ddof=1)) / math.sqrt(cv2.size) / floor**2
-                 if cv2.size > 1 else math.nan)
+        # sd of sqrt(mean cv2) / floor by the delta method: sd(mean cv2) / (2 rms_cv floor).
+        cv_sd = (0.5 * float(np.std(cv2, ddof=1)) / math.sqrt(cv2.size) / (rms_cv * floor)
+                 if cv2.size > 1 and rms_cv > 0 else math.nan)
         out.append({
             "experiment": exp, "point": point, "x": first["x"], "method": method,
             "n_points": n, "effective_noise_px": sigma, "n_trials": len(g),

@@ -72,7 +72,9 @@ def render_html(result, data, images: dict[str, str], *, title: str, cv: Any = N
                f"<b>{result.rms:.5f} px</b> over {result.n_points} positions with "
                f"{result.n_free} free parameters; " + (
                    f"residual scale {result.sigma_px:.4f} of the per-position σ (1 when the "
-                   "σ from the frames' scatter is right)" if data.sigma is not None else
+                   "given σ are right)" if result.sigma_is_scale else
+                   f"implied per-frame centroid noise {result.sigma_px:.5f} px (positions "
+                   "weighted by √n_frames)" if result.weight_source == "frames" else
                    f"implied centroid noise {result.sigma_px:.5f} px") + ".</p>")
 
     out.append("<h2>Parameters</h2>")

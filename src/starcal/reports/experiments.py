@@ -36,6 +36,8 @@ SUMMARY_COLUMNS = ("experiment", "point", "x", "method", "n_points", "effective_
 
 #: How far the headline curve may sit from the floor (the issue's criterion).
 FLOOR_TOLERANCE = 0.02
+#: Fewest trials per point for which the control-variate verdict is given.
+MIN_JUDGED_TRIALS = 10
 
 _WHY = {
     "woa": "WOA alone is a population search that spends its budget without a local "
@@ -213,12 +215,18 @@ def headline_check(result: ReproduceResult) -> dict[str, Any]:
         return {"worst": math.nan, "where": None, "within": False, "ratio_sd": math.nan,
                 "points": [], "cv_worst": math.nan, "cv_where": None, "cv_within": False,
                 "cv_ratio_sd": math.nan}
-    e, x, r, sd, _, _ = max(pts, key=lambda p: abs(p[2] - 1))
-    ce, cx, _, _, cr, csd = max(pts, key=lambda p: abs(p[4] - 1))
-    return {"worst": abs(r - 1), "where": (e, x), "within": abs(r - 1) <= FLOOR_TOLERANCE,
+    # NaN points (a method that failed everywhere) count as the worst, not as within.
+    dist = lambda v: abs(v - 1) if math.isfinite(v) else math.inf  # noqa: E731
+    e, x, r, sd, _, _ = max(pts, key=lambda p: dist(p[2]))
+    ce, cx, _, _, cr, csd = max(pts, key=lambda p: dist(p[4]))
+    # Below MIN_JUDGED_TRIALS the empirical sd of the control variate is itself unreliable:
+    # its verdict is "not judged" (None), not a pass.
+    judged = result.trials >= MIN_JUDGED_TRIALS
+    return {"worst": dist(r), "where": (e, x), "within": dist(r) <= FLOOR_TOLERANCE,
             "ratio_sd": sd, "points": [(p[0], p[1], p[2]) for p in pts],
-            "cv_worst": abs(cr - 1), "cv_where": (ce, cx),
-            "cv_within": abs(cr - 1) <= FLOOR_TOLERANCE, "cv_ratio_sd": csd}
+            "cv_worst": dist(cr), "cv_where": (ce, cx),
+            "cv_within": (dist(cr) <= FLOOR_TOLERANCE) if judged else None,
+            "cv_ratio_sd": csd}
 
 
 def _reading(result: ReproduceResult) -> list[str]:
@@ -247,7 +255,10 @@ def _reading(result: ReproduceResult) -> list[str]:
                    f"of the {result.trials} data sets with a control variate (the simulated "
                    f"noise's own mean square, whose expectation 2σ² is known exactly; unbiased, "
                    f"see the method notes): this estimate of {head}'s expected RMS "
-                   + ("lies" if hc["cv_within"] else "does NOT lie")
+                   + {True: "lies", False: "does NOT lie",
+                      None: f"(not judged below {MIN_JUDGED_TRIALS} trials) would lie"
+                      if hc["cv_worst"] <= FLOOR_TOLERANCE else
+                      f"(not judged below {MIN_JUDGED_TRIALS} trials) would not lie"}[hc["cv_within"]]
                    + f" within {FLOOR_TOLERANCE:.0%} of the floor at every point; its worst point "
                    f"is {ce} = {cx:g}, {hc['cv_worst']:.2%} from it (standard deviation "
                    f"{hc['cv_ratio_sd']:.2%}).")

@@ -98,6 +98,9 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
             break
         # Active set: on a bound, with the descent direction −g pointing out of the box.
         inner = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+        if not inner.any():  # every parameter held on a bound: nothing left to move
+            status = 1
+            break
         # gtol: the largest cosine between the residual and a Jacobian column (as in MINPACK).
         if gtol > 0 and _max_abs(g, inner) <= gtol * (2 * cost) ** 0.5:
             status = 1
@@ -123,7 +126,8 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
                 A_in, g_in = A[np.ix_(inner, inner)], g[inner]
                 h = np.linalg.lstsq(A_in, -g_in, rcond=None)[0]
                 predicted = -(g_in @ h) - 0.5 * (h @ A_in @ h)
-                status = 2 if predicted <= max(ftol, 1e-14) * cost else 0
+                # (1e-24 per residual: round-off of pixel coordinates ~1e3 is ~1e-13.)
+                status = 2 if predicted <= max(ftol, 1e-14) * cost + 1e-24 * r.size else 0
                 break
         if not accepted:
             break
