@@ -216,6 +216,11 @@ def test_compiled_kernels_match_numpy_reference(rng):
         batch = pb.residuals_batch(X)
         np.testing.assert_allclose(batch[0], pb.residuals(x), rtol=0, atol=1e-10)
         np.testing.assert_allclose(batch[1], pb.residuals(X[1]), rtol=0, atol=1e-10)
+        # The NumPy reference Jacobian (it feeds the Cramér-Rao limit) equals the kernel's.
+        _, J_ref = pb.predict_with_jacobian(full)  # (2, P, N), unit weights here
+        _, J = pb.residuals_and_jacobian(x)
+        J_ref = J_ref.transpose(0, 2, 1).reshape(J.shape)
+        np.testing.assert_allclose(J, J_ref, rtol=1e-10, atol=1e-12 * np.abs(J_ref).max())
 
 
 def test_points_behind_the_sensor_give_infinite_residuals():
