@@ -135,7 +135,9 @@ class CalibrationResult:
         fit, the inlier residual variance that replaces ``Σr²/(2N − P)``.
         """
         params = problem.parameters.with_free_values(res.x)
-        r, J = problem.residuals_and_jacobian(res.x)
+        # Solvers that end in LM already hold the residuals and Jacobian at x.
+        r, J = ((res.fun, res.jac) if res.jac is not None and res.fun is not None
+                else problem.residuals_and_jacobian(res.x))
         m, P = J.shape
         dof = m - P
         ssq = float(r @ r)
