@@ -11,10 +11,10 @@ import time
 
 from scipy.optimize import least_squares
 
-from starcal.calibrate import calibrate
-from starcal.data.simulate import simulate
+from starcal.lab.fit import calibrate
+from starcal.lab.simulate import simulate
 from starcal.model.parameters import Parameters
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 from starcal.solvers import lm
 
 

@@ -13,9 +13,9 @@ import time
 import numpy as np
 import scipy.optimize as so
 
-from starcal.data.simulate import simulate
+from starcal.lab.simulate import simulate
 from starcal.model.parameters import Parameters
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 from starcal.solvers import SOLVERS
 from starcal.solvers.woa import solve_plain
 

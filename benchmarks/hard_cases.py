@@ -24,9 +24,9 @@ import time
 import numpy as np
 import scipy.optimize as so
 
-from starcal.data.simulate import simulate
+from starcal.lab.simulate import simulate
 from starcal.model.parameters import DEFAULT_FREE, INDEX, Parameters, default_bounds
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 from starcal.solvers import SOLVERS
 
 NOISE_PX = 0.05

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starcal.data.simulate import simulate
+from starcal.lab.simulate import simulate
 
 
 @pytest.fixture(scope="session")

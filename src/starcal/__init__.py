@@ -12,16 +12,16 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .calibrate import calibrate
+from .lab.fit import calibrate
 from .calibration import Calibration
-from .data.lab import LabData
-from .data.simulate import PRESETS, Simulation, simulate
+from .lab.data import LabData
+from .lab.simulate import PRESETS, Simulation, simulate
 from .errors import ConvergenceError, InputError, StarcalError
 from .io.labcsv import read_lab_csv, write_lab_csv
 from .metrics import rms, statistical_floor
 from .model.parameters import PARAMETER_NAMES, Parameters
 from .model.sensor import Sensor
-from .result import CalibrationResult
+from .core.result import CalibrationResult
 
 __all__ = [
     "Calibration", "CalibrationResult", "ConvergenceError", "InputError", "LabData",

@@ -10,7 +10,7 @@ File format ``starcal.calibration/1`` (MODEL.md §8)::
 
 Further keys written here: ``sensor.focal_length_nominal_mm``, ``correlation`` (names and
 matrix of the free parameters), ``outliers`` (the flagged positions: index, file line, angles,
-centroid, residual in px and in robust σ; see :mod:`starcal.robust`) and, in ``fit``, the
+centroid, residual in px and in robust σ; see :mod:`starcal.core.robust`) and, in ``fit``, the
 solver's status, message and counts, the seed of its random numbers (``seed``), the residual
 scale (``sigma_px`` in px, or ``residual_scale``, dimensionless, for a weighted fit), the loss
 (``loss``, ``loss_scale_px``) and ``robust_sigma_px``.
@@ -141,7 +141,7 @@ class Calibration:
     # -- files ----------------------------------------------------------------------------
     @classmethod
     def from_result(cls, result) -> Calibration:
-        """The calibration a :class:`~starcal.result.CalibrationResult` found.
+        """The calibration a :class:`~starcal.core.result.CalibrationResult` found.
 
         ``fit`` records the seed of the method's random numbers (``seed``), so that the fit
         can be repeated, and the residual scale: ``sigma_px`` (px; per frame when positions are
@@ -164,7 +164,7 @@ class Calibration:
         extra = {"correlation": {"names": list(result.free_names),
                                  "matrix": _jsonable(result.correlation)}}
         if getattr(result, "flagged", None) is not None:
-            from .robust import FLAG_THRESHOLD
+            from .core.robust import FLAG_THRESHOLD
 
             extra["outliers"] = {"threshold_robust_sigma": FLAG_THRESHOLD,
                                  "flagged": [_jsonable(dataclasses.asdict(o))

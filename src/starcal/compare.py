@@ -1,6 +1,6 @@
 """Every method on the same data: the paper's Table 2 as it should be (RMS beside the floor).
 
-:func:`compare` runs each method through the front door (:func:`starcal.calibrate.calibrate`)
+:func:`compare` runs each method through the front door (:func:`starcal.lab.fit.calibrate`)
 with the same data, parameters and seed and returns one :class:`ComparisonRow` per method;
 :func:`format_table` renders them.  The CLI (``starcal compare``) only prints.
 """
@@ -13,13 +13,13 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from .calibrate import calibrate
-from .data.lab import LabData
+from .lab.fit import calibrate
+from .lab.data import LabData
 from .errors import InputError
 from .metrics import statistical_floor
 from .model.parameters import Parameters
 from .model.sensor import Sensor
-from .result import CalibrationResult
+from .core.result import CalibrationResult
 from .solvers import SOLVERS
 
 #: The paper's methods, in the order Table 2 lists them (ours first).
@@ -96,7 +96,7 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
     methods : iterable of str
         Keys of :data:`starcal.solvers.SOLVERS`; default all five, in Table 2's order.
     sensor, parameters, free, weights
-        As for :func:`starcal.calibrate.calibrate`; the same for every method.
+        As for :func:`starcal.lab.fit.calibrate`; the same for every method.
     seed : int or None
         The same seed for every randomised method.
     noise_px : float, optional

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from starcal.cli import main
-from starcal.data.simulate import simulate
+from starcal.lab.simulate import simulate
 from starcal.io.labcsv import format_lab_csv
 
 
@@ -98,7 +98,7 @@ def test_bad_csv(case, good_csv, tmp_path, capsys):
 
 
 def _csv_for(tmp_path, theta1_deg, theta2_deg, x, y):
-    from starcal.data.lab import LabData
+    from starcal.lab.data import LabData
 
     d = LabData(np.radians(theta1_deg), np.radians(theta2_deg), np.asarray(x, float),
                 np.asarray(y, float))

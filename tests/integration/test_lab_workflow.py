@@ -14,10 +14,10 @@ import pytest
 from starcal import calibrate, simulate
 from starcal.calibration import Calibration
 from starcal.cli import main
-from starcal.data.lab import LabData
+from starcal.lab.data import LabData
 from starcal.errors import InputError
 from starcal.io.labcsv import format_frames_csv, format_lab_csv, parse_lab_csv
-from starcal.validation import cross_validate, expected_cv_rms, validate
+from starcal.lab.validation import cross_validate, expected_cv_rms, validate
 
 N_FRAMES = 30
 SIGMA = 0.04

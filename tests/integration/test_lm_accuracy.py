@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares
 
-from starcal.calibrate import calibrate
-from starcal.data.simulate import simulate
+from starcal.lab.fit import calibrate
+from starcal.lab.simulate import simulate
 from starcal.metrics import statistical_floor
 from starcal.model.parameters import Parameters
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 
 SIGMAS = (0.02, 0.04, 0.14)
 TRIALS = 30

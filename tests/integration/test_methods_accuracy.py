@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import scipy.optimize as so
 
-from starcal.data.simulate import simulate
+from starcal.lab.simulate import simulate
 from starcal.metrics import statistical_floor
 from starcal.model.parameters import Parameters
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 from starcal.solvers import SOLVERS
 
 SIGMAS = [0.02, 0.04, 0.06, 0.08, 0.10, 0.12, 0.14]

@@ -17,9 +17,9 @@ import pytest
 
 from starcal import calibrate, simulate
 from starcal.cli import main
-from starcal.data.lab import LabData
+from starcal.lab.data import LabData
 from starcal.reports.calibration import render_html, write_report
-from starcal.validation import cross_validate
+from starcal.lab.validation import cross_validate
 
 CHROMIUM = next((p for p in (shutil.which("chromium"), shutil.which("chromium-browser"),
                              shutil.which("google-chrome")) if p), None)

@@ -7,7 +7,7 @@ import pytest
 
 from starcal.calibration import Calibration
 from starcal.cli import main
-from starcal.data.simulate import PRESETS
+from starcal.lab.simulate import PRESETS
 from starcal.errors import ConvergenceError, InputError
 
 

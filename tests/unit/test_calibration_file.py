@@ -9,11 +9,11 @@ import json
 import numpy as np
 import pytest
 
-from starcal.calibrate import calibrate
+from starcal.lab.fit import calibrate
 from starcal.calibration import Calibration
 from starcal.cli import main
-from starcal.data.lab import LabData
-from starcal.data.simulate import PRESETS, simulate
+from starcal.lab.data import LabData
+from starcal.lab.simulate import PRESETS, simulate
 from starcal.errors import InputError
 
 

@@ -107,7 +107,7 @@ def test_least_squares_model_error_attains_the_cramer_rao_limit():
     n, sigma, T = 60, 0.04, 40
     layout = layout_for("paper", n)
     crb = g.cramer_rao(layout, sigma)
-    from starcal.problem import LabProblem
+    from starcal.lab.problem import LabProblem
 
     _, J = LabProblem(layout, g.truth).residuals_and_jacobian(g.truth.pack())
     _, G = g.problem.predict_with_jacobian(g.truth.values)

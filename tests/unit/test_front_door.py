@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starcal.calibrate import calibrate
-from starcal.data.lab import LabData
-from starcal.data.simulate import simulate
+from starcal.lab.fit import calibrate
+from starcal.lab.data import LabData
+from starcal.lab.simulate import simulate
 from starcal.errors import InputError
 
 
@@ -103,7 +103,7 @@ def test_frame_weights_mean_the_same_downstream():
     from dataclasses import replace
 
     from starcal.compare import compare
-    from starcal.validation import cross_validate
+    from starcal.lab.validation import cross_validate
 
     rng = np.random.default_rng(5)
     s = simulate("paper", n_points=197, noise_px=0.0, seed=1)

@@ -8,10 +8,10 @@ import numpy as np
 from starcal.solvers.result import STATUS
 import pytest
 
-from starcal.data.simulate import simulate
+from starcal.lab.simulate import simulate
 from starcal.errors import InputError
 from starcal.model.parameters import DEFAULT_FREE, DISTORTION, Parameters
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 from starcal.solvers import hybrid, lm
 from starcal.solvers.woa import Swarm
 

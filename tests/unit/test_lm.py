@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starcal.calibrate import calibrate
-from starcal.data.simulate import simulate
+from starcal.lab.fit import calibrate
+from starcal.lab.simulate import simulate
 from starcal.model.parameters import Parameters
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 from starcal.solvers import lm
 
 
@@ -90,7 +90,7 @@ def test_optimum_outside_the_box_converges_on_the_bound():
     # edge (the paper's u0 = 988 is 35 px from it).  LM's active set must hold u0 on its bound
     # and converge, instead of crawling along the bound until the iteration limit, and the
     # result must say that u0 is pinned.
-    from starcal.data.lab import LabData
+    from starcal.lab.data import LabData
 
     sim = simulate("paper", n_points=120, noise_px=0.04, seed=1)
     d = sim.data

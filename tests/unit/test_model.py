@@ -12,8 +12,8 @@ from starcal.model import camera, turntable
 from starcal.model.parameters import INDEX, PARAMETER_NAMES, Parameters
 from starcal.model.rotations import rx, ry, rz
 from starcal.model.sensor import Sensor
-from starcal.data.simulate import PRESETS, simulate
-from starcal.problem import LabProblem
+from starcal.lab.simulate import PRESETS, simulate
+from starcal.lab.problem import LabProblem
 
 PAPER_SENSOR, PAPER_TRUTH = PRESETS["paper"]
 

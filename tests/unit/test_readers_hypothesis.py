@@ -7,7 +7,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from starcal.data.lab import LabData
+from starcal.lab.data import LabData
 from starcal.errors import InputError
 from starcal.io.labcsv import OPTIONAL, REQUIRED, parse_lab_csv
 from starcal.io.sensor_toml import SensorDescription, parse_sensor_toml

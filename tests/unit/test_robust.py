@@ -8,10 +8,10 @@ import pytest
 from scipy.optimize import least_squares
 
 from starcal import calibrate, simulate
-from starcal.data.lab import LabData
+from starcal.lab.data import LabData
 from starcal.errors import InputError
-from starcal.problem import LabProblem
-from starcal.robust import DEFAULT_SCALE_SIGMAS, FLAG_THRESHOLD, RobustProblem, flag_outliers, rho, robust_sigma
+from starcal.lab.problem import LabProblem
+from starcal.core.robust import DEFAULT_SCALE_SIGMAS, FLAG_THRESHOLD, RobustProblem, flag_outliers, rho, robust_sigma
 from starcal.solvers import lm
 from starcal.solvers.result import SolverResult
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starcal.data.simulate import PRESETS, grid_targets, simulate
+from starcal.lab.simulate import PRESETS, grid_targets, simulate
 from starcal.errors import InputError
 from starcal.model.sensor import Sensor
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 
 
 def test_noise_free_stars_land_on_their_targets():

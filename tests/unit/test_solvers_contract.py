@@ -8,11 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starcal.calibrate import calibrate
-from starcal.data.simulate import simulate
+from starcal.lab.fit import calibrate
+from starcal.lab.simulate import simulate
 from starcal.model.parameters import PARAMETER_NAMES, Parameters
-from starcal.problem import LabProblem
-from starcal.result import CalibrationResult
+from starcal.lab.problem import LabProblem
+from starcal.core.result import CalibrationResult
 from starcal.solvers import SOLVERS, STATUS, SolverResult
 
 N_POINTS = 60

@@ -142,7 +142,7 @@ def test_read_text_file(tmp_path):
 # The dataclasses the readers build share their array checks too (data.lab.set_float_columns).
 
 def test_lab_and_sky_data_check_array_shapes():
-    from starcal.data.lab import LabData
+    from starcal.lab.data import LabData
     from starcal.sky.data import SkyMatches
 
     d = LabData([0, 1], [0, 1], [1, 2], [3, 4], sigma=None)

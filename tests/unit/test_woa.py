@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from starcal.data.simulate import simulate
+from starcal.lab.simulate import simulate
 from starcal.errors import InputError
 from starcal.model.parameters import Parameters
-from starcal.problem import LabProblem
+from starcal.lab.problem import LabProblem
 from starcal.solvers import woa
 
 VARIANTS = [
@@ -153,8 +153,8 @@ def test_woa_stays_short_of_the_floor_even_in_a_box_around_the_truth():
     # budget, WOA in a box 1/100 as wide as the default one, centred on the truth, still ends
     # several times above the floor (measured 0.29-0.65 px for seeds 0-2 at σ = 0.04 px,
     # floor 0.056 px).
-    from starcal.calibrate import calibrate
-    from starcal.data.simulate import simulate
+    from starcal.lab.fit import calibrate
+    from starcal.lab.simulate import simulate
     from starcal.metrics import statistical_floor
     from starcal.model.parameters import Parameters
 

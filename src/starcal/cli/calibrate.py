@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..calibrate import calibrate
+from ..lab.fit import calibrate
 from ..calibration import Calibration
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
-from ..robust import FLAG_THRESHOLD, LOSSES
+from ..core.robust import FLAG_THRESHOLD, LOSSES
 from ..solvers import SOLVERS
 from ._common import (HelpFormatter, add_sensor_options, check_outputs, nonneg_int, positive_float,
                       sensor_from_args, warn)
@@ -97,7 +97,7 @@ def run(args) -> int:
                     seed=args.seed, options=options, loss=args.loss, loss_scale=args.loss_scale)
     cv = None
     if args.cv is not None:
-        from ..validation import cross_validate
+        from ..lab.validation import cross_validate
 
         cv = cross_validate(data, args.cv, args.method, seed=res.seed, full=res,
                             sensor=sensor, parameters=params, free=free, options=options,

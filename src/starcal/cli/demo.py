@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..calibrate import calibrate
-from ..data.simulate import simulate
+from ..lab.fit import calibrate
+from ..lab.simulate import simulate
 from ..metrics import statistical_floor
 from ..solvers import SOLVERS
 from ._common import (HelpFormatter, check_outputs, make_folder, nonneg_float, nonneg_int,

@@ -7,7 +7,7 @@ import contextlib
 import numpy as np
 
 from ..calibration import Calibration
-from ..data.simulate import PRESETS, simulate
+from ..lab.simulate import PRESETS, simulate
 from ..io.atomic import atomic_path
 from ..io.labcsv import format_frames_csv, format_lab_csv
 from ._common import HelpFormatter, check_outputs, nonneg_float, nonneg_int, positive_int

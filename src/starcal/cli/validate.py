@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from ..calibration import Calibration
 from ..io.labcsv import read_lab_csv
-from ..robust import FLAG_THRESHOLD
-from ..validation import validate
+from ..core.robust import FLAG_THRESHOLD
+from ..lab.validation import validate
 from ._common import HelpFormatter, positive_float, warn
 
 

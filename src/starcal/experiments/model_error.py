@@ -21,11 +21,11 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..data.lab import LabData
-from ..data.simulate import angles_for_pixels, grid_targets, simulate
+from ..lab.data import LabData
+from ..lab.simulate import angles_for_pixels, grid_targets, simulate
 from ..model.parameters import Parameters
 from ..model.sensor import Sensor
-from ..problem import LabProblem
+from ..lab.problem import LabProblem
 
 Array = NDArray[np.float64]
 

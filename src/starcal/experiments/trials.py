@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from ..calibrate import calibrate
-from ..data.simulate import simulate
+from ..lab.fit import calibrate
+from ..lab.simulate import simulate
 from ..metrics import statistical_floor
 from ..model.parameters import Parameters
 from .model_error import grid_for_preset

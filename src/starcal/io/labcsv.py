@@ -9,7 +9,7 @@ the position's centroid σ is estimated from their scatter (``σ_mean = s / sqrt
 per-axis sample standard deviation pooled over x and y, ``2(n − 1)`` degrees of freedom).  A
 position with a single frame has no scatter of its own: it gets the per-frame σ pooled over the
 positions that have several frames.  Where the frames carry ``sigma_px`` (the per-frame σ), the
-mean's σ is ``rms(sigma_px) / sqrt(n)`` instead.  :func:`~starcal.calibrate.calibrate` weights
+mean's σ is ``rms(sigma_px) / sqrt(n)`` instead.  :func:`~starcal.lab.fit.calibrate` weights
 each position by ``1/σ``.  Every problem is reported as an :class:`~starcal.errors.InputError`
 naming the file and line.
 
@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.lab import LabData
+from ..lab.data import LabData
 from ..errors import InputError
 from .atomic import write_text
 from .table import parse_table, read_text_file  # re-exported: they used to live here

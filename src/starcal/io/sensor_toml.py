@@ -56,7 +56,7 @@ class SensorDescription:
     ----------
     sensor : Sensor
     parameters : Parameters
-        Start values, free flags and bounds for :func:`~starcal.calibrate.calibrate`.
+        Start values, free flags and bounds for :func:`~starcal.lab.fit.calibrate`.
     name : str
     source : str
         The file it came from.

@@ -115,7 +115,7 @@ def render_html(result, data, images: dict[str, str], *, title: str, cv: Any = N
     out.append("<h2>Outliers</h2>")
     flagged = list(getattr(result, "outliers", []))
     rs = getattr(result, "robust_sigma_px", math.nan)
-    from ..robust import FLAG_THRESHOLD
+    from ..core.robust import FLAG_THRESHOLD
 
     if flagged:
         out.append(f"<p class=\"warning\" id=\"outliers\">{len(flagged)} position(s) lie more "

@@ -4,7 +4,7 @@ The intrinsic model of :mod:`starcal.model.camera` in pixel units (f in px, Dx =
 one attitude per image in place of the turntable and installation:
 
 - :mod:`.data`: the matches CSV (``image,x_px,y_px,ra_deg,dec_deg[,mag]``) and RA/Dec vectors;
-- :mod:`.problem`: :class:`SkyProblem`, a :class:`~starcal.problem.LeastSquaresProblem`;
+- :mod:`.problem`: :class:`SkyProblem`, a :class:`~starcal.lab.problem.LeastSquaresProblem`;
 - :mod:`.init`: starting values (Kabsch/Wahba per image, f from the FOV or the star pairs);
 - :mod:`.fit`: the joint fit :func:`fit_sky` and leave-one-image-out cross-validation;
 - :mod:`.select`: which distortion terms the data support (CV and BIC);

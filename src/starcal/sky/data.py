@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..data.lab import set_float_columns
+from ..lab.data import set_float_columns
 from ..errors import InputError
 from ..io.table import parse_number, read_table, read_text_file
 

@@ -23,8 +23,8 @@ from ..metrics import rms
 from ..model import camera
 from ..model.parameters import INTRINSIC, Parameters
 from ..model.sensor import Sensor
-from ..calibrate import check_on_detector
-from ..result import covariance_from_jacobian
+from ..lab.fit import check_on_detector
+from ..core.result import covariance_from_jacobian
 from ..solvers import SOLVERS, lm
 from .data import SkyMatches, vector_to_radec
 from .init import SkyStart, initialise, kabsch, sky_parameters
@@ -45,7 +45,7 @@ class SkyFit:
     """A night-sky calibration: intrinsics, attitudes, uncertainties and diagnostics.
 
     Covariance: ``s² (JᵀJ)⁻¹`` over every free parameter (intrinsics and attitudes) with
-    ``s² = Σ r² / (2N − P)``, as in :class:`starcal.result.CalibrationResult`.  It is the
+    ``s² = Σ r² / (2N − P)``, as in :class:`starcal.core.result.CalibrationResult`.  It is the
     linearised (Cramér-Rao) value: in simulations like the real matches (5 images x 24 stars,
     σ 0.15 px) it covers f, u0, v0, q1 as stated, but with q2, p1, p2 free as well the stderr of
     u0, v0, p1, p2 come out 10-20 % too small, because the principal point trades with each

@@ -8,7 +8,7 @@ attitude parameters are near zero and of the same scale, which keeps the fit wel
 in px, q1 in px⁻², q2 in px⁻⁴, p1, p2 in px⁻¹.
 
 The free vector is ``[free intrinsics (PARAMETER_NAMES order), w_0, w_1, ..., w_{K-1}]``.
-Residuals are component-major and weighted, as in :class:`starcal.problem.LabProblem`, so every
+Residuals are component-major and weighted, as in :class:`starcal.lab.problem.LabProblem`, so every
 registered solver runs on this problem unchanged.
 """
 
@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..model import camera
 from ..model.parameters import INDEX, INTRINSIC, Parameters
-from ..problem import _inf_where_nan
+from ..lab.problem import _inf_where_nan
 from .data import SkyMatches
 
 Array = NDArray[np.float64]
@@ -90,7 +90,7 @@ def left_jacobian(w: ArrayLike) -> Array:
 class SkyProblem:
     """Star matches, intrinsics and one attitude per image: weighted residuals ``(x̂ − x) w``, px.
 
-    Implements :class:`starcal.problem.LeastSquaresProblem`.
+    Implements :class:`starcal.lab.problem.LeastSquaresProblem`.
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """Simulated night-sky matches: random attitudes, known intrinsics, Gaussian centroid noise.
 
-Works backwards from the detector, like :mod:`starcal.data.simulate`: star pixels are drawn
+Works backwards from the detector, like :mod:`starcal.lab.simulate`: star pixels are drawn
 uniformly over the detector, turned into sensor-frame directions by the *true* model
 (:func:`starcal.model.camera.unproject`), rotated to the sky by a random attitude per image, and
 the centroids get noise.  Everything random comes from one ``numpy.random.default_rng(seed)``.

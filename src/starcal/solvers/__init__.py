@@ -1,7 +1,7 @@
 """Calibration solvers: one module each, one signature, one result type.
 
 Every solver is ``solve(problem, x0, *, rng=None, **options) -> SolverResult`` where ``problem``
-implements :class:`~starcal.problem.LeastSquaresProblem` and ``x0`` is the free vector to
+implements :class:`~starcal.lab.problem.LeastSquaresProblem` and ``x0`` is the free vector to
 start from (global methods may ignore it and search the bounds).
 """
 

@@ -53,7 +53,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
-from ..problem import LeastSquaresProblem
+from ..core.problem import LeastSquaresProblem
 from . import lm
 from .result import SolverResult
 from .woa import Swarm

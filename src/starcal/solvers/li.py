@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..model.parameters import DISTORTION, INDEX
-from ..problem import LabProblem
+from ..lab.problem import LabProblem
 from . import lm
 from .twostep import distortion_basis, require_lab, undistorted_problem
 from .result import SolverResult

@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
-from ..problem import LeastSquaresProblem
+from ..core.problem import LeastSquaresProblem
 from .result import STATUS, SolverResult
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
 from ..model.parameters import DISTORTION, INDEX
-from ..problem import LabProblem
+from ..lab.problem import LabProblem
 from . import lm
 from .result import STATUS, SolverResult
 

@@ -9,10 +9,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .metrics import rms
-from .model.parameters import DESCRIPTIONS, PARAMETER_NAMES, UNITS, Parameters
-from .model.sensor import Sensor
-from .solvers.result import SolverResult
+from ..metrics import rms
+from ..model.parameters import DESCRIPTIONS, PARAMETER_NAMES, UNITS, Parameters
+from ..model.sensor import Sensor
+from ..solvers.result import SolverResult
 
 Array = NDArray[np.float64]
 
@@ -63,7 +63,7 @@ class CalibrationResult:
         The solver's own record (see :class:`~starcal.solvers.result.SolverResult`).
     warnings : list of str
     loss, loss_scale, flagged, robust_sigma_px, outliers
-        The robust loss used and the outlier flags (see :mod:`starcal.robust`).
+        The robust loss used and the outlier flags (see :mod:`starcal.core.robust`).
     """
 
     method: str
@@ -94,11 +94,11 @@ class CalibrationResult:
     #: Loss the fit minimised (``"linear"``: least squares) and its scale in px (None: linear).
     loss: str = "linear"
     loss_scale: float | None = None
-    #: Positions whose residual exceeds ``starcal.robust.FLAG_THRESHOLD`` robust σ, shape (N,).
+    #: Positions whose residual exceeds ``starcal.core.robust.FLAG_THRESHOLD`` robust σ, shape (N,).
     flagged: Array | None = None
     #: Robust (MAD) σ of the pixel residuals, px.
     robust_sigma_px: float = math.nan
-    #: The flagged positions (:class:`starcal.robust.Outlier`).
+    #: The flagged positions (:class:`starcal.core.robust.Outlier`).
     outliers: list = field(default_factory=list)
     #: Where the positions' weights came from (:func:`starcal.calibrate.default_weights`):
     #: "given", "sigma", "frames" or None (unweighted).  It says what ``sigma_px`` means.
@@ -131,7 +131,7 @@ class CalibrationResult:
         """Wrap a solver's answer: unpack the parameters, compute the covariance and residuals.
 
         ``problem`` is the one the solver minimised (a robust wrapper for a robust loss);
-        ``assessment`` (:func:`starcal.robust.assess`) supplies the outliers and, for a robust
+        ``assessment`` (:func:`starcal.core.robust.assess`) supplies the outliers and, for a robust
         fit, the inlier residual variance that replaces ``Σr²/(2N − P)``.
         """
         params = problem.parameters.with_free_values(res.x)

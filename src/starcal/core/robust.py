@@ -11,7 +11,7 @@ The loss acts on a position's whole centroid (both components together): a bad c
 bad in x and y at once.  :class:`RobustProblem` rewrites the objective as an ordinary least-
 squares problem with residuals ``r̃_i = g(z_i) r_i``, ``g = sqrt(ρ(z)/z)``, so that
 ``Σ |r̃_i|² = Σ s_i² ρ(z_i)`` exactly, and returns the *exact* Jacobian of ``r̃``.  Every solver
-of the :class:`~starcal.problem.LeastSquaresProblem` protocol (LM, population methods through
+of the :class:`~starcal.lab.problem.LeastSquaresProblem` protocol (LM, population methods through
 ``residuals_batch``) then minimises the robust objective without knowing about it, and the plain
 path (``loss="linear"``) is not touched at all.
 
@@ -31,8 +31,8 @@ from typing import Any, Callable, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .errors import InputError
-from .solvers.result import SolverResult
+from ..errors import InputError
+from ..solvers.result import SolverResult
 
 Array = NDArray[np.float64]
 
@@ -246,7 +246,7 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
         # Least squares with a gross outlier is a hard problem of its own (a method may refuse
         # non-white residuals, LM may crawl along the u0/φ2 valley): the start and the scale
         # need only a rough fit, so take the better of that answer and plain LM's.
-        from .solvers import lm
+        from ..solvers import lm
 
         alt = lm.solve(problem, x0)
         if not np.isfinite(pre.cost) or alt.cost < pre.cost:
@@ -260,7 +260,7 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     # The robust stage refines an answer that is already close, so it is LM's job whatever the
     # method: global methods ignore x0 and would restart from random whales, where residuals of
     # hundreds of px make a scale of a few hundredths of a px turn the objective into L1.
-    from .solvers import lm
+    from ..solvers import lm
 
     ref = lm.solve(rp, x0, **(opts if solver is lm.solve else {}))
     stages = (first,) + ((pre,) if pre is not first else ()) + (ref,)

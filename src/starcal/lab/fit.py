@@ -8,15 +8,15 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from .data.lab import LabData
-from .errors import InputError
-from . import robust
-from .model import turntable
-from .model.parameters import INDEX, Parameters
-from .model.sensor import Sensor
+from .data import LabData
+from ..errors import InputError
+from ..core import robust
+from ..model import turntable
+from ..model.parameters import INDEX, Parameters
+from ..model.sensor import Sensor
 from .problem import LabProblem
-from .result import CalibrationResult
-from .solvers import SOLVERS
+from ..core.result import CalibrationResult
+from ..solvers import SOLVERS
 
 #: Methods whose robust variant (an LM refinement of their least-squares answer) is still them.
 ROBUST_METHODS = ("lm", "woa-lm")
@@ -54,10 +54,10 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
         Passed to the solver (for LM: ``ftol``, ``xtol``, ``gtol``, ``c1``, ``growth``, ...).
     loss : {"linear", "huber", "cauchy"}
         ``"linear"`` is least squares; the others bound the pull of bad centroids
-        (:mod:`starcal.robust`).  Outliers are flagged in ``result.flagged`` whatever the loss.
+        (:mod:`starcal.core.robust`).  Outliers are flagged in ``result.flagged`` whatever the loss.
     loss_scale : float, optional
         Robust loss scale in px (default: 1.345 (huber) or 2.385 (cauchy) robust σ of a
-        preliminary least-squares fit; :data:`starcal.robust.DEFAULT_SCALE_SIGMAS`).
+        preliminary least-squares fit; :data:`starcal.core.robust.DEFAULT_SCALE_SIGMAS`).
 
     Returns
     -------

@@ -18,7 +18,7 @@ from ..errors import InputError
 from ..model import camera, turntable
 from ..model.parameters import INDEX, Parameters
 from ..model.sensor import Sensor
-from .lab import LabData
+from .data import LabData
 
 Array = NDArray[np.float64]
 

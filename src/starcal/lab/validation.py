@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .calibration import Calibration
-from .data.lab import LabData
-from .errors import InputError
-from .metrics import rms
+from ..calibration import Calibration
+from .data import LabData
+from ..errors import InputError
+from ..metrics import rms
 from .problem import LabProblem
-from .robust import Flags, flag_outliers
+from ..core.robust import Flags, flag_outliers
 
 Array = NDArray[np.float64]
 
@@ -67,7 +67,7 @@ class Validation:
     expected_rms : float
         ``sqrt(mean(2 σ_i² + tr(G_i C G_iᵀ)))``, px; NaN where σ is unknown.
     flags : Flags
-        Positions beyond 5 robust σ (:func:`starcal.robust.flag_outliers`).
+        Positions beyond 5 robust σ (:func:`starcal.core.robust.flag_outliers`).
     source : str
     """
 
@@ -102,7 +102,7 @@ def validate(calibration: Calibration, data: LabData, *,
     InputError
         Not a lab calibration; a position off the detector or behind the sensor.
     """
-    from .calibrate import check_on_detector
+    from .fit import check_on_detector
 
     params = calibration.lab_parameters()
     sensor = calibration.sensor
@@ -214,7 +214,7 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
         The fit to all of ``data`` with the same options (computed when not given); it supplies
         the noise level of the expectation and the outlier flags.
     **calibrate_options
-        Passed to :func:`~starcal.calibrate.calibrate` (``sensor``, ``parameters``, ``free``,
+        Passed to :func:`~starcal.lab.fit.calibrate` (``sensor``, ``parameters``, ``free``,
         ``loss``, ``loss_scale``, ``options``, ``weights``).
 
     Raises
@@ -222,7 +222,7 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
     InputError
         ``k`` out of range, or a training set no calibration can use.
     """
-    from .calibrate import calibrate, default_weights
+    from .fit import calibrate, default_weights
 
     n = len(data)
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 2 <= k <= n:

@@ -10,35 +10,19 @@ Residual vectors are component-major: ``(x̂_0 − x_0, …, x̂_{N−1} − x_{
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .data.lab import LabData
-from .model import _kernels, camera, turntable
-from .model.parameters import INDEX, INTRINSIC, Parameters
-from .model.rotations import KX, KY, rx, ry
+from .data import LabData
+from ..model import _kernels, camera, turntable
+from ..model.parameters import INDEX, INTRINSIC, Parameters
+from ..model.rotations import KX, KY, rx, ry
 
 Array = NDArray[np.float64]
 
 _INTR = [INDEX[n] for n in INTRINSIC]
 _EXTR = [INDEX[n] for n in turntable.EXTRINSIC_NAMES]
 _EZ = np.array([0.0, 0.0, 1.0])
-
-
-class LeastSquaresProblem(Protocol):
-    """What a solver may ask of a problem.  ``x`` is always the free vector, shape ``(P,)``."""
-
-    parameters: Parameters
-    n_free: int
-    n_residuals: int
-    lower: Array
-    upper: Array
-
-    def residuals(self, x: Array) -> Array: ...
-    def residuals_and_jacobian(self, x: Array) -> tuple[Array, Array]: ...
-    def residuals_batch(self, X: Array) -> Array: ...
 
 
 class LabProblem:
