@@ -16,7 +16,7 @@ import scipy.optimize as so
 from starcal.lab.simulate import simulate
 from starcal.model.parameters import Parameters
 from starcal.lab.problem import LabProblem
-from starcal.solvers import SOLVERS
+from starcal.solvers import METHODS
 from starcal.solvers.woa import solve_plain
 
 
@@ -38,19 +38,19 @@ def main() -> int:
     seeds = iter(range(10**6))
     rms = lambda r: float(np.sqrt(2.0 * r.cost / problem.n_points))  # noqa: E731
     rows = []
-    t_hyb, r = median_ms(lambda: SOLVERS["woa-lm"](problem, x0, rng=next(seeds)), 21)
+    t_hyb, r = median_ms(lambda: METHODS["woa-lm"].solve(problem, x0, rng=next(seeds)), 21)
     rows.append(("woa-lm (default)", t_hyb, rms(r), r.nfev))
-    t_lm, r = median_ms(lambda: SOLVERS["lm"](problem, x0), 21)
+    t_lm, r = median_ms(lambda: METHODS["lm"].solve(problem, x0), 21)
     rows.append(("lm from nominal", t_lm, rms(r), r.nfev))
     t_sp, r = median_ms(lambda: so.least_squares(problem.residuals, x0, jac=jac, method="trf",
                                                  bounds=(problem.lower, problem.upper),
                                                  xtol=1e-12, ftol=1e-12, gtol=1e-12), 11)
     rows.append(("scipy least_squares trf", t_sp, rms(r), r.nfev))
-    t_li, r = median_ms(lambda: SOLVERS["li"](problem, x0), 11)
+    t_li, r = median_ms(lambda: METHODS["li"].solve(problem, x0), 11)
     rows.append(("li", t_li, rms(r), r.nfev))
-    t_two, r = median_ms(lambda: SOLVERS["two-step"](problem, x0), 11)
+    t_two, r = median_ms(lambda: METHODS["two-step"].solve(problem, x0), 11)
     rows.append(("two-step", t_two, rms(r), r.nfev))
-    t_woa, r = median_ms(lambda: SOLVERS["woa"](problem, x0, rng=next(seeds)), 7)
+    t_woa, r = median_ms(lambda: METHODS["woa"].solve(problem, x0, rng=next(seeds)), 7)
     rows.append(("woa 30x500 (vectorised)", t_woa, rms(r), r.nfev))
     # The plain loop is ~20x slower: time a 50-iteration run and scale (the work per iteration
     # is the same at every iteration).

@@ -12,11 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from starcal.sky import fit_sky, initialise, model_free, read_matches_csv, select_model
+from starcal.io.matches_csv import read_matches_csv
+from starcal.sky import fit_sky, initialise, model_free, select_model
 from starcal.sky.init import sky_parameters
 from starcal.sky.problem import SkyProblem
 from starcal.sky.simulate import simulate_sky
-from starcal.solvers import SOLVERS
+from starcal.solvers import METHODS
 
 MATCHES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "nightsky" / "matches.csv"
 RES = (1024, 768)
@@ -55,7 +56,7 @@ def main() -> None:
     print(f"start (pair f, Kabsch, per-image LM) {t_init * 1e3:.1f} ms")
     print(f"joint LM fit: q1 model {t_q1 * 1e3:.1f} ms, full model {t_full * 1e3:.1f} ms")
     print(f"model selection (6 models, each fit + 5 leave-one-image-out fits) {t_sel:.2f} s")
-    if "woa-lm" in SOLVERS:
+    if "woa-lm" in METHODS:
         t_h = _median(lambda: fit_sky(m, RES, q1, start=st, method="woa-lm", seed=1), 3)
         print(f"joint fit by woa-lm (q1 model) {t_h * 1e3:.0f} ms = {t_h / t_q1:.0f} x LM")
 

@@ -27,7 +27,7 @@ import scipy.optimize as so
 from starcal.lab.simulate import simulate
 from starcal.model.parameters import DEFAULT_FREE, INDEX, Parameters, default_bounds
 from starcal.lab.problem import LabProblem
-from starcal.solvers import SOLVERS
+from starcal.solvers import METHODS
 
 NOISE_PX = 0.05
 REL_TOL = 1e-4
@@ -68,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", type=int, default=20)
     ap.add_argument("--seeds", type=int, default=10)
     args = ap.parse_args(argv)
-    hyb = SOLVERS["woa-lm"]
-    lm = SOLVERS["lm"]
+    hyb = METHODS["woa-lm"].solve
+    lm = METHODS["lm"].solve
     counts = {"woa-lm": [0, 0], "lm nominal": [0, 0], "lm random": [0, 0]}
     times = []
     rng = np.random.default_rng(2024)

@@ -5,7 +5,12 @@ Quick use::
     import starcal
     data = starcal.read_lab_csv("data.csv")
     result = starcal.calibrate(data, method="lm")
-    result.params["f"], result.stderr["f"], result.rms
+    result.params["f"], result.stderr["f"], result.rms_px
+
+    matches = starcal.read_matches_csv("matches.csv")      # or read_corr_files([...])
+    sky = starcal.fit_sky(matches, (1024, 768), starcal.sky.model_free(["q1"]), loss="cauchy")
+
+Both return a :class:`CalibrationResult`; :meth:`Calibration.from_result` takes either.
 """
 
 from __future__ import annotations
@@ -24,7 +29,8 @@ from .model.sensor import Sensor
 from .core.result import CalibrationResult
 
 __all__ = [
-    "Calibration", "CalibrationResult", "ConvergenceError", "InputError", "LabData",
-    "PARAMETER_NAMES", "PRESETS", "Parameters", "Sensor", "Simulation", "StarcalError",
-    "calibrate", "read_lab_csv", "rms", "simulate", "statistical_floor", "write_lab_csv",
+    "Calibration", "CalibrationResult", "ConvergenceError", "CrossValidation", "InputError",
+    "LabData", "METHODS", "PARAMETER_NAMES", "PRESETS", "Parameters", "Sensor", "Simulation",
+    "SkyMatches", "StarcalError", "calibrate", "fit_sky", "read_corr_files", "read_lab_csv",
+    "read_matches_csv", "rms", "run", "simulate", "sky", "statistical_floor", "write_lab_csv",
 ]

@@ -13,17 +13,17 @@ from typing import Any, Iterable, Mapping
 
 import numpy as np
 
-from .lab.fit import calibrate
-from .lab.data import LabData
+from .core.result import CalibrationResult
 from .errors import InputError
+from .lab.data import LabData
+from .lab.fit import calibrate
 from .metrics import statistical_floor
 from .model.parameters import Parameters
 from .model.sensor import Sensor
-from .core.result import CalibrationResult
-from .solvers import SOLVERS
+from .solvers import METHODS as _RECORDS
 
-#: The paper's methods, in the order Table 2 lists them (ours first).
-METHODS = ("woa-lm", "lm", "woa", "two-step", "li")
+#: Every registered method, in the registry's order (ours first, then the paper's rivals).
+METHODS = tuple(_RECORDS)
 
 
 @dataclass
@@ -94,7 +94,7 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
     ----------
     data : LabData
     methods : iterable of str
-        Keys of :data:`starcal.solvers.SOLVERS`; default all five, in Table 2's order.
+        Keys of :data:`starcal.solvers.METHODS`; default all of them, in its order.
     sensor, parameters, free, weights
         As for :func:`starcal.lab.fit.calibrate`; the same for every method.
     seed : int or None
@@ -110,9 +110,10 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
     Comparison
     """
     methods = list(methods)
-    unknown = [m for m in methods if m not in SOLVERS]
+    unknown = [m for m in methods if m not in _RECORDS]
     if unknown:
-        raise InputError(f"unknown method {unknown[0]!r}; expected some of {', '.join(SOLVERS)}")
+        raise InputError(f"unknown method {unknown[0]!r}; expected some of "
+                         f"{', '.join(_RECORDS)}")
     if not methods:
         raise InputError("no method to compare")
     if noise_px is not None and not (math.isfinite(noise_px) and noise_px > 0):
@@ -131,7 +132,7 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
         if best.weight_source == "frames":  # per-frame σ: a position's is σ/√n_i
             sigma = best.sigma_px * math.sqrt(float(np.mean(1.0 / data.n_frames)))
     floor = statistical_floor(sigma, n, p)
-    rows = [ComparisonRow(r.method, r.rms, r.rms / floor if floor > 0 else math.inf, r.time_s,
+    rows = [ComparisonRow(r.method, r.rms_px, r.rms_px / floor if floor > 0 else math.inf, r.time_s,
                           r.nfev, r.njev, r.success, r.message, r) for r in results]
     return Comparison(rows, floor, sigma, source, n, p)
 
@@ -142,7 +143,8 @@ def format_table(comp: Comparison) -> str:
             f"{'Jacobians':>9}  converged")
     lines = [head, "-" * len(head)]
     for r in comp.rows:
-        conv = "yes" if r.converged else ("no (budget spent)" if r.method == "woa" else "NO")
+        conv = "yes" if r.converged else (
+            "NO" if _RECORDS[r.method].claims_convergence else "no (budget spent)")
         lines.append(f"{r.method:<9} {r.rms:10.5f} {r.rms_over_floor:10.4f} "
                      f"{r.time_s * 1e3:9.1f} {r.nfev:7d} {r.njev:9d}  {conv}")
     src = {"given": "the given σ",

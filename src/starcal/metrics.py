@@ -7,6 +7,9 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+#: Arcseconds per radian: the unit of angles in reports (radians inside).
+ARCSEC_PER_RAD = 180.0 * 3600.0 / math.pi
+
 
 def rms(residuals: ArrayLike) -> float:
     """Reprojection RMS in px: ``sqrt(mean over points of (dx² + dy²))``.

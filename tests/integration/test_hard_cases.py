@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starcal.solvers import SOLVERS
+from starcal.solvers import METHODS
 
 _path = Path(__file__).resolve().parents[2] / "benchmarks" / "hard_cases.py"
 _spec = importlib.util.spec_from_file_location("hard_cases", _path)
@@ -33,6 +33,6 @@ def test_the_cases_cover_the_box():
 def test_woa_lm_reaches_the_global_optimum(case):
     problem, rms_ref = hard_cases.case_problem(TRUTHS[case], seed=case)
     for s in range(10):
-        r = SOLVERS["woa-lm"](problem, None, rng=np.random.default_rng(1000 * case + s))
+        r = METHODS["woa-lm"].solve(problem, None, rng=np.random.default_rng(1000 * case + s))
         assert r.success, (case, s, r.message)
         assert hard_cases.reached(problem, r.cost, rms_ref), (case, s, r.message)

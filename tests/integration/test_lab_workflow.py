@@ -100,8 +100,8 @@ def test_cross_validated_error_matches_the_expectation():
     sim = simulate("paper", n_points=197, noise_px=SIGMA, seed=5)
     cv = cross_validate(sim.data, 5, seed=5)
     assert cv.converged and cv.k == 5 and sorted(np.bincount(cv.fold)) == [39, 39, 39, 40, 40]
-    assert abs(cv.rms / cv.expected_rms - 1) < 0.05
-    assert abs(cv.rms / cv.expected_rms_simple - 1) < 0.05
+    assert abs(cv.rms_px / cv.expected_rms_px - 1) < 0.05
+    assert abs(cv.rms_px / cv.expected_rms_simple_px - 1) < 0.05
     # (b) Against the true σ: RMS²_cv over 2N = 394 residuals has relative sd sqrt(2/394) = 7 %
     #     per data set; 16 independent sets average it to 1.8 %, so a 5 % bound on RMS (10 %
     #     on RMS²) is over 5 sd.
@@ -109,7 +109,7 @@ def test_cross_validated_error_matches_the_expectation():
     for seed in range(16):
         sim = simulate("paper", n_points=197, noise_px=SIGMA, seed=100 + seed)
         cv = cross_validate(sim.data, 5, seed=seed)
-        ratios.append(cv.rms**2 / expected_cv_rms(SIGMA, cv.n_train, cv.n_free) ** 2)
+        ratios.append(cv.rms_px**2 / expected_cv_rms(SIGMA, cv.n_train, cv.n_free) ** 2)
     ratio = math.sqrt(np.mean(ratios))
     print(f"cross-validated RMS / expectation with the true σ: {ratio:.4f} (16 sets)")
     assert abs(ratio - 1) < 0.05

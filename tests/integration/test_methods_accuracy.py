@@ -14,7 +14,7 @@ from starcal.lab.simulate import simulate
 from starcal.metrics import statistical_floor
 from starcal.model.parameters import Parameters
 from starcal.lab.problem import LabProblem
-from starcal.solvers import SOLVERS
+from starcal.solvers import METHODS
 
 SIGMAS = [0.02, 0.04, 0.06, 0.08, 0.10, 0.12, 0.14]
 TRIALS = 30
@@ -40,7 +40,7 @@ def test_woa_lm_reaches_the_optimum_every_trial(sigma):
         sim = simulate("paper", n_points=N, noise_px=sigma, seed=10_000 + trial)
         problem = LabProblem(sim.data, Parameters.nominal(sim.sensor))
         ref = _reference(problem, sim.truth.pack())
-        res = SOLVERS["woa-lm"](problem, None, rng=np.random.default_rng(trial))
+        res = METHODS["woa-lm"].solve(problem, None, rng=np.random.default_rng(trial))
         assert res.success, res.message
         assert abs(_rms(problem, res) - ref) <= 1e-4 * ref, (sigma, trial)
         ratios2.append((ref / statistical_floor(sigma, N, problem.n_free)) ** 2)
@@ -62,7 +62,7 @@ def test_rivals_show_their_weaknesses_honestly(sigma):
         ref = _reference(problem, sim.truth.pack())
         x0 = problem.parameters.pack()
         for m in rel:
-            r = _rms(problem, SOLVERS[m](problem, x0))
+            r = _rms(problem, METHODS[m].solve(problem, x0))
             assert r >= ref * (1 - 1e-9)
             rel[m].append(r / ref)
     assert np.median(rel["li"]) < 1.01

@@ -11,9 +11,9 @@ import pytest
 
 from starcal.calibration import Calibration
 from starcal.cli import main
-from starcal.sky import read_matches_csv, select_model
+from starcal.io.matches_csv import format_matches_csv, read_matches_csv
+from starcal.sky import select_model
 from starcal.sky.simulate import simulate_sky
-from starcal.sky.data import format_matches_csv
 
 MATCHES = Path(__file__).parents[2].parent / "shared" / "data" / "nightsky" / "matches.csv"
 RES = (1024, 768)
@@ -41,7 +41,7 @@ def test_real_matches_choose_a_model_that_generalises(selection):
     # one radial term) report 5.9-7.5 arcsec, so a joint fit with one shared camera cannot be
     # far outside that band (at f ≈ 5100 px, 1 px ≈ 40 arcsec).
     f = chosen.fit
-    assert f.n_points == 116 and len(f.attitudes) == 5
+    assert f.n_points == 116 and len(f.sky.attitudes) == 5
     assert 4.0 < f.rms_arcsec < 9.0
     assert f.rms_arcsec == pytest.approx(f.rms_px / f.params["f"] * 206264.8, rel=0.02)
     # Horizontal field of view implied by f: the solver said 11.42 deg.
@@ -67,7 +67,7 @@ def test_cli_on_real_matches(tmp_path, capsys):
     assert set(d["parameters"]) == {"f", "u0", "v0", "q1", "q2", "p1", "p2"}  # no phi, alpha
     assert d["sensor"]["resolution_px"] == [1024, 768]
     assert len(d["attitudes"]) == 5 and d["fit"]["converged"] is True
-    assert d["fit"]["loio_rms_px"] == pytest.approx(
+    assert d["cross_validation"]["rms_inliers_px"] == pytest.approx(
         [c for c in d["model_selection"]["candidates"]
          if c["name"] == d["model_selection"]["chosen"]][0]["loio_rms_px"])
     # The file is usable: each image's catalogue stars through its attitude land on their

@@ -60,7 +60,7 @@ def fitted():
 def test_page_is_self_contained_and_has_its_parts(fitted, tmp_path):
     res, data, cv = fitted
     path = tmp_path / "r.html"
-    write_report(path, res, data, cv=cv)
+    write_report(path, res, cv=cv)
     text = path.read_text()
     # No external resource of any kind: no URL except the embedded data URIs.
     assert not re.search(r"(src|href)=\"(?!data:)", text)
@@ -82,7 +82,7 @@ def test_not_converged_is_loud(fitted):
     import dataclasses
 
     failed = dataclasses.replace(res, success=False, message="stopped: iteration limit")
-    html = render_html(failed, data, {"residuals": "data:,", "distortion": "data:,"},
+    html = render_html(failed, {"residuals": "data:,", "distortion": "data:,"},
                        title="t")
     assert 'class="error" id="not-converged"' in html and "Do not use" in html
 
@@ -92,7 +92,7 @@ def test_not_converged_is_loud(fitted):
 def test_chromium_renders_every_part(fitted, tmp_path):
     res, data, cv = fitted
     page = tmp_path / "report.html"
-    write_report(page, res, data, cv=cv)
+    write_report(page, res, cv=cv)
     probe = tmp_path / "probe.html"
     probe.write_text(page.read_text().replace("</body>", PROBE + "</body>"))
     base = [CHROMIUM, *FLAGS, f"--user-data-dir={tmp_path / 'profile'}"]

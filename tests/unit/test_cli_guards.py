@@ -55,7 +55,7 @@ def lab(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def matches(tmp_path_factory):
-    from starcal.sky.data import format_matches_csv
+    from starcal.io.matches_csv import format_matches_csv
     from starcal.sky.simulate import simulate_sky
 
     d = tmp_path_factory.mktemp("sky")
@@ -209,7 +209,7 @@ def test_apply_refuses_to_overwrite_its_inputs(lab, tmp_path, capsys):
 def test_sky_refuses_to_overwrite_its_matches(matches, tmp_path, capsys):
     m = tmp_path / "m.csv"
     m.write_bytes(matches.read_bytes())
-    _refused(["calibrate-sky", m, "-o", m], capsys, "-o", "MATCHES.csv")
+    _refused(["calibrate-sky", m, "-o", m], capsys, "-o", "MATCHES")
     assert m.read_bytes() == matches.read_bytes()
 
 
@@ -270,7 +270,7 @@ def test_lab_csv_with_bom_calibrates(lab, tmp_path, capsys):
 
 def test_bom_in_apply_sky_and_calibration_json(lab, matches, tmp_path, capsys):
     from starcal.calibration import Calibration
-    from starcal.sky.data import read_matches_csv
+    from starcal.io.matches_csv import read_matches_csv
 
     cal = tmp_path / "cal.json"
     cal.write_bytes(BOM + lab[1].read_bytes())

@@ -3,6 +3,7 @@ one task, the summary."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -15,7 +16,7 @@ from starcal.experiments import (EXPERIMENTS, GUESS_ERRORS, Task, grid_for_prese
 from starcal.experiments.paper import NOISE_LEVELS_PX, SIZES, paper_value
 from starcal.experiments.trials import perturbed_start
 from starcal.model.parameters import Parameters
-from starcal.solvers import SOLVERS, SolverResult
+from starcal.solvers import METHODS, SolverResult
 
 
 def _task(**kw):
@@ -64,7 +65,7 @@ def test_unregistered_methods_are_skipped_and_named():
         resolve_methods(["no-such-method"])
     run, skipped = resolve_methods(None)
     assert set(run) | set(skipped) == {"woa-lm", "woa", "two-step", "li", "lm"}
-    assert all(m in SOLVERS for m in run)
+    assert all(m in METHODS for m in run)
 
 
 def test_paper_values_are_the_endpoints_of_model_md():
@@ -144,7 +145,7 @@ def test_run_task_measures_each_method_on_the_same_data(monkeypatch):
     def broken(problem, x0, *, rng=None, **options) -> SolverResult:
         raise RuntimeError("deliberately broken")
 
-    monkeypatch.setitem(SOLVERS, "broken", broken)
+    monkeypatch.setitem(METHODS, "broken", dataclasses.replace(METHODS["lm"], name="broken", solve=broken))
     task = _task(methods=("lm", "broken"), keep_residuals=("lm",))
     out = run_task(task)
     lm, bad = out.rows

@@ -112,7 +112,7 @@ def test_frame_weights_mean_the_same_downstream():
     d = replace(s.data, x=s.true_xy[:, 0] + noise[:, 0], y=s.true_xy[:, 1] + noise[:, 1],
                 n_frames=nf)
     cv = cross_validate(d, 5, "lm", seed=1, sensor=s.sensor)
-    assert abs(cv.rms / cv.expected_rms - 1) < 0.15, (cv.rms, cv.expected_rms)
+    assert abs(cv.rms_px / cv.expected_rms_px - 1) < 0.15, (cv.rms_px, cv.expected_rms_px)
     c = compare(d, ["lm"], sensor=s.sensor)
     assert abs(c.rows[0].rms_over_floor - 1) < 0.15, c.rows[0].rms_over_floor
 

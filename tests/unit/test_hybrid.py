@@ -128,10 +128,13 @@ def test_wrong_known_noise_is_confirmed_with_a_warning(problem, optimum):
     assert r.info.verdict == "confirmed" and r.cost == pytest.approx(optimum.cost, rel=1e-9)
 
 
-def test_neighbours_fall_back_to_order_without_positions():
-    class Bare:
-        n_residuals, n_free = 8, 1
-    np.testing.assert_array_equal(hybrid._nearest_neighbours(Bare(), 4), [1, 2, 3, 0])
+def test_neighbours_stay_within_their_group():
+    # Two images: each point's neighbour is the nearest point of its own image, even where a
+    # point of the other image is nearer; a point alone in its image has none (-1).
+    xy = [[0, 0], [10, 0], [1, 0], [11, 0], [500, 500]]
+    groups = [0, 0, 1, 1, 2]
+    np.testing.assert_array_equal(hybrid.nearest_neighbours(xy, groups), [1, 0, 3, 2, -1])
+    np.testing.assert_array_equal(hybrid.nearest_neighbours(xy), [2, 3, 0, 1, 3])
 
 
 @pytest.mark.parametrize("bad", [{"probes": 0}, {"max_rounds": 0}, {"noise_px": -1.0}])

@@ -53,9 +53,10 @@ def test_beam_direction_formula():
                                atol=1e-15)
 
 
-def test_installation_with_derivatives_matches_rotations():
+def test_installation_derivatives_match_finite_differences():
     phi = (0.02, -0.01, 1.3)
-    R, dR = turntable.installation_with_derivatives(*phi)
+    R = turntable.installation_rotation(*phi)
+    dR = turntable.installation_derivatives(*phi)
     np.testing.assert_allclose(R, rx(phi[0]) @ ry(phi[1]) @ rz(phi[2]), atol=1e-15)
     h = 1e-6
     for k in range(3):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from starcal.errors import InputError
-from starcal.sky.data import (format_matches_csv, parse_matches_csv, radec_to_vector,
-                              read_matches_csv, vector_to_radec)
+from starcal.io.matches_csv import format_matches_csv, parse_matches_csv, read_matches_csv
+from starcal.sky.data import radec_to_vector, vector_to_radec
 
 GOOD = """# two images
 image,x_px,y_px,ra_deg,dec_deg,mag

@@ -79,11 +79,11 @@ def test_reported_units_and_arcsec():
     fit = fit_sky(sim.matches, RES, model_free(["q1"]))
     # Small angles: arcsec RMS ≈ px RMS / f (rad) within 2 % (the field is only 6 deg off axis).
     assert fit.rms_arcsec == pytest.approx(fit.rms_px / fit.params["f"] * 206264.8, rel=0.02)
-    assert fit.image_rms_px.shape == (5,)
-    pooled = math.sqrt(np.sum(fit.image_rms_px ** 2 * sim.matches.stars_per_image()) / 120)
+    assert fit.sky.image_rms_px.shape == (5,)
+    pooled = math.sqrt(np.sum(fit.sky.image_rms_px ** 2 * sim.matches.stars_per_image()) / 120)
     assert pooled == pytest.approx(fit.rms_px, rel=1e-12)
     assert set(fit.stderr) == {"f", "u0", "v0", "q1"}
-    ra, dec = fit.boresights()
+    ra, dec = fit.sky.boresights()
     assert ra.shape == dec.shape == (5,)
 
 
@@ -102,7 +102,7 @@ def test_selection_finds_the_distortion_it_was_given():
     # Strong radial distortion only (q1 moves the corners by ~5 px); σ 0.15 px.
     sim = simulate_sky(5, 24, SIGMA, seed=6, truth={"q1": 2e-8, "q2": 0.0, "p1": 0.0, "p2": 0.0})
     sel = select_model(sim.matches, RES)
-    assert "q1" in sel[sel.chosen].fit.free
+    assert "q1" in sel[sel.chosen].fit.free_names
     assert sel.best.loio_rms_px < 0.9 * sel["pinhole"].loio_rms_px
     assert sel.best.loio_rms_px <= sel["full"].loio_rms_px
     assert "<- chosen" in sel.table()

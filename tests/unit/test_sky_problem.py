@@ -10,8 +10,9 @@ from scipy.spatial.transform import Rotation
 
 from starcal.sky.init import (focal_from_fov, focal_from_pairs, initialise, kabsch,
                               pinhole_directions, sky_parameters)
-from starcal.sky.problem import SkyProblem, left_jacobian, rotation_from_vector
-from starcal.sky.simulate import DEFAULT_TRUTH, random_rotations, simulate_sky
+from starcal.model.rotations import left_jacobian, random_rotations, rotation_from_vector
+from starcal.sky.problem import SkyProblem
+from starcal.sky.simulate import DEFAULT_TRUTH, simulate_sky
 from starcal.solvers import lm
 
 RES = (1024, 768)
@@ -156,7 +157,9 @@ def test_initialise_from_a_rough_or_no_fov(fov):
 def test_global_method_is_tried_where_lm_start_is_poor(monkeypatch):
     """Where LM from the rough guess is poor and "woa-lm" is registered, it is used."""
     from starcal.sky import init as skyinit
-    from starcal.solvers import SOLVERS
+    import dataclasses
+
+    from starcal.solvers import METHODS
 
     calls = []
 
@@ -164,7 +167,7 @@ def test_global_method_is_tried_where_lm_start_is_poor(monkeypatch):
         calls.append(problem.n_free)
         return lm.solve(problem, x0)  # same optimum, so only the routing is under test
 
-    monkeypatch.setitem(SOLVERS, "woa-lm", fake_global)
+    monkeypatch.setitem(METHODS, "woa-lm", dataclasses.replace(METHODS["woa-lm"], solve=fake_global))
     monkeypatch.setattr(skyinit, "POOR_START_PX", 0.0)  # every LM start now counts as poor
     sim = simulate_sky(n_images=2, seed=1)
     st = skyinit.initialise(sim.matches, RES)

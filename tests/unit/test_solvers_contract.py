@@ -13,7 +13,7 @@ from starcal.lab.simulate import simulate
 from starcal.model.parameters import PARAMETER_NAMES, Parameters
 from starcal.lab.problem import LabProblem
 from starcal.core.result import CalibrationResult
-from starcal.solvers import SOLVERS, STATUS, SolverResult
+from starcal.solvers import METHODS, STATUS, SolverResult
 
 N_POINTS = 60
 
@@ -40,11 +40,11 @@ class SolverContract:
 
     def run(self, problem, seed=0, **extra):
         x0 = problem.parameters.pack()
-        return SOLVERS[self.method](problem, x0, rng=np.random.default_rng(seed),
+        return METHODS[self.method].solve(problem, x0, rng=np.random.default_rng(seed),
                                     **{**self.options, **extra})
 
     def test_registered(self):
-        assert self.method in SOLVERS
+        assert self.method in METHODS
 
     def test_same_seed_same_answer(self, noisy):
         p = _problem(noisy)
@@ -152,4 +152,4 @@ class TestTwoStep(SolverContract):
 
 def test_every_registered_method_has_a_contract_test():
     tested = {c.method for c in SolverContract.__subclasses__()}
-    assert tested == set(SOLVERS)
+    assert tested == set(METHODS)

@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
-
-from ..lab.fit import calibrate
 from ..calibration import Calibration
+from ..core.robust import FLAG_THRESHOLD, LOSSES
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
+from ..lab.fit import calibrate
 from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
-from ..core.robust import FLAG_THRESHOLD, LOSSES
-from ..solvers import SOLVERS
+from ..solvers import METHODS, get_method
 from ._common import (HelpFormatter, add_sensor_options, check_outputs, nonneg_int, positive_float,
                       sensor_from_args, warn)
 
@@ -31,7 +29,8 @@ def add_parser(sub) -> None:
                        "--loss huber or cauchy keeps them from pulling the fit.",
                        formatter_class=HelpFormatter)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
-    p.add_argument("--method", choices=sorted(SOLVERS), default="woa-lm", help="calibration method")
+    p.add_argument("--method", choices=list(METHODS), default="woa-lm",
+                   help="calibration method")
     add_sensor_options(p)
     p.add_argument("--sensor", metavar="TOML", help="sensor description file (pixel size, "
                    "resolution, nominal values, free parameters, bounds); excludes "
@@ -86,13 +85,9 @@ def run(args) -> int:
         raise InputError(f"--cv {args.cv}: K must be from 2 to {len(data)} (the number of "
                          "positions)")
     free = [s.strip() for s in args.free.split(",") if s.strip()] if args.free else None
-    options = {}
-    if args.ftol is not None:
-        # --ftol is LM's stopping rule: woa-lm passes it to its LM probes; pure WOA has none.
-        if args.method == "woa":
-            raise InputError("--ftol is LM's stopping rule; method woa has no LM stage")
-        options = ({"lm_options": {"ftol": args.ftol}} if args.method == "woa-lm"
-                   else {"ftol": args.ftol})
+    # --ftol is LM's stopping rule: the method's record says where its LM takes it.
+    options = get_method(args.method).with_lm_options(
+        {}, {"ftol": args.ftol} if args.ftol is not None else {})
     res = calibrate(data, args.method, sensor=sensor, parameters=params, free=free,
                     seed=args.seed, options=options, loss=args.loss, loss_scale=args.loss_scale)
     cv = None
@@ -109,19 +104,10 @@ def run(args) -> int:
     if args.noise is not None:
         fl = statistical_floor(args.noise, res.n_points, res.n_free)
         print(f"statistical floor at σ = {args.noise:g} px: {fl:.5f} px; RMS / floor = "
-              f"{res.rms / fl:.4f}")
+              f"{res.rms_px / fl:.4f}")
     if res.loss != "linear":
         print(f"loss {res.loss}, scale {res.loss_scale:.4g} px")
-    if res.outliers:
-        print(f"outliers: {len(res.outliers)} position(s) beyond {FLAG_THRESHOLD:g} robust σ "
-              f"({res.robust_sigma_px:.4g} px):")
-        for o in res.outliers:
-            where = f"line {o.line}" if o.line is not None else f"position {o.index}"
-            print(f"  {where}: theta ({o.theta1_deg:.6g}, {o.theta2_deg:.6g}) deg, "
-                  f"centroid ({o.x_px:.3f}, {o.y_px:.3f}) px, residual "
-                  f"{o.residual_px:.4g} px = {o.residual_sigma:.3g} σ")
-    else:
-        print(f"outliers: none beyond {FLAG_THRESHOLD:g} robust σ ({res.robust_sigma_px:.4g} px)")
+    print_outliers(res)
     if cv is not None:
         print(cv.summary())
     for a, b, c in res.strongly_correlated():
@@ -132,26 +118,38 @@ def run(args) -> int:
         # After the fit, not before: an input error must stay the only line on stderr.
         warn(f"--ftol {args.ftol:g} is loose: the fit may stop short of the least-squares "
              f"optimum (use <= {LOOSE_FTOL:g}; MODEL.md §7)")
-    if args.output:
-        cal = Calibration.from_result(res)
-        if cv is not None:
-            cal = dataclasses.replace(cal, extra={**cal.extra, "cross_validation": {
-                "k": cv.k, "rms_px": cv.rms, "expected_rms_px": cv.expected_rms,
-                "fold_rms_px": [float(v) for v in cv.fold_rms]}})
-        cal.save(args.output)
-        print(f"wrote {args.output}")
-    if args.plot:
-        from ..plots import residual_map
-
-        residual_map(args.plot, data.xy, res.residuals, sensor.resolution_px,
-                     title=f"Residuals, {res.method}", rms=res.rms, flagged=res.flagged)
-        print(f"wrote {args.plot}")
-    if args.report:
-        from ..reports.calibration import write_report
-
-        write_report(args.report, res, data, cv=cv, source=args.data)
-        print(f"wrote {args.report}")
+    write_outputs(res, args, cv=cv)
     if not res.success:
         warn(f"the calibration DID NOT CONVERGE: {res.message}")
         return 3
     return 0
+
+
+def print_outliers(res) -> None:
+    """List the flagged points of a fit (lab or sky) on stdout."""
+    noun = res.data.point_noun
+    if res.outliers:
+        print(f"outliers: {len(res.outliers)} {noun}(s) beyond {FLAG_THRESHOLD:g} robust σ "
+              f"({res.robust_sigma_px:.4g} px):")
+        for o in res.outliers:
+            print(f"  {o.describe()}")
+    else:
+        print(f"outliers: none beyond {FLAG_THRESHOLD:g} robust σ ({res.robust_sigma_px:.4g} px)")
+
+
+def write_outputs(res, args, *, cv=None, selection=None) -> None:
+    """The files a calibration command writes: ``-o`` JSON, ``--plot`` PNG, ``--report`` HTML."""
+    if args.output:
+        Calibration.from_result(res, cv=cv, selection=selection).save(args.output)
+        print(f"wrote {args.output}")
+    if args.plot:
+        from ..plots import residual_map
+
+        residual_map(args.plot, res.data.xy, res.residuals, res.sensor.resolution_px,
+                     title=f"Residuals, {res.method}", rms=res.rms_px, flagged=res.flagged)
+        print(f"wrote {args.plot}")
+    if args.report:
+        from ..reports.calibration import write_report
+
+        write_report(args.report, res, cv=cv, selection=selection, source=args.data)
+        print(f"wrote {args.report}")

@@ -6,7 +6,6 @@ from ..compare import METHODS, compare, format_table
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..model.parameters import Parameters
-from ..solvers import SOLVERS
 from ._common import (HelpFormatter, add_sensor_options, check_outputs, make_folder, nonneg_int,
                       positive_float, sensor_from_args, warn)
 
@@ -19,7 +18,7 @@ def add_parser(sub) -> None:
                        formatter_class=HelpFormatter)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
     p.add_argument("--methods", default=",".join(METHODS), metavar="NAMES",
-                   help=f"comma-separated methods (of {', '.join(SOLVERS)})")
+                   help=f"comma-separated methods (of {', '.join(METHODS)})")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=0, help="seed for the randomised methods")
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
                    help="known centroid σ, px, for the floor (default: the file's sigma_px, "
@@ -31,10 +30,10 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    bad = [m for m in methods if m not in SOLVERS]
+    bad = [m for m in methods if m not in METHODS]
     if bad or not methods:
         raise InputError(f"--methods: unknown method {bad[0]!r}; expected some of "
-                         f"{', '.join(SOLVERS)}" if bad else "--methods: no method given")
+                         f"{', '.join(METHODS)}" if bad else "--methods: no method given")
     # The folder is checked now and created after the fits, so that bad input leaves none.
     check_outputs({"DATA.csv": args.data}, {}, folders={"--plot": args.plot})
     sensor = sensor_from_args(args)

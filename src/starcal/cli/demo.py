@@ -5,7 +5,7 @@ from __future__ import annotations
 from ..lab.fit import calibrate
 from ..lab.simulate import simulate
 from ..metrics import statistical_floor
-from ..solvers import SOLVERS
+from ..solvers import METHODS
 from ._common import (HelpFormatter, check_outputs, make_folder, nonneg_float, nonneg_int,
                       positive_int, warn)
 
@@ -21,15 +21,11 @@ def add_parser(sub) -> None:
     p.add_argument("--points", type=positive_int("--points"), default=197,
                    help="turntable positions")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=1, help="random seed")
-    p.add_argument("--method", choices=sorted(SOLVERS), default=_default_method(),
+    p.add_argument("--method", choices=list(METHODS), default=next(iter(METHODS)),
                    help="calibration method")
     p.add_argument("--out", default="demo-output", metavar="DIR",
                    help="folder for the residual plot")
     p.set_defaults(run=run)
-
-
-def _default_method() -> str:
-    return "woa-lm" if "woa-lm" in SOLVERS else "lm"
 
 
 def run(args) -> int:
@@ -43,8 +39,8 @@ def run(args) -> int:
     print(res.summary())
     if args.noise > 0:
         fl = statistical_floor(args.noise, res.n_points, res.n_free)
-        print(f"RMS {res.rms:.5f} px beside the statistical floor σ·sqrt((2N−P)/N) = "
-              f"{fl:.5f} px (ratio {res.rms / fl:.4f})")
+        print(f"RMS {res.rms_px:.5f} px beside the statistical floor σ·sqrt((2N−P)/N) = "
+              f"{fl:.5f} px (ratio {res.rms_px / fl:.4f})")
     for a, b, c in res.strongly_correlated():
         print(f"note: {a} and {b} are strongly correlated ({c:+.3f})")
     out = make_folder("--out", args.out)
@@ -52,7 +48,7 @@ def run(args) -> int:
 
     png = out / "residuals.png"
     residual_map(png, sim.data.xy, res.residuals, sim.sensor.resolution_px,
-                 title=f"Residuals, {res.method}, σ = {args.noise:g} px", rms=res.rms)
+                 title=f"Residuals, {res.method}, σ = {args.noise:g} px", rms=res.rms_px)
     print(f"wrote {png}")
     if not res.success:
         warn(f"the calibration DID NOT CONVERGE: {res.message}")

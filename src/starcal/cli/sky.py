@@ -3,97 +3,132 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
-import numpy as np
-
-from ..calibration import Calibration
+from ..core.checks import resolve_seed
+from ..core.robust import LOSSES
 from ..errors import InputError
+from ..io.corr import SUFFIX, read_corr_files
+from ..io.matches_csv import read_matches_csv
+from ..metrics import ARCSEC_PER_RAD
 from ..model.sensor import parse_resolution
-from ..sky.data import read_matches_csv
-from ..sky.fit import (ARCSEC_PER_RAD, SkyFit, check_sky_data, fit_sky, leave_one_image_out,
-                       model_free)
+from ..sky.fit import check_sky_data, fit_sky, leave_one_image_out, model_free
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
-from ..solvers import SOLVERS
+from ..solvers import sky_methods
 from ._common import HelpFormatter, check_outputs, nonneg_int, positive_float, warn
+from .calibrate import print_outliers, write_outputs
 
-#: Units of the intrinsics in pixel units (Dx = Dy = 1), written into the JSON.
-UNITS_PX = {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4", "p1": "px^-1",
-            "p2": "px^-1"}
+#: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
+DEFAULT_LOSS = "cauchy"
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("calibrate-sky", help="calibrate from night-sky star matches",
                        description="Calibrate a star sensor's intrinsics from stars matched in "
-                       "night-sky images by a plate solver (CSV: image,x_px,y_px,ra_deg,dec_deg"
-                       "[,mag]).  Shared intrinsics in pixel units (f in px), one attitude per "
-                       "image.  By default every candidate distortion model is fitted and the "
-                       "one with the least leave-one-image-out error is kept.  Exit code 2 for "
-                       "bad input, 3 when the calibration did not converge (the JSON is still "
-                       "written, marked \"converged\": false).",
+                       "night-sky images by a plate solver: a matches CSV (image,x_px,y_px,"
+                       "ra_deg,dec_deg[,mag][,sigma_px]) or astrometry.net correspondence files "
+                       "(.corr, one per image, or a folder of them).  Shared intrinsics in pixel "
+                       "units (f in px), one attitude per image.  By default every candidate "
+                       "distortion model is fitted and the one with the least "
+                       "leave-one-image-out error is kept, with a robust (Cauchy) loss because "
+                       "plate solvers mismatch stars.  Exit code 2 for bad input, 3 when the "
+                       "calibration did not converge (the JSON is still written, marked "
+                       "\"converged\": false).",
                        formatter_class=HelpFormatter)
-    p.add_argument("data", metavar="MATCHES.csv", help="plate-solver matches")
+    p.add_argument("data", nargs="+", metavar="MATCHES",
+                   help="a matches CSV, or .corr files, or a folder of .corr files")
     p.add_argument("--resolution", default=None, metavar="WxH",
-                   help="image size in px (required unless the file has width_px,height_px)")
+                   help="image size in px (required unless the CSV has width_px,height_px or "
+                   "each .corr has its .wcs beside it)")
     p.add_argument("--fov-deg", type=positive_float("--fov-deg"), default=None, metavar="DEG",
                    help="rough horizontal field of view (default: estimated from star pairs)")
     p.add_argument("--model", default="auto", choices=["auto", *CANDIDATES],
                    help="distortion model; auto chooses by leave-one-image-out error")
-    p.add_argument("--method", choices=sorted(SOLVERS), default="lm",
+    p.add_argument("--method", choices=sky_methods(), default="lm",
                    help="solver of the joint fit")
+    p.add_argument("--loss", choices=LOSSES, default=DEFAULT_LOSS,
+                   help="linear: least squares; huber, cauchy: robust against mismatched stars "
+                   f"(default {DEFAULT_LOSS})")
+    p.add_argument("--loss-scale", type=positive_float("--loss-scale"), default=None,
+                   metavar="PX", help="robust loss scale in px (default: 1.345 (huber) or 2.385 "
+                   "(cauchy) robust σ of a preliminary least-squares fit)")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="seed for randomised methods (default: one drawn and written in the "
                    "JSON)")
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
+    p.add_argument("--plot", metavar="PNG", help="residual map of all stars to write")
+    p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
     p.set_defaults(run=run)
 
 
+def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
+    """The matches of ``inputs``: one matches CSV, or ``.corr`` files and folders of them."""
+    paths = [Path(s) for s in inputs]
+    corr = [p for p in paths if p.suffix == SUFFIX or p.is_dir()]
+    other = [p for p in paths if p not in corr]
+    if corr and other:
+        raise InputError(f"{other[0]}: give either one matches CSV or astrometry.net .corr "
+                         f"files (or folders of them), not both (also given: {corr[0]})")
+    if corr:
+        return read_corr_files(corr, resolution)
+    if len(other) > 1:
+        raise InputError(f"{other[1]}: give one matches CSV (merge the files, or name each "
+                         "image's .corr file)")
+    return read_matches_csv(other[0])
+
+
 def run(args) -> int:
-    check_outputs({"MATCHES.csv": args.data}, {"-o": args.output})
-    matches = read_matches_csv(args.data)
-    if args.resolution:
-        resolution = parse_resolution(args.resolution)
-    elif matches.resolution_px is not None:
+    if args.loss_scale is not None and args.loss == "linear":
+        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    inputs = {f"MATCHES ({s})" if len(args.data) > 1 else "MATCHES": s for s in args.data}
+    check_outputs(inputs, {"-o": args.output, "--plot": args.plot, "--report": args.report})
+    resolution = parse_resolution(args.resolution) if args.resolution else None
+    matches = read_matches(args.data, resolution)
+    if resolution is None:
+        if matches.resolution_px is None:
+            raise InputError(f"{args.data[0]}: the file gives no image size; pass "
+                             "--resolution WxH")
         resolution = matches.resolution_px
-    else:
-        raise InputError(f"{args.data}: the file gives no image size; pass --resolution WxH")
     n_intr = max(len(model_free(d)) for d in CANDIDATES.values()) if args.model == "auto" \
         else len(model_free(CANDIDATES[args.model]))
     check_sky_data(matches, resolution, n_intr)
-    # Draw the seed here rather than leave it to numpy, so that the JSON can say which.
-    seed = (args.seed if args.seed is not None
-            else int(np.random.SeedSequence().generate_state(1)[0]))
+    seed = resolve_seed(args.seed)
     start = initialise(matches, resolution, args.fov_deg, seed=seed)
+    opts = dict(method=args.method, seed=seed, loss=args.loss, loss_scale=args.loss_scale)
     selection = None
     if args.model == "auto":
-        selection = select_model(matches, resolution, start=start, method=args.method,
-                                 seed=seed)
-        fit = selection.best.fit
-        cv = selection.best.cv
+        selection = select_model(matches, resolution, start=start, **opts)
+        fit, cv = selection.best.fit, selection.best.cv
         print("model selection (LOIO: leave-one-image-out RMS; dBIC: BIC minus the least):")
         print(selection.table())
-        print(f"chosen: {selection.chosen} (least LOIO RMS); BIC prefers {selection.by_bic}")
+        print(f"chosen: {selection.chosen} (least LOIO RMS"
+              + ("" if selection.inliers.all() else
+                 f" over the {int(selection.inliers.sum())} stars a robust fit of the richest "
+                 "model does not flag") + f"); BIC prefers {selection.by_bic}")
         print()
     else:
         free = model_free(CANDIDATES[args.model])
-        fit = fit_sky(matches, resolution, free, method=args.method, seed=seed, start=start)
-        cv = (leave_one_image_out(matches, resolution, free, start, method=args.method)
+        fit = fit_sky(matches, resolution, free, start=start, **opts)
+        cv = (leave_one_image_out(matches, resolution, free, start, inliers=~fit.flagged, **opts)
               if matches.n_images >= 2 else None)
-    print(_table(fit))
+    print(fit.table())
     print()
     print(fit.summary())
-    print(f"RMS {fit.rms_px:.4f} px = {fit.rms_arcsec:.2f} arcsec; implied centroid noise "
-          f"{fit.sigma_px:.4f} px")
+    if fit.loss != "linear":
+        print(f"loss {fit.loss}, scale {fit.loss_scale:.4g} px")
     if cv is not None:
-        print(f"leave-one-image-out RMS {cv.rms_px:.4f} px ~ "
-              f"{cv.rms_px / fit.params['f'] * ARCSEC_PER_RAD:.2f} arcsec")
+        lo = cv.rms_inliers_px
+        print(f"leave-one-image-out RMS {lo:.4f} px ~ {lo / fit.params['f'] * ARCSEC_PER_RAD:.2f} "
+              "arcsec" + ("" if cv.inliers.all() else
+                          f" over the {int(cv.inliers.sum())} unflagged stars "
+                          f"({cv.rms_px:.4f} px over all)"))
     print()
-    print(_images(fit, cv))
+    print(image_table(fit, cv))
+    print_outliers(fit)
     for w in fit.warnings:
         warn(w)
-    if args.output:
-        _calibration(fit, cv, selection, seed).save(args.output)
-        print(f"wrote {args.output}")
+    write_outputs(fit, args, cv=cv, selection=selection)
     not_converged = not fit.success or (cv is not None and not cv.converged)
     if not_converged:
         warn(f"the calibration DID NOT CONVERGE: {fit.message}")
@@ -101,63 +136,21 @@ def run(args) -> int:
     return 0
 
 
-def _table(fit: SkyFit) -> str:
-    head = f"{'parameter':<10} {'value':>16} {'± stderr':>12}  unit"
-    lines = [head, "-" * len(head)]
-    for n, v in fit.params.items():
-        se = fit.stderr.get(n)
-        se_txt = f"{se:12.3g}" if se is not None else f"{'(fixed)':>12}"
-        lines.append(f"{n:<10} {v:16.9g} {se_txt}  {UNITS_PX[n]}")
-    return "\n".join(lines)
-
-
-def _images(fit: SkyFit, cv) -> str:
-    ra, dec = fit.boresights()
-    counts = fit.matches.stars_per_image()
-    head = (f"{'image':<40} {'stars':>5} {'RMS px':>8} {'arcsec':>7} {'LOIO px':>8} "
+def image_table(fit, cv) -> str:
+    """One line per image: stars, flagged, RMS, held-out RMS, boresight."""
+    sky, m = fit.sky, fit.data
+    ra, dec = sky.boresights()
+    loio = cv.rms_by(m.image, m.n_images) if cv is not None else None
+    head = (f"{'image':<40} {'stars':>5} {'flag':>4} {'RMS px':>8} {'arcsec':>7} {'LOIO px':>8} "
             f"{'RA deg':>9} {'Dec deg':>8}")
     lines = [head, "-" * len(head)]
-    for k, name in enumerate(fit.matches.names):
-        lo = f"{cv.image_rms_px[k]:8.4f}" if cv is not None else f"{'-':>8}"
-        lines.append(f"{name[:40]:<40} {counts[k]:5d} {fit.image_rms_px[k]:8.4f} "
-                     f"{fit.image_rms_arcsec[k]:7.2f} {lo} {math.degrees(ra[k]):9.4f} "
-                     f"{math.degrees(dec[k]):8.4f}")
+    for k, name in enumerate(sky.image_names):
+        lo = f"{loio[k]:8.4f}" if loio is not None else f"{'-':>8}"
+        nflag = int(fit.flagged[m.image == k].sum())
+        lines.append(f"{name[:40]:<40} {sky.stars_per_image[k]:5d} {nflag:4d} "
+                     f"{sky.image_rms_px[k]:8.4f} {sky.image_rms_arcsec[k]:7.2f} {lo} "
+                     f"{math.degrees(ra[k]):9.4f} {math.degrees(dec[k]):8.4f}")
     return "\n".join(lines)
 
 
-def _calibration(fit: SkyFit, cv, selection, seed: int | None = None) -> Calibration:
-    ra, dec = fit.boresights()
-    attitudes = []
-    for k, name in enumerate(fit.matches.names):
-        attitudes.append({
-            "image": name, "n_stars": int(fit.matches.stars_per_image()[k]),
-            "R_sky_to_sensor": fit.attitudes[k].tolist(),
-            "boresight_ra_deg": math.degrees(ra[k]), "boresight_dec_deg": math.degrees(dec[k]),
-            "stderr_arcsec": fit.attitude_stderr_arcsec[k].tolist(),
-            "rms_px": float(fit.image_rms_px[k]), "rms_arcsec": float(fit.image_rms_arcsec[k]),
-            "loio_rms_px": float(cv.image_rms_px[k]) if cv is not None else None})
-    fit_info = {"method": fit.method, "model": list(fit.free), "rms_px": fit.rms_px,
-                "rms_arcsec": fit.rms_arcsec, "n_points": fit.n_points,
-                "n_images": len(fit.attitudes), "converged": bool(fit.success),
-                "status": fit.status, "message": fit.message, "n_free": fit.n_free,
-                "sigma_px": fit.sigma_px, "bic": fit.bic, "iterations": fit.nit,
-                "loio_rms_px": cv.rms_px if cv is not None else None,
-                "loio_converged": bool(cv.converged) if cv is not None else None,
-                "seed": seed}
-    extra = {"units": dict(UNITS_PX, note="pixel units: the pixel size is unknown, so "
-                           "pixel_size_mm is [1, 1] and f is in px"),
-             "attitudes": attitudes,
-             "attitude_convention": "V_sensor = R_sky_to_sensor @ s_J2000; sensor x along "
-                                    "columns, y along rows, z the optical axis"}
-    if selection is not None:
-        extra["model_selection"] = {
-            "chosen": selection.chosen, "by_bic": selection.by_bic, "rule": "least LOIO RMS",
-            "candidates": [{"name": c.name, "free": list(c.fit.free), "n_free": c.fit.n_free,
-                            "rms_px": c.fit.rms_px, "loio_rms_px": c.loio_rms_px,
-                            "bic": c.fit.bic, "converged": bool(c.fit.success)}
-                           for c in selection.candidates]}
-    stderr = {n: float(v) for n, v in fit.stderr.items()}
-    return Calibration(fit.sensor, dict(fit.params), stderr, fit_info, extra)
-
-
-__all__ = ["add_parser", "run"]
+__all__ = ["DEFAULT_LOSS", "add_parser", "image_table", "read_matches", "run"]

@@ -1,57 +1,84 @@
-"""The calibration result: what the front door returns for every method."""
+"""The calibration result: what the runner returns for every method and every kind of data.
+
+Covariance rule (one for lab and sky): ``cov = s² (JᵀJ)⁻¹`` at the solution, ``J`` the
+Jacobian of the weighted residuals with respect to the whole free vector and
+``s² = Σ r² / (2N − P)`` the residual variance (so the stderr are right whatever the unknown
+noise level, provided the model is right; for a robust loss ``J`` is the robust problem's and
+``s²`` comes from the unflagged points only).  The calibration parameters' block of it is
+reported, with their correlations; nuisance parameters (night-sky attitudes) get their standard
+errors.  Directions the data do not determine (singular values below ``1e-12`` of the largest,
+on unit-norm columns) get infinite stderr and a line in :attr:`CalibrationResult.warnings`.
+"""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ..metrics import rms
-from ..model.parameters import DESCRIPTIONS, PARAMETER_NAMES, UNITS, Parameters
+from ..metrics import ARCSEC_PER_RAD, rms
+from ..model import camera
+from ..model.parameters import DESCRIPTIONS, Parameters
 from ..model.sensor import Sensor
-from ..solvers.result import SolverResult
+from .covariance import covariance_from_jacobian, dense_covariance
+
+if TYPE_CHECKING:
+    from ..solvers.result import SolverResult
 
 Array = NDArray[np.float64]
 
 
-@dataclass
-class CalibrationResult:
-    """A calibrated sensor with its uncertainties and the fit's diagnostics.
 
-    Covariance rule: ``cov = s² (JᵀJ)⁻¹`` at the solution, ``J`` the Jacobian of the weighted
-    residuals w.r.t. the free parameters and ``s² = Σ r² / (2N − P)`` the residual variance
-    (so the stderr are right whatever the unknown noise level, provided the model is right).
-    Directions that the data do not determine (singular values below ``1e-12`` of the largest)
-    get infinite stderr and a note in :attr:`warnings`.
+@dataclass(frozen=True)
+class CalibrationResult:
+    """A calibrated sensor with its uncertainties and the fit's diagnostics, lab or sky.
 
     Attributes
     ----------
     method : str
-    parameters : Parameters
-        Fitted values, with the free flags and bounds used.
+    kind : str
+        ``"lab"`` or ``"sky"``.
+    data : LabData or SkyMatches
+        The measurements fitted.
     sensor : Sensor
+    parameters : Parameters
+        Fitted calibration parameters, with the free flags and bounds used.
+    units : dict[str, str]
+        Unit of each reported parameter (mm for the lab; pixel units on the sky, where f is in
+        px, q1 in px⁻², ...).
     params : dict[str, float]
-        Every parameter's value by MODEL.md name, MODEL.md units.
+        Every reported parameter's value by MODEL.md name (the keys of ``units``).
     stderr : dict[str, float]
-        Standard error of each free parameter.
+        Standard error of each free calibration parameter.
     free_names : tuple of str
-    covariance, correlation : ndarray, shape (P, P)
-        Over the free parameters, in ``free_names`` order.
+        The free calibration parameters: the order of ``covariance`` and ``correlation``.
+    covariance, correlation : ndarray, shape (Pc, Pc)
     residuals : ndarray, shape (N, 2)
         Unweighted ``x̂ − x`` in px.
-    rms : float
+    rms_px : float
         Reprojection RMS in px (MODEL.md §5).
+    angles_arcsec : ndarray, shape (N,)
+        Angle between each point's model direction and its centroid's direction through the
+        fitted intrinsics, arcsec.
+    rms_arcsec : float
+        Their RMS.
     sigma_px : float
-        Centroid noise implied by the residuals, ``sqrt(Σ r² / (2N − P))`` (in px where the
-        weights are 1).
-    n_points, n_free : int
+        Noise implied by the residuals, ``sqrt(Σ r² / (2N − P))`` (in px where the weights are
+        1; see :attr:`weight_source`).
+    n_points : int
+    n_free : int
+        P, all free parameters (with the nuisance ones): what the degrees of freedom count.
     cost : float
-        ``0.5 Σ r²`` of the weighted residuals.
+        ``0.5 Σ r²`` of the weighted (for a robust loss: transformed) residuals.
+    bic : float
+        ``2N ln(Σ r² / 2N) + P ln(2N)`` of the (unflagged, for a robust loss) residuals.
     x : ndarray, shape (P,)
-    jac : ndarray, shape (2N, P)
+        The free vector.
+    jac : ndarray, shape (2N, P), or None
+        The Jacobian at ``x`` where the solver held it.
     status : int
     message : str
     success : bool
@@ -61,27 +88,50 @@ class CalibrationResult:
         Wall time of the solve.
     info : object or None
         The solver's own record (see :class:`~starcal.solvers.result.SolverResult`).
-    warnings : list of str
-    loss, loss_scale, flagged, robust_sigma_px, outliers
-        The robust loss used and the outlier flags (see :mod:`starcal.core.robust`).
+    warnings : tuple of str
+    loss : str
+        ``"linear"`` (least squares), ``"huber"`` or ``"cauchy"``.
+    loss_scale : float or None
+        The robust loss's scale, px (None for least squares).
+    flagged : ndarray of bool, shape (N,)
+        Points beyond :data:`starcal.core.robust.FLAG_THRESHOLD` robust σ.
+    robust_sigma_px : float
+        Robust (MAD) σ of the pixel residuals, px.
+    outliers : tuple
+        The flagged points' records (:class:`~starcal.lab.data.LabOutlier`,
+        :class:`~starcal.sky.data.SkyOutlier`).
+    weight_source : str or None
+        Where the weights came from (:func:`starcal.core.checks.default_weights`): "given",
+        "sigma", "frames" or None (unweighted).  It says what ``sigma_px`` means.
+    seed : int or None
+        The seed the method's random numbers came from; with the same data and options it
+        reproduces the result.
+    sky : SkyDetails or None
+        The night sky's own part (attitudes, per-image figures); None for the lab.
     """
 
     method: str
-    parameters: Parameters
+    kind: str
+    data: Any = field(repr=False)
     sensor: Sensor
+    parameters: Parameters
+    units: dict[str, str]
     params: dict[str, float]
     stderr: dict[str, float]
     free_names: tuple[str, ...]
-    covariance: Array
-    correlation: Array
-    residuals: Array
-    rms: float
+    covariance: Array = field(repr=False)
+    correlation: Array = field(repr=False)
+    residuals: Array = field(repr=False)
+    rms_px: float
+    angles_arcsec: Array = field(repr=False)
+    rms_arcsec: float
     sigma_px: float
     n_points: int
     n_free: int
     cost: float
-    x: Array
-    jac: Array
+    bic: float
+    x: Array = field(repr=False)
+    jac: Array | None = field(repr=False)
     status: int
     message: str
     success: bool
@@ -89,27 +139,31 @@ class CalibrationResult:
     nfev: int
     njev: int
     time_s: float
-    info: Any = None
-    warnings: list[str] = field(default_factory=list)
-    #: Loss the fit minimised (``"linear"``: least squares) and its scale in px (None: linear).
-    loss: str = "linear"
-    loss_scale: float | None = None
-    #: Positions whose residual exceeds ``starcal.core.robust.FLAG_THRESHOLD`` robust σ, shape (N,).
-    flagged: Array | None = None
-    #: Robust (MAD) σ of the pixel residuals, px.
-    robust_sigma_px: float = math.nan
-    #: The flagged positions (:class:`starcal.core.robust.Outlier`).
-    outliers: list = field(default_factory=list)
-    #: Where the positions' weights came from (:func:`starcal.calibrate.default_weights`):
-    #: "given", "sigma", "frames" or None (unweighted).  It says what ``sigma_px`` means.
-    weight_source: str | None = None
-    #: The seed the method's random numbers came from (None where the caller bypassed the
-    #: front door); with the same data and options it reproduces the result.
-    seed: int | None = None
+    info: Any = field(repr=False)
+    warnings: tuple[str, ...]
+    loss: str
+    loss_scale: float | None
+    flagged: NDArray[np.bool_] = field(repr=False)
+    robust_sigma_px: float
+    outliers: tuple
+    weight_source: str | None
+    seed: int | None
+    sky: Any = field(default=None, repr=False)
+
+    # -- derived --------------------------------------------------------------------------
+    @property
+    def rms(self) -> float:
+        """Alias of :attr:`rms_px` (the name of starcal 0.1)."""
+        return self.rms_px
+
+    @property
+    def converged(self) -> bool:
+        """Alias of :attr:`success`."""
+        return self.success
 
     @property
     def weighted(self) -> bool:
-        """Whether the positions were weighted."""
+        """Whether the points were weighted."""
         return self.weight_source is not None
 
     @property
@@ -118,59 +172,16 @@ class CalibrationResult:
         return self.weight_source in ("given", "sigma")
 
     @property
-    def converged(self) -> bool:
-        """Alias of :attr:`success`."""
-        return self.success
+    def noise_px(self) -> float:
+        """Per-axis centroid noise in px implied by the unflagged residuals, whatever the weights.
 
-    @classmethod
-    def from_solver(cls, method: str, problem, sensor: Sensor, res: SolverResult,
-                    time_s: float, *, assessment=None, loss: str = "linear",
-                    loss_scale: float | None = None,
-                    seed: int | None = None,
-                    weight_source: str | None = None) -> "CalibrationResult":
-        """Wrap a solver's answer: unpack the parameters, compute the covariance and residuals.
-
-        ``problem`` is the one the solver minimised (a robust wrapper for a robust loss);
-        ``assessment`` (:func:`starcal.core.robust.assess`) supplies the outliers and, for a robust
-        fit, the inlier residual variance that replaces ``Σr²/(2N − P)``.
+        ``RMS_in² = σ² (2 N_in − P) / N_in`` at the optimum (MODEL.md §5).
         """
-        params = problem.parameters.with_free_values(res.x)
-        # Solvers that end in LM already hold the residuals and Jacobian at x.
-        r, J = ((res.fun, res.jac) if res.jac is not None and res.fun is not None
-                else problem.residuals_and_jacobian(res.x))
-        m, P = J.shape
-        dof = m - P
-        ssq = float(r @ r)
-        s2 = ssq / dof if dof > 0 else math.nan
-        if assessment is not None and assessment.inlier_s2 is not None:
-            s2 = assessment.inlier_s2
-        warnings: list[str] = []
-        x = np.asarray(res.x)
-        for i in np.flatnonzero((x <= problem.lower) | (x >= problem.upper)):
-            warnings.append(f"{problem.free_names[i]} = {x[i]:.6g} ended on its bound: the "
-                            "least-squares optimum lies outside the search box (bad points? "
-                            "wrong nominal values?); its stderr assumes the bound is exact")
-        cov = covariance_from_jacobian(J, s2, problem.free_names, warnings)
-        sd = np.sqrt(np.diag(cov))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            corr = cov / np.outer(sd, sd)
-        resid = problem.pixel_residuals(res.x)
-        if assessment is not None:
-            warnings += assessment.warnings
-        flags = assessment.flags if assessment is not None else None
-        return cls(method=method, parameters=params, sensor=sensor, params=params.as_dict(),
-                   stderr=dict(zip(problem.free_names, map(float, sd))),
-                   free_names=tuple(problem.free_names), covariance=cov, correlation=corr,
-                   residuals=resid, rms=rms(resid),
-                   sigma_px=math.sqrt(s2) if math.isfinite(s2) else math.nan,
-                   n_points=problem.n_points, n_free=P, cost=0.5 * ssq, x=np.asarray(res.x),
-                   jac=J, status=res.status, message=res.message, success=res.success,
-                   nit=res.nit, nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info,
-                   warnings=warnings,
-                   weight_source=weight_source, seed=seed, loss=loss, loss_scale=None if loss == "linear" else loss_scale,
-                   flagged=None if flags is None else flags.flagged,
-                   robust_sigma_px=math.nan if flags is None else flags.sigma_px,
-                   outliers=[] if assessment is None else list(assessment.outliers))
+        r = self.residuals[~self.flagged]
+        n = len(r)
+        if 2 * n <= self.n_free:
+            return math.nan
+        return float(math.sqrt(np.sum(r * r) / (2 * n - self.n_free)))
 
     def strongly_correlated(self, threshold: float = 0.95) -> list[tuple[str, str, float]]:
         """Pairs of free parameters whose |correlation| exceeds ``threshold``."""
@@ -183,23 +194,9 @@ class CalibrationResult:
                     out.append((n[i], n[j], float(c)))
         return out
 
-    def table(self, truth: dict[str, float] | None = None) -> str:
+    def table(self, truth: Mapping[str, float] | None = None) -> str:
         """The parameter table as text: value ± stderr and unit (and the truth, if given)."""
-        head = f"{'parameter':<10} {'value':>16} {'± stderr':>12}  {'unit':<6}"
-        if truth is not None:
-            head += f" {'truth':>16} {'error/stderr':>12}"
-        lines = [head, "-" * len(head)]
-        for name in PARAMETER_NAMES:
-            v = self.params[name]
-            se = self.stderr.get(name)
-            se_txt = f"{se:12.3g}" if se is not None else f"{'(fixed)':>12}"
-            line = f"{name:<10} {v:16.9g} {se_txt}  {UNITS[name]:<6}"
-            if truth is not None:
-                t = truth.get(name, math.nan)
-                z = (v - t) / se if se and math.isfinite(se) else math.nan
-                line += f" {t:16.9g} {z:12.2f}" if se is not None else f" {t:16.9g}"
-            lines.append(line)
-        return "\n".join(lines)
+        return parameter_table(self.params, self.stderr, self.units, truth)
 
     def summary(self) -> str:
         """One paragraph: method, convergence, RMS, evaluations, time."""
@@ -211,45 +208,123 @@ class CalibrationResult:
                      "weighted by √n_frames)")
         else:
             noise = f"implied centroid noise {self.sigma_px:.5f} px"
-        return (f"method {self.method}: {state} ({self.message}); RMS {self.rms:.5f} px over "
-                f"{self.n_points} points, {self.n_free} free parameters; {noise}; "
-                f"{self.nit} iterations, {self.nfev} evaluations, {self.njev} Jacobians, "
-                f"{self.time_s * 1e3:.1f} ms")
+        noun = self.data.point_noun
+        where = f"{self.n_points} {noun}s"
+        if self.sky is not None:
+            k = len(self.sky.image_names)
+            where += (f" in {k} images, {self.n_free} free parameters "
+                      f"({len(self.free_names)} intrinsic + {self.n_free - len(self.free_names)} "
+                      "attitude)")
+        else:
+            where += f", {self.n_free} free parameters"
+        return (f"method {self.method}: {state} ({self.message}); RMS {self.rms_px:.5f} px = "
+                f"{self.rms_arcsec:.3g} arcsec over {where}; {noise}; {self.nit} iterations, "
+                f"{self.nfev} evaluations, {self.njev} Jacobians, {self.time_s * 1e3:.1f} ms")
 
 
-def covariance_from_jacobian(J: Array, s2: float, names, warnings: list[str]) -> Array:
-    """``s² (JᵀJ)⁻¹`` by the SVD of the column-scaled Jacobian ``J`` (m, P).
+def parameter_table(params: Mapping[str, float], stderr: Mapping[str, float],
+                    units: Mapping[str, str], truth: Mapping[str, float] | None = None) -> str:
+    """Value ± stderr and unit per parameter (and the truth with the error in stderr, if given)."""
+    head = f"{'parameter':<10} {'value':>16} {'± stderr':>12}  {'unit':<6}"
+    if truth is not None:
+        head += f" {'truth':>16} {'error/stderr':>12}"
+    lines = [head, "-" * len(head)]
+    for name, v in params.items():
+        se = stderr.get(name)
+        se_txt = f"{se:12.3g}" if se is not None else f"{'(fixed)':>12}"
+        line = f"{name:<10} {v:16.9g} {se_txt}  {units.get(name, ''):<6}"
+        if truth is not None:
+            t = truth.get(name, math.nan)
+            z = (v - t) / se if se and math.isfinite(se) else math.nan
+            line += f" {t:16.9g} {z:12.2f}" if se is not None else f" {t:16.9g}"
+        lines.append(line)
+    return "\n".join(lines)
 
-    Directions the data do not determine (singular values below 1e-12 of the largest, on
-    unit-norm columns) get infinite variance, and one line each is appended to ``warnings``.
+
+def build_result(method: str, problem, solved, res: "SolverResult", time_s: float, *,
+                 assessment, loss: str, loss_scale: float | None, seed: int | None,
+                 weight_source: str | None, notes: tuple[str, ...] = ()) -> CalibrationResult:
+    """Wrap a solver's answer: parameters, covariance, residuals, angles, outliers.
+
+    Parameters
+    ----------
+    method : str
+    problem : CalibrationProblem
+        The plain (least-squares) problem.
+    solved : CalibrationProblem
+        The problem the solver minimised (``problem``, or its robust wrapper).
+    res : SolverResult
+    time_s : float
+    assessment : starcal.core.robust.Assessment
+        The outliers and, for a robust fit, the inlier residual variance that replaces
+        ``Σr²/(2N − P)``.
+    loss, loss_scale, seed, weight_source
+        Recorded as given.
+    notes : tuple of str
+        Warnings from before the solve (the night sky's start).
     """
-    # SVD rather than inverting JᵀJ: the principal point and tilts are strongly coupled, and
-    # squaring the condition number would cost half the digits.  Columns are scaled to unit
-    # norm first, so that "undetermined" means a near-dependence of the columns, not units
-    # (a q2 column in mm⁻⁴ is 1e14 times an f column in mm).
-    norms = np.sqrt(np.einsum("ij,ij->j", J, J))
-    zero = norms == 0
-    norms[zero] = 1.0
-    U, S, Vt = np.linalg.svd(J / norms, full_matrices=False)
-    tiny = S <= 1e-12 * S[0] if S.size else S
-    tiny = tiny | np.any(np.abs(Vt[:, zero]) > 0.5, axis=1) if zero.any() else tiny
-    with np.errstate(divide="ignore"):
-        inv = np.where(tiny, np.inf, 1.0 / S**2)
-    scale = np.outer(1.0 / norms, 1.0 / norms)
-    if tiny.any():
-        for k in np.flatnonzero(tiny):
-            worst = names[int(np.argmax(np.abs(Vt[k])))]
-            warnings.append(f"the data do not determine a combination of parameters "
-                            f"(mostly {worst}); its stderr is infinite")
-        cov = np.full((len(names), len(names)), np.inf)
-        ok = ~tiny
-        cov_ok = (Vt[ok].T * inv[ok]) @ Vt[ok] * s2 * scale
-        # Parameters untouched by the undetermined directions keep finite variances.
-        touched = np.any(np.abs(Vt[tiny]) > 1e-8, axis=0)
-        keep = ~touched
-        cov[np.ix_(keep, keep)] = cov_ok[np.ix_(keep, keep)]
-        return cov
-    return (Vt.T * inv) @ Vt * s2 * scale
+    x = np.asarray(res.x, dtype=float)
+    # Solvers that end in LM already hold the residuals and Jacobian at x.
+    r, J = ((res.fun, res.jac) if res.jac is not None and res.fun is not None
+            else solved.residuals_and_jacobian(x))
+    m, P = problem.n_residuals, problem.n_free
+    ssq = float(r @ r)
+    dof = m - P
+    s2 = ssq / dof if dof > 0 else math.nan
+    if assessment.inlier_s2 is not None:
+        s2 = assessment.inlier_s2
+    warnings: list[str] = list(notes)
+    for i in np.flatnonzero((x <= problem.lower) | (x >= problem.upper)):
+        warnings.append(f"{problem.free_names[i]} = {x[i]:.6g} ended on its bound: the "
+                        "least-squares optimum lies outside the search box (bad points? "
+                        "wrong nominal values?); its stderr assumes the bound is exact")
+    cov, nuisance_sd = problem.covariance(x, J, s2, warnings)
+    sd = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    pc = problem.parameters.n_free
+    params = problem.parameters.with_free_values(x[:pc])
+    resid = problem.pixel_residuals(x)
+    angles = angular_errors(problem.data.x, problem.data.y, params, problem.directions(x))
+    warnings += assessment.warnings
+    flags = assessment.flags
+    # BIC of a Gaussian with σ unknown, over the points that count (the inliers of a robust fit).
+    keep = ~flags.flagged if loss != "linear" else np.ones(len(resid), dtype=bool)
+    rw = (resid * problem.weights[:, None])[keep]
+    n2 = 2 * int(keep.sum())
+    ssq_in = float(np.sum(rw * rw))
+    bic = n2 * math.log(ssq_in / n2) + P * math.log(n2) if ssq_in > 0 and n2 else -math.inf
+    values = params.as_dict()
+    return CalibrationResult(
+        method=method, kind=problem.kind, data=problem.data, sensor=problem.sensor,
+        parameters=params, units=dict(problem.units),
+        params={n: values[n] for n in problem.units},
+        stderr=dict(zip(problem.parameters.free_names, map(float, sd))),
+        free_names=tuple(problem.parameters.free_names), covariance=cov, correlation=corr,
+        residuals=resid, rms_px=rms(resid), angles_arcsec=angles,
+        rms_arcsec=float(math.sqrt(np.mean(angles ** 2))),
+        sigma_px=math.sqrt(s2) if math.isfinite(s2) else math.nan,
+        n_points=problem.n_points, n_free=P, cost=0.5 * ssq, bic=bic, x=x, jac=J,
+        status=res.status, message=res.message, success=bool(res.success), nit=res.nit,
+        nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info, warnings=tuple(warnings),
+        loss=loss, loss_scale=None if loss == "linear" else loss_scale,
+        flagged=flags.flagged, robust_sigma_px=flags.sigma_px, outliers=assessment.outliers,
+        weight_source=weight_source, seed=seed,
+        sky=problem.details(x, nuisance_sd, resid, angles))
 
 
-__all__ = ["CalibrationResult", "DESCRIPTIONS"]
+def angular_errors(x: Array, y: Array, params: Parameters, V: Array) -> Array:
+    """Angle (arcsec) between model directions ``V`` (N, 3) and the centroids' directions.
+
+    The centroids ``(x, y)`` (N,) px are unprojected through the intrinsics of ``params``.
+    Points where the undistortion fails get NaN.
+    """
+    un = camera.unproject(x, y, *params.intrinsics())
+    obs = np.where(un.converged[:, None], un.V, np.nan)
+    # atan2 of |cross| and dot: accurate for the arcsecond angles here (acos is not).
+    cr = np.linalg.norm(np.cross(obs, V), axis=1)
+    return np.arctan2(cr, np.sum(obs * V, axis=1)) * ARCSEC_PER_RAD
+
+
+__all__ = ["ARCSEC_PER_RAD", "CalibrationResult", "DESCRIPTIONS", "angular_errors",
+           "build_result", "covariance_from_jacobian", "dense_covariance", "parameter_table"]

@@ -1,13 +1,13 @@
 """Robust losses and outlier flagging for any solver.
 
 A robust loss replaces the least-squares objective ``½ Σ_i |r_i|²`` (``r_i`` the weighted
-2-vector residual of position ``i``) by ``½ Σ_i s_i² ρ(|r_i|² / s_i²)`` with
+2-vector residual of point ``i``) by ``½ Σ_i s_i² ρ(|r_i|² / s_i²)`` with
 
     linear  ρ(z) = z
     huber   ρ(z) = z                 for z <= 1,   2 sqrt(z) − 1   beyond
     cauchy  ρ(z) = ln(1 + z)
 
-The loss acts on a position's whole centroid (both components together): a bad centroid is
+The loss acts on a point's whole centroid (both components together): a bad centroid is
 bad in x and y at once.  :class:`RobustProblem` rewrites the objective as an ordinary least-
 squares problem with residuals ``r̃_i = g(z_i) r_i``, ``g = sqrt(ρ(z)/z)``, so that
 ``Σ |r̃_i|² = Σ s_i² ρ(z_i)`` exactly, and returns the *exact* Jacobian of ``r̃``.  Every solver
@@ -17,7 +17,7 @@ path (``loss="linear"``) is not touched at all.
 
 Outliers are flagged after any fit: the robust σ of the weighted residuals is
 ``1.4826 · median |r component|`` over all 2N components (the MAD of a Gaussian, insensitive to
-a few bad points), and a position is flagged when its residual norm exceeds
+a few bad points), and a point is flagged when its residual norm exceeds
 :data:`FLAG_THRESHOLD` = 5 robust σ.  For a good point ``|r_i|²/σ²`` is χ² with 2 degrees of
 freedom, so ``P(|r_i| > 5σ) = exp(−12.5) ≈ 3.7e-6``: about one false flag in 270 000 points.
 """
@@ -37,7 +37,7 @@ from ..solvers.result import SolverResult
 Array = NDArray[np.float64]
 
 LOSSES = ("linear", "huber", "cauchy")
-#: Flag a position whose residual norm exceeds this many robust σ (see the module docstring).
+#: Flag a point whose residual norm exceeds this many robust σ (see the module docstring).
 FLAG_THRESHOLD = 5.0
 #: MAD -> σ for a Gaussian: 1 / Φ⁻¹(3/4).
 MAD_TO_SIGMA = 1.482602218505602
@@ -93,10 +93,10 @@ class RobustProblem:
     Parameters
     ----------
     problem : LeastSquaresProblem
-        With component-major residuals of ``N`` positions (all x, then all y).
+        With component-major residuals of ``N`` points (all x, then all y).
     loss : {"linear", "huber", "cauchy"}
     scale : array_like, shape (N,) or scalar
-        Per-position scale ``s_i`` in the units of the weighted residuals (for weights ``w_i``
+        Per-point scale ``s_i`` in the units of the weighted residuals (for weights ``w_i``
         and a scale ``c`` in px, ``s_i = c w_i``).
 
     Other attributes (``parameters``, ``pixel_residuals``, ``predict``, ...) are the wrapped
@@ -136,7 +136,7 @@ class RobustProblem:
         return self._transform(self.problem.residuals_batch(X))
 
     def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
-        """``r̃`` and its exact Jacobian ``(g I + 2 g' r rᵀ / s²) J`` per position."""
+        """``r̃`` and its exact Jacobian ``(g I + 2 g' r rᵀ / s²) J`` per point."""
         r, J = self.problem.residuals_and_jacobian(x)
         n = self._n
         rx, ry = r[:n], r[n:]
@@ -146,7 +146,7 @@ class RobustProblem:
             return np.full_like(r, np.inf), J
         g, dg = _g_and_dg(self.loss, z)
         h = 2 * dg / s2
-        rJ = rx[:, None] * J[:n] + ry[:, None] * J[n:]  # d(|r|²/2)/dx per position, (N, P)
+        rJ = rx[:, None] * J[:n] + ry[:, None] * J[n:]  # d(|r|²/2)/dx per point, (N, P)
         Jt = np.empty_like(J)
         Jt[:n] = g[:, None] * J[:n] + (h * rx)[:, None] * rJ
         Jt[n:] = g[:, None] * J[n:] + (h * ry)[:, None] * rJ
@@ -177,7 +177,7 @@ class Flags:
     sigma_px : float
         Robust σ of the pixel residuals, px.
     normalized : ndarray, shape (N,)
-        Each position's weighted residual norm in robust σ.
+        Each point's weighted residual norm in robust σ.
     threshold : float
     """
 
@@ -190,7 +190,7 @@ class Flags:
 
 def flag_outliers(weighted: ArrayLike, pixel: ArrayLike,
                   threshold: float = FLAG_THRESHOLD) -> Flags:
-    """Flag positions whose residual is far beyond the noise.
+    """Flag points whose residual is far beyond the noise.
 
     Parameters
     ----------
@@ -272,75 +272,45 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
 
 
 @dataclass(frozen=True)
-class Outlier:
-    """A flagged position.
-
-    Attributes
-    ----------
-    index : int
-        Position index in the data.
-    line : int or None
-        Its line in the input file, where known.
-    theta1_deg, theta2_deg : float
-        Turntable angles, degrees.
-    x_px, y_px : float
-        Observed centroid, px.
-    residual_px : float
-        Length of its residual vector, px.
-    residual_sigma : float
-        The same in robust σ of the weighted residuals.
-    """
-
-    index: int
-    line: int | None
-    theta1_deg: float
-    theta2_deg: float
-    x_px: float
-    y_px: float
-    residual_px: float
-    residual_sigma: float
-
-
-@dataclass(frozen=True)
 class Assessment:
     """What a finished fit says about its data: outliers and the residual variance to use.
 
     Attributes
     ----------
     flags : Flags
-    outliers : tuple of Outlier
+    outliers : tuple
+        One record per flagged point, made by the data (``data.outlier(i, px, sigma)``:
+        :class:`~starcal.lab.data.LabOutlier`, :class:`~starcal.sky.data.SkyOutlier`).
     inlier_s2 : float or None
-        For a robust fit, the residual variance from the unflagged positions only,
+        For a robust fit, the residual variance from the unflagged points only,
         ``Σ_inliers |r_w|² / (2 N_in − P)`` (one 5 px point would otherwise inflate every
         stderr); None for least squares, where the usual rule applies.
     warnings : tuple of str
     """
 
     flags: Flags
-    outliers: tuple[Outlier, ...]
+    outliers: tuple
     inlier_s2: float | None
     warnings: tuple[str, ...]
 
 
-def assess(problem, x: Array, data, loss: str = "linear") -> Assessment:
+def assess(problem, x: Array, loss: str = "linear") -> Assessment:
     """Flag the outliers of the fit ``x`` of ``problem`` (the plain problem, not its robust
     wrapper) and, for a robust loss, the inlier residual variance for the covariance."""
     weights = np.asarray(problem.weights, dtype=float)
     resid = problem.pixel_residuals(x)
     fl = flag_outliers(resid * weights[:, None], resid)
-    outliers = tuple(
-        Outlier(int(i), None if data.rows is None else int(data.rows[i]),
-                math.degrees(float(data.theta1[i])), math.degrees(float(data.theta2[i])),
-                float(data.x[i]), float(data.y[i]), float(np.hypot(*resid[i])),
-                float(fl.normalized[i]))
-        for i in np.flatnonzero(fl.flagged))
+    data = problem.data
+    outliers = tuple(data.outlier(int(i), float(np.hypot(*resid[i])), float(fl.normalized[i]))
+                     for i in np.flatnonzero(fl.flagged))
     warnings: tuple[str, ...] = ()
     s2 = None
     if loss == "linear":
         if fl.flagged.any():
-            warnings = (f"{int(fl.flagged.sum())} position(s) lie more than {fl.threshold:g} "
-                        f"robust σ ({fl.sigma_px:.3g} px) from the model and pull this "
-                        "least-squares fit; remove them or use a robust loss (--loss huber)",)
+            warnings = (f"{int(fl.flagged.sum())} {data.point_noun}(s) lie more than "
+                        f"{fl.threshold:g} robust σ ({fl.sigma_px:.3g} px) from the model and "
+                        "pull this least-squares fit; remove them or use a robust loss "
+                        "(--loss cauchy)",)
     else:
         keep = ~fl.flagged
         rw = resid[keep] * weights[keep, None]

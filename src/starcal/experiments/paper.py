@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-#: The paper's four methods and plain LM, in the order they are shown.
-PAPER_METHODS = ("woa-lm", "woa", "two-step", "li")
-DEFAULT_METHODS = PAPER_METHODS + ("lm",)
+from ..solvers import METHODS
+
+#: The paper's methods (the registry's ``in_paper`` trait), then the others, in registry order.
+PAPER_METHODS = tuple(m.name for m in METHODS.values() if m.in_paper)
+DEFAULT_METHODS = PAPER_METHODS + tuple(m.name for m in METHODS.values() if not m.in_paper)
 
 #: Noise sweep (Fig. 5): centroid σ in px, 197 points.
 NOISE_LEVELS_PX = tuple(float(s) for s in np.round(np.arange(0.02, 0.1401, 0.02), 2))

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..model.parameters import DEFAULT_FREE
-from ..solvers import SOLVERS
+from ..solvers import METHODS
 from .model_error import grid_for_preset, layout_for
 from .paper import (DEFAULT_METHODS, NOISE_LEVELS_PX, NOISE_SWEEP_POINTS, SIZE_SWEEP_NOISE_PX,
                     SIZES, TABLE2_FRAMES, paper_value)
@@ -94,11 +94,11 @@ def resolve_methods(methods: Iterable[str] | None) -> tuple[tuple[str, ...], tup
     nothing is left that is an :class:`InputError`.
     """
     wanted = tuple(dict.fromkeys(DEFAULT_METHODS if methods is None else methods))
-    run = tuple(m for m in wanted if m in SOLVERS)
-    skipped = tuple(m for m in wanted if m not in SOLVERS)
+    run = tuple(m for m in wanted if m in METHODS)
+    skipped = tuple(m for m in wanted if m not in METHODS)
     if not run:
         raise InputError(f"--methods: none of {', '.join(wanted) or '(none)'} is registered; "
-                         f"expected some of {', '.join(SOLVERS)}")
+                         f"expected some of {', '.join(METHODS)}")
     return run, skipped
 
 
@@ -182,7 +182,7 @@ def reproduce(trials: int = 30, seed: int = 0, *, methods: Iterable[str] | None 
         if head in r.residuals:
             residual_map = dict(r.residuals[head], method=head)
             break
-    notes = [f"method {m!r} is not registered in starcal.solvers.SOLVERS: skipped"
+    notes = [f"method {m!r} is not registered in starcal.solvers.METHODS: skipped"
              for m in skipped]
     return ReproduceResult(rows, summarize(rows), run, skipped, head, residual_map, trials,
                            seed, workers, elapsed, notes)

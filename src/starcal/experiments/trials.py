@@ -134,7 +134,7 @@ def run_task(task: Task) -> TaskResult:
             "trial": task.trial, "method": method, "noise_px": task.noise_px,
             "n_frames": task.n_frames, "effective_noise_px": sigma, "n_points": task.n_points,
             "guess_error": task.guess_error, "data_seed": data_seed, "solver_seed": solver_seed,
-            "optimum_rms_px": ref.rms, "noise_ms_px2": noise_ms,
+            "optimum_rms_px": ref.rms_px, "noise_ms_px2": noise_ms,
         }
         t0 = time.perf_counter()
         try:
@@ -149,13 +149,13 @@ def run_task(task: Task) -> TaskResult:
             rows.append(row)
             continue
         row.update(
-            rms_px=res.rms, floor_px=statistical_floor(sigma, res.n_points, res.n_free),
+            rms_px=res.rms_px, floor_px=statistical_floor(sigma, res.n_points, res.n_free),
             model_error_px=grid.error(res.parameters.values), converged=bool(res.success),
-            success=bool(res.rms <= SUCCESS_TOLERANCE * ref.rms), nit=res.nit, nfev=res.nfev,
+            success=bool(res.rms_px <= SUCCESS_TOLERANCE * ref.rms_px), nit=res.nit, nfev=res.nfev,
             time_ms=res.time_s * 1e3, error="")
         rows.append(row)
         if method in task.keep_residuals:
-            keep[method] = {"xy": sim.data.xy, "residuals": res.residuals, "rms": res.rms,
+            keep[method] = {"xy": sim.data.xy, "residuals": res.residuals, "rms": res.rms_px,
                             "resolution": sim.sensor.resolution_px}
     return TaskResult(task, rows, keep)
 

@@ -2,40 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..core.checks import set_float_columns
+
 Array = NDArray[np.float64]
-
-
-def set_float_columns(obj: object, names: Iterable[str], n: int) -> None:
-    """Make attributes of a frozen dataclass float arrays of one length (for ``__post_init__``).
-
-    Parameters
-    ----------
-    obj : object
-        The (frozen) dataclass instance.
-    names : iterable of str
-        Attributes to convert; those that are None (optional, absent) stay None.
-    n : int
-        The length each must have.
-
-    Raises
-    ------
-    ValueError
-        An attribute whose shape is not ``(n,)``.
-    """
-    for a in names:
-        v = getattr(obj, a)
-        if v is not None:
-            v = np.asarray(v, dtype=float)
-            if v.shape != (n,):
-                raise ValueError(f"{a} has shape {v.shape}, expected ({n},)")
-            # Frozen dataclasses refuse ordinary assignment, even in __post_init__.
-            object.__setattr__(obj, a, v)
 
 
 @dataclass(frozen=True)
@@ -67,6 +42,9 @@ class LabData:
     source: str = "data"
     rows: NDArray[np.int64] | None = field(default=None, repr=False)
 
+    #: What messages call one of the points.
+    point_noun = "position"
+
     def __post_init__(self) -> None:
         set_float_columns(self, ("theta1", "theta2", "x", "y", "sigma"), len(self.theta1))
         for a in ("n_frames", "rows"):
@@ -93,3 +71,47 @@ class LabData:
         if self.rows is not None:
             return f"{self.source}, line {int(self.rows[i])}"
         return f"{self.source}, position {i}"
+
+    def outlier(self, i: int, residual_px: float, residual_sigma: float) -> "LabOutlier":
+        """The record of position ``i`` flagged as an outlier."""
+        return LabOutlier(int(i), None if self.rows is None else int(self.rows[i]),
+                          math.degrees(float(self.theta1[i])), math.degrees(float(self.theta2[i])),
+                          float(self.x[i]), float(self.y[i]), float(residual_px),
+                          float(residual_sigma))
+
+
+@dataclass(frozen=True)
+class LabOutlier:
+    """A flagged turntable position.
+
+    Attributes
+    ----------
+    index : int
+        Position index in the data.
+    line : int or None
+        Its line in the input file, where known.
+    theta1_deg, theta2_deg : float
+        Turntable angles, degrees.
+    x_px, y_px : float
+        Observed centroid, px.
+    residual_px : float
+        Length of its residual vector, px.
+    residual_sigma : float
+        The same in robust σ of the weighted residuals.
+    """
+
+    index: int
+    line: int | None
+    theta1_deg: float
+    theta2_deg: float
+    x_px: float
+    y_px: float
+    residual_px: float
+    residual_sigma: float
+
+    def describe(self) -> str:
+        """One line for listings."""
+        where = f"line {self.line}" if self.line is not None else f"position {self.index}"
+        return (f"{where}: theta ({self.theta1_deg:.6g}, {self.theta2_deg:.6g}) deg, centroid "
+                f"({self.x_px:.3f}, {self.y_px:.3f}) px, residual {self.residual_px:.4g} px = "
+                f"{self.residual_sigma:.3g} σ")

@@ -1,11 +1,11 @@
-"""A calibration problem: the model bound to measurements, seen through the free vector.
+"""The laboratory calibration problem: turntable data bound to the model, seen through the free vector.
 
-Solvers see nothing but this interface (:class:`LeastSquaresProblem`): residuals of a free
-vector, their Jacobian, a batched evaluation for population methods, and the bounds.  Where the
-star directions come from (a turntable here; star catalogues and per-image attitudes elsewhere)
-is the problem's business, not the solver's.
-
-Residual vectors are component-major: ``(x̂_0 − x_0, …, x̂_{N−1} − x_{N−1}, ŷ_0 − y_0, …)``.
+Implements :class:`~starcal.core.problem.CalibrationProblem`: the collimated beam, turned by the
+turntable and the installation rotation into the sensor frame (:mod:`starcal.model.turntable`),
+projected by the camera model (:mod:`starcal.model.camera`).  The free vector is the free
+parameters in :data:`~starcal.model.parameters.PARAMETER_NAMES` order; there are no nuisance
+parameters.  Residual vectors are component-major: ``(x̂_0 − x_0, …, x̂_{N−1} − x_{N−1}, ŷ_0 − y_0, …)``,
+times the per-position weights.
 """
 
 from __future__ import annotations
@@ -13,15 +13,18 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .data import LabData
+from ..core.problem import inf_where_nan
+from ..core.covariance import dense_covariance
 from ..model import _kernels, camera, turntable
-from ..model.parameters import INDEX, INTRINSIC, Parameters
+from ..model.parameters import EXTRINSIC, INDEX, INTRINSIC, UNITS, Parameters
 from ..model.rotations import KX, KY, rx, ry
+from ..model.sensor import Sensor
+from .data import LabData
 
 Array = NDArray[np.float64]
 
 _INTR = [INDEX[n] for n in INTRINSIC]
-_EXTR = [INDEX[n] for n in turntable.EXTRINSIC_NAMES]
+_EXTR = [INDEX[n] for n in EXTRINSIC]
 _EZ = np.array([0.0, 0.0, 1.0])
 
 
@@ -36,18 +39,29 @@ class LabProblem:
         Start values, free flags and bounds; fixed parameters keep their values here.
     weights : array_like, shape (N,), optional
         Per-position weights multiplying both residuals of a position (1/σ for known σ).
+    sensor : Sensor, optional
+        The detector (for the result; the residuals need only the parameters).
     """
 
-    def __init__(self, data: LabData, parameters: Parameters, weights: ArrayLike | None = None):
+    kind = "lab"
+    units = UNITS
+    #: Positions share no systematic error beyond their place on the detector.
+    groups = None
+
+    def __init__(self, data: LabData, parameters: Parameters, weights: ArrayLike | None = None,
+                 *, sensor: Sensor | None = None):
         self.data = data
         self.parameters = parameters
+        self.sensor = sensor
         n = len(data)
         self.n_points = n
         self.n_residuals = 2 * n
         self.n_free = parameters.n_free
         self.free_names = parameters.free_names
         self.lower, self.upper = parameters.free_bounds
+        self.scales = self.upper - self.lower
         self.weights = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+        self.positions = data.xy
         self.R_rot = turntable.turntable_rotation(data.theta1, data.theta2)  # fixed: once
         self._obs = np.stack([data.x, data.y])  # (2, N)
         self._beam_fixed = not ({"alpha", "beta"} & set(self.free_names))
@@ -58,10 +72,21 @@ class LabProblem:
         self._no_dwc = np.zeros((2, 3, n))
         self._free = np.flatnonzero(parameters.free)
         # Where each free column comes from: (0, index in INTRINSIC) or (1, index in EXTRINSIC).
-        self._columns = [(0, INTRINSIC.index(n)) if n in INTRINSIC
-                         else (1, turntable.EXTRINSIC_NAMES.index(n)) for n in self.free_names]
+        self._columns = [(0, INTRINSIC.index(n)) if n in INTRINSIC else (1, EXTRINSIC.index(n))
+                         for n in self.free_names]
 
-    # -- full-vector model ----------------------------------------------------------------
+    def x0(self) -> Array:
+        """The free vector of the start values."""
+        return self.parameters.pack()
+
+    # -- full-vector model (NumPy; the reference the compiled kernels are tested against) --
+    def sensor_frame(self, full: ArrayLike) -> Array:
+        """The beam in the sensor frame ``(3, N)`` (unit vectors) for one full vector (14,)."""
+        full = np.asarray(full, dtype=float)
+        phi1, phi2, phi3, alpha, beta = (float(full[i]) for i in _EXTR)
+        wc = self._wc if self._beam_fixed else self._moving_frame_beam(alpha, beta)[0]
+        return turntable.installation_rotation(phi1, phi2, phi3) @ wc
+
     def predict(self, full: ArrayLike) -> Array:
         """Model pixels ``(2, N)`` for one full vector (14,), ``(M, 2, N)`` for a stack (M, 14).
 
@@ -69,17 +94,11 @@ class LabProblem:
         """
         full = np.asarray(full, dtype=float)
         if full.ndim == 1:
-            phi1, phi2, phi3, alpha, beta = (float(full[i]) for i in _EXTR)
-            R = turntable.installation_with_derivatives(phi1, phi2, phi3, derivatives=False)[0]
-            wc = self._wc if self._beam_fixed else self._moving_frame_beam(alpha, beta)[0]
-            Vc = R @ wc  # (3, N)
-            xy = self._project(Vc, full)
-        else:
-            phi1, phi2, phi3, alpha, beta = (full[:, i] for i in _EXTR)
-            V = turntable.beam_in_sensor(self.R_rot, phi1, phi2, phi3, alpha, beta).V
-            Vc = np.moveaxis(V, -1, 0)  # (3, M, N)
-            xy = np.moveaxis(self._project(Vc, full.T[..., None]), 0, 1)  # (M, 2, N)
-        return xy
+            return self._project(self.sensor_frame(full), full)
+        phi1, phi2, phi3, alpha, beta = (full[:, i] for i in _EXTR)
+        V = turntable.beam_in_sensor(self.R_rot, phi1, phi2, phi3, alpha, beta)
+        Vc = np.moveaxis(V, -1, 0)  # (3, M, N)
+        return np.moveaxis(self._project(Vc, full.T[..., None]), 0, 1)  # (M, 2, N)
 
     @staticmethod
     def _project(Vc: Array, full: Array) -> Array:
@@ -99,7 +118,8 @@ class LabProblem:
         """
         full = np.asarray(full, dtype=float)
         phi1, phi2, phi3, alpha, beta = (float(full[i]) for i in _EXTR)
-        R, dR = turntable.installation_with_derivatives(phi1, phi2, phi3)
+        R = turntable.installation_rotation(phi1, phi2, phi3)
+        dR = turntable.installation_derivatives(phi1, phi2, phi3)
         wc, dwc = self._moving_frame_beam(alpha, beta)
         Vc = R @ wc  # (3, N)
         behind = Vc[2] <= 0
@@ -127,8 +147,7 @@ class LabProblem:
         dvs = np.stack([KY @ vs, ry(alpha) @ KX @ rx(beta) @ _EZ])
         return (self.R_rot @ vs).T, np.einsum("nij,kj->kin", self.R_rot, dvs)
 
-    # -- free-vector interface for solvers (compiled kernels; the methods above are the
-    #    NumPy reference they are tested against) -----------------------------------------
+    # -- free-vector interface for solvers (compiled kernels) -------------------------------
     def residuals(self, x: ArrayLike) -> Array:
         """Weighted residuals ``(2N,)``; +inf where a point falls behind the sensor."""
         full = self.parameters.unpack(x)
@@ -154,18 +173,25 @@ class LabProblem:
         full = self.parameters.unpack(np.atleast_2d(X))
         if not self._beam_fixed:
             r = (self.predict(full) - self._obs) * self.weights
-            return _inf_where_nan(r.reshape(full.shape[0], -1))
+            return inf_where_nan(r.reshape(full.shape[0], -1))
         out = np.empty((full.shape[0], self.n_residuals))
         _kernels.lab_residuals_batch(full, self._wc, self._obs, self.weights, out)
         return out
 
+    # -- what the runner asks besides ---------------------------------------------------------
     def pixel_residuals(self, x: ArrayLike) -> Array:
         """Unweighted residuals ``x̂ − x`` in px, shape (N, 2)."""
         return (self.predict(self.parameters.unpack(x)) - self._obs).T
 
+    def directions(self, x: ArrayLike) -> Array:
+        """The beam's unit direction in the sensor frame at each position, shape (N, 3)."""
+        return self.sensor_frame(self.parameters.unpack(x)).T
 
-def _inf_where_nan(r: Array) -> Array:
-    # A point behind the sensor has no pixel: make the objective infinite so no solver accepts it.
-    if not np.isfinite(r).all():
-        r[np.isnan(r)] = np.inf
-    return r
+    def covariance(self, x, J, s2: float, warnings: list[str]) -> tuple[Array, Array]:
+        """``s² (JᵀJ)⁻¹`` over the free parameters (no nuisance parameters)."""
+        return dense_covariance(J, s2, self.free_names, self.n_free, warnings)
+
+    def details(self, x, nuisance_sd, residuals, angles_arcsec) -> None:
+        """The lab has no part of its own in the result."""
+        return None
+

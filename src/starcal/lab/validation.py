@@ -28,11 +28,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..calibration import Calibration
-from .data import LabData
+from ..core.checks import check_on_detector, default_weights
+from ..core.crossval import CrossValidation
+from ..core.robust import Flags, flag_outliers
 from ..errors import InputError
 from ..metrics import rms
+from .data import LabData
 from .problem import LabProblem
-from ..core.robust import Flags, flag_outliers
 
 Array = NDArray[np.float64]
 
@@ -102,8 +104,6 @@ def validate(calibration: Calibration, data: LabData, *,
     InputError
         Not a lab calibration; a position off the detector or behind the sensor.
     """
-    from .fit import check_on_detector
-
     params = calibration.lab_parameters()
     sensor = calibration.sensor
     check_on_detector(data.x, data.y, sensor, data.row_label, "the calibration's", "")
@@ -146,55 +146,6 @@ def _file_covariance(calibration: Calibration, names: tuple[str, ...]) -> Array 
 
 
 # -- K-fold cross-validation ------------------------------------------------------------------
-@dataclass(frozen=True)
-class CrossValidation:
-    """K-fold cross-validated reprojection error.
-
-    Attributes
-    ----------
-    k : int
-    rms : float
-        RMS over every position of its error when held out, px.
-    rms_inliers : float
-        The same without the positions the full fit flagged as outliers, px.
-    fold_rms : ndarray, shape (K,)
-    fold : ndarray of int, shape (N,)
-        The fold each position was held out in.
-    residuals : ndarray, shape (N, 2)
-        Held-out residuals ``x̂ − x``, px.
-    sigma_px : float
-        Noise of the full fit (``sqrt(Σ r_w² / (2N − P))`` times ``1/w_i``), px, RMS over positions.
-    n_free : int
-    n_train : float
-        Mean training-set size.
-    expected_rms : float
-        Linearised expectation ``sqrt(mean(2 σ_i² + tr(G_i C_k G_iᵀ)))``, px.
-    expected_rms_simple : float
-        ``σ sqrt(2 (1 + P / (2 N_train)))`` (:func:`expected_cv_rms`), px.
-    converged : bool
-        Every fold's fit converged.
-    """
-
-    k: int
-    rms: float
-    rms_inliers: float
-    fold_rms: Array
-    fold: NDArray[np.int64]
-    residuals: Array
-    sigma_px: float
-    n_free: int
-    n_train: float
-    expected_rms: float
-    expected_rms_simple: float
-    converged: bool
-
-    def summary(self) -> str:
-        return (f"{self.k}-fold cross-validation: held-out RMS {self.rms:.5f} px "
-                f"(expected {self.expected_rms:.5f} px from the fit's noise "
-                f"{self.sigma_px:.5f} px; ratio {self.rms / self.expected_rms:.3f})"
-                + ("" if self.converged else "; SOME FOLDS DID NOT CONVERGE"))
-
-
 def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | None = None,
                    full: Any = None, **calibrate_options: Any) -> CrossValidation:
     """K-fold cross-validated reprojection error of a calibration method on ``data``.
@@ -222,7 +173,7 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
     InputError
         ``k`` out of range, or a training set no calibration can use.
     """
-    from .fit import calibrate, default_weights
+    from .fit import calibrate
 
     n = len(data)
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 2 <= k <= n:
@@ -240,7 +191,6 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
     fold[rng.permutation(n)] = np.arange(n) % k
     resid = np.empty((n, 2))
     q = np.empty(n)
-    fold_rms = np.empty(k)
     converged = True
     opts = dict(calibrate_options)
     opts["weights"] = None
@@ -257,14 +207,12 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
         resid[test] = tp.pixel_residuals(fit.x)
         scale = (full.sigma_px / fit.sigma_px) ** 2 if fit.sigma_px > 0 else 1.0
         q[test] = _prediction_variance(tp, fit.x, fit.covariance * scale)
-        fold_rms[j] = rms(resid[test])
-    inl = ~full.flagged if full.flagged is not None else np.ones(n, bool)
+    inl = ~full.flagged
     n_train = n * (k - 1) / k
     sigma_rms = float(np.sqrt(np.mean(sig * sig)))
-    return CrossValidation(k, rms(resid), rms(resid[inl]) if inl.any() else math.nan, fold_rms,
-                           fold, resid, sigma_rms, full.n_free, n_train,
-                           float(np.sqrt(np.mean((2 * sig * sig + q)[inl]))),
-                           expected_cv_rms(sigma_rms, n_train, full.n_free), converged)
+    return CrossValidation("k-fold", k, fold, resid, inl, bool(converged), full.n_free, n_train,
+                           sigma_rms, float(np.sqrt(np.mean((2 * sig * sig + q)[inl]))),
+                           expected_cv_rms(sigma_rms, n_train, full.n_free))
 
 
 __all__ = ["CrossValidation", "Validation", "cross_validate", "expected_cv_rms", "validate"]

@@ -32,8 +32,16 @@ INDEX = {n: i for i, n in enumerate(PARAMETER_NAMES)}
 #: Estimated unless the user says otherwise (MODEL.md §4): the data fix only f/Dx and f/Dy,
 #: and the beam angles are strongly correlated with the installation angles (weakly determined).
 DEFAULT_FREE = ("f", "u0", "v0", "q1", "q2", "p1", "p2", "phi1", "phi2", "phi3")
-INTRINSIC = ("f", "u0", "v0", "q1", "q2", "p1", "p2", "Dx", "Dy")
+#: Index groups, declared here once.  PINHOLE + DISTORTION is what a night-sky fit can estimate
+#: (the pixel size only scales f); INTRINSIC is the camera model's argument order
+#: (:mod:`.camera`); EXTRINSIC is the turntable set-up's (:mod:`.turntable`).
+PINHOLE = ("f", "u0", "v0")
 DISTORTION = ("q1", "q2", "p1", "p2")
+PIXEL_SIZE = ("Dx", "Dy")
+INTRINSIC = PINHOLE + DISTORTION + PIXEL_SIZE
+INSTALLATION = ("phi1", "phi2", "phi3")
+BEAM = ("alpha", "beta")
+EXTRINSIC = INSTALLATION + BEAM
 
 Array = NDArray[np.float64]
 
@@ -161,6 +169,10 @@ class Parameters:
 
     def __getitem__(self, name: str) -> float:
         return float(self.values[_index(name)])
+
+    def intrinsics(self) -> tuple[float, ...]:
+        """The camera model's arguments ``f, u0, v0, q1, q2, p1, p2, Dx, Dy`` (:data:`INTRINSIC`)."""
+        return tuple(float(self.values[INDEX[n]]) for n in INTRINSIC)
 
 
 def default_bounds(sensor: Sensor) -> tuple[Array, Array]:

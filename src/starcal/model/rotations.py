@@ -2,6 +2,11 @@
 
 ``rx(a)`` with ``a`` of shape ``S`` returns shape ``S + (3, 3)``.  The generators ``KX``, ``KY``,
 ``KZ`` give the derivatives: ``d rx(a) / da = KX @ rx(a) = rx(a) @ KX`` and likewise for y, z.
+Rotation vectors (the night sky's per-image attitude corrections) map to matrices by
+:func:`rotation_from_vector`, with :func:`left_jacobian` for their derivatives.
+
+This is the NumPy path; :mod:`._kernels` has compiled copies of R_mr for the hot loops, and
+the tests hold the two to each other.
 """
 
 from __future__ import annotations
@@ -41,3 +46,72 @@ def ry(a: ArrayLike) -> NDArray[np.float64]:
 def rz(a: ArrayLike) -> NDArray[np.float64]:
     """Rotation about z by ``a`` rad; shape ``a.shape + (3, 3)``."""
     return _rot(a, 0, 1)
+
+
+def skew(v: ArrayLike) -> NDArray[np.float64]:
+    """Cross-product matrices ``[v]×`` of vectors ``v`` (..., 3); shape (..., 3, 3)."""
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def _coefficients(w: NDArray[np.float64]):
+    # sin t / t, (1 - cos t) / t², (t - sin t) / t³ with series where t is tiny (no 0/0).
+    t2 = np.sum(w * w, axis=-1)
+    t = np.sqrt(t2)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
+    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / ts**3)
+    return a, b, c
+
+
+def rotation_from_vector(w: ArrayLike) -> NDArray[np.float64]:
+    """Rodrigues: ``Exp(w) = I + (sin t / t) K + ((1 − cos t) / t²) K²``, ``K = [w]×``, ``t = |w|``.
+
+    Parameters
+    ----------
+    w : array_like, shape (..., 3)
+        Rotation vectors, rad.
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    w = np.asarray(w, dtype=float)
+    a, b, _ = _coefficients(w)
+    K = skew(w)
+    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+
+
+def left_jacobian(w: ArrayLike) -> NDArray[np.float64]:
+    """``J_l(w)`` with ``Exp(w + δ) ≈ Exp(J_l δ) Exp(w)``, so ``d(Exp(w) u)/dw = −[Exp(w) u]× J_l``.
+
+    Parameters
+    ----------
+    w : array_like, shape (..., 3)
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+    """
+    w = np.asarray(w, dtype=float)
+    _, b, c = _coefficients(w)
+    K = skew(w)
+    return np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
+
+
+def random_rotations(rng: np.random.Generator, n: int) -> NDArray[np.float64]:
+    """``n`` rotations uniform over SO(3) (from uniform unit quaternions), shape (n, 3, 3)."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=1)

@@ -66,3 +66,62 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)
+
+
+def residual_maps(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
+                  groups: ArrayLike, names: list[str], resolution: tuple[int, int], *,
+                  flagged: ArrayLike | None = None, max_panels: int = 24,
+                  title: str = "Residuals per image") -> None:
+    """One small residual map per image (group), all with the same arrow scale.
+
+    Parameters
+    ----------
+    path : path of the PNG
+    xy : (N, 2) observed centroids, px
+    residuals : (N, 2) model − observed, px
+    groups : (N,) int, each point's image (index into ``names``)
+    names : the images' names
+    resolution : (width, height) px
+    flagged : (N,) bool, points drawn in red (outliers)
+    max_panels : at most this many images are drawn (the first ones); the title says so
+    """
+    plt = pyplot()
+    xy = np.asarray(xy, float)
+    res = np.asarray(residuals, float)
+    g = np.asarray(groups)
+    f = np.zeros(len(xy), bool) if flagged is None else np.asarray(flagged, bool)
+    w, h = resolution
+    k = min(len(names), max_panels)
+    cols = min(k, 4)
+    rows = -(-k // cols)
+    mag = np.hypot(res[:, 0], res[:, 1])
+    typical = float(np.percentile(mag[~f] if (~f).any() else mag, 90)) if mag.size else 1.0
+    key = float(f"{typical if typical > 0 else 1.0:.1g}")
+    scale = key / (0.12 * w)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows * h / w + 0.8),
+                             dpi=100, squeeze=False)
+    for j, ax in enumerate(axes.ravel()):
+        if j >= k:
+            ax.axis("off")
+            continue
+        s = g == j
+        ax.plot([-0.5, w - 0.5, w - 0.5, -0.5, -0.5], [-0.5, -0.5, h - 0.5, h - 0.5, -0.5],
+                color="0.6", lw=0.6)
+        ax.quiver(xy[s, 0], xy[s, 1], res[s, 0], res[s, 1], angles="xy", scale_units="xy",
+                  scale=scale, width=0.006, color="tab:blue")
+        if (s & f).any():
+            ax.scatter(xy[s & f, 0], xy[s & f, 1], s=25, facecolors="none",
+                       edgecolors="tab:red")
+        ax.set_xlim(-0.05 * w, 1.05 * w)
+        ax.set_ylim(1.05 * h, -0.05 * h)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(names[j][-28:], fontsize=7)
+    more = f" (first {k} of {len(names)})" if k < len(names) else ""
+    fig.suptitle(f"{title}{more}; arrow of 12 % of the width = {key:g} px"
+                 + ("; red: flagged outliers" if f.any() else ""), fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

@@ -1,14 +1,18 @@
-"""The report of ``starcal calibrate --report``: one self-contained HTML page.
+"""The calibration report (``starcal calibrate --report``, ``calibrate-sky --report``): one
+self-contained HTML page for lab and night-sky calibrations alike.
 
 The page holds the parameter table with uncertainties, the correlation matrix (with a warning
-for pairs the data barely separate), the flagged outliers, the residual map and the distortion
-field.  Images are embedded as base64 PNG, the style sheet is inline: the file needs nothing
-else, works offline and can be mailed around.  It is written atomically.
+for pairs the data barely separate), the flagged outliers, the cross-validation, the residual
+map of all points (and, on the sky, of each image), the distortion field and, on the sky, the
+per-image table and the model-selection table.  Images are embedded as base64 PNG, the style
+sheet is inline: the file needs nothing else, works offline and can be mailed around.  It is
+written atomically.
 """
 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import math
 import os
@@ -19,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from ..io.atomic import write_text
-from ..model.parameters import DESCRIPTIONS, UNITS
+from ..model.parameters import DESCRIPTIONS
 
 #: |correlation| above which a pair is reported as nearly inseparable.
 CORRELATION_WARNING = 0.95
@@ -43,6 +47,8 @@ def _png_data_uri(path: Path) -> str:
 def _fmt(v: Any, spec: str = ".6g") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "—" if v is None else html.escape(str(v))
+    if isinstance(v, str):
+        return html.escape(v)
     return format(v, spec)
 
 
@@ -56,10 +62,51 @@ def _corr_colour(c: float) -> str:
     return f"rgb({r},{g},{b})"
 
 
-def render_html(result, data, images: dict[str, str], *, title: str, cv: Any = None,
-                source: str | None = None) -> str:
-    """The HTML text of the report; ``images`` maps ``"residuals"``/``"distortion"`` to data URIs."""
+def _noise_text(result) -> str:
+    if result.sigma_is_scale:
+        return (f"residual scale {result.sigma_px:.4f} of the given σ (1 when they are right)")
+    if result.weight_source == "frames":
+        return (f"implied per-frame centroid noise {result.sigma_px:.5f} px (positions weighted "
+                "by √n_frames)")
+    return f"implied centroid noise {result.sigma_px:.5f} px"
+
+
+def _table(rows: list[list[str]], head: list[str], *, table_id: str | None = None,
+           left: int = 1) -> list[str]:
+    # Cells are already escaped/formatted; the first `left` columns are left-aligned names.
     e = html.escape
+    tid = f" id=\"{table_id}\"" if table_id else ""
+    out = [f"<table{tid}><tr>" + "".join(
+        f"<th class=\"name\">{e(h)}</th>" if j < left else f"<th>{e(h)}</th>"
+        for j, h in enumerate(head)) + "</tr>"]
+    for r in rows:
+        out.append("<tr>" + "".join(f"<td class=\"name\">{c}</td>" if j < left else f"<td>{c}</td>"
+                                    for j, c in enumerate(r)) + "</tr>")
+    out.append("</table>")
+    return out
+
+
+def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
+                selection: Any = None, source: str | None = None) -> str:
+    """The HTML text of the report.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+    images : dict
+        Data URIs of ``"residuals"``, ``"distortion"`` and, on the sky, ``"images"`` (the
+        per-image residual maps).
+    title : str
+    cv : CrossValidation, optional
+    selection : starcal.sky.select.Selection, optional
+    source : str, optional
+        What the data were (a file name); default ``result.data.source``.
+    """
+    from ..core.robust import FLAG_THRESHOLD
+
+    e = html.escape
+    data = result.data
+    noun = data.point_noun
     out = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
            f"<title>{e(title)}</title><style>{_CSS}</style></head><body>",
            f"<h1>{e(title)}</h1>"]
@@ -67,27 +114,23 @@ def render_html(result, data, images: dict[str, str], *, title: str, cv: Any = N
     if not result.success:
         out.append(f"<p class=\"error\" id=\"not-converged\">The calibration did not converge: "
                    f"{e(result.message)}. Do not use these parameters.</p>")
-    out.append(f"<p id=\"summary\">Data: {e(source or data.source)}. Method <b>{e(result.method)}</b>"
-               f", {state}; loss {e(getattr(result, 'loss', 'linear'))}. Reprojection RMS "
-               f"<b>{result.rms:.5f} px</b> over {result.n_points} positions with "
-               f"{result.n_free} free parameters; " + (
-                   f"residual scale {result.sigma_px:.4f} of the per-position σ (1 when the "
-                   "given σ are right)" if result.sigma_is_scale else
-                   f"implied per-frame centroid noise {result.sigma_px:.5f} px (positions "
-                   "weighted by √n_frames)" if result.weight_source == "frames" else
-                   f"implied centroid noise {result.sigma_px:.5f} px") + ".</p>")
+    where = (f"{result.n_points} {noun}s in {len(result.sky.image_names)} images"
+             if result.sky is not None else f"{result.n_points} {noun}s")
+    out.append(f"<p id=\"summary\">Data: {e(source or data.source)} ({result.kind}). Method "
+               f"<b>{e(result.method)}</b>, {state}; loss {e(result.loss)}"
+               + (f" (scale {result.loss_scale:.4g} px)" if result.loss_scale else "")
+               + f". Reprojection RMS <b>{result.rms_px:.5f} px</b> = "
+               f"{result.rms_arcsec:.3g} arcsec over {where} with {result.n_free} free "
+               f"parameters; {e(_noise_text(result))}.</p>")
 
     out.append("<h2>Parameters</h2>")
-    out.append("<table id=\"parameters\"><tr><th class=\"name\">parameter</th>"
-               "<th class=\"name\">meaning</th><th>value</th><th>± stderr</th>"
-               "<th class=\"name\">unit</th></tr>")
+    rows = []
     for name, v in result.params.items():
         se = result.stderr.get(name)
-        se_txt = "(fixed)" if se is None else _fmt(se, ".3g")
-        out.append(f"<tr><td class=\"name\">{e(name)}</td><td class=\"name\">"
-                   f"{e(DESCRIPTIONS.get(name, ''))}</td><td>{v:.9g}</td><td>{se_txt}</td>"
-                   f"<td class=\"name\">{e(UNITS.get(name, ''))}</td></tr>")
-    out.append("</table>")
+        rows.append([e(name), e(DESCRIPTIONS.get(name, "")), f"{v:.9g}",
+                     "(fixed)" if se is None else _fmt(se, ".3g"), e(result.units.get(name, ""))])
+    out += _table(rows, ["parameter", "meaning", "value", "± stderr", "unit"],
+                  table_id="parameters", left=2)
 
     out.append("<h2>Correlation of the free parameters</h2>")
     names = list(result.free_names)
@@ -113,31 +156,59 @@ def render_html(result, data, images: dict[str, str], *, title: str, cv: Any = N
         out.append(f"<p class=\"warning\">{e(w)}</p>")
 
     out.append("<h2>Outliers</h2>")
-    flagged = list(getattr(result, "outliers", []))
-    rs = getattr(result, "robust_sigma_px", math.nan)
-    from ..core.robust import FLAG_THRESHOLD
-
-    if flagged:
-        out.append(f"<p class=\"warning\" id=\"outliers\">{len(flagged)} position(s) lie more "
-                   f"than {FLAG_THRESHOLD:g} robust σ ({_fmt(rs, '.3g')} px) from the model:</p>")
-        out.append("<table><tr><th>line</th><th>θ1, deg</th><th>θ2, deg</th><th>x, px</th>"
-                   "<th>y, px</th><th>residual, px</th><th>robust σ</th></tr>")
-        for o in flagged:
-            out.append(f"<tr><td>{o.line if o.line is not None else o.index}</td>"
-                       f"<td>{o.theta1_deg:.6g}</td><td>{o.theta2_deg:.6g}</td>"
-                       f"<td>{o.x_px:.3f}</td><td>{o.y_px:.3f}</td>"
-                       f"<td>{o.residual_px:.4g}</td><td>{o.residual_sigma:.3g}</td></tr>")
-        out.append("</table>")
+    rs = result.robust_sigma_px
+    if result.outliers:
+        out.append(f"<p class=\"warning\" id=\"outliers\">{len(result.outliers)} {noun}(s) lie "
+                   f"more than {FLAG_THRESHOLD:g} robust σ ({_fmt(rs, '.3g')} px) from the "
+                   "model:</p>")
+        fields = [f.name for f in dataclasses.fields(result.outliers[0])]
+        rows = [[_fmt(getattr(o, f), ".6g") for f in fields] for o in result.outliers]
+        out += _table(rows, fields, left=0)
     else:
-        out.append(f"<p id=\"outliers\">No position lies more than {FLAG_THRESHOLD:g} robust σ "
+        out.append(f"<p id=\"outliers\">No {noun} lies more than {FLAG_THRESHOLD:g} robust σ "
                    f"({_fmt(rs, '.3g')} px) from the model.</p>")
 
     if cv is not None:
         out.append("<h2>Cross-validation</h2>")
         out.append(f"<p id=\"cross-validation\">{e(cv.summary())}</p>")
 
+    if selection is not None:
+        out.append("<h2>Model selection</h2>")
+        bmin = min(c.fit.bic for c in selection.candidates)
+        rows = [[e(c.name) + (" (chosen)" if c.name == selection.chosen else ""),
+                 e(",".join(c.fit.free_names)), str(c.fit.n_free), f"{c.fit.rms_px:.4f}",
+                 _fmt(c.loio_rms_px, ".4f"), f"{c.fit.bic - bmin:.1f}",
+                 "yes" if c.fit.success and (c.cv is None or c.cv.converged) else "NO"]
+                for c in selection.candidates]
+        out.append(f"<p>Chosen: <b>{e(selection.chosen)}</b>, the least leave-one-image-out "
+                   f"RMS (ties within 1e-4 px go to fewer parameters); BIC prefers "
+                   f"{e(selection.by_bic)}."
+                   + (f" Held-out errors are compared on the {int(selection.inliers.sum())} "
+                      f"stars a robust fit of the richest model does not flag."
+                      if not selection.inliers.all() else "") + "</p>")
+        out += _table(rows, ["model", "free intrinsics", "P", "RMS px", "held-out px", "ΔBIC",
+                             "converged"], table_id="model-selection", left=2)
+
+    if result.sky is not None:
+        out.append("<h2>Images</h2>")
+        sky = result.sky
+        ra, dec = sky.boresights()
+        loio = (cv.rms_by(data.image, len(sky.image_names))
+                if cv is not None and cv.scheme != "k-fold" else None)
+        rows = [[e(name), str(int(sky.stars_per_image[k])),
+                 str(int(np.sum(result.flagged[data.image == k]))),
+                 f"{sky.image_rms_px[k]:.4f}", f"{sky.image_rms_arcsec[k]:.2f}",
+                 "—" if loio is None else _fmt(float(loio[k]), ".4f"),
+                 f"{math.degrees(ra[k]):.4f}", f"{math.degrees(dec[k]):.4f}"]
+                for k, name in enumerate(sky.image_names)]
+        out += _table(rows, ["image", "stars", "flagged", "RMS px", "RMS arcsec", "held-out px",
+                             "boresight RA deg", "Dec deg"], table_id="images")
+
     out.append("<h2>Residual map</h2>")
     out.append(f"<img id=\"residual-map\" alt=\"residual map\" src=\"{images['residuals']}\">")
+    if "images" in images:
+        out.append(f"<img id=\"image-residual-maps\" alt=\"residual map of each image\" "
+                   f"src=\"{images['images']}\">")
     out.append("<h2>Distortion field</h2>")
     out.append("<p>Where the fitted lens distortion moves a star (arrows exaggerated; colour: "
                "magnitude).</p>")
@@ -147,31 +218,41 @@ def render_html(result, data, images: dict[str, str], *, title: str, cv: Any = N
     return "\n".join(out) + "\n"
 
 
-def write_report(path: str | os.PathLike, result, data, *, cv: Any = None,
-                 title: str = "starcal calibration report", source: str | None = None) -> None:
-    """Write the self-contained HTML report of a lab calibration, atomically.
+def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: Any = None,
+                 title: str | None = None, source: str | None = None) -> None:
+    """Write the self-contained HTML report of a calibration (lab or sky), atomically.
 
     Parameters
     ----------
     path : path of the HTML file
     result : CalibrationResult
-    data : LabData
-        The data of the fit (for the residual map).
     cv : CrossValidation, optional
-        Printed when given.
+    selection : starcal.sky.select.Selection, optional
+    title, source : str, optional
     """
     from ..plots.distortion import distortion_field
-    from ..plots.residuals import residual_map
+    from ..plots.residuals import residual_map, residual_maps
 
+    data = result.data
+    title = title or f"starcal {result.kind} calibration report"
     with tempfile.TemporaryDirectory(prefix="starcal-report-") as tmp:
-        res_png = Path(tmp) / "residuals.png"
-        dist_png = Path(tmp) / "distortion.png"
-        residual_map(res_png, data.xy, result.residuals, result.sensor.resolution_px,
-                     title=f"Residuals, {result.method}", rms=result.rms,
-                     flagged=getattr(result, "flagged", None))
-        distortion_field(dist_png, result.params, result.sensor.resolution_px)
-        images = {"residuals": _png_data_uri(res_png), "distortion": _png_data_uri(dist_png)}
-    write_text(path, render_html(result, data, images, title=title, cv=cv, source=source))
+        pngs = {"residuals": Path(tmp) / "residuals.png",
+                "distortion": Path(tmp) / "distortion.png"}
+        residual_map(pngs["residuals"], data.xy, result.residuals,
+                     result.sensor.resolution_px,
+                     title=f"Residuals, {result.method}" + (
+                         ", all images" if result.sky is not None else ""),
+                     rms=result.rms_px, flagged=result.flagged)
+        distortion_field(pngs["distortion"], result.parameters.as_dict(),
+                         result.sensor.resolution_px)
+        if result.sky is not None:
+            pngs["images"] = Path(tmp) / "images.png"
+            residual_maps(pngs["images"], data.xy, result.residuals, data.image,
+                          list(result.sky.image_names), result.sensor.resolution_px,
+                          flagged=result.flagged)
+        images = {k: _png_data_uri(p) for k, p in pngs.items()}
+    write_text(path, render_html(result, images, title=title, cv=cv, selection=selection,
+                                 source=source))
 
 
 __all__ = ["CORRELATION_WARNING", "render_html", "write_report"]

@@ -1,31 +1,20 @@
-"""Night-sky star matches (MODEL.md §8): what a plate solver such as tetra3 gives.
+"""Night-sky star matches: stars a plate solver (tetra3, cedar-solve, astrometry.net) matched in
+images, each a centroid and a catalogue direction.
 
-CSV, header required, ``#`` lines are comments, one row per matched star::
-
-    image,x_px,y_px,ra_deg,dec_deg[,mag][,width_px,height_px]
-
-``image`` names the image (any text without commas); ``x_px`` is the column and ``y_px`` the row,
-(0, 0) the centre of the top-left pixel; ``ra_deg``, ``dec_deg`` the catalogue position (J2000).
-Where the file gives ``width_px`` and ``height_px`` (both or neither), every image must have the
-same size.  Every problem is an :class:`~starcal.errors.InputError` naming the file and line.
+The files they come in are read by :mod:`starcal.io.matches_csv` (the matches CSV of MODEL.md
+§8) and :mod:`starcal.io.corr` (astrometry.net correspondence files).
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..lab.data import set_float_columns
+from ..core.checks import set_float_columns
 from ..errors import InputError
-from ..io.table import parse_number, read_table, read_text_file
-
-REQUIRED = ("image", "x_px", "y_px", "ra_deg", "dec_deg")
-OPTIONAL = ("mag", "width_px", "height_px")
 
 #: Two rows of one image closer than this on the sky (deg, 0.036 arcsec) are the same star.
 DUPLICATE_SKY_DEG = 1e-5
@@ -56,7 +45,13 @@ class SkyMatches:
     source : str
         File name (or ``"simulation"``), used in messages.
     rows : ndarray of int, shape (N,) or None
-        File line of each star, for messages.
+        File line (or table row) of each star, for messages.
+    sigma : ndarray, shape (N,) or None
+        Centroid standard deviation per axis, px, where known (it weights the fit by 1/σ).
+    match_weight : ndarray, shape (N,) or None
+        The plate solver's confidence in each match (astrometry.net's ``match_weight``).
+    files : tuple of str, shape (K,) or None
+        The file each image's stars came from, where they came from several.
     """
 
     image: NDArray[np.int64]
@@ -69,16 +64,26 @@ class SkyMatches:
     resolution_px: tuple[int, int] | None = None
     source: str = "matches"
     rows: NDArray[np.int64] | None = field(default=None, repr=False)
+    sigma: Array | None = None
+    match_weight: Array | None = None
+    files: tuple[str, ...] | None = None
+
+    #: What messages call one of the points.
+    point_noun = "star"
+    #: Lab data's frame counts have no night-sky counterpart.
+    n_frames = None
 
     def __post_init__(self) -> None:
         n = len(self.x)
         object.__setattr__(self, "image", np.asarray(self.image, dtype=np.int64))
         object.__setattr__(self, "names", tuple(self.names))
-        set_float_columns(self, ("x", "y", "ra", "dec", "mag"), n)
+        set_float_columns(self, ("x", "y", "ra", "dec", "mag", "sigma", "match_weight"), n)
         if self.image.shape != (n,):
             raise ValueError(f"image has shape {self.image.shape}, expected ({n},)")
         if self.rows is not None:
             object.__setattr__(self, "rows", np.asarray(self.rows, dtype=np.int64))
+        if self.files is not None:
+            object.__setattr__(self, "files", tuple(self.files))
 
     def __len__(self) -> int:
         return len(self.x)
@@ -110,17 +115,68 @@ class SkyMatches:
         pick = lambda a: None if a is None else a[index]  # noqa: E731
         return SkyMatches(remap[img], tuple(self.names[k] for k in keep), self.x[index],
                           self.y[index], self.ra[index], self.dec[index], pick(self.mag),
-                          self.resolution_px, self.source, pick(self.rows))
+                          self.resolution_px, self.source, pick(self.rows), pick(self.sigma),
+                          pick(self.match_weight),
+                          None if self.files is None else tuple(self.files[k] for k in keep))
 
     def images(self, which) -> "SkyMatches":
         """The stars of the images with indices ``which`` (iterable of int)."""
         return self.subset(np.isin(self.image, np.asarray(list(which), dtype=np.int64)))
 
     def row_label(self, i: int) -> str:
-        """How messages name star ``i``: the file's line where known."""
+        """How messages name star ``i``: the file's line (or row) where known."""
+        source = self.files[self.image[i]] if self.files is not None else self.source
         if self.rows is not None:
-            return f"{self.source}, line {int(self.rows[i])}"
-        return f"{self.source}, star {i}"
+            return f"{source}, {'row' if self.files is not None else 'line'} {int(self.rows[i])}"
+        return f"{source}, star {i}"
+
+    def outlier(self, i: int, residual_px: float, residual_sigma: float) -> "SkyOutlier":
+        """The record of star ``i`` flagged as an outlier."""
+        return SkyOutlier(int(i), self.names[self.image[i]],
+                          None if self.rows is None else int(self.rows[i]), float(self.x[i]),
+                          float(self.y[i]), math.degrees(float(self.ra[i])),
+                          math.degrees(float(self.dec[i])), float(residual_px),
+                          float(residual_sigma))
+
+
+@dataclass(frozen=True)
+class SkyOutlier:
+    """A flagged star.
+
+    Attributes
+    ----------
+    index : int
+        Star index in the data.
+    image : str
+        Its image.
+    line : int or None
+        Its line (or table row) in the input file, where known.
+    x_px, y_px : float
+        Centroid, px.
+    ra_deg, dec_deg : float
+        The catalogue star it was matched to, deg.
+    residual_px : float
+        Length of its residual vector, px.
+    residual_sigma : float
+        The same in robust σ of the weighted residuals.
+    """
+
+    index: int
+    image: str
+    line: int | None
+    x_px: float
+    y_px: float
+    ra_deg: float
+    dec_deg: float
+    residual_px: float
+    residual_sigma: float
+
+    def describe(self) -> str:
+        """One line for listings."""
+        where = f"line {self.line}" if self.line is not None else f"star {self.index}"
+        return (f"image {self.image!r}, {where}: centroid ({self.x_px:.3f}, {self.y_px:.3f}) px "
+                f"matched to RA {self.ra_deg:.5f}, Dec {self.dec_deg:.5f} deg, residual "
+                f"{self.residual_px:.4g} px = {self.residual_sigma:.3g} σ")
 
 
 def radec_to_vector(ra: ArrayLike, dec: ArrayLike) -> Array:
@@ -137,53 +193,6 @@ def vector_to_radec(v: ArrayLike) -> tuple[Array, Array]:
     ra = np.mod(np.arctan2(v[..., 1], v[..., 0]), 2 * math.pi)
     dec = np.arctan2(v[..., 2], np.hypot(v[..., 0], v[..., 1]))
     return ra, dec
-
-
-def read_matches_csv(path: str | os.PathLike) -> SkyMatches:
-    """Read a night-sky matches CSV file (see the module docstring).
-
-    Raises
-    ------
-    InputError
-        Unreadable file; missing, misspelt or repeated columns; rows of the wrong length;
-        empty image names; non-numeric or non-finite cells; RA outside [0, 360] deg or Dec
-        outside [−90, 90] deg; images of different sizes; the same star or centroid twice in
-        one image.
-    """
-    return parse_matches_csv(read_text_file(path), str(Path(path)))
-
-
-def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
-    """Parse the text of a matches CSV file; see :func:`read_matches_csv`."""
-    t = read_table(text, source, REQUIRED, OPTIONAL, paired=(("width_px", "height_px"),))
-    cols = t.columns
-    numeric = [c for c in cols if c != "image"]
-    values = {c: np.empty(len(t)) for c in numeric}
-    lines = np.empty(len(t), dtype=np.int64)
-    names: dict[str, int] = {}
-    image = np.empty(len(t), dtype=np.int64)
-    # Row by row, so that the first bad line of the file is the one reported.
-    for k, lineno, cells in t.records():
-        lines[k] = lineno
-        name = cells[cols["image"]]
-        if not name:
-            raise InputError(f"{source}, line {lineno}: empty image name")
-        image[k] = names.setdefault(name, len(names))
-        for c in numeric:
-            values[c][k] = parse_number(cells[cols[c]], c, source, lineno)
-        ra, dec = values["ra_deg"][k], values["dec_deg"][k]
-        if not 0.0 <= ra <= 360.0:
-            raise InputError(f"{source}, line {lineno}: ra_deg {cells[cols['ra_deg']]} is "
-                             "outside [0, 360] deg")
-        if not -90.0 <= dec <= 90.0:
-            raise InputError(f"{source}, line {lineno}: dec_deg {cells[cols['dec_deg']]} is "
-                             "outside [-90, 90] deg")
-    resolution = _common_size(values, lines, image, list(names), source)
-    m = SkyMatches(image, tuple(names), values["x_px"], values["y_px"],
-                   np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
-                   values.get("mag"), resolution, source, lines)
-    check_duplicates(m)
-    return m
 
 
 def check_duplicates(m: SkyMatches) -> None:
@@ -206,35 +215,3 @@ def check_duplicates(m: SkyMatches) -> None:
                                  "each star may be matched once per image")
 
 
-def _common_size(values: dict[str, Array], lines: NDArray[np.int64], image: NDArray[np.int64],
-                 names: list[str], source: str) -> tuple[int, int] | None:
-    if "width_px" not in values:
-        return None
-    w, h = values["width_px"], values["height_px"]
-    bad = np.flatnonzero((w != np.round(w)) | (h != np.round(h)) | (w < 2) | (h < 2))
-    if bad.size:
-        raise InputError(f"{source}, line {lines[bad[0]]}: width_px and height_px must be whole "
-                         "numbers of at least 2")
-    differ = np.flatnonzero((w != w[0]) | (h != h[0]))
-    if differ.size:
-        i = int(differ[0])
-        raise InputError(f"{source}, line {lines[i]}: image {names[image[i]]!r} is "
-                         f"{w[i]:g}x{h[i]:g} px but image {names[image[0]]!r} (line {lines[0]}) "
-                         f"is {w[0]:g}x{h[0]:g} px; all images must come from one sensor at one "
-                         "size")
-    return int(w[0]), int(h[0])
-
-
-def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
-    """The text of a matches CSV file for ``m`` (full precision)."""
-    out = [f"# {c}" for c in (comments or [])]
-    cols = list(REQUIRED) + (["mag"] if m.mag is not None else [])
-    out.append(",".join(cols))
-    ra, dec = np.degrees(m.ra), np.degrees(m.dec)
-    for i in range(len(m)):
-        cells = [m.names[m.image[i]], f"{m.x[i]:.10f}", f"{m.y[i]:.10f}", repr(float(ra[i])),
-                 repr(float(dec[i]))]
-        if m.mag is not None:
-            cells.append(f"{m.mag[i]:.3f}")
-        out.append(",".join(cells))
-    return "\n".join(out) + "\n"

@@ -27,7 +27,7 @@ from ..errors import InputError
 from ..metrics import rms
 from ..model.parameters import Parameters
 from ..model.sensor import Sensor
-from ..solvers import SOLVERS, lm
+from ..solvers import METHODS, lm
 from .data import SkyMatches
 from .problem import SkyProblem
 
@@ -169,7 +169,7 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
     seed : int, optional
         Seed of the global method, where one is needed.
     """
-    centre = Sensor((1.0, 1.0), tuple(resolution), float(max(resolution))).centre_px
+    centre = ((resolution[0] - 1) / 2.0, (resolution[1] - 1) / 2.0)
     f_pairs = focal_from_pairs(matches, centre)
     # A given FOV goes first; the star pairs' own f is the fallback for images where it fails
     # (a FOV off by more than the factor-2 bound of f, say).
@@ -213,8 +213,8 @@ def _refine_image(m: SkyMatches, resolution: tuple[int, int], f_guess: float,
     res = lm.solve(prob, prob.x0())
     used = "lm"
     r = _rms_of(prob, res)
-    if (not res.success or r > POOR_START_PX) and GLOBAL_METHOD in SOLVERS:
-        res2 = SOLVERS[GLOBAL_METHOD](prob, prob.x0(), rng=rng)
+    if (not res.success or r > POOR_START_PX) and GLOBAL_METHOD in METHODS:
+        res2 = METHODS[GLOBAL_METHOD].solve(prob, prob.x0(), rng=rng)
         r2 = _rms_of(prob, res2)
         if r2 < r:
             res, r, used = res2, r2, GLOBAL_METHOD

@@ -7,20 +7,28 @@ attitude parameters are near zero and of the same scale, which keeps the fit wel
 ``V`` is projected by :mod:`starcal.model.camera` (MODEL.md §3) with ``Dx = Dy = 1``: f, u0, v0
 in px, q1 in px⁻², q2 in px⁻⁴, p1, p2 in px⁻¹.
 
-The free vector is ``[free intrinsics (PARAMETER_NAMES order), w_0, w_1, ..., w_{K-1}]``.
-Residuals are component-major and weighted, as in :class:`starcal.lab.problem.LabProblem`, so every
-registered solver runs on this problem unchanged.
+The free vector is ``[free intrinsics (PARAMETER_NAMES order), w_0, w_1, ..., w_{K-1}]``: the
+intrinsics are the calibration parameters, the attitudes nuisance parameters.  Residuals are
+component-major and weighted, as in :class:`starcal.lab.problem.LabProblem`, so every method
+that does not need the turntable model runs on this problem unchanged.
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..core.problem import inf_where_nan
+from ..core.covariance import dense_covariance
+from ..metrics import ARCSEC_PER_RAD, rms
 from ..model import camera
-from ..model.parameters import INDEX, INTRINSIC, Parameters
-from ..lab.problem import _inf_where_nan
-from .data import SkyMatches
+from ..model.parameters import DISTORTION, INDEX, INTRINSIC, PINHOLE, Parameters
+from ..model.rotations import left_jacobian, rotation_from_vector, skew
+from ..model.sensor import Sensor
+from .data import SkyMatches, vector_to_radec
 
 Array = NDArray[np.float64]
 
@@ -30,67 +38,46 @@ _INTR = [INDEX[n] for n in INTRINSIC]
 ATTITUDE_BOUND_RAD = 0.1
 
 
-def skew(v: ArrayLike) -> Array:
-    """Cross-product matrices ``[v]×`` of vectors ``v`` (..., 3); shape (..., 3, 3)."""
-    v = np.asarray(v, dtype=float)
-    out = np.zeros(v.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
-    return out
+#: Units of the intrinsics in pixel units (``Dx = Dy = 1``).
+UNITS_PX = {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4", "p1": "px^-1",
+            "p2": "px^-1"}
+#: What a sky fit may estimate: the pixel size only scales f, the rest has no meaning there.
+SKY_FREE = PINHOLE + DISTORTION
 
 
-def _coefficients(w: Array) -> tuple[Array, Array, Array]:
-    # sin t / t, (1 - cos t) / t², (t - sin t) / t³ with series where t is tiny (no 0/0).
-    t2 = np.sum(w * w, axis=-1)
-    t = np.sqrt(t2)
-    small = t < 1e-4
-    ts = np.where(small, 1.0, t)
-    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
-    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
-    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / ts**3)
-    return a, b, c
+@dataclass(frozen=True)
+class SkyDetails:
+    """The night sky's own part of a :class:`~starcal.core.result.CalibrationResult`.
 
-
-def rotation_from_vector(w: ArrayLike) -> Array:
-    """Rodrigues: ``Exp(w) = I + (sin t / t) K + ((1 − cos t) / t²) K²``, ``K = [w]×``, ``t = |w|``.
-
-    Parameters
+    Attributes
     ----------
-    w : array_like, shape (..., 3)
-        Rotation vectors, rad.
-
-    Returns
-    -------
-    ndarray, shape (..., 3, 3)
+    image_names : tuple of str, shape (K,)
+    stars_per_image : ndarray of int, shape (K,)
+    attitudes : ndarray, shape (K, 3, 3)
+        Rotations celestial (J2000) -> sensor of each image:
+        ``V_sensor = R @ s_J2000``, sensor x along columns, y along rows, z the optical axis.
+    attitude_stderr_arcsec : ndarray, shape (K, 3)
+        Standard errors of the three small rotations about the sensor axes, arcsec.
+    image_rms_px, image_rms_arcsec : ndarray, shape (K,)
+        Reprojection RMS of each image, px, and the RMS angle of its stars, arcsec.
     """
-    w = np.asarray(w, dtype=float)
-    a, b, _ = _coefficients(w)
-    K = skew(w)
-    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
+    image_names: tuple[str, ...]
+    stars_per_image: np.ndarray
+    attitudes: Array
+    attitude_stderr_arcsec: Array
+    image_rms_px: Array
+    image_rms_arcsec: Array
 
-def left_jacobian(w: ArrayLike) -> Array:
-    """``J_l(w)`` with ``Exp(w + δ) ≈ Exp(J_l δ) Exp(w)``, so ``d(Exp(w) u)/dw = −[Exp(w) u]× J_l``.
-
-    Parameters
-    ----------
-    w : array_like, shape (..., 3)
-
-    Returns
-    -------
-    ndarray, shape (..., 3, 3)
-    """
-    w = np.asarray(w, dtype=float)
-    _, b, c = _coefficients(w)
-    K = skew(w)
-    return np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
+    def boresights(self) -> tuple[Array, Array]:
+        """RA and Dec (rad) of each image's optical axis (the sensor's +z), shape (K,) each."""
+        return vector_to_radec(self.attitudes[:, 2, :])
 
 
 class SkyProblem:
     """Star matches, intrinsics and one attitude per image: weighted residuals ``(x̂ − x) w``, px.
 
-    Implements :class:`starcal.lab.problem.LeastSquaresProblem`.
+    Implements :class:`starcal.core.problem.CalibrationProblem`.
 
     Parameters
     ----------
@@ -98,12 +85,15 @@ class SkyProblem:
         Centroids and catalogue directions.
     parameters : Parameters
         Intrinsic start values, free flags and bounds, in pixel units (``Dx = Dy = 1``).
-        Only intrinsic parameters may be free (the installation and beam angles have no meaning
-        on the sky).
+        Only f, u0, v0, q1, q2, p1, p2 may be free (the installation and beam angles have no
+        meaning on the sky, the pixel size only scales f).
     R0 : array_like, shape (K, 3, 3)
         Starting rotations, celestial -> sensor, one per image.
     weights : array_like, shape (N,), optional
         Per-star weights multiplying both residuals (1/σ for known σ).
+    sensor : Sensor, optional
+        The detector in pixel units (default: its size from the matches, else the smallest one
+        that holds every centroid).
     attitude_bound : float
         Bound on each rotation-vector component, rad.
 
@@ -115,13 +105,22 @@ class SkyProblem:
         Intrinsic names, then ``w{k}_x``, ``w{k}_y``, ``w{k}_z`` for image ``k``.
     """
 
+    kind = "sky"
+    units = UNITS_PX
+
     def __init__(self, matches: SkyMatches, parameters: Parameters, R0: ArrayLike,
-                 weights: ArrayLike | None = None, attitude_bound: float = ATTITUDE_BOUND_RAD):
-        bad = [n for n in parameters.free_names if n not in INTRINSIC or n in ("Dx", "Dy")]
+                 weights: ArrayLike | None = None, *, sensor: Sensor | None = None,
+                 attitude_bound: float = ATTITUDE_BOUND_RAD):
+        bad = [n for n in parameters.free_names if n not in SKY_FREE]
         if bad:
-            raise ValueError(f"only f, u0, v0, q1, q2, p1, p2 may be free on the sky, not {bad}")
-        self.matches = matches
+            raise ValueError(f"only {', '.join(SKY_FREE)} may be free on the sky, not {bad}")
+        self.data = matches
         self.parameters = parameters
+        if sensor is None:
+            res = matches.resolution_px or (int(np.ceil(matches.x.max() + 1)) + 1,
+                                            int(np.ceil(matches.y.max() + 1)) + 1)
+            sensor = Sensor((1.0, 1.0), tuple(res), float(parameters["f"]))
+        self.sensor = sensor
         self.R0 = np.asarray(R0, dtype=float).reshape(-1, 3, 3)
         K = matches.n_images
         if self.R0.shape[0] != K:
@@ -137,7 +136,10 @@ class SkyProblem:
         lo, hi = parameters.free_bounds
         self.lower = np.concatenate([lo, np.full(3 * K, -attitude_bound)])
         self.upper = np.concatenate([hi, np.full(3 * K, attitude_bound)])
+        self.scales = self.upper - self.lower
         self.weights = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+        self.positions = matches.xy
+        self.groups = matches.image
         self._s = matches.directions  # (N, 3)
         self._img = matches.image
         self._obs = np.stack([matches.x, matches.y])  # (2, N)
@@ -160,17 +162,20 @@ class SkyProblem:
         return np.concatenate([self.parameters.pack(), np.zeros(3 * self.n_images)])
 
     # -- model -------------------------------------------------------------------------------
+    def directions(self, x: ArrayLike) -> Array:
+        """Each star's catalogue direction in the sensor frame of its image, shape (N, 3)."""
+        R = self.attitudes(x)
+        return np.einsum("nij,nj->ni", R[self._img], self._s)
+
     def predict(self, x: ArrayLike) -> Array:
         """Model pixels (2, N) of a free vector; NaN where a star falls behind the sensor."""
         full, _ = self.split(x)
-        R = self.attitudes(x)
-        Vc = np.einsum("nij,nj->in", R[self._img], self._s)
-        return _project(Vc, full)
+        return _project(self.directions(x).T, full)
 
     def residuals(self, x: ArrayLike) -> Array:
         """Weighted residuals (2N,); +inf where a star falls behind the sensor."""
         r = ((self.predict(x) - self._obs) * self.weights).reshape(-1)
-        return _inf_where_nan(r)
+        return inf_where_nan(r)
 
     def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
         """Weighted residuals (2N,) and their Jacobian (2N, P) w.r.t. the free vector."""
@@ -195,7 +200,7 @@ class SkyProblem:
         dpix_dw = np.einsum("ajn,njk->ank", dpix_dV, dV_dw) * wt[:, None]  # (2, N, 3)
         cols = ni + 3 * self._img[:, None] + np.arange(3)  # (N, 3)
         J[:, self._rows[:, None], cols] = dpix_dw
-        r = _inf_where_nan(((xy - self._obs) * wt).reshape(-1))
+        r = inf_where_nan(((xy - self._obs) * wt).reshape(-1))
         return r, J.reshape(2 * n, self.n_free)
 
     def residuals_batch(self, X: ArrayLike) -> Array:
@@ -208,11 +213,27 @@ class SkyProblem:
         Vc = np.einsum("mnij,nj->imn", R[:, self._img], self._s)  # (3, M, N)
         xy = _project(Vc, full.T[..., None])  # (2, M, N)
         r = (np.moveaxis(xy, 0, 1) - self._obs) * self.weights
-        return _inf_where_nan(r.reshape(M, -1))
+        return inf_where_nan(r.reshape(M, -1))
 
+    # -- what the runner asks besides -------------------------------------------------------
     def pixel_residuals(self, x: ArrayLike) -> Array:
         """Unweighted residuals ``x̂ − x`` in px, shape (N, 2)."""
         return (self.predict(x) - self._obs).T
+
+    def covariance(self, x, J, s2: float, warnings: list[str]) -> tuple[Array, Array]:
+        """``s² (JᵀJ)⁻¹``: the intrinsics' block and the attitudes' standard errors (rad)."""
+        return dense_covariance(J, s2, self.free_names, self.n_intrinsic, warnings)
+
+    def details(self, x, nuisance_sd, residuals, angles_arcsec) -> SkyDetails:
+        """Attitudes, their stderr and the per-image figures."""
+        K, img = self.n_images, self._img
+        return SkyDetails(
+            image_names=self.data.names, stars_per_image=self.data.stars_per_image(),
+            attitudes=self.attitudes(x),
+            attitude_stderr_arcsec=np.asarray(nuisance_sd).reshape(K, 3) * ARCSEC_PER_RAD,
+            image_rms_px=np.array([rms(residuals[img == k]) for k in range(K)]),
+            image_rms_arcsec=np.array([math.sqrt(np.nanmean(angles_arcsec[img == k] ** 2))
+                                       for k in range(K)]))
 
 
 def _project(Vc: Array, full: Array) -> Array:

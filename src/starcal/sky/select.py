@@ -4,6 +4,11 @@ Every candidate frees f and the principal point (u0, v0) and some of the distort
 MODEL.md §3.  The chosen model is the one with the least leave-one-image-out RMS (the error on
 images the fit never saw, which is what a user of the calibration meets); BIC is reported beside
 it as a second opinion.  Ties (within :data:`TIE_PX`) go to the model with fewer parameters.
+
+With a robust loss every candidate is fitted and cross-validated robustly, and the held-out
+error is measured on the same stars for every candidate: those that a robust fit of the richest
+candidate does not flag as outliers.  Otherwise the mismatches, not the good stars, would choose
+the model.
 """
 
 from __future__ import annotations
@@ -13,8 +18,13 @@ from dataclasses import dataclass
 from typing import Mapping
 
 
+import numpy as np
+
+from ..core.checks import resolve_seed
+from ..core.crossval import CrossValidation
+from ..core.result import CalibrationResult
 from .data import SkyMatches
-from .fit import CrossValidation, SkyFit, check_sky_data, fit_sky, leave_one_image_out, model_free
+from .fit import check_sky_data, fit_sky, leave_one_image_out, model_free
 from .init import SkyStart, initialise
 
 #: Candidate models by name: the free distortion terms (f, u0, v0 always free).
@@ -36,12 +46,13 @@ class Candidate:
     """One model's joint fit and its leave-one-image-out error."""
 
     name: str
-    fit: SkyFit
+    fit: CalibrationResult
     cv: CrossValidation | None
 
     @property
     def loio_rms_px(self) -> float:
-        return self.cv.rms_px if self.cv is not None else math.nan
+        """Leave-one-image-out RMS over the stars the selection counts, px."""
+        return self.cv.rms_inliers_px if self.cv is not None else math.nan
 
 
 @dataclass
@@ -57,12 +68,15 @@ class Selection:
     by_bic : str
         The model BIC prefers.
     start : SkyStart
+    inliers : ndarray of bool, shape (N,)
+        The stars whose held-out error the selection compares (all, for least squares).
     """
 
     candidates: list[Candidate]
     chosen: str
     by_bic: str
     start: SkyStart
+    inliers: np.ndarray
 
     def __getitem__(self, name: str) -> Candidate:
         for c in self.candidates:
@@ -83,7 +97,7 @@ class Selection:
         for c in self.candidates:
             mark = "  <- chosen" if c.name == self.chosen else ""
             conv = "" if c.fit.success and (c.cv is None or c.cv.converged) else " (NOT CONVERGED)"
-            lines.append(f"{c.name:<8} {','.join(c.fit.free):<24} {c.fit.n_free:>3} "
+            lines.append(f"{c.name:<8} {','.join(c.fit.free_names):<24} {c.fit.n_free:>3} "
                          f"{c.fit.rms_px:8.4f} {c.fit.rms_arcsec:10.2f} {c.loio_rms_px:8.4f} "
                          f"{c.fit.bic - bmin:7.1f}{conv}{mark}")
         return "\n".join(lines)
@@ -92,7 +106,8 @@ class Selection:
 def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
                  candidates: Mapping[str, tuple[str, ...]] = CANDIDATES,
                  fov_deg: float | None = None, start: SkyStart | None = None,
-                 method: str = "lm", seed: int | None = None) -> Selection:
+                 method: str = "lm", seed: int | None = None, loss: str = "linear",
+                 loss_scale: float | None = None, weights=None) -> Selection:
     """Fit every candidate model, cross-validate it by images, and choose.
 
     Parameters
@@ -108,6 +123,9 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     method : str
         Solver of the joint fits.
     seed : int, optional
+        Of every fit (drawn once when None).
+    loss, loss_scale, weights
+        As for :func:`~starcal.sky.fit.fit_sky`, for every fit.
 
     Returns
     -------
@@ -115,13 +133,21 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     """
     frees = {name: model_free(d) for name, d in candidates.items()}
     check_sky_data(matches, resolution, max(len(f) for f in frees.values()))
+    seed = resolve_seed(seed)
     start = start or initialise(matches, resolution, fov_deg, seed=seed)
+    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, weights=weights)
+    fits = {name: fit_sky(matches, resolution, free, start=start, **opts)
+            for name, free in frees.items()}
+    if loss == "linear":
+        inliers = np.ones(len(matches), dtype=bool)
+    else:
+        richest = max(frees, key=lambda n: len(frees[n]))
+        inliers = ~fits[richest].flagged
     out = []
     for name, free in frees.items():
-        fit = fit_sky(matches, resolution, free, method=method, seed=seed, start=start)
-        cv = (leave_one_image_out(matches, resolution, free, start, method=method)
+        cv = (leave_one_image_out(matches, resolution, free, start, inliers=inliers, **opts)
               if matches.n_images >= 2 else None)
-        out.append(Candidate(name, fit, cv))
+        out.append(Candidate(name, fits[name], cv))
     by_bic = min(out, key=lambda c: c.fit.bic).name
     usable = [c for c in out if c.fit.success and (c.cv is None or c.cv.converged)] or out
     if all(c.cv is not None for c in usable):
@@ -130,7 +156,7 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
         chosen = min(ties, key=lambda c: (c.fit.n_free, c.loio_rms_px)).name
     else:
         chosen = by_bic
-    return Selection(out, chosen, by_bic, start)
+    return Selection(out, chosen, by_bic, start, inliers)
 
 
 __all__ = ["CANDIDATES", "Candidate", "Selection", "select_model"]

@@ -18,7 +18,8 @@ The paper says WOA and LM are fused "dynamically" without saying how.  The rule 
      ``s² = Σr²/(m − P)`` must satisfy ``s² ≤ σ²·(1 + 5·sqrt(2/(m − P)))``, i.e. within five
      standard deviations of the χ² expectation;
    - otherwise (σ unknown) the **whiteness test**: with ``e_i`` a point's residual vector and
-     ``nn(i)`` its nearest neighbour on the detector,
+     ``nn(i)`` its nearest neighbour on the detector (within the same image on the night sky,
+     whose stars share an attitude),
      ``W = Σ|e_i − e_nn(i)|² / (2 Σ|e_i|²)``.  Independent noise gives ``W ≈ 1`` (spread about
      ``sqrt(2/N)``, ≈0.1 at 197 points); a wrong optimum leaves a smooth systematic residual
      field of size ``s`` that neighbours share, so ``W ≈ σ²/(σ² + s²) ≪ 1``.  Accept when
@@ -118,8 +119,9 @@ class Judge:
     Parameters
     ----------
     problem : LeastSquaresProblem
-        Point positions come from ``problem.data.xy`` where present (lab data), otherwise
-        consecutive residuals are taken as neighbours.
+        Its ``positions`` and ``groups`` give each point's nearest neighbour on the detector
+        within its group (:func:`nearest_neighbours`); points alone in their group are left
+        out of the test.
     noise_px : float, optional
         Known residual noise σ (residual units: px for unit weights).
     whiteness_min, exact_rms : float
@@ -134,16 +136,18 @@ class Judge:
         self.noise = noise_px
         self.whiteness_min = whiteness_min
         self.exact_rms = exact_rms
-        self.nn = _nearest_neighbours(problem, self.n)
+        nn = nearest_neighbours(problem.positions, problem.groups)
+        self._has = nn >= 0
+        self.nn = nn[self._has]
 
     def whiteness(self, r: ArrayLike) -> float:
         """``W`` of residuals ``r`` (m,), component-major: ≈1 for noise, ≪1 for systematic."""
         r = np.asarray(r, dtype=float)
         E = np.stack([r[: self.n], r[self.n: 2 * self.n]], axis=1)
-        den = 2.0 * float(np.sum(E * E))
+        den = 2.0 * float(np.sum(E[self._has] ** 2))
         if den == 0.0:
             return 1.0
-        D = E - E[self.nn]
+        D = E[self._has] - E[self.nn]
         return float(np.sum(D * D)) / den
 
     def __call__(self, res: SolverResult) -> tuple[bool, float, str]:
@@ -329,16 +333,28 @@ def _ssq(problem: LeastSquaresProblem, x: Array) -> float:
     return float(r @ r)
 
 
-def _nearest_neighbours(problem: LeastSquaresProblem, n: int) -> NDArray[np.int64]:
-    data = getattr(problem, "data", None)
-    xy = getattr(data, "xy", None)
-    if xy is None or len(xy) != n or n < 2:
-        return (np.arange(n) + 1) % max(n, 1)
-    xy = np.asarray(xy, dtype=float)
-    if n > 2000:  # a tree only pays for itself (and for its import) on large sets
-        from scipy.spatial import cKDTree
+def nearest_neighbours(positions: ArrayLike, groups: ArrayLike | None = None) -> NDArray[np.int64]:
+    """Each point's nearest neighbour on the detector within its group; −1 where it has none.
 
-        return cKDTree(xy).query(xy, k=2)[1][:, 1]
-    d2 = ((xy[:, None, :] - xy[None, :, :]) ** 2).sum(axis=-1)
-    np.fill_diagonal(d2, np.inf)
-    return np.argmin(d2, axis=1)
+    Parameters
+    ----------
+    positions : array_like, shape (N, 2)
+        Detector positions, px.
+    groups : array_like of int, shape (N,), optional
+        Points that share a systematic error beyond their position (the stars of one image);
+        neighbours are taken within a group only.
+    """
+    from scipy.spatial import cKDTree
+
+    xy = np.asarray(positions, dtype=float)
+    n = len(xy)
+    if n < 2:
+        return np.full(n, -1, dtype=np.int64)
+    g = np.zeros(n) if groups is None else np.asarray(groups, dtype=float)
+    # One tree over (x, y, group × a distance no detector reaches): neighbours never cross
+    # groups unless a point is alone in its group, which the check below catches.
+    span = float(np.ptp(xy, axis=0).max()) + 1.0
+    pts = np.column_stack([xy, g * 1e3 * span])
+    nn = cKDTree(pts).query(pts, k=2)[1][:, 1].astype(np.int64)
+    nn[g[nn] != g] = -1
+    return nn

@@ -1,0 +1,163 @@
+"""Checks that every kind of calibration data goes through (lab and night sky alike).
+
+Each check raises one :class:`~starcal.errors.InputError` that names the file and line (through
+the data's ``row_label``) and says what is wrong.  The kind-specific checks (turntable angles,
+stars per image, ...) live beside their data; these are the ones they share.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..model.sensor import Sensor
+
+Array = NDArray[np.float64]
+
+#: Observed centroids may lie this far outside the detector (px) before they count as bad input.
+OFF_DETECTOR_MARGIN_PX = 2.0
+
+
+def set_float_columns(obj: object, names: Iterable[str], n: int) -> None:
+    """Make attributes of a frozen dataclass float arrays of one length (for ``__post_init__``).
+
+    Parameters
+    ----------
+    obj : object
+        The (frozen) dataclass instance.
+    names : iterable of str
+        Attributes to convert; those that are None (optional, absent) stay None.
+    n : int
+        The length each must have.
+
+    Raises
+    ------
+    ValueError
+        An attribute whose shape is not ``(n,)``.
+    """
+    for a in names:
+        v = getattr(obj, a)
+        if v is not None:
+            v = np.asarray(v, dtype=float)
+            if v.shape != (n,):
+                raise ValueError(f"{a} has shape {v.shape}, expected ({n},)")
+            # Frozen dataclasses refuse ordinary assignment, even in __post_init__.
+            object.__setattr__(obj, a, v)
+
+
+def resolve_seed(seed: Any) -> int:
+    """The seed to use: ``seed`` checked, or one drawn from fresh entropy when it is None.
+
+    Drawing it here (rather than leaving it to numpy) lets every result say which seed it used,
+    so that it can be reproduced.
+
+    Raises
+    ------
+    InputError
+        A seed that is not a whole number >= 0.
+    """
+    if seed is None:
+        return int(np.random.SeedSequence().generate_state(1)[0])
+    if isinstance(seed, bool) or not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise InputError(f"seed must be a whole number >= 0, got {seed!r}")
+    return int(seed)
+
+
+def check_finite(data: Any, names: Iterable[str]) -> None:
+    """Raise naming the first row whose column ``name`` (an attribute of ``data``) is not finite."""
+    for name in names:
+        bad = np.flatnonzero(~np.isfinite(getattr(data, name)))
+        if bad.size:
+            raise InputError(f"{data.row_label(int(bad[0]))}: {name} is not a finite number")
+
+
+def check_equations(data: Any, n_free: int, detail: str = "") -> None:
+    """Raise unless the ``2 N`` equations of ``data`` outnumber the ``n_free`` unknowns."""
+    if n_free == 0:
+        raise InputError("no parameter is free: nothing to calibrate")
+    n = len(data)
+    if 2 * n <= n_free:
+        raise InputError(f"{data.source}: {n} {data.point_noun}s give {2 * n} equations, too "
+                         f"few for {n_free} free parameters{detail}")
+
+
+def check_on_detector(x, y, sensor: Sensor, row_label: Callable[[int], str], whose: str = "the",
+                      hint: str = "; wrong --resolution?") -> None:
+    """Raise :class:`InputError` naming the first centroid off the detector.
+
+    Parameters
+    ----------
+    x, y : ndarray, shape (N,)
+        Centroids, px.
+    sensor : Sensor
+    row_label : callable
+        ``i -> str`` naming point ``i`` (file and line) in the message.
+    whose, hint : str
+        Words around the detector in the message ("the calibration's", a hint to append).
+    """
+    off = np.flatnonzero(~sensor.contains(x, y, OFF_DETECTOR_MARGIN_PX))
+    if off.size:
+        i = int(off[0])
+        w, h = sensor.resolution_px
+        raise InputError(f"{row_label(i)}: centroid ({x[i]:g}, {y[i]:g}) px is off {whose} "
+                         f"{w}x{h} detector ({off.size} such point(s)){hint}")
+
+
+def spread_in_two_dimensions(xy: Array) -> bool:
+    """Whether points ``xy`` (N, 2) span a plane, not a line or a point."""
+    c = np.asarray(xy, dtype=float)
+    c = c - c.mean(axis=0)
+    s = np.linalg.svd(c, compute_uv=False)
+    return bool(s.size == 2 and s[0] > 0 and s[-1] > 1e-3 * s[0])
+
+
+def check_sigma(data: Any) -> None:
+    """Raise where a given per-point σ (``data.sigma``) is not finite and > 0."""
+    sigma = getattr(data, "sigma", None)
+    if sigma is not None:
+        bad = np.flatnonzero(~(np.isfinite(sigma) & (sigma > 0)))
+        if bad.size:
+            raise InputError(f"{data.row_label(int(bad[0]))}: sigma must be finite and > 0")
+
+
+def default_weights(data: Any, weights: Any = None) -> tuple[Array | None, str | None]:
+    """Per-point weights and where they come from.
+
+    Given ones (checked) are ``"given"``; else 1/σ from the data's ``sigma``, ``"sigma"``;
+    else √n_frames where lab positions average different numbers of frames, ``"frames"`` (a
+    mean of n frames has σ/√n); else none.  Weights are relative: the covariance rule rescales
+    by the residual variance.  The fit's ``sigma_px`` then means: a dimensionless scale of the
+    given σ (given, sigma), the per-frame σ in px (frames: position i has ``sigma_px / √n_i``),
+    or the per-point σ in px (none).
+
+    Returns
+    -------
+    weights : ndarray, shape (N,), or None
+    source : {"given", "sigma", "frames"} or None
+    """
+    n = len(data)
+    if weights is not None:
+        w = np.asarray(weights, dtype=float)
+        if w.shape != (n,):
+            raise InputError(f"weights must have one value per {data.point_noun}, shape ({n},); "
+                             f"got shape {w.shape}")
+        bad = np.flatnonzero(~(np.isfinite(w) & (w > 0)))
+        if bad.size:
+            raise InputError(f"weights must be finite and > 0; {data.row_label(int(bad[0]))} "
+                             f"has {w[bad[0]]:g}")
+        return w, "given"
+    if getattr(data, "sigma", None) is not None:
+        return 1.0 / data.sigma, "sigma"
+    frames = getattr(data, "n_frames", None)
+    if frames is not None and np.ptp(frames) > 0:
+        return np.sqrt(frames.astype(float)), "frames"
+    return None, None
+
+
+__all__ = ["OFF_DETECTOR_MARGIN_PX", "check_equations", "check_finite", "check_on_detector",
+           "check_sigma", "default_weights", "resolve_seed", "set_float_columns",
+           "spread_in_two_dimensions"]

@@ -1,0 +1,98 @@
+"""The runner: one way from a problem and a method to a :class:`CalibrationResult`.
+
+:func:`run` is what every calibration goes through, lab or sky: it checks the method and its
+options against the method's record (:data:`starcal.solvers.METHODS`), draws and records the
+seed, times the solve, applies a robust loss where asked, flags the outliers and wraps the
+answer with the one covariance rule (:mod:`starcal.core.result`).  The front doors
+(:func:`starcal.calibrate`, :func:`starcal.sky.fit_sky`) validate their data and build the
+problem; this does the rest.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ..errors import InputError
+from ..solvers import METHODS, get_method
+from . import robust
+from .checks import resolve_seed
+from .problem import CalibrationProblem
+from .result import CalibrationResult, build_result
+
+
+def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None = None,
+        seed: int | None = None, options: Mapping[str, Any] | None = None,
+        loss: str = "linear", loss_scale: float | None = None,
+        weight_source: str | None = None, notes: tuple[str, ...] = ()) -> CalibrationResult:
+    """Solve ``problem`` with ``method`` and wrap the answer.
+
+    Parameters
+    ----------
+    problem : CalibrationProblem
+        A lab or sky problem (its weights already set).
+    method : str
+        A key of :data:`starcal.solvers.METHODS`.
+    x0 : array_like, shape (P,), optional
+        Start (default ``problem.x0()``); global methods search the box instead.
+    seed : int, optional
+        Seed of the method's random numbers (``numpy.random.default_rng(seed)``); drawn and
+        recorded in ``result.seed`` when None.
+    options : mapping, optional
+        The method's options (checked against its record).
+    loss : {"linear", "huber", "cauchy"}
+        Least squares, or a robust loss (:mod:`starcal.core.robust`; only for methods that end
+        in LM).
+    loss_scale : float, optional
+        Robust loss scale in px (default: :data:`starcal.core.robust.DEFAULT_SCALE_SIGMAS`
+        robust σ of a preliminary least-squares fit).
+    weight_source : str, optional
+        Recorded: where ``problem.weights`` came from.
+    notes : tuple of str
+        Warnings of the front door, passed on into the result.
+
+    Raises
+    ------
+    InputError
+        An unknown method, loss or option; a lab-only method on other data; a robust loss with
+        a method that does not end in LM; a bad seed.
+    """
+    record = get_method(method)
+    if loss not in robust.LOSSES:
+        raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(robust.LOSSES)}")
+    if record.lab_only and problem.kind != "lab":
+        raise InputError(f"method {record.name} works on turntable lab data only, not on "
+                         f"{problem.kind} data (use one of "
+                         f"{', '.join(m.name for m in METHODS.values() if not m.lab_only)})")
+    if loss != "linear" and not record.takes_robust_loss:
+        # The robust stage is an LM refinement; it would turn WOA, Li or two-step into LM
+        # under their own names.
+        raise InputError(f"loss {loss!r} needs a method that ends in LM "
+                         f"({' or '.join(m.name for m in METHODS.values() if m.takes_robust_loss)}"
+                         f"), not "
+                         f"{record.name!r}")
+    opts = record.check_options(options)
+    seed = resolve_seed(seed)
+    rng = np.random.default_rng(seed)
+    x0 = problem.x0() if x0 is None else np.asarray(x0, dtype=float)
+    # Loads the compiled kernels before the clock starts.
+    problem.residuals_and_jacobian(x0)
+    problem.residuals(x0)
+    t0 = time.perf_counter()
+    if loss == "linear":
+        res, solved = record.solve(problem, x0, rng=rng, **opts), problem
+    else:
+        res, solved, loss_scale = robust.solve_robust(problem, record.solve, x0, loss=loss,
+                                                      loss_scale=loss_scale, rng=rng,
+                                                      options=opts)
+    elapsed = time.perf_counter() - t0
+    assessment = robust.assess(problem, res.x, loss)
+    return build_result(record.name, problem, solved, res, elapsed, assessment=assessment,
+                        loss=loss, loss_scale=loss_scale, seed=seed,
+                        weight_source=weight_source, notes=tuple(notes))
+
+
+__all__ = ["run"]

@@ -1,0 +1,326 @@
+"""The calibration file, ``starcal.calibration/1`` (MODEL.md §8): one writer and one reader for
+lab and night-sky calibrations alike.
+
+::
+
+    {"format": "starcal.calibration/1",
+     "sensor": {"pixel_size_mm": [Dx, Dy], "resolution_px": [width, height]},
+     "parameters": {"f": ..., ..., "alpha": ..., "beta": ...},
+     "stderr": {...free parameters only...},
+     "fit": {"method": ..., "rms_px": ..., "n_points": ..., "converged": ..., ...}}
+
+Further keys written by :func:`from_result` (extensions of version 1; readers ignore what they
+do not know): ``sensor.focal_length_nominal_mm``; in ``fit`` the kind of data (``kind``:
+``"lab"`` or ``"sky"``), ``rms_arcsec``, the solver's status, message and counts, the seed of its
+random numbers (``seed``), the weights (``weights``) and residual scale (``sigma_px`` in px, or
+``residual_scale``, dimensionless, for a fit weighted by given σ), ``noise_px``, the loss
+(``loss``, ``loss_scale_px``), ``robust_sigma_px`` and ``bic``; ``units`` (each parameter's
+unit: mm on a turntable, pixel units on the sky); ``correlation`` (names and matrix of the free
+parameters); ``outliers`` (``threshold_robust_sigma`` and the ``flagged`` points, each with its
+index, file line, centroid, residual in px and in robust σ, and the turntable angles or the image
+and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS).  Night-sky files also
+hold ``attitudes`` (one rotation per image), ``attitude_convention`` and, after a model
+selection, ``model_selection``.  A night-sky file's parameters are f, u0, v0, q1, q2, p1, p2 in
+pixel units, with ``pixel_size_mm`` [1, 1].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..model.parameters import PARAMETER_NAMES
+from ..model.sensor import Sensor
+from .atomic import write_text
+
+if TYPE_CHECKING:
+    from ..calibration import Calibration
+
+FORMAT = "starcal.calibration/1"
+#: Parameters a file must give (MODEL.md §8); night-sky files omit the installation angles.
+_REQUIRED = ("f", "u0", "v0", "q1", "q2", "p1", "p2")
+
+
+# -- writing ----------------------------------------------------------------------------------
+def from_result(result, *, cv=None, selection=None) -> "Calibration":
+    """The :class:`~starcal.calibration.Calibration` a :class:`~starcal.core.result.CalibrationResult`
+    found, lab or sky, with its cross-validation and model selection where given.
+
+    ``fit`` records the seed of the method's random numbers (``seed``), so that the fit can be
+    repeated, and the residual scale: ``sigma_px`` (px; per frame when positions are weighted by
+    their frame counts) or ``residual_scale`` (dimensionless, about 1 when the given σ are
+    right) for a fit weighted by σ; ``weights`` says which.
+    """
+    from ..calibration import Calibration
+    from ..core.robust import FLAG_THRESHOLD
+
+    seed = getattr(result, "seed", None)
+    scale_key = "residual_scale" if result.sigma_is_scale else "sigma_px"
+    fit = {"method": result.method, "kind": result.kind, "rms_px": result.rms_px,
+           "rms_arcsec": result.rms_arcsec, "n_points": result.n_points,
+           "converged": bool(result.success), "status": result.status,
+           "message": result.message, "n_free": result.n_free,
+           "seed": int(seed) if seed is not None else None,
+           "weights": result.weight_source, scale_key: result.sigma_px,
+           "iterations": result.nit, "function_evaluations": result.nfev,
+           "jacobian_evaluations": result.njev, "loss": result.loss,
+           "loss_scale_px": result.loss_scale, "robust_sigma_px": result.robust_sigma_px,
+           "noise_px": result.noise_px, "bic": result.bic}
+    extra: dict[str, Any] = {
+        "units": dict(result.units),
+        "correlation": {"names": list(result.free_names),
+                        "matrix": jsonable(result.correlation)},
+        "outliers": {"threshold_robust_sigma": FLAG_THRESHOLD,
+                     "flagged": [jsonable(dataclasses.asdict(o)) for o in result.outliers]}}
+    if cv is not None:
+        extra["cross_validation"] = {
+            "scheme": cv.scheme, "k": cv.k, "rms_px": cv.rms_px,
+            "rms_inliers_px": cv.rms_inliers_px, "expected_rms_px": cv.expected_rms_px,
+            "fold_rms_px": [float(v) for v in cv.fold_rms_px], "converged": bool(cv.converged)}
+    sky = result.sky
+    if sky is not None:
+        fit["model"] = list(result.free_names)
+        fit["n_images"] = len(sky.image_names)
+        extra["units"]["note"] = ("pixel units: the pixel size is unknown, so pixel_size_mm is "
+                                  "[1, 1] and f is in px")
+        ra, dec = sky.boresights()
+        loio = (cv.rms_by(result.data.image, len(sky.image_names))
+                if cv is not None and cv.scheme != "k-fold" else None)
+        extra["attitudes"] = [
+            {"image": name, "n_stars": int(sky.stars_per_image[k]),
+             "R_sky_to_sensor": sky.attitudes[k].tolist(),
+             "boresight_ra_deg": math.degrees(ra[k]), "boresight_dec_deg": math.degrees(dec[k]),
+             "stderr_arcsec": jsonable(sky.attitude_stderr_arcsec[k]),
+             "rms_px": float(sky.image_rms_px[k]), "rms_arcsec": float(sky.image_rms_arcsec[k]),
+             "loio_rms_px": None if loio is None else jsonable(float(loio[k]))}
+            for k, name in enumerate(sky.image_names)]
+        extra["attitude_convention"] = ("V_sensor = R_sky_to_sensor @ s_J2000; sensor x along "
+                                        "columns, y along rows, z the optical axis")
+    if selection is not None:
+        extra["model_selection"] = {
+            "chosen": selection.chosen, "by_bic": selection.by_bic,
+            "rule": "least leave-one-image-out RMS" + (
+                " over the stars a robust fit of the richest model does not flag"
+                if not selection.inliers.all() else ""),
+            "candidates": [{"name": c.name, "free": list(c.fit.free_names),
+                            "n_free": c.fit.n_free, "rms_px": c.fit.rms_px,
+                            "loio_rms_px": c.loio_rms_px, "bic": c.fit.bic,
+                            "converged": bool(c.fit.success)}
+                           for c in selection.candidates]}
+    return Calibration(result.sensor, dict(result.params), dict(result.stderr), fit, extra)
+
+
+def to_dict(cal: "Calibration") -> dict[str, Any]:
+    """The JSON object of a calibration."""
+    d: dict[str, Any] = {
+        "format": FORMAT,
+        "sensor": {"pixel_size_mm": list(cal.sensor.pixel_size_mm),
+                   "resolution_px": list(cal.sensor.resolution_px),
+                   "focal_length_nominal_mm": cal.sensor.focal_length_mm},
+        "parameters": {k: float(v) for k, v in cal.parameters.items()},
+        "stderr": {k: jsonable(v) for k, v in cal.stderr.items()},
+        "fit": {k: jsonable(v) for k, v in cal.fit.items()},
+    }
+    d.update(jsonable(cal.extra))
+    return d
+
+
+def dumps(cal: "Calibration") -> str:
+    """The text of the JSON file (no NaN or infinity: those are written as null)."""
+    return json.dumps(to_dict(cal), indent=2, allow_nan=False) + "\n"
+
+
+def save(cal: "Calibration", path: str | os.PathLike) -> None:
+    """Write the JSON file atomically."""
+    write_text(path, dumps(cal))
+
+
+# -- reading ----------------------------------------------------------------------------------
+def load(path: str | os.PathLike) -> "Calibration":
+    """Read a ``starcal.calibration/1`` JSON file, with a clear error for anything amiss."""
+    p = Path(path)
+    try:
+        d = json.loads(p.read_text(encoding="utf-8-sig"))  # a BOM from an editor is harmless
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a folder, not a calibration JSON file") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise InputError(f"{p}: not a JSON file ({e})") from None
+    except OSError as e:
+        raise InputError(f"{p}: cannot read ({e.strerror})") from None
+    return from_dict(d, str(p))
+
+
+def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
+    """A calibration from the parsed JSON of a ``starcal.calibration/1`` file.
+
+    Every section is type-checked, so that a malformed file is one :class:`InputError`
+    naming ``source`` and the key, never a crash later or a silently changed value.
+
+    Parameters
+    ----------
+    d : any
+        The parsed JSON.
+    source : str
+        File name for messages.
+
+    Returns
+    -------
+    Calibration
+
+    Raises
+    ------
+    InputError
+        Not a calibration; a section that is not an object; a sensor that is not
+        ``pixel_size_mm`` 2 positive finite numbers and ``resolution_px`` 2 whole numbers; a
+        parameter missing, not a finite number, or ``f`` (``Dx``, ``Dy``) not positive; a
+        stderr that is not a number >= 0 or null, or names no parameter; a ``fit`` entry of
+        the wrong type.
+    """
+    from ..calibration import Calibration
+
+    if not isinstance(d, dict) or d.get("format") != FORMAT:
+        raise InputError(f"{source}: not a starcal calibration (expected \"format\": "
+                         f"\"{FORMAT}\")")
+    s = _section(d, "sensor", source, required=True)
+    p = _section(d, "parameters", source, required=True)
+    params: dict[str, float] = {}
+    for k, v in p.items():
+        params[k] = _number(v, f"parameters.{k}", source,
+                            positive=k in _POSITIVE_PARAMETERS)
+    missing = [k for k in _REQUIRED if k not in params]
+    if missing:
+        raise InputError(f"{source}: parameters lack {', '.join(missing)}")
+    pixel = _pair(s, "pixel_size_mm", source, lambda v, w: _number(v, w, source,
+                                                                   positive=True))
+    res = _pair(s, "resolution_px", source, lambda v, w: _whole(v, w, source))
+    f_nominal = (_number(s["focal_length_nominal_mm"], "sensor.focal_length_nominal_mm",
+                         source, positive=True)
+                 if s.get("focal_length_nominal_mm") is not None else params["f"])
+    try:
+        sensor = Sensor(pixel, res, f_nominal)
+    except InputError as e:  # a range the Sensor refuses (e.g. a 1-px detector)
+        raise InputError(f"{source}: sensor: {e}") from None
+    stderr: dict[str, float | None] = {}
+    for k, v in _section(d, "stderr", source).items():
+        if k not in params:
+            raise InputError(f"{source}: stderr.{k}: no such parameter in \"parameters\"")
+        stderr[k] = None if v is None else _number(v, f"stderr.{k}", source, nonneg=True)
+    fit = _section(d, "fit", source)
+    for k, kind in _FIT_TYPES.items():
+        if fit.get(k) is not None:
+            _check_fit_value(fit[k], k, kind, source)
+    unknown = [k for k in params if k not in PARAMETER_NAMES]
+    extra = {k: v for k, v in d.items()
+             if k not in ("format", "sensor", "parameters", "stderr", "fit")}
+    if unknown:
+        extra.setdefault("unknown_parameters", unknown)
+    return Calibration(sensor, params, stderr, dict(fit), extra)
+
+
+#: Parameters that are lengths or scales: zero or negative is nonsense (f = -35 mm).
+_POSITIVE_PARAMETERS = frozenset({"f", "Dx", "Dy"})
+
+#: Types of the ``fit`` entries that code reads or MODEL.md §8 lists; each may also be null.
+_FIT_TYPES = {"method": "str", "kind": "str", "rms_px": "nonneg", "n_points": "count", "converged": "bool",
+              "noise_px": "nonneg", "sigma_px": "nonneg", "residual_scale": "nonneg",
+              "n_free": "count", "seed": "count"}
+
+
+def _type_name(v: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean",
+            type(None): "null"}.get(type(v), type(v).__name__)
+
+
+def _section(d: dict, key: str, source: str, required: bool = False) -> dict:
+    # A section must be a JSON object; optional ones may be absent.
+    if key not in d:
+        if required:
+            raise InputError(f"{source}: no \"{key}\" section")
+        return {}
+    v = d[key]
+    if not isinstance(v, dict):
+        raise InputError(f"{source}: \"{key}\" must be an object, got {_type_name(v)}")
+    return v
+
+
+def _number(v: Any, where: str, source: str, *, positive: bool = False,
+            nonneg: bool = False) -> float:
+    # JSON true/false are ints to Python: refuse them, or "f": true would be 1 mm.
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise InputError(f"{source}: {where} must be a number, got {_type_name(v)} {v!r}")
+    try:
+        x = float(v)
+    except OverflowError:  # an integer beyond float range
+        x = math.inf
+    if not math.isfinite(x):
+        raise InputError(f"{source}: {where} is {v!r}, not a finite number")
+    if positive and not x > 0:
+        raise InputError(f"{source}: {where} must be > 0, got {v!r}")
+    if nonneg and x < 0:
+        raise InputError(f"{source}: {where} must be >= 0, got {v!r}")
+    return x
+
+
+def _whole(v: Any, where: str, source: str) -> int:
+    # 1024.0 is a whole number; 1024.7 must not be truncated to 1024 without a word.
+    if isinstance(v, float) and math.isfinite(v) and v.is_integer():
+        return int(v)
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise InputError(f"{source}: {where} must be a whole number, got {v!r}")
+    return v
+
+
+def _pair(s: dict, key: str, source: str, item) -> tuple:
+    where = f"sensor.{key}"
+    if key not in s:
+        raise InputError(f"{source}: {where} is missing")
+    v = s[key]
+    if not isinstance(v, list) or len(v) != 2:
+        raise InputError(f"{source}: {where} must be a list of 2 numbers, got {v!r}")
+    return tuple(item(x, f"{where}[{i}]") for i, x in enumerate(v))
+
+
+def _check_fit_value(v: Any, key: str, kind: str, source: str) -> None:
+    where = f"fit.{key}"
+    if kind == "str":
+        ok = isinstance(v, str)
+    elif kind == "bool":
+        ok = isinstance(v, bool)
+    elif kind == "count":
+        ok = isinstance(v, int) and not isinstance(v, bool) and v >= 0
+    else:
+        _number(v, where, source, nonneg=True)
+        return
+    if not ok:
+        want = {"str": "a string", "bool": "true or false",
+                "count": "a whole number >= 0"}[kind]
+        raise InputError(f"{source}: {where} must be {want} or null, got {v!r}")
+
+
+def jsonable(v: Any) -> Any:
+    # JSON has no inf/NaN: an undetermined stderr is written as null.
+    if isinstance(v, np.ndarray):
+        return [jsonable(x) for x in v.tolist()]
+    if isinstance(v, list):
+        return [jsonable(x) for x in v]
+    if isinstance(v, dict):
+        return {k: jsonable(x) for k, x in v.items()}
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
+
+
+__all__ = ["FORMAT", "dumps", "from_dict", "from_result", "jsonable", "load", "save", "to_dict"]

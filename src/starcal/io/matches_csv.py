@@ -1,0 +1,119 @@
+"""The night-sky matches CSV (MODEL.md §8): what a plate solver such as tetra3 gives.
+
+CSV, header required, ``#`` lines are comments, one row per matched star::
+
+    image,x_px,y_px,ra_deg,dec_deg[,mag][,sigma_px][,width_px,height_px]
+
+``image`` names the image (any text without commas); ``x_px`` is the column and ``y_px`` the row,
+(0, 0) the centre of the top-left pixel; ``ra_deg``, ``dec_deg`` the catalogue position (J2000);
+``sigma_px`` the centroid's standard deviation per axis (it weights the fit by 1/σ).  Where the
+file gives ``width_px`` and ``height_px`` (both or neither), every image must have the same size.
+Every problem is an :class:`~starcal.errors.InputError` naming the file and line.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..sky.data import SkyMatches, check_duplicates
+from .table import parse_number, read_table, read_text_file
+
+REQUIRED = ("image", "x_px", "y_px", "ra_deg", "dec_deg")
+OPTIONAL = ("mag", "sigma_px", "width_px", "height_px")
+
+Array = NDArray[np.float64]
+
+
+def read_matches_csv(path: str | os.PathLike) -> SkyMatches:
+    """Read a night-sky matches CSV file (see the module docstring).
+
+    Raises
+    ------
+    InputError
+        Unreadable file; missing, misspelt or repeated columns; rows of the wrong length;
+        empty image names; non-numeric or non-finite cells; RA outside [0, 360] deg or Dec
+        outside [−90, 90] deg; images of different sizes; the same star or centroid twice in
+        one image.
+    """
+    return parse_matches_csv(read_text_file(path), str(Path(path)))
+
+
+def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
+    """Parse the text of a matches CSV file; see :func:`read_matches_csv`."""
+    t = read_table(text, source, REQUIRED, OPTIONAL, paired=(("width_px", "height_px"),))
+    cols = t.columns
+    numeric = [c for c in cols if c != "image"]
+    values = {c: np.empty(len(t)) for c in numeric}
+    lines = np.empty(len(t), dtype=np.int64)
+    names: dict[str, int] = {}
+    image = np.empty(len(t), dtype=np.int64)
+    # Row by row, so that the first bad line of the file is the one reported.
+    for k, lineno, cells in t.records():
+        lines[k] = lineno
+        name = cells[cols["image"]]
+        if not name:
+            raise InputError(f"{source}, line {lineno}: empty image name")
+        image[k] = names.setdefault(name, len(names))
+        for c in numeric:
+            values[c][k] = parse_number(cells[cols[c]], c, source, lineno)
+        ra, dec = values["ra_deg"][k], values["dec_deg"][k]
+        if not 0.0 <= ra <= 360.0:
+            raise InputError(f"{source}, line {lineno}: ra_deg {cells[cols['ra_deg']]} is "
+                             "outside [0, 360] deg")
+        if not -90.0 <= dec <= 90.0:
+            raise InputError(f"{source}, line {lineno}: dec_deg {cells[cols['dec_deg']]} is "
+                             "outside [-90, 90] deg")
+        if "sigma_px" in values and not values["sigma_px"][k] > 0:
+            raise InputError(f"{source}, line {lineno}: sigma_px must be > 0, got "
+                             f"{cells[cols['sigma_px']]}")
+    resolution = _common_size(values, lines, image, list(names), source)
+    m = SkyMatches(image, tuple(names), values["x_px"], values["y_px"],
+                   np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
+                   values.get("mag"), resolution, source, lines, sigma=values.get("sigma_px"))
+    check_duplicates(m)
+    return m
+
+
+def _common_size(values: dict[str, Array], lines: NDArray[np.int64], image: NDArray[np.int64],
+                 names: list[str], source: str) -> tuple[int, int] | None:
+    if "width_px" not in values:
+        return None
+    w, h = values["width_px"], values["height_px"]
+    bad = np.flatnonzero((w != np.round(w)) | (h != np.round(h)) | (w < 2) | (h < 2))
+    if bad.size:
+        raise InputError(f"{source}, line {lines[bad[0]]}: width_px and height_px must be whole "
+                         "numbers of at least 2")
+    differ = np.flatnonzero((w != w[0]) | (h != h[0]))
+    if differ.size:
+        i = int(differ[0])
+        raise InputError(f"{source}, line {lines[i]}: image {names[image[i]]!r} is "
+                         f"{w[i]:g}x{h[i]:g} px but image {names[image[0]]!r} (line {lines[0]}) "
+                         f"is {w[0]:g}x{h[0]:g} px; all images must come from one sensor at one "
+                         "size")
+    return int(w[0]), int(h[0])
+
+
+def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
+    """The text of a matches CSV file for ``m`` (full precision; sizes where ``m`` knows them)."""
+    out = [f"# {c}" for c in (comments or [])]
+    cols = list(REQUIRED) + (["mag"] if m.mag is not None else []) + (
+        ["sigma_px"] if m.sigma is not None else []) + (
+        ["width_px", "height_px"] if m.resolution_px is not None else [])
+    out.append(",".join(cols))
+    ra, dec = np.degrees(m.ra), np.degrees(m.dec)
+    for i in range(len(m)):
+        cells = [m.names[m.image[i]], f"{m.x[i]:.10f}", f"{m.y[i]:.10f}", repr(float(ra[i])),
+                 repr(float(dec[i]))]
+        if m.mag is not None:
+            cells.append(f"{m.mag[i]:.3f}")
+        if m.sigma is not None:
+            cells.append(repr(float(m.sigma[i])))
+        if m.resolution_px is not None:
+            cells += [str(m.resolution_px[0]), str(m.resolution_px[1])]
+        out.append(",".join(cells))
+    return "\n".join(out) + "\n"
