@@ -151,5 +151,5 @@ def write_outputs(res, args, *, cv=None, selection=None) -> None:
     if args.report:
         from ..reports.calibration import write_report
 
-        write_report(args.report, res, cv=cv, selection=selection, source=args.data)
+        write_report(args.report, res, cv=cv, selection=selection)
         print(f"wrote {args.report}")
