@@ -25,98 +25,41 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def positive_float(name: str) -> Callable[[str], float]:
-    """An argparse ``type``: a finite number > 0.
-
-    Parameters
-    ----------
-    name : str
-        The option, for the message (``--noise``).
-
-    Returns
-    -------
-    callable
-        ``str -> float``, raising :class:`argparse.ArgumentTypeError` for anything else.
-    """
-    def parse(text: str) -> float:
+def _option_type(name: str, convert: Callable[[str], float], noun: str,
+                 valid: Callable[[float], bool], what: str) -> Callable[[str], float]:
+    # An argparse ``type``: ``convert`` the text, refuse it unless ``valid`` (one message each).
+    def parse(text: str):
         try:
-            v = float(text)
+            v = convert(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
-        if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, "
-                                             f"got {text!r}")
-        return v
-    return parse
-
-
-def nonneg_float(name: str) -> Callable[[str], float]:
-    """An argparse ``type``: a finite number >= 0 (a noise level that may be zero).
-
-    Parameters
-    ----------
-    name : str
-        The option, for the message.
-
-    Returns
-    -------
-    callable
-        ``str -> float``, raising :class:`argparse.ArgumentTypeError` for anything else.
-    """
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
-        if not (math.isfinite(v) and v >= 0):  # also refuses nan, which compares False
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number >= 0, "
-                                             f"got {text!r}")
-        return v
-    return parse
-
-
-def _int_at_least(name: str, lo: int, what: str) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a whole number") from None
-        if v < lo:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not {noun}") from None
+        if not valid(v):  # also refuses nan, which compares False
             raise argparse.ArgumentTypeError(f"{name} must be {what}, got {text!r}")
         return v
     return parse
 
 
+def positive_float(name: str) -> Callable[[str], float]:
+    """An argparse ``type`` for option ``name``: a finite number > 0."""
+    return _option_type(name, float, "a number", lambda v: math.isfinite(v) and v > 0,
+                        "a positive finite number")
+
+
+def nonneg_float(name: str) -> Callable[[str], float]:
+    """An argparse ``type`` for option ``name``: a finite number >= 0 (a noise level)."""
+    return _option_type(name, float, "a number", lambda v: math.isfinite(v) and v >= 0,
+                        "a finite number >= 0")
+
+
 def nonneg_int(name: str) -> Callable[[str], int]:
-    """An argparse ``type``: a whole number >= 0 (a seed: numpy refuses negative ones).
-
-    Parameters
-    ----------
-    name : str
-        The option, for the message (``--seed``).
-
-    Returns
-    -------
-    callable
-        ``str -> int``, raising :class:`argparse.ArgumentTypeError` for anything else.
-    """
-    return _int_at_least(name, 0, "a whole number >= 0")
+    """An argparse ``type`` for option ``name``: a whole number >= 0 (numpy refuses negative
+    seeds)."""
+    return _option_type(name, int, "a whole number", lambda v: v >= 0, "a whole number >= 0")
 
 
 def positive_int(name: str) -> Callable[[str], int]:
-    """An argparse ``type``: a whole number >= 1 (a count of points, frames, trials).
-
-    Parameters
-    ----------
-    name : str
-        The option, for the message (``--points``).
-
-    Returns
-    -------
-    callable
-        ``str -> int``, raising :class:`argparse.ArgumentTypeError` for anything else.
-    """
-    return _int_at_least(name, 1, "at least 1")
+    """An argparse ``type`` for option ``name``: a whole number >= 1 (a count)."""
+    return _option_type(name, int, "a whole number", lambda v: v >= 1, "at least 1")
 
 
 def _same(a: Path, b: Path) -> bool:

@@ -272,13 +272,60 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
 
 
 @dataclass(frozen=True)
+class Outlier:
+    """A flagged point: what every kind of data records of it (each kind adds where it was).
+
+    Attributes
+    ----------
+    index : int
+        The point's index in the data.
+    line : int or None
+        Its line (or table row) in the input file, where known.
+    x_px, y_px : float
+        Observed centroid, px.
+    residual_px : float
+        Length of its residual vector, px.
+    residual_sigma : float
+        The same in robust σ of the weighted residuals.
+    """
+
+    index: int
+    line: int | None
+    x_px: float
+    y_px: float
+    residual_px: float
+    residual_sigma: float
+
+    @classmethod
+    def of(cls, data, i: int, residual_px: float, residual_sigma: float, **where):
+        """The record of point ``i`` of ``data`` (``x``, ``y``, ``rows``); ``where`` holds the
+        fields the subclass adds."""
+        return cls(index=int(i), line=None if data.rows is None else int(data.rows[i]),
+                   x_px=float(data.x[i]), y_px=float(data.y[i]), residual_px=float(residual_px),
+                   residual_sigma=float(residual_sigma), **where)
+
+    def where(self) -> str:
+        """How listings name the point."""
+        return f"line {self.line}" if self.line is not None else f"point {self.index}"
+
+    def what(self) -> str:
+        """What was observed there."""
+        return f"centroid ({self.x_px:.3f}, {self.y_px:.3f}) px"
+
+    def describe(self) -> str:
+        """One line for listings."""
+        return (f"{self.where()}: {self.what()}, residual {self.residual_px:.4g} px = "
+                f"{self.residual_sigma:.3g} σ")
+
+
+@dataclass(frozen=True)
 class Assessment:
     """What a finished fit says about its data: outliers and the residual variance to use.
 
     Attributes
     ----------
     flags : Flags
-    outliers : tuple
+    outliers : tuple of Outlier
         One record per flagged point, made by the data (``data.outlier(i, px, sigma)``:
         :class:`~starcal.lab.data.LabOutlier`, :class:`~starcal.sky.data.SkyOutlier`).
     inlier_s2 : float or None

@@ -172,21 +172,24 @@ def _table(doc: dict, key: str, source: str, *, required: bool, prefix: str = ""
     return t
 
 
+def _unknown(name: str, known, what: str, show, listing: str) -> InputError:
+    # "unknown key x (did you mean y?); expected ...": the closest known name as a hint.
+    close = closest_name(name, known)
+    return InputError(f"{what} {show(name)}" + (f" (did you mean {show(close)}?)" if close else "")
+                      + f"; expected {listing}")
+
+
 def _known_keys(t: dict, known: tuple[str, ...], source: str, prefix: str) -> None:
     for k in t:
         if k not in known:
-            close = closest_name(k, known)
-            hint = f" (did you mean {prefix}{close}?)" if close else ""
-            raise InputError(f"{source}: unknown key {prefix}{k}{hint}; expected "
-                             f"{', '.join(prefix + n for n in known)}")
+            raise _unknown(k, known, f"{source}: unknown key", lambda n: prefix + n,
+                           ", ".join(prefix + n for n in known))
 
 
 def _name(n: str, source: str, where: str) -> None:
     if n not in INDEX:
-        close = closest_name(n, PARAMETER_NAMES)
-        hint = f" (did you mean {close!r}?)" if close else ""
-        raise InputError(f"{source}: {where}: unknown parameter {n!r}{hint}; expected one of "
-                         f"{', '.join(PARAMETER_NAMES)}")
+        raise _unknown(n, PARAMETER_NAMES, f"{source}: {where}: unknown parameter", repr,
+                       "one of " + ", ".join(PARAMETER_NAMES))
 
 
 def _number(x: Any, key: str, source: str) -> float:

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..core.checks import set_float_columns
+from ..core.robust import Outlier
 
 Array = NDArray[np.float64]
 
@@ -74,44 +75,23 @@ class LabData:
 
     def outlier(self, i: int, residual_px: float, residual_sigma: float) -> "LabOutlier":
         """The record of position ``i`` flagged as an outlier."""
-        return LabOutlier(int(i), None if self.rows is None else int(self.rows[i]),
-                          math.degrees(float(self.theta1[i])), math.degrees(float(self.theta2[i])),
-                          float(self.x[i]), float(self.y[i]), float(residual_px),
-                          float(residual_sigma))
+        return LabOutlier.of(self, i, residual_px, residual_sigma,
+                             theta1_deg=math.degrees(float(self.theta1[i])),
+                             theta2_deg=math.degrees(float(self.theta2[i])))
 
 
 @dataclass(frozen=True)
-class LabOutlier:
-    """A flagged turntable position.
+class LabOutlier(Outlier):
+    """A flagged turntable position: an :class:`~starcal.core.robust.Outlier` and its angles.
 
     Attributes
     ----------
-    index : int
-        Position index in the data.
-    line : int or None
-        Its line in the input file, where known.
     theta1_deg, theta2_deg : float
         Turntable angles, degrees.
-    x_px, y_px : float
-        Observed centroid, px.
-    residual_px : float
-        Length of its residual vector, px.
-    residual_sigma : float
-        The same in robust σ of the weighted residuals.
     """
 
-    index: int
-    line: int | None
     theta1_deg: float
     theta2_deg: float
-    x_px: float
-    y_px: float
-    residual_px: float
-    residual_sigma: float
 
-    def describe(self) -> str:
-        """One line for listings."""
-        where = f"line {self.line}" if self.line is not None else f"position {self.index}"
-        return (f"{where}: theta ({self.theta1_deg:.6g}, {self.theta2_deg:.6g}) deg, centroid "
-                f"({self.x_px:.3f}, {self.y_px:.3f}) px, residual {self.residual_px:.4g} px = "
-                f"{self.residual_sigma:.3g} σ")
+    def what(self) -> str:
+        return f"theta ({self.theta1_deg:.6g}, {self.theta2_deg:.6g}) deg, {super().what()}"

@@ -58,51 +58,32 @@ def skew(v: ArrayLike) -> NDArray[np.float64]:
     return out
 
 
-def _coefficients(w: NDArray[np.float64]):
-    # sin t / t, (1 - cos t) / t², (t - sin t) / t³ with series where t is tiny (no 0/0).
+def _series(w: ArrayLike, first: int) -> NDArray[np.float64]:
+    """``I + c_first K + c_(first+1) K²`` with ``K = [w]×``, ``t = |w|`` and the coefficients
+    ``c0 = sin t / t``, ``c1 = (1 − cos t) / t²``, ``c2 = (t − sin t) / t³`` (series where t is
+    tiny: no 0/0)."""
+    w = np.asarray(w, dtype=float)
     t2 = np.sum(w * w, axis=-1)
     t = np.sqrt(t2)
     small = t < 1e-4
     ts = np.where(small, 1.0, t)
-    a = np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts)
-    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
-    c = np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / ts**3)
-    return a, b, c
+    c = (np.where(small, 1.0 - t2 / 6.0, np.sin(ts) / ts),
+         np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(ts)) / ts**2),
+         np.where(small, 1.0 / 6.0 - t2 / 120.0, (ts - np.sin(ts)) / ts**3))
+    K = skew(w)
+    return np.eye(3) + c[first][..., None, None] * K + c[first + 1][..., None, None] * (K @ K)
 
 
 def rotation_from_vector(w: ArrayLike) -> NDArray[np.float64]:
-    """Rodrigues: ``Exp(w) = I + (sin t / t) K + ((1 − cos t) / t²) K²``, ``K = [w]×``, ``t = |w|``.
-
-    Parameters
-    ----------
-    w : array_like, shape (..., 3)
-        Rotation vectors, rad.
-
-    Returns
-    -------
-    ndarray, shape (..., 3, 3)
-    """
-    w = np.asarray(w, dtype=float)
-    a, b, _ = _coefficients(w)
-    K = skew(w)
-    return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
+    """Rodrigues: ``Exp(w) = I + (sin t / t) K + ((1 − cos t) / t²) K²`` of rotation vectors ``w``
+    (..., 3), rad; shape (..., 3, 3)."""
+    return _series(w, 0)
 
 
 def left_jacobian(w: ArrayLike) -> NDArray[np.float64]:
-    """``J_l(w)`` with ``Exp(w + δ) ≈ Exp(J_l δ) Exp(w)``, so ``d(Exp(w) u)/dw = −[Exp(w) u]× J_l``.
-
-    Parameters
-    ----------
-    w : array_like, shape (..., 3)
-
-    Returns
-    -------
-    ndarray, shape (..., 3, 3)
-    """
-    w = np.asarray(w, dtype=float)
-    _, b, c = _coefficients(w)
-    K = skew(w)
-    return np.eye(3) + b[..., None, None] * K + c[..., None, None] * (K @ K)
+    """``J_l(w) = I + ((1 − cos t) / t²) K + ((t − sin t) / t³) K²``, shape (..., 3, 3), with
+    ``Exp(w + δ) ≈ Exp(J_l δ) Exp(w)``, so ``d(Exp(w) u)/dw = −[Exp(w) u]× J_l``."""
+    return _series(w, 1)
 
 
 def random_rotations(rng: np.random.Generator, n: int) -> NDArray[np.float64]:

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core.checks import set_float_columns
+from ..core.robust import Outlier
 from ..errors import InputError
 
 #: Two rows of one image closer than this on the sky (deg, 0.036 arcsec) are the same star.
@@ -132,51 +133,32 @@ class SkyMatches:
 
     def outlier(self, i: int, residual_px: float, residual_sigma: float) -> "SkyOutlier":
         """The record of star ``i`` flagged as an outlier."""
-        return SkyOutlier(int(i), self.names[self.image[i]],
-                          None if self.rows is None else int(self.rows[i]), float(self.x[i]),
-                          float(self.y[i]), math.degrees(float(self.ra[i])),
-                          math.degrees(float(self.dec[i])), float(residual_px),
-                          float(residual_sigma))
+        return SkyOutlier.of(self, i, residual_px, residual_sigma, image=self.names[self.image[i]],
+                             ra_deg=math.degrees(float(self.ra[i])),
+                             dec_deg=math.degrees(float(self.dec[i])))
 
 
 @dataclass(frozen=True)
-class SkyOutlier:
-    """A flagged star.
+class SkyOutlier(Outlier):
+    """A flagged star: an :class:`~starcal.core.robust.Outlier`, its image and catalogue star.
 
     Attributes
     ----------
-    index : int
-        Star index in the data.
     image : str
-        Its image.
-    line : int or None
-        Its line (or table row) in the input file, where known.
-    x_px, y_px : float
-        Centroid, px.
     ra_deg, dec_deg : float
         The catalogue star it was matched to, deg.
-    residual_px : float
-        Length of its residual vector, px.
-    residual_sigma : float
-        The same in robust σ of the weighted residuals.
     """
 
-    index: int
     image: str
-    line: int | None
-    x_px: float
-    y_px: float
     ra_deg: float
     dec_deg: float
-    residual_px: float
-    residual_sigma: float
 
-    def describe(self) -> str:
-        """One line for listings."""
-        where = f"line {self.line}" if self.line is not None else f"star {self.index}"
-        return (f"image {self.image!r}, {where}: centroid ({self.x_px:.3f}, {self.y_px:.3f}) px "
-                f"matched to RA {self.ra_deg:.5f}, Dec {self.dec_deg:.5f} deg, residual "
-                f"{self.residual_px:.4g} px = {self.residual_sigma:.3g} σ")
+    def where(self) -> str:
+        return f"image {self.image!r}, {super().where()}"
+
+    def what(self) -> str:
+        return (f"{super().what()} matched to RA {self.ra_deg:.5f}, Dec {self.dec_deg:.5f} "
+                "deg")
 
 
 def radec_to_vector(ra: ArrayLike, dec: ArrayLike) -> Array:
