@@ -15,7 +15,7 @@ Both return a :class:`CalibrationResult`; :meth:`Calibration.from_result` takes 
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from .lab.fit import calibrate
 from .calibration import Calibration

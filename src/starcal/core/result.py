@@ -284,7 +284,7 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
         corr = cov / np.outer(sd, sd)
     pc = problem.parameters.n_free
     params = problem.parameters.with_free_values(x[:pc])
-    resid = problem.pixel_residuals(x)
+    resid = assessment.residuals
     angles = angular_errors(problem.data.x, problem.data.y, params, problem.directions(x))
     warnings += assessment.warnings
     flags = assessment.flags

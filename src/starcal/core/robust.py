@@ -333,12 +333,15 @@ class Assessment:
         ``Σ_inliers |r_w|² / (2 N_in − P)`` (one 5 px point would otherwise inflate every
         stderr); None for least squares, where the usual rule applies.
     warnings : tuple of str
+    residuals : ndarray, shape (N, 2)
+        The fit's pixel residuals ``x̂ − x``, px (the result reuses them).
     """
 
     flags: Flags
     outliers: tuple
     inlier_s2: float | None
     warnings: tuple[str, ...]
+    residuals: Array
 
 
 def assess(problem, x: Array, loss: str = "linear") -> Assessment:
@@ -364,4 +367,4 @@ def assess(problem, x: Array, loss: str = "linear") -> Assessment:
         dof = 2 * int(keep.sum()) - int(np.size(x))
         if dof > 0:
             s2 = float(np.sum(rw * rw)) / dof
-    return Assessment(fl, outliers, s2, warnings)
+    return Assessment(fl, outliers, s2, warnings, resid)

@@ -109,11 +109,12 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
         raise InputError(f"{data.row_label(i)}: turntable angles ({math.degrees(data.theta1[i]):g}, "
                          f"{math.degrees(data.theta2[i]):g}) deg put the star behind the sensor "
                          "(more than 89 deg from the boresight)")
-    key = np.round(np.column_stack([data.theta1, data.theta2]), 12)
-    _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
-    if (counts > 1).any():
-        k = int(np.flatnonzero(counts > 1)[0])
-        dup = np.flatnonzero((key == key[first[k]]).all(axis=1))
+    # Duplicates by sorting (np.unique with axis=0 costs more than the whole LM fit).
+    t1, t2 = np.round(data.theta1, 12), np.round(data.theta2, 12)
+    order = np.lexsort((t2, t1))
+    same = np.flatnonzero((np.diff(t1[order]) == 0) & (np.diff(t2[order]) == 0))
+    if same.size:
+        dup = np.flatnonzero((t1 == t1[order[same[0]]]) & (t2 == t2[order[same[0]]]))
         raise InputError(f"{data.row_label(int(dup[1]))}: duplicate turntable position "
                          f"(same angles as {data.row_label(int(dup[0]))}); average the frames "
                          "of a position, or give a 'position' column")
