@@ -15,9 +15,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from .errors import ConvergenceError, InputError
 from .io import calibration_json
-from .io.calibration_json import FORMAT
 from .model import camera
-from .model.parameters import PARAMETER_NAMES
+from .model.parameters import INSTALLATION, PARAMETER_NAMES
 from .model.sensor import Sensor
 
 Array = NDArray[np.float64]
@@ -67,7 +66,7 @@ class Calibration:
     @property
     def has_installation(self) -> bool:
         """Whether the file holds the installation angles (a lab calibration)."""
-        return all(n in self.parameters for n in ("phi1", "phi2", "phi3"))
+        return all(n in self.parameters for n in INSTALLATION)
 
     def lab_parameters(self, free: Any = None):
         """The full :class:`~starcal.model.parameters.Parameters` of a lab calibration.

@@ -355,13 +355,14 @@ def assess(problem, x: Array, loss: str = "linear") -> Assessment:
                      for i in np.flatnonzero(fl.flagged))
     warnings: tuple[str, ...] = ()
     s2 = None
-    if loss == "linear":
-        if fl.flagged.any():
-            warnings = (f"{int(fl.flagged.sum())} {data.point_noun}(s) lie more than "
-                        f"{fl.threshold:g} robust σ ({fl.sigma_px:.3g} px) from the model and "
-                        "pull this least-squares fit; remove them or use a robust loss "
-                        "(--loss cauchy)",)
-    else:
+    if outliers:
+        named = "; ".join(o.where() for o in outliers[:5]) + ("; ..." if len(outliers) > 5 else "")
+        head = (f"{len(outliers)} {data.point_noun}(s) lie more than {fl.threshold:g} robust σ "
+                f"({fl.sigma_px:.3g} px) from the model ({named})")
+        warnings = (head + (" and pull this least-squares fit; remove them or use a robust "
+                            "loss (--loss cauchy)" if loss == "linear" else
+                            f"; the {loss} loss keeps them from pulling the fit"),)
+    if loss != "linear":
         keep = ~fl.flagged
         rw = resid[keep] * weights[keep, None]
         dof = 2 * int(keep.sum()) - int(np.size(x))

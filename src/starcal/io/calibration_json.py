@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
-from ..model.parameters import PARAMETER_NAMES
+from ..model.parameters import DISTORTION, PARAMETER_NAMES, PINHOLE
 from ..model.sensor import Sensor
 from .atomic import write_text
 
@@ -45,7 +45,7 @@ if TYPE_CHECKING:
 
 FORMAT = "starcal.calibration/1"
 #: Parameters a file must give (MODEL.md §8); night-sky files omit the installation angles.
-_REQUIRED = ("f", "u0", "v0", "q1", "q2", "p1", "p2")
+_REQUIRED = PINHOLE + DISTORTION
 
 
 # -- writing ----------------------------------------------------------------------------------

@@ -33,7 +33,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..errors import InputError
-from ..model.parameters import DEFAULT_FREE, INDEX, PARAMETER_NAMES, Parameters, default_bounds
+from ..model.parameters import (DEFAULT_FREE, INDEX, PARAMETER_NAMES, PIXEL_SIZE, Parameters,
+                                default_bounds)
 from ..model.sensor import Sensor
 from .table import closest_name, read_text_file
 
@@ -133,7 +134,7 @@ def parse_sensor_toml(text: str, source: str = "<sensor.toml>") -> SensorDescrip
     lo, hi = default_bounds(sensor)
     for n, x in values.items():
         _name(n, source, "parameters.values")
-        if n in ("Dx", "Dy"):
+        if n in PIXEL_SIZE:
             raise InputError(f"{source}: parameters.values.{n}: set the pixel size as "
                              "sensor.pixel_size_mm")
         v[INDEX[n]] = _number(x, f"parameters.values.{n}", source)

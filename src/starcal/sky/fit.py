@@ -19,7 +19,6 @@ they are right to a few %.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Iterable, Mapping
 
 import numpy as np

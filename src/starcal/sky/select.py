@@ -17,12 +17,12 @@ import math
 from dataclasses import dataclass
 from typing import Mapping
 
-
 import numpy as np
 
 from ..core.checks import resolve_seed
 from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult
+from ..model.parameters import DISTORTION
 from .data import SkyMatches
 from .fit import check_sky_data, fit_sky, leave_one_image_out, model_free
 from .init import SkyStart, initialise
@@ -34,7 +34,7 @@ CANDIDATES: dict[str, tuple[str, ...]] = {
     "q1q2": ("q1", "q2"),
     "p1p2": ("p1", "p2"),
     "q1p1p2": ("q1", "p1", "p2"),
-    "full": ("q1", "q2", "p1", "p2"),
+    "full": DISTORTION,
 }
 #: Leave-one-image-out RMS differences below this (px) count as ties (1e-4 px is far below any
 #: centroid noise, so a tie means the extra terms bought nothing).
