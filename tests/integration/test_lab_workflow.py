@@ -14,6 +14,7 @@ import pytest
 from starcal import calibrate, simulate
 from starcal.calibration import Calibration
 from starcal.cli import main
+from starcal.core.robust import flag_threshold
 from starcal.lab.data import LabData
 from starcal.errors import InputError
 from starcal.io.labcsv import format_frames_csv, format_lab_csv, parse_lab_csv
@@ -183,7 +184,8 @@ def test_cli_calibrate_sensor_file_robust_cv_json(lab, capsys):
     d = json.loads(out.read_text())
     assert d["fit"]["loss"] == "cauchy" and d["fit"]["loss_scale_px"] > 0
     assert [o["line"] for o in d["outliers"]["flagged"]] == [bad_line]
-    assert d["outliers"]["threshold_robust_sigma"] == 5.0
+    assert d["outliers"]["threshold_robust_sigma"] == pytest.approx(flag_threshold(120))
+    assert d["outliers"]["false_alarm_rate"] == 0.01
     assert d["cross_validation"]["k"] == 4
     assert abs(d["fit"]["noise_px"] / 0.04 - 1) < 0.15  # inliers only: not inflated
     # The same through validate: the outlier is reported, exit 0.

@@ -69,7 +69,8 @@ def test_calibration_from_result_takes_both(lab, sky, tmp_path):
         Calibration.from_result(r).save(p)
         d = json.loads(p.read_text())
         assert d["fit"]["kind"] == r.kind and d["fit"]["rms_px"] == pytest.approx(r.rms_px)
-        assert d["outliers"] == {"threshold_robust_sigma": 5.0, "flagged": []}
+        assert d["outliers"]["flagged"] == [] and d["outliers"]["false_alarm_rate"] == 0.01
+        assert d["outliers"]["threshold_robust_sigma"] == pytest.approx(r.outlier_threshold)
         assert set(d["units"]) >= set(r.params)
         assert (extra in d) == (extra is not None)
         cal = Calibration.load(p)

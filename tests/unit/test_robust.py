@@ -11,7 +11,8 @@ from starcal import calibrate, simulate
 from starcal.lab.data import LabData
 from starcal.errors import InputError
 from starcal.lab.problem import LabProblem
-from starcal.core.robust import DEFAULT_SCALE_SIGMAS, FLAG_THRESHOLD, RobustProblem, flag_outliers, rho, robust_sigma
+from starcal.core.robust import (DEFAULT_SCALE_SIGMAS, FALSE_ALARM_RATE, RobustProblem,
+                                 flag_outliers, flag_threshold, rho, robust_sigma)
 from starcal.solvers import lm
 from starcal.solvers.result import SolverResult
 
@@ -85,14 +86,39 @@ def test_behind_the_sensor_stays_infinite():
 
 
 def test_flagging_rate_on_pure_noise():
-    # 100 000 Gaussian 2-vectors: P(|r| > 5σ) = exp(-12.5) = 3.7e-6, so 0.37 false flags are
-    # expected; more than 3 has Poisson probability 6e-4.
+    # 100 000 Gaussian 2-vectors: the threshold makes any false flag in the whole set a 1 %
+    # event, so none is expected.
     r = np.random.default_rng(3).normal(scale=0.04, size=(100_000, 2))
     f = flag_outliers(r, r)
-    assert f.flagged.sum() <= 3
+    assert f.threshold == pytest.approx(flag_threshold(100_000)) and 5.5 < f.threshold < 6
+    assert f.flagged.sum() <= 1
     assert abs(f.sigma - 0.04) < 0.04 * 0.02  # MAD over 2e5 values: relative sd ~0.0026
     r[17] = [0.3, 0.0]  # 7.5 σ
     assert flag_outliers(r, r).flagged[17]
+
+
+def test_a_million_good_points_are_not_flagged():
+    # A fixed 5σ rule flags about 4 of a million good points (exp(-12.5) each); the threshold
+    # for N = 1e6 (6.07 σ) makes any flag a 1 % event per data set.  Of 20 sets, 3 or more
+    # with a flag has binomial probability 1e-3.
+    rng = np.random.default_rng(8)
+    hit = 0
+    for _ in range(20):
+        r = rng.normal(size=(1_000_000, 2))
+        hit += bool(flag_outliers(r, r).flagged.any())
+    assert hit <= 2
+
+
+def test_the_threshold_solves_its_equation():
+    # 1 - (1 - P(t))^N = α with P(t) = (1 + t²/ν)^(-ν/2), ν = 0.3675 · 2N.
+    for n in (20, 197, 10_000):
+        t = flag_threshold(n)
+        nu = 0.3675 * 2 * n
+        p = (1 + t * t / nu) ** (-nu / 2)
+        assert 1 - (1 - p) ** n == pytest.approx(FALSE_ALARM_RATE, rel=1e-9)
+    assert flag_threshold(197, 0.05) < flag_threshold(197) < flag_threshold(197, 0.001)
+    with pytest.raises(InputError, match="false-alarm rate"):
+        flag_threshold(10, 1.5)
 
 
 def test_noise_free_residuals_are_not_flagged():
@@ -190,5 +216,4 @@ def test_bad_loss_arguments(session):
         calibrate(sim.data, loss="l2")
     with pytest.raises(InputError, match="loss scale"):
         calibrate(sim.data, loss="huber", loss_scale=-1.0)
-    assert FLAG_THRESHOLD == 5.0
     assert robust_sigma(np.zeros((0, 2))) != robust_sigma(np.zeros((0, 2)))  # NaN when empty

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..calibration import Calibration
-from ..core.robust import FLAG_THRESHOLD, LOSSES
+from ..core.robust import FALSE_ALARM_RATE, LOSSES
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..lab.fit import calibrate
@@ -25,7 +25,9 @@ def add_parser(sub) -> None:
                        "RMS; writes the calibration JSON.  Exit code 2 for bad input, 3 when "
                        "the calibration did not converge (the JSON is still written, marked "
                        "\"converged\": false).  Positions whose residual exceeds "
-                       f"{FLAG_THRESHOLD:g} robust σ are listed as outliers (and in the JSON); "
+                       "t(N) robust σ are listed as outliers (and in the JSON), t chosen so that "
+                       f"pure noise has any point flagged with probability {FALSE_ALARM_RATE:g} "
+                       "(t ≈ 4.6 at 60-200 positions); "
                        "--loss huber or cauchy keeps them from pulling the fit.",
                        formatter_class=HelpFormatter)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
@@ -129,12 +131,13 @@ def print_outliers(res) -> None:
     """List the flagged points of a fit (lab or sky) on stdout."""
     noun = res.data.point_noun
     if res.outliers:
-        print(f"outliers: {len(res.outliers)} {noun}(s) beyond {FLAG_THRESHOLD:g} robust σ "
+        print(f"outliers: {len(res.outliers)} {noun}(s) beyond {res.outlier_threshold:.3g} robust σ "
               f"({res.robust_sigma_px:.4g} px):")
         for o in res.outliers:
             print(f"  {o.describe()}")
     else:
-        print(f"outliers: none beyond {FLAG_THRESHOLD:g} robust σ ({res.robust_sigma_px:.4g} px)")
+        print(f"outliers: none beyond {res.outlier_threshold:.3g} robust σ "
+              f"({res.robust_sigma_px:.4g} px; false-alarm rate {FALSE_ALARM_RATE:g} per data set)")
 
 
 def write_outputs(res, args, *, cv=None, selection=None) -> None:

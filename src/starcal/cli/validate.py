@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from ..calibration import Calibration
 from ..io.labcsv import read_lab_csv
-from ..core.robust import FLAG_THRESHOLD
 from ..lab.validation import validate
 from ._common import HelpFormatter, positive_float, warn
 
@@ -37,7 +36,7 @@ def run(args) -> int:
     else:
         print("expected RMS unknown (no noise level in the data or the calibration; give --noise)")
     if v.flags.flagged.any():
-        warn(f"{int(v.flags.flagged.sum())} position(s) lie more than {FLAG_THRESHOLD:g} robust "
+        warn(f"{int(v.flags.flagged.sum())} position(s) lie more than {v.flags.threshold:.3g} robust "
              f"σ ({v.flags.sigma_px:.4g} px) from the prediction:")
         for i in v.flags.flagged.nonzero()[0]:
             print(f"  {data.row_label(int(i))}: residual "

@@ -94,7 +94,11 @@ class CalibrationResult:
     loss_scale : float or None
         The robust loss's scale, px (None for least squares).
     flagged : ndarray of bool, shape (N,)
-        Points beyond :data:`starcal.core.robust.FLAG_THRESHOLD` robust σ.
+        Points beyond :attr:`outlier_threshold` robust σ.
+    outlier_threshold : float
+        The flag threshold in robust σ, :func:`starcal.core.robust.flag_threshold` of N: pure
+        Gaussian noise gets any point flagged with probability
+        :data:`~starcal.core.robust.FALSE_ALARM_RATE`.
     robust_sigma_px : float
         Robust (MAD) σ of the pixel residuals, px.
     outliers : tuple
@@ -144,6 +148,7 @@ class CalibrationResult:
     loss: str
     loss_scale: float | None
     flagged: NDArray[np.bool_] = field(repr=False)
+    outlier_threshold: float
     robust_sigma_px: float
     outliers: tuple
     weight_source: str | None
@@ -308,7 +313,7 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
         status=res.status, message=res.message, success=bool(res.success), nit=res.nit,
         nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info, warnings=tuple(warnings),
         loss=loss, loss_scale=None if loss == "linear" else loss_scale,
-        flagged=flags.flagged, robust_sigma_px=flags.sigma_px, outliers=assessment.outliers,
+        flagged=flags.flagged, outlier_threshold=flags.threshold, robust_sigma_px=flags.sigma_px, outliers=assessment.outliers,
         weight_source=weight_source, seed=seed,
         sky=problem.details(x, nuisance_sd, resid, angles))
 

@@ -16,10 +16,16 @@ of the :class:`~starcal.lab.problem.LeastSquaresProblem` protocol (LM, populatio
 path (``loss="linear"``) is not touched at all.
 
 Outliers are flagged after any fit: the robust σ of the weighted residuals is
-``1.4826 · median |r component|`` over all 2N components (the MAD of a Gaussian, insensitive to
-a few bad points), and a point is flagged when its residual norm exceeds
-:data:`FLAG_THRESHOLD` = 5 robust σ.  For a good point ``|r_i|²/σ²`` is χ² with 2 degrees of
-freedom, so ``P(|r_i| > 5σ) = exp(−12.5) ≈ 3.7e-6``: about one false flag in 270 000 points.
+``σ̂ = 1.4826 · median |r component|`` over all 2N components (the MAD of a Gaussian,
+insensitive to a few bad points), and a point is flagged when its residual norm exceeds
+``t(N)`` robust σ, the threshold at which pure Gaussian noise gets *any* false flag in a whole
+data set of N points with probability :data:`FALSE_ALARM_RATE` (1 %), whatever N
+(:func:`flag_threshold`).  For a good point ``|r_i|²/σ²`` is χ² with 2 degrees of freedom; with
+σ estimated by the MAD, whose efficiency is 0.3675, ``|r_i|²/(2σ̂²)`` is close to ``F(2, ν)``
+with ``ν = 0.3675 · 2N``, so ``P(|r_i| > t σ̂) = (1 + t²/ν)^(−ν/2)``, and ``t(N)`` solves
+``1 − (1 − P)^N = α``.  (With the plain Gaussian tail the chance doubles at N = 60–200, where
+σ̂ is uncertain; a fixed 5σ would flag 5 of a million good points.)  ``t`` is about 4.6 at
+N = 60–200, 4.8 at 1000 and 6.1 at a million.
 """
 
 from __future__ import annotations
@@ -37,10 +43,12 @@ from ..solvers.result import SolverResult
 Array = NDArray[np.float64]
 
 LOSSES = ("linear", "huber", "cauchy")
-#: Flag a point whose residual norm exceeds this many robust σ (see the module docstring).
-FLAG_THRESHOLD = 5.0
+#: Chance that a data set of pure Gaussian noise has any point flagged (module docstring).
+FALSE_ALARM_RATE = 0.01
 #: MAD -> σ for a Gaussian: 1 / Φ⁻¹(3/4).
 MAD_TO_SIGMA = 1.482602218505602
+#: Asymptotic efficiency of the MAD relative to the standard deviation, Gaussian data.
+MAD_EFFICIENCY = 0.3675
 #: Default loss scale in robust σ of a preliminary least-squares fit: the classical constants
 #: of 95 % efficiency under Gaussian noise (Huber 1.345, Cauchy 2.385).  Huber's pull on an
 #: outlier never vanishes (it is capped at the scale), so its scale is kept small: at 2σ one
@@ -188,8 +196,20 @@ class Flags:
     threshold: float
 
 
+def flag_threshold(n_points: int, alpha: float = FALSE_ALARM_RATE) -> float:
+    """The flag threshold ``t(N)`` in robust σ (module docstring): pure Gaussian noise over
+    ``n_points`` points gets any false flag with probability ``alpha``."""
+    if not 0.0 < alpha < 1.0:
+        raise InputError(f"the false-alarm rate must be in (0, 1), got {alpha!r}")
+    n = max(int(n_points), 1)
+    # log1p/expm1: the per-point tail is tiny for large N.
+    p = -math.expm1(math.log1p(-alpha) / n)
+    nu = MAD_EFFICIENCY * 2 * n
+    return float(math.sqrt(nu * math.expm1(-2.0 / nu * math.log(p))))
+
+
 def flag_outliers(weighted: ArrayLike, pixel: ArrayLike,
-                  threshold: float = FLAG_THRESHOLD) -> Flags:
+                  threshold: float | None = None) -> Flags:
     """Flag points whose residual is far beyond the noise.
 
     Parameters
@@ -198,11 +218,13 @@ def flag_outliers(weighted: ArrayLike, pixel: ArrayLike,
         Weighted residuals (``w_i`` times the pixel residual).
     pixel : array_like, shape (N, 2)
         Pixel residuals, px (for the round-off floor :data:`FLAG_FLOOR_PX`).
-    threshold : float
-        In robust σ; see the module docstring for the false-flag rate.
+    threshold : float, optional
+        In robust σ; default :func:`flag_threshold` of N (module docstring).
     """
     w = np.asarray(weighted, dtype=float)
     p = np.asarray(pixel, dtype=float)
+    if threshold is None:
+        threshold = flag_threshold(len(w))
     sigma = robust_sigma(w)
     norm_w = np.hypot(w[:, 0], w[:, 1])
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -16,7 +16,8 @@ random numbers (``seed``), the weights (``weights``) and residual scale (``sigma
 ``residual_scale``, dimensionless, for a fit weighted by given σ), ``noise_px``, the loss
 (``loss``, ``loss_scale_px``), ``robust_sigma_px`` and ``bic``; ``units`` (each parameter's
 unit: mm on a turntable, pixel units on the sky); ``correlation`` (names and matrix of the free
-parameters); ``outliers`` (``threshold_robust_sigma`` and the ``flagged`` points, each with its
+parameters); ``outliers`` (``threshold_robust_sigma``, its ``false_alarm_rate`` over the whole
+data set, and the ``flagged`` points, each with its
 index, file line, centroid, residual in px and in robust σ, and the turntable angles or the image
 and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS).  Night-sky files also
 hold ``attitudes`` (one rotation per image), ``attitude_convention`` and, after a model
@@ -59,7 +60,7 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
     right) for a fit weighted by σ; ``weights`` says which.
     """
     from ..calibration import Calibration
-    from ..core.robust import FLAG_THRESHOLD
+    from ..core.robust import FALSE_ALARM_RATE
 
     seed = getattr(result, "seed", None)
     scale_key = "residual_scale" if result.sigma_is_scale else "sigma_px"
@@ -77,7 +78,8 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
         "units": dict(result.units),
         "correlation": {"names": list(result.free_names),
                         "matrix": jsonable(result.correlation)},
-        "outliers": {"threshold_robust_sigma": FLAG_THRESHOLD,
+        "outliers": {"threshold_robust_sigma": result.outlier_threshold,
+                     "false_alarm_rate": FALSE_ALARM_RATE,
                      "flagged": [jsonable(dataclasses.asdict(o)) for o in result.outliers]}}
     if cv is not None:
         extra["cross_validation"] = {

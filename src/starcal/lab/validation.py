@@ -69,7 +69,7 @@ class Validation:
     expected_rms : float
         ``sqrt(mean(2 σ_i² + tr(G_i C G_iᵀ)))``, px; NaN where σ is unknown.
     flags : Flags
-        Positions beyond 5 robust σ (:func:`starcal.core.robust.flag_outliers`).
+        Positions beyond t(N) robust σ (:func:`starcal.core.robust.flag_outliers`).
     source : str
     """
 

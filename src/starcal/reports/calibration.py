@@ -102,8 +102,6 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
     source : str, optional
         What the data were (a file name); default ``result.data.source``.
     """
-    from ..core.robust import FLAG_THRESHOLD
-
     e = html.escape
     data = result.data
     noun = data.point_noun
@@ -159,13 +157,13 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
     rs = result.robust_sigma_px
     if result.outliers:
         out.append(f"<p class=\"warning\" id=\"outliers\">{len(result.outliers)} {noun}(s) lie "
-                   f"more than {FLAG_THRESHOLD:g} robust σ ({_fmt(rs, '.3g')} px) from the "
+                   f"more than {result.outlier_threshold:.3g} robust σ ({_fmt(rs, '.3g')} px) from the "
                    "model:</p>")
         fields = [f.name for f in dataclasses.fields(result.outliers[0])]
         rows = [[_fmt(getattr(o, f), ".6g") for f in fields] for o in result.outliers]
         out += _table(rows, fields, left=0)
     else:
-        out.append(f"<p id=\"outliers\">No {noun} lies more than {FLAG_THRESHOLD:g} robust σ "
+        out.append(f"<p id=\"outliers\">No {noun} lies more than {result.outlier_threshold:.3g} robust σ "
                    f"({_fmt(rs, '.3g')} px) from the model.</p>")
 
     if cv is not None:
