@@ -98,13 +98,15 @@ def test_optimum_outside_the_box_converges_on_the_bound():
     x[0] += 5.0
     bad = LabData(d.theta1, d.theta2, x, d.y, source="corner")
     res = calibrate(bad, "lm", sensor=sim.sensor)
-    assert res.success, res.message
+    assert res.converged and res.info.active, res.message
     assert res.nit < 200
     assert res.params["u0"] == pytest.approx(1023.5)
-    assert any(w.startswith("u0 = 1023.5 ended on its bound") for w in res.warnings)
+    # Converged, but not a calibration to use: the diagnosis names the pinned parameter.
+    assert not res.success and res.status == 7 and res.diagnosis.pinned == ("u0",)
+    assert any(w.startswith("u0 = 1023.5 ended on the search box's bounds") for w in res.warnings)
     # Within the box it is the optimum: the hybrid finds the same cost from no guess.
     hyb = calibrate(bad, "woa-lm", sensor=sim.sensor, seed=3)
-    assert hyb.success and hyb.cost == pytest.approx(res.cost, rel=1e-9)
+    assert hyb.converged and hyb.cost == pytest.approx(res.cost, rel=1e-9)
 
 
 def test_compiled_step_matches_numpy(rng):

@@ -121,10 +121,21 @@ def run(args) -> int:
         warn(f"--ftol {args.ftol:g} is loose: the fit may stop short of the least-squares "
              f"optimum (use <= {LOOSE_FTOL:g}; MODEL.md §7)")
     write_outputs(res, args, cv=cv)
-    if not res.success:
+    return exit_code(res, cv)
+
+
+def exit_code(res, cv=None) -> int:
+    """0, or 3 (with one line on stderr) for a fit that did not converge or is not believable."""
+    if res.success and (cv is None or cv.converged):
+        return 0
+    if not res.converged:
         warn(f"the calibration DID NOT CONVERGE: {res.message}")
-        return 3
-    return 0
+    elif not res.success:
+        warn("the calibration converged but is NOT BELIEVABLE (see the warnings above); "
+             "the JSON says \"converged\": false")
+    else:
+        warn("some cross-validation folds DID NOT CONVERGE")
+    return 3
 
 
 def print_outliers(res) -> None:

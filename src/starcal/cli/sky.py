@@ -17,7 +17,7 @@ from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
 from ..solvers import sky_methods
 from ._common import HelpFormatter, check_outputs, nonneg_int, positive_float, warn
-from .calibrate import print_outliers, write_outputs
+from .calibrate import exit_code, print_outliers, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
 DEFAULT_LOSS = "cauchy"
@@ -102,10 +102,7 @@ def run(args) -> int:
         fit, cv = selection.best.fit, selection.best.cv
         print("model selection (LOIO: leave-one-image-out RMS; dBIC: BIC minus the least):")
         print(selection.table())
-        print(f"chosen: {selection.chosen} (least LOIO RMS"
-              + ("" if selection.inliers.all() else
-                 f" over the {int(selection.inliers.sum())} stars a robust fit of the richest "
-                 "model does not flag") + f"); BIC prefers {selection.by_bic}")
+        print(f"chosen: {selection.chosen} ({selection.rule}); BIC prefers {selection.by_bic}")
         print()
     else:
         free = model_free(CANDIDATES[args.model])
@@ -129,11 +126,7 @@ def run(args) -> int:
     for w in fit.warnings:
         warn(w)
     write_outputs(fit, args, cv=cv, selection=selection)
-    not_converged = not fit.success or (cv is not None and not cv.converged)
-    if not_converged:
-        warn(f"the calibration DID NOT CONVERGE: {fit.message}")
-        return 3
-    return 0
+    return exit_code(fit, cv)
 
 
 def image_table(fit, cv) -> str:

@@ -140,6 +140,11 @@ class CalibrationProblem(LeastSquaresProblem, Protocol):
         """The kind's own part of the result (:class:`~starcal.sky.problem.SkyDetails`), or None."""
         ...
 
+    def likely_causes(self, result: Any) -> tuple[str, ...]:
+        """What the data say about why a fit is not believable (units, axes), one sentence
+        each; asked by :func:`starcal.core.diagnosis.diagnose` only when a check failed."""
+        ...
+
 
 def inf_where_nan(r: Array) -> Array:
     """``r`` with NaN replaced by +inf, in place: a point with no pixel (behind the sensor)

@@ -80,9 +80,12 @@ class CalibrationResult:
     jac : ndarray, shape (2N, P), or None
         The Jacobian at ``x`` where the solver held it.
     status : int
+        The solver's (:data:`starcal.solvers.result.STATUS`), or 7 where it converged but the
+        diagnosis found the answer not believable.
     message : str
     success : bool
-        The solver met its convergence criterion.
+        The solver met its convergence criterion *and* the answer passed the diagnosis (noise-
+        like residuals, no outliers deciding it, nothing on a bound).
     nit, nfev, njev : int
     time_s : float
         Wall time of the solve.
@@ -110,6 +113,8 @@ class CalibrationResult:
     seed : int or None
         The seed the method's random numbers came from; with the same data and options it
         reproduces the result.
+    diagnosis : Diagnosis or None
+        The checks of :mod:`starcal.core.diagnosis` (None where the caller skipped them).
     sky : SkyDetails or None
         The night sky's own part (attitudes, per-image figures); None for the lab.
     """
@@ -153,6 +158,7 @@ class CalibrationResult:
     outliers: tuple
     weight_source: str | None
     seed: int | None
+    diagnosis: Any = field(default=None, repr=False)
     sky: Any = field(default=None, repr=False)
 
     # -- derived --------------------------------------------------------------------------
@@ -163,8 +169,8 @@ class CalibrationResult:
 
     @property
     def converged(self) -> bool:
-        """Alias of :attr:`success`."""
-        return self.success
+        """The solver met its convergence criterion (whatever the diagnosis says)."""
+        return self.success or self.status == 7
 
     @property
     def weighted(self) -> bool:
@@ -213,6 +219,8 @@ class CalibrationResult:
                      "weighted by √n_frames)")
         else:
             noise = f"implied centroid noise {self.sigma_px:.5f} px"
+        if not self.success and self.converged:
+            state = "converged, but NOT BELIEVABLE"
         noun = self.data.point_noun
         where = f"{self.n_points} {noun}s"
         if self.sky is not None:
@@ -278,11 +286,7 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
     s2 = ssq / dof if dof > 0 else math.nan
     if assessment.inlier_s2 is not None:
         s2 = assessment.inlier_s2
-    warnings: list[str] = list(notes)
-    for i in np.flatnonzero((x <= problem.lower) | (x >= problem.upper)):
-        warnings.append(f"{problem.free_names[i]} = {x[i]:.6g} ended on its bound: the "
-                        "least-squares optimum lies outside the search box (bad points? "
-                        "wrong nominal values?); its stderr assumes the bound is exact")
+    warnings: list[str] = list(notes)  # (parameters on their bounds: the diagnosis says so)
     cov, nuisance_sd = problem.covariance(x, J, s2, warnings)
     sd = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):

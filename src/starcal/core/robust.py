@@ -379,7 +379,7 @@ def assess(problem, x: Array, loss: str = "linear") -> Assessment:
     s2 = None
     if outliers:
         named = "; ".join(o.where() for o in outliers[:5]) + ("; ..." if len(outliers) > 5 else "")
-        head = (f"{len(outliers)} {data.point_noun}(s) lie more than {fl.threshold:g} robust σ "
+        head = (f"{len(outliers)} {data.point_noun}(s) lie more than {fl.threshold:.3g} robust σ "
                 f"({fl.sigma_px:.3g} px) from the model ({named})")
         warnings = (head + (" and pull this least-squares fit; remove them or use a robust "
                             "loss (--loss cauchy)" if loss == "linear" else

@@ -10,6 +10,7 @@ problem; this does the rest.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any, Mapping
 
@@ -20,6 +21,7 @@ from ..errors import InputError
 from ..solvers import METHODS, get_method
 from . import robust
 from .checks import resolve_seed
+from .diagnosis import diagnose
 from .problem import CalibrationProblem
 from .result import CalibrationResult, build_result
 
@@ -27,7 +29,8 @@ from .result import CalibrationResult, build_result
 def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None = None,
         seed: int | None = None, options: Mapping[str, Any] | None = None,
         loss: str = "linear", loss_scale: float | None = None,
-        weight_source: str | None = None, notes: tuple[str, ...] = ()) -> CalibrationResult:
+        weight_source: str | None = None, notes: tuple[str, ...] = (),
+        check: bool = True) -> CalibrationResult:
     """Solve ``problem`` with ``method`` and wrap the answer.
 
     Parameters
@@ -53,6 +56,9 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         Recorded: where ``problem.weights`` came from.
     notes : tuple of str
         Warnings of the front door, passed on into the result.
+    check : bool
+        Diagnose the answer (:mod:`starcal.core.diagnosis`); a converged fit that fails a check
+        is not a success (status 7), and the causes are among its warnings.
 
     Raises
     ------
@@ -90,9 +96,23 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
                                                       options=opts)
     elapsed = time.perf_counter() - t0
     assessment = robust.assess(problem, res.x, loss)
-    return build_result(record.name, problem, solved, res, elapsed, assessment=assessment,
-                        loss=loss, loss_scale=loss_scale, seed=seed,
-                        weight_source=weight_source, notes=tuple(notes))
+    result = build_result(record.name, problem, solved, res, elapsed, assessment=assessment,
+                          loss=loss, loss_scale=loss_scale, seed=seed,
+                          weight_source=weight_source, notes=tuple(notes))
+    if not check:
+        return result
+
+    def refit(x):  # the Cauchy refinement that asks whether outliers decide the answer
+        return run(problem, "lm", x0=x, loss="cauchy", weight_source=weight_source, check=False)
+
+    diag = diagnose(problem, result, refit)
+    if diag.noise_like:
+        return dataclasses.replace(result, diagnosis=diag)
+    failed = result.success
+    return dataclasses.replace(
+        result, diagnosis=diag, success=False, status=7 if failed else result.status,
+        message=(f"{result.message}; but {diag.causes[0]}" if failed else result.message),
+        warnings=result.warnings + diag.causes)
 
 
 __all__ = ["run"]

@@ -11,7 +11,10 @@ lab and night-sky calibrations alike.
 
 Further keys written by :func:`from_result` (extensions of version 1; readers ignore what they
 do not know): ``sensor.focal_length_nominal_mm``; in ``fit`` the kind of data (``kind``:
-``"lab"`` or ``"sky"``), ``rms_arcsec``, the solver's status, message and counts, the seed of its
+``"lab"`` or ``"sky"``), ``rms_arcsec``; ``converged`` means the calibration can be used: the
+solver converged (``solver_converged``) *and* the answer passed the checks of
+:mod:`starcal.core.diagnosis` (``diagnosis``: whiteness, shift under a robust loss, pinned
+parameters, causes); the solver's status, message and counts, the seed of its
 random numbers (``seed``), the weights (``weights``) and residual scale (``sigma_px`` in px, or
 ``residual_scale``, dimensionless, for a fit weighted by given σ), ``noise_px``, the loss
 (``loss``, ``loss_scale_px``), ``robust_sigma_px`` and ``bic``; ``units`` (each parameter's
@@ -64,9 +67,15 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
 
     seed = getattr(result, "seed", None)
     scale_key = "residual_scale" if result.sigma_is_scale else "sigma_px"
+    diag = result.diagnosis
     fit = {"method": result.method, "kind": result.kind, "rms_px": result.rms_px,
            "rms_arcsec": result.rms_arcsec, "n_points": result.n_points,
-           "converged": bool(result.success), "status": result.status,
+           "converged": bool(result.success), "solver_converged": bool(result.converged),
+           "diagnosis": None if diag is None else {
+               "noise_like": diag.noise_like, "whiteness": diag.whiteness,
+               "robust_shift_stderr": diag.robust_shift, "pinned": list(diag.pinned),
+               "causes": list(diag.causes)},
+           "status": result.status,
            "message": result.message, "n_free": result.n_free,
            "seed": int(seed) if seed is not None else None,
            "weights": result.weight_source, scale_key: result.sigma_px,
@@ -108,9 +117,7 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
     if selection is not None:
         extra["model_selection"] = {
             "chosen": selection.chosen, "by_bic": selection.by_bic,
-            "rule": "least leave-one-image-out RMS" + (
-                " over the stars a robust fit of the richest model does not flag"
-                if not selection.inliers.all() else ""),
+            "rule": selection.rule,
             "candidates": [{"name": c.name, "free": list(c.fit.free_names),
                             "n_free": c.fit.n_free, "rms_px": c.fit.rms_px,
                             "loio_rms_px": c.loio_rms_px, "bic": c.fit.bic,

@@ -195,3 +195,25 @@ class LabProblem:
         """The lab has no part of its own in the result."""
         return None
 
+    def likely_causes(self, result) -> tuple[str, ...]:
+        """Units: the turntable's angular span against the centroids' at the start values."""
+        beam = self.directions(self.x0())
+        un = camera.unproject(self.data.x, self.data.y, *self.parameters.intrinsics())
+        a, b = angular_spread(beam), angular_spread(un.V[un.converged])
+        if not (a > 0 and b > 0) or 1 / 3 < a / b < 3:
+            return ()
+        return (f"the turntable angles turn the star through {a:.3g} deg but its centroids span "
+                f"{b:.3g} deg at the nominal focal length and pixel size: are the angles in "
+                "radians (the columns are theta1_deg, theta2_deg)?  Or the focal length or pixel "
+                "size wrong?",)
+
+
+def angular_spread(V: Array) -> float:
+    """RMS angle (deg) of unit directions ``V`` (N, 3) from their mean direction."""
+    if len(V) < 2:
+        return 0.0
+    m = V.mean(axis=0)
+    m = m / np.linalg.norm(m)
+    c = np.clip(V @ m, -1.0, 1.0)
+    return float(np.degrees(np.sqrt(np.mean(np.arccos(c) ** 2))))
+

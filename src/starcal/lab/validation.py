@@ -202,7 +202,7 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
             fit = calibrate(train, method, seed=seed, **opts)
         except InputError as e:
             raise InputError(f"cross-validation fold {j + 1} of {k}: {e}") from None
-        converged &= bool(fit.success)
+        converged &= bool(fit.converged)
         tp = LabProblem(data.subset(test), fit.parameters)
         resid[test] = tp.pixel_residuals(fit.x)
         scale = (full.sigma_px / fit.sigma_px) ** 2 if fit.sigma_px > 0 else 1.0

@@ -178,12 +178,9 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
                  _fmt(c.loio_rms_px, ".4f"), f"{c.fit.bic - bmin:.1f}",
                  "yes" if c.fit.success and (c.cv is None or c.cv.converged) else "NO"]
                 for c in selection.candidates]
-        out.append(f"<p>Chosen: <b>{e(selection.chosen)}</b>, the least leave-one-image-out "
-                   f"RMS (ties within 1e-4 px go to fewer parameters); BIC prefers "
-                   f"{e(selection.by_bic)}."
-                   + (f" Held-out errors are compared on the {int(selection.inliers.sum())} "
-                      f"stars a robust fit of the richest model does not flag."
-                      if not selection.inliers.all() else "") + "</p>")
+        out.append(f"<p>Chosen: <b>{e(selection.chosen)}</b>, by {e(selection.rule)} (ties "
+                   f"within 1e-4 px go to fewer parameters); BIC prefers "
+                   f"{e(selection.by_bic)}.</p>")
         out += _table(rows, ["model", "free intrinsics", "P", "RMS px", "held-out px", "ΔBIC",
                              "converged"], table_id="model-selection", left=2)
 

@@ -194,7 +194,7 @@ def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: 
                              start.R0[train], method=method, seed=seed, loss=loss,
                              loss_scale=loss_scale,
                              weights=None if w_all is None else w_all[sel_train])
-        ok &= fit.success
+        ok &= fit.converged
         test = np.flatnonzero(matches.image == k)
         resid[test] = predict_held_out(matches.images([k]), fit.parameters, loss=fit.loss,
                                        loss_scale=fit.loss_scale,

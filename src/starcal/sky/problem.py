@@ -224,6 +224,35 @@ class SkyProblem:
         """``s² (JᵀJ)⁻¹``: the intrinsics' block and the attitudes' standard errors (rad)."""
         return dense_covariance(J, s2, self.free_names, self.n_intrinsic, warnings)
 
+    def likely_causes(self, result) -> tuple[str, ...]:
+        """Right ascension in hours; a mirrored image (one axis flipped)."""
+        from .init import focal_from_pairs, kabsch, pinhole_directions
+
+        out = []
+        m = self.data
+        if np.degrees(m.ra).max() <= 24.0:
+            out.append("every ra_deg lies within 0-24: is right ascension in hours? (ra_deg is "
+                       "degrees)")
+        # A mirror leaves star-pair distances as they are, so the pairs' f holds for both.
+        w, h = self.sensor.resolution_px
+        centre = ((w - 1) / 2.0, (h - 1) / 2.0)
+        f = focal_from_pairs(m, centre)
+        rms = {}
+        for flip in (False, True):
+            xy = np.column_stack([m.x, (h - 1) - m.y if flip else m.y])
+            err = []
+            for k in range(m.n_images):
+                s = m.image == k
+                c = pinhole_directions(xy[s], f, centre)
+                err.append(np.linalg.norm(c - (kabsch(m.directions[s], c) @ m.directions[s].T).T,
+                                          axis=1))
+            rms[flip] = float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
+        if rms[True] < rms[False] / 5:
+            out.append(f"the images look mirrored: with y flipped (or x) the stars fit a pinhole "
+                       f"{rms[False] / rms[True]:.0f} times better; check the axes (x the "
+                       "column, y the row from the top)")
+        return tuple(out)
+
     def details(self, x, nuisance_sd, residuals, angles_arcsec) -> SkyDetails:
         """Attitudes, their stderr and the per-image figures."""
         K, img = self.n_images, self._img

@@ -70,6 +70,8 @@ class Selection:
     start : SkyStart
     inliers : ndarray of bool, shape (N,)
         The stars whose held-out error the selection compares (all, for least squares).
+    rule : str
+        How ``chosen`` was chosen, in words.
     """
 
     candidates: list[Candidate]
@@ -77,6 +79,7 @@ class Selection:
     by_bic: str
     start: SkyStart
     inliers: np.ndarray
+    rule: str = ""
 
     def __getitem__(self, name: str) -> Candidate:
         for c in self.candidates:
@@ -154,9 +157,14 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
         best = min(c.loio_rms_px for c in usable)
         ties = [c for c in usable if c.loio_rms_px <= best + TIE_PX]
         chosen = min(ties, key=lambda c: (c.fit.n_free, c.loio_rms_px)).name
+        rule = "least leave-one-image-out RMS" + (
+            "" if inliers.all() else
+            f" over the {int(inliers.sum())} stars a robust fit of the richest model does not "
+            "flag")
     else:
         chosen = by_bic
-    return Selection(out, chosen, by_bic, start, inliers)
+        rule = "least BIC (one image: no image to hold out)"
+    return Selection(out, chosen, by_bic, start, inliers, rule)
 
 
 __all__ = ["CANDIDATES", "Candidate", "Selection", "select_model"]

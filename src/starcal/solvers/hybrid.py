@@ -136,19 +136,12 @@ class Judge:
         self.noise = noise_px
         self.whiteness_min = whiteness_min
         self.exact_rms = exact_rms
-        nn = nearest_neighbours(problem.positions, problem.groups)
-        self._has = nn >= 0
-        self.nn = nn[self._has]
+        self._nn = nearest_neighbours(problem.positions, problem.groups)
 
     def whiteness(self, r: ArrayLike) -> float:
         """``W`` of residuals ``r`` (m,), component-major: ≈1 for noise, ≪1 for systematic."""
         r = np.asarray(r, dtype=float)
-        E = np.stack([r[: self.n], r[self.n: 2 * self.n]], axis=1)
-        den = 2.0 * float(np.sum(E[self._has] ** 2))
-        if den == 0.0:
-            return 1.0
-        D = E[self._has] - E[self.nn]
-        return float(np.sum(D * D)) / den
+        return whiteness(np.stack([r[: self.n], r[self.n: 2 * self.n]], axis=1), self._nn)
 
     def __call__(self, res: SolverResult) -> tuple[bool, float, str]:
         """(accepted, statistic, reason) for a converged LM answer."""
@@ -331,6 +324,25 @@ def _distinct_starts(swarm: Swarm, k: int, sep: float):
 def _ssq(problem: LeastSquaresProblem, x: Array) -> float:
     r = problem.residuals(x)
     return float(r @ r)
+
+
+def whiteness(E: ArrayLike, nn: NDArray[np.int64]) -> float:
+    """``W = Σ|e_i − e_nn(i)|² / (2 Σ|e_i|²)`` over the points that have a neighbour.
+
+    Parameters
+    ----------
+    E : array_like, shape (N, 2)
+        Residual vectors.
+    nn : ndarray of int, shape (N,)
+        Each point's neighbour, −1 for none (:func:`nearest_neighbours`).
+    """
+    E = np.asarray(E, dtype=float)
+    has = nn >= 0
+    den = 2.0 * float(np.sum(E[has] ** 2))
+    if den == 0.0:
+        return 1.0
+    D = E[has] - E[nn[has]]
+    return float(np.sum(D * D)) / den
 
 
 def nearest_neighbours(positions: ArrayLike, groups: ArrayLike | None = None) -> NDArray[np.int64]:

@@ -20,6 +20,7 @@ STATUS = {
     4: "converged: objective reached zero",
     5: "finished: population budget spent",
     6: "unverified: no answer passed the test of being the global optimum",
+    7: "converged, but the answer is not believable (see the result's diagnosis)",
 }
 
 

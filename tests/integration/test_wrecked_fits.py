@@ -1,0 +1,117 @@
+"""Fits that converge to an answer nobody should use: the diagnosis says so, the CLI exits 3 and
+names the cause; and a gross outlier with default options never wrecks a calibration silently."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from starcal.cli import main
+from starcal.io.labcsv import format_lab_csv
+from starcal.io.matches_csv import format_matches_csv, read_matches_csv
+from starcal.lab.simulate import simulate
+from starcal.sky.fit import fit_sky, model_free
+
+MATCHES = Path(__file__).resolve().parents[3] / "shared" / "data" / "nightsky" / "matches.csv"
+needs_data = pytest.mark.skipif(not MATCHES.is_file(), reason=f"no real matches at {MATCHES}")
+RES = (1024, 768)
+
+
+def _cli(argv, capsys):
+    code = main([str(a) for a in argv])
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.err
+    return code, cap.out, cap.err
+
+
+@pytest.fixture(scope="module")
+def lab():
+    return simulate("paper", n_points=197, noise_px=0.04, seed=3)
+
+
+def test_one_lab_centroid_50_px_off_exits_3_naming_it(lab, tmp_path, capsys):
+    d = lab.data
+    x = d.x.copy()
+    x[20] += 50.0
+    bad = dataclasses.replace(d, x=x)
+    p = tmp_path / "bad.csv"
+    p.write_text(format_lab_csv(bad))
+    out = tmp_path / "c.json"
+    code, text, err = _cli(["calibrate", p, "-o", out], capsys)
+    assert code == 3
+    line = [ln for ln in err.splitlines() if "pull this least-squares fit" in ln
+            and "moves by" in ln]
+    bad_line = next(i for i, s in enumerate(p.read_text().splitlines(), 1)
+                    if s.split(",")[2:3] == [f"{x[20]:.10f}"])
+    assert line and f"line {bad_line}" in line[0] and "--loss cauchy" in line[0]
+    assert "NOT BELIEVABLE" in err
+    d = json.loads(out.read_text())
+    assert d["fit"]["converged"] is False and d["fit"]["solver_converged"] is True
+    assert d["fit"]["diagnosis"]["robust_shift_stderr"] > 3
+    # The clean data and the robust fit of the bad data are calibrations (exit 0), and the
+    # robust one is within 3 stderr of the clean one.
+    clean = tmp_path / "clean.csv"
+    clean.write_text(format_lab_csv(lab.data))
+    assert _cli(["calibrate", clean, "-o", tmp_path / "clean.json"], capsys)[0] == 0
+    assert _cli(["calibrate", p, "--loss", "cauchy", "-o", tmp_path / "r.json"], capsys)[0] == 0
+    a = json.loads((tmp_path / "clean.json").read_text())
+    b = json.loads((tmp_path / "r.json").read_text())
+    for n in ("f", "u0", "v0", "q1"):
+        assert abs(a["parameters"][n] - b["parameters"][n]) < 3 * a["stderr"][n], n
+
+
+def test_angles_in_radians_are_named(lab, tmp_path, capsys):
+    d = lab.data
+    rad = dataclasses.replace(d, theta1=np.radians(d.theta1), theta2=np.radians(d.theta2))
+    p = tmp_path / "rad.csv"
+    p.write_text(format_lab_csv(rad))
+    code, _, err = _cli(["calibrate", p, "--method", "lm"], capsys)
+    assert code == 3
+    assert "are the angles in radians" in err
+
+
+@needs_data
+def test_one_sky_star_5_deg_off_stays_within_3_stderr_of_the_clean_fit():
+    m = read_matches_csv(MATCHES)
+    ra = m.ra.copy()
+    ra[7] += math.radians(5.0)
+    free = model_free(["q1"])
+    clean = fit_sky(m, RES, free, seed=1, loss="cauchy")  # the CLI's default loss
+    bad = fit_sky(dataclasses.replace(m, ra=ra), RES, free, seed=1, loss="cauchy")
+    assert bad.success and [o.index for o in bad.outliers] == [7]
+    for n in free:
+        assert abs(bad.params[n] - clean.params[n]) < 3 * clean.stderr[n], n
+
+
+@needs_data
+@pytest.mark.parametrize("what, cause", [("ra-hours", "right ascension in hours"),
+                                         ("y-flipped", "look mirrored")])
+def test_sky_units_and_axes_exit_3_naming_the_cause(what, cause, tmp_path, capsys):
+    m = read_matches_csv(MATCHES)
+    m = (dataclasses.replace(m, ra=m.ra / 15.0) if what == "ra-hours"
+         else dataclasses.replace(m, y=(RES[1] - 1) - m.y))
+    p = tmp_path / f"{what}.csv"
+    p.write_text(format_matches_csv(m))
+    out = tmp_path / "c.json"
+    code, _, err = _cli(["calibrate-sky", p, "--resolution", "1024x768", "--model", "q1",
+                         "-o", out], capsys)
+    assert code == 3 and cause in err and "systematic" in err
+    assert json.loads(out.read_text())["fit"]["converged"] is False
+
+
+@needs_data
+def test_a_file_with_one_image(tmp_path, capsys):
+    m = read_matches_csv(MATCHES).images([2])
+    p = tmp_path / "one.csv"
+    p.write_text(format_matches_csv(m))
+    out = tmp_path / "c.json"
+    code, text, err = _cli(["calibrate-sky", p, "--resolution", "1024x768", "-o", out], capsys)
+    assert code == 0, err
+    d = json.loads(out.read_text())  # valid JSON: no NaN
+    assert d["model_selection"]["rule"].startswith("least BIC")
+    assert not any(s.startswith("leave-one-image-out RMS") for s in text.splitlines())
