@@ -17,16 +17,24 @@ from __future__ import annotations
 
 __version__ = "0.2.0"
 
-from .lab.fit import calibrate
+from . import sky
 from .calibration import Calibration
-from .lab.data import LabData
-from .lab.simulate import PRESETS, Simulation, simulate
+from .core.crossval import CrossValidation
+from .core.result import CalibrationResult
+from .core.runner import run
 from .errors import ConvergenceError, InputError, StarcalError
+from .io.corr import read_corr_files
 from .io.labcsv import read_lab_csv, write_lab_csv
+from .io.matches_csv import read_matches_csv
+from .lab.data import LabData
+from .lab.fit import calibrate
+from .lab.simulate import PRESETS, Simulation, simulate
 from .metrics import rms, statistical_floor
 from .model.parameters import PARAMETER_NAMES, Parameters
 from .model.sensor import Sensor
-from .core.result import CalibrationResult
+from .sky.data import SkyMatches
+from .sky.fit import fit_sky
+from .solvers import METHODS
 
 __all__ = [
     "Calibration", "CalibrationResult", "ConvergenceError", "CrossValidation", "InputError",

@@ -37,6 +37,8 @@ class Calibration:
         How it was obtained (method, rms_px, n_points, converged, ...).
     extra : dict
         Other top-level keys of the file, kept as read.
+    source : str
+        Where it came from (the file name), for messages.
     """
 
     sensor: Sensor
@@ -44,6 +46,7 @@ class Calibration:
     stderr: dict[str, float | None] = field(default_factory=dict)
     fit: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
+    source: str = field(default="<calibration>", compare=False)
 
     # -- conversions ----------------------------------------------------------------------
     def _intrinsics(self) -> list[float]:
@@ -77,8 +80,9 @@ class Calibration:
         from .model.parameters import Parameters
 
         if not self.has_installation:
-            raise InputError("the calibration holds no installation angles (phi1, phi2, phi3): "
-                             "it is not a lab calibration, so it cannot predict turntable data")
+            raise InputError(f"{self.source}: a {self.kind} calibration, without the "
+                             "installation angles (phi1, phi2, phi3): it cannot predict "
+                             "turntable data")
         values = {k: v for k, v in self.parameters.items() if k in PARAMETER_NAMES}
         values.setdefault("Dx", self.sensor.pixel_size_mm[0])
         values.setdefault("Dy", self.sensor.pixel_size_mm[1])
@@ -119,6 +123,34 @@ class Calibration:
         return np.stack([x, y], axis=-1)
 
     # -- files (starcal.io.calibration_json) -------------------------------------------
+    @property
+    def converged(self) -> bool:
+        """Whether the file says the calibration can be used (``fit.converged``; a file without
+        it, such as a simulation's truth, counts as usable)."""
+        return self.fit.get("converged") is not False
+
+    def check_usable(self, force: bool = False) -> str | None:
+        """Refuse a calibration marked ``"converged": false`` unless ``force``.
+
+        Returns
+        -------
+        str or None
+            With ``force``, the warning to give; None when the calibration is usable.
+
+        Raises
+        ------
+        ConvergenceError
+            Naming the file and what went wrong, unless ``force``.
+        """
+        if self.converged:
+            return None
+        why = self.fit.get("message") or "no reason given"
+        text = (f"{self.source}: this calibration is marked \"converged\": false ({why}); its "
+                "parameters are not to be trusted")
+        if not force:
+            raise ConvergenceError(text + "; re-calibrate, or pass --force to use it anyway")
+        return text
+
     @property
     def kind(self) -> str:
         """``"lab"`` (a turntable calibration with the installation angles) or ``"sky"``."""

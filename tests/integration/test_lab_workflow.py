@@ -135,7 +135,7 @@ def test_validate_refuses_what_it_cannot_predict():
     cal = Calibration.from_result(calibrate(a.data, "lm"))
     sky = Calibration(cal.sensor, {k: v for k, v in cal.parameters.items()
                                    if not k.startswith("phi")}, {}, {})
-    with pytest.raises(InputError, match="no installation angles"):
+    with pytest.raises(InputError, match="without the installation angles"):
         validate(sky, a.data)
     d = a.data
     x = d.x.copy()
@@ -240,7 +240,7 @@ def test_cli_bad_input(lab, tmp_path, capsys):
         (["calibrate", data, "--report", str(tmp_path / "nodir" / "r.html")], "does not exist"),
         (["calibrate", data, "--report", str(tmp_path)], "is a folder"),
         (["calibrate", data, "-o", str(rep), "--report", str(rep)], "different files"),
-        (["validate", str(sky), data], "no installation angles"),
+        (["validate", str(sky), data], "without the installation angles"),
         (["validate", str(tmp_path / "none.json"), data], "no such file"),
         (["validate", str(t / "truth.json"), str(tmp_path / "none.csv")], "no such file"),
     ]

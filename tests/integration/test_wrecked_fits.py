@@ -42,7 +42,7 @@ def test_one_lab_centroid_50_px_off_exits_3_naming_it(lab, tmp_path, capsys):
     p = tmp_path / "bad.csv"
     p.write_text(format_lab_csv(bad))
     out = tmp_path / "c.json"
-    code, text, err = _cli(["calibrate", p, "-o", out], capsys)
+    code, text, err = _cli(["calibrate", p, "-o", out, "--seed", "0"], capsys)
     assert code == 3
     line = [ln for ln in err.splitlines() if "pull this least-squares fit" in ln
             and "moves by" in ln]

@@ -24,13 +24,16 @@ def add_parser(sub) -> None:
                        "writes v1,v2,v3: unit directions in the sensor frame (boresight +z).  "
                        "--to-pixels reads v1,v2,v3 (any length, v3 > 0) and writes x_px,y_px.  "
                        "Other columns (a star id, ...) are copied through.  Exit code 2 for bad "
-                       "input; nothing is written then.",
+                       "input; nothing is written then; 3 for a calibration marked "
+                       "\"converged\": false (unless --force).",
                        formatter_class=HelpFormatter)
     p.add_argument("calibration", metavar="CALIB.json", help="calibration file")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--to-vectors", metavar="PIXELS.csv", help="CSV with x_px,y_px")
     g.add_argument("--to-pixels", metavar="VECTORS.csv", help="CSV with v1,v2,v3")
     p.add_argument("-o", "--output", metavar="CSV", help="CSV to write (default: stdout)")
+    p.add_argument("--force", action="store_true",
+                   help="use a calibration marked \"converged\": false (with a warning)")
     p.set_defaults(run=run)
 
 
@@ -38,6 +41,9 @@ def run(args) -> int:
     check_outputs({"CALIB.json": args.calibration, "--to-vectors": args.to_vectors,
                    "--to-pixels": args.to_pixels}, {"-o": args.output})
     cal = Calibration.load(args.calibration)
+    note = cal.check_usable(args.force)
+    if note:
+        warn(note)
     if args.to_vectors:
         text = to_vectors_csv(cal, read_text_file(args.to_vectors), args.to_vectors)
     else:

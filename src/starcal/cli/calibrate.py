@@ -82,6 +82,7 @@ def run(args) -> int:
     else:
         sensor = sensor_from_args(args)
         params = Parameters.nominal(sensor)
+    truth = load_truth(args.truth, sensor) if args.truth else None
     data = read_lab_csv(args.data)
     if args.cv is not None and not 2 <= args.cv <= len(data):
         raise InputError(f"--cv {args.cv}: K must be from 2 to {len(data)} (the number of "
@@ -99,7 +100,6 @@ def run(args) -> int:
         cv = cross_validate(data, args.cv, args.method, seed=res.seed, full=res,
                             sensor=sensor, parameters=params, free=free, options=options,
                             loss=args.loss, loss_scale=res.loss_scale)
-    truth = Calibration.load(args.truth).parameters if args.truth else None
     print(res.table(truth))
     print()
     print(res.summary())
@@ -136,6 +136,16 @@ def exit_code(res, cv=None) -> int:
     else:
         warn("some cross-validation folds DID NOT CONVERGE")
     return 3
+
+
+def load_truth(path, sensor) -> dict[str, float]:
+    """The true parameters of ``--truth``, refused unless in the units of a lab fit on ``sensor``."""
+    cal = Calibration.load(path)
+    if cal.kind != "lab" or tuple(cal.sensor.pixel_size_mm) != tuple(sensor.pixel_size_mm):
+        raise InputError(f"--truth {path}: a {cal.kind} calibration with pixels of "
+                         f"{cal.sensor.pixel_size_mm[0]:g} mm; this fit's parameters are in mm "
+                         f"on {sensor.pixel_size_mm[0]:g} mm pixels, so they cannot be compared")
+    return cal.parameters
 
 
 def print_outliers(res) -> None:

@@ -62,6 +62,19 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+def input_files(inputs: list[str]) -> dict[str, Path]:
+    """Every file the inputs name, by label: the CSV, or each .corr (folders expanded) and the
+    .wcs beside it, so that no output can overwrite any of them."""
+    out: dict[str, Path] = {}
+    for s in inputs:
+        p = Path(s)
+        files = ([q for q in sorted(p.iterdir()) if q.suffix in (SUFFIX, ".wcs")]
+                 if p.is_dir() else [p, p.with_suffix(".wcs")] if p.suffix == SUFFIX else [p])
+        for q in files:
+            out[f"MATCHES ({q})" if len(inputs) > 1 or p.is_dir() else "MATCHES"] = q
+    return out
+
+
 def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
     """The matches of ``inputs``: one matches CSV, or ``.corr`` files and folders of them."""
     paths = [Path(s) for s in inputs]
@@ -81,8 +94,8 @@ def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
 def run(args) -> int:
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
-    inputs = {f"MATCHES ({s})" if len(args.data) > 1 else "MATCHES": s for s in args.data}
-    check_outputs(inputs, {"-o": args.output, "--plot": args.plot, "--report": args.report})
+    check_outputs(input_files(args.data),
+                  {"-o": args.output, "--plot": args.plot, "--report": args.report})
     resolution = parse_resolution(args.resolution) if args.resolution else None
     matches = read_matches(args.data, resolution)
     if resolution is None:
@@ -107,7 +120,9 @@ def run(args) -> int:
     else:
         free = model_free(CANDIDATES[args.model])
         fit = fit_sky(matches, resolution, free, start=start, **opts)
-        cv = (leave_one_image_out(matches, resolution, free, start, inliers=~fit.flagged, **opts)
+        # Held-out errors over the stars a robust fit does not flag (all, for least squares).
+        inl = ~fit.flagged if fit.loss != "linear" else None
+        cv = (leave_one_image_out(matches, resolution, free, start, inliers=inl, **opts)
               if matches.n_images >= 2 else None)
     print(fit.table())
     print()

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 from ..calibration import Calibration
 from ..io.labcsv import read_lab_csv
-from ..lab.validation import validate
+from ..lab.validation import FALSE_ALARM, validate
 from ._common import HelpFormatter, positive_float, warn
+
+
+#: Exit code of a validation whose data do not fit the calibration.
+EXIT_DOES_NOT_FIT = 4
 
 
 def add_parser(sub) -> None:
@@ -14,18 +18,27 @@ def add_parser(sub) -> None:
                        description="Predict the centroids of a lab CSV (turntable angles) with "
                        "a lab calibration (it holds the installation angles) and report the "
                        "reprojection RMS, beside the RMS expected from the calibration's noise "
-                       "and covariance: sqrt(mean(2 σ² + tr(G C Gᵀ))), G the pixel Jacobian.",
+                       "and covariance: sqrt(mean(2 σ² + tr(G C Gᵀ))), G the pixel Jacobian.  "
+                       "Exit code 4 when the data do not fit: a chi-square of the residuals "
+                       "(each over σ² + tr(G C Gᵀ)/2) beyond its 0.999 quantile on 2N degrees "
+                       "of freedom; 3 for a calibration marked \"converged\": false (unless "
+                       "--force).",
                        formatter_class=HelpFormatter)
     p.add_argument("calibration", metavar="CALIB.json", help="lab calibration file")
     p.add_argument("data", metavar="DATA.csv", help="lab CSV not used in the fit")
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
                    help="centroid σ of DATA per axis, px (default: its sigma column, else the "
                    "calibration's own noise)")
+    p.add_argument("--force", action="store_true",
+                   help="use a calibration marked \"converged\": false (with a warning)")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
     cal = Calibration.load(args.calibration)
+    note = cal.check_usable(args.force)
+    if note:
+        warn(note)
     data = read_lab_csv(args.data)
     v = validate(cal, data, sigma_px=args.noise)
     print(f"validation of {args.calibration} on {args.data}: RMS {v.rms:.5f} px over "
@@ -41,4 +54,16 @@ def run(args) -> int:
         for i in v.flags.flagged.nonzero()[0]:
             print(f"  {data.row_label(int(i))}: residual "
                   f"{float((v.residuals[i] ** 2).sum()) ** 0.5:.4g} px")
+    if v.fits is None:
+        return 0
+    n_in = int((~v.flags.flagged).sum())
+    print(f"chi-square {v.chi2:.1f} on {2 * n_in} degrees of freedom (the unflagged positions): "
+          "a misfit this large "
+          f"has probability {v.p_value:.3g} if the data fit the calibration "
+          f"(the bound is {FALSE_ALARM:g})")
+    if not v.fits:
+        warn(f"{args.data} does NOT FIT {args.calibration}: RMS {v.rms:.4g} px where "
+             f"{v.expected_rms:.4g} px is expected (p = {v.p_value:.2g} < {FALSE_ALARM:g}); the "
+             "sensor or its mounting changed, or the data are not what they say (units, noise)")
+        return EXIT_DOES_NOT_FIT
     return 0

@@ -35,6 +35,10 @@ def covariance_from_jacobian(J: Array, s2: float, names, warnings: list[str]) ->
     Directions the data do not determine (singular values below 1e-12 of the largest, on
     unit-norm columns) get infinite variance, and one line each is appended to ``warnings``.
     """
+    if not (np.isfinite(J).all() and np.isfinite(s2)):
+        warnings.append("the Jacobian or the residuals are not finite at the answer (stars "
+                        "behind the sensor?): no stderr")
+        return np.full((len(names), len(names)), np.inf)
     # SVD rather than inverting JᵀJ: the principal point and tilts are strongly coupled, and
     # squaring the condition number would cost half the digits.  Columns are scaled to unit
     # norm first, so that "undetermined" means a near-dependence of the columns, not units

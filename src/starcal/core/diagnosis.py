@@ -14,10 +14,10 @@ them):
    ``W`` = 0.92; a y-flipped sky gives 0.08, right ascension in hours 0.08.  Below
    :data:`WHITENESS_MIN` (0.5) counts as systematic, where at least :data:`MIN_POINTS` points
    have a neighbour (the spread of ``W`` is about 0.18 at 30 points).
-2. **Do a few points decide the answer?**  After a least-squares fit with flagged outliers, an
-   LM refinement with the Cauchy loss starts from it; where some parameter moves by more than
-   :data:`ROBUST_SHIFT_MAX` (3) of the robust fit's stderr, the outliers, not the data, chose
-   the least-squares answer.
+2. **Do a few points decide the answer?**  After a least-squares fit with flagged outliers (or
+   one that failed check 1), an LM refinement with the Cauchy loss starts from it; where it
+   flags points and some parameter moves by more than :data:`ROBUST_SHIFT_MAX` (3) of its
+   stderr, those outliers, not the data, chose the least-squares answer; they are named.
 3. **Did the optimum stay inside the box?**  Parameters that ended on their bounds.
 
 Where a check fails the problem adds what it can tell about the likely cause
@@ -94,19 +94,23 @@ def diagnose(problem, result, refit=None) -> Diagnosis:
         causes.append(f"the residuals are systematic, not noise (whiteness {w:.2f} < "
                       f"{WHITENESS_MIN:g}): the model does not describe the data")
     shift = math.nan
-    if refit is not None and result.loss == "linear" and result.outliers:
+    # The Cauchy refinement asks whether a few points decide the answer: after a least-squares
+    # fit with flagged points, or one already found wanting (whose outliers may hide in a
+    # wrong answer's large residuals).
+    if refit is not None and result.loss == "linear" and (result.outliers or causes):
         robust = refit(result.x)
         names = robust.free_names
         sd = np.array([robust.stderr[n] for n in names])
         d = np.abs(np.array([result.params[n] - robust.params[n] for n in names]))
         ok = np.isfinite(sd) & (sd > 0)
-        if ok.any():
+        if ok.any() and robust.outliers:
             z = d[ok] / sd[ok]
             shift = float(z.max())
             if shift > ROBUST_SHIFT_MAX:
                 worst = names[int(np.flatnonzero(ok)[int(np.argmax(z))])]
-                listed = "; ".join(o.where() for o in result.outliers[:5])
-                causes.append(f"{len(result.outliers)} outlier(s) ({listed}) pull this "
+                listed = "; ".join(o.where() for o in robust.outliers[:5]) + (
+                    "; ..." if len(robust.outliers) > 5 else "")
+                causes.append(f"{len(robust.outliers)} outlier(s) ({listed}) pull this "
                               f"least-squares fit: {worst} moves by {shift:.1f} stderr when "
                               "they are down-weighted; remove them or use --loss cauchy")
     x = np.asarray(result.x)

@@ -3,8 +3,9 @@
 Covariance rule (one for lab and sky): ``cov = s² (JᵀJ)⁻¹`` at the solution, ``J`` the
 Jacobian of the weighted residuals with respect to the whole free vector and
 ``s² = Σ r² / (2N − P)`` the residual variance (so the stderr are right whatever the unknown
-noise level, provided the model is right; for a robust loss ``J`` is the robust problem's and
-``s²`` comes from the unflagged points only).  The calibration parameters' block of it is
+noise level, provided the model is right; for a robust loss both come from the unflagged points
+only, which is how the robust estimate scatters: measured on 100 clean simulated skies, the
+stderr then match the scatter of f, u0, v0, q1 as least squares' do).  The calibration parameters' block of it is
 reported, with their correlations; nuisance parameters (night-sky attitudes) get their standard
 errors.  Directions the data do not determine (singular values below ``1e-12`` of the largest,
 on unit-norm columns) get infinite stderr and a line in :attr:`CalibrationResult.warnings`.
@@ -107,6 +108,8 @@ class CalibrationResult:
     outliers : tuple
         The flagged points' records (:class:`~starcal.lab.data.LabOutlier`,
         :class:`~starcal.sky.data.SkyOutlier`).
+    weights : ndarray, shape (N,)
+        The per-point weights the fit used (ones where unweighted).
     weight_source : str or None
         Where the weights came from (:func:`starcal.core.checks.default_weights`): "given",
         "sigma", "frames" or None (unweighted).  It says what ``sigma_px`` means.
@@ -156,6 +159,7 @@ class CalibrationResult:
     outlier_threshold: float
     robust_sigma_px: float
     outliers: tuple
+    weights: Array = field(repr=False)
     weight_source: str | None
     seed: int | None
     diagnosis: Any = field(default=None, repr=False)
@@ -287,7 +291,14 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
     if assessment.inlier_s2 is not None:
         s2 = assessment.inlier_s2
     warnings: list[str] = list(notes)  # (parameters on their bounds: the diagnosis says so)
-    cov, nuisance_sd = problem.covariance(x, J, s2, warnings)
+    J_cov = J
+    if loss != "linear":
+        # A robust fit's covariance: least squares' rule over the points it did not flag (the
+        # Cauchy estimate scatters like least squares on the inliers; the transformed
+        # Jacobian with the inliers' s² would overstate every stderr by 10-15 %).
+        keep = ~assessment.flags.flagged
+        J_cov = problem.residuals_and_jacobian(x)[1][np.concatenate([keep, keep])]
+    cov, nuisance_sd = problem.covariance(x, J_cov, s2, warnings)
     sd = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
@@ -297,12 +308,9 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
     angles = angular_errors(problem.data.x, problem.data.y, params, problem.directions(x))
     warnings += assessment.warnings
     flags = assessment.flags
-    # BIC of a Gaussian with σ unknown, over the points that count (the inliers of a robust fit).
-    keep = ~flags.flagged if loss != "linear" else np.ones(len(resid), dtype=bool)
-    rw = (resid * problem.weights[:, None])[keep]
-    n2 = 2 * int(keep.sum())
-    ssq_in = float(np.sum(rw * rw))
-    bic = n2 * math.log(ssq_in / n2) + P * math.log(n2) if ssq_in > 0 and n2 else -math.inf
+    # Over the points that count (the inliers of a robust fit).
+    bic = bic_of(resid * problem.weights[:, None], P,
+                 ~flags.flagged if loss != "linear" else None)
     values = params.as_dict()
     return CalibrationResult(
         method=method, kind=problem.kind, data=problem.data, sensor=problem.sensor,
@@ -311,15 +319,33 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
         stderr=dict(zip(problem.parameters.free_names, map(float, sd))),
         free_names=tuple(problem.parameters.free_names), covariance=cov, correlation=corr,
         residuals=resid, rms_px=rms(resid), angles_arcsec=angles,
-        rms_arcsec=float(math.sqrt(np.mean(angles ** 2))),
+        rms_arcsec=float(math.sqrt(np.nanmean(angles ** 2))) if np.isfinite(angles).any()
+        else math.nan,
         sigma_px=math.sqrt(s2) if math.isfinite(s2) else math.nan,
         n_points=problem.n_points, n_free=P, cost=0.5 * ssq, bic=bic, x=x, jac=J,
         status=res.status, message=res.message, success=bool(res.success), nit=res.nit,
         nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info, warnings=tuple(warnings),
         loss=loss, loss_scale=None if loss == "linear" else loss_scale,
         flagged=flags.flagged, outlier_threshold=flags.threshold, robust_sigma_px=flags.sigma_px, outliers=assessment.outliers,
-        weight_source=weight_source, seed=seed,
+        weights=np.asarray(problem.weights, dtype=float), weight_source=weight_source, seed=seed,
         sky=problem.details(x, nuisance_sd, resid, angles))
+
+
+def bic_of(weighted: Array, n_free: int, keep=None) -> float:
+    """``2N ln(Σ r² / 2N) + P ln(2N)``: BIC of a Gaussian with σ unknown.
+
+    Parameters
+    ----------
+    weighted : ndarray, shape (N, 2)
+        Weighted residuals.
+    n_free : int
+    keep : ndarray of bool, shape (N,), optional
+        The points that count (default all).
+    """
+    r = weighted if keep is None else weighted[keep]
+    n2 = 2 * len(r)
+    ssq = float(np.sum(r * r))
+    return n2 * math.log(ssq / n2) + n_free * math.log(n2) if ssq > 0 and n2 else -math.inf
 
 
 def angular_errors(x: Array, y: Array, params: Parameters, V: Array) -> Array:
@@ -336,4 +362,5 @@ def angular_errors(x: Array, y: Array, params: Parameters, V: Array) -> Array:
 
 
 __all__ = ["ARCSEC_PER_RAD", "CalibrationResult", "DESCRIPTIONS", "angular_errors",
-           "build_result", "covariance_from_jacobian", "dense_covariance", "parameter_table"]
+           "bic_of", "build_result", "covariance_from_jacobian", "dense_covariance",
+           "parameter_table"]

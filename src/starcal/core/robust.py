@@ -32,13 +32,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
-from ..solvers.result import SolverResult
+
+if TYPE_CHECKING:  # (solvers import the lab model, which imports this module)
+    from ..solvers.result import SolverResult
 
 Array = NDArray[np.float64]
 
@@ -248,17 +250,28 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     """Minimise the robust objective of ``problem`` with ``solver``.
 
     A preliminary least-squares fit with ``solver`` (converged or not; plain LM's answer where
-    that is better) starts the robust one, which is an LM refinement whatever the method: from far away (nominal values,
-    residuals of hundreds of px) a loss scale of a few hundredths of a px would make the robust
-    objective nearly L1 everywhere, which Gauss-Newton steps handle badly.  Without
-    ``loss_scale`` the scale is :data:`DEFAULT_SCALE_SIGMAS` (per loss) robust σ of that fit's
-    pixel residuals.
+    that is better) starts the robust one, which is an LM refinement whatever the method: from
+    far away (nominal values, residuals of hundreds of px) a loss scale of a few hundredths of a
+    px would make the robust objective nearly L1 everywhere, which Gauss-Newton steps handle
+    badly.
+
+    The scale is one number in the units of the *weighted* residuals, so that a point's own σ
+    (its weight) counts: a mismatch on a precise star is as far out as its σ says.  Without
+    ``loss_scale`` it is :data:`DEFAULT_SCALE_SIGMAS` (per loss) robust σ of the weighted
+    residuals, re-estimated from the robust fit itself until it settles (within 5 %, at most
+    four refinements): the least-squares start is pulled by the very outliers the loss is for,
+    and its residuals' σ can be several times the noise.  A given ``loss_scale`` is in px for
+    a point of median weight.
 
     Returns
     -------
     (SolverResult, RobustProblem, float)
-        The solver's answer, the problem it solved, and the loss scale used, px.
+        The solver's answer, the problem it solved, and the loss scale used, px (for a point of
+        median weight).
     """
+    from ..solvers import lm
+    from ..solvers.result import SolverResult
+
     opts = dict(options or {})
     if loss_scale is not None and not (math.isfinite(loss_scale) and loss_scale > 0):
         raise InputError(f"loss scale must be a positive finite number of px, got {loss_scale!r}")
@@ -268,29 +281,40 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
         # Least squares with a gross outlier is a hard problem of its own (a method may refuse
         # non-white residuals, LM may crawl along the u0/φ2 valley): the start and the scale
         # need only a rough fit, so take the better of that answer and plain LM's.
-        from ..solvers import lm
-
         alt = lm.solve(problem, x0)
         if not np.isfinite(pre.cost) or alt.cost < pre.cost:
             pre = alt
     if np.isfinite(pre.cost):
         x0 = pre.x
-    if loss_scale is None:
-        sig = robust_sigma(problem.pixel_residuals(pre.x))
-        loss_scale = DEFAULT_SCALE_SIGMAS[loss] * sig if sig > 0 else FLAG_FLOOR_PX
-    rp = RobustProblem(problem, loss, loss_scale * problem.weights)
-    # The robust stage refines an answer that is already close, so it is LM's job whatever the
-    # method: global methods ignore x0 and would restart from random whales, where residuals of
-    # hundreds of px make a scale of a few hundredths of a px turn the objective into L1.
-    from ..solvers import lm
+    w = np.asarray(problem.weights, dtype=float)
+    w_med = float(np.median(w))
 
-    ref = lm.solve(rp, x0, **(opts if solver is lm.solve else {}))
-    stages = (first,) + ((pre,) if pre is not first else ()) + (ref,)
+    def weighted_sigma(x):
+        s = robust_sigma(problem.pixel_residuals(x) * w[:, None])
+        return s if s > 0 else FLAG_FLOOR_PX * w_med
+
+    scale = (loss_scale * w_med if loss_scale is not None
+             else DEFAULT_SCALE_SIGMAS[loss] * weighted_sigma(pre.x))
+    # The robust stage refines an answer that is already close, so it is LM's job whatever the
+    # method: global methods ignore x0 and would restart from random whales.
+    lm_opts = opts if solver is lm.solve else {}
+    stages = [first] + ([pre] if pre is not first else [])
+    for _ in range(4):
+        rp = RobustProblem(problem, loss, scale)
+        ref = lm.solve(rp, x0, **lm_opts)
+        stages.append(ref)
+        if loss_scale is not None or not np.isfinite(ref.cost):
+            break
+        new = DEFAULT_SCALE_SIGMAS[loss] * weighted_sigma(ref.x)
+        x0 = ref.x
+        if abs(new / scale - 1.0) <= 0.05:
+            break
+        scale = new
     res = SolverResult(ref.x, ref.cost, ref.fun, ref.jac, ref.status,
                        f"{loss} loss, LM refinement of the least-squares answer: {ref.message}",
                        ref.success, sum(s.nit for s in stages), sum(s.nfev for s in stages),
                        sum(s.njev for s in stages), RobustInfo(pre, ref.info))
-    return res, rp, float(loss_scale)
+    return res, rp, float(scale / w_med)
 
 
 @dataclass(frozen=True)

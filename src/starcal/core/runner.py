@@ -78,8 +78,7 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         # under their own names.
         raise InputError(f"loss {loss!r} needs a method that ends in LM "
                          f"({' or '.join(m.name for m in METHODS.values() if m.takes_robust_loss)}"
-                         f"), not "
-                         f"{record.name!r}")
+                         f"), not {record.name!r}; with {record.name} use --loss linear")
     opts = record.check_options(options)
     seed = resolve_seed(seed)
     rng = np.random.default_rng(seed)

@@ -120,7 +120,7 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
             "rule": selection.rule,
             "candidates": [{"name": c.name, "free": list(c.fit.free_names),
                             "n_free": c.fit.n_free, "rms_px": c.fit.rms_px,
-                            "loio_rms_px": c.loio_rms_px, "bic": c.fit.bic,
+                            "loio_rms_px": c.loio_rms_px, "bic": c.bic,
                             "converged": bool(c.fit.success)}
                            for c in selection.candidates]}
     return Calibration(result.sensor, dict(result.params), dict(result.stderr), fit, extra)
@@ -152,15 +152,32 @@ def save(cal: "Calibration", path: str | os.PathLike) -> None:
 
 
 # -- reading ----------------------------------------------------------------------------------
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k)
+        out[k] = v
+    return out
+
+
 def load(path: str | os.PathLike) -> "Calibration":
     """Read a ``starcal.calibration/1`` JSON file, with a clear error for anything amiss."""
     p = Path(path)
     try:
-        d = json.loads(p.read_text(encoding="utf-8-sig"))  # a BOM from an editor is harmless
+        # A BOM from an editor is harmless; a key given twice is not (JSON keeps the last).
+        d = json.loads(p.read_text(encoding="utf-8-sig"), object_pairs_hook=_unique_keys)
     except FileNotFoundError:
         raise InputError(f"{p}: no such file") from None
     except IsADirectoryError:
         raise InputError(f"{p}: is a folder, not a calibration JSON file") from None
+    except _DuplicateKey as e:
+        raise InputError(f"{p}: key {e.args[0]!r} appears twice in one object; which value "
+                         "is meant?") from None
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise InputError(f"{p}: not a JSON file ({e})") from None
     except OSError as e:
@@ -196,7 +213,13 @@ def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
     """
     from ..calibration import Calibration
 
-    if not isinstance(d, dict) or d.get("format") != FORMAT:
+    fmt = d.get("format") if isinstance(d, dict) else None
+    if isinstance(fmt, str) and fmt.startswith("starcal.calibration/") and fmt != FORMAT:
+        version = fmt.rsplit("/", 1)[1]
+        if version.isdigit() and int(version) > 1:
+            raise InputError(f"{source}: made by a newer starcal (format {fmt!r}); this one "
+                             f"reads {FORMAT!r}: upgrade starcal")
+    if not isinstance(d, dict) or fmt != FORMAT:
         raise InputError(f"{source}: not a starcal calibration (expected \"format\": "
                          f"\"{FORMAT}\")")
     s = _section(d, "sensor", source, required=True)
@@ -232,7 +255,7 @@ def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
              if k not in ("format", "sensor", "parameters", "stderr", "fit")}
     if unknown:
         extra.setdefault("unknown_parameters", unknown)
-    return Calibration(sensor, params, stderr, dict(fit), extra)
+    return Calibration(sensor, params, stderr, dict(fit), extra, source)
 
 
 #: Parameters that are lengths or scales: zero or negative is nonsense (f = -35 mm).

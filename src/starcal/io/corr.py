@@ -60,13 +60,16 @@ def wcs_size(path: Path) -> tuple[int, int] | None:
         h = fits.getheader(wcs)
     except (OSError, ValueError) as e:
         raise InputError(f"{wcs}: not a FITS header ({e})") from None
-    try:
-        w, hh = int(h["IMAGEW"]), int(h["IMAGEH"])
-    except (KeyError, ValueError, TypeError):
-        raise InputError(f"{wcs}: no IMAGEW and IMAGEH cards (the image size)") from None
-    if w < 2 or hh < 2:
-        raise InputError(f"{wcs}: IMAGEW x IMAGEH = {w}x{hh} is not an image size")
-    return w, hh
+    if "IMAGEW" not in h or "IMAGEH" not in h:
+        raise InputError(f"{wcs}: no IMAGEW and IMAGEH cards (the image size)")
+    size = []
+    for key in ("IMAGEW", "IMAGEH"):
+        v = h[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or v != int(v) or v < 2:
+            raise InputError(f"{wcs}: {key} = {v!r} is not an image size (a whole number of "
+                             "px, at least 2)")
+        size.append(int(v))
+    return size[0], size[1]
 
 
 def read_corr_table(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -99,9 +102,19 @@ def read_corr_table(path: str | os.PathLike) -> dict[str, np.ndarray]:
         d = table.data
         if d is None or len(d) == 0:
             raise InputError(f"{p}: the correspondence table has no rows (no matched stars)")
-        cols = {c: np.array(d[c], dtype=float) for c in COLUMNS}
-        weight = (np.array(d["match_weight"], dtype=float) if "match_weight" in table.columns.names
-                  else np.ones(len(d)))
+        names = [c for c in COLUMNS] + (["match_weight"] if "match_weight" in table.columns.names
+                                        else [])
+        cols = {}
+        for c in names:
+            v = np.asarray(d[c])
+            if v.dtype.kind not in "iuf":
+                what = "text" if v.dtype.kind in "SU" else f"{v.dtype} values"
+                raise InputError(f"{p}: column {c} holds {what}, not numbers")
+            if v.ndim != 1:
+                raise InputError(f"{p}: column {c} holds {'x'.join(map(str, v.shape[1:]))} "
+                                 "numbers per row, not one")
+            cols[c] = v.astype(float)
+        weight = cols.pop("match_weight", np.ones(len(d)))
     for c, v in cols.items():
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:

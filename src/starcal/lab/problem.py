@@ -40,7 +40,8 @@ class LabProblem:
     weights : array_like, shape (N,), optional
         Per-position weights multiplying both residuals of a position (1/σ for known σ).
     sensor : Sensor, optional
-        The detector (for the result; the residuals need only the parameters).
+        The detector (for the result; the residuals need only the parameters); default the
+        paper's sensor with the parameters' pixel size and focal length.
     """
 
     kind = "lab"
@@ -52,6 +53,9 @@ class LabProblem:
                  *, sensor: Sensor | None = None):
         self.data = data
         self.parameters = parameters
+        if sensor is None:
+            sensor = Sensor((parameters["Dx"], parameters["Dy"]), Sensor().resolution_px,
+                            parameters["f"])
         self.sensor = sensor
         n = len(data)
         self.n_points = n

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import stats
 
 from ..calibration import Calibration
 from ..core.checks import check_on_detector, default_weights
@@ -37,6 +38,9 @@ from .data import LabData
 from .problem import LabProblem
 
 Array = NDArray[np.float64]
+
+#: ``validate`` says the data do not fit when a misfit as large has a chance below this.
+FALSE_ALARM = 1e-3
 
 
 def expected_cv_rms(sigma_px: float, n_train: float, n_free: int) -> float:
@@ -71,6 +75,14 @@ class Validation:
     flags : Flags
         Positions beyond t(N) robust σ (:func:`starcal.core.robust.flag_outliers`).
     source : str
+    chi2 : float
+        ``Σ_i |e_i|² / (σ_i² + tr(G_i C G_iᵀ)/2)`` over the unflagged positions (NaN where σ
+        is unknown): under the calibration and the noise, about χ² with 2 N_in degrees of
+        freedom (the calibration's own error is shared by all points, which this neglects; it
+        is small beside σ on any set-up that determines the parameters).  Flagged positions are
+        reported as outliers instead.
+    p_value : float
+        ``P(χ²_{2 N_in} > chi2)``: the chance of so large a misfit if the data fit.
     """
 
     rms: float
@@ -80,6 +92,15 @@ class Validation:
     expected_rms: float
     flags: Flags
     source: str
+    chi2: float = math.nan
+    p_value: float = math.nan
+
+    @property
+    def fits(self) -> bool | None:
+        """Whether the data fit the calibration: ``p_value >= FALSE_ALARM`` (None: σ unknown)."""
+        if not math.isfinite(self.p_value):
+            return None
+        return self.p_value >= FALSE_ALARM
 
     @property
     def max_residual_px(self) -> float:
@@ -126,8 +147,12 @@ def validate(calibration: Calibration, data: LabData, *,
     if cov is not None and params.n_free:
         q = _prediction_variance(problem, params.pack(), cov)
     expected = float(math.sqrt(np.mean(2 * sig * sig + q)))
+    flags = flag_outliers(resid, resid)
+    keep = ~flags.flagged
+    chi2 = float(np.sum(np.sum(resid[keep] ** 2, axis=1) / (sig * sig + q / 2)[keep]))
+    p = float(stats.chi2.sf(chi2, 2 * int(keep.sum()))) if math.isfinite(chi2) else math.nan
     return Validation(rms(resid), resid, len(data), float(np.sqrt(np.mean(sig * sig))),
-                      expected, flag_outliers(resid, resid), data.source)
+                      expected, flags, data.source, chi2, p)
 
 
 def _file_covariance(calibration: Calibration, names: tuple[str, ...]) -> Array | None:

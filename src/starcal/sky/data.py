@@ -135,7 +135,8 @@ class SkyMatches:
         """The record of star ``i`` flagged as an outlier."""
         return SkyOutlier.of(self, i, residual_px, residual_sigma, image=self.names[self.image[i]],
                              ra_deg=math.degrees(float(self.ra[i])),
-                             dec_deg=math.degrees(float(self.dec[i])))
+                             dec_deg=math.degrees(float(self.dec[i])),
+                             file=None if self.files is None else self.files[self.image[i]])
 
 
 @dataclass(frozen=True)
@@ -147,13 +148,19 @@ class SkyOutlier(Outlier):
     image : str
     ra_deg, dec_deg : float
         The catalogue star it was matched to, deg.
+    file : str or None
+        The file of its image where each image has its own (a ``.corr``); ``line`` is then
+        the table's row.
     """
 
     image: str
     ra_deg: float
     dec_deg: float
+    file: str | None = None
 
     def where(self) -> str:
+        if self.file is not None and self.line is not None:
+            return f"image {self.image!r} ({self.file}, row {self.line})"
         return f"image {self.image!r}, {super().where()}"
 
     def what(self) -> str:

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..core.checks import resolve_seed
 from ..core.crossval import CrossValidation
-from ..core.result import CalibrationResult
+from ..core.result import CalibrationResult, bic_of
 from ..model.parameters import DISTORTION
 from .data import SkyMatches
 from .fit import check_sky_data, fit_sky, leave_one_image_out, model_free
@@ -48,6 +48,8 @@ class Candidate:
     name: str
     fit: CalibrationResult
     cv: CrossValidation | None
+    #: BIC over the stars the selection compares (:attr:`Selection.inliers`).
+    bic: float = math.nan
 
     @property
     def loio_rms_px(self) -> float:
@@ -93,7 +95,7 @@ class Selection:
 
     def table(self) -> str:
         """The comparison as text: one row per model."""
-        bmin = min(c.fit.bic for c in self.candidates)
+        bmin = min(c.bic for c in self.candidates)
         head = (f"{'model':<8} {'free intrinsics':<24} {'P':>3} {'RMS px':>8} {'RMS arcsec':>10} "
                 f"{'LOIO px':>8} {'dBIC':>7}  ")
         lines = [head, "-" * len(head)]
@@ -102,7 +104,7 @@ class Selection:
             conv = "" if c.fit.success and (c.cv is None or c.cv.converged) else " (NOT CONVERGED)"
             lines.append(f"{c.name:<8} {','.join(c.fit.free_names):<24} {c.fit.n_free:>3} "
                          f"{c.fit.rms_px:8.4f} {c.fit.rms_arcsec:10.2f} {c.loio_rms_px:8.4f} "
-                         f"{c.fit.bic - bmin:7.1f}{conv}{mark}")
+                         f"{c.bic - bmin:7.1f}{conv}{mark}")
         return "\n".join(lines)
 
 
@@ -150,8 +152,9 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     for name, free in frees.items():
         cv = (leave_one_image_out(matches, resolution, free, start, inliers=inliers, **opts)
               if matches.n_images >= 2 else None)
-        out.append(Candidate(name, fits[name], cv))
-    by_bic = min(out, key=lambda c: c.fit.bic).name
+        f = fits[name]
+        out.append(Candidate(name, f, cv, bic_of(f.residuals * f.weights[:, None], f.n_free, inliers)))
+    by_bic = min(out, key=lambda c: c.bic).name
     usable = [c for c in out if c.fit.success and (c.cv is None or c.cv.converged)] or out
     if all(c.cv is not None for c in usable):
         best = min(c.loio_rms_px for c in usable)
