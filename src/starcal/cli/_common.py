@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping
 from pathlib import Path
+from typing import TextIO
 
 from ..errors import InputError
+from ..io.atomic import file_kind, write_text
 from ..model.sensor import Sensor, parse_resolution
 
 PathLike = str | os.PathLike
@@ -129,13 +132,49 @@ def _same(a: Path, b: Path) -> bool:
         return False
 
 
+#: The output path that means standard output (``-o -``); ``./-`` names a file called ``-``.
+STDOUT = "-"
+
+
+def is_stdout(path: PathLike | None) -> bool:
+    """Whether an output option names standard output (``-``).
+
+    Parameters
+    ----------
+    path : path-like or None
+
+    Returns
+    -------
+    bool
+    """
+    return path is not None and os.fspath(path) == STDOUT
+
+
+def _not_stdout(opt: str, allowed: Collection[str], folder: bool = False) -> InputError:
+    if folder:
+        return InputError(f"{opt} -: standard output cannot take a folder of files; give a "
+                          "folder name (./- names a folder called '-')")
+    if opt in BINARY_OUTPUTS:
+        why = "a figure is binary, not text for standard output; give a file name"
+    else:
+        only = " or ".join(allowed) if allowed else "no option of this command"
+        why = f"only {only} can write to standard output; give a file name"
+    return InputError(f"{opt} -: {why} (./- names a file called '-')")
+
+
+#: Options that write binary files (never to standard output).
+BINARY_OUTPUTS = frozenset({"--plot"})
+
+
 def check_outputs(inputs: Mapping[str, PathLike | None],
                   outputs: Mapping[str, PathLike | None],
-                  folders: Mapping[str, PathLike | None] | None = None) -> None:
+                  folders: Mapping[str, PathLike | None] | None = None, *,
+                  stdout: Collection[str] = ()) -> None:
     """Refuse, before any work, output paths that would fail or destroy something.
 
     Run before reading or computing anything, so that a bad path never leaves some outputs
-    written and others not, nor overwrites an input.
+    written and others not, nor overwrites an input.  A path that is a symbolic link is judged
+    by its target, which is what :func:`starcal.io.atomic.atomic_path` replaces.
 
     Parameters
     ----------
@@ -146,16 +185,29 @@ def check_outputs(inputs: Mapping[str, PathLike | None],
         The files to write, by option (``"-o"``, ``"--plot"``); None entries are skipped.
     folders : mapping of str -> path or None, optional
         Folders to write into (created where missing), by option (``"--out"``).
+    stdout : collection of str, optional
+        The output options that may be ``-`` (standard output): text outputs only.
 
     Raises
     ------
     InputError
         Naming the option(s): an output that is an input or another output, an output that is
-        a folder or whose folder does not exist or is not writable, a folder option that is an
-        existing file or cannot be created.
+        a folder, a device, FIFO or socket, read-only, or whose folder does not exist or is not
+        writable; ``-`` for an option that cannot write to standard output, or for two options;
+        a folder option that is ``-``, an existing file or cannot be created.
     """
     ins = [(k, Path(v)) for k, v in inputs.items() if v is not None]
-    files = [(k, Path(v)) for k, v in outputs.items() if v is not None]
+    to_stdout = [k for k, v in outputs.items() if is_stdout(v)]
+    for opt in to_stdout:
+        if opt not in stdout:
+            raise _not_stdout(opt, stdout)
+    if len(to_stdout) > 1:
+        raise InputError(f"{to_stdout[0]} and {to_stdout[1]} cannot both write to standard "
+                         "output; give one of them a file name")
+    for opt, v in (folders or {}).items():
+        if is_stdout(v):
+            raise _not_stdout(opt, stdout, folder=True)
+    files = [(k, Path(v)) for k, v in outputs.items() if v is not None and not is_stdout(v)]
     dirs = [(k, Path(v)) for k, v in (folders or {}).items() if v is not None]
     written = files + dirs
     for opt, path in written:
@@ -168,9 +220,25 @@ def check_outputs(inputs: Mapping[str, PathLike | None],
             if _same(pa, pb):
                 raise InputError(f"{a} and {b} must name different files (both are {pa})")
     for opt, path in files:
-        if path.is_dir():
-            raise InputError(f"{opt} {path}: is a folder; give a file name")
-        folder = path.parent
+        target = Path(os.path.realpath(path))  # a link is written through to its target
+        via = f" (a link to {target})" if os.path.islink(path) else ""
+        if target.is_dir():
+            raise InputError(f"{opt} {path}{via}: is a folder; give a file name")
+        try:
+            mode = os.stat(target).st_mode
+        except FileNotFoundError:
+            mode = None
+        except OSError as e:
+            raise InputError(f"{opt} {path}: {e.strerror or e}") from None
+        kind = file_kind(mode) if mode is not None else None
+        if kind is not None:
+            hint = (f"; for standard output give {opt} - (then redirect it: {opt} - > {path})"
+                    if opt in stdout else "")
+            raise InputError(f"{opt} {path}{via}: is a {kind}, not a regular file; starcal "
+                             f"writes only regular files{hint}")
+        if mode is not None and not os.access(target, os.W_OK):
+            raise InputError(f"{opt} {path}{via}: is read-only; refusing to replace it")
+        folder = target.parent
         if not folder.is_dir():
             raise InputError(f"{opt} {path}: folder {folder} does not exist")
         if not os.access(folder, os.W_OK | os.X_OK):
@@ -183,6 +251,55 @@ def check_outputs(inputs: Mapping[str, PathLike | None],
             parent = parent.parent  # the nearest existing ancestor is where mkdir starts
         if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
             raise InputError(f"{opt} {path}: cannot create files under {parent}")
+
+
+@contextlib.contextmanager
+def data_to_stdout(active: bool) -> Iterator[TextIO]:
+    """Yield the stream for data; while ``active``, ``print()`` goes to standard error.
+
+    With ``-o -`` the data (CSV, JSON) take standard output, so the messages that usually go
+    there (tables, "wrote ...") move to standard error instead of mixing with the data.
+
+    Parameters
+    ----------
+    active : bool
+        Whether an output is standard output.
+
+    Yields
+    ------
+    text stream
+        Standard output as it was on entry.
+    """
+    data = sys.stdout
+    if not active:
+        yield data
+        return
+    with contextlib.redirect_stdout(sys.stderr):
+        yield data
+
+
+def write_output(path: PathLike, text: str, stream: TextIO | None = None) -> None:
+    """Write a text output: to ``stream`` (standard output) for ``-``, else atomically.
+
+    Parameters
+    ----------
+    path : path-like
+        The output option's value.
+    text : str
+    stream : text stream, optional
+        Where ``-`` goes (default ``sys.stdout``; see :func:`data_to_stdout`).
+
+    Raises
+    ------
+    InputError
+        See :func:`starcal.io.atomic.atomic_path`.
+    """
+    if is_stdout(path):
+        out = stream if stream is not None else sys.stdout
+        out.write(text)
+        out.flush()
+    else:
+        write_text(path, text)
 
 
 def make_folder(opt: str, path: PathLike) -> Path:

@@ -8,9 +8,8 @@ import numpy as np
 
 from ..calibration import Calibration
 from ..errors import InputError
-from ..io.atomic import write_text
 from ..io.table import parse_table, read_text_file
-from ._common import HelpFormatter, check_outputs, warn
+from ._common import HelpFormatter, check_outputs, is_stdout, warn, write_output
 
 PIXEL_COLUMNS = ("x_px", "y_px")
 VECTOR_COLUMNS = ("v1", "v2", "v3")
@@ -30,23 +29,22 @@ def add_parser(sub) -> None:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--to-vectors", metavar="PIXELS.csv", help="CSV with x_px,y_px")
     g.add_argument("--to-pixels", metavar="VECTORS.csv", help="CSV with v1,v2,v3")
-    p.add_argument("-o", "--output", metavar="CSV", help="CSV to write (default: stdout)")
+    p.add_argument("-o", "--output", metavar="CSV",
+                   help="CSV to write (default, or -: standard output)")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
     check_outputs({"CALIB.json": args.calibration, "--to-vectors": args.to_vectors,
-                   "--to-pixels": args.to_pixels}, {"-o": args.output})
+                   "--to-pixels": args.to_pixels}, {"-o": args.output}, stdout=("-o",))
     cal = Calibration.load(args.calibration)
     if args.to_vectors:
         text = to_vectors_csv(cal, read_text_file(args.to_vectors), args.to_vectors)
     else:
         text = to_pixels_csv(cal, read_text_file(args.to_pixels), args.to_pixels)
-    if args.output:
-        write_text(args.output, text)
+    write_output(args.output or "-", text)
+    if args.output and not is_stdout(args.output):
         print(f"wrote {args.output}", file=sys.stderr)
-    else:
-        sys.stdout.write(text)
     return 0
 
 

@@ -12,8 +12,8 @@ from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
 from ..robust import FLAG_THRESHOLD, LOSSES
 from ..solvers import SOLVERS
-from ._common import (HelpFormatter, add_sensor_options, check_outputs, nonneg_int, positive_float,
-                      sensor_from_args, warn)
+from ._common import (HelpFormatter, add_sensor_options, check_outputs, data_to_stdout, is_stdout,
+                      nonneg_int, positive_float, sensor_from_args, warn, write_output)
 
 #: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7: the
 #: paper's ε = 0.01 is far too loose to reach the statistical floor).
@@ -45,7 +45,8 @@ def add_parser(sub) -> None:
     p.add_argument("--cv", type=int, default=None, metavar="K",
                    help="also report the K-fold cross-validated reprojection error")
     p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
-    p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
+    p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write (- for "
+                   "standard output; the table then goes to standard error)")
     p.add_argument("--plot", metavar="PNG", help="residual map to write")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="seed for randomised methods (default: one drawn and written in the "
@@ -64,6 +65,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    with data_to_stdout(is_stdout(args.output)) as out:
+        return _run(args, out)
+
+
+def _run(args, out) -> int:
     if args.sensor and any(getattr(args, a) is not None
                            for a in ("pixel_size", "resolution", "focal_length")):
         raise InputError("--sensor describes the sensor: give it without --pixel-size, "
@@ -72,7 +78,8 @@ def run(args) -> int:
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     # Before any work, so that a bad path never leaves some files written or an input lost.
     check_outputs({"DATA.csv": args.data, "--sensor": args.sensor, "--truth": args.truth},
-                  {"-o": args.output, "--plot": args.plot, "--report": args.report})
+                  {"-o": args.output, "--plot": args.plot, "--report": args.report},
+                  stdout=("-o",))
     if args.sensor:
         from ..io.sensor_toml import read_sensor_toml
 
@@ -138,8 +145,9 @@ def run(args) -> int:
             cal = dataclasses.replace(cal, extra={**cal.extra, "cross_validation": {
                 "k": cv.k, "rms_px": cv.rms, "expected_rms_px": cv.expected_rms,
                 "fold_rms_px": [float(v) for v in cv.fold_rms]}})
-        cal.save(args.output)
-        print(f"wrote {args.output}")
+        write_output(args.output, cal.to_json(), out)
+        if not is_stdout(args.output):
+            print(f"wrote {args.output}")
     if args.plot:
         from ..plots import residual_map
 

@@ -10,7 +10,8 @@ from ..calibration import Calibration
 from ..data.simulate import PRESETS, simulate
 from ..io.atomic import atomic_path
 from ..io.labcsv import format_frames_csv, format_lab_csv
-from ._common import HelpFormatter, check_outputs, nonneg_float, nonneg_int, positive_int
+from ._common import (HelpFormatter, check_outputs, data_to_stdout, is_stdout, nonneg_float,
+                      nonneg_int, positive_int)
 
 
 def add_parser(sub) -> None:
@@ -33,14 +34,15 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="random seed (default: one drawn from fresh entropy, written in the "
                    "CSV and the truth)")
-    p.add_argument("-o", "--output", required=True, metavar="CSV", help="lab CSV to write")
+    p.add_argument("-o", "--output", required=True, metavar="CSV",
+                   help="lab CSV to write (- for standard output)")
     p.add_argument("--truth", metavar="JSON", help="also write the true parameters "
-                   "(calibration JSON format)")
+                   "(calibration JSON format; - for standard output)")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
-    check_outputs({}, {"-o": args.output, "--truth": args.truth})
+    check_outputs({}, {"-o": args.output, "--truth": args.truth}, stdout=("-o", "--truth"))
     # Draw the seed here rather than leave it to numpy, so that the files can say which.
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))
@@ -59,17 +61,26 @@ def run(args) -> int:
             {"method": "simulation truth", "rms_px": 0.0, "n_points": len(sim.data),
              "converged": True, "noise_px": args.noise, "n_frames": args.frames,
              "seed": seed}).to_json()
-    _write_all(texts)
-    print(f"wrote {len(sim.data)} positions to {args.output}"
-          + (f" and the truth to {args.truth}" if args.truth else "")
-          + ("" if args.seed is not None else f" (seed {seed})"))
+    with data_to_stdout(any(map(is_stdout, texts))) as out:
+        _write_all(texts, out)
+        print(f"wrote {len(sim.data)} positions to "
+              + ("standard output" if is_stdout(args.output) else args.output)
+              + (f" and the truth to {'standard output' if is_stdout(args.truth) else args.truth}"
+                 if args.truth else "")
+              + ("" if args.seed is not None else f" (seed {seed})"))
     return 0
 
 
-def _write_all(texts: dict[str, str]) -> None:
+def _write_all(texts: dict[str, str], out) -> None:
     # Every temporary file is written before any is renamed into place, so that a failure
     # (disk full, permissions) leaves neither the CSV nor the truth behind, not one of them.
+    # Standard output comes last: the files are in place before the reader sees the data.
     with contextlib.ExitStack() as stack:
         for path, text in texts.items():
-            tmp = stack.enter_context(atomic_path(path))
-            tmp.write_text(text, encoding="utf-8")
+            if not is_stdout(path):
+                tmp = stack.enter_context(atomic_path(path))
+                tmp.write_text(text, encoding="utf-8")
+    for path, text in texts.items():
+        if is_stdout(path):
+            out.write(text)
+            out.flush()

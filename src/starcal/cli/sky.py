@@ -15,7 +15,8 @@ from ..sky.fit import (ARCSEC_PER_RAD, SkyFit, check_sky_data, fit_sky, leave_on
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
 from ..solvers import SOLVERS
-from ._common import HelpFormatter, check_outputs, nonneg_int, positive_float, warn
+from ._common import (HelpFormatter, check_outputs, data_to_stdout, is_stdout, nonneg_int,
+                      positive_float, warn, write_output)
 
 #: Units of the intrinsics in pixel units (Dx = Dy = 1), written into the JSON.
 UNITS_PX = {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4", "p1": "px^-1",
@@ -44,12 +45,18 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="seed for randomised methods (default: one drawn and written in the "
                    "JSON)")
-    p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
+    p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write (- for "
+                   "standard output; the tables then go to standard error)")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
-    check_outputs({"MATCHES.csv": args.data}, {"-o": args.output})
+    with data_to_stdout(is_stdout(args.output)) as out:
+        return _run(args, out)
+
+
+def _run(args, out) -> int:
+    check_outputs({"MATCHES.csv": args.data}, {"-o": args.output}, stdout=("-o",))
     matches = read_matches_csv(args.data)
     if args.resolution:
         resolution = parse_resolution(args.resolution)
@@ -92,8 +99,9 @@ def run(args) -> int:
     for w in fit.warnings:
         warn(w)
     if args.output:
-        _calibration(fit, cv, selection, seed).save(args.output)
-        print(f"wrote {args.output}")
+        write_output(args.output, _calibration(fit, cv, selection, seed).to_json(), out)
+        if not is_stdout(args.output):
+            print(f"wrote {args.output}")
     not_converged = not fit.success or (cv is not None and not cv.converged)
     if not_converged:
         warn(f"the calibration DID NOT CONVERGE: {fit.message}")
