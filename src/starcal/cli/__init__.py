@@ -1,23 +1,80 @@
 """The ``starcal`` command: a thin layer over the library.
 
 Each subcommand lives in its own module with ``add_parser(subparsers)`` and ``run(args)``;
-:data:`COMMANDS` lists them.  User mistakes (:class:`~starcal.errors.InputError`) become one
-line on stderr and exit code 2; a calibration that did not converge exits with 3.
+:data:`COMMANDS` lists them.  Exit codes:
+
+- 0: done; 3: a calibration that did not converge;
+- 2: a user mistake (:class:`~starcal.errors.InputError`), one line on stderr; a write to
+  standard output that fails (``> /dev/full``: disk full) is one line and 2 as well, like a
+  failed ``-o`` file;
+- 141 (128 + SIGPIPE): standard output was closed early (``starcal ... | head -1``); no message,
+  as a Unix tool killed by SIGPIPE says nothing;
+- 130 (SIGINT, Ctrl-C) and 143 (SIGTERM): one line, ``starcal: interrupted`` or ``starcal:
+  terminated``, after every worker process has been ended and every temporary file removed.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from typing import Sequence
-
-from ..errors import ConvergenceError, InputError
-from . import apply, calibrate, compare, demo, reproduce, simulate, sky, validate
-
-COMMANDS = [simulate, calibrate, compare, apply, validate, reproduce, sky, demo]
 
 EXIT_INPUT = 2
 EXIT_NOT_CONVERGED = 3
+EXIT_BROKEN_PIPE = 128 + 13
+EXIT_INTERRUPTED = 128 + 2
+EXIT_TERMINATED = 128 + 15
+
+
+class Terminated(BaseException):
+    """Raised in the main thread by SIGTERM, so that cleanup runs as for Ctrl-C."""
+
+
+class _StreamError(Exception):
+    def __init__(self, name: str, error: OSError) -> None:
+        super().__init__(name, error)
+        self.name, self.error = name, error
+
+
+class _Guarded:
+    """A text stream whose write errors say which standard stream failed."""
+
+    def __init__(self, stream, name: str) -> None:
+        self._stream, self._name = stream, name
+
+    def write(self, s: str) -> int:
+        try:
+            return self._stream.write(s)
+        except OSError as e:
+            raise _StreamError(self._name, e) from None
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except OSError as e:
+            raise _StreamError(self._name, e) from None
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+def _commands():
+    # Imported inside main(), after the signal handlers are in place: Ctrl-C during these
+    # (slow) imports then ends quietly like Ctrl-C anywhere else.
+    from . import apply, calibrate, compare, demo, reproduce, simulate, sky, validate
+
+    return [simulate, calibrate, compare, apply, validate, reproduce, sky, demo]
+
+
+def __getattr__(name: str):
+    if name == "COMMANDS":
+        return _commands()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -33,25 +90,115 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"starcal {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for mod in COMMANDS:
+    for mod in _commands():
         mod.add_parser(sub)
     return parser
 
 
+def _on_signal(signum, frame):
+    # Raise once, in the main thread, so that every finally and context manager runs (worker
+    # processes ended, temporary files removed); repeats are ignored while that cleanup runs.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt if signum == signal.SIGINT else Terminated()
+
+
+@contextlib.contextmanager
+def _signals() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread may set handlers; a caller's thread keeps its own
+        return
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h if h is not None else signal.SIG_DFL)
+
+
+def _silence(stream) -> None:
+    """Point a standard stream's descriptor at /dev/null (Python's recipe for SIGPIPE).
+
+    The stream may still hold unwritten data, which Python flushes at exit: into /dev/null
+    that cannot fail again and print "Exception ignored ... BrokenPipeError".
+    """
+    try:
+        fd = stream.fileno()
+    except (AttributeError, OSError, ValueError):
+        return  # not a real file (captured in tests): nothing is flushed at exit
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
+
+
+def _say(text: str) -> None:
+    # The last word on stderr; if stderr itself is gone there is no one left to tell.
+    try:
+        print(text, file=sys.stderr, flush=True)
+    except (OSError, _StreamError, ValueError, AttributeError):
+        pass
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``starcal`` command line.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        The arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        The exit code (see the module docstring).
+    """
+    real_out, real_err = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _Guarded(real_out, "standard output"), _Guarded(real_err,
+                                                                              "standard error")
+    try:
+        with _signals():
+            try:
+                return _main(argv)
+            except KeyboardInterrupt:
+                _say("starcal: interrupted")
+                return EXIT_INTERRUPTED
+            except Terminated:
+                _say("starcal: terminated")
+                return EXIT_TERMINATED
+            except _StreamError as e:
+                broken = isinstance(e.error, BrokenPipeError)
+                if e.name == "standard output":
+                    _silence(real_out)
+                    if not broken:
+                        _say(f"starcal: error: cannot write to standard output: "
+                             f"{e.error.strerror or e.error}")
+                else:
+                    _silence(real_err)
+                return EXIT_BROKEN_PIPE if broken else EXIT_INPUT
+    finally:
+        sys.stdout, sys.stderr = real_out, real_err
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    from ..io.atomic import pause_point
+
+    pause_point("imports")
+    from ..errors import ConvergenceError, InputError
+
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help, --version, or argparse's own one-line error (exit 2)
+        sys.stdout.flush()
         return int(e.code or 0)
     try:
-        return int(args.run(args) or 0)
+        code = int(args.run(args) or 0)
     except InputError as e:
         print(f"starcal: error: {e}", file=sys.stderr)
-        return EXIT_INPUT
+        code = EXIT_INPUT
     except ConvergenceError as e:
         print(f"starcal: error: {e}", file=sys.stderr)
-        return EXIT_NOT_CONVERGED
-    except KeyboardInterrupt:
-        print("starcal: interrupted", file=sys.stderr)
-        return 130
+        code = EXIT_NOT_CONVERGED
+    # Now, not at exit: a full disk or a closed pipe behind stdout is then still ours to report.
+    sys.stdout.flush()
+    return code
