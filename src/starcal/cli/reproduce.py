@@ -46,6 +46,7 @@ class ProgressBar:
         self.t0 = time.perf_counter()
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._last_decile = -1
+        self._open = False  # a redrawn line not yet ended
 
     def __call__(self, done: int, total: int) -> None:
         frac = done / total if total else 1.0
@@ -57,9 +58,17 @@ class ProgressBar:
         if self.tty:
             self.stream.write("\r" + line + ("\n" if done >= total else ""))
             self.stream.flush()
+            self._open = done < total
         elif int(frac * 10) > self._last_decile or done >= total:
             self._last_decile = int(frac * 10)
             self.stream.write(line + "\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        """End a bar left half-drawn (by an interruption), so the next message has its line."""
+        if self._open:
+            self._open = False
+            self.stream.write("\n")
             self.stream.flush()
 
 
@@ -84,9 +93,13 @@ def run(args) -> int:
     experiments = _names(args.experiments, "--experiments") or list(EXPERIMENTS)
     check_outputs({}, {}, folders={"--out": args.out})  # before the long run, not after it
     t0 = time.perf_counter()
-    res = reproduce(args.trials, args.seed, methods=_names(args.methods, "--methods"),
-                    experiments=experiments, workers=workers, dask_address=args.dask,
-                    progress=ProgressBar())
+    bar = ProgressBar()
+    try:
+        res = reproduce(args.trials, args.seed, methods=_names(args.methods, "--methods"),
+                        experiments=experiments, workers=workers, dask_address=args.dask,
+                        progress=bar)
+    finally:
+        bar.close()
     for n in res.notes:
         print(f"note: {n}", file=sys.stderr)
     written = write_outputs(res, args.out)

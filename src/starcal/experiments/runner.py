@@ -2,15 +2,22 @@
 
 Each task carries its own seeds (:meth:`Task.seeds`), and results are put back in task order,
 so neither the number of workers nor the order in which they finish changes any number.
+
+An interrupted run (Ctrl-C, SIGTERM turned into an exception by the command line, any error)
+ends its worker processes before the exception goes on: nothing outlives the run.  Workers
+ignore SIGINT (Ctrl-C reaches the whole process group; the parent decides) and die at once on
+SIGTERM, which is how the parent ends them.
 """
 
 from __future__ import annotations
 
 import os
+import signal
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Callable, Sequence
 
 from ..errors import InputError
+from ..io.atomic import pause_point
 from .trials import Task, TaskResult, run_batch
 
 Progress = Callable[[int, int], None]
@@ -70,7 +77,8 @@ def run_tasks(tasks: Sequence[Task], *, workers: int = 1, dask_address: str | No
             if progress:
                 progress(done, total)
     else:
-        with ProcessPoolExecutor(max_workers=workers) as ex:
+        ex = ProcessPoolExecutor(max_workers=workers, initializer=_worker_init)
+        try:
             futures = {ex.submit(run_batch, b): i for i, b in enumerate(batches)}
             for fut in as_completed(futures):
                 i = futures[fut]
@@ -78,7 +86,52 @@ def run_tasks(tasks: Sequence[Task], *, workers: int = 1, dask_address: str | No
                 done += len(batches[i])
                 if progress:
                     progress(done, total)
+                pause_point("trials")
+        except BaseException:
+            stop_pool(ex)
+            raise
+        ex.shutdown(wait=True)
     return [r for batch in out for r in batch]  # type: ignore[union-attr]
+
+
+def _worker_init() -> None:
+    # Forked workers inherit the parent's handlers (which raise in the parent's main thread).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def stop_pool(ex: ProcessPoolExecutor, timeout_s: float = 2.0) -> None:
+    """End a process pool now: cancel the waiting batches and terminate every worker.
+
+    ``shutdown(wait=False)`` alone would let the running batches finish (minutes), and
+    ``shutdown(wait=True)`` waits for all of them; a worker that survives SIGTERM for
+    ``timeout_s`` gets SIGKILL.
+
+    Parameters
+    ----------
+    ex : ProcessPoolExecutor
+    timeout_s : float
+        How long to wait for each worker to exit.
+    """
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    if hasattr(ex, "terminate_workers"):  # Python 3.14+
+        ex.terminate_workers()
+    else:
+        ex.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            try:
+                if p.is_alive():
+                    p.terminate()
+            except (ValueError, ProcessLookupError):  # closed, or already gone
+                pass
+    for p in procs:
+        try:
+            p.join(timeout_s)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout_s)
+        except (ValueError, ProcessLookupError):
+            pass
 
 
 def _run_dask(tasks: Sequence[Task], address: str | None, client, progress: Progress | None,

@@ -20,7 +20,7 @@ from ..experiments.paper import PAPER_RMS
 from ..experiments.reproduce import GUESS_NOISE_PX, TABLE2_FRAME_NOISE_PX, ReproduceResult
 from ..experiments.trials import SUCCESS_TOLERANCE
 from ..errors import InputError
-from ..io.atomic import write_text
+from ..io.atomic import pause_point, write_text
 
 #: Columns of trials.csv, in order.
 TRIAL_COLUMNS = ("experiment", "point", "x", "trial", "method", "noise_px", "n_frames",
@@ -453,29 +453,98 @@ _CAPTIONS = {
 }
 
 
+#: The files of the reproduce folder that are not figures.
+DATA_FILES = ("trials.csv", "summary.csv", "report.md", "report.html")
+#: Present while a run replaces the files of an existing folder; removed when all are in place.
+INCOMPLETE = "INCOMPLETE"
+_INCOMPLETE_TEXT = ("This folder is INCOMPLETE: starcal reproduce stopped while it replaced the "
+                    "files here,\nso some may be from the new run, some from an earlier one, "
+                    "some missing.\nRun starcal reproduce again; this file is removed when a "
+                    "run completes.\n")
+
+
 def write_outputs(result: ReproduceResult, out_dir: str | os.PathLike) -> list[Path]:
     """Write the CSVs, figures and the Markdown and HTML reports into ``out_dir``.
 
-    Figures that the result has no data for are left out.  Returns the paths written.
+    Figures that the result has no data for are left out.  Everything is first written into a
+    hidden temporary folder (``.partial-*``, inside ``out_dir`` where it exists, else beside
+    it), which an error or an interruption removes, leaving ``out_dir`` as it was.  Then a new
+    ``out_dir`` is that folder, renamed into place; an existing one gets the file
+    ``INCOMPLETE`` while its files are replaced (a few renames), loses the files of earlier
+    runs that this run does not write (a figure of an experiment not run this time), and loses
+    ``INCOMPLETE`` last.  Other files in ``out_dir`` are left alone.
+
+    Parameters
+    ----------
+    result : ReproduceResult
+    out_dir : path-like
+
+    Returns
+    -------
+    list of Path
+        The files written, in ``out_dir``.
     """
+    import shutil
+    import tempfile
+
     from ..plots.experiments import FIGURES
 
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a folder")
+    existed = out.is_dir()
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        if not existed:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=".partial-" if existed else f".{out.name}.partial-",
+                                      dir=out if existed else out.parent))
+        if not existed:  # it becomes out_dir: the mode mkdir would give, not mkdtemp's 0700
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(stage, 0o777 & ~umask)
     except OSError as e:
         raise InputError(f"--out {out}: cannot create the folder ({e.strerror})") from None
-    written = []
-    write_csv(out / "trials.csv", result.rows, TRIAL_COLUMNS)
-    write_csv(out / "summary.csv", result.summary, SUMMARY_COLUMNS)
-    written += [out / "trials.csv", out / "summary.csv"]
+    try:
+        names = _write_into(stage, result, FIGURES)
+        if not existed and _rename_folder(stage, out):
+            return [out / n for n in names]
+        marker = out / INCOMPLETE
+        write_text(marker, _INCOMPLETE_TEXT)
+        pause_point("commit")
+        for n in (*DATA_FILES, *FIGURES):
+            if n not in names:
+                (out / n).unlink(missing_ok=True)  # stale: it would contradict the report
+        for n in names:
+            os.replace(stage / n, out / n)
+        marker.unlink()
+    except OSError as e:
+        raise InputError(f"--out {out}: cannot write the results ({e.strerror or e})") from None
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+    return [out / n for n in names]
+
+
+def _rename_folder(stage: Path, out: Path) -> bool:
+    # The whole folder appears at once; False if something took the name meanwhile.
+    try:
+        os.rename(stage, out)
+    except OSError:
+        out.mkdir(exist_ok=True)
+        return False
+    return True
+
+
+def _write_into(folder: Path, result: ReproduceResult, figure_makers) -> list[str]:
+    names = []
+    write_csv(folder / "trials.csv", result.rows, TRIAL_COLUMNS)
+    write_csv(folder / "summary.csv", result.summary, SUMMARY_COLUMNS)
+    names += ["trials.csv", "summary.csv"]
+    pause_point("write")
     have = {s["experiment"] for s in result.summary}
     need = {"fig5_noise.png": "noise", "fig6_size.png": "size", "table2.png": "table2",
             "model_error.png": None, "success_rate.png": "guess"}
     figures = {}
-    for name, draw in FIGURES.items():
+    for name, draw in figure_makers.items():
         if name == "fig7_residuals.png":
             if result.residual_map is None:
                 continue
@@ -484,15 +553,15 @@ def write_outputs(result: ReproduceResult, out_dir: str | os.PathLike) -> list[P
                 continue
         elif need[name] not in have:
             continue
-        draw(out / name, result)
+        draw(folder / name, result)
         figures[name] = _CAPTIONS[name]
-        written.append(out / name)
+        names.append(name)
     doc = build_report(result, figures)
-    write_text(out / "report.md", doc.markdown())
-    write_text(out / "report.html", doc.html(out, "starcal reproduce"))
-    written += [out / "report.md", out / "report.html"]
-    return written
+    write_text(folder / "report.md", doc.markdown())
+    write_text(folder / "report.html", doc.html(folder, "starcal reproduce"))
+    names += ["report.md", "report.html"]
+    return names
 
 
-__all__ = ["FLOOR_TOLERANCE", "SUMMARY_COLUMNS", "TRIAL_COLUMNS", "build_report",
-           "headline_check", "write_csv", "write_outputs"]
+__all__ = ["DATA_FILES", "FLOOR_TOLERANCE", "INCOMPLETE", "SUMMARY_COLUMNS", "TRIAL_COLUMNS",
+           "build_report", "headline_check", "write_csv", "write_outputs"]

@@ -1,0 +1,236 @@
+"""SIGTERM and SIGINT: worker processes end too, one line, exit 143 / 130, the folder honest.
+
+Each test runs ``python -m starcal reproduce`` (reduced) in its own session, stops it at a known
+moment with the test hook ``STARCAL_TEST_PAUSE=MOMENT:FLAGFILE`` (see
+:func:`starcal.io.atomic.pause_point`) or, once, at whatever moment 30-trial run has reached,
+and checks: exit code, the message, no traceback, no process of the run alive 2 s after the
+exit, and the output folder either untouched, complete, or marked ``INCOMPLETE``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+CODES = {signal.SIGTERM: 143, signal.SIGINT: 130}
+WORDS = {signal.SIGTERM: "starcal: terminated", signal.SIGINT: "starcal: interrupted"}
+#: A small run that still goes through the process pool: 6 data sets, one method, 2 workers.
+SMALL = ["--trials", "1", "--experiments", "size", "--methods", "lm", "--workers", "2"]
+
+
+def _children(pid: int) -> set[int]:
+    """PIDs of every descendant of ``pid`` (psutil where installed, else /proc)."""
+    try:
+        import psutil
+    except ImportError:
+        psutil = None
+    if psutil is not None:
+        try:
+            return {c.pid for c in psutil.Process(pid).children(recursive=True)}
+        except psutil.NoSuchProcess:
+            return set()
+    parent: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            parent[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    found, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = {c for c, pp in parent.items() if pp == p}
+        todo += list(kids - found)
+        found |= kids
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"  # a zombie has exited; only its exit status is left
+
+
+class Run:
+    """``python -m starcal reproduce ...`` in its own session (so killpg reaches only it)."""
+
+    def __init__(self, args, tmp_path: Path, pause: str | None = None) -> None:
+        self.flag = tmp_path / f"paused-{pause}"
+        env = dict(os.environ)
+        env.pop("STARCAL_TEST_PAUSE", None)
+        if pause:
+            env["STARCAL_TEST_PAUSE"] = f"{pause}:{self.flag}"
+        self.err_path = tmp_path / "stderr.txt"
+        self._err = open(self.err_path, "wb")
+        self.proc = subprocess.Popen([sys.executable, "-m", "starcal", "reproduce", *args],
+                                     stdout=subprocess.DEVNULL, stderr=self._err, env=env,
+                                     start_new_session=True, cwd=tmp_path)
+        self.kids: set[int] = set()
+
+    def wait_for_flag(self, timeout: float = 120.0) -> None:
+        t0 = time.monotonic()
+        while not self.flag.exists():
+            assert self.proc.poll() is None, self.stderr()
+            assert time.monotonic() - t0 < timeout, "the run never reached its pause"
+            time.sleep(0.02)
+        self.kids |= _children(self.proc.pid)
+
+    def wait_for_workers(self, n: int, timeout: float = 120.0) -> None:
+        t0 = time.monotonic()
+        while len(self.kids) < n:
+            assert self.proc.poll() is None, self.stderr()
+            assert time.monotonic() - t0 < timeout, "the workers never started"
+            self.kids |= _children(self.proc.pid)
+            time.sleep(0.05)
+
+    def stop(self, sig: int, group: bool = False) -> tuple[int, float]:
+        """Send ``sig`` (to the whole process group, as Ctrl-C does, if ``group``); return the
+        exit code and the seconds from the signal to the exit."""
+        self.kids |= _children(self.proc.pid)
+        t0 = time.monotonic()
+        if group:
+            os.killpg(self.proc.pid, sig)
+        else:
+            self.proc.send_signal(sig)
+        try:
+            code = self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            raise AssertionError("the run did not exit within 30 s of the signal")
+        finally:
+            self._err.close()
+        return code, time.monotonic() - t0
+
+    def stderr(self) -> str:
+        return self.err_path.read_text(encoding="utf-8", errors="replace")
+
+    def check_ended(self, sig: int, code: int) -> None:
+        """Exit code, one message line, no traceback, no process left 2 s later."""
+        err = self.stderr()
+        assert code == CODES[sig], err
+        assert "Traceback" not in err, err
+        # The progress bar's lines may come first; then exactly one line, the message.
+        lines = [ln for ln in err.splitlines() if not (ln.startswith("[") and "data sets" in ln)]
+        assert lines == [WORDS[sig]], err
+        time.sleep(2.0)
+        left = sorted(p for p in self.kids if _alive(p))
+        assert not left, f"processes still running 2 s after the exit: {left}"
+
+
+def _folder(path: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(path.iterdir())} if path.exists() else {}
+
+
+def _old_run(out: Path) -> dict[str, bytes]:
+    """A stand-in for an earlier run's complete folder, with a file that is not ours."""
+    out.mkdir()
+    for name in ("trials.csv", "summary.csv", "report.md", "report.html", "fig5_noise.png"):
+        (out / name).write_text(f"old {name}")
+    (out / "notes.txt").write_text("mine")
+    return _folder(out)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_during_the_trials_ends_the_workers(sig, tmp_path):
+    out = tmp_path / "out"
+    run = Run(SMALL + ["--out", str(out)], tmp_path, pause="trials")
+    run.wait_for_flag()
+    assert len(run.kids) >= 2, "the pool's workers should be running"  # and are recorded
+    code, took = run.stop(sig)
+    run.check_ended(sig, code)
+    assert took < 10, took
+    assert not out.exists() and [p.name for p in tmp_path.iterdir()
+                                 if p.name.startswith(".")] == []
+
+
+def test_ctrl_c_to_the_process_group_during_the_trials(tmp_path):
+    # A terminal's Ctrl-C reaches the workers too: they ignore it and the parent ends them.
+    out = tmp_path / "out"
+    run = Run(SMALL + ["--out", str(out)], tmp_path, pause="trials")
+    run.wait_for_flag()
+    code, _ = run.stop(signal.SIGINT, group=True)
+    run.check_ended(signal.SIGINT, code)
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_sigterm_in_the_middle_of_a_long_run(tmp_path):
+    # No hook: a 30-trial run (a minute of work), stopped once its workers are busy.
+    out = tmp_path / "out"
+    run = Run(["--trials", "30", "--workers", "2", "--out", str(out)], tmp_path)
+    run.wait_for_workers(2)
+    time.sleep(1.0)
+    code, took = run.stop(signal.SIGTERM)
+    run.check_ended(signal.SIGTERM, code)
+    assert took < 5, f"took {took:.2f} s to stop"
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_while_writing_leaves_a_new_folder_absent(sig, tmp_path):
+    out = tmp_path / "out"
+    run = Run(SMALL + ["--out", str(out)], tmp_path, pause="write")
+    run.wait_for_flag()
+    code, _ = run.stop(sig)
+    run.check_ended(sig, code)
+    # Nothing new: no out folder, no temporary folder beside it.
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "paused-write", "stderr.txt"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_while_writing_leaves_an_old_folder_as_it_was(sig, tmp_path):
+    out = tmp_path / "out"
+    before = _old_run(out)
+    run = Run(SMALL + ["--out", str(out)], tmp_path, pause="write")
+    run.wait_for_flag()
+    code, _ = run.stop(sig)
+    run.check_ended(sig, code)
+    assert _folder(out) == before  # the earlier run's files, whole; no .partial-* folder
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_while_replacing_marks_the_folder_incomplete(sig, tmp_path):
+    out = tmp_path / "out"
+    _old_run(out)
+    run = Run(SMALL + ["--out", str(out)], tmp_path, pause="commit")
+    run.wait_for_flag()
+    code, _ = run.stop(sig)
+    run.check_ended(sig, code)
+    files = _folder(out)
+    assert "INCOMPLETE" in files and b"INCOMPLETE" in files["INCOMPLETE"]
+    assert files["notes.txt"] == b"mine"
+    assert not [n for n in files if n.startswith(".")]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_during_the_command_imports(sig, tmp_path):
+    run = Run(SMALL + ["--out", str(tmp_path / "out")], tmp_path, pause="imports")
+    run.wait_for_flag()
+    code, _ = run.stop(sig)
+    run.check_ended(sig, code)
+    assert not (tmp_path / "out").exists()
+
+
+def test_rerun_replaces_stale_files_and_completes(tmp_path):
+    # An earlier run's figure of an experiment not run now must go; a file not ours stays.
+    out = tmp_path / "out"
+    _old_run(out)
+    (out / "INCOMPLETE").write_text("left by an interrupted run")
+    r = subprocess.run([sys.executable, "-m", "starcal", "reproduce", *SMALL, "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in out.iterdir()) == [
+        "fig6_size.png", "model_error.png", "notes.txt", "report.html", "report.md",
+        "summary.csv", "trials.csv"]
+    assert (out / "notes.txt").read_text() == "mine"
+    assert (out / "trials.csv").read_text().startswith("experiment,point")
