@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ..calibrate import calibrate
-from ..data.simulate import simulate
+from ..data.simulate import check_memory, simulate
 from ..metrics import statistical_floor
 from ..solvers import SOLVERS
 from ._common import (HelpFormatter, check_outputs, make_folder, nonneg_float, nonneg_int,
@@ -32,8 +32,17 @@ def _default_method() -> str:
     return "woa-lm" if "woa-lm" in SOLVERS else "lm"
 
 
+#: Memory of the demo per position: the simulation and a calibration of it (Jacobian, the
+#: whale population's residuals); measured 1.3-1.5 kB (the slope from 30,000 to 300,000
+#: positions), with a margin.
+BYTES_PER_POINT = 2000
+
+
 def run(args) -> int:
     check_outputs({}, {}, folders={"--out": args.out})  # checked now, created after the fit
+    check_memory(f"--points {args.points}", args.points * BYTES_PER_POINT,
+                 f"about {BYTES_PER_POINT} bytes per position",
+                 lambda b: f"--points {b // BYTES_PER_POINT:,}")
     sim = simulate("paper", n_points=args.points, noise_px=args.noise, seed=args.seed)
     res = calibrate(sim.data, args.method, sensor=sim.sensor, seed=args.seed)
     print(f"Simulated the paper's sensor: {len(sim.data)} positions, centroid noise "

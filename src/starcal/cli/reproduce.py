@@ -81,6 +81,28 @@ def _names(text: str | None, option: str) -> list[str] | None:
     return names
 
 
+#: Memory of a run in this process per trial of every experiment and method (rows, results
+#: in transit, the CSV text and the report): measured about 300 kB, with a margin.
+BYTES_PER_TRIAL = 400_000
+#: Memory of a worker process of its own (forked: its pages are mostly shared with this one):
+#: measured about 55 MB, with a margin.
+BYTES_PER_WORKER = 100_000_000
+
+
+def check_size(trials: int, workers: int | None) -> None:
+    """Refuse --trials and --workers that would not fit in memory (exit 2); None: Dask."""
+    from ..data.simulate import check_memory
+
+    pool = (workers or 0) * BYTES_PER_WORKER
+    if workers:
+        check_memory(f"--workers {workers}", pool, f"about {BYTES_PER_WORKER // 10**6} MB per "
+                     "worker process", lambda b: f"--workers {b // BYTES_PER_WORKER:,}")
+    check_memory(f"--trials {trials}", pool + trials * BYTES_PER_TRIAL,
+                 f"about {BYTES_PER_TRIAL // 1000} kB per trial"
+                 + (f" besides {workers} worker(s)" if workers else ""),
+                 lambda b: f"--trials {max(0, b - pool) // BYTES_PER_TRIAL:,}")
+
+
 def run(args) -> int:
     from ..experiments import EXPERIMENTS, default_workers, reproduce
     from ..reports.experiments import headline_check, write_outputs
@@ -92,6 +114,7 @@ def run(args) -> int:
         raise InputError(f"--workers must be at least 1, got {workers}")
     experiments = _names(args.experiments, "--experiments") or list(EXPERIMENTS)
     check_outputs({}, {}, folders={"--out": args.out})  # before the long run, not after it
+    check_size(args.trials, None if args.dask else workers)
     t0 = time.perf_counter()
     bar = ProgressBar()
     try:

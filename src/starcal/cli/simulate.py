@@ -7,7 +7,8 @@ import contextlib
 import numpy as np
 
 from ..calibration import Calibration
-from ..data.simulate import PRESETS, simulate
+from ..data.simulate import (BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memory,
+                             simulate)
 from ..io.atomic import atomic_path
 from ..io.labcsv import format_frames_csv, format_lab_csv
 from ._common import (HelpFormatter, check_outputs, data_to_stdout, is_stdout, nonneg_float,
@@ -41,8 +42,30 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+#: Memory of a frame's line of --frame-level CSV text (measured: about 300 bytes; a margin).
+FRAME_LINE_BYTES = 320
+
+
+def check_size(points: int, frames: int, frame_level: bool) -> None:
+    """Refuse --points and --frames whose simulation would not fit in memory (exit 2)."""
+    per_frame = BYTES_PER_FRAME + (FRAME_LINE_BYTES if frame_level else 0)
+    per = BYTES_PER_POINT + frames * per_frame
+    if frames == 1:
+        what, fits = f"--points {points}", lambda b: f"--points {b // per:,}"
+    else:
+        def fits(b: int) -> str:
+            most = max(0, (b // points - BYTES_PER_POINT) // per_frame)
+            return (f"--points {b // per:,} at --frames {frames}"
+                    + (f", or --frames {most:,} at --points {points}" if most else ""))
+        what = f"--points {points} --frames {frames}"
+    what += " --frame-level" if frame_level else ""
+    check_memory(what, points * per, f"about {BYTES_PER_POINT} bytes per position and "
+                 f"{per_frame} per frame", fits)
+
+
 def run(args) -> int:
     check_outputs({}, {"-o": args.output, "--truth": args.truth}, stdout=("-o", "--truth"))
+    check_size(args.points, args.frames, args.frame_level)
     # Draw the seed here rather than leave it to numpy, so that the files can say which.
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))

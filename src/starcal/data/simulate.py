@@ -8,8 +8,10 @@ noise.  Everything random comes from one ``numpy.random.default_rng(seed)``.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
-from typing import Mapping
+from pathlib import Path
+from typing import Callable, Mapping
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +37,115 @@ PRESETS: dict[str, tuple[Sensor, dict[str, float]]] = {
                     "p1": -4.012e-05, "p2": -3.544e-05, "phi1": -0.0032, "phi2": -4.598e-04,
                     "phi3": 0.0}),
 }
+
+
+#: Peak memory of a simulation per position and per frame, measured (maximum resident set of
+#: ``starcal simulate``, numpy 2.4): about 420 bytes a position (targets, undistortion, angles,
+#: the averaged data and the CSV text) and 30 a frame (the frames and their noise draw), with
+#: a margin.
+BYTES_PER_POINT = 450
+BYTES_PER_FRAME = 40
+#: The share of the available memory a size may take before it is refused.
+MEMORY_SHARE = 0.5
+# Below this a simulation is not worth a look at /proc/meminfo.
+_SMALL = 64 << 20
+
+
+def simulation_bytes(n_points: int, n_frames: int = 1) -> int:
+    """Memory a simulation of ``n_points`` positions × ``n_frames`` frames needs at its peak.
+
+    Parameters
+    ----------
+    n_points, n_frames : int
+
+    Returns
+    -------
+    int
+        Bytes (an estimate with a margin; see :data:`BYTES_PER_POINT`).
+    """
+    return n_points * (BYTES_PER_POINT + n_frames * BYTES_PER_FRAME)
+
+
+def available_memory() -> int | None:
+    """Bytes of memory this process could still take, or None where that is unknown.
+
+    ``MemAvailable`` of ``/proc/meminfo``, lowered to what a cgroup limit (v2 ``memory.max``,
+    v1 ``memory.limit_in_bytes``) leaves; elsewhere the free physical pages.
+
+    Returns
+    -------
+    int or None
+    """
+    avail = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (AttributeError, ValueError, OSError):
+            return None
+    for limit, usage in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),
+                         ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                          "/sys/fs/cgroup/memory/memory.usage_in_bytes")):
+        try:
+            lim = int(Path(limit).read_text().split()[0])  # "max" (no limit) fails here
+            used = int(Path(usage).read_text().split()[0])
+        except (OSError, ValueError, IndexError):
+            continue
+        if lim < 1 << 60:  # v1 writes "no limit" as a number near 2**63
+            avail = min(avail, max(0, lim - used))
+    return avail
+
+
+def memory_budget() -> int | None:
+    """The bytes a size may take: :data:`MEMORY_SHARE` of :func:`available_memory` (or None)."""
+    avail = available_memory()
+    return None if avail is None else int(avail * MEMORY_SHARE)
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes for a message: ``"3.2 GB"``, ``"410 MB"``."""
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= size:
+            return f"{n / size:.1f} {unit}" if n / size < 10 else f"{n / size:,.0f} {unit}"
+    return f"{n:.0f} bytes"
+
+
+def check_memory(what: str, need: int, per: str, fits: Callable[[int], str]) -> None:
+    """Refuse, before any allocation, a size whose memory exceeds :func:`memory_budget`.
+
+    Parameters
+    ----------
+    what : str
+        The size as the user gave it, opening the message (``"--points 100000000"``).
+    need : int
+        Bytes the work would need.
+    per : str
+        How they were estimated (``"450 bytes per position"``).
+    fits : callable(budget) -> str
+        The largest size that fits ``budget`` bytes, for the message (``"24,000,000
+        positions"``).
+
+    Raises
+    ------
+    InputError
+        Saying the need, the estimate, the memory available and the largest size that fits.
+    """
+    if need <= _SMALL:
+        return
+    budget = memory_budget()
+    if budget is None or need <= budget:
+        return
+    raise InputError(f"{what}: would need about {format_bytes(need)} of memory ({per}); "
+                     f"starcal takes at most {MEMORY_SHARE:.0%} of the "
+                     f"{format_bytes(budget / MEMORY_SHARE)} available here, so at most "
+                     f"{fits(budget)}")
 
 
 @dataclass(frozen=True)
@@ -141,6 +252,10 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
         raise InputError(f"noise must be a finite value >= 0 px, got {noise_px!r}")
     if n_frames < 1:
         raise InputError(f"frames per position must be at least 1, got {n_frames}")
+    n = n_points if targets is None else len(targets)
+    per = BYTES_PER_POINT + n_frames * BYTES_PER_FRAME
+    check_memory(f"{n} positions of {n_frames} frame(s)", simulation_bytes(n, n_frames),
+                 f"about {per:,} bytes per position", lambda b: f"{b // per:,} positions")
     p_sensor, p_values = PRESETS[preset]
     sensor = sensor or p_sensor
     if isinstance(truth, Parameters):
