@@ -47,7 +47,8 @@ def add_parser(sub) -> None:
     p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write (- for "
                    "standard output; the table then goes to standard error)")
-    p.add_argument("--plot", metavar="PNG", help="residual map to write")
+    p.add_argument("--plot", metavar="IMAGE", help="residual map to write, in the format its "
+                   "suffix names (.png, .jpg, .pdf, .svg, ...; PNG without one)")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="seed for randomised methods (default: one drawn and written in the "
                    "JSON)")
@@ -80,6 +81,10 @@ def _run(args, out) -> int:
     check_outputs({"DATA.csv": args.data, "--sensor": args.sensor, "--truth": args.truth},
                   {"-o": args.output, "--plot": args.plot, "--report": args.report},
                   stdout=("-o",))
+    if args.plot:
+        from ..plots import image_format
+
+        image_format(args.plot, "--plot")  # an unknown suffix now, not after the fit
     if args.sensor:
         from ..io.sensor_toml import read_sensor_toml
 

@@ -1,6 +1,7 @@
-"""Figures (matplotlib is imported only inside this package).  Each function writes one PNG
-atomically; the library's core never imports this package."""
+"""Figures (matplotlib is imported only inside this package).  Each function writes one image
+atomically, in the format its file name's suffix names (PNG without one; see
+:func:`image_format`); the library's core never imports this package."""
 
-from .residuals import residual_map
+from .residuals import image_format, image_formats, residual_map, save_figure
 
-__all__ = ["residual_map"]
+__all__ = ["image_format", "image_formats", "residual_map", "save_figure"]

@@ -7,9 +7,8 @@ from typing import Mapping
 
 import numpy as np
 
-from ..io.atomic import atomic_path
 from ..model import camera
-from .residuals import pyplot
+from .residuals import image_format, pyplot, save_figure
 
 
 def distortion_grid(params: Mapping[str, float], resolution: tuple[int, int],
@@ -44,11 +43,11 @@ def distortion_grid(params: Mapping[str, float], resolution: tuple[int, int],
 def distortion_field(path: str | os.PathLike, params: Mapping[str, float],
                      resolution: tuple[int, int], *, n: int = 15,
                      title: str = "Distortion field") -> float:
-    """Draw the distortion as arrows over the detector, its magnitude as contours; write a PNG.
+    """Draw the distortion as arrows over the detector, its magnitude as contours; write it.
 
     Parameters
     ----------
-    path : path of the PNG (written atomically)
+    path : path of the image (written atomically; its suffix names the format, PNG without one)
     params : mapping of the intrinsics by MODEL.md name
     resolution : (width, height) px
     n : grid points per side for the arrows
@@ -58,6 +57,7 @@ def distortion_field(path: str | os.PathLike, params: Mapping[str, float],
     float
         The largest distortion over the detector (on a fine grid), px.
     """
+    image_format(path)  # an unknown suffix is refused before the drawing
     plt = pyplot()
     w, h = resolution
     xy, d = distortion_grid(params, resolution, n)
@@ -83,7 +83,8 @@ def distortion_field(path: str | os.PathLike, params: Mapping[str, float],
     ax.set_ylabel("y (row), px")
     ax.set_title(f"{title} — up to {biggest:.3g} px", pad=18)
     fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
     return biggest

@@ -13,8 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..experiments.paper import DEFAULT_METHODS, PAPER_RMS
-from ..io.atomic import atomic_path
-from .residuals import pyplot, residual_map
+from .residuals import pyplot, residual_map, save_figure
 
 #: One colour and marker per method, the same in every figure.
 STYLE = {"woa-lm": ("tab:blue", "o"), "woa": ("tab:orange", "s"), "two-step": ("tab:green", "^"),
@@ -45,9 +44,10 @@ def _rows(result, experiment: str, method: str | None = None) -> list[dict[str, 
 
 def _save(fig, path) -> None:
     fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    pyplot().close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        pyplot().close(fig)
 
 
 def _floor_line(ax, rows, key="floor_px", label_text="statistical floor σ√((2N−P)/N)"):

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..errors import InputError
 from ..io.atomic import atomic_path
 
 
@@ -20,6 +22,55 @@ def pyplot():
     return plt
 
 
+# pgf needs a LaTeX installation, not only matplotlib and Pillow: refused with the unknown.
+_UNSUPPORTED = frozenset({"pgf"})
+
+
+def image_formats() -> list[str]:
+    """The file suffixes (without the dot) that :func:`image_format` accepts."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return sorted(set(FigureCanvasBase.get_supported_filetypes()) - _UNSUPPORTED)
+
+
+def image_format(path: str | os.PathLike, option: str | None = None) -> str:
+    """The image format a figure's file name asks for: its suffix, or PNG without one.
+
+    Parameters
+    ----------
+    path : str or path-like
+    option : str, optional
+        The option that named ``path`` (``"--plot"``), for the message.
+
+    Returns
+    -------
+    str
+        A ``savefig`` format: ``"png"``, ``"jpg"``, ``"pdf"``, ``"svg"``, ...
+
+    Raises
+    ------
+    InputError
+        A suffix matplotlib cannot write, naming the formats it can.
+    """
+    suffix = Path(path).suffix.lower().lstrip(".")
+    if not suffix:
+        return "png"
+    known = image_formats()
+    if suffix not in known:
+        where = f"{option} {path}" if option else str(path)
+        raise InputError(f"{where}: '.{suffix}' is not an image format starcal can write; "
+                         f"end the file name in one of {', '.join('.' + k for k in known)} (or "
+                         "give it no suffix for PNG)")
+    return suffix
+
+
+def save_figure(fig, path: str | os.PathLike) -> None:
+    """Write ``fig`` atomically in the format ``path``'s suffix names (see :func:`image_format`)."""
+    fmt = image_format(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=fmt)
+
+
 def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
                  resolution: tuple[int, int], *, title: str = "Reprojection residuals",
                  rms: float | None = None, flagged: ArrayLike | None = None) -> None:
@@ -27,13 +78,14 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
 
     Parameters
     ----------
-    path : path of the PNG
+    path : path of the image; its suffix names the format (PNG without one)
     xy : (N, 2) observed centroids, px
     residuals : (N, 2) model − observed, px
     resolution : (width, height) px
     rms : RMS to print in the title
     flagged : (N,) bool, points drawn in red (outliers)
     """
+    image_format(path)  # an unknown suffix is refused before the drawing
     plt = pyplot()
     xy = np.asarray(xy, float)
     res = np.asarray(residuals, float)
@@ -63,6 +115,7 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
     ax.set_title(title + (f" — RMS {rms:.4f} px" if rms is not None else ""), loc="left",
                  fontsize=10, pad=10)
     fig.tight_layout()
-    with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    try:
+        save_figure(fig, path)
+    finally:
+        plt.close(fig)
