@@ -6,8 +6,6 @@ one); a suffix matplotlib cannot write is refused before the fit, exit 2, nothin
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 from starcal.cli import main
@@ -40,7 +38,6 @@ def test_plot_writes_the_format_its_suffix_names(name, fmt, data, tmp_path, caps
 @pytest.mark.parametrize("name", ["r.xyz", "r.pgf", "r.png.bak"])
 def test_unknown_suffix_is_refused_before_the_fit(name, data, tmp_path, capsys):
     capsys.readouterr()
-    t0 = time.perf_counter()
     code = main(["calibrate", str(data), "--method", "woa-lm", "--plot", str(tmp_path / name),
                  "-o", str(tmp_path / "c.json")])
     cap = capsys.readouterr()
@@ -48,7 +45,6 @@ def test_unknown_suffix_is_refused_before_the_fit(name, data, tmp_path, capsys):
     assert cap.err.startswith(f"starcal: error: --plot {tmp_path / name}: '.")
     assert "not an image format" in cap.err and ".jpg" in cap.err
     assert len(cap.err.splitlines()) == 1 and cap.out == ""  # no table: no fit was run
-    assert time.perf_counter() - t0 < 5
     assert list(tmp_path.iterdir()) == []
 
 

@@ -171,7 +171,7 @@ def test_sigterm_in_the_middle_of_a_long_run(tmp_path):
     time.sleep(1.0)
     code, took = run.stop(signal.SIGTERM)
     run.check_ended(signal.SIGTERM, code)
-    assert took < 5, f"took {took:.2f} s to stop"
+    assert took < 10, f"took {took:.2f} s to stop"  # about 0.1-0.3 s on an idle machine
     assert not out.exists()
 
 

@@ -85,6 +85,8 @@ def _run(args, out) -> int:
         from ..plots import image_format
 
         image_format(args.plot, "--plot")  # an unknown suffix now, not after the fit
+    # Read now: a missing or bad --truth must not cost a whole fit first.
+    truth = Calibration.load(args.truth).parameters if args.truth else None
     if args.sensor:
         from ..io.sensor_toml import read_sensor_toml
 
@@ -97,7 +99,7 @@ def _run(args, out) -> int:
     if args.cv is not None and not 2 <= args.cv <= len(data):
         raise InputError(f"--cv {args.cv}: K must be from 2 to {len(data)} (the number of "
                          "positions)")
-    free = [s.strip() for s in args.free.split(",") if s.strip()] if args.free else None
+    free = None if args.free is None else [s.strip() for s in args.free.split(",") if s.strip()]
     options = {}
     if args.ftol is not None:
         # --ftol is LM's stopping rule: woa-lm passes it to its LM probes; pure WOA has none.
@@ -114,7 +116,6 @@ def _run(args, out) -> int:
         cv = cross_validate(data, args.cv, args.method, seed=res.seed, full=res,
                             sensor=sensor, parameters=params, free=free, options=options,
                             loss=args.loss, loss_scale=res.loss_scale)
-    truth = Calibration.load(args.truth).parameters if args.truth else None
     print(res.table(truth))
     print()
     print(res.summary())
