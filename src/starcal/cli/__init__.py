@@ -11,6 +11,10 @@ Each subcommand lives in its own module with ``add_parser(subparsers)`` and ``ru
   as a Unix tool killed by SIGPIPE says nothing;
 - 130 (SIGINT, Ctrl-C) and 143 (SIGTERM): one line, ``starcal: interrupted`` or ``starcal:
   terminated``, after every worker process has been ended and every temporary file removed.
+
+numpy's floating-point warnings (overflow, invalid value) are silenced here: they name source
+lines, not the user's file, and would come before the one clear message; the commands check
+their results for NaN and infinity themselves.
 """
 
 from __future__ import annotations
@@ -183,6 +187,10 @@ def _main(argv: Sequence[str] | None) -> int:
     from ..io.atomic import pause_point
 
     pause_point("imports")
+    import warnings
+
+    import numpy as np
+
     from ..errors import ConvergenceError, InputError
 
     parser = build_parser()
@@ -191,14 +199,16 @@ def _main(argv: Sequence[str] | None) -> int:
     except SystemExit as e:  # --help, --version, or argparse's own one-line error (exit 2)
         sys.stdout.flush()
         return int(e.code or 0)
-    try:
-        code = int(args.run(args) or 0)
-    except InputError as e:
-        print(f"starcal: error: {e}", file=sys.stderr)
-        code = EXIT_INPUT
-    except ConvergenceError as e:
-        print(f"starcal: error: {e}", file=sys.stderr)
-        code = EXIT_NOT_CONVERGED
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # numpy's "Mean of empty slice" & co.
+        try:
+            code = int(args.run(args) or 0)
+        except InputError as e:
+            print(f"starcal: error: {e}", file=sys.stderr)
+            code = EXIT_INPUT
+        except ConvergenceError as e:
+            print(f"starcal: error: {e}", file=sys.stderr)
+            code = EXIT_NOT_CONVERGED
     # Now, not at exit: a full disk or a closed pipe behind stdout is then still ours to report.
     sys.stdout.flush()
     return code

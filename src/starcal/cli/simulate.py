@@ -9,6 +9,7 @@ import numpy as np
 from ..calibration import Calibration
 from ..data.simulate import (BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memory,
                              simulate)
+from ..errors import InputError
 from ..io.atomic import atomic_path
 from ..io.labcsv import format_frames_csv, format_lab_csv
 from ._common import (HelpFormatter, check_outputs, data_to_stdout, is_stdout, nonneg_float,
@@ -71,6 +72,10 @@ def run(args) -> int:
             else int(np.random.SeedSequence().generate_state(1)[0]))
     sim = simulate(args.preset, n_points=args.points, noise_px=args.noise,
                    n_frames=args.frames, seed=seed)
+    if not (np.isfinite(sim.frames).all() and np.isfinite(sim.data.xy).all()):
+        # numpy's overflow warning is silenced on the command line: say it plainly.
+        raise InputError(f"--noise {args.noise:g} px: the noisy centroids are too large to "
+                         "write as numbers (not finite); a centroid noise is a few px at most")
     comments = [f"starcal simulate --preset {args.preset} --noise {args.noise:g} "
                 f"--points {args.points} --frames {args.frames} --seed {seed}"
                 + (" --frame-level" if args.frame_level else "")]
