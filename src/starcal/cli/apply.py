@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import sys
 
 import numpy as np
@@ -22,8 +24,10 @@ def add_parser(sub) -> None:
                        "(x the column, y the row, (0, 0) the centre of the top-left pixel) and "
                        "writes v1,v2,v3: unit directions in the sensor frame (boresight +z).  "
                        "--to-pixels reads v1,v2,v3 (any length, v3 > 0) and writes x_px,y_px.  "
-                       "Other columns (a star id, ...) are copied through.  Exit code 2 for bad "
-                       "input; nothing is written then.",
+                       "Other columns (a star id, ...) are copied through; an input that "
+                       "already has a column of the output (v1 for --to-vectors, x_px for "
+                       "--to-pixels) is refused rather than given it twice.  Exit code 2 for "
+                       "bad input; nothing is written then.",
                        formatter_class=HelpFormatter)
     p.add_argument("calibration", metavar="CALIB.json", help="calibration file")
     g = p.add_mutually_exclusive_group(required=True)
@@ -54,15 +58,19 @@ def _passthrough(header: list[str], cells: list[list[str]], numeric: tuple[str, 
 
 
 def _format(names: list[str], kept: list[list[str]], cols: list[np.ndarray]) -> str:
-    out = [",".join(names)]
+    # Through the csv module: a copied cell may hold a comma or a quote ("M31, core").
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
     for i, row in enumerate(kept):
-        out.append(",".join(row + [repr(float(c[i])) for c in cols]))
-    return "\n".join(out) + "\n"
+        w.writerow(row + [repr(float(c[i])) for c in cols])
+    return buf.getvalue()
 
 
 def to_vectors_csv(cal: Calibration, text: str, source: str) -> str:
     """The output CSV of ``--to-vectors`` for the text of a pixel CSV."""
-    header, values, lines, cells = parse_table(text, source, PIXEL_COLUMNS, other_columns=True)
+    header, values, lines, cells = parse_table(text, source, PIXEL_COLUMNS, other_columns=True,
+                                               reserved=VECTOR_COLUMNS)
     x, y = values["x_px"], values["y_px"]
     V, ok = cal.unproject(x, y)
     if not ok.all():
@@ -81,14 +89,23 @@ def to_vectors_csv(cal: Calibration, text: str, source: str) -> str:
 
 def to_pixels_csv(cal: Calibration, text: str, source: str) -> str:
     """The output CSV of ``--to-pixels`` for the text of a vector CSV."""
-    header, values, lines, cells = parse_table(text, source, VECTOR_COLUMNS, other_columns=True)
+    header, values, lines, cells = parse_table(text, source, VECTOR_COLUMNS, other_columns=True,
+                                               reserved=PIXEL_COLUMNS)
     V = np.column_stack([values[c] for c in VECTOR_COLUMNS])
     behind = np.flatnonzero(~(V[:, 2] > 0))
     if behind.size:
         i = int(behind[0])
         raise InputError(f"{source}, line {lines[i]}: v3 = {V[i, 2]:g}: the direction is not "
                          "in front of the sensor (v3 must be > 0)")
-    xy = cal.vector_to_pixel(V)
+    # Only the direction counts: scale by the largest component so that neither tiny
+    # (0, 0, 1e-320) nor huge (1e300, ...) vectors under- or overflow in the projection.
+    xy = cal.vector_to_pixel(V / np.abs(V).max(axis=1, keepdims=True))
+    lost = np.flatnonzero(~np.isfinite(xy).all(axis=1))
+    if lost.size:  # nan or inf would be written as pixels otherwise
+        i = int(lost[0])
+        raise InputError(f"{source}, line {lines[i]}: direction ({V[i, 0]:g}, {V[i, 1]:g}, "
+                         f"{V[i, 2]:g}) projects to no finite pixel: it is too far from the "
+                         f"boresight ({lost.size} such direction(s))")
     off = ~cal.sensor.contains(xy[:, 0], xy[:, 1])
     if off.any():
         warn(f"{source}: {int(off.sum())} direction(s) fall off the detector (first on line "

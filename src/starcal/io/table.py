@@ -92,7 +92,8 @@ def closest_name(name: str, known: Iterable[str]) -> str | None:
 
 def check_header(header: list[str], source: str, lineno: int, required: tuple[str, ...],
                  optional: tuple[str, ...] = (), *, other_columns: bool = False,
-                 paired: tuple[tuple[str, str], ...] = ()) -> dict[str, int]:
+                 paired: tuple[tuple[str, str], ...] = (),
+                 reserved: tuple[str, ...] = ()) -> dict[str, int]:
     """Check a table's header and find its known columns.
 
     Parameters
@@ -109,6 +110,9 @@ def check_header(header: list[str], source: str, lineno: int, required: tuple[st
         Accept further columns instead of reporting them as unknown.
     paired : tuple of (str, str)
         Optional columns that come both or neither (``width_px`` and ``height_px``).
+    reserved : tuple of str
+        Columns the caller writes into its output itself (``starcal apply``'s ``v1,v2,v3``):
+        present in the input, they would be written twice.
 
     Returns
     -------
@@ -119,7 +123,7 @@ def check_header(header: list[str], source: str, lineno: int, required: tuple[st
     ------
     InputError
         A column named twice, an unknown column (with the closest known name), a missing
-        required column, one of a pair without the other.
+        required column, one of a pair without the other, a reserved column.
     """
     known = required + optional
     seen: dict[str, int] = {}
@@ -144,6 +148,12 @@ def check_header(header: list[str], source: str, lineno: int, required: tuple[st
     for a, b in paired:
         if (a in seen) != (b in seen):
             raise InputError(f"{source}, line {lineno}: give both {a} and {b}, or neither")
+    # After the missing columns: a file of the other kind is explained better by those.
+    for name in header:
+        if name in reserved:
+            raise InputError(f"{source}, line {lineno}: the input already has a column {name!r}, "
+                             f"which the output gets ({','.join(reserved)}); rename or remove "
+                             "it (refusing to write it twice)")
     return seen
 
 
@@ -227,7 +237,8 @@ class Table:
 
 def read_table(text: str, source: str, required: tuple[str, ...],
                optional: tuple[str, ...] = (), *, other_columns: bool = False,
-               paired: tuple[tuple[str, str], ...] = ()) -> Table:
+               paired: tuple[tuple[str, str], ...] = (),
+               reserved: tuple[str, ...] = ()) -> Table:
     """Split the text of a CSV table into cells and check its header.
 
     Parameters
@@ -235,7 +246,7 @@ def read_table(text: str, source: str, required: tuple[str, ...],
     text : str
     source : str
         File name for messages.
-    required, optional, other_columns, paired
+    required, optional, other_columns, paired, reserved
         As for :func:`check_header`.
 
     Returns
@@ -263,7 +274,7 @@ def read_table(text: str, source: str, required: tuple[str, ...],
         raise InputError(f"{source}: empty file (expected a header line "
                          f"{','.join(required)})")
     cols = check_header(header, source, header_line, required, optional,
-                        other_columns=other_columns, paired=paired)
+                        other_columns=other_columns, paired=paired, reserved=reserved)
     # Header mistakes first: they explain an empty table better than "no data rows".
     if not rows:
         raise InputError(f"{source}: no data rows after the header")
@@ -271,7 +282,8 @@ def read_table(text: str, source: str, required: tuple[str, ...],
 
 
 def parse_table(text: str, source: str, required: tuple[str, ...],
-                optional: tuple[str, ...] = (), *, other_columns: bool = False
+                optional: tuple[str, ...] = (), *, other_columns: bool = False,
+                reserved: tuple[str, ...] = ()
                 ) -> tuple[list[str], dict[str, np.ndarray], np.ndarray, list[list[str]]]:
     """Parse a CSV table with a header and numeric columns.
 
@@ -284,6 +296,8 @@ def parse_table(text: str, source: str, required: tuple[str, ...],
         Numeric columns that must / may appear.
     other_columns : bool
         Accept further columns (kept as text) instead of reporting them as unknown.
+    reserved : tuple of str
+        Columns the caller's output gets (see :func:`check_header`).
 
     Returns
     -------
@@ -300,7 +314,8 @@ def parse_table(text: str, source: str, required: tuple[str, ...],
     InputError
         See :func:`read_table`, :meth:`Table.records` and :func:`parse_number`.
     """
-    t = read_table(text, source, required, optional, other_columns=other_columns)
+    t = read_table(text, source, required, optional, other_columns=other_columns,
+                   reserved=reserved)
     values = {name: np.empty(len(t)) for name in t.columns}
     lines = np.empty(len(t), dtype=np.int64)
     for k, lineno, cells in t.records():
