@@ -48,6 +48,25 @@ def test_output_column_in_the_input_is_refused(mode, text, column, out_cols, cal
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.csv"]
 
 
+def test_quoted_cells_are_copied_through_quoted(cal, tmp_path, capsys):
+    src = tmp_path / "px.csv"
+    src.write_text('star,x_px,y_px\n"M31, core",500,500\n"say ""hi""",100.5,"900"\n')
+    code, out, err = _run(["apply", cal, "--to-vectors", src], capsys)
+    assert code == 0, err
+    rows = list(csv.reader(io.StringIO(out)))
+    assert rows[0] == ["star", "v1", "v2", "v3"]
+    assert [r[0] for r in rows[1:]] == ["M31, core", 'say "hi"']
+    assert all(len(r) == 4 for r in rows)
+    # And back: the quoted names survive the round trip.
+    back = tmp_path / "v.csv"
+    back.write_text(out)
+    code, out2, err = _run(["apply", cal, "--to-pixels", back], capsys)
+    rows2 = list(csv.reader(io.StringIO(out2)))
+    assert code == 0 and [r[0] for r in rows2[1:]] == ["M31, core", 'say "hi"']
+    assert float(rows2[2][1]) == pytest.approx(100.5, abs=1e-6)
+    assert float(rows2[2][2]) == pytest.approx(900.0, abs=1e-6)
+
+
 def test_direction_length_does_not_matter(cal, tmp_path, capsys):
     # One direction at many lengths, tiny and huge: the same pixel (relative 1e-12).
     src = tmp_path / "v.csv"

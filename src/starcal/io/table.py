@@ -1,7 +1,10 @@
 """Reading CSV tables of numbers: the layer shared by every CSV reader of starcal.
 
-A table is UTF-8 text (a leading byte-order mark is dropped); ``#`` lines and blank lines are comments; the first other line is the
-header; cells are split at commas and stripped.  Every problem is one
+A table is UTF-8 text (a leading byte-order mark is dropped); ``#`` lines and blank lines are
+comments; the first other line is the header; cells are split at commas and stripped.  A cell
+may be quoted as RFC 4180 says (``"M31, core"``; a doubled quote inside is one quote; a quoted
+cell may even go on to the next line); a record is reported by the line it starts on.  A header (or row) that is one cell holding
+semicolons, tabs, bars or spaces is reported as the wrong separator.  Every problem is one
 :class:`~starcal.errors.InputError` naming the file (and the line, where there is one).
 
 :func:`read_table` splits the text and checks the header (:func:`check_header`);
@@ -12,6 +15,7 @@ all numeric (``starcal apply``'s pixel and vector files, the laboratory CSV).
 
 from __future__ import annotations
 
+import csv
 import difflib
 import math
 import os
@@ -230,9 +234,66 @@ class Table:
         n = len(self.header)
         for k, (lineno, cells) in enumerate(self.rows):
             if len(cells) != n:
+                if n > 1:
+                    _check_separator(cells, self.source, lineno, "row")
                 raise InputError(f"{self.source}, line {lineno}: {len(cells)} fields, expected "
                                  f"{n} ({','.join(self.header)})")
             yield k, lineno, cells
+
+
+def _records(text: str, source: str) -> Iterator[tuple[int, list[str]]]:
+    """(first line, stripped cells) of each record: comments and blank lines skipped."""
+    lines = enumerate(text.splitlines(), start=1)
+    for lineno, raw in lines:
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        if '"' not in line:  # the common case, and every file written before quoting
+            yield lineno, [c.strip() for c in line.split(",")]
+        else:
+            yield lineno, _quoted(raw, lines, source, lineno)
+
+
+def _quoted(first: str, rest: Iterator[tuple[int, str]], source: str, lineno: int) -> list[str]:
+    # RFC 4180 through the csv module, which asks for the next line only while a quoted field
+    # is open (a field may hold a newline); running out of lines then means it never closed.
+    ran_out = False
+
+    def feed():
+        nonlocal ran_out
+        yield first + "\n"
+        for _, more in rest:
+            yield more + "\n"
+        ran_out = True
+
+    try:
+        cells = next(csv.reader(feed(), skipinitialspace=True))
+    except csv.Error as e:
+        raise InputError(f"{source}, line {lineno}: {e}") from None
+    if ran_out:
+        raise InputError(f"{source}, line {lineno}: a quoted field (opened by '\"') is never "
+                         "closed")
+    return [c.strip() for c in cells]
+
+
+#: Separators people use instead of commas, by how to name them.
+_SEPARATORS = ((";", "semicolons"), ("\t", "tabs"), ("|", "vertical bars"))
+
+
+def _check_separator(cells: list[str], source: str, lineno: int, what: str) -> None:
+    """A single cell holding ; or tabs (or spaces between names): the wrong separator."""
+    if len(cells) != 1:
+        return
+    for sep, name in _SEPARATORS:
+        if sep in cells[0]:
+            break
+    else:
+        if len(cells[0].split()) < 2:
+            return
+        sep, name = " ", "spaces"
+    raise InputError(f"{source}, line {lineno}: the {what} is separated by {name} ({sep!r}), "
+                     "not commas; starcal reads comma-separated files: save it with ',' "
+                     "between the columns (and '.' as the decimal mark)")
 
 
 def read_table(text: str, source: str, required: tuple[str, ...],
@@ -261,13 +322,10 @@ def read_table(text: str, source: str, required: tuple[str, ...],
     rows: list[tuple[int, list[str]]] = []
     header: list[str] | None = None
     header_line = 0
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
-        cells = [c.strip() for c in line.split(",")]
+    for lineno, cells in _records(text, source):
         if header is None:
             header, header_line = cells, lineno
+            _check_separator(cells, source, lineno, "header")
         else:
             rows.append((lineno, cells))
     if header is None:
