@@ -3,13 +3,12 @@
 A size whose estimated peak memory exceeds half of the memory available (``MemAvailable``,
 lowered by a cgroup limit) is refused before anything is allocated: exit 2, one line saying
 the estimate, the memory available and the largest size that fits.  The estimates are
-checked against the real peak (maximum resident set) of a simulation, within [0.5, 1.0]:
-an upper bound that is not absurdly pessimistic.
+checked against the real growth of the peak resident set (VmHWM, reset just before) of a
+simulation, within [0.5, 1.0]: an upper bound that is not absurdly pessimistic.
 """
 
 from __future__ import annotations
 
-import resource
 import subprocess
 import sys
 import textwrap
@@ -137,13 +136,24 @@ def test_available_memory_is_plausible():
 
 # -- the estimates against the real peak --------------------------------------------------------
 _PEAK = textwrap.dedent("""
-    import resource, sys
+    import sys
     from starcal.cli import _commands, main
-    _commands()  # the imports are not the simulation's
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    _commands()  # the imports (and any compiling) are not the simulation's
+
+    def status(key):
+        for line in open("/proc/self/status"):
+            if line.startswith(key + ":"):
+                return int(line.split()[1]) * 1024
+
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")  # reset the peak resident set (VmHWM) to the current one
+    except OSError:
+        print("skip 0")
+        sys.exit()
+    base = status("VmRSS")
     code = main(sys.argv[1:])
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(code, (peak - base) * 1024)
+    print(code, status("VmHWM") - base)
 """)
 
 
@@ -155,7 +165,10 @@ def test_estimate_bounds_the_real_peak(points, frames, frame_level, tmp_path):
             str(tmp_path / "s.csv")] + (["--frame-level"] if frame_level else [])
     r = subprocess.run([sys.executable, "-c", _PEAK, *argv], capture_output=True, text=True,
                        timeout=300)
-    code, grown = map(int, r.stdout.split()[-2:])
+    code, grown = r.stdout.split()[-2:]
+    if code == "skip":
+        pytest.skip("no /proc/self/clear_refs to reset the peak resident set with")
+    code, grown = int(code), int(grown)
     assert code == 0, r.stderr
     per_frame = sim_mod.BYTES_PER_FRAME + (simulate_cli.FRAME_LINE_BYTES if frame_level else 0)
     estimate = points * (sim_mod.BYTES_PER_POINT + frames * per_frame)
