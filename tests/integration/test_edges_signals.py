@@ -234,3 +234,55 @@ def test_rerun_replaces_stale_files_and_completes(tmp_path):
         "summary.csv", "trials.csv"]
     assert (out / "notes.txt").read_text() == "mine"
     assert (out / "trials.csv").read_text().startswith("experiment,point")
+
+
+@pytest.mark.slow
+def test_a_killed_worker_ends_the_run_with_one_line(tmp_path):
+    # Not a signal to starcal but to one of its workers (the OOM killer does this).
+    out = tmp_path / "out"
+    run = Run(["--trials", "30", "--workers", "2", "--out", str(out)], tmp_path)
+    run.wait_for_workers(2)
+    time.sleep(0.5)
+    os.kill(min(run.kids), signal.SIGKILL)
+    code = run.proc.wait(timeout=60)
+    run._err.close()
+    err = run.stderr()
+    lines = [ln for ln in err.splitlines() if not (ln.startswith("[") and "data sets" in ln)]
+    assert code == 1 and "Traceback" not in err, err
+    assert lines == ["starcal: error: a worker process died (killed from outside, or by the "
+                     "system when memory ran out); nothing was written: run again, perhaps "
+                     "with fewer --workers"]
+    time.sleep(2.0)
+    assert not [p for p in run.kids if _alive(p)]
+    assert not out.exists()
+
+
+def test_out_file_that_cannot_be_replaced_is_refused_before_the_run(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    os.mkfifo(out / "trials.csv")
+    r = subprocess.run([sys.executable, "-m", "starcal", "reproduce", *SMALL, "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "data sets" not in r.stderr  # before the trials
+    assert r.stderr == (f"starcal: error: --out {out}: cannot write {out / 'trials.csv'}: it is "
+                        "a FIFO (named pipe), not a regular file; only regular files are "
+                        "written\n")
+    assert [p.name for p in out.iterdir()] == ["trials.csv"]
+
+
+def test_rerun_writes_through_links_and_keeps_permission_bits(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    elsewhere = tmp_path / "www"
+    elsewhere.mkdir()
+    (elsewhere / "report.html").write_text("old")
+    (out / "report.html").symlink_to(elsewhere / "report.html")
+    (out / "summary.csv").write_text("old")
+    os.chmod(out / "summary.csv", 0o640)
+    r = subprocess.run([sys.executable, "-m", "starcal", "reproduce", *SMALL, "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (out / "report.html").is_symlink()
+    assert (elsewhere / "report.html").read_text().startswith("<!DOCTYPE html>")
+    assert os.stat(out / "summary.csv").st_mode & 0o777 == 0o640
+    assert (out / "summary.csv").read_text().startswith("experiment,point")

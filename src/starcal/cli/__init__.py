@@ -4,6 +4,8 @@ Each subcommand lives in its own module with ``add_parser(subparsers)`` and ``ru
 :data:`COMMANDS` lists them.  Exit codes:
 
 - 0: done; 3: a calibration that did not converge;
+- 1: starcal could not finish for a reason that is not the input (a worker process killed);
+  one line;
 - 2: a user mistake (:class:`~starcal.errors.InputError`), one line on stderr; a write to
   standard output that fails (``> /dev/full``: disk full) is one line and 2 as well, like a
   failed ``-o`` file;
@@ -191,7 +193,7 @@ def _main(argv: Sequence[str] | None) -> int:
 
     import numpy as np
 
-    from ..errors import ConvergenceError, InputError
+    from ..errors import ConvergenceError, InputError, StarcalError
 
     parser = build_parser()
     try:
@@ -209,6 +211,9 @@ def _main(argv: Sequence[str] | None) -> int:
         except ConvergenceError as e:
             print(f"starcal: error: {e}", file=sys.stderr)
             code = EXIT_NOT_CONVERGED
+        except StarcalError as e:
+            print(f"starcal: error: {e}", file=sys.stderr)
+            code = 1
     # Now, not at exit: a full disk or a closed pipe behind stdout is then still ours to report.
     sys.stdout.flush()
     return code

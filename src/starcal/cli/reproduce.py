@@ -105,7 +105,7 @@ def check_size(trials: int, workers: int | None) -> None:
 
 def run(args) -> int:
     from ..experiments import EXPERIMENTS, default_workers, reproduce
-    from ..reports.experiments import headline_check, write_outputs
+    from ..reports.experiments import check_folder, headline_check, write_outputs
 
     if args.trials < 1:
         raise InputError(f"--trials must be at least 1, got {args.trials}")
@@ -114,6 +114,7 @@ def run(args) -> int:
         raise InputError(f"--workers must be at least 1, got {workers}")
     experiments = _names(args.experiments, "--experiments") or list(EXPERIMENTS)
     check_outputs({}, {}, folders={"--out": args.out})  # before the long run, not after it
+    check_folder(args.out)
     check_size(args.trials, None if args.dask else workers)
     t0 = time.perf_counter()
     bar = ProgressBar()

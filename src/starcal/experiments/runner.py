@@ -14,9 +14,10 @@ from __future__ import annotations
 import os
 import signal
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Sequence
 
-from ..errors import InputError
+from ..errors import InputError, StarcalError
 from ..io.atomic import pause_point
 from .trials import Task, TaskResult, run_batch
 
@@ -87,6 +88,11 @@ def run_tasks(tasks: Sequence[Task], *, workers: int = 1, dask_address: str | No
                 if progress:
                     progress(done, total)
                 pause_point("trials")
+        except BrokenProcessPool:
+            stop_pool(ex)
+            raise StarcalError("a worker process died (killed from outside, or by the system "
+                               "when memory ran out); nothing was written: run again, perhaps "
+                               "with fewer --workers") from None
         except BaseException:
             stop_pool(ex)
             raise

@@ -20,7 +20,7 @@ from ..experiments.paper import PAPER_RMS
 from ..experiments.reproduce import GUESS_NOISE_PX, TABLE2_FRAME_NOISE_PX, ReproduceResult
 from ..experiments.trials import SUCCESS_TOLERANCE
 from ..errors import InputError
-from ..io.atomic import pause_point, write_text
+from ..io.atomic import atomic_path, output_target, pause_point, write_text
 
 #: Columns of trials.csv, in order.
 TRIAL_COLUMNS = ("experiment", "point", "x", "trial", "method", "noise_px", "n_frames",
@@ -463,6 +463,34 @@ _INCOMPLETE_TEXT = ("This folder is INCOMPLETE: starcal reproduce stopped while 
                     "run completes.\n")
 
 
+def check_folder(out_dir: str | os.PathLike) -> None:
+    """Refuse, before a run, an existing ``out_dir`` whose files of ours cannot be replaced.
+
+    A file of ours (``trials.csv``, a figure, ...) that is a folder, device, FIFO or socket,
+    or is read-only, would stop the replacing half-way.  Links are written through.
+
+    Parameters
+    ----------
+    out_dir : path-like
+
+    Raises
+    ------
+    InputError
+        Naming ``--out`` and the file.
+    """
+    from ..plots.experiments import FIGURES
+
+    out = Path(out_dir)
+    if not out.is_dir():
+        return
+    for n in (*DATA_FILES, *FIGURES, INCOMPLETE):
+        if os.path.lexists(out / n):
+            try:
+                output_target(out / n)
+            except InputError as e:
+                raise InputError(f"--out {out}: {e}") from None
+
+
 def write_outputs(result: ReproduceResult, out_dir: str | os.PathLike) -> list[Path]:
     """Write the CSVs, figures and the Markdown and HTML reports into ``out_dir``.
 
@@ -472,7 +500,9 @@ def write_outputs(result: ReproduceResult, out_dir: str | os.PathLike) -> list[P
     ``out_dir`` is that folder, renamed into place; an existing one gets the file
     ``INCOMPLETE`` while its files are replaced (a few renames), loses the files of earlier
     runs that this run does not write (a figure of an experiment not run this time), and loses
-    ``INCOMPLETE`` last.  Other files in ``out_dir`` are left alone.
+    ``INCOMPLETE`` last.  Other files in ``out_dir`` are left alone.  Each file is replaced as
+    :func:`starcal.io.atomic.atomic_path` replaces one (links written through, permission bits
+    kept); see :func:`check_folder` for what is refused.
 
     Parameters
     ----------
@@ -508,6 +538,7 @@ def write_outputs(result: ReproduceResult, out_dir: str | os.PathLike) -> list[P
         names = _write_into(stage, result, FIGURES)
         if not existed and _rename_folder(stage, out):
             return [out / n for n in names]
+        check_folder(out)  # again: nothing may stop the replacing half-way
         marker = out / INCOMPLETE
         write_text(marker, _INCOMPLETE_TEXT)
         pause_point("commit")
@@ -515,7 +546,8 @@ def write_outputs(result: ReproduceResult, out_dir: str | os.PathLike) -> list[P
             if n not in names:
                 (out / n).unlink(missing_ok=True)  # stale: it would contradict the report
         for n in names:
-            os.replace(stage / n, out / n)
+            with atomic_path(out / n) as tmp:  # a copy: a link's target may be elsewhere
+                shutil.copyfile(stage / n, tmp)
         marker.unlink()
     except OSError as e:
         raise InputError(f"--out {out}: cannot write the results ({e.strerror or e})") from None
@@ -564,4 +596,4 @@ def _write_into(folder: Path, result: ReproduceResult, figure_makers) -> list[st
 
 
 __all__ = ["DATA_FILES", "FLOOR_TOLERANCE", "INCOMPLETE", "SUMMARY_COLUMNS", "TRIAL_COLUMNS",
-           "build_report", "headline_check", "write_csv", "write_outputs"]
+           "build_report", "check_folder", "headline_check", "write_csv", "write_outputs"]
