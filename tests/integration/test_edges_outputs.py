@@ -320,3 +320,16 @@ def test_read_only_file_is_refused(tmp_path, capsys):
     os.chmod(out, 0o444)
     _refused(["simulate", "--points", "20", "-o", out], capsys, "read-only")
     assert out.read_text() == "old"
+
+
+def test_read_only_file_is_refused_whoever_runs_the_test(tmp_path, capsys, monkeypatch):
+    # Root may write anything, so the refusal is shown with os.access saying "no" for the file.
+    out = tmp_path / "data.csv"
+    out.write_text("old")
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if (
+        Path(p).name == "data.csv" and mode == os.W_OK) else real(p, mode, **kw))
+    _refused(["simulate", "--points", "20", "-o", out], capsys, f"-o {out}", "is read-only")
+    with pytest.raises(InputError, match="it is read-only .*refusing to replace it"):
+        write_text(out, "new")
+    assert out.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["data.csv"]
