@@ -1,4 +1,13 @@
-"""``starcal calibrate``: fit a sensor to lab CSV and write the calibration JSON."""
+"""``starcal calibrate``: calibrate from lab CSV.
+
+Calibrate a star sensor from turntable data (lab CSV, MODEL.md §8).  Prints the parameter table
+(value ± stderr) and the RMS; writes the calibration JSON.  Exit code 2 for bad input, 3 when
+the calibration did not converge or is not believable (systematic residuals, outliers that
+decide the answer, parameters on their bounds: the JSON is still written, marked "converged":
+false).  Positions whose residual exceeds t(N) robust σ are listed as outliers (and in the
+JSON), t chosen so that pure noise has any position flagged with probability 0.01 (t ≈ 4.6 at
+60-200 positions); --loss huber or cauchy keeps them from pulling the fit.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +19,8 @@ from ..lab.fit import calibrate
 from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
 from ..solvers import METHODS, get_method
-from ._common import (HelpFormatter, add_sensor_options, check_outputs, nonneg_int, positive_float,
-                      sensor_from_args, warn)
+from ._common import (add_command, add_sensor_options, check_outputs, data_to_stdout, is_stdout,
+                      nonneg_int, positive_float, sensor_from_args, warn, write_output)
 
 #: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7: the
 #: paper's ε = 0.01 is far too loose to reach the statistical floor).
@@ -19,17 +28,7 @@ LOOSE_FTOL = 1e-6
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("calibrate", help="calibrate from lab CSV",
-                       description="Calibrate a star sensor from turntable data (lab CSV, "
-                       "MODEL.md §8).  Prints the parameter table (value ± stderr) and the "
-                       "RMS; writes the calibration JSON.  Exit code 2 for bad input, 3 when "
-                       "the calibration did not converge (the JSON is still written, marked "
-                       "\"converged\": false).  Positions whose residual exceeds "
-                       "t(N) robust σ are listed as outliers (and in the JSON), t chosen so that "
-                       f"pure noise has any point flagged with probability {FALSE_ALARM_RATE:g} "
-                       "(t ≈ 4.6 at 60-200 positions); "
-                       "--loss huber or cauchy keeps them from pulling the fit.",
-                       formatter_class=HelpFormatter)
+    p = add_command(sub, "calibrate", __doc__)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
     p.add_argument("--method", choices=list(METHODS), default="woa-lm",
                    help="calibration method")
@@ -65,6 +64,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    with data_to_stdout(is_stdout(args.output)) as out:
+        return _run(args, out)
+
+
+def _run(args, out) -> int:
     if args.sensor and any(getattr(args, a) is not None
                            for a in ("pixel_size", "resolution", "focal_length")):
         raise InputError("--sensor describes the sensor: give it without --pixel-size, "
@@ -73,7 +77,9 @@ def run(args) -> int:
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     # Before any work, so that a bad path never leaves some files written or an input lost.
     check_outputs({"DATA.csv": args.data, "--sensor": args.sensor, "--truth": args.truth},
-                  {"-o": args.output, "--plot": args.plot, "--report": args.report})
+                  {"-o": args.output, "--plot": args.plot, "--report": args.report},
+                  stdout=("-o",))
+    check_plot(args)
     if args.sensor:
         from ..io.sensor_toml import read_sensor_toml
 
@@ -87,7 +93,7 @@ def run(args) -> int:
     if args.cv is not None and not 2 <= args.cv <= len(data):
         raise InputError(f"--cv {args.cv}: K must be from 2 to {len(data)} (the number of "
                          "positions)")
-    free = [s.strip() for s in args.free.split(",") if s.strip()] if args.free else None
+    free = None if args.free is None else [s.strip() for s in args.free.split(",") if s.strip()]
     # --ftol is LM's stopping rule: the method's record says where its LM takes it.
     options = get_method(args.method).with_lm_options(
         {}, {"ftol": args.ftol} if args.ftol is not None else {})
@@ -120,7 +126,7 @@ def run(args) -> int:
         # After the fit, not before: an input error must stay the only line on stderr.
         warn(f"--ftol {args.ftol:g} is loose: the fit may stop short of the least-squares "
              f"optimum (use <= {LOOSE_FTOL:g}; MODEL.md §7)")
-    write_outputs(res, args, cv=cv)
+    write_outputs(res, args, out, cv=cv)
     return exit_code(res, cv)
 
 
@@ -161,11 +167,22 @@ def print_outliers(res) -> None:
               f"({res.robust_sigma_px:.4g} px; false-alarm rate {FALSE_ALARM_RATE:g} per data set)")
 
 
-def write_outputs(res, args, *, cv=None, selection=None) -> None:
-    """The files a calibration command writes: ``-o`` JSON, ``--plot`` PNG, ``--report`` HTML."""
+def check_plot(args) -> None:
+    """An unknown ``--plot`` suffix is refused now, not after the fit."""
+    if args.plot:
+        from ..plots import image_format
+
+        image_format(args.plot, "--plot")
+
+
+def write_outputs(res, args, out, *, cv=None, selection=None) -> None:
+    """The files a calibration command writes: ``-o`` JSON (``-``: the data stream ``out``),
+    ``--plot`` figure, ``--report`` HTML."""
     if args.output:
-        Calibration.from_result(res, cv=cv, selection=selection).save(args.output)
-        print(f"wrote {args.output}")
+        write_output(args.output, Calibration.from_result(res, cv=cv, selection=selection)
+                     .to_json(), out)
+        if not is_stdout(args.output):
+            print(f"wrote {args.output}")
     if args.plot:
         from ..plots import residual_map
 

@@ -1,4 +1,8 @@
-"""``starcal compare``: every method on the same lab CSV, one table (the paper's Table 2)."""
+"""``starcal compare``: run every method on the same data, print the table.
+
+Calibrate lab CSV (MODEL.md §8) with each method and print RMS, RMS / statistical floor, time,
+evaluations and convergence per method.
+"""
 
 from __future__ import annotations
 
@@ -6,16 +10,12 @@ from ..compare import METHODS, compare, format_table
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..model.parameters import Parameters
-from ._common import (HelpFormatter, add_sensor_options, check_outputs, make_folder, nonneg_int,
+from ._common import (add_command, add_sensor_options, check_outputs, make_folder, nonneg_int,
                       positive_float, sensor_from_args, warn)
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("compare", help="run every method on the same data, print the table",
-                       description="Calibrate lab CSV (MODEL.md §8) with each method and print "
-                       "RMS, RMS / statistical floor, time, evaluations and convergence per "
-                       "method.",
-                       formatter_class=HelpFormatter)
+    p = add_command(sub, "compare", __doc__)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
     p.add_argument("--methods", default=",".join(METHODS), metavar="NAMES",
                    help=f"comma-separated methods (of {', '.join(METHODS)})")

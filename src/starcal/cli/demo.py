@@ -1,21 +1,22 @@
-"""``starcal demo``: simulate the paper's set-up, calibrate it, compare with the truth."""
+"""``starcal demo``: simulate the paper's set-up and calibrate it.
+
+Simulate the paper's set-up (MODEL.md §6), calibrate it, print the parameters with
+uncertainties beside the truth and the RMS beside the statistical floor, and write a residual
+plot.
+"""
 
 from __future__ import annotations
 
 from ..lab.fit import calibrate
-from ..lab.simulate import simulate
+from ..lab.simulate import check_memory, simulate
 from ..metrics import statistical_floor
 from ..solvers import METHODS
-from ._common import (HelpFormatter, check_outputs, make_folder, nonneg_float, nonneg_int,
+from ._common import (add_command, check_outputs, make_folder, nonneg_float, nonneg_int,
                       positive_int, warn)
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("demo", help="simulate the paper's set-up and calibrate it",
-                       description="Simulate the paper's set-up (MODEL.md §6), calibrate it, "
-                       "print the parameters with uncertainties beside the truth and the RMS "
-                       "beside the statistical floor, and write a residual plot.",
-                       formatter_class=HelpFormatter)
+    p = add_command(sub, "demo", __doc__)
     p.add_argument("--noise", type=nonneg_float("--noise"), default=0.04, metavar="PX",
                    help="centroid σ, px")
     p.add_argument("--points", type=positive_int("--points"), default=197,
@@ -28,8 +29,17 @@ def add_parser(sub) -> None:
     p.set_defaults(run=run)
 
 
+#: Memory of the demo per position: the simulation and a calibration of it (Jacobian, the
+#: whale population's residuals); measured 1.3-1.5 kB (the slope from 30,000 to 300,000
+#: positions), with a margin.
+BYTES_PER_POINT = 2000
+
+
 def run(args) -> int:
     check_outputs({}, {}, folders={"--out": args.out})  # checked now, created after the fit
+    check_memory(f"--points {args.points}", args.points * BYTES_PER_POINT,
+                 f"about {BYTES_PER_POINT} bytes per position",
+                 lambda b: f"--points {b // BYTES_PER_POINT:,}")
     sim = simulate("paper", n_points=args.points, noise_px=args.noise, seed=args.seed)
     res = calibrate(sim.data, args.method, sensor=sim.sensor, seed=args.seed)
     print(f"Simulated the paper's sensor: {len(sim.data)} positions, centroid noise "

@@ -1,4 +1,11 @@
-"""``starcal reproduce``: the paper's experiments, figures and report, beside the floor."""
+"""``starcal reproduce``: rerun the paper's experiments; figures and report.
+
+Run the paper's experiments (noise sweep, data-size sweep, Table-2 style comparison, residual
+map) and two beyond it (model error against its Cramér-Rao limit, success rate against the
+initial-guess error) with every registered method; write PNG figures, trials.csv, summary.csv,
+report.md and a self-contained report.html into DIR.  Results for a seed do not depend on
+--workers or --dask.
+"""
 
 from __future__ import annotations
 
@@ -7,18 +14,11 @@ import time
 
 from ..errors import InputError
 from ..experiments.paper import DEFAULT_METHODS
-from ._common import HelpFormatter, check_outputs, nonneg_int, positive_int, warn
+from ._common import add_command, check_outputs, nonneg_int, positive_int, warn
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("reproduce", help="rerun the paper's experiments; figures and report",
-                       description="Run the paper's experiments (noise sweep, data-size sweep, "
-                       "Table-2 style comparison, residual map) and two beyond it (model error "
-                       "against its Cramér-Rao limit, success rate against the initial-guess "
-                       "error) with every registered method; write PNG figures, trials.csv, "
-                       "summary.csv, report.md and a self-contained report.html into DIR.  "
-                       "Results for a seed do not depend on --workers or --dask.",
-                       formatter_class=HelpFormatter)
+    p = add_command(sub, "reproduce", __doc__)
     p.add_argument("--trials", type=positive_int("--trials"), default=30,
                    help="data sets per sweep point (default 30, as the paper)")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=0,
@@ -46,6 +46,7 @@ class ProgressBar:
         self.t0 = time.perf_counter()
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._last_decile = -1
+        self._open = False  # a redrawn line not yet ended
 
     def __call__(self, done: int, total: int) -> None:
         frac = done / total if total else 1.0
@@ -57,9 +58,17 @@ class ProgressBar:
         if self.tty:
             self.stream.write("\r" + line + ("\n" if done >= total else ""))
             self.stream.flush()
+            self._open = done < total
         elif int(frac * 10) > self._last_decile or done >= total:
             self._last_decile = int(frac * 10)
             self.stream.write(line + "\n")
+            self.stream.flush()
+
+    def close(self) -> None:
+        """End a bar left half-drawn (by an interruption), so the next message has its line."""
+        if self._open:
+            self._open = False
+            self.stream.write("\n")
             self.stream.flush()
 
 
@@ -72,9 +81,31 @@ def _names(text: str | None, option: str) -> list[str] | None:
     return names
 
 
+#: Memory of a run in this process per trial of every experiment and method (rows, results
+#: in transit, the CSV text and the report): measured about 300 kB, with a margin.
+BYTES_PER_TRIAL = 400_000
+#: Memory of a worker process of its own (forked: its pages are mostly shared with this one):
+#: measured about 55 MB, with a margin.
+BYTES_PER_WORKER = 100_000_000
+
+
+def check_size(trials: int, workers: int | None) -> None:
+    """Refuse --trials and --workers that would not fit in memory (exit 2); None: Dask."""
+    from ..lab.simulate import check_memory
+
+    pool = (workers or 0) * BYTES_PER_WORKER
+    if workers:
+        check_memory(f"--workers {workers}", pool, f"about {BYTES_PER_WORKER // 10**6} MB per "
+                     "worker process", lambda b: f"--workers {b // BYTES_PER_WORKER:,}")
+    check_memory(f"--trials {trials}", pool + trials * BYTES_PER_TRIAL,
+                 f"about {BYTES_PER_TRIAL // 1000} kB per trial"
+                 + (f" besides {workers} worker(s)" if workers else ""),
+                 lambda b: f"--trials {max(0, b - pool) // BYTES_PER_TRIAL:,}")
+
+
 def run(args) -> int:
     from ..experiments import EXPERIMENTS, default_workers, reproduce
-    from ..reports.experiments import headline_check, write_outputs
+    from ..reports.experiments import check_folder, headline_check, write_outputs
 
     if args.trials < 1:
         raise InputError(f"--trials must be at least 1, got {args.trials}")
@@ -83,10 +114,16 @@ def run(args) -> int:
         raise InputError(f"--workers must be at least 1, got {workers}")
     experiments = _names(args.experiments, "--experiments") or list(EXPERIMENTS)
     check_outputs({}, {}, folders={"--out": args.out})  # before the long run, not after it
+    check_folder(args.out)
+    check_size(args.trials, None if args.dask else workers)
     t0 = time.perf_counter()
-    res = reproduce(args.trials, args.seed, methods=_names(args.methods, "--methods"),
-                    experiments=experiments, workers=workers, dask_address=args.dask,
-                    progress=ProgressBar())
+    bar = ProgressBar()
+    try:
+        res = reproduce(args.trials, args.seed, methods=_names(args.methods, "--methods"),
+                        experiments=experiments, workers=workers, dask_address=args.dask,
+                        progress=bar)
+    finally:
+        bar.close()
     for n in res.notes:
         print(f"note: {n}", file=sys.stderr)
     written = write_outputs(res, args.out)

@@ -1,4 +1,9 @@
-"""``starcal simulate``: write a simulated turntable session as lab CSV."""
+"""``starcal simulate``: simulate a turntable session (lab CSV).
+
+Simulate a turntable calibration session: stars spread evenly over the detector, Gaussian
+centroid noise, a seed.  The CSV's first comment is the command that regenerates it (with the
+seed drawn, where none was given).
+"""
 
 from __future__ import annotations
 
@@ -7,19 +12,16 @@ import contextlib
 import numpy as np
 
 from ..calibration import Calibration
-from ..lab.simulate import PRESETS, simulate
+from ..errors import InputError
+from ..lab.simulate import BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memory, simulate
 from ..io.atomic import atomic_path
 from ..io.labcsv import format_frames_csv, format_lab_csv
-from ._common import HelpFormatter, check_outputs, nonneg_float, nonneg_int, positive_int
+from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, nonneg_float,
+                      nonneg_int, positive_int)
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("simulate", help="simulate a turntable session (lab CSV)",
-                       description="Simulate a turntable calibration session: stars spread "
-                       "evenly over the detector, Gaussian centroid noise, a seed.  The CSV's "
-                       "first comment is the command that regenerates it (with the seed drawn, "
-                       "where none was given).",
-                       formatter_class=HelpFormatter)
+    p = add_command(sub, "simulate", __doc__)
     p.add_argument("--preset", choices=sorted(PRESETS), default="paper",
                    help="sensor and true parameters (paper: MODEL.md §6 as written)")
     p.add_argument("--noise", type=nonneg_float("--noise"), default=0.04, metavar="PX",
@@ -33,19 +35,46 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="random seed (default: one drawn from fresh entropy, written in the "
                    "CSV and the truth)")
-    p.add_argument("-o", "--output", required=True, metavar="CSV", help="lab CSV to write")
+    p.add_argument("-o", "--output", required=True, metavar="CSV",
+                   help="lab CSV to write (- for standard output)")
     p.add_argument("--truth", metavar="JSON", help="also write the true parameters "
-                   "(calibration JSON format)")
+                   "(calibration JSON format; - for standard output)")
     p.set_defaults(run=run)
 
 
+#: Memory of a frame's line of --frame-level CSV text (measured: about 300 bytes; a margin).
+FRAME_LINE_BYTES = 320
+
+
+def check_size(points: int, frames: int, frame_level: bool) -> None:
+    """Refuse --points and --frames whose simulation would not fit in memory (exit 2)."""
+    per_frame = BYTES_PER_FRAME + (FRAME_LINE_BYTES if frame_level else 0)
+    per = BYTES_PER_POINT + frames * per_frame
+    if frames == 1:
+        what, fits = f"--points {points}", lambda b: f"--points {b // per:,}"
+    else:
+        def fits(b: int) -> str:
+            most = max(0, (b // points - BYTES_PER_POINT) // per_frame)
+            return (f"--points {b // per:,} at --frames {frames}"
+                    + (f", or --frames {most:,} at --points {points}" if most else ""))
+        what = f"--points {points} --frames {frames}"
+    what += " --frame-level" if frame_level else ""
+    check_memory(what, points * per, f"about {BYTES_PER_POINT} bytes per position and "
+                 f"{per_frame} per frame", fits)
+
+
 def run(args) -> int:
-    check_outputs({}, {"-o": args.output, "--truth": args.truth})
+    check_outputs({}, {"-o": args.output, "--truth": args.truth}, stdout=("-o", "--truth"))
+    check_size(args.points, args.frames, args.frame_level)
     # Draw the seed here rather than leave it to numpy, so that the files can say which.
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))
     sim = simulate(args.preset, n_points=args.points, noise_px=args.noise,
                    n_frames=args.frames, seed=seed)
+    if not (np.isfinite(sim.frames).all() and np.isfinite(sim.data.xy).all()):
+        # numpy's overflow warning is silenced on the command line: say it plainly.
+        raise InputError(f"--noise {args.noise:g} px: the noisy centroids are too large to "
+                         "write as numbers (not finite); a centroid noise is a few px at most")
     comments = [f"starcal simulate --preset {args.preset} --noise {args.noise:g} "
                 f"--points {args.points} --frames {args.frames} --seed {seed}"
                 + (" --frame-level" if args.frame_level else "")]
@@ -59,17 +88,26 @@ def run(args) -> int:
             {"method": "simulation truth", "rms_px": 0.0, "n_points": len(sim.data),
              "converged": True, "noise_px": args.noise, "n_frames": args.frames,
              "seed": seed}).to_json()
-    _write_all(texts)
-    print(f"wrote {len(sim.data)} positions to {args.output}"
-          + (f" and the truth to {args.truth}" if args.truth else "")
-          + ("" if args.seed is not None else f" (seed {seed})"))
+    with data_to_stdout(any(map(is_stdout, texts))) as out:
+        _write_all(texts, out)
+        print(f"wrote {len(sim.data)} positions to "
+              + ("standard output" if is_stdout(args.output) else args.output)
+              + (f" and the truth to {'standard output' if is_stdout(args.truth) else args.truth}"
+                 if args.truth else "")
+              + ("" if args.seed is not None else f" (seed {seed})"))
     return 0
 
 
-def _write_all(texts: dict[str, str]) -> None:
+def _write_all(texts: dict[str, str], out) -> None:
     # Every temporary file is written before any is renamed into place, so that a failure
     # (disk full, permissions) leaves neither the CSV nor the truth behind, not one of them.
+    # Standard output comes last: the files are in place before the reader sees the data.
     with contextlib.ExitStack() as stack:
         for path, text in texts.items():
-            tmp = stack.enter_context(atomic_path(path))
-            tmp.write_text(text, encoding="utf-8")
+            if not is_stdout(path):
+                tmp = stack.enter_context(atomic_path(path))
+                tmp.write_text(text, encoding="utf-8")
+    for path, text in texts.items():
+        if is_stdout(path):
+            out.write(text)
+            out.flush()

@@ -1,4 +1,14 @@
-"""``starcal calibrate-sky``: calibrate from night-sky star matches and write the calibration JSON."""
+"""``starcal calibrate-sky``: calibrate from night-sky star matches.
+
+Calibrate a star sensor's intrinsics from stars matched in night-sky images by a plate solver:
+a matches CSV (image,x_px,y_px,ra_deg,dec_deg[,mag][,sigma_px]) or astrometry.net
+correspondence files (.corr, one per image, or a folder of them).  Shared intrinsics in pixel
+units (f in px), one attitude per image.  By default every candidate distortion model is fitted
+and the one with the least leave-one-image-out error is kept, with a robust (Cauchy) loss
+because plate solvers mismatch stars.  Exit code 2 for bad input, 3 when the calibration did
+not converge or is not believable (systematic residuals: units, a mirrored image; parameters on
+their bounds: the JSON is still written, marked "converged": false).
+"""
 
 from __future__ import annotations
 
@@ -16,26 +26,16 @@ from ..sky.fit import check_sky_data, fit_sky, leave_one_image_out, model_free
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
 from ..solvers import sky_methods
-from ._common import HelpFormatter, check_outputs, nonneg_int, positive_float, warn
-from .calibrate import exit_code, print_outliers, write_outputs
+from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, nonneg_int,
+                      positive_float, warn)
+from .calibrate import check_plot, exit_code, print_outliers, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
 DEFAULT_LOSS = "cauchy"
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("calibrate-sky", help="calibrate from night-sky star matches",
-                       description="Calibrate a star sensor's intrinsics from stars matched in "
-                       "night-sky images by a plate solver: a matches CSV (image,x_px,y_px,"
-                       "ra_deg,dec_deg[,mag][,sigma_px]) or astrometry.net correspondence files "
-                       "(.corr, one per image, or a folder of them).  Shared intrinsics in pixel "
-                       "units (f in px), one attitude per image.  By default every candidate "
-                       "distortion model is fitted and the one with the least "
-                       "leave-one-image-out error is kept, with a robust (Cauchy) loss because "
-                       "plate solvers mismatch stars.  Exit code 2 for bad input, 3 when the "
-                       "calibration did not converge (the JSON is still written, marked "
-                       "\"converged\": false).",
-                       formatter_class=HelpFormatter)
+    p = add_command(sub, "calibrate-sky", __doc__)
     p.add_argument("data", nargs="+", metavar="MATCHES",
                    help="a matches CSV, or .corr files, or a folder of .corr files")
     p.add_argument("--resolution", default=None, metavar="WxH",
@@ -92,10 +92,17 @@ def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
 
 
 def run(args) -> int:
+    with data_to_stdout(is_stdout(args.output)) as out:
+        return _run(args, out)
+
+
+def _run(args, out) -> int:
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     check_outputs(input_files(args.data),
-                  {"-o": args.output, "--plot": args.plot, "--report": args.report})
+                  {"-o": args.output, "--plot": args.plot, "--report": args.report},
+                  stdout=("-o",))
+    check_plot(args)
     resolution = parse_resolution(args.resolution) if args.resolution else None
     matches = read_matches(args.data, resolution)
     if resolution is None:
@@ -140,7 +147,7 @@ def run(args) -> int:
     print_outliers(fit)
     for w in fit.warnings:
         warn(w)
-    write_outputs(fit, args, cv=cv, selection=selection)
+    write_outputs(fit, args, out, cv=cv, selection=selection)
     return exit_code(fit, cv)
 
 

@@ -1,4 +1,12 @@
-"""``starcal validate``: the reprojection error of a calibration on data not used in its fit."""
+"""``starcal validate``: reprojection error on independent lab data.
+
+Predict the centroids of a lab CSV (turntable angles) with a lab calibration (it holds the
+installation angles) and report the reprojection RMS, beside the RMS expected from the
+calibration's noise and covariance: sqrt(mean(2 σ² + tr(G C Gᵀ))), G the pixel Jacobian.  Exit
+code 4 when the data do not fit: a chi-square of the residuals (each over σ² + tr(G C Gᵀ)/2)
+beyond its 0.999 quantile on 2N degrees of freedom; 3 for a calibration marked "converged":
+false (unless --force).
+"""
 
 from __future__ import annotations
 
@@ -6,7 +14,7 @@ from __future__ import annotations
 from ..calibration import Calibration
 from ..io.labcsv import read_lab_csv
 from ..lab.validation import FALSE_ALARM, validate
-from ._common import HelpFormatter, positive_float, warn
+from ._common import add_command, positive_float, warn
 
 
 #: Exit code of a validation whose data do not fit the calibration.
@@ -14,16 +22,7 @@ EXIT_DOES_NOT_FIT = 4
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("validate", help="reprojection error on independent lab data",
-                       description="Predict the centroids of a lab CSV (turntable angles) with "
-                       "a lab calibration (it holds the installation angles) and report the "
-                       "reprojection RMS, beside the RMS expected from the calibration's noise "
-                       "and covariance: sqrt(mean(2 σ² + tr(G C Gᵀ))), G the pixel Jacobian.  "
-                       "Exit code 4 when the data do not fit: a chi-square of the residuals "
-                       "(each over σ² + tr(G C Gᵀ)/2) beyond its 0.999 quantile on 2N degrees "
-                       "of freedom; 3 for a calibration marked \"converged\": false (unless "
-                       "--force).",
-                       formatter_class=HelpFormatter)
+    p = add_command(sub, "validate", __doc__)
     p.add_argument("calibration", metavar="CALIB.json", help="lab calibration file")
     p.add_argument("data", metavar="DATA.csv", help="lab CSV not used in the fit")
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
