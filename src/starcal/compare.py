@@ -155,7 +155,7 @@ def format_table(comp: Comparison) -> str:
     lines.append(f"floor σ·sqrt((2N−P)/N) = {comp.floor:.5f} px with σ = {comp.sigma:.5f} px "
                  f"from {src}; N = {comp.n_points} positions, P = {comp.n_free}; times are "
                  "single runs")
-    if any(r.method == "woa" for r in comp.rows):
+    if any(r.method == "woa" for r in comp.rows):  # (what the paper's WOA numbers mean)
         lines.append("woa: the faithful WOA searches the whole default box (unknown sensor: φ3 "
                      "over the circle, principal point anywhere) with no local refinement; it "
                      "never claims convergence. Even a box 1/100 as wide centred on the truth "

@@ -18,7 +18,7 @@ from ..io.labcsv import read_lab_csv
 from ..lab.fit import calibrate
 from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
-from ..solvers import METHODS, get_method
+from ..solvers import METHODS, describe, get_method
 from ._common import (add_command, add_sensor_options, check_outputs, data_to_stdout, is_stdout,
                       nonneg_int, positive_float, sensor_from_args, warn, write_output)
 
@@ -31,7 +31,7 @@ def add_parser(sub) -> None:
     p = add_command(sub, "calibrate", __doc__)
     p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
     p.add_argument("--method", choices=list(METHODS), default="woa-lm",
-                   help="calibration method")
+                   help=f"calibration method ({describe(METHODS)})")
     add_sensor_options(p)
     p.add_argument("--sensor", metavar="TOML", help="sensor description file (pixel size, "
                    "resolution, nominal values, free parameters, bounds); excludes "

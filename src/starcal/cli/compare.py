@@ -9,6 +9,7 @@ from __future__ import annotations
 from ..compare import METHODS, compare, format_table
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
+from ..solvers import METHODS as RECORDS
 from ..model.parameters import Parameters
 from ._common import (add_command, add_sensor_options, check_outputs, make_folder, nonneg_int,
                       positive_float, sensor_from_args, warn)
@@ -42,7 +43,7 @@ def run(args) -> int:
                    seed=args.seed, noise_px=args.noise)
     print(format_table(comp))
     for r in comp.rows:
-        if not r.converged and r.method != "woa":
+        if not r.converged and RECORDS[r.method].claims_convergence:
             warn(f"{r.method} DID NOT CONVERGE: {r.message}")
     if args.plot:
         out = make_folder("--plot", args.plot)

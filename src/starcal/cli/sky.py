@@ -25,7 +25,7 @@ from ..model.sensor import parse_resolution
 from ..sky.fit import check_sky_data, fit_sky, leave_one_image_out, model_free
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
-from ..solvers import sky_methods
+from ..solvers import describe, sky_methods
 from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, nonneg_int,
                       positive_float, warn)
 from .calibrate import check_plot, exit_code, print_outliers, write_outputs
@@ -46,7 +46,7 @@ def add_parser(sub) -> None:
     p.add_argument("--model", default="auto", choices=["auto", *CANDIDATES],
                    help="distortion model; auto chooses by leave-one-image-out error")
     p.add_argument("--method", choices=sky_methods(), default="lm",
-                   help="solver of the joint fit")
+                   help=f"solver of the joint fit ({describe(sky_methods())})")
     p.add_argument("--loss", choices=LOSSES, default=DEFAULT_LOSS,
                    help="linear: least squares; huber, cauchy: robust against mismatched stars "
                    f"(default {DEFAULT_LOSS})")

@@ -98,22 +98,11 @@ class LabProblem:
         """
         full = np.asarray(full, dtype=float)
         if full.ndim == 1:
-            return self._project(self.sensor_frame(full), full)
+            return camera.project_columns(self.sensor_frame(full), full[_INTR])
         phi1, phi2, phi3, alpha, beta = (full[:, i] for i in _EXTR)
         V = turntable.beam_in_sensor(self.R_rot, phi1, phi2, phi3, alpha, beta)
         Vc = np.moveaxis(V, -1, 0)  # (3, M, N)
-        return np.moveaxis(self._project(Vc, full.T[..., None]), 0, 1)  # (M, 2, N)
-
-    @staticmethod
-    def _project(Vc: Array, full: Array) -> Array:
-        # full: (14,) or (14, M, 1); NaN where a point is behind the sensor.
-        nd = Vc.ndim
-        behind = Vc[2] <= 0
-        if behind.any():
-            Vc = np.where(behind, np.nan, Vc)
-        f, u0, v0, q1, q2, p1, p2, Dx, Dy = (full[i] for i in _INTR)
-        return camera.project_cm(Vc, f, camera.pair(u0, v0, nd), q1, q2,
-                                 camera.pair(p1, p2, nd), camera.pair(1.0 / Dx, 1.0 / Dy, nd))
+        return np.moveaxis(camera.project_columns(Vc, full.T[_INTR][..., None]), 0, 1)
 
     def predict_with_jacobian(self, full: ArrayLike) -> tuple[Array, Array]:
         """Model pixels ``(2, N)`` and d(pixels)/d(free vector) ``(2, P, N)``, component-major.
@@ -125,14 +114,7 @@ class LabProblem:
         R = turntable.installation_rotation(phi1, phi2, phi3)
         dR = turntable.installation_derivatives(phi1, phi2, phi3)
         wc, dwc = self._moving_frame_beam(alpha, beta)
-        Vc = R @ wc  # (3, N)
-        behind = Vc[2] <= 0
-        if behind.any():
-            Vc = np.where(behind, np.nan, Vc)
-        f, u0, v0, q1, q2, p1, p2, Dx, Dy = (float(full[i]) for i in _INTR)
-        xy, dpix_dV, dpix_dintr = camera.project_with_jacobian_cm(
-            Vc, f, np.array([[u0], [v0]]), q1, q2, np.array([[p1], [p2]]),
-            np.array([[1.0 / Dx], [1.0 / Dy]]))  # (2, N), (2, 3, N), (2, 9, N)
+        xy, dpix_dV, dpix_dintr = camera.project_columns_with_jacobian(R @ wc, full[_INTR])
         J = np.empty((2, self.n_free, self.n_points))
         for col, (kind, k) in enumerate(self._columns):
             if kind == 0:

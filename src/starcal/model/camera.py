@@ -90,6 +90,42 @@ def project_cm(Vc: Array, f, uv0: Array, q1, q2, pp: Array, inv_pix: Array) -> A
     return uv0 + Pd * inv_pix
 
 
+def project_columns(Vc: Array, intrinsics) -> Array:
+    """:func:`project_cm` of component-major directions ``Vc`` (3, ...) with the nine
+    ``intrinsics`` in :data:`INTRINSIC_NAMES` order (scalars, or arrays broadcastable to
+    ``(...)`` for a population); NaN where a direction is behind the sensor (V3 <= 0).
+
+    Returns
+    -------
+    ndarray, shape (2, ...)
+    """
+    nd = Vc.ndim
+    behind = Vc[2] <= 0
+    if np.any(behind):
+        Vc = np.where(behind, np.nan, Vc)
+    f, u0, v0, q1, q2, p1, p2, Dx, Dy = intrinsics
+    return project_cm(Vc, f, pair(u0, v0, nd), q1, q2, pair(p1, p2, nd),
+                      pair(1.0 / Dx, 1.0 / Dy, nd))
+
+
+def project_columns_with_jacobian(Vc: Array, intrinsics) -> tuple[Array, Array, Array]:
+    """:func:`project_with_jacobian_cm` of directions ``Vc`` (3, N) with the nine scalar
+    ``intrinsics``; NaN where a direction is behind the sensor.
+
+    Returns
+    -------
+    xy : ndarray, shape (2, N)
+    d_dV : ndarray, shape (2, 3, N)
+    d_dintrinsics : ndarray, shape (2, 9, N)
+    """
+    behind = Vc[2] <= 0
+    if behind.any():
+        Vc = np.where(behind, np.nan, Vc)
+    f, u0, v0, q1, q2, p1, p2, Dx, Dy = (float(v) for v in intrinsics)
+    return project_with_jacobian_cm(Vc, f, np.array([[u0], [v0]]), q1, q2,
+                                    np.array([[p1], [p2]]), np.array([[1.0 / Dx], [1.0 / Dy]]))
+
+
 def project(V: ArrayLike, f, u0, v0, q1, q2, p1, p2, Dx, Dy) -> tuple[Array, Array]:
     """Pixel coordinates of sensor-frame directions.
 

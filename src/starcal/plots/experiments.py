@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from ..experiments.paper import DEFAULT_METHODS, PAPER_RMS
+from ..solvers import METHODS
 from .residuals import pyplot, residual_map, save_figure
 
 #: One colour and marker per method, the same in every figure.
@@ -20,7 +21,7 @@ STYLE = {"woa-lm": ("tab:blue", "o"), "woa": ("tab:orange", "s"), "two-step": ("
          "li": ("tab:red", "D"), "lm": ("tab:purple", "v")}
 _EXTRA = ["tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray"]
 
-LABELS = {"woa-lm": "WOA-LM", "woa": "WOA", "two-step": "two-step", "li": "Li", "lm": "LM"}
+LABELS = {name: m.short for name, m in METHODS.items()}
 
 _X = {"noise": ("centroid noise σ, px", "Reprojection RMS against centroid noise (197 points)"),
       "size": ("number of points", "Reprojection RMS against data size (σ = 0.04 px)")}

@@ -170,7 +170,7 @@ class SkyProblem:
     def predict(self, x: ArrayLike) -> Array:
         """Model pixels (2, N) of a free vector; NaN where a star falls behind the sensor."""
         full, _ = self.split(x)
-        return _project(self.directions(x).T, full)
+        return camera.project_columns(self.directions(x).T, full[_INTR])
 
     def residuals(self, x: ArrayLike) -> Array:
         """Weighted residuals (2N,); +inf where a star falls behind the sensor."""
@@ -182,14 +182,7 @@ class SkyProblem:
         full, w = self.split(x)
         R = rotation_from_vector(w) @ self.R0
         V = np.einsum("nij,nj->ni", R[self._img], self._s)  # (N, 3)
-        Vc = V.T.copy()
-        behind = Vc[2] <= 0
-        if behind.any():
-            Vc[:, behind] = np.nan
-        f, u0, v0, q1, q2, p1, p2, Dx, Dy = (float(full[i]) for i in _INTR)
-        xy, dpix_dV, dpix_dintr = camera.project_with_jacobian_cm(
-            Vc, f, np.array([[u0], [v0]]), q1, q2, np.array([[p1], [p2]]),
-            np.array([[1.0 / Dx], [1.0 / Dy]]))  # (2, N), (2, 3, N), (2, 9, N)
+        xy, dpix_dV, dpix_dintr = camera.project_columns_with_jacobian(V.T, full[_INTR])
         n, ni = self.n_points, self.n_intrinsic
         wt = self.weights
         J = np.zeros((2, n, self.n_free))
@@ -211,7 +204,7 @@ class SkyProblem:
         W = X[:, self.n_intrinsic:].reshape(M, self.n_images, 3)
         R = rotation_from_vector(W) @ self.R0  # (M, K, 3, 3)
         Vc = np.einsum("mnij,nj->imn", R[:, self._img], self._s)  # (3, M, N)
-        xy = _project(Vc, full.T[..., None])  # (2, M, N)
+        xy = camera.project_columns(Vc, full.T[_INTR][..., None])  # (2, M, N)
         r = (np.moveaxis(xy, 0, 1) - self._obs) * self.weights
         return inf_where_nan(r.reshape(M, -1))
 
@@ -264,13 +257,3 @@ class SkyProblem:
             image_rms_arcsec=np.array([math.sqrt(np.nanmean(angles_arcsec[img == k] ** 2))
                                        for k in range(K)]))
 
-
-def _project(Vc: Array, full: Array) -> Array:
-    # full: (14,) or (14, M, 1); NaN where a star is behind the sensor.
-    nd = Vc.ndim
-    behind = Vc[2] <= 0
-    if np.any(behind):
-        Vc = np.where(behind, np.nan, Vc)
-    f, u0, v0, q1, q2, p1, p2, Dx, Dy = (full[i] for i in _INTR)
-    return camera.project_cm(Vc, f, camera.pair(u0, v0, nd), q1, q2, camera.pair(p1, p2, nd),
-                             camera.pair(1.0 / Dx, 1.0 / Dy, nd))

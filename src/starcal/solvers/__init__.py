@@ -39,7 +39,9 @@ class Method:
     name : str
         The key users type (``--method``).
     label : str
-        A short description for tables and help.
+        A short description for help texts.
+    short : str
+        Its name in figures and tables ("WOA-LM").
     solve : callable
         ``solve(problem, x0, *, rng=None, **options) -> SolverResult``.
     options : tuple of str
@@ -50,10 +52,6 @@ class Method:
     lab_only : bool
         It needs the turntable model's structure (the distortion at observed points, a
         distortion-free first step), so it cannot fit night-sky data.
-    randomised : bool
-        It draws random numbers (the seed matters).
-    needs_start : bool
-        It starts from ``x0`` (False: a global search of the box that needs no initial guess).
     claims_convergence : bool
         It can say it converged (pure WOA spends a budget and never does).
     lm_options_key : str or None
@@ -65,12 +63,11 @@ class Method:
 
     name: str
     label: str
+    short: str
     solve: Solver
     options: tuple[str, ...]
     ends_in_lm: bool
     lab_only: bool
-    randomised: bool
-    needs_start: bool
     claims_convergence: bool
     lm_options_key: str | None
     in_paper: bool
@@ -111,27 +108,27 @@ class Method:
         return opts
 
 
-def _method(name, label, module, *, options_of=None, **traits) -> Method:
-    return Method(name, label, module.solve, _option_names(options_of or module.solve), **traits)
+def _method(name, label, short, module, *, options_of=None, **traits) -> Method:
+    return Method(name, label, short, module.solve, _option_names(options_of or module.solve),
+                  **traits)
 
 
 #: The registered methods, in the order tables list them (ours first, then the paper's rivals).
 METHODS: dict[str, Method] = {m.name: m for m in (
-    _method("woa-lm", "hybrid WOA-LM: whale search, LM refinement, judged hand-off", hybrid,
-            ends_in_lm=True, lab_only=False, randomised=True, needs_start=False,
-            claims_convergence=True, lm_options_key="lm_options", in_paper=True),
-    _method("lm", "Levenberg-Marquardt from the nominal values", lm,
-            ends_in_lm=True, lab_only=False, randomised=False, needs_start=True,
-            claims_convergence=True, lm_options_key="", in_paper=False),
-    _method("woa", "Whale Optimization Algorithm (Mirjalili & Lewis 2016)", woa,
-            options_of=woa.solve, ends_in_lm=False, lab_only=False, randomised=True,
-            needs_start=False, claims_convergence=False, lm_options_key=None, in_paper=True),
-    _method("two-step", "two-step method (Wei et al. 2014)", twostep, options_of=lm.solve,
-            ends_in_lm=False, lab_only=True, randomised=False, needs_start=True,
-            claims_convergence=True, lm_options_key="", in_paper=True),
-    _method("li", "Li's method: distortion at the observed points", li, options_of=lm.solve,
-            ends_in_lm=False, lab_only=True, randomised=False, needs_start=True,
-            claims_convergence=True, lm_options_key="", in_paper=True),
+    _method("woa-lm", "hybrid WOA-LM: whale search, LM refinement, judged hand-off", "WOA-LM",
+            hybrid, ends_in_lm=True, lab_only=False, claims_convergence=True,
+            lm_options_key="lm_options", in_paper=True),
+    _method("lm", "Levenberg-Marquardt from the nominal values", "LM", lm, ends_in_lm=True,
+            lab_only=False, claims_convergence=True, lm_options_key="", in_paper=False),
+    _method("woa", "Whale Optimization Algorithm (Mirjalili & Lewis 2016)", "WOA", woa,
+            ends_in_lm=False, lab_only=False, claims_convergence=False, lm_options_key=None,
+            in_paper=True),
+    _method("two-step", "two-step method (Wei et al. 2014)", "two-step", twostep,
+            options_of=lm.solve, ends_in_lm=False, lab_only=True, claims_convergence=True,
+            lm_options_key="", in_paper=True),
+    _method("li", "Li's method: distortion at the observed points", "Li", li,
+            options_of=lm.solve, ends_in_lm=False, lab_only=True, claims_convergence=True,
+            lm_options_key="", in_paper=True),
 )}
 
 
@@ -144,9 +141,15 @@ def get_method(name: str) -> Method:
             from None
 
 
+def describe(names) -> str:
+    """``name (label)`` of each method, for help texts."""
+    return "; ".join(f"{n}: {METHODS[n].label}" for n in names)
+
+
 def sky_methods() -> tuple[str, ...]:
     """Names of the methods that can fit night-sky data."""
     return tuple(m.name for m in METHODS.values() if not m.lab_only)
 
 
-__all__ = ["METHODS", "Method", "STATUS", "Solver", "SolverResult", "get_method", "sky_methods"]
+__all__ = ["METHODS", "Method", "STATUS", "Solver", "SolverResult", "describe", "get_method",
+           "sky_methods"]
