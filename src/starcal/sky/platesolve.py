@@ -1,0 +1,385 @@
+"""astrometry.net's ``solve-field`` as a plate solver, with a cache of its work files.
+
+Install (Debian or Ubuntu; about 45 packages, 42 MB, no configuration: ``/etc/astrometry.cfg``
+already says ``add_path /usr/share/astrometry`` and ``autoindex``)::
+
+    sudo apt-get install --no-install-recommends astrometry.net astrometry-data-tycho2-10-19-littleendian
+
+Each image is written as a float32 FITS (solve-field's own TIFF path cuts 16 bits to 8) and
+solved with :func:`solve_field_command`'s options.  solve-field exits 0 whether or not the
+field solved: the ``.solved`` file is the test.  Its ``--cpulimit`` is soft (5 CPU s was
+measured to stop after 7.6 and 15 s), so a wall-clock timeout kills the whole process group.
+
+Cache: one folder per image and set of options, ``CACHE/<stem>-<key>``, the key a hash of the
+file's bytes and the options, so that a renamed copy hits and an edited image misses.  An entry
+is solved in a temporary folder and renamed into place when complete, so a killed run leaves
+nothing half-written, and two runs never read each other's partial files.  A field that did not
+solve is cached too (solve-field is deterministic with the same options), a timeout is not.
+
+Every position solve-field writes is FITS-style, (1, 1) the centre of the first pixel; the
+readers here and :mod:`starcal.io.corr` return starcal's 0-based pixels.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import resource
+import shutil
+import signal
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..io.images import Image, image_stem, write_solver_fits
+
+#: The packages that provide solve-field, query-starkd and the Tycho-2 index files.
+PACKAGES = "astrometry.net astrometry-data-tycho2-10-19-littleendian"
+INSTALL_HINT = f"sudo apt-get install --no-install-recommends {PACKAGES}"
+#: Where solve-field's configuration lists its index folders (Debian's path first).
+CONFIG_FILES = ("/etc/astrometry.cfg", "/usr/local/astrometry/etc/astrometry.cfg")
+DEFAULT_INDEX_DIR = "/usr/share/astrometry"
+#: solve-field's soft CPU limit per image, s: a 1024 x 768 field solves in 0.3-0.6 CPU s.
+CPULIMIT_S = 20.0
+#: Wall-clock limit per image, s (the process group is killed after it).
+TIMEOUT_S = 60.0
+#: Bumped whenever the command or the cached files change meaning.
+CACHE_FORMAT = 1
+#: solve-field outputs kept in the cache (``.new``, plots and the temporary FITS are not).
+OUTPUTS = (".axy", ".corr", ".rdls", ".wcs", ".solved", ".match", "-indx.xyls", ".xyls")
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Solver:
+    """The astrometry.net tools and index files found on this machine.
+
+    Attributes
+    ----------
+    solve_field, query_starkd : str
+        Paths of the programs.
+    index_files : tuple of str
+        Every ``index-*.fits`` in the configured index folders.
+    version : str
+    """
+
+    solve_field: str
+    query_starkd: str
+    index_files: tuple[str, ...]
+    version: str
+
+    def densest_index(self) -> str:
+        """The index with the most stars: the smallest scale number (``index-tycho2-10``,
+        362 950 Tycho-2 stars to V_T ≈ 11.6, in the Debian package)."""
+        def scale(path: str) -> tuple[int, str]:
+            m = re.search(r"index-(?:tycho2-)?(\d+)", Path(path).name)
+            return (int(m.group(1)) if m else 10**9, path)
+        return min(self.index_files, key=scale)
+
+
+def index_dirs() -> list[Path]:
+    """The index folders solve-field's configuration names (``add_path``), else the default."""
+    dirs = []
+    for cfg in CONFIG_FILES:
+        try:
+            text = Path(cfg).read_text(encoding="utf-8", errors="replace")
+        except OSError:
+            continue
+        dirs += [Path(m) for m in re.findall(r"^\s*add_path\s+(\S+)", text, re.M)]
+        break
+    return dirs or [Path(DEFAULT_INDEX_DIR)]
+
+
+def find_solver() -> Solver:
+    """The installed astrometry.net, or one :class:`InputError` saying how to install it.
+
+    Raises
+    ------
+    InputError
+        solve-field or query-starkd not on PATH, or no index file in the configured folders.
+    """
+    sf, qs = shutil.which("solve-field"), shutil.which("query-starkd")
+    if sf is None or qs is None:
+        missing = "solve-field" if sf is None else "query-starkd"
+        raise InputError(f"{missing} (astrometry.net) is not installed; --images needs it: "
+                         f"{INSTALL_HINT}")
+    files = sorted(str(p) for d in index_dirs() if d.is_dir() for p in d.glob("index-*.fits"))
+    if not files:
+        where = ", ".join(str(d) for d in index_dirs())
+        raise InputError(f"astrometry.net has no index files (none in {where}); --images needs "
+                         f"them: {INSTALL_HINT}")
+    try:
+        out = subprocess.run([sf, "--version"], capture_output=True, text=True, timeout=30)
+        version = out.stdout.strip() or out.stderr.strip()
+    except (OSError, subprocess.SubprocessError):
+        version = "unknown"
+    return Solver(sf, qs, tuple(files), version)
+
+
+def scale_hint(fov_deg: float | None) -> tuple[float, float]:
+    """Bounds on the image width (deg) for solve-field: ±15 % of ``fov_deg``, else 1-60 deg.
+
+    The wide default solved each of the eight tetra3 images (11.4 deg) in at most 3.8 s wall;
+    with a hint the slowest took 1.1 s.
+    """
+    if fov_deg is None:
+        return 1.0, 60.0
+    return 0.85 * fov_deg, 1.15 * fov_deg
+
+
+def solve_field_command(solver: Solver, image: str, out_dir: str, name: str,
+                        scale_deg: tuple[float, float], cpulimit_s: float = CPULIMIT_S) -> list[str]:
+    """solve-field's arguments.
+
+    ``--fits-image`` skips its image-type sniffing and ``--no-remove-lines --uniformize 0``
+    two Python post-processing steps that star fields do not need (together about 1 s per
+    image); ``--tag-all`` carries the index's magnitudes into the ``.rdls``; ``--keep-xylist``
+    keeps every detected source (the ``.xyls``, for more stars); ``--temp-dir`` keeps temporary
+    files in the entry, so a killed run leaves none in /tmp; no ``.new`` image, no plots.
+    """
+    return [solver.solve_field, image, "--dir", out_dir, "--out", name, "--overwrite",
+            "--no-plots", "--new-fits", "none", "--cpulimit", f"{cpulimit_s:g}",
+            "--scale-units", "degwidth", "--scale-low", f"{scale_deg[0]:g}",
+            "--scale-high", f"{scale_deg[1]:g}", "--fits-image", "--no-remove-lines",
+            "--uniformize", "0", "--crpix-center", "--tag-all",
+            "--keep-xylist", os.path.join(out_dir, name + ".xyls"), "--temp-dir", out_dir]
+
+
+@dataclass(frozen=True)
+class Solve:
+    """What solve-field made of one image.
+
+    Attributes
+    ----------
+    name : str
+        The image's stem.
+    path : str
+        The image file.
+    solved : bool
+    reason : str
+        Why it did not solve, in words ("solved" when it did).
+    folder : str
+        The cache entry holding solve-field's files (``name.corr``, ``name.xyls``, ...).
+    wall_s, cpu_s : float
+        Of the solve-field run (as recorded when it ran, for a cached entry).
+    cached : bool
+        Read from the cache, not solved in this run.
+    """
+
+    name: str
+    path: str
+    solved: bool
+    reason: str
+    folder: str
+    wall_s: float
+    cpu_s: float
+    cached: bool
+
+    def file(self, suffix: str) -> Path:
+        """Path of one of solve-field's outputs (``".corr"``, ``".xyls"``, ...)."""
+        return Path(self.folder) / (self.name + suffix)
+
+
+def cache_key(path: str | os.PathLike, command_options: str) -> str:
+    """SHA-256 (first 16 hex digits) of the file's bytes and the solver options."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    h.update(f"\0{CACHE_FORMAT}\0{command_options}".encode())
+    return h.hexdigest()[:16]
+
+
+def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
+                scale_deg: tuple[float, float], timeout_s: float = TIMEOUT_S,
+                cpulimit_s: float = CPULIMIT_S) -> Solve:
+    """Solve one image with solve-field, or read its cached result.
+
+    Parameters
+    ----------
+    solver : Solver
+    image : Image
+        As read (its ``path`` is hashed for the key, its pixels written for solve-field).
+    cache_dir : path-like
+        The cache folder (created where missing).
+    scale_deg : (float, float)
+        Bounds on the image width, deg (:func:`scale_hint`).
+    timeout_s, cpulimit_s : float
+        Wall-clock limit (the process group is killed) and solve-field's soft CPU limit, s.
+
+    Returns
+    -------
+    Solve
+
+    Raises
+    ------
+    InputError
+        The cache folder cannot be written.
+    """
+    name = image_stem(image.path)
+    opts = f"{solver.version}|{scale_deg[0]:.6g}|{scale_deg[1]:.6g}|{cpulimit_s:g}"
+    cache = Path(cache_dir)
+    entry = cache / f"{name}-{cache_key(image.path, opts)}"
+    record = entry / "solve.json"
+    if record.is_file():
+        try:
+            r = json.loads(record.read_text(encoding="utf-8"))
+            s = Solve(name, image.path, bool(r["solved"]), str(r["reason"]), str(entry),
+                      float(r["wall_s"]), float(r["cpu_s"]), True)
+            if not s.solved or all(s.file(x).is_file() for x in (".corr", ".xyls")):
+                return s
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged entry is solved again
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=cache))
+    except OSError as e:
+        raise InputError(f"--cache {cache}: cannot write there ({e.strerror or e})") from None
+    try:
+        fits_path = write_solver_fits(image, work / f"{name}-input.fits")
+        cmd = solve_field_command(solver, str(fits_path), str(work), name, scale_deg, cpulimit_s)
+        rc, timed_out, log, wall, cpu = _run(cmd, timeout_s)
+        fits_path.unlink(missing_ok=True)
+        solved = (work / f"{name}.solved").is_file() and (work / f"{name}.corr").is_file()
+        reason = _reason(solved, rc, timed_out, log, wall)
+        if timed_out:  # might solve with more time or less load: not cached
+            return Solve(name, image.path, False, reason, str(work), wall, cpu, False)
+        for f in work.iterdir():  # keep the outputs, not solve-field's leftovers
+            if not any(f.name == name + s for s in OUTPUTS):
+                _remove(f)
+        (work / "solve.json").write_text(json.dumps(
+            {"solved": solved, "reason": reason, "wall_s": wall, "cpu_s": cpu, "command": cmd,
+             "image": image.path}, indent=1), encoding="utf-8")
+        try:
+            if entry.exists():
+                shutil.rmtree(entry, ignore_errors=True)
+            os.replace(work, entry)
+        except OSError:  # another run put it there first: use ours for this run
+            entry = work
+        return Solve(name, image.path, solved, reason, str(entry), wall, cpu, False)
+    finally:
+        if work.exists() and work != entry and not (work / "solve.json").is_file():
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def _remove(p: Path) -> None:
+    if p.is_dir():
+        shutil.rmtree(p, ignore_errors=True)
+    else:
+        p.unlink(missing_ok=True)
+
+
+def _run(cmd: list[str], timeout_s: float) -> tuple[int | None, bool, str, float, float]:
+    # (exit code or None, timed out, output, wall s, CPU s of the children).
+    t0 = time.perf_counter()
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            errors="replace", start_new_session=True)
+    timed_out = False
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+        rc: int | None = proc.returncode
+    except subprocess.TimeoutExpired:
+        _kill_group(proc)
+        out, _ = proc.communicate()
+        rc, timed_out = None, True
+    except BaseException:  # Ctrl-C: astrometry-engine must not live on
+        _kill_group(proc)
+        proc.communicate()
+        raise
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+    return rc, timed_out, out or "", time.perf_counter() - t0, cpu
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    # solve-field runs astrometry-engine (and image2xy) as children: kill the whole group.
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+def _reason(solved: bool, rc: int | None, timed_out: bool, log: str, wall: float) -> str:
+    # One line on why a field did not solve, for the image table.
+    if solved:
+        return "solved"
+    if timed_out:
+        return f"solve-field stopped after {wall:.0f} s (timeout)"
+    if rc not in (0, None):
+        last = [ln.strip() for ln in log.strip().splitlines() if ln.strip()][-1:]
+        return f"solve-field failed (exit {rc}): {' '.join(last)[:160]}"
+    if re.search(r"found 0 sources|simplexy: found 0", log):
+        return "no stars detected"
+    return "no astrometric solution (too few stars, or a wrong --fov-deg)"
+
+
+def read_source_list(path: str | os.PathLike) -> tuple[Array, Array, Array]:
+    """x, y (0-based px) and flux of a solve-field source list (``.xyls``, ``.axy``).
+
+    Raises
+    ------
+    InputError
+        Not a readable source list.
+    """
+    from astropy.io import fits
+
+    try:
+        with fits.open(path, memmap=False) as h:
+            d = h[1].data
+            names = {n.upper(): n for n in d.columns.names}
+            x = np.asarray(d[names["X"]], dtype=float) - 1.0
+            y = np.asarray(d[names["Y"]], dtype=float) - 1.0
+            flux = (np.asarray(d[names["FLUX"]], dtype=float) if "FLUX" in names
+                    else np.full(len(x), np.nan))
+    except (OSError, KeyError, IndexError, TypeError, ValueError) as e:
+        raise InputError(f"{path}: not a solve-field source list ({e})") from None
+    return x, y, flux
+
+
+def query_catalogue(solver: Solver, ra_deg: float, dec_deg: float, radius_deg: float,
+                    out_path: str | os.PathLike, timeout_s: float = 30.0
+                    ) -> tuple[Array, Array, Array]:
+    """Catalogue stars within ``radius_deg`` of (RA, Dec) from the densest index (``query-starkd``).
+
+    Returns
+    -------
+    ra_deg, dec_deg, mag : ndarray, shape (M,)
+        J2000 positions, deg, and V_T magnitudes (NaN where the index has none).
+
+    Raises
+    ------
+    InputError
+        query-starkd failed (the message names the index).
+    """
+    from astropy.io import fits
+
+    index = solver.densest_index()
+    cmd = [solver.query_starkd, "-o", str(out_path), "-r", f"{ra_deg:.8f}", "-d",
+           f"{dec_deg:.8f}", "-R", f"{radius_deg:.6f}", "-t", "MAG_VT", index]
+    try:
+        subprocess.run(cmd, check=True, capture_output=True, timeout=timeout_s)
+        with fits.open(out_path, memmap=False) as h:
+            d = h[1].data
+            names = {n.upper(): n for n in d.columns.names}
+            ra = np.asarray(d[names["RA"]], dtype=float)
+            dec = np.asarray(d[names["DEC"]], dtype=float)
+            mag = (np.asarray(d[names["MAG_VT"]], dtype=float) if "MAG_VT" in names
+                   else np.full(len(ra), np.nan))
+    except (OSError, subprocess.SubprocessError, KeyError, IndexError, TypeError) as e:
+        raise InputError(f"{index}: query-starkd could not list its stars ({e})") from None
+    return ra, dec, mag
+
+
+__all__ = ["CPULIMIT_S", "INSTALL_HINT", "PACKAGES", "Solve", "Solver", "TIMEOUT_S",
+           "find_solver", "query_catalogue", "read_source_list", "scale_hint",
+           "solve_field_command", "solve_image"]
