@@ -6,6 +6,7 @@ import argparse
 import math
 import os
 import sys
+import time
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -174,3 +175,33 @@ def sensor_from_args(args) -> Sensor:
 
 def warn(text: str) -> None:
     print(f"starcal: WARNING: {text}", file=sys.stderr)
+
+
+class ProgressBar:
+    """A plain-text progress bar on stderr (redrawn in place on a terminal, else every 10 %).
+
+    Call it with (done, total) after each item; ``noun`` names the items.
+    """
+
+    def __init__(self, stream=None, width: int = 30, noun: str = "data sets") -> None:
+        self.stream = stream or sys.stderr
+        self.width = width
+        self.noun = noun
+        self.t0 = time.perf_counter()
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._last_decile = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        frac = done / total if total else 1.0
+        el = time.perf_counter() - self.t0
+        eta = el / frac - el if frac > 0 else float("nan")
+        n = int(round(frac * self.width))
+        line = (f"[{'#' * n}{'.' * (self.width - n)}] {done}/{total} {self.noun} "
+                f"{el:5.1f} s elapsed, ~{eta:4.0f} s left")
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if done >= total else ""))
+            self.stream.flush()
+        elif int(frac * 10) > self._last_decile or done >= total:
+            self._last_decile = int(frac * 10)
+            self.stream.write(line + "\n")
+            self.stream.flush()

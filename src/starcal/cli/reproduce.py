@@ -7,7 +7,7 @@ import time
 
 from ..errors import InputError
 from ..experiments.paper import DEFAULT_METHODS
-from ._common import HelpFormatter, check_outputs, nonneg_int, positive_int, warn
+from ._common import HelpFormatter, ProgressBar, check_outputs, nonneg_int, positive_int, warn
 
 
 def add_parser(sub) -> None:
@@ -35,32 +35,6 @@ def add_parser(sub) -> None:
     p.add_argument("--experiments", default=None, metavar="NAMES",
                    help="comma-separated subset of noise,size,table2,guess (default all)")
     p.set_defaults(run=run)
-
-
-class ProgressBar:
-    """A plain-text progress bar on stderr (redrawn in place on a terminal, else every 10 %)."""
-
-    def __init__(self, stream=None, width: int = 30) -> None:
-        self.stream = stream or sys.stderr
-        self.width = width
-        self.t0 = time.perf_counter()
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._last_decile = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        frac = done / total if total else 1.0
-        el = time.perf_counter() - self.t0
-        eta = el / frac - el if frac > 0 else float("nan")
-        n = int(round(frac * self.width))
-        line = (f"[{'#' * n}{'.' * (self.width - n)}] {done}/{total} data sets "
-                f"{el:5.1f} s elapsed, ~{eta:4.0f} s left")
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if done >= total else ""))
-            self.stream.flush()
-        elif int(frac * 10) > self._last_decile or done >= total:
-            self._last_decile = int(frac * 10)
-            self.stream.write(line + "\n")
-            self.stream.flush()
 
 
 def _names(text: str | None, option: str) -> list[str] | None:

@@ -5,18 +5,22 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import numpy as np
+
 from ..core.checks import resolve_seed
 from ..core.robust import LOSSES
 from ..errors import InputError
+from ..io.atomic import write_text
 from ..io.corr import SUFFIX, read_corr_files
-from ..io.matches_csv import read_matches_csv
+from ..io.matches_csv import format_matches_csv, read_matches_csv
 from ..metrics import ARCSEC_PER_RAD
 from ..model.sensor import parse_resolution
 from ..sky.fit import check_sky_data, fit_sky, leave_one_image_out, model_free
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
 from ..solvers import sky_methods
-from ._common import HelpFormatter, check_outputs, nonneg_int, positive_float, warn
+from ._common import (HelpFormatter, ProgressBar, check_outputs, make_folder, nonneg_int,
+                      positive_float, warn)
 from .calibrate import exit_code, print_outliers, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
@@ -24,11 +28,18 @@ DEFAULT_LOSS = "cauchy"
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("calibrate-sky", help="calibrate from night-sky star matches",
+    from ..sky.centroids import METHODS as CENTROID_METHODS
+    from ..sky.images import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS
+    from ..sky.platesolve import TIMEOUT_S
+
+    p = sub.add_parser("calibrate-sky", help="calibrate from night-sky star matches or images",
                        description="Calibrate a star sensor's intrinsics from stars matched in "
                        "night-sky images by a plate solver: a matches CSV (image,x_px,y_px,"
-                       "ra_deg,dec_deg[,mag][,sigma_px]) or astrometry.net correspondence files "
-                       "(.corr, one per image, or a folder of them).  Shared intrinsics in pixel "
+                       "ra_deg,dec_deg[,mag][,sigma_px]), astrometry.net correspondence files "
+                       "(.corr, one per image, or a folder of them), or the images themselves "
+                       "(--images: solved with astrometry.net's solve-field, each star "
+                       "re-measured in the image, more catalogue stars found through the fitted "
+                       "model).  Shared intrinsics in pixel "
                        "units (f in px), one attitude per image.  By default every candidate "
                        "distortion model is fitted and the one with the least "
                        "leave-one-image-out error is kept, with a robust (Cauchy) loss because "
@@ -36,13 +47,43 @@ def add_parser(sub) -> None:
                        "calibration did not converge (the JSON is still written, marked "
                        "\"converged\": false).",
                        formatter_class=HelpFormatter)
-    p.add_argument("data", nargs="+", metavar="MATCHES",
-                   help="a matches CSV, or .corr files, or a folder of .corr files")
+    p.add_argument("data", nargs="*", metavar="MATCHES",
+                   help="a matches CSV, or .corr files, or a folder of .corr files (or give "
+                   "--images)")
+    p.add_argument("--images", nargs="+", default=None, metavar="IMAGE",
+                   help="night-sky images (FITS, TIFF, PNG, JPEG; 16-bit kept, colour to "
+                   "luminance) or folders of them, at least two, one sensor: plate-solved with "
+                   "astrometry.net's solve-field (sudo apt-get install "
+                   "--no-install-recommends astrometry.net "
+                   "astrometry-data-tycho2-10-19-littleendian); an image that does not solve "
+                   "is listed and skipped")
+    p.add_argument("--centroids", choices=["auto", *CENTROID_METHODS], default=None,
+                   help="--images: how each star's centroid is measured: gaussian (2-D Gaussian "
+                   "fit, 7x7 px, with its σ as the weight), sep (windowed, sep.winpos), solver "
+                   "(astrometry.net's own); auto chooses by leave-one-image-out error "
+                   f"(default {DEFAULT_CENTROIDS}, the least on the tetra3 images)")
+    p.add_argument("--more-stars", type=nonneg_int("--more-stars"), default=None,
+                   metavar="N", help="--images: passes that project the catalogue through the "
+                   "fitted model, match detected sources and refit (0: only the solver's "
+                   f"matches; default {DEFAULT_MORE_STARS}: a second pass added 1 star of 367 "
+                   "on the tetra3 images)")
+    p.add_argument("--cache", default=None, metavar="DIR",
+                   help="--images: folder for solve-field's work files, so that a second run "
+                   "does not solve again (default .starcal-cache/ beside the first image, or "
+                   "~/.cache/starcal where that folder is not writable)")
+    p.add_argument("--solve-timeout", type=positive_float("--solve-timeout"),
+                   default=TIMEOUT_S, metavar="S",
+                   help="--images: wall-clock limit of solve-field per image, s (then killed)")
+    p.add_argument("--write-matches", default=None, metavar="CSV",
+                   help="write the stars the fit used (its unflagged stars) and their centroids "
+                   "as a matches CSV")
     p.add_argument("--resolution", default=None, metavar="WxH",
                    help="image size in px (required unless the CSV has width_px,height_px or "
-                   "each .corr has its .wcs beside it)")
+                   "each .corr has its .wcs beside it; --images reads it from the images)")
     p.add_argument("--fov-deg", type=positive_float("--fov-deg"), default=None, metavar="DEG",
-                   help="rough horizontal field of view (default: estimated from star pairs)")
+                   help="rough horizontal field of view (default: estimated from star pairs; "
+                   "with --images also solve-field's scale hint, ±15 %%, else it searches "
+                   "1-60 deg)")
     p.add_argument("--model", default="auto", choices=["auto", *CANDIDATES],
                    help="distortion model; auto chooses by leave-one-image-out error")
     p.add_argument("--method", choices=sky_methods(), default="lm",
@@ -81,10 +122,34 @@ def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
 def run(args) -> int:
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
-    inputs = {f"MATCHES ({s})" if len(args.data) > 1 else "MATCHES": s for s in args.data}
-    check_outputs(inputs, {"-o": args.output, "--plot": args.plot, "--report": args.report})
+    if args.images and args.data:
+        raise InputError(f"{args.data[0]}: give either matches (a CSV or .corr files) or "
+                         "--images, not both")
+    if not args.images and not args.data:
+        raise InputError("nothing to calibrate: give a matches CSV, .corr files, or --images")
+    if not args.images:
+        for opt, given in (("--centroids", args.centroids), ("--more-stars", args.more_stars),
+                           ("--cache", args.cache)):
+            if given is not None:
+                raise InputError(f"{opt} applies to --images only")
+    outputs = {"-o": args.output, "--plot": args.plot, "--report": args.report,
+               "--write-matches": args.write_matches}
     resolution = parse_resolution(args.resolution) if args.resolution else None
-    matches = read_matches(args.data, resolution)
+    images = None
+    if args.images:
+        from ..sky.images import default_cache_dir, image_paths
+
+        paths = image_paths(args.images)
+        inputs = {f"--images ({p})": p for p in paths}
+        cache = args.cache if args.cache is not None else (
+            default_cache_dir(paths[0]) if paths else None)
+        check_outputs(inputs, outputs, folders={"--cache": cache})
+        images = _from_images(args, paths, cache, resolution)
+        matches, resolution = images.matches, images.resolution
+    else:
+        inputs = {f"MATCHES ({s})" if len(args.data) > 1 else "MATCHES": s for s in args.data}
+        check_outputs(inputs, outputs)
+        matches = read_matches(args.data, resolution)
     if resolution is None:
         if matches.resolution_px is None:
             raise InputError(f"{args.data[0]}: the file gives no image size; pass "
@@ -126,7 +191,87 @@ def run(args) -> int:
     for w in fit.warnings:
         warn(w)
     write_outputs(fit, args, cv=cv, selection=selection)
+    if args.write_matches:
+        write_text(args.write_matches, matches_text(fit, images))
+        print(f"wrote {args.write_matches} ({int((~fit.flagged).sum())} stars)")
     return exit_code(fit, cv)
+
+
+def _from_images(args, paths, cache, resolution):
+    """The matches of ``--images``: solve, measure, more stars; prints what each step did."""
+    from ..sky.images import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS, matches_from_images
+
+    if len(paths) >= 2:
+        make_folder("--cache", cache)
+    seed = resolve_seed(args.seed)
+    args.seed = seed  # the same seed for the fits that follow
+    bar = ProgressBar(noun="images solved")
+    res = matches_from_images(paths, fov_deg=args.fov_deg, cache_dir=cache,
+                              centroids=args.centroids or DEFAULT_CENTROIDS,
+                              more_stars=(DEFAULT_MORE_STARS if args.more_stars is None
+                                          else args.more_stars),
+                              method=args.method, loss=args.loss, loss_scale=args.loss_scale,
+                              seed=seed, timeout_s=args.solve_timeout, progress=bar)
+    if resolution is not None and tuple(resolution) != tuple(res.resolution):
+        w, h = res.resolution
+        raise InputError(f"--resolution {args.resolution}: the images are {w}x{h} px")
+    print(f"solve-field work files in {cache}")
+    print(solve_table(res))
+    print()
+    if res.choice is not None:
+        print(f"centroids: auto; leave-one-image-out RMS of each method over the "
+              f"{res.choice.stars} stars every method measured and no fit flagged:")
+        print(res.choice.table())
+    print(f"centroids: {res.centroids}" + (
+        f" (σ per star: the fit's own, with {res.sigma_extra_px:.4f} px per axis added: the "
+        "scatter the first fit shows beyond it)" if math.isfinite(res.sigma_extra_px) else
+        " (no σ per star: unweighted)"))
+    for p in res.passes:
+        what = ("solve-field's matches" if p.number == 0 else
+                f"more stars pass {p.number}: +{p.added} (catalogue stars on the detectors "
+                f"{p.counts.get('catalogue on detector', 0)}, matched one to one "
+                f"{p.counts.get('matched one to one', 0)}, new {p.counts.get('new', 0)}, "
+                f"centroid refused {p.counts.get('centroid refused', 0)}, magnitude refused "
+                f"{p.counts.get('magnitude refused', 0)})")
+        print(f"pass {p.number}: {p.stars} stars, {p.flagged} flagged, RMS {p.rms_px:.4f} px "
+              f"(working model {','.join(res.fit.free_names)}); {what}")
+    for r in res.skipped:
+        warn(f"image {r.name} skipped: {r.note}")
+    print()
+    return res
+
+
+def solve_table(res) -> str:
+    """One line per image given: solved, solve time, stars matched, measured, used."""
+    origin = res.origin
+    m = res.matches
+    head = (f"{'image':<40} {'solved':>6} {'solve s':>7} {'matched':>7} {'measured':>8} "
+            f"{'added':>5} {'stars':>5}  note")
+    lines = [head, "-" * len(head)]
+    index = {n: k for k, n in enumerate(m.names)}
+    for r in res.images:
+        s = r.solve
+        k = index.get(r.name)
+        stars = int((m.image == k).sum()) if k is not None else 0
+        added = int(((m.image == k) & (origin > 0)).sum()) if k is not None else 0
+        t = f"{s.wall_s:7.2f}" if s is not None else f"{'-':>7}"
+        note = r.note or ("cached" if s is not None and s.cached else "")
+        lines.append(f"{r.name[:40]:<40} {'yes' if s is not None and s.solved else 'no':>6} {t} "
+                     f"{r.corr_stars:7d} {r.measured:8d} {added:5d} {stars:5d}  {note}")
+    return "\n".join(lines)
+
+
+def matches_text(fit, images=None) -> str:
+    """The matches CSV of the stars ``fit`` used: every star it did not flag."""
+    m = fit.data
+    keep = np.flatnonzero(~fit.flagged)
+    comments = [f"stars of a starcal {fit.method} fit ({fit.loss} loss): the {keep.size} of "
+                f"{len(m)} it did not flag as outliers"]
+    if images is not None:
+        comments.append(f"from {len(m.names)} images, centroids {images.centroids}"
+                        + (f", sigma_px = sqrt(fit sigma^2 + {images.sigma_extra_px:.4f}^2)"
+                           if math.isfinite(images.sigma_extra_px) else ""))
+    return format_matches_csv(m.subset(keep), comments)
 
 
 def image_table(fit, cv) -> str:
@@ -146,4 +291,5 @@ def image_table(fit, cv) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["DEFAULT_LOSS", "add_parser", "image_table", "read_matches", "run"]
+__all__ = ["DEFAULT_LOSS", "add_parser", "image_table", "matches_text", "read_matches", "run",
+           "solve_table"]
