@@ -37,6 +37,9 @@ METHODS = ("gaussian", "sep", "solver")
 HALF_WINDOW = 3
 #: A centroid that moves farther than this from its start (px) is not the star that was meant.
 MAX_SHIFT_PX = 2.0
+#: A Gaussian fit whose own σ exceeds this (px) did not find a star (a degenerate fit; the
+#: tetra3 stars' σ are 0.01-0.13 px, one fit gave 75 px).
+MAX_SIGMA_PX = 0.5
 FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
 
 
@@ -201,8 +204,11 @@ def fit_gaussian(data: ArrayLike, x: ArrayLike, y: ArrayLike, *,
             cov = np.linalg.inv(r.jac.T @ r.jac) * s2
         except np.linalg.LinAlgError:
             continue
+        sigma = math.sqrt(max(0.5 * (cov[1, 1] + cov[2, 2]), 0.0))
+        if not sigma <= MAX_SIGMA_PX:
+            continue
         out.x[n], out.y[n] = xc, yc
-        out.sigma[n] = math.sqrt(0.5 * (cov[1, 1] + cov[2, 2]))
+        out.sigma[n] = sigma
         out.flux[n], out.fwhm[n] = F, FWHM_PER_SIGMA * s
         out.ok[n] = True
     return out

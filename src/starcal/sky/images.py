@@ -286,8 +286,8 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
     Raises
     ------
     InputError
-        Fewer than two images; a file that is not a readable image; images of different sizes;
-        astrometry.net or its index files missing; fewer than two images solved (each listed
+        Fewer than two images; a file that is not a readable image; images of different sizes
+        (all checked before anything is solved); astrometry.net or its index files missing; fewer than two images solved (each listed
         with its reason); an unknown centroid method.
     """
     if centroids != "auto" and centroids not in C.METHODS:
@@ -298,21 +298,22 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
         raise InputError(f"{paths[0] if paths else inputs[0]}: one image only; a night-sky "
                          "calibration needs at least two (each has its own attitude, and "
                          "leave-one-image-out needs one to hold out)")
-    solver = PS.find_solver()
     seed = resolve_seed(seed)
     t0 = time.perf_counter()
     images: list[Image] = []
     records: list[ImageRecord] = []
     scale = PS.scale_hint(fov_deg)
-    for k, p in enumerate(paths):
+    for p in paths:  # every image read and checked before any is solved
         im = read_image(p)
         if images and im.resolution != images[0].resolution:
             w, h = im.resolution
             w0, h0 = images[0].resolution
             raise InputError(f"{p}: the image is {w}x{h} px but {paths[0]} is {w0}x{h0} px; "
                              "all images must come from one sensor at one size")
-        s = PS.solve_image(solver, im, cache_dir, scale_deg=scale, timeout_s=timeout_s)
         images.append(im)
+    solver = PS.find_solver()
+    for k, (p, im) in enumerate(zip(paths, images)):
+        s = PS.solve_image(solver, im, cache_dir, scale_deg=scale, timeout_s=timeout_s)
         records.append(ImageRecord(image_stem(p), str(p), s, used=s.solved,
                                    note="" if s.solved else s.reason))
         if progress is not None:

@@ -1,0 +1,242 @@
+"""``starcal calibrate-sky --images``: the eight tetra3 images end to end, and bad input.
+
+The end-to-end tests need astrometry.net (``.ci/run`` installs it) and shared/data/nightsky;
+without them they are skipped with the reason.  The eight images are solved once per session
+into a temporary cache that the other tests reuse (the cache is keyed by the images' bytes).
+The bad-input tests that need no solver run everywhere.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from starcal.cli import main
+from starcal.io.matches_csv import read_matches_csv
+from starcal.sky import initialise, leave_one_image_out, model_free
+from starcal.sky import platesolve
+
+DATA = Path(__file__).parents[2].parent / "shared" / "data" / "nightsky"
+IMAGES = DATA / "images"
+CEDAR = DATA / "matches.csv"
+RES = (1024, 768)
+HAVE_SOLVER = shutil.which("solve-field") is not None and shutil.which("query-starkd") is not None
+needs_solver = pytest.mark.skipif(
+    not HAVE_SOLVER, reason=f"astrometry.net not installed ({platesolve.INSTALL_HINT})")
+needs_images = pytest.mark.skipif(not IMAGES.is_dir(),
+                                  reason=f"tetra3 images not found at {IMAGES}")
+
+
+def _cli(argv) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as e:  # argparse's own
+            code = int(e.code or 0)
+    return code, out.getvalue(), err.getvalue()
+
+
+def _error_lines(err: str) -> list[str]:
+    """The stderr lines that are not the progress bar's."""
+    return [ln for ln in err.strip().splitlines() if ln and not ln.startswith("[")]
+
+
+def _loio(m, weights=None) -> float:
+    """Leave-one-image-out RMS (px) of matches ``m``: q1 intrinsics fitted to the other images,
+    only the held-out image's attitude fitted; least squares, unweighted (as cedar's 0.167)."""
+    start = initialise(m, RES, 11.4, seed=0)
+    cv = leave_one_image_out(m, RES, model_free(["q1"]), start, seed=0,
+                             weights=np.ones(len(m)) if weights is None else weights)
+    return cv.rms_px
+
+
+@pytest.fixture(scope="session")
+def e2e(tmp_path_factory):
+    """One run of the command on the eight images; its outputs, streams and the cache."""
+    if not HAVE_SOLVER:
+        pytest.skip(f"astrometry.net not installed ({platesolve.INSTALL_HINT})")
+    if not IMAGES.is_dir():
+        pytest.skip(f"tetra3 images not found at {IMAGES}")
+    d = tmp_path_factory.mktemp("images-e2e")
+    paths = {"cache": d / "cache", "json": d / "calib.json", "report": d / "sky.html",
+             "matches": d / "matches.csv"}
+    t0 = time.perf_counter()
+    code, out, err = _cli(["calibrate-sky", "--images", IMAGES, "--fov-deg", "11.4",
+                           "--cache", paths["cache"], "-o", paths["json"], "--report",
+                           paths["report"], "--write-matches", paths["matches"], "--seed", "0"])
+    return dict(paths, code=code, out=out, err=err, seconds=time.perf_counter() - t0)
+
+
+def test_eight_images_end_to_end(e2e):
+    assert e2e["code"] == 0, e2e["err"]
+    out = e2e["out"]
+    print(out)  # the per-image table, the passes, the report: shown with pytest -s
+    # The per-image solve table: all eight solved, each with its matched and final stars.
+    rows = [ln for ln in out.splitlines() if ln.startswith("2019-07-29T204726_Alt")]
+    solve_rows = [ln for ln in rows if " yes " in ln]
+    assert len(solve_rows) == 8
+    assert "centroids: gaussian" in out
+    assert "pass 0: " in out and "pass 1: " in out and "more stars pass 1: +" in out
+    # The fit's own per-image table follows the model selection.
+    assert "chosen: " in out and "leave-one-image-out RMS" in out
+    cal = json.loads(e2e["json"].read_text())
+    assert cal["fit"]["converged"] is True
+    assert e2e["report"].stat().st_size > 10_000
+    # Cold cache, one process, all eight solved: the issue's budget is 30 s on this machine
+    # (measured 9-18 s); 120 s here so that a loaded CI machine does not fail it.
+    assert e2e["seconds"] < 120
+
+
+def test_pass_counts_are_said(e2e):
+    # Star counts per pass (measured: 228 solve-field stars measured, +139 in pass 1).  The
+    # bounds leave room for a different solve-field version without hiding a broken pass.
+    lines = {ln.split(":")[0]: ln for ln in e2e["out"].splitlines() if ln.startswith("pass ")}
+    n0 = int(lines["pass 0"].split()[2])
+    n1 = int(lines["pass 1"].split()[2])
+    assert 180 <= n0 <= 260 and n1 - n0 >= 80
+
+
+def test_written_matches_beat_the_bars(e2e):
+    """The issue's bars: LOIO of the written matches <= 0.155 px on all eight images and <= 0.140
+    px on the images cedar-solve matched (five, not six: matches.csv covers five), where
+    cedar's own matches give 0.167 px.  Measured: 0.115 and 0.118 px."""
+    m = read_matches_csv(e2e["matches"])
+    assert m.n_images == 8 and m.sigma is not None and m.mag is not None
+    cal = json.loads(e2e["json"].read_text())
+    # The stars the fit used: every star it did not flag.
+    assert len(m) == cal["fit"]["n_points"] - len(cal["outliers"]["flagged"])
+    all8 = _loio(m)
+    assert all8 <= 0.155, all8
+    cedar = read_matches_csv(CEDAR)
+    five = m.images([k for k, n in enumerate(m.names) if n in set(cedar.names)])
+    assert five.n_images == 5
+    assert _loio(five) <= 0.140, _loio(five)
+    # The same LOIO on cedar's own matches, so the comparison is like for like.
+    assert 0.160 < _loio(cedar) < 0.175
+
+
+@needs_solver
+@needs_images
+def test_second_run_reads_the_cache_and_auto_says_what_it_chose(e2e, tmp_path):
+    t0 = time.perf_counter()
+    code, out, err = _cli(["calibrate-sky", "--images", IMAGES, "--fov-deg", "11.4",
+                           "--cache", e2e["cache"], "--centroids", "auto", "--more-stars", "0",
+                           "--model", "q1", "--seed", "0"])
+    assert code == 0, err
+    rows = [ln for ln in out.splitlines() if ln.startswith("2019-07-29T204726_Alt")]
+    assert sum(ln.rstrip().endswith("cached") for ln in rows) == 8
+    assert "centroids: auto" in out
+    table = out.split("centroids: auto")[1]
+    for name in ("gaussian", "sep", "solver"):
+        assert name in table
+    # Measured LOIO over the common stars: gaussian 0.114, solver 0.136, sep 0.166.
+    assert "centroids: gaussian" in out
+    assert time.perf_counter() - t0 < 120
+
+
+@needs_solver
+@needs_images
+def test_image_of_empty_sky_is_listed_and_skipped(e2e, tmp_path):
+    from astropy.io import fits
+
+    d = tmp_path / "mix"
+    d.mkdir()
+    for stem in ("Alt40_Azi-135", "Alt60_Azi135"):  # copies: the cache still knows them
+        src = next(IMAGES.glob(f"*{stem}*"))
+        shutil.copy(src, d / src.name)
+    rng = np.random.default_rng(1)
+    fits.PrimaryHDU((1000 + rng.normal(0, 20, (768, 1024))).astype(np.float32)).writeto(
+        d / "empty.fits")
+    code, out, err = _cli(["calibrate-sky", "--images", d, "--fov-deg", "11.4", "--cache",
+                           e2e["cache"], "--more-stars", "0", "--model", "q1", "--seed", "0"])
+    assert code == 0, err
+    row = next(ln for ln in out.splitlines() if ln.startswith("empty "))
+    assert " no " in row and "no astrometric solution" in row
+    assert [ln for ln in _error_lines(err) if "skipped" in ln] == [
+        "starcal: WARNING: image empty skipped: no astrometric solution (too few stars, or a "
+        "wrong --fov-deg)"]
+
+
+@needs_solver
+def test_too_few_images_solve(tmp_path):
+    from astropy.io import fits
+
+    rng = np.random.default_rng(2)
+    for name in ("a", "b"):
+        fits.PrimaryHDU((1000 + rng.normal(0, 20, (300, 400))).astype(np.float32)).writeto(
+            tmp_path / f"{name}.fits")
+    out = tmp_path / "calib.json"
+    code, _, err = _cli(["calibrate-sky", "--images", tmp_path / "a.fits", tmp_path / "b.fits",
+                         "--fov-deg", "11.4", "--cache", tmp_path / "cache", "-o", out])
+    assert code == 2
+    lines = _error_lines(err)
+    assert len(lines) == 1 and "Traceback" not in err
+    assert "only 0 of 2 images solved" in lines[0] and "a: no astrometric solution" in lines[0]
+    assert not out.exists()
+
+
+def _two_images(tmp_path) -> list[Path]:
+    import tifffile
+
+    out = []
+    for name in ("one", "two"):
+        p = tmp_path / f"{name}.tiff"
+        tifffile.imwrite(p, np.full((48, 64), 1000, np.uint16))
+        out.append(p)
+    return out
+
+
+def test_a_file_that_is_not_an_image(tmp_path):
+    imgs = _two_images(tmp_path)
+    junk = tmp_path / "three.tiff"
+    junk.write_text("not an image")
+    out = tmp_path / "calib.json"
+    code, stdout, err = _cli(["calibrate-sky", "--images", *imgs, junk, "-o", out,
+                              "--cache", tmp_path / "cache"])
+    assert code == 2 and stdout == ""
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert "three.tiff" in err and "not a readable image" in err
+    assert not out.exists()
+
+
+def test_a_folder_with_one_image(tmp_path):
+    d = tmp_path / "one"
+    d.mkdir()
+    _two_images(d)[1].unlink()
+    code, stdout, err = _cli(["calibrate-sky", "--images", d, "-o", tmp_path / "c.json"])
+    assert code == 2 and stdout == ""
+    assert len(err.strip().splitlines()) == 1 and "at least two" in err
+    assert not (tmp_path / "c.json").exists() and not (d / ".starcal-cache").exists()
+
+
+def test_no_solver_installed(tmp_path, monkeypatch):
+    imgs = _two_images(tmp_path)
+    monkeypatch.setenv("PATH", str(tmp_path / "nothing-here"))
+    code, stdout, err = _cli(["calibrate-sky", "--images", *imgs, "-o", tmp_path / "c.json",
+                              "--cache", tmp_path / "cache"])
+    assert code == 2 and stdout == ""
+    assert len(err.strip().splitlines()) == 1
+    assert ("sudo apt-get install --no-install-recommends astrometry.net "
+            "astrometry-data-tycho2-10-19-littleendian") in err
+    assert not (tmp_path / "c.json").exists()
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["m.csv", "--images", "a.tiff"], ["not both"]),
+    ([], ["nothing to calibrate"]),
+    (["m.csv", "--centroids", "sep"], ["--centroids applies to --images only"]),
+])
+def test_option_mistakes(argv, words, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = _cli(["calibrate-sky", *argv])
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    for w in words:
+        assert w in err
