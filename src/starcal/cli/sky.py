@@ -72,8 +72,9 @@ def add_parser(sub) -> None:
                    "does not solve again (default .starcal-cache/ beside the first image, or "
                    "~/.cache/starcal where that folder is not writable)")
     p.add_argument("--solve-timeout", type=positive_float("--solve-timeout"),
-                   default=TIMEOUT_S, metavar="S",
-                   help="--images: wall-clock limit of solve-field per image, s (then killed)")
+                   default=None, metavar="S",
+                   help="--images: wall-clock limit of solve-field per image, s, after which "
+                   f"it is killed (default {TIMEOUT_S:g})")
     p.add_argument("--write-matches", default=None, metavar="CSV",
                    help="write the stars the fit used (its unflagged stars) and their centroids "
                    "as a matches CSV")
@@ -129,7 +130,7 @@ def run(args) -> int:
         raise InputError("nothing to calibrate: give a matches CSV, .corr files, or --images")
     if not args.images:
         for opt, given in (("--centroids", args.centroids), ("--more-stars", args.more_stars),
-                           ("--cache", args.cache)):
+                           ("--cache", args.cache), ("--solve-timeout", args.solve_timeout)):
             if given is not None:
                 raise InputError(f"{opt} applies to --images only")
     outputs = {"-o": args.output, "--plot": args.plot, "--report": args.report,
@@ -200,18 +201,24 @@ def run(args) -> int:
 def _from_images(args, paths, cache, resolution):
     """The matches of ``--images``: solve, measure, more stars; prints what each step did."""
     from ..sky.images import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS, matches_from_images
+    from ..sky.platesolve import TIMEOUT_S
 
     if len(paths) >= 2:
         make_folder("--cache", cache)
     seed = resolve_seed(args.seed)
     args.seed = seed  # the same seed for the fits that follow
     bar = ProgressBar(noun="images solved")
+    # The fits between passes: the model asked for, else the richest (the choice comes after).
+    working = model_free(CANDIDATES["full" if args.model == "auto" else args.model])
     res = matches_from_images(paths, fov_deg=args.fov_deg, cache_dir=cache,
+                              working_model=working,
                               centroids=args.centroids or DEFAULT_CENTROIDS,
                               more_stars=(DEFAULT_MORE_STARS if args.more_stars is None
                                           else args.more_stars),
                               method=args.method, loss=args.loss, loss_scale=args.loss_scale,
-                              seed=seed, timeout_s=args.solve_timeout, progress=bar)
+                              seed=seed, progress=bar,
+                              timeout_s=TIMEOUT_S if args.solve_timeout is None
+                              else args.solve_timeout)
     if resolution is not None and tuple(resolution) != tuple(res.resolution):
         w, h = res.resolution
         raise InputError(f"--resolution {args.resolution}: the images are {w}x{h} px")

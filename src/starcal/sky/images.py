@@ -16,10 +16,10 @@ model and fits, as for any matches) with a record of every image and pass.
 
 Centroid σ: the Gaussian fit's own σ (median 0.03 px per axis on the tetra3 stars) misses most
 of the real scatter (0.08 px per axis: atmosphere, PSF shape), and weighting by it alone made
-the held-out error worse (0.151 against 0.141 px).  So each star's σ is
+the held-out error worse (0.150 against 0.141 px).  So each star's σ is
 ``sqrt(σ_fit² + σ_extra²)``, with ``σ_extra`` the per-axis scatter the first fit's residuals
-show beyond the mean σ_fit²; weighting by that was measured no worse than no weights (0.1418 against 0.1413 px
-at σ_extra = 0.05, 0.1413 at 0.1) and it lets faint stars count for less.
+show beyond the mean σ_fit².  Weighting by that was measured no worse than no weights (0.1418
+against 0.1413 px at σ_extra = 0.05, 0.1413 at 0.1), and it lets faint stars count for less.
 """
 
 from __future__ import annotations
