@@ -96,7 +96,7 @@ def test_eight_images_end_to_end(e2e):
 
 
 def test_pass_counts_are_said(e2e):
-    # Star counts per pass (measured: 228 solve-field stars measured, +139 in pass 1).  The
+    # Star counts per pass (measured: 228 solve-field stars measured, +138 in pass 1).  The
     # bounds leave room for a different solve-field version without hiding a broken pass.
     lines = {ln.split(":")[0]: ln for ln in e2e["out"].splitlines() if ln.startswith("pass ")}
     n0 = int(lines["pass 0"].split()[2])

@@ -65,7 +65,7 @@ def add_parser(sub) -> None:
     p.add_argument("--more-stars", type=nonneg_int("--more-stars"), default=None,
                    metavar="N", help="--images: passes that project the catalogue through the "
                    "fitted model, match detected sources and refit (0: only the solver's "
-                   f"matches; default {DEFAULT_MORE_STARS}: a second pass added 1 star of 367 "
+                   f"matches; default {DEFAULT_MORE_STARS}: a second pass added 1 star to 366 "
                    "on the tetra3 images)")
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="--images: folder for solve-field's work files, so that a second run "

@@ -49,7 +49,8 @@ Array = NDArray[np.float64]
 #: The default centroid method: the one with the least leave-one-image-out error on the
 #: eight tetra3 images (README table).
 DEFAULT_CENTROIDS = "gaussian"
-#: Default number of more-star passes: the first added 139 stars to 225, a second 1.
+#: Default number of more-star passes: on the tetra3 images the first added 138 stars to 228,
+#: a second 1.
 DEFAULT_MORE_STARS = 1
 #: A catalogue star within this (arcsec) of one already matched in the image is the same star.
 SAME_STAR_ARCSEC = 2.0
