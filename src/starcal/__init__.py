@@ -11,34 +11,69 @@ Quick use::
     sky = starcal.fit_sky(matches, (1024, 768), starcal.sky.model_free(["q1"]), loss="cauchy")
 
 Both return a :class:`CalibrationResult`; :meth:`Calibration.from_result` takes either.
+
+The names below are loaded on first use (PEP 562), so that ``import starcal`` (and the
+``starcal`` command, before it has set up its signal handlers) does not pay for numpy, scipy and
+numba until something needs them.
 """
 
 from __future__ import annotations
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 __version__ = "0.2.0"
 
-from . import sky
-from .calibration import Calibration
-from .core.crossval import CrossValidation
-from .core.result import CalibrationResult
-from .core.runner import run
-from .errors import ConvergenceError, InputError, StarcalError
-from .io.corr import read_corr_files
-from .io.labcsv import read_lab_csv, write_lab_csv
-from .io.matches_csv import read_matches_csv
-from .lab.data import LabData
-from .lab.fit import calibrate
-from .lab.simulate import PRESETS, Simulation, simulate
-from .metrics import rms, statistical_floor
-from .model.parameters import PARAMETER_NAMES, Parameters
-from .model.sensor import Sensor
-from .sky.data import SkyMatches
-from .sky.fit import fit_sky
-from .solvers import METHODS
+#: Public name -> the module that defines it.
+_EXPORTS = {
+    "Calibration": ".calibration", "CalibrationResult": ".core.result",
+    "ConvergenceError": ".errors", "CrossValidation": ".core.crossval",
+    "InputError": ".errors", "LabData": ".lab.data", "METHODS": ".solvers",
+    "PARAMETER_NAMES": ".model.parameters", "PRESETS": ".lab.simulate",
+    "Parameters": ".model.parameters", "Sensor": ".model.sensor", "Simulation": ".lab.simulate",
+    "SkyMatches": ".sky.data", "StarcalError": ".errors", "calibrate": ".lab.fit",
+    "fit_sky": ".sky.fit", "read_corr_files": ".io.corr", "read_lab_csv": ".io.labcsv",
+    "read_matches_csv": ".io.matches_csv", "rms": ".metrics", "run": ".core.runner",
+    "simulate": ".lab.simulate", "statistical_floor": ".metrics",
+    "write_lab_csv": ".io.labcsv",
+}
+#: Subpackages reachable as attributes (``starcal.sky.model_free``).
+_SUBPACKAGES = ("sky", "lab", "core", "io", "model", "solvers", "experiments")
 
-__all__ = [
-    "Calibration", "CalibrationResult", "ConvergenceError", "CrossValidation", "InputError",
-    "LabData", "METHODS", "PARAMETER_NAMES", "PRESETS", "Parameters", "Sensor", "Simulation",
-    "SkyMatches", "StarcalError", "calibrate", "fit_sky", "read_corr_files", "read_lab_csv",
-    "read_matches_csv", "rms", "run", "simulate", "sky", "statistical_floor", "write_lab_csv",
-]
+__all__ = sorted([*_EXPORTS, "sky"])
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name], __name__), name)
+    elif name in _SUBPACKAGES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value  # once loaded, a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS, *_SUBPACKAGES])
+
+
+if TYPE_CHECKING:  # what static tools see
+    from . import sky
+    from .calibration import Calibration
+    from .core.crossval import CrossValidation
+    from .core.result import CalibrationResult
+    from .core.runner import run
+    from .errors import ConvergenceError, InputError, StarcalError
+    from .io.corr import read_corr_files
+    from .io.labcsv import read_lab_csv, write_lab_csv
+    from .io.matches_csv import read_matches_csv
+    from .lab.data import LabData
+    from .lab.fit import calibrate
+    from .lab.simulate import PRESETS, Simulation, simulate
+    from .metrics import rms, statistical_floor
+    from .model.parameters import PARAMETER_NAMES, Parameters
+    from .model.sensor import Sensor
+    from .sky.data import SkyMatches
+    from .sky.fit import fit_sky
+    from .solvers import METHODS

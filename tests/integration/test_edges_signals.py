@@ -286,3 +286,19 @@ def test_rerun_writes_through_links_and_keeps_permission_bits(tmp_path):
     assert (elsewhere / "report.html").read_text().startswith("<!DOCTYPE html>")
     assert os.stat(out / "summary.csv").st_mode & 0o777 == 0o640
     assert (out / "summary.csv").read_text().startswith("experiment,point")
+
+
+@pytest.mark.parametrize("delay", [0.3, 0.6])
+def test_ctrl_c_in_the_first_moments_is_one_line(delay, tmp_path):
+    # The package loads its modules lazily, so the command installs its handlers before numpy,
+    # scipy and numba are imported: Ctrl-C while they load ends like Ctrl-C anywhere else.
+    p = subprocess.Popen([sys.executable, "-m", "starcal", "demo", "--points", "40", "--out",
+                          str(tmp_path / "out")], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    time.sleep(delay)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    if p.returncode == 0:  # finished before the signal: nothing to judge
+        pytest.skip("the command finished before the signal")
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines() == ["starcal: interrupted"]
