@@ -288,10 +288,12 @@ def test_rerun_writes_through_links_and_keeps_permission_bits(tmp_path):
     assert (out / "summary.csv").read_text().startswith("experiment,point")
 
 
-@pytest.mark.parametrize("delay", [0.3, 0.6])
+@pytest.mark.parametrize("delay", [0.3, 0.6, 0.9, 1.2])
 def test_ctrl_c_in_the_first_moments_is_one_line(delay, tmp_path):
     # The package loads its modules lazily, so the command installs its handlers before numpy,
-    # scipy and numba are imported: Ctrl-C while they load ends like Ctrl-C anywhere else.
+    # scipy and numba are imported: Ctrl-C while they load ends like Ctrl-C anywhere else.  (The
+    # later moments caught CPython re-raising SIGINT at exit, exit -2, before cli.entry ended
+    # the process with os._exit.)
     p = subprocess.Popen([sys.executable, "-m", "starcal", "demo", "--points", "40", "--out",
                           str(tmp_path / "out")], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)

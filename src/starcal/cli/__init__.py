@@ -145,6 +145,23 @@ def _say(text: str) -> None:
         pass
 
 
+def entry() -> None:
+    """The ``starcal`` program (console script and ``python -m starcal``): :func:`main`, then exit.
+
+    After a signal the process ends with ``os._exit`` once :func:`main` has cleaned up and
+    flushed: CPython remembers a KeyboardInterrupt that interrupted code it ran through
+    ``PyRun_*`` (some extension modules do, while they load) and would otherwise re-raise SIGINT
+    at exit, turning exit code 130 into death by signal.
+    """
+    code = main()
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``starcal`` command line.
 
