@@ -115,3 +115,11 @@ def test_a_file_with_one_image(tmp_path, capsys):
     d = json.loads(out.read_text())  # valid JSON: no NaN
     assert d["model_selection"]["rule"].startswith("least BIC")
     assert not any(s.startswith("leave-one-image-out RMS") for s in text.splitlines())
+
+
+@needs_data
+def test_a_field_of_view_no_star_sensor_has_names_the_option(tmp_path, capsys):
+    code, _, err = _cli(["calibrate-sky", MATCHES, "--resolution", "1024x768", "--fov-deg",
+                         "170", "-o", tmp_path / "c.json"], capsys)
+    assert code == 2 and err.startswith("starcal: error: --fov-deg 170:")
+    assert not (tmp_path / "c.json").exists()

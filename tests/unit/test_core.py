@@ -143,3 +143,18 @@ def test_the_runner_times_and_records_the_seed(lab):
 def test_results_are_frozen(lab):
     with pytest.raises(dataclasses.FrozenInstanceError):
         lab[1].rms_px = 0.0
+
+
+def test_the_public_api_resolves():
+    # Every name of __all__ loads (lazily), star-import included, and the README's calls exist.
+    import importlib
+
+    ns: dict = {}
+    exec("from starcal import *", ns)
+    assert set(starcal.__all__) <= set(ns)
+    for name in starcal.__all__:
+        assert getattr(starcal, name) is ns[name]
+    assert callable(starcal.sky.model_free) and callable(starcal.read_matches_csv)
+    assert importlib.import_module("starcal").calibrate is starcal.lab.fit.calibrate
+    with pytest.raises(AttributeError):
+        starcal.no_such_name

@@ -124,7 +124,7 @@ class CalibrationProblem(LeastSquaresProblem, Protocol):
 
     def covariance(self, x: Array, J: Any, s2: float,
                    warnings: list[str]) -> tuple[Array, Array]:
-        """``s² (JᵀJ)⁻¹`` (:func:`~starcal.core.result.covariance_from_jacobian`) split in two.
+        """``s² (JᵀJ)⁻¹`` (:func:`~starcal.core.covariance.covariance_from_jacobian`) split in two.
 
         Returns
         -------

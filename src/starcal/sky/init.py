@@ -63,11 +63,24 @@ def kabsch(s: ArrayLike, c: ArrayLike, weights: ArrayLike | None = None) -> Arra
     return U @ np.diag([1.0, 1.0, d]) @ Vt
 
 
-def focal_from_fov(fov_deg: float, width_px: int) -> float:
-    """``f`` in px of a pinhole whose horizontal field across ``width_px`` is ``fov_deg``."""
+def focal_from_fov(fov_deg: float, width_px: int, height_px: int | None = None) -> float:
+    """``f`` in px of a pinhole whose horizontal field across ``width_px`` is ``fov_deg``.
+
+    Raises
+    ------
+    InputError
+        Naming ``--fov-deg``: not a field a star sensor can have (the model takes half-diagonal
+        fields up to 80°, :class:`~starcal.model.sensor.Sensor`).
+    """
     if not (math.isfinite(fov_deg) and 0 < fov_deg < 179):
         raise InputError(f"--fov-deg {fov_deg!r}: expected a field of view in (0, 179) deg")
-    return (width_px / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+    f = (width_px / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+    half = math.degrees(math.atan(math.hypot(width_px, height_px or width_px) / 2.0 / f))
+    if half > 80.0:
+        raise InputError(f"--fov-deg {fov_deg:g}: a {fov_deg:g} deg horizontal field gives a "
+                         f"half-diagonal field of {half:.0f} deg; a star sensor's is at most "
+                         "80 deg (wrong units?)")
+    return f
 
 
 def pinhole_directions(xy: ArrayLike, f: float, centre: tuple[float, float]) -> Array:
@@ -173,7 +186,7 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
     f_pairs = focal_from_pairs(matches, centre)
     # A given FOV goes first; the star pairs' own f is the fallback for images where it fails
     # (a FOV off by more than the factor-2 bound of f, say).
-    guesses = [focal_from_fov(fov_deg, resolution[0]), f_pairs] if fov_deg is not None \
+    guesses = [focal_from_fov(fov_deg, *resolution), f_pairs] if fov_deg is not None \
         else [f_pairs]
     K = matches.n_images
     R0 = np.empty((K, 3, 3))

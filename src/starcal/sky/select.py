@@ -101,7 +101,10 @@ class Selection:
         lines = [head, "-" * len(head)]
         for c in self.candidates:
             mark = "  <- chosen" if c.name == self.chosen else ""
-            conv = "" if c.fit.success and (c.cv is None or c.cv.converged) else " (NOT CONVERGED)"
+            conv = ("" if c.fit.success and (c.cv is None or c.cv.converged) else
+                    " (NOT CONVERGED)" if not c.fit.converged or not c.cv.converged else
+                    " (not believable: " + (c.fit.diagnosis.causes[0].split(":")[0]
+                                            if c.fit.diagnosis else "see warnings") + ")")
             lines.append(f"{c.name:<8} {','.join(c.fit.free_names):<24} {c.fit.n_free:>3} "
                          f"{c.fit.rms_px:8.4f} {c.fit.rms_arcsec:10.2f} {c.loio_rms_px:8.4f} "
                          f"{c.bic - bmin:7.1f}{conv}{mark}")
