@@ -158,3 +158,22 @@ def test_woa_lm_on_the_sky_does_not_accept_the_wrong_model(distorted):
     # The right model is accepted as the global optimum at once.
     r = hybrid.solve(_problem(distorted, model_free(["q1"])), None, rng=3)
     assert r.info.verdict == "accepted" and r.success
+
+
+@pytest.mark.slow
+def test_robust_stderr_cover_the_truth():
+    # 100 clean skies (10 images × 25 stars, σ 0.15 px, the q1 model true), each fitted with the
+    # Cauchy loss: the stderr must describe the robust estimate's own scatter.  z² of a right
+    # stderr has mean 1; over 100 sets a parameter's mean z² has sd sqrt(2/100) = 0.14, so each
+    # is held to 1 ± 0.45 (3 sd) and their pooled mean (4 correlated parameters) to 1 ± 0.3.
+    # (Measured: 1.09, 0.86, 1.12, 1.02; the robust problem's transformed Jacobian with the
+    # inliers' s² gave 0.83-0.91 times the scatter as stderr, i.e. z² about 0.75.)
+    z2 = []
+    for s in range(100):
+        sim = simulate_sky(10, 25, SIGMA, seed=70_000 + s, truth=Q1_TRUTH)
+        r = fit_sky(sim.matches, RES, Q1, loss="cauchy", seed=1)
+        t = sim.truth.as_dict()
+        z2.append([((r.params[n] - t[n]) / r.stderr[n]) ** 2 for n in Q1])
+    m = np.mean(z2, axis=0)
+    print("mean z² of f, u0, v0, q1 (Cauchy):", np.round(m, 3))
+    assert np.all(np.abs(m - 1) < 0.45) and abs(m.mean() - 1) < 0.3
