@@ -43,6 +43,9 @@ class ComparisonRow:
         Residual evaluations (one per parameter vector) and Jacobians.
     converged : bool
         The method's own convergence claim (WOA never makes one: it spends a budget).
+    believable : bool
+        Converged and passed the diagnosis (:mod:`starcal.core.diagnosis`): a calibration to
+        use.
     message : str
     result : CalibrationResult
     """
@@ -54,6 +57,7 @@ class ComparisonRow:
     nfev: int
     njev: int
     converged: bool
+    believable: bool
     message: str
     result: CalibrationResult = field(repr=False)
 
@@ -133,7 +137,8 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
             sigma = best.sigma_px * math.sqrt(float(np.mean(1.0 / data.n_frames)))
     floor = statistical_floor(sigma, n, p)
     rows = [ComparisonRow(r.method, r.rms_px, r.rms_px / floor if floor > 0 else math.inf, r.time_s,
-                          r.nfev, r.njev, r.success, r.message, r) for r in results]
+                          r.nfev, r.njev, r.converged, r.success, r.message, r)
+            for r in results]
     return Comparison(rows, floor, sigma, source, n, p)
 
 
@@ -143,8 +148,8 @@ def format_table(comp: Comparison) -> str:
             f"{'Jacobians':>9}  converged")
     lines = [head, "-" * len(head)]
     for r in comp.rows:
-        conv = "yes" if r.converged else (
-            "NO" if _RECORDS[r.method].claims_convergence else "no (budget spent)")
+        conv = ("yes" if r.believable else "yes, not believable" if r.converged else
+                "NO" if _RECORDS[r.method].claims_convergence else "no (budget spent)")
         lines.append(f"{r.method:<9} {r.rms:10.5f} {r.rms_over_floor:10.4f} "
                      f"{r.time_s * 1e3:9.1f} {r.nfev:7d} {r.njev:9d}  {conv}")
     src = {"given": "the given σ",

@@ -71,10 +71,33 @@ def test_closed_pipe_ends_quietly(which, files, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("argv", [["simulate", "--points", "100000", "--seed", "1", "-o", "-"],
+                                  ["apply", "truth.json", "--to-vectors", "px.csv"]])
+def test_a_reader_that_stops_early_is_never_a_silent_cut(argv, files, tmp_path):
+    # The reader takes 100 bytes and closes: larger than a pipe's 64 KiB, the output must fail
+    # (exit 141), not end "successfully" with most of it lost (a text stream ignores a short
+    # write of a large piece; starcal writes in pieces that a pipe takes whole).
+    argv = [str(files / a) if a in ("truth.json", "px.csv") else a for a in argv]
+    if argv[0] == "apply":  # 100 000 pixels: several MB of vectors
+        big = tmp_path / "big.csv"
+        big.write_text("x_px,y_px\n" + "\n".join(f"{i % 1000},{i // 1000}"
+                                                   for i in range(100_000)) + "\n")
+        argv[-1] = str(big)
+    p = subprocess.Popen([sys.executable, "-m", "starcal", *argv], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, cwd=tmp_path)
+    head = p.stdout.read(100)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    p.wait(timeout=300)
+    assert len(head) == 100
+    assert p.returncode == 141, err
+    assert "Traceback" not in err and "wrote" not in err
+
+
 def test_head_one_in_a_shell(files, tmp_path):
     # The user's own case: output read by head -1; pipefail shows starcal's code.  Whether the
-    # write fails depends on timing (a pipe may take all 130 kB before head exits: exit 0,
-    # correctly); test_closed_pipe_ends_quietly is the deterministic version.
+    # write fails depends on timing (the pipe may take the whole output before head exits:
+    # exit 0, correctly); test_closed_pipe_ends_quietly is the deterministic version.
     cmd = (f"set -o pipefail; {sys.executable} -m starcal apply {files / 'truth.json'} "
            f"--to-vectors {files / 'px.csv'} | head -1")
     res = subprocess.run(["bash", "-c", cmd], capture_output=True, text=True, cwd=tmp_path,

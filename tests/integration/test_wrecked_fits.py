@@ -123,3 +123,37 @@ def test_a_field_of_view_no_star_sensor_has_names_the_option(tmp_path, capsys):
                          "170", "-o", tmp_path / "c.json"], capsys)
     assert code == 2 and err.startswith("starcal: error: --fov-deg 170:")
     assert not (tmp_path / "c.json").exists()
+
+
+def test_phi3_near_half_a_turn_is_not_a_bound():
+    # φ3's box is the whole circle: a sensor mounted at 180° (φ3 = π) may end at −π, which is
+    # the same mounting, not a parameter pinned on a bound.  (Before: 9 of 20 fits exit 3.)
+    from starcal import calibrate
+    from starcal.lab.simulate import PRESETS
+
+    _, values = PRESETS["paper"]
+    for s in range(4):
+        sim = simulate("paper", n_points=197, noise_px=0.04, seed=s,
+                       truth={**values, "phi3": math.pi})
+        r = calibrate(sim.data, "lm", sensor=sim.sensor)
+        assert r.success and not r.diagnosis.pinned, r.diagnosis
+
+
+def test_a_parameter_resting_on_a_bound_within_the_noise_is_a_note():
+    # σ 0.3 px: v0 (true 997, 26 px from the detector's edge, stderr ~20 px) may rest on the
+    # edge; the data do not put it beyond, so the fit is a calibration and says so in a note.
+    from starcal import calibrate
+
+    sim = simulate("paper", n_points=197, noise_px=0.3, seed=109)
+    r = calibrate(sim.data, "woa-lm", sensor=sim.sensor, seed=1)
+    assert r.diagnosis.pinned == ("v0",) and r.success and not r.diagnosis.causes
+    assert any(w.startswith("v0 = 1023.5 rests on its bound") for w in r.warnings)
+
+
+def test_a_biased_method_is_named_as_the_cause():
+    from starcal import calibrate
+
+    sim = simulate("paper", n_points=197, noise_px=0.02, seed=0)
+    r = calibrate(sim.data, "two-step", sensor=sim.sensor)
+    assert r.converged and not r.success
+    assert "method two-step stops short of the least-squares optimum" in r.diagnosis.causes[0]

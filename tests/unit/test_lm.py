@@ -101,9 +101,13 @@ def test_optimum_outside_the_box_converges_on_the_bound():
     assert res.converged and res.info.active, res.message
     assert res.nit < 200
     assert res.params["u0"] == pytest.approx(1023.5)
-    # Converged, but not a calibration to use: the diagnosis names the pinned parameter.
+    # Converged, but not a calibration to use: the diagnosis names the outlier that put u0
+    # there, and says u0 is on its bound (which the data, with u0's large stderr beside the
+    # tilts, hardly move it from: a note, not itself the cause).
     assert not res.success and res.status == 7 and res.diagnosis.pinned == ("u0",)
-    assert any(w.startswith("u0 = 1023.5 ended on the search box's bounds") for w in res.warnings)
+    assert any(w.startswith("u0 = 1023.5 rests on its bound") for w in res.warnings)
+    assert any("1 outlier(s) (point 0) pull this least-squares fit" in c
+               for c in res.diagnosis.causes)
     # Within the box it is the optimum: the hybrid finds the same cost from no guess.
     hyb = calibrate(bad, "woa-lm", sensor=sim.sensor, seed=3)
     assert hyb.converged and hyb.cost == pytest.approx(res.cost, rel=1e-9)

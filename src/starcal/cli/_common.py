@@ -251,11 +251,24 @@ def write_output(path: PathLike, text: str, stream: TextIO | None = None) -> Non
         See :func:`starcal.io.atomic.atomic_path`.
     """
     if is_stdout(path):
-        out = stream if stream is not None else sys.stdout
-        out.write(text)
-        out.flush()
+        write_stream(stream if stream is not None else sys.stdout, text)
     else:
         write_text(path, text)
+
+
+#: Largest piece written to a stream at once: a pipe takes 64 KiB, and a text stream ignores a
+#: short write of a larger piece, so a reader that closes early would cut the data silently.
+_CHUNK = 1 << 15
+
+
+def write_stream(stream: TextIO, text: str) -> None:
+    """Write ``text`` to ``stream`` in pieces, flushing each, so that a closed pipe is an error
+    (BrokenPipeError) and never a silently truncated output."""
+    for i in range(0, len(text), _CHUNK):
+        stream.write(text[i:i + _CHUNK])
+        stream.flush()
+    if not text:
+        stream.flush()
 
 
 def make_folder(opt: str, path: PathLike) -> Path:

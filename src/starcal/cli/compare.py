@@ -45,6 +45,8 @@ def run(args) -> int:
     for r in comp.rows:
         if not r.converged and RECORDS[r.method].claims_convergence:
             warn(f"{r.method} DID NOT CONVERGE: {r.message}")
+        elif r.converged and not r.believable:
+            warn(f"{r.method} converged but is NOT BELIEVABLE: {r.result.diagnosis.causes[0]}")
     if args.plot:
         out = make_folder("--plot", args.plot)
         from ..plots import residual_map

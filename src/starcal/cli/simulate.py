@@ -17,7 +17,7 @@ from ..lab.simulate import BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memo
 from ..io.atomic import atomic_path
 from ..io.labcsv import format_frames_csv, format_lab_csv
 from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, nonneg_float,
-                      nonneg_int, positive_int)
+                      nonneg_int, positive_int, write_stream)
 
 
 def add_parser(sub) -> None:
@@ -109,5 +109,4 @@ def _write_all(texts: dict[str, str], out) -> None:
                 tmp.write_text(text, encoding="utf-8")
     for path, text in texts.items():
         if is_stdout(path):
-            out.write(text)
-            out.flush()
+            write_stream(out, text)

@@ -1,26 +1,33 @@
 """Is a converged fit believable?  The checks that turn "converged" into "a calibration".
 
 A solver converges to *an* optimum; it can be the wrong one, or the right one of the wrong data.
-After every fit the runner asks three questions; each "no" is a cause in
+After every fit the runner asks these questions; each "no" is a cause in
 :attr:`Diagnosis.causes`, and a result with causes is not a success (the CLI exits 3 and names
 them):
 
 1. **Are the residuals noise, not a pattern?**  The whiteness ``W`` of the residuals (each
    point's against its nearest neighbour on the detector within its image,
-   :class:`starcal.solvers.hybrid.Judge`) is about 1 for noise and far below it where the
-   model leaves a smooth field: wrong units, a flipped axis, a wrong resolution, a missing
-   distortion term.  Measured on clean simulations (lab 30–197 positions, sky 3–10 images of
-   6–24 stars, 300 and 200 data sets each) the least ``W`` was 0.72; on the real tetra3 matches
-   ``W`` = 0.92; a y-flipped sky gives 0.08, right ascension in hours 0.08.  Below
-   :data:`WHITENESS_MIN` (0.5) counts as systematic, where at least :data:`MIN_POINTS` points
-   have a neighbour (the spread of ``W`` is about 0.18 at 30 points).
+   :func:`starcal.solvers.hybrid.whiteness`, over the unflagged points) is about 1 for noise and
+   far below it where the model leaves a smooth field: wrong units, a flipped axis, a wrong
+   resolution, a missing distortion term, or a method that stops short.  Measured on clean
+   simulations (lab 30–197 positions, sky 3–10 images of 6–24 stars, 300 and 200 data sets
+   each) the least ``W`` was 0.72; on the real tetra3 matches ``W`` = 0.92; a y-flipped sky
+   gives 0.08, right ascension in hours 0.08.  Below :data:`WHITENESS_MIN` (0.5) counts as
+   systematic, where at least :data:`MIN_POINTS` points have a neighbour (the spread of ``W``
+   is about 0.18 at 30 points).  Where the method does not end in LM (Li, two-step, WOA) and
+   LM from its answer does reach noise-like residuals, the cause named is the method.
 2. **Do a few points decide the answer?**  After a least-squares fit with flagged outliers (or
    one that failed check 1), an LM refinement with the Cauchy loss starts from it; where it
    flags points and some parameter moves by more than :data:`ROBUST_SHIFT_MAX` (3) of its
    stderr, those outliers, not the data, chose the least-squares answer; they are named.
-3. **Did the optimum stay inside the box?**  Parameters that ended on their bounds.
+3. **Did the optimum stay inside the box?**  A parameter on its bound fails only where the bound
+   binds: where the Gauss-Newton step with it released would go more than
+   :data:`BOUND_BINDING` (3) stderr past it.  A parameter that merely sits there, within the
+   scatter the data allow (noisy data, a term the data barely determine), gets a note.
+   Parameters whose box is the whole circle (φ3) are periodic, never bounded.
 
-Where a check fails the problem adds what it can tell about the likely cause
+Checks 1–3 judge a solver's *optimum*; after a fit that did not converge only the problem's
+hints are given.  Where a check fails the problem adds what it can tell about the likely cause
 (``problem.likely_causes``: angles in radians, right ascension in hours, a mirrored image).
 """
 
@@ -37,6 +44,8 @@ WHITENESS_MIN = 0.5
 MIN_POINTS = 30
 #: Largest shift (robust stderr) of any parameter between least squares and a Cauchy refinement.
 ROBUST_SHIFT_MAX = 3.0
+#: A bound binds where the released Gauss-Newton step goes this many stderr past it.
+BOUND_BINDING = 3.0
 
 
 @dataclass(frozen=True)
@@ -51,15 +60,19 @@ class Diagnosis:
         Largest |least squares − Cauchy refinement| over the free calibration parameters, in
         the refinement's stderr (NaN where not computed: a robust fit, or nothing flagged).
     pinned : tuple of str
-        Free parameters on their bounds.
+        Free parameters on their bounds (periodic ones excepted).
     causes : tuple of str
         One sentence per failed check, with the likely cause where the problem can tell.
+    notes : tuple of str
+        What is worth knowing but fails nothing (a parameter resting on a bound that does not
+        bind; the problem's hints after a fit that did not converge).
     """
 
     whiteness: float
     robust_shift: float
     pinned: tuple[str, ...]
     causes: tuple[str, ...]
+    notes: tuple[str, ...] = ()
 
     @property
     def noise_like(self) -> bool:
@@ -67,7 +80,7 @@ class Diagnosis:
         return not self.causes
 
 
-def diagnose(problem, result, refit=None) -> Diagnosis:
+def diagnose(problem, result, *, solved=None, refit=None, polish=None) -> Diagnosis:
     """Run the checks of the module docstring on ``result``, a fit of ``problem``.
 
     Parameters
@@ -75,25 +88,32 @@ def diagnose(problem, result, refit=None) -> Diagnosis:
     problem : CalibrationProblem
         The plain (least-squares) problem.
     result : CalibrationResult
+    solved : CalibrationProblem, optional
+        The problem the solver minimised (its robust wrapper), for check 3 (default ``problem``).
     refit : callable, optional
-        ``refit(x0) -> CalibrationResult``: the Cauchy LM refinement for check 2 (skipped when
+        ``refit(x0) -> CalibrationResult``: the Cauchy LM refinement of check 2 (skipped when
         None).
+    polish : callable, optional
+        ``polish(x0) -> CalibrationResult``: LM from the answer, for a method that does not end
+        in LM (check 1's second part).
     """
-    from ..solvers.hybrid import nearest_neighbours, whiteness
-
     causes: list[str] = []
-    # Over the unflagged points: one gross outlier alone would pull W towards 1/2, and the
-    # outliers have their own check.
-    keep = ~result.flagged
-    groups = None if problem.groups is None else np.asarray(problem.groups)[keep]
-    nn = nearest_neighbours(np.asarray(problem.positions)[keep], groups)
-    e = result.residuals[keep] * np.asarray(problem.weights)[keep, None]
-    w = (whiteness(e, nn) if np.count_nonzero(nn >= 0) >= MIN_POINTS and np.isfinite(e).all()
-         else math.nan)
-    if w < WHITENESS_MIN:
-        causes.append(f"the residuals are systematic, not noise (whiteness {w:.2f} < "
-                      f"{WHITENESS_MIN:g}): the model does not describe the data")
+    notes: list[str] = []
     shift = math.nan
+    if not result.converged:
+        return Diagnosis(math.nan, shift, (), (), tuple(problem.likely_causes(result)))
+    w = residual_whiteness(problem, result)
+    if w < WHITENESS_MIN:
+        better = polish(result.x) if polish is not None else None
+        if better is not None and residual_whiteness(problem, better) >= WHITENESS_MIN \
+                and better.rms_px < result.rms_px:
+            causes.append(f"the residuals are systematic (whiteness {w:.2f} < {WHITENESS_MIN:g}) "
+                          f"because method {result.method} stops short of the least-squares "
+                          f"optimum: LM from its answer reaches RMS {better.rms_px:.4g} px (from "
+                          f"{result.rms_px:.4g}) with noise-like residuals; use woa-lm or lm")
+        else:
+            causes.append(f"the residuals are systematic, not noise (whiteness {w:.2f} < "
+                          f"{WHITENESS_MIN:g}): the model does not describe the data")
     # The Cauchy refinement asks whether a few points decide the answer: after a least-squares
     # fit with flagged points, or one already found wanting (whose outliers may hide in a
     # wrong answer's large residuals).
@@ -113,16 +133,77 @@ def diagnose(problem, result, refit=None) -> Diagnosis:
                 causes.append(f"{len(robust.outliers)} outlier(s) ({listed}) pull this "
                               f"least-squares fit: {worst} moves by {shift:.1f} stderr when "
                               "they are down-weighted; remove them or use --loss cauchy")
-    x = np.asarray(result.x)
-    on = np.flatnonzero((x <= problem.lower) | (x >= problem.upper))
-    pinned = tuple(problem.free_names[i] for i in on)
-    if pinned:
-        causes.append(", ".join(f"{problem.free_names[i]} = {x[i]:.6g}" for i in on)
-                      + " ended on the search box's bounds: the optimum lies outside it (bad "
-                      "points? wrong nominal values?); the stderr assume the bound is exact")
+    pinned = _pinned(problem, result, solved or problem, causes, notes)
     if causes:
         causes += list(problem.likely_causes(result))
-    return Diagnosis(w, shift, pinned, tuple(causes))
+    return Diagnosis(w, shift, pinned, tuple(causes), tuple(notes))
 
 
-__all__ = ["Diagnosis", "MIN_POINTS", "ROBUST_SHIFT_MAX", "WHITENESS_MIN", "diagnose"]
+def residual_whiteness(problem, result) -> float:
+    """``W`` of a fit's weighted residuals over its unflagged points (NaN where fewer than
+    :data:`MIN_POINTS` of them have a neighbour): one gross outlier alone would pull ``W``
+    towards 1/2, and the outliers have their own check."""
+    from ..solvers.hybrid import nearest_neighbours, whiteness
+
+    keep = ~result.flagged
+    groups = None if problem.groups is None else np.asarray(problem.groups)[keep]
+    nn = nearest_neighbours(np.asarray(problem.positions)[keep], groups)
+    e = result.residuals[keep] * np.asarray(problem.weights)[keep, None]
+    if np.count_nonzero(nn >= 0) < MIN_POINTS or not np.isfinite(e).all():
+        return math.nan
+    return whiteness(e, nn)
+
+
+def _pinned(problem, result, solved, causes: list[str], notes: list[str]) -> tuple[str, ...]:
+    """Check 3: parameters on their bounds, binding (a cause) or resting (a note)."""
+    x = np.asarray(result.x)
+    lo, hi = np.asarray(problem.lower), np.asarray(problem.upper)
+    # An angle whose box is a whole turn (φ3) has no bound at all.
+    periodic = np.array([problem.units.get(n) == "rad" for n in problem.free_names]) & (
+        (hi - lo) >= 2 * math.pi - 1e-9)
+    on = np.flatnonzero(((x <= lo) | (x >= hi)) & ~periodic)
+    if not on.size:
+        return ()
+    past = _released_step(solved, x, result.jac)
+    binding, resting = [], []
+    for i in on:
+        z = past[i] if past is not None else math.inf
+        # The step's sign that leaves the box: beyond the bound it sits on.
+        beyond = z if x[i] >= hi[i] else -z
+        (binding if not beyond <= BOUND_BINDING else resting).append((i, beyond))
+    names = problem.free_names
+    if binding:
+        causes.append(", ".join(f"{names[i]} = {x[i]:.6g}" for i, _ in binding)
+                      + " ended on the search box's bounds, which bind (the data put the optimum"
+                      + (f" {min(b for _, b in binding):.1f}+ stderr" if past is not None else "")
+                      + " beyond them): bad points? wrong nominal values? The stderr assume "
+                      "the bound is exact")
+    for i, b in resting:
+        notes.append(f"{names[i]} = {x[i]:.6g} rests on its bound, {max(b, 0.0):.1f} stderr from "
+                     "where the data alone would put it: within their scatter (the data barely "
+                     "determine it); its stderr assumes the bound")
+    return tuple(names[i] for i in on)
+
+
+def _released_step(solved, x, J) -> np.ndarray | None:
+    """The Gauss-Newton step from ``x`` with every bound released, in stderr of each parameter
+    (signed), or None where there is no dense Jacobian (structured problems)."""
+    if J is None:
+        return None
+    r, J = solved.residuals_and_jacobian(x)
+    if not (np.isfinite(r).all() and np.isfinite(J).all()):
+        return None
+    m, P = J.shape
+    norms = np.sqrt(np.einsum("ij,ij->j", J, J))
+    norms[norms == 0] = 1.0
+    U, S, Vt = np.linalg.svd(J / norms, full_matrices=False)
+    good = S > 1e-12 * S[0]
+    step = -(Vt[good].T @ ((U[:, good].T @ r) / S[good])) / norms
+    s2 = float(r @ r) / max(m - P, 1)
+    var = ((Vt[good].T ** 2) / S[good] ** 2).sum(axis=1) / norms ** 2 * s2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return step / np.sqrt(var)
+
+
+__all__ = ["BOUND_BINDING", "Diagnosis", "MIN_POINTS", "ROBUST_SHIFT_MAX", "WHITENESS_MIN",
+           "diagnose"]

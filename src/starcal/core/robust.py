@@ -405,8 +405,8 @@ def assess(problem, x: Array, loss: str = "linear") -> Assessment:
         named = "; ".join(o.where() for o in outliers[:5]) + ("; ..." if len(outliers) > 5 else "")
         head = (f"{len(outliers)} {data.point_noun}(s) lie more than {fl.threshold:.3g} robust σ "
                 f"({fl.sigma_px:.3g} px) from the model ({named})")
-        warnings = (head + (" and pull this least-squares fit; remove them or use a robust "
-                            "loss (--loss cauchy)" if loss == "linear" else
+        warnings = (head + ("; a robust loss (--loss cauchy) keeps such points from pulling a "
+                            "least-squares fit" if loss == "linear" else
                             f"; the {loss} loss keeps them from pulling the fit"),)
     if loss != "linear":
         keep = ~fl.flagged

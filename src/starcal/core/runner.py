@@ -104,14 +104,19 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
     def refit(x):  # the Cauchy refinement that asks whether outliers decide the answer
         return run(problem, "lm", x0=x, loss="cauchy", weight_source=weight_source, check=False)
 
-    diag = diagnose(problem, result, refit)
+    def polish(x):  # LM from a method's answer: does the method stop short?
+        return run(problem, "lm", x0=x, weight_source=weight_source, check=False)
+
+    diag = diagnose(problem, result, solved=solved, refit=refit,
+                    polish=None if record.ends_in_lm or loss != "linear" else polish)
+    warnings = result.warnings + diag.notes + diag.causes
     if diag.noise_like:
-        return dataclasses.replace(result, diagnosis=diag)
+        return dataclasses.replace(result, diagnosis=diag, warnings=warnings)
     failed = result.success
     return dataclasses.replace(
         result, diagnosis=diag, success=False, status=7 if failed else result.status,
         message=(f"{result.message}; but {diag.causes[0]}" if failed else result.message),
-        warnings=result.warnings + diag.causes)
+        warnings=warnings)
 
 
 __all__ = ["run"]

@@ -143,14 +143,15 @@ def run_task(task: Task) -> TaskResult:
         except Exception as e:  # noqa: BLE001 - recorded and reported loudly, not hidden
             row.update(rms_px=math.nan, floor_px=statistical_floor(sigma, task.n_points,
                                                                    nominal.n_free),
-                       model_error_px=math.nan, converged=False, success=False, nit=0,
+                       model_error_px=math.nan, converged=False, believable=False, success=False, nit=0,
                        nfev=0, time_ms=(time.perf_counter() - t0) * 1e3,
                        error=f"{type(e).__name__}: {e}")
             rows.append(row)
             continue
         row.update(
             rms_px=res.rms_px, floor_px=statistical_floor(sigma, res.n_points, res.n_free),
-            model_error_px=grid.error(res.parameters.values), converged=bool(res.success),
+            model_error_px=grid.error(res.parameters.values), converged=bool(res.converged),
+            believable=bool(res.success),
             success=bool(res.rms_px <= SUCCESS_TOLERANCE * ref.rms_px), nit=res.nit, nfev=res.nfev,
             time_ms=res.time_s * 1e3, error="")
         rows.append(row)

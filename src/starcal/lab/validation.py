@@ -82,7 +82,12 @@ class Validation:
         is small beside σ on any set-up that determines the parameters).  Flagged positions are
         reported as outliers instead.
     p_value : float
-        ``P(χ²_{2 N_in} > chi2)``: the chance of so large a misfit if the data fit.
+        The chance of so large a misfit if the data fit: ``P(χ²_{2 N_in} > chi2)`` where σ is
+        given, and ``P(F(2 N_in, ν) > chi2 / 2 N_in)`` where σ is the calibration's own estimate
+        with ``ν = 2N − P`` degrees of freedom (its sampling error would otherwise make the
+        test fire far more often than stated: measured 2.2 % instead of 0.1 % with χ²).
+    sigma_dof : float
+        ν (infinite where σ is given).
     """
 
     rms: float
@@ -94,6 +99,7 @@ class Validation:
     source: str
     chi2: float = math.nan
     p_value: float = math.nan
+    sigma_dof: float = math.inf
 
     @property
     def fits(self) -> bool | None:
@@ -136,12 +142,18 @@ def validate(calibration: Calibration, data: LabData, *,
         raise InputError(f"{data.row_label(i)}: turntable angles ({math.degrees(data.theta1[i]):g}, "
                          f"{math.degrees(data.theta2[i]):g}) deg put the star behind the sensor")
     resid = pred.T - data.xy
+    # Degrees of freedom of σ: infinite where it is given, 2N − P of the calibration's own fit
+    # where its noise_px is used (an estimate: the test is then an F test, not χ²).
+    sigma_dof = math.inf
     if sigma_px is not None:
         sig = np.full(len(data), float(sigma_px))
     elif data.sigma is not None:
         sig = data.sigma
     else:
         sig = np.full(len(data), float(calibration.fit.get("noise_px") or math.nan))
+        fit = calibration.fit
+        if fit.get("n_points") and fit.get("n_free") is not None:
+            sigma_dof = 2 * int(fit["n_points"]) - int(fit["n_free"])
     q = np.zeros(len(data))
     cov = _file_covariance(calibration, params.free_names)
     if cov is not None and params.n_free:
@@ -150,9 +162,15 @@ def validate(calibration: Calibration, data: LabData, *,
     flags = flag_outliers(resid, resid)
     keep = ~flags.flagged
     chi2 = float(np.sum(np.sum(resid[keep] ** 2, axis=1) / (sig * sig + q / 2)[keep]))
-    p = float(stats.chi2.sf(chi2, 2 * int(keep.sum()))) if math.isfinite(chi2) else math.nan
+    n2 = 2 * int(keep.sum())
+    if not math.isfinite(chi2):
+        p = math.nan
+    elif math.isinf(sigma_dof) or sigma_dof <= 0:
+        p = float(stats.chi2.sf(chi2, n2))
+    else:
+        p = float(stats.f.sf(chi2 / n2, n2, sigma_dof))
     return Validation(rms(resid), resid, len(data), float(np.sqrt(np.mean(sig * sig))),
-                      expected, flags, data.source, chi2, p)
+                      expected, flags, data.source, chi2, p, sigma_dof)
 
 
 def _file_covariance(calibration: Calibration, names: tuple[str, ...]) -> Array | None:

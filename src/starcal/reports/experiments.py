@@ -26,8 +26,7 @@ from ..io.atomic import atomic_path, output_target, pause_point, write_text
 TRIAL_COLUMNS = ("experiment", "point", "x", "trial", "method", "noise_px", "n_frames",
                  "effective_noise_px", "n_points", "guess_error", "data_seed", "solver_seed",
                  "rms_px", "floor_px", "optimum_rms_px", "noise_ms_px2", "model_error_px",
-                 "converged",
-                 "success", "nit", "nfev", "time_ms", "error")
+                 "converged", "believable", "success", "nit", "nfev", "time_ms", "error")
 SUMMARY_COLUMNS = ("experiment", "point", "x", "method", "n_points", "effective_noise_px",
                    "n_trials", "n_failed", "rms_px", "rms_sd_px", "floor_px", "rms_over_floor",
                    "ratio_sd", "optimum_rms_px", "rms_over_optimum", "model_error_px", "crb_px",
