@@ -59,21 +59,21 @@ def __dir__() -> list[str]:
 
 
 if TYPE_CHECKING:  # what static tools see
-    from . import sky
-    from .calibration import Calibration
-    from .core.crossval import CrossValidation
-    from .core.result import CalibrationResult
-    from .core.runner import run
-    from .errors import ConvergenceError, InputError, StarcalError
-    from .io.corr import read_corr_files
-    from .io.labcsv import read_lab_csv, write_lab_csv
-    from .io.matches_csv import read_matches_csv
-    from .lab.data import LabData
-    from .lab.fit import calibrate
-    from .lab.simulate import PRESETS, Simulation, simulate
-    from .metrics import rms, statistical_floor
-    from .model.parameters import PARAMETER_NAMES, Parameters
-    from .model.sensor import Sensor
-    from .sky.data import SkyMatches
-    from .sky.fit import fit_sky
-    from .solvers import METHODS
+    from . import sky  # noqa: F401
+    from .calibration import Calibration  # noqa: F401
+    from .core.crossval import CrossValidation  # noqa: F401
+    from .core.result import CalibrationResult  # noqa: F401
+    from .core.runner import run  # noqa: F401
+    from .errors import ConvergenceError, InputError, StarcalError  # noqa: F401
+    from .io.corr import read_corr_files  # noqa: F401
+    from .io.labcsv import read_lab_csv, write_lab_csv  # noqa: F401
+    from .io.matches_csv import read_matches_csv  # noqa: F401
+    from .lab.data import LabData  # noqa: F401
+    from .lab.fit import calibrate  # noqa: F401
+    from .lab.simulate import PRESETS, Simulation, simulate  # noqa: F401
+    from .metrics import rms, statistical_floor  # noqa: F401
+    from .model.parameters import PARAMETER_NAMES, Parameters  # noqa: F401
+    from .model.sensor import Sensor  # noqa: F401
+    from .sky.data import SkyMatches  # noqa: F401
+    from .sky.fit import fit_sky  # noqa: F401
+    from .solvers import METHODS  # noqa: F401
