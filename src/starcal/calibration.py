@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .core.pointing import PointingMap, covariance_from_file, pointing_sigma
 from .errors import ConvergenceError, InputError
 from .io import calibration_json
 from .model import camera
@@ -121,6 +122,91 @@ class Calibration:
             raise InputError("a direction has V3 <= 0: it is behind the sensor")
         x, y = camera.project(V, *self._intrinsics())
         return np.stack([x, y], axis=-1)
+
+    # -- uncertainty (starcal.core.pointing) -------------------------------------------------
+    def covariance(self) -> tuple[Array, tuple[str, ...]]:
+        """The free parameters' covariance the file holds: ``correlation ⊙ (σ σᵀ)``.
+
+        Returns
+        -------
+        cov : ndarray, shape (P, P)
+            In the units of :attr:`parameters`; infinite where a stderr is null (undetermined).
+        names : tuple of str, length P
+            The free parameters (``correlation.names``).
+
+        Raises
+        ------
+        InputError
+            The file has no ``correlation`` (a simulation's truth), or it is malformed: names
+            that are not strings with a stderr, a matrix that is not P x P numbers or null.
+        """
+        c = self.extra.get("correlation")
+        if c is None:
+            raise InputError(f"{self.source}: no \"correlation\" of the free parameters: the "
+                             "file holds no covariance (a simulation's truth?), so it says "
+                             "nothing about its uncertainty")
+        names = c.get("names") if isinstance(c, dict) else None
+        matrix = c.get("matrix") if isinstance(c, dict) else None
+        if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+            raise InputError(f"{self.source}: correlation.names must be a list of parameter "
+                             "names")
+        missing = [n for n in names if n not in self.stderr]
+        if missing:
+            raise InputError(f"{self.source}: correlation.names: {missing[0]} has no stderr")
+        P = len(names)
+        ok = (isinstance(matrix, list) and len(matrix) == P
+              and all(isinstance(r, list) and len(r) == P for r in matrix)
+              and all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool))
+                      for r in matrix for v in r))
+        if not ok:
+            raise InputError(f"{self.source}: correlation.matrix must be {P} x {P} numbers "
+                             "(or null)")
+        return covariance_from_file(matrix, [self.stderr[n] for n in names]), tuple(names)
+
+    def pointing_uncertainty(self, x: ArrayLike, y: ArrayLike, relative: bool = True) -> Array:
+        """The 1σ angle (arcsec) between the true and the calibrated direction of a star at
+        pixel (x, y), from the covariance the file holds (delta method;
+        :mod:`starcal.core.pointing`).
+
+        Parameters
+        ----------
+        x, y : array_like, shape (...)
+            Pixels (x the column, y the row, (0, 0) the centre of the top-left pixel).
+        relative : bool
+            True: after the single rotation that best aligns the calibrated with the true
+            directions over the whole detector (the geometry between stars that an attitude
+            solution sees).  False: absolute, in the sensor frame (what a known mounting of
+            the sensor would add).
+
+        Returns
+        -------
+        ndarray, shape (...)
+            arcsec; NaN where the undistortion does not converge, inf where the file's
+            covariance is undetermined (a null stderr).
+
+        Raises
+        ------
+        InputError
+            No or a malformed covariance in the file (see :meth:`covariance`); a model that
+            cannot be inverted over its own detector.
+        """
+        cov, names = self.covariance()
+        try:
+            return pointing_sigma(x, y, self._intrinsics(), cov, names,
+                                  self.sensor.resolution_px, relative=relative)
+        except ValueError as e:
+            raise InputError(f"{self.source}: {e}") from None
+
+    @property
+    def pointing_map(self) -> PointingMap | None:
+        """The map the file stores (``pointing_uncertainty``), or None where it has none."""
+        v = self.extra.get("pointing_uncertainty")
+        if not isinstance(v, dict):
+            return None
+        arr = lambda k: np.array([[np.nan if t is None else t for t in row]  # noqa: E731
+                                  for row in v[k]], dtype=float)
+        return PointingMap(np.asarray(v["x_px"], dtype=float), np.asarray(v["y_px"], dtype=float),
+                           arr("absolute_arcsec"), arr("relative_arcsec"))
 
     # -- files (starcal.io.calibration_json) -------------------------------------------
     @property

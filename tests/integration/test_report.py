@@ -65,10 +65,10 @@ def test_page_is_self_contained_and_has_its_parts(fitted, tmp_path):
     # No external resource of any kind: no URL except the embedded data URIs.
     assert not re.search(r"(src|href)=\"(?!data:)", text)
     assert "http://" not in text and "https://" not in text
-    assert text.count("data:image/png;base64,") == 2
+    assert text.count("data:image/png;base64,") == 3
     for part in ('id="parameters"', 'id="correlation"', 'id="correlation-warnings"',
                  'id="outliers"', 'id="residual-map"', 'id="distortion-field"',
-                 'id="cross-validation"'):
+                 'id="cross-validation"', 'id="pointing-map"', 'id="pointing"'):
         assert part in text, part
     # The warning names the pairs the paper's geometry cannot separate.
     warn = text.split('id="correlation-warnings"')[1].split("</div>")[0]
@@ -103,7 +103,7 @@ def test_chromium_renders_every_part(fitted, tmp_path):
     assert m, "the probe did not run: " + run.stdout[:500]
     fields = dict(kv.split("=", 1) for kv in m.group(1).split(";"))
     images = dict((s.split(":")[0], s.split(":")[1:]) for s in fields["images"].split(","))
-    for name in ("residual-map", "distortion-field"):
+    for name in ("residual-map", "distortion-field", "pointing-map"):
         w, h = map(int, images[name][0].split("x"))
         assert w > 300 and h > 300 and images[name][1] == "true", (name, images[name])
     assert int(fields["params_rows"]) == 15  # header + 14 parameters
@@ -130,4 +130,4 @@ def test_cli_report(tmp_path, capsys):
                  str(rep)]) == 0
     assert f"wrote {rep}" in capsys.readouterr().out
     text = rep.read_text()
-    assert 'id="cross-validation"' in text and text.count("data:image/png;base64,") == 2
+    assert 'id="cross-validation"' in text and text.count("data:image/png;base64,") == 3

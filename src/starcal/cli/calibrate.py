@@ -11,6 +11,8 @@ JSON), t chosen so that pure noise has any position flagged with probability 0.0
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..calibration import Calibration
 from ..core.robust import FALSE_ALARM_RATE, LOSSES
 from ..errors import InputError
@@ -113,6 +115,7 @@ def _run(args, out) -> int:
         fl = statistical_floor(args.noise, res.n_points, res.n_free)
         print(f"statistical floor at σ = {args.noise:g} px: {fl:.5f} px; RMS / floor = "
               f"{res.rms_px / fl:.4f}")
+    print_pointing(res)
     if res.loss != "linear":
         print(f"loss {res.loss}, scale {res.loss_scale:.4g} px")
     print_outliers(res)
@@ -152,6 +155,17 @@ def load_truth(path, sensor) -> dict[str, float]:
                          f"{cal.sensor.pixel_size_mm[0]:g} mm; this fit's parameters are in mm "
                          f"on {sensor.pixel_size_mm[0]:g} mm pixels, so they cannot be compared")
     return cal.parameters
+
+
+def print_pointing(res) -> None:
+    """The pointing-uncertainty line of a fit (lab or sky): median and worst relative value,
+    absolute range (:mod:`starcal.core.pointing`)."""
+    from ..core.pointing import result_map
+
+    try:
+        print(result_map(res).summary())
+    except (ValueError, np.linalg.LinAlgError) as e:
+        print(f"pointing uncertainty: not computed ({e})")
 
 
 def print_outliers(res) -> None:

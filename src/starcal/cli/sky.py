@@ -33,7 +33,7 @@ from ..sky.select import CANDIDATES, select_model
 from ..solvers import describe, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
                       make_folder, nonneg_int, positive_float, warn)
-from .calibrate import check_plot, exit_code, print_outliers, write_outputs
+from .calibrate import check_plot, exit_code, print_outliers, print_pointing, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
 DEFAULT_LOSS = "cauchy"
@@ -205,6 +205,7 @@ def _run(args, out) -> int:
               "arcsec" + ("" if cv.inliers.all() else
                           f" over the {int(cv.inliers.sum())} unflagged stars "
                           f"({cv.rms_px:.4f} px over all)"))
+    print_pointing(fit)
     print()
     print(image_table(fit, cv))
     print_outliers(fit)

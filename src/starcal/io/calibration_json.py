@@ -22,7 +22,10 @@ unit: mm on a turntable, pixel units on the sky); ``correlation`` (names and mat
 parameters); ``outliers`` (``threshold_robust_sigma``, its ``false_alarm_rate`` over the whole
 data set, and the ``flagged`` points, each with its
 index, file line, centroid, residual in px and in robust σ, and the turntable angles or the image
-and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS).  Night-sky files also
+and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS); ``pointing_uncertainty``
+(the 1σ angle between the true and the calibrated direction of a star on a grid over the
+detector, :mod:`starcal.core.pointing`: ``x_px``, ``y_px``, ``absolute_arcsec`` and
+``relative_arcsec``, rows following ``y_px``, and the ``alignment`` the relative map uses).  Night-sky files also
 hold ``attitudes`` (one rotation per image), ``attitude_convention`` and, after a model
 selection, ``model_selection``.  A night-sky file's parameters are f, u0, v0, q1, q2, p1, p2 in
 pixel units, with ``pixel_size_mm`` [1, 1].
@@ -90,6 +93,9 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
         "outliers": {"threshold_robust_sigma": result.outlier_threshold,
                      "false_alarm_rate": FALSE_ALARM_RATE,
                      "flagged": [jsonable(dataclasses.asdict(o)) for o in result.outliers]}}
+    pointing = _pointing_of(result)
+    if pointing is not None:
+        extra["pointing_uncertainty"] = pointing
     if cv is not None:
         extra["cross_validation"] = {
             "scheme": cv.scheme, "k": cv.k, "rms_px": cv.rms_px,
@@ -253,6 +259,8 @@ def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
     unknown = [k for k in params if k not in PARAMETER_NAMES]
     extra = {k: v for k, v in d.items()
              if k not in ("format", "sensor", "parameters", "stderr", "fit")}
+    if extra.get("pointing_uncertainty") is not None:
+        extra["pointing_uncertainty"] = check_pointing(extra["pointing_uncertainty"], source)
     if unknown:
         extra.setdefault("unknown_parameters", unknown)
     return Calibration(sensor, params, stderr, dict(fit), extra, source)
@@ -338,6 +346,62 @@ def _check_fit_value(v: Any, key: str, kind: str, source: str) -> None:
         raise InputError(f"{source}: {where} must be {want} or null, got {v!r}")
 
 
+def _pointing_of(result) -> dict[str, Any] | None:
+    # The map from the result's own covariance; none where the model cannot be inverted over
+    # its detector (a wrecked fit: the diagnosis says why).
+    from ..core.pointing import result_map
+
+    try:
+        return result_map(result).to_json()
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+
+
+def check_pointing(v: Any, source: str) -> dict[str, Any]:
+    """The ``pointing_uncertainty`` object of a file, type-checked.
+
+    ``x_px`` and ``y_px``: at least 2 finite, increasing numbers; ``absolute_arcsec`` and
+    ``relative_arcsec``: one list per ``y_px`` of one number >= 0 (or null: undetermined) per
+    ``x_px``.  Other keys are kept as they are.
+
+    Raises
+    ------
+    InputError
+        Naming ``source`` and the entry.
+    """
+    where = "pointing_uncertainty"
+    if not isinstance(v, dict):
+        raise InputError(f"{source}: \"{where}\" must be an object, got {_type_name(v)}")
+    out = dict(v)
+    axes = {}
+    for k in ("x_px", "y_px"):
+        a = v.get(k)
+        if not isinstance(a, list) or len(a) < 2:
+            raise InputError(f"{source}: {where}.{k} must be a list of at least 2 numbers, got "
+                             f"{_type_name(a)}")
+        vals = [_number(x, f"{where}.{k}[{i}]", source) for i, x in enumerate(a)]
+        if any(b <= a_ for a_, b in zip(vals, vals[1:])):
+            raise InputError(f"{source}: {where}.{k} must increase")
+        axes[k] = out[k] = vals
+    nx, ny = len(axes["x_px"]), len(axes["y_px"])
+    for k in ("absolute_arcsec", "relative_arcsec"):
+        rows = v.get(k)
+        if not isinstance(rows, list) or len(rows) != ny:
+            raise InputError(f"{source}: {where}.{k} must be a list of {ny} rows (one per "
+                             f"y_px), got {_type_name(rows)}"
+                             + (f" of {len(rows)}" if isinstance(rows, list) else ""))
+        grid = []
+        for i, row in enumerate(rows):
+            if not isinstance(row, list) or len(row) != nx:
+                raise InputError(f"{source}: {where}.{k}[{i}] must be a list of {nx} numbers "
+                                 "(one per x_px)")
+            grid.append([None if x is None else
+                         _number(x, f"{where}.{k}[{i}][{j}]", source, nonneg=True)
+                         for j, x in enumerate(row)])
+        out[k] = grid
+    return out
+
+
 def jsonable(v: Any) -> Any:
     # JSON has no inf/NaN: an undetermined stderr is written as null.
     if isinstance(v, np.ndarray):
@@ -355,4 +419,4 @@ def jsonable(v: Any) -> Any:
     return v
 
 
-__all__ = ["FORMAT", "dumps", "from_dict", "from_result", "jsonable", "load", "save", "to_dict"]
+__all__ = ["FORMAT", "check_pointing", "dumps", "from_dict", "from_result", "jsonable", "load", "save", "to_dict"]

@@ -4,7 +4,8 @@ self-contained HTML page for lab and night-sky calibrations alike.
 The page holds the parameter table with uncertainties, the correlation matrix (with a warning
 for pairs the data barely separate), the flagged outliers, the cross-validation, the residual
 map of all points (and, on the sky, of each image), the distortion field and, on the sky, the
-per-image table and the model-selection table.  Images are embedded as base64 PNG, the style
+per-image table and the model-selection table, and the pointing-uncertainty map (the relative
+1σ direction error as a heat map, the absolute figure beside it).  Images are embedded as base64 PNG, the style
 sheet is inline: the file needs nothing else, works offline and can be mailed around.  It is
 written atomically.
 """
@@ -94,8 +95,9 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
     ----------
     result : CalibrationResult
     images : dict
-        Data URIs of ``"residuals"``, ``"distortion"`` and, on the sky, ``"images"`` (the
-        per-image residual maps).
+        Data URIs of ``"residuals"``, ``"distortion"``, ``"pointing"`` (the heat map) and, on
+        the sky, ``"images"`` (the per-image residual maps); ``"pointing_map"``: the
+        :class:`~starcal.core.pointing.PointingMap` beside the heat map (optional).
     title : str
     cv : CrossValidation, optional
     selection : starcal.sky.select.Selection, optional
@@ -199,6 +201,10 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         out += _table(rows, ["image", "stars", "flagged", "RMS px", "RMS arcsec", "held-out px",
                              "boresight RA deg", "Dec deg"], table_id="images")
 
+    pm = images.get("pointing_map")
+    if pm is not None:
+        out += _pointing_section(pm, images.get("pointing"))
+
     out.append("<h2>Residual map</h2>")
     out.append(f"<img id=\"residual-map\" alt=\"residual map\" src=\"{images['residuals']}\">")
     if "images" in images:
@@ -213,6 +219,34 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
     return "\n".join(out) + "\n"
 
 
+def _pointing_section(pmap, uri: str | None) -> list[str]:
+    # The relative map as a heat map with the absolute figure beside it.
+    out = ["<h2>Pointing uncertainty</h2>"]
+    if not pmap.finite:
+        out.append("<p class=\"warning\" id=\"pointing\">Not determined: the covariance of "
+                   "the intrinsics is not finite.</p>")
+        return out
+    worst, wx, wy = pmap.worst_relative()
+    lo, hi = pmap.absolute_range()
+    rows = [["between stars (relative), median", f"{pmap.median_relative():.3g}"],
+            ["between stars (relative), worst", f"{worst:.3g} at ({wx:.0f}, {wy:.0f}) px"],
+            ["absolute (sensor frame)", f"{lo:.4g}" if f"{lo:.4g}" == f"{hi:.4g}"
+             else f"{lo:.4g} – {hi:.4g}"]]
+    out.append("<p>The 1σ angle between the true and the calibrated direction of a star imaged "
+               "at a pixel, from the covariance of the intrinsics (delta method). "
+               "<i>Relative</i>: after the single rotation that best aligns the calibrated "
+               "with the true directions over the whole detector: the geometry between stars "
+               "that an attitude solution uses. <i>Absolute</i>: in the sensor frame; the "
+               "difference is an alignment (boresight) error of the sensor.</p>")
+    out.append("<div style=\"display:flex;gap:1.5em;align-items:flex-start\">")
+    if uri is not None:
+        out.append(f"<img id=\"pointing-map\" alt=\"relative pointing uncertainty map\" "
+                   f"style=\"max-width:65%\" src=\"{uri}\">")
+    out += _table(rows, ["1σ", "arcsec"], table_id="pointing")
+    out.append("</div>")
+    return out
+
+
 def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: Any = None,
                  title: str | None = None, source: str | None = None) -> None:
     """Write the self-contained HTML report of a calibration (lab or sky), atomically.
@@ -225,7 +259,9 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
     selection : starcal.sky.select.Selection, optional
     title, source : str, optional
     """
+    from ..core.pointing import result_map
     from ..plots.distortion import distortion_field
+    from ..plots.pointing import pointing_heat_map
     from ..plots.residuals import residual_map, residual_maps
 
     data = result.data
@@ -245,7 +281,16 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
             residual_maps(pngs["images"], data.xy, result.residuals, data.image,
                           list(result.sky.image_names), result.sensor.resolution_px,
                           flagged=result.flagged)
-        images = {k: _png_data_uri(p) for k, p in pngs.items()}
+        try:
+            pmap = result_map(result)
+        except (ValueError, np.linalg.LinAlgError):  # a model not invertible over its detector
+            pmap = None
+        if pmap is not None and pmap.finite:
+            pngs["pointing"] = Path(tmp) / "pointing.png"
+            pointing_heat_map(pngs["pointing"], pmap, result.sensor.resolution_px,
+                              principal_point=(result.params["u0"], result.params["v0"]))
+        images: dict[str, Any] = {k: _png_data_uri(p) for k, p in pngs.items()}
+        images["pointing_map"] = pmap
     write_text(path, render_html(result, images, title=title, cv=cv, selection=selection,
                                  source=source))
 

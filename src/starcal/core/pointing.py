@@ -1,0 +1,513 @@
+"""Pointing uncertainty: how well a calibration knows the direction of a star seen at a pixel.
+
+A star imaged at pixel (x, y) is seen in the direction ``d(x, y; θ) = unproject(x, y; θ)``
+(unit vector, sensor frame; :func:`starcal.model.camera.unproject`), θ the intrinsics.  An
+error δθ of the calibrated intrinsics turns that direction by ``δd = G δθ`` (delta method);
+at a fixed pixel ``p(d; θ) = (x, y)`` stays put, so
+
+    0 = A δd + B δθ   =>   G = −A⁺ B,   A⁺ = Aᵀ (A Aᵀ)⁻¹,
+
+with ``A = ∂p/∂V`` (2 x 3) and ``B = ∂p/∂θ`` (2 x P) from
+:func:`starcal.model.camera.project_with_jacobian`.  The projection is homogeneous of degree 0
+in ``V`` (``A d = 0``), so the columns of ``G`` are perpendicular to ``d``: ``|δd|`` is the
+angle between the true and the calibrated direction.  With ``C`` the covariance of the
+intrinsics:
+
+- **absolute**: ``σ_abs² = tr(G C Gᵀ)``, the 1σ angle (rad) in the sensor frame;
+- **relative**: the errors minus the single small rotation ``ω × d`` that best aligns the
+  calibrated with the true directions, least squares uniformly over the whole detector:
+  ``G' = G − H (Σ_a H_aᵀ H_a)⁻¹ Σ_a H_aᵀ G_a`` with ``H = −[d]×`` and ``σ_rel² = tr(G' C G'ᵀ)``.
+  This is the geometry between stars that an attitude solution uses; the rotation removed is
+  an alignment (boresight) error of the sensor.  The alignment points ``a`` are the cell
+  centres of a :data:`ALIGNMENT_CELLS`-a-side partition of the detector
+  (:func:`alignment_points`: the midpoint rule of the area average), not the nodes of the
+  output grid: nodes on the edges over-weight the edges, and changed the relative map by 10 %
+  (17 x 17) to 40 % (5 x 5) in the research prototype.
+
+``C`` is the **marginal** covariance of the intrinsics: their rows and columns of the fit's
+covariance.  A lab fit also estimates the installation angles φ, which do not enter
+pixel -> direction but are strongly correlated with u0, v0 (a tilt shifts the image like a moved
+principal point); leaving them out of the covariance marginalises over them, which is right
+(holding them fixed, conditioning, would understate the absolute figure by orders of
+magnitude).  A sky fit's covariance is the intrinsics' block already.
+
+Units: the intrinsics in the units of the calibration (mm-based for the lab, pixel units with
+``Dx = Dy = 1`` on the sky) and the covariance in the same; angles in rad inside, arcsec where
+a name says so.  Pure functions on numpy arrays (no matplotlib, no files).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..metrics import ARCSEC_PER_RAD
+from ..model import camera
+from ..model.parameters import INTRINSIC
+from ..model.rotations import skew
+
+Array = NDArray[np.float64]
+
+#: Grid nodes of the stored map along the detector's longer side (17 x 17 on 1024 x 1024,
+#: 17 x 13 on 1024 x 768): bicubic interpolation of it is within 0.04 % (absolute) and 0.3 %
+#: (relative) of the map at any pixel, bilinear within 3.4 / 4.7 % (research measurement).
+GRID_NODES = 17
+#: Cells of the alignment partition along the detector's longer side (the relative map moves
+#: by less than 1 % from 32 to 128 cells).
+ALIGNMENT_CELLS = 32
+#: How the relative map aligns, as the calibration JSON records it.
+ALIGNMENT_TEXT = (f"the single rotation that best aligns the calibrated with the true directions, "
+                  f"least squares over the cell centres of a {ALIGNMENT_CELLS}-cell-a-side "
+                  "partition of the whole detector")
+
+
+def _cells(resolution: tuple[int, int], n_long: int) -> tuple[int, int]:
+    w, h = resolution
+    if w >= h:
+        return n_long, max(2, round(n_long * h / w))
+    return max(2, round(n_long * w / h)), n_long
+
+
+def map_grid(resolution: tuple[int, int], n_long: int = GRID_NODES) -> tuple[Array, Array]:
+    """The nodes of the stored map: first to last pixel centre, about square spacing.
+
+    Parameters
+    ----------
+    resolution : (int, int)
+        Detector (width, height), px.
+    n_long : int
+        Nodes along the longer side (at least 2).
+
+    Returns
+    -------
+    x_px : ndarray, shape (nx,)
+    y_px : ndarray, shape (ny,)
+        Columns and rows, px ((0, 0) is the centre of the top-left pixel).
+    """
+    w, h = resolution
+    n_long = max(2, int(n_long))
+    if w >= h:
+        nx, ny = n_long, max(2, 1 + round((n_long - 1) * (h - 1) / (w - 1)))
+    else:
+        nx, ny = max(2, 1 + round((n_long - 1) * (w - 1) / (h - 1))), n_long
+    return np.linspace(0.0, w - 1.0, nx), np.linspace(0.0, h - 1.0, ny)
+
+
+def alignment_points(resolution: tuple[int, int],
+                     n_long: int = ALIGNMENT_CELLS) -> tuple[Array, Array]:
+    """Cell centres of an about square-celled partition of the whole detector, flattened.
+
+    The detector's area runs from −0.5 to w − 0.5 px; the centres are the midpoint rule of its
+    uniform area average, over which the relative map's rotation is fitted.
+
+    Parameters
+    ----------
+    resolution : (int, int)
+        Detector (width, height), px.
+    n_long : int
+        Cells along the longer side.
+
+    Returns
+    -------
+    x, y : ndarray, shape (K,)
+        px.
+    """
+    w, h = resolution
+    nx, ny = _cells(resolution, n_long)
+    xs = -0.5 + (np.arange(nx) + 0.5) * w / nx
+    ys = -0.5 + (np.arange(ny) + 0.5) * h / ny
+    X, Y = np.meshgrid(xs, ys)
+    return X.ravel(), Y.ravel()
+
+
+def intrinsic_columns(names: Sequence[str]) -> tuple[list[int], tuple[str, ...]]:
+    """Which of ``names`` are intrinsics (:data:`~starcal.model.parameters.INTRINSIC`).
+
+    Returns
+    -------
+    index : list of int
+        Positions in ``names`` of the intrinsics.
+    kept : tuple of str
+        Their names, in the order of ``names``.
+    """
+    idx = [i for i, n in enumerate(names) if n in INTRINSIC]
+    return idx, tuple(names[i] for i in idx)
+
+
+def marginal_covariance(covariance: ArrayLike, names: Sequence[str]) -> tuple[Array,
+                                                                               tuple[str, ...]]:
+    """The intrinsics' rows and columns of a covariance (the marginal covariance).
+
+    Parameters
+    ----------
+    covariance : array_like, shape (P, P)
+        Over the free parameters ``names`` (intrinsics, installation or beam angles).
+    names : sequence of str, length P
+
+    Returns
+    -------
+    C : ndarray, shape (K, K)
+    kept : tuple of str, length K
+        The intrinsics, in the order of ``names``.
+    """
+    C = np.asarray(covariance, dtype=float)
+    if C.shape != (len(names), len(names)):
+        raise ValueError(f"covariance of shape {C.shape} for {len(names)} names")
+    idx, kept = intrinsic_columns(names)
+    return C[np.ix_(idx, idx)], kept
+
+
+def direction_jacobian(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
+                       names: Sequence[str]) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """Unit directions of pixels and their derivatives by the intrinsics at a fixed pixel.
+
+    Parameters
+    ----------
+    x, y : array_like, shape (M,)
+        Pixels, px.
+    intrinsics : sequence of float, length 9
+        ``f, u0, v0, q1, q2, p1, p2, Dx, Dy`` (:data:`~starcal.model.parameters.INTRINSIC`
+        order; units of the calibration).
+    names : sequence of str, length P
+        The intrinsics to differentiate by.
+
+    Returns
+    -------
+    V : ndarray, shape (M, 3)
+        Unit sensor-frame directions.
+    G : ndarray, shape (M, 3, P)
+        ``∂V/∂θ`` at fixed pixel (rad per unit of each parameter); each column ⟂ ``V``.
+    ok : ndarray of bool, shape (M,)
+        Where the undistortion converged (elsewhere ``V`` and ``G`` are NaN).
+    """
+    vals = [float(v) for v in intrinsics]
+    x = np.atleast_1d(np.asarray(x, dtype=float)).ravel()
+    y = np.atleast_1d(np.asarray(y, dtype=float)).ravel()
+    un = camera.unproject(x, y, *vals)
+    ok = np.asarray(un.converged, dtype=bool)
+    V = np.where(ok[:, None], un.V, np.nan)
+    cols = [INTRINSIC.index(n) for n in names]
+    if not cols:
+        return V, np.zeros((len(x), 3, 0)), ok
+    pr = camera.project_with_jacobian(np.where(ok[:, None], V, [0.0, 0.0, 1.0]), *vals)
+    A = pr.d_dV  # (M, 2, 3)
+    B = pr.d_dintrinsics[..., cols]  # (M, 2, P)
+    At = np.swapaxes(A, -1, -2)
+    G = -At @ np.linalg.solve(A @ At, B)
+    G[~ok] = np.nan
+    return V, G, ok
+
+
+def remove_rotation(V: ArrayLike, G: ArrayLike, V_align: ArrayLike,
+                    G_align: ArrayLike) -> Array:
+    """Take the best-fitting rotation out of linearised direction errors.
+
+    For every δθ, ``G' δθ`` is ``G δθ`` minus ``ω × V``, ``ω`` minimising
+    ``Σ_a |G_a δθ − ω × V_a|²`` over the alignment points (equal weights).
+
+    Parameters
+    ----------
+    V : array_like, shape (M, 3)
+        Unit directions of the points to evaluate.
+    G : array_like, shape (M, 3, P)
+        Their direction derivatives (:func:`direction_jacobian`).
+    V_align, G_align : array_like, shapes (K, 3) and (K, 3, P)
+        The alignment points' (:func:`alignment_points`).
+
+    Returns
+    -------
+    ndarray, shape (M, 3, P)
+    """
+    V = np.asarray(V, dtype=float)
+    G = np.asarray(G, dtype=float)
+    Va = np.asarray(V_align, dtype=float)
+    Ga = np.asarray(G_align, dtype=float)
+    Ha = -skew(Va)  # ω × V = −[V]× ω
+    Hat = np.swapaxes(Ha, -1, -2)
+    HtH = np.einsum("mij,mjk->ik", Hat, Ha)
+    HtG = np.einsum("mij,mjp->ip", Hat, Ga)
+    omega = np.linalg.solve(HtH, HtG)  # (3, P)
+    return G + skew(V) @ omega
+
+
+def angle_sigma(G: ArrayLike, C: ArrayLike) -> Array:
+    """``sqrt(tr(G C Gᵀ))`` per point: the 1σ angle (rad) of ``G δθ`` for δθ ~ (0, C).
+
+    Parameters
+    ----------
+    G : array_like, shape (..., 3, P)
+    C : array_like, shape (P, P)
+
+    Returns
+    -------
+    ndarray, shape (...)
+        ``inf`` where ``C`` is not finite on a column ``G`` uses (an undetermined parameter).
+    """
+    G = np.asarray(G, dtype=float)
+    C = np.asarray(C, dtype=float)
+    if C.size and not np.isfinite(C).all():
+        return np.full(G.shape[:-2], np.inf)
+    with np.errstate(invalid="ignore"):
+        return np.sqrt(np.maximum(np.einsum("...ip,pq,...iq->...", G, C, G), 0.0))
+
+
+def operators(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float], names: Sequence[str],
+              resolution: tuple[int, int], n_align: int = ALIGNMENT_CELLS
+              ) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """Absolute and rotation-free direction derivatives at pixels.
+
+    Parameters
+    ----------
+    x, y : array_like, shape (M,)
+        Evaluation pixels, px.
+    intrinsics, names
+        As :func:`direction_jacobian`.
+    resolution : (int, int)
+        Detector (width, height), px, for the alignment points.
+    n_align : int
+        Alignment cells along the longer side.
+
+    Returns
+    -------
+    G, G_rel : ndarray, shape (M, 3, P)
+    ok : ndarray of bool, shape (M,)
+        Where the undistortion converged.
+
+    Raises
+    ------
+    ValueError
+        The undistortion fails at an alignment point (the model is not invertible over its
+        own detector).
+    """
+    V, G, ok = direction_jacobian(x, y, intrinsics, names)
+    Va, Ga, ok_a = direction_jacobian(*alignment_points(resolution, n_align), intrinsics, names)
+    if not ok_a.all():
+        raise ValueError("the distortion model cannot be inverted over the whole detector")
+    return G, remove_rotation(V, G, Va, Ga), ok
+
+
+def pointing_sigma(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
+                   covariance: ArrayLike, names: Sequence[str], resolution: tuple[int, int],
+                   *, relative: bool = True, n_align: int = ALIGNMENT_CELLS) -> Array:
+    """The 1σ angle (arcsec) between the true and the calibrated direction at pixels.
+
+    Parameters
+    ----------
+    x, y : array_like, shape (...)
+        Pixels (x the column, y the row), px.
+    intrinsics : sequence of float, length 9
+        Calibrated ``f, u0, v0, q1, q2, p1, p2, Dx, Dy``.
+    covariance : array_like, shape (P, P)
+        Over the free parameters ``names``; its intrinsics' block is used (marginal).
+    names : sequence of str, length P
+    resolution : (int, int)
+        Detector (width, height), px.
+    relative : bool
+        After the rotation that best aligns the directions over the detector (True), or in the
+        sensor frame (False).
+    n_align : int
+        Alignment cells along the longer side.
+
+    Returns
+    -------
+    ndarray, shape (...)
+        arcsec; NaN where the undistortion does not converge, inf where the covariance is not
+        finite.
+    """
+    shape = np.broadcast(np.asarray(x), np.asarray(y)).shape
+    xb, yb = (np.broadcast_to(np.asarray(a, dtype=float), shape).ravel() for a in (x, y))
+    C, kept = marginal_covariance(covariance, names)
+    G, Gr, ok = operators(xb, yb, intrinsics, kept, resolution, n_align)
+    s = angle_sigma(Gr if relative else G, C) * ARCSEC_PER_RAD
+    return np.where(ok, s, np.nan).reshape(shape)
+
+
+@dataclass(frozen=True)
+class PointingMap:
+    """The pointing-uncertainty maps of a calibration on a grid over the detector.
+
+    Attributes
+    ----------
+    x_px : ndarray, shape (nx,)
+    y_px : ndarray, shape (ny,)
+        Grid columns and rows, px.
+    absolute_arcsec : ndarray, shape (ny, nx)
+        1σ angle between the true and the calibrated direction, sensor frame (rows follow
+        ``y_px``).
+    relative_arcsec : ndarray, shape (ny, nx)
+        The same after the rotation that best aligns them over the detector.
+    """
+
+    x_px: Array
+    y_px: Array
+    absolute_arcsec: Array
+    relative_arcsec: Array
+
+    @property
+    def finite(self) -> bool:
+        """Whether every value is a number (not an undetermined covariance)."""
+        return bool(np.isfinite(self.absolute_arcsec).all()
+                    and np.isfinite(self.relative_arcsec).all())
+
+    def median_relative(self) -> float:
+        """Median of the relative map over the grid, arcsec."""
+        return float(np.median(self.relative_arcsec))
+
+    def worst_relative(self) -> tuple[float, float, float]:
+        """The largest relative value (arcsec) and its pixel (x, y)."""
+        r = np.where(np.isfinite(self.relative_arcsec), self.relative_arcsec, np.inf)
+        i, j = np.unravel_index(int(np.argmax(r)), r.shape)
+        return float(r[i, j]), float(self.x_px[j]), float(self.y_px[i])
+
+    def absolute_range(self) -> tuple[float, float]:
+        """Smallest and largest absolute value over the grid, arcsec."""
+        return float(np.min(self.absolute_arcsec)), float(np.max(self.absolute_arcsec))
+
+    def summary(self) -> str:
+        """One line: the median and worst relative values, the absolute range."""
+        if not self.finite:
+            return ("pointing uncertainty: not determined (the covariance of the intrinsics is "
+                    "not finite)")
+        worst, wx, wy = self.worst_relative()
+        lo, hi = self.absolute_range()
+        absolute = f"{lo:.4g}" if f"{lo:.4g}" == f"{hi:.4g}" else f"{lo:.4g}-{hi:.4g}"
+        return (f"pointing uncertainty (1σ): between stars (relative) median "
+                f"{self.median_relative():.3g} arcsec, worst {worst:.3g} arcsec at pixel "
+                f"({wx:.0f}, {wy:.0f}); absolute (sensor frame) {absolute} arcsec")
+
+    def to_json(self, digits: int = 6) -> dict[str, Any]:
+        """The calibration JSON's ``pointing_uncertainty`` object: plain lists, values to
+        ``digits`` significant digits, null where a value is not finite."""
+        return {"x_px": _plain(self.x_px, 10), "y_px": _plain(self.y_px, 10),
+                "absolute_arcsec": _plain(self.absolute_arcsec, digits),
+                "relative_arcsec": _plain(self.relative_arcsec, digits),
+                "alignment": ALIGNMENT_TEXT}
+
+
+def _plain(a: ArrayLike, digits: int) -> list:
+    a = np.asarray(a, dtype=float)
+    if a.ndim > 1:
+        return [_plain(row, digits) for row in a]
+    return [float(f"{v:.{digits}g}") if math.isfinite(v) else None for v in a.tolist()]
+
+
+def pointing_map(intrinsics: Sequence[float], covariance: ArrayLike, names: Sequence[str],
+                 resolution: tuple[int, int], *, n_long: int = GRID_NODES,
+                 n_align: int = ALIGNMENT_CELLS) -> PointingMap:
+    """Absolute and relative maps on :func:`map_grid` of the detector.
+
+    Parameters
+    ----------
+    intrinsics : sequence of float, length 9
+    covariance : array_like, shape (P, P)
+    names : sequence of str, length P
+    resolution : (int, int)
+        Detector (width, height), px.
+    n_long : int
+        Grid nodes along the longer side.
+    n_align : int
+        Alignment cells along the longer side.
+
+    Returns
+    -------
+    PointingMap
+
+    Raises
+    ------
+    ValueError
+        The model cannot be inverted over the detector.
+    """
+    xs, ys = map_grid(resolution, n_long)
+    X, Y = np.meshgrid(xs, ys)
+    C, kept = marginal_covariance(covariance, names)
+    G, Gr, ok = operators(X.ravel(), Y.ravel(), intrinsics, kept, resolution, n_align)
+    if not ok.all():
+        raise ValueError("the distortion model cannot be inverted over the whole detector")
+    a = angle_sigma(G, C) * ARCSEC_PER_RAD
+    r = angle_sigma(Gr, C) * ARCSEC_PER_RAD
+    return PointingMap(xs, ys, a.reshape(X.shape), r.reshape(X.shape))
+
+
+def result_map(result, n_long: int = GRID_NODES) -> PointingMap:
+    """:func:`pointing_map` of a :class:`~starcal.core.result.CalibrationResult` (lab or sky)."""
+    return pointing_map(result.parameters.intrinsics(), result.covariance, result.free_names,
+                        result.sensor.resolution_px, n_long=n_long)
+
+
+def covariance_from_file(correlation: ArrayLike, stderr: Sequence[float | None]) -> Array:
+    """The covariance a calibration file implies: ``ρ_ij σ_i σ_j``.
+
+    Parameters
+    ----------
+    correlation : array_like, shape (P, P)
+        NaN (or None) where undefined.
+    stderr : sequence of float or None, length P
+        None (undetermined) counts as infinite.
+
+    Returns
+    -------
+    ndarray, shape (P, P)
+        Infinite where a stderr is.
+    """
+    sd = np.array([math.inf if s is None else float(s) for s in stderr], dtype=float)
+    rho = np.array([[math.nan if v is None else float(v) for v in row]
+                    for row in np.asarray(correlation, dtype=object)], dtype=float)
+    rho = rho.reshape(len(sd), len(sd))
+    with np.errstate(invalid="ignore"):
+        cov = rho * np.outer(sd, sd)
+    # A diagonal whose stderr is finite is σ² whatever a lost correlation entry says.
+    fin = np.isfinite(sd)
+    cov[np.diag_indices_from(cov)] = np.where(fin, sd * sd, math.inf)
+    cov[~np.isfinite(cov)] = math.inf
+    return cov
+
+
+# -- actual errors, where the truth is known (simulations, Monte Carlo) ----------------------
+def angles_between(U: ArrayLike, V: ArrayLike) -> Array:
+    """Angle (rad) between unit vectors, ``atan2(|U × V|, U·V)``; shape ``(...)``."""
+    U = np.asarray(U, dtype=float)
+    V = np.asarray(V, dtype=float)
+    return np.arctan2(np.linalg.norm(np.cross(U, V), axis=-1), np.sum(U * V, axis=-1))
+
+
+def pointing_errors(true_intrinsics: Sequence[float], calibrated_intrinsics: Sequence[float],
+                    x: ArrayLike, y: ArrayLike, resolution: tuple[int, int], *,
+                    n_align: int = ALIGNMENT_CELLS) -> tuple[Array, Array]:
+    """The actual angle errors of a calibration at pixels: absolute, and relative.
+
+    Relative: after the rotation (Kabsch) that best aligns the calibrated with the true
+    directions over :func:`alignment_points`, as the maps define it.
+
+    Parameters
+    ----------
+    true_intrinsics, calibrated_intrinsics : sequence of float, length 9
+    x, y : array_like, shape (M,)
+        Pixels, px.
+    resolution : (int, int)
+    n_align : int
+
+    Returns
+    -------
+    absolute, relative : ndarray, shape (M,)
+        rad.
+    """
+    from ..sky.init import kabsch  # Wahba's problem, solved once in the package
+
+    xa, ya = alignment_points(resolution, n_align)
+    t = [float(v) for v in true_intrinsics]
+    c = [float(v) for v in calibrated_intrinsics]
+    Vt = camera.unproject(x, y, *t).V
+    Vc = camera.unproject(x, y, *c).V
+    R = kabsch(camera.unproject(xa, ya, *c).V, camera.unproject(xa, ya, *t).V)
+    return angles_between(Vc, Vt), angles_between(Vc @ R.T, Vt)
+
+
+__all__ = ["ALIGNMENT_CELLS", "ALIGNMENT_TEXT", "GRID_NODES", "PointingMap", "alignment_points",
+           "angle_sigma", "angles_between", "covariance_from_file", "direction_jacobian",
+           "intrinsic_columns", "map_grid", "marginal_covariance", "operators",
+           "pointing_errors", "pointing_map", "pointing_sigma", "remove_rotation",
+           "result_map"]
