@@ -21,6 +21,7 @@ from ..model import camera, turntable
 from ..model.parameters import INDEX, Parameters
 from ..model.sensor import Sensor
 from .data import LabData
+from .problem import LabProblem
 
 Array = NDArray[np.float64]
 
@@ -218,10 +219,40 @@ def angles_for_pixels(truth: Parameters, xy: Array) -> tuple[Array, Array]:
     return turntable.angles_for_direction(w, v[INDEX["alpha"]], v[INDEX["beta"]])
 
 
+def pixels_at_angles(truth: Parameters, sensor: Sensor, theta1: Array,
+                     theta2: Array) -> Array:
+    """Noise-free centroids (N, 2) px of the star at turntable angles (rad) under ``truth``.
+
+    Raises
+    ------
+    InputError
+        A position that puts the star behind the sensor or off the detector (naming the first,
+        by its index from 0, and how many).
+    """
+    if len(theta1) != len(theta2):
+        raise InputError(f"{len(theta1)} theta1 but {len(theta2)} theta2 angles")
+    zeros = np.zeros(len(theta1))
+    prob = LabProblem(LabData(theta1, theta2, zeros, zeros), truth.with_free(()),
+                      sensor=sensor)
+    xy = prob.predict(truth.values).T
+    off = ~(np.isfinite(xy).all(axis=1) & sensor.contains(xy[:, 0], xy[:, 1]))
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        where = (f"lands at ({xy[i, 0]:.1f}, {xy[i, 1]:.1f}) px, off the "
+                 f"{sensor.resolution_px[0]}x{sensor.resolution_px[1]} detector"
+                 if np.isfinite(xy[i]).all() else "is behind the sensor")
+        raise InputError(f"{int(off.sum())} of {len(xy)} turntable positions miss the detector "
+                         f"under the true parameters: the star of position {i} "
+                         f"({math.degrees(theta1[i]):.6g}, {math.degrees(theta2[i]):.6g}) deg "
+                         f"{where}")
+    return xy
+
+
 def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.0,
              n_frames: int = 1, seed: int | None = None, sensor: Sensor | None = None,
              truth: Mapping[str, float] | Parameters | None = None,
-             targets: Array | None = None) -> Simulation:
+             targets: Array | None = None,
+             angles: tuple[Array, Array] | None = None) -> Simulation:
     """Simulate a turntable session.
 
     Parameters
@@ -241,6 +272,10 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
         True parameter values by MODEL.md name (missing ones from the preset).
     targets : ndarray, shape (N, 2), optional
         Noise-free pixels to aim at instead of the even grid.
+    angles : (ndarray, ndarray), each shape (N,), optional
+        Turntable angles (θ1, θ2) in rad to use as they are (a planned session, see
+        :mod:`starcal.lab.plan`); the true model says where the star lands.  Excludes
+        ``targets``.
 
     Returns
     -------
@@ -252,7 +287,10 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
         raise InputError(f"noise must be a finite value >= 0 px, got {noise_px!r}")
     if n_frames < 1:
         raise InputError(f"frames per position must be at least 1, got {n_frames}")
-    n = n_points if targets is None else len(targets)
+    if targets is not None and angles is not None:
+        raise InputError("give the targets or the turntable angles of a simulation, not both")
+    n = n_points if targets is None and angles is None else len(
+        targets if targets is not None else angles[0])
     per = BYTES_PER_POINT + n_frames * BYTES_PER_FRAME
     check_memory(f"{n} positions of {n_frames} frame(s)", simulation_bytes(n, n_frames),
                  f"about {per:,} bytes per position", lambda b: f"{b // per:,} positions")
@@ -265,8 +303,13 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
         values["Dx"], values["Dy"] = sensor.pixel_size_mm
         values.update(truth or {})
         true_params = Parameters.from_dict(sensor, values)
-    xy_true = grid_targets(sensor, n_points) if targets is None else np.asarray(targets, float)
-    theta1, theta2 = angles_for_pixels(true_params, xy_true)
+    if angles is not None:
+        theta1, theta2 = (np.asarray(a, dtype=float).ravel() for a in angles)
+        xy_true = pixels_at_angles(true_params, sensor, theta1, theta2)
+    else:
+        xy_true = (grid_targets(sensor, n_points) if targets is None
+                   else np.asarray(targets, float))
+        theta1, theta2 = angles_for_pixels(true_params, xy_true)
     rng = np.random.default_rng(seed)
     frames = xy_true[:, None, :] + noise_px * rng.standard_normal((len(xy_true), n_frames, 2))
     mean = frames.mean(axis=1)
