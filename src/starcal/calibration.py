@@ -50,6 +50,11 @@ class Calibration:
     source: str = field(default="<calibration>", compare=False)
 
     # -- conversions ----------------------------------------------------------------------
+    def intrinsics(self) -> list[float]:
+        """The camera model's nine arguments ``f, u0, v0, q1, q2, p1, p2, Dx, Dy``
+        (:data:`~starcal.model.parameters.INTRINSIC` order; the pixel size from the sensor)."""
+        return self._intrinsics()
+
     def _intrinsics(self) -> list[float]:
         p = dict(self.parameters)
         p.setdefault("Dx", self.sensor.pixel_size_mm[0])

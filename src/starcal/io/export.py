@@ -1,0 +1,556 @@
+"""A calibration in other tools' camera models: OpenCV, a FITS TAN-SIP WCS, tetra3 / cedar-solve.
+
+Our model (MODEL.md §3): ``a = V1/V3``, ``b = V2/V3``, ``X = f a``, ``Y = f b`` (mm; px on
+the sky, where ``Dx = Dy = 1``),
+``δx = X (q1 r² + q2 r⁴) + p1 (r² + 2X²) + 2 p2 X Y``,
+``δy = Y (q1 r² + q2 r⁴) + p2 (r² + 2Y²) + 2 p1 X Y``,
+``x = u0 + (X + δx)/Dx``, ``y = v0 + (Y + δy)/Dy``; pixel (0, 0) is the centre of the top-left
+pixel.
+
+- :func:`opencv_camera`: exact, an algebraic identity (not a fit).
+- :func:`tan_sip_header`: the FITS WCS of one night-sky image (its attitude).  The reverse
+  polynomials AP/BP are exact (our distortion is a polynomial of degree <= 5 in the
+  undistorted coordinates); the forward A/B (pixel -> sky) are least-squares fits of its
+  inverse, of the lowest order that stays within a tolerance over the detector.
+- :func:`tetra3_equivalent`: the field of view and the single radial distortion term of
+  tetra3 / cedar-solve closest to our model, with the error that remains.
+
+Every function takes the nine intrinsics ``f, u0, v0, q1, q2, p1, p2, Dx, Dy``
+(:data:`~starcal.model.parameters.INTRINSIC` order, the calibration's units) and the
+detector's (width, height) in px.  :func:`export_text` / :func:`fits_sip_bytes` turn a
+:class:`~starcal.calibration.Calibration` into the files ``starcal export`` writes.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import InputError
+from ..model import camera
+from ..model.parameters import INTRINSIC
+from ..model.rotations import rotation_from_vector
+
+if TYPE_CHECKING:
+    from ..calibration import Calibration
+
+Array = NDArray[np.float64]
+
+#: Export targets of ``starcal export --to``.
+TARGETS = ("opencv", "fits-sip", "tetra3")
+#: Largest error (px) the forward SIP polynomials may make over the detector.
+SIP_MAX_ERROR_PX = 0.005
+#: Highest SIP order tried.
+SIP_MAX_ORDER = 9
+
+
+def _named(intrinsics: Sequence[float]) -> dict[str, float]:
+    vals = [float(v) for v in intrinsics]
+    if len(vals) != len(INTRINSIC):
+        raise ValueError(f"expected the {len(INTRINSIC)} intrinsics {', '.join(INTRINSIC)}")
+    return dict(zip(INTRINSIC, vals))
+
+
+# -- OpenCV ------------------------------------------------------------------------------------
+def opencv_camera(intrinsics: Sequence[float], resolution: tuple[int, int]) -> dict[str, Any]:
+    """OpenCV's pinhole + Brown-Conrady camera equal to our model.
+
+    OpenCV (``cv2.projectPoints`` with rvec = tvec = 0): ``x' = V1/V3``, ``y' = V2/V3``,
+    ``ρ² = x'² + y'²``, ``x'' = x' (1 + k1 ρ² + k2 ρ⁴ + k3 ρ⁶) + 2 P1 x'y' + P2 (ρ² + 2x'²)``,
+    ``y'' = y' (1 + ...) + P1 (ρ² + 2y'²) + 2 P2 x'y'``, ``u = fx x'' + cx``, ``v = fy y'' + cy``,
+    in normalised coordinates (divided by f).  Dividing our model by f: ``k1 = q1 f²``,
+    ``k2 = q2 f⁴``, ``k3 = 0``, and the tangential terms **swap**: OpenCV's first one (P1)
+    multiplies ``ρ² + 2y'²`` where our p1 multiplies ``r² + 2X²``, so ``P1 = p2 f`` and
+    ``P2 = p1 f``; ``fx = f/Dx``, ``fy = f/Dy``, ``cx = u0``, ``cy = v0``.  OpenCV's pixel
+    (0, 0) is the centre of the top-left pixel, as ours: no half-pixel shift.
+
+    Parameters
+    ----------
+    intrinsics : sequence of float, length 9
+    resolution : (int, int)
+        Detector (width, height), px.
+
+    Returns
+    -------
+    dict
+        ``camera_matrix`` (3, 3) ndarray, ``dist_coeffs`` (5,) ndarray ``[k1, k2, p1, p2, k3]``
+        in OpenCV's naming and order, ``image_size`` ``[w, h]``.
+    """
+    p = _named(intrinsics)
+    f = p["f"]
+    K = np.array([[f / p["Dx"], 0.0, p["u0"]], [0.0, f / p["Dy"], p["v0"]], [0.0, 0.0, 1.0]])
+    dist = np.array([p["q1"] * f**2, p["q2"] * f**4, p["p2"] * f, p["p1"] * f, 0.0])
+    return {"camera_matrix": K, "dist_coeffs": dist,
+            "image_size": [int(resolution[0]), int(resolution[1])]}
+
+
+# -- FITS TAN-SIP -------------------------------------------------------------------------------
+def reverse_sip(intrinsics: Sequence[float]) -> tuple[dict[tuple[int, int], float],
+                                                     dict[tuple[int, int], float], int]:
+    """Exact SIP reverse polynomials: ``u = U + AP(U, V)``, ``v = V + BP(U, V)``.
+
+    ``(U, V) = (X/Dx, Y/Dy)`` are the undistorted and ``(u, v)`` the distorted pixel offsets
+    from the principal point; expanding ``δx(Dx U, Dy V)/Dx`` and ``δy(Dx U, Dy V)/Dy`` gives
+
+    - AP: (2,0) 3 p1 Dx; (0,2) p1 Dy²/Dx; (1,1) 2 p2 Dy; (3,0) q1 Dx²; (1,2) q1 Dy²;
+      (5,0) q2 Dx⁴; (3,2) 2 q2 Dx² Dy²; (1,4) q2 Dy⁴;
+    - BP: (0,2) 3 p2 Dy; (2,0) p2 Dx²/Dy; (1,1) 2 p1 Dx; (2,1) q1 Dx²; (0,3) q1 Dy²;
+      (4,1) q2 Dx⁴; (2,3) 2 q2 Dx² Dy²; (0,5) q2 Dy⁴.
+
+    Returns
+    -------
+    AP, BP : dict (p, q) -> float
+        The non-zero coefficients of ``U^p V^q``.
+    order : int
+        Their order: 5 with q2, 3 with q1, 2 with only p1, p2, 0 without distortion.
+    """
+    p = _named(intrinsics)
+    q1, q2, p1, p2, Dx, Dy = (p[n] for n in ("q1", "q2", "p1", "p2", "Dx", "Dy"))
+    AP = {(2, 0): 3 * p1 * Dx, (0, 2): p1 * Dy**2 / Dx, (1, 1): 2 * p2 * Dy,
+          (3, 0): q1 * Dx**2, (1, 2): q1 * Dy**2,
+          (5, 0): q2 * Dx**4, (3, 2): 2 * q2 * Dx**2 * Dy**2, (1, 4): q2 * Dy**4}
+    BP = {(0, 2): 3 * p2 * Dy, (2, 0): p2 * Dx**2 / Dy, (1, 1): 2 * p1 * Dx,
+          (2, 1): q1 * Dx**2, (0, 3): q1 * Dy**2,
+          (4, 1): q2 * Dx**4, (2, 3): 2 * q2 * Dx**2 * Dy**2, (0, 5): q2 * Dy**4}
+    AP = {k: v for k, v in AP.items() if v != 0.0}
+    BP = {k: v for k, v in BP.items() if v != 0.0}
+    return AP, BP, max((a + b for a, b in list(AP) + list(BP)), default=0)
+
+
+def eval_sip(coef: Mapping[tuple[int, int], float], u: ArrayLike, v: ArrayLike) -> Array:
+    """``Σ c_pq u^p v^q`` of a SIP polynomial; the shape of ``u``."""
+    u = np.asarray(u, dtype=float)
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(np.broadcast(u, v).shape)
+    for (a, b), c in coef.items():
+        out += c * u**a * v**b
+    return out
+
+
+def _monomials(order: int) -> list[tuple[int, int]]:
+    # SIP terms 2 <= p + q <= order: the linear part lives in the CD matrix.
+    return [(i, n - i) for n in range(2, order + 1) for i in range(n, -1, -1)]
+
+
+def _sip_samples(p: dict[str, float], resolution: tuple[int, int],
+                 n: tuple[int, int]) -> tuple[Array, Array, Array, Array]:
+    # Distorted (u, v) and undistorted (U, V) offsets from the principal point, px, on a grid
+    # over the detector edge to edge (-0.5 to w - 0.5).
+    w, h = resolution
+    x, y = np.meshgrid(np.linspace(-0.5, w - 0.5, n[0]), np.linspace(-0.5, h - 0.5, n[1]))
+    x, y = x.ravel(), y.ravel()
+    X, Y, ok, _ = camera.undistort((x - p["u0"]) * p["Dx"], (y - p["v0"]) * p["Dy"],
+                                   p["q1"], p["q2"], p["p1"], p["p2"])
+    if not np.all(ok):
+        raise ValueError("the distortion model cannot be inverted over the whole detector")
+    return x - p["u0"], y - p["v0"], X / p["Dx"], Y / p["Dy"]
+
+
+def _fit_sip(fit, check, order: int, scale: float) -> tuple[dict, dict, float]:
+    terms = _monomials(order)
+
+    def design(u, v):
+        return np.column_stack([(u / scale) ** a * (v / scale) ** b for a, b in terms])
+
+    u, v, U, V = fit
+    c = np.linalg.lstsq(design(u, v), np.column_stack([U - u, V - v]), rcond=None)[0]
+    A = {t: float(c[i, 0] / scale ** sum(t)) for i, t in enumerate(terms)}
+    B = {t: float(c[i, 1] / scale ** sum(t)) for i, t in enumerate(terms)}
+    u, v, U, V = check
+    d = design(u, v) @ c
+    return A, B, float(np.hypot(u + d[:, 0] - U, v + d[:, 1] - V).max())
+
+
+def forward_sip(intrinsics: Sequence[float], resolution: tuple[int, int], order: int, *,
+                n_fit: tuple[int, int] = (65, 49), n_check: tuple[int, int] = (257, 193)
+                ) -> tuple[dict, dict, float]:
+    """Least-squares SIP forward polynomials ``U = u + A(u, v)``, ``V = v + B(u, v)``.
+
+    Parameters
+    ----------
+    intrinsics : sequence of float, length 9
+    resolution : (int, int)
+        Detector (width, height), px; the fit and the check cover it edge to edge.
+    order : int
+        SIP order (terms 2 <= p + q <= order).
+    n_fit, n_check : (int, int)
+        Grid points (nx, ny) of the fit and of the error check.
+
+    Returns
+    -------
+    A, B : dict (p, q) -> float
+    max_error_px : float
+        Largest ``|(U, V)_SIP − (U, V)_model|`` on the check grid, px.
+    """
+    p = _named(intrinsics)
+    return _fit_sip(_sip_samples(p, resolution, n_fit), _sip_samples(p, resolution, n_check),
+                    order, float(max(resolution)))
+
+
+def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
+                   resolution: tuple[int, int], *, max_error_px: float = SIP_MAX_ERROR_PX,
+                   max_order: int = SIP_MAX_ORDER) -> tuple[dict[str, Any], dict[str, Any]]:
+    """FITS TAN-SIP WCS keywords of one image of a calibrated sensor.
+
+    ``CRPIX = (u0 + 1, v0 + 1)`` (FITS pixels are 1-based at pixel centres, ours 0-based) and
+    ``CRVAL`` the RA/Dec of the sensor's +z axis ``R[2]``: the principal point is the centre of
+    the distortion, so the SIP polynomials have no constant or linear terms and its direction is
+    the boresight.  With the tangent plane's east ``e = (−sin α0, cos α0, 0)`` and north
+    ``n = (−sin δ0 cos α0, −sin δ0 sin α0, cos δ0)`` at CRVAL, a star's standard coordinates
+    are linear in (a, b) = (V1/V3, V2/V3): ``ξ = a R[0]·e + b R[1]·e``,
+    ``η = a R[0]·n + b R[1]·n``, so
+    ``CD = (180/π) [[R[0]·e, R[1]·e], [R[0]·n, R[1]·n]] diag(Dx/f, Dy/f)`` deg/px.
+
+    Parameters
+    ----------
+    intrinsics : sequence of float, length 9
+        Pixel units for a night-sky calibration.
+    R_sky_to_sensor : array_like, shape (3, 3)
+        The image's attitude, celestial (ICRS / J2000) -> sensor.
+    resolution : (int, int)
+        Image (width, height), px.
+    max_error_px : float
+        Tolerance of the forward (A/B) fit over the detector.
+    max_order : int
+        Highest SIP order tried.
+
+    Returns
+    -------
+    header : dict
+        FITS keyword -> value, in order (``astropy.io.fits.Header(header)`` reads it); the
+        image size as ``IMAGEW``, ``IMAGEH`` (astrometry.net's keys for a header without data).
+    info : dict
+        ``sip_order`` (A/B), ``sip_max_error_px`` (forward fit over the detector),
+        ``ap_order`` (reverse, exact).
+
+    Raises
+    ------
+    ValueError
+        No order up to ``max_order`` meets ``max_error_px``; a model not invertible over the
+        detector.
+    """
+    from ..sky.data import vector_to_radec
+
+    p = _named(intrinsics)
+    R = np.asarray(R_sky_to_sensor, dtype=float)
+    ra0, dec0 = (float(t) for t in vector_to_radec(R[2]))
+    e = np.array([-math.sin(ra0), math.cos(ra0), 0.0])
+    n = np.array([-math.sin(dec0) * math.cos(ra0), -math.sin(dec0) * math.sin(ra0),
+                  math.cos(dec0)])
+    M = np.array([[R[0] @ e, R[1] @ e], [R[0] @ n, R[1] @ n]])
+    CD = np.degrees(M @ np.diag([p["Dx"] / p["f"], p["Dy"] / p["f"]]))
+    AP, BP, ap_order = reverse_sip(intrinsics)
+    A: dict = {}
+    B: dict = {}
+    err = 0.0
+    order = 0
+    if ap_order:
+        fit, check = (_sip_samples(p, resolution, g) for g in ((65, 49), (257, 193)))
+        for order in range(2, max_order + 1):
+            A, B, err = _fit_sip(fit, check, order, float(max(resolution)))
+            if err <= max_error_px:
+                break
+        else:
+            raise ValueError(f"no SIP order up to {max_order} stays within {max_error_px:g} px "
+                             f"over the detector (order {max_order}: {err:.3g} px): the "
+                             "distortion is too strong for SIP polynomials")
+    sip = order > 0
+    w, h = resolution
+    hdr: dict[str, Any] = {
+        "WCSAXES": 2, "CTYPE1": "RA---TAN-SIP" if sip else "RA---TAN",
+        "CTYPE2": "DEC--TAN-SIP" if sip else "DEC--TAN", "CUNIT1": "deg", "CUNIT2": "deg",
+        "RADESYS": "ICRS", "CRPIX1": p["u0"] + 1.0, "CRPIX2": p["v0"] + 1.0,
+        "CRVAL1": math.degrees(ra0) % 360.0, "CRVAL2": math.degrees(dec0),
+        "LONPOLE": 180.0, "CD1_1": float(CD[0, 0]), "CD1_2": float(CD[0, 1]),
+        "CD2_1": float(CD[1, 0]), "CD2_2": float(CD[1, 1]),
+        "IMAGEW": int(w), "IMAGEH": int(h)}
+    if sip:
+        hdr["A_ORDER"] = order
+        hdr.update({f"A_{a}_{b}": c for (a, b), c in A.items()})
+        hdr["B_ORDER"] = order
+        hdr.update({f"B_{a}_{b}": c for (a, b), c in B.items()})
+        hdr["AP_ORDER"] = ap_order
+        hdr.update({f"AP_{a}_{b}": c for (a, b), c in AP.items()})
+        hdr["BP_ORDER"] = ap_order
+        hdr.update({f"BP_{a}_{b}": c for (a, b), c in BP.items()})
+    return hdr, {"sip_order": order, "sip_max_error_px": err, "ap_order": ap_order}
+
+
+# -- tetra3 / cedar-solve -----------------------------------------------------------------------
+# tetra3's camera, as cedar-solve 0.5.1 computes it (tetra3/tetra3.py): _compute_vectors
+# (lines 196-210) is a pinhole with scale tan(fov/2) / (width/2) per pixel about the image
+# centre [height/2, width/2], centroids given as (y, x) with (0.5, 0.5) the centre of the
+# top-left pixel (so the centre is our ((w - 1)/2, (h - 1)/2)) and vectors (boresight, -x, -y);
+# _undistort_centroids (lines 229-245) is r_u = r_d (1 - k r_d²) / (1 - k), radii in units of
+# width/2 (k' = k (2/width)²: k is the distortion width/2 from the centre, negative barrel,
+# positive pincushion); _distort_centroids (lines 247-273) inverts it by Newton's method;
+# solve_from_centroids fits r_d = f' tan θ + k r_d³ and reports f = f'/(1 - k),
+# FOV = 2 atan(1/f) (lines 2055-2077), the horizontal field of the undistorted image, which is
+# also what its fov_estimate means (docstring, lines 1603-1604) and distortion=k its known
+# distortion (lines 1618-1621).  No dependency on tetra3: these lines are transcribed below.
+def tetra3_undistort(xy: ArrayLike, resolution: tuple[int, int], k: float) -> Array:
+    """tetra3's ``_undistort_centroids`` in our pixel convention.
+
+    Parameters
+    ----------
+    xy : array_like, shape (N, 2)
+        Distorted pixels (x, y), px, our convention.
+    resolution : (int, int)
+    k : float
+        tetra3's distortion.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        Undistorted pixels, our convention.
+    """
+    w, h = resolution
+    c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    d = np.asarray(xy, dtype=float) - c
+    rd = np.linalg.norm(d, axis=-1) / (w / 2.0)
+    return c + d * ((1.0 - k * rd**2) / (1.0 - k))[..., None]
+
+
+def tetra3_project(V: ArrayLike, resolution: tuple[int, int], fov_deg: float, k: float,
+                   n_iter: int = 30) -> Array:
+    """Distorted pixels (our convention) of sensor-frame directions under tetra3's model.
+
+    Parameters
+    ----------
+    V : array_like, shape (N, 3)
+        Directions in our sensor axes (x right, y down, z the boresight); V3 > 0.
+    resolution : (int, int)
+    fov_deg : float
+        tetra3's FOV: the horizontal field across the width of the undistorted image, deg.
+    k : float
+    n_iter : int
+        Newton iterations of the inverse of :func:`tetra3_undistort` (on the radius).
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+    """
+    w, h = resolution
+    V = np.asarray(V, dtype=float)
+    c = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    F = (w / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
+    d_u = F * V[:, :2] / V[:, 2:3]
+    r_u = np.linalg.norm(d_u, axis=1) / (w / 2.0)
+    r_d = r_u.copy()
+    for _ in range(n_iter):
+        g = r_d * (1.0 - k * r_d**2) / (1.0 - k) - r_u
+        r_d = r_d - g / ((1.0 - 3.0 * k * r_d**2) / (1.0 - k))
+    s = np.divide(r_d, r_u, out=np.ones_like(r_u), where=r_u > 0)
+    return c + d_u * s[:, None]
+
+
+def tetra3_equivalent(intrinsics: Sequence[float], resolution: tuple[int, int], *,
+                      fit_rotation: bool = True, shape: tuple[int, int] = (65, 49)
+                      ) -> dict[str, Any]:
+    """tetra3's (FOV, k) closest to our model: least squares in px over the detector.
+
+    tetra3 has no principal point (its pinhole and distortion are centred on the image) and
+    solves each image's attitude; so by default a small rotation of the sensor frame is fitted
+    with (FOV, k): it absorbs the principal point's offset from the centre as tetra3's own
+    attitude would.  ``fit_rotation=False`` compares in our sensor frame as it is.
+
+    Parameters
+    ----------
+    intrinsics : sequence of float, length 9
+    resolution : (int, int)
+    fit_rotation : bool
+    shape : (int, int)
+        Grid (nx, ny) over the detector, edge to edge, where the error is fitted and measured.
+
+    Returns
+    -------
+    dict
+        ``fov_deg``, ``k``, ``rotation_arcsec`` (3,), ``max_error_px``, ``rms_error_px``
+        (|tetra3's pixel − ours| over the grid), ``first_order_k`` (``q1 (w Dx / 2)²``).
+    """
+    from scipy.optimize import least_squares
+
+    p = _named(intrinsics)
+    w, h = resolution
+    x, y = np.meshgrid(np.linspace(-0.5, w - 0.5, shape[0]), np.linspace(-0.5, h - 0.5, shape[1]))
+    xy = np.column_stack([x.ravel(), y.ravel()])
+    un = camera.unproject(xy[:, 0], xy[:, 1], *(p[n] for n in INTRINSIC))
+    if not np.all(un.converged):
+        raise ValueError("the distortion model cannot be inverted over the whole detector")
+    V = un.V
+    fov0 = math.degrees(2 * math.atan((w / 2.0) * p["Dx"] / p["f"]))
+
+    def resid(z):
+        R = rotation_from_vector(z[2:5]) if fit_rotation else np.eye(3)
+        return (tetra3_project(V @ R.T, resolution, z[0], z[1]) - xy).ravel()
+
+    z0 = np.array([fov0, 0.0, 0.0, 0.0, 0.0])
+    sol = least_squares(resid if fit_rotation else (lambda z: resid(np.r_[z, 0.0, 0.0, 0.0])),
+                        z0 if fit_rotation else z0[:2], x_scale="jac", xtol=1e-15, ftol=1e-15,
+                        gtol=1e-15)
+    z = np.r_[sol.x, 0.0, 0.0, 0.0][:5]
+    e = np.linalg.norm(resid(z).reshape(-1, 2), axis=1)
+    return {"fov_deg": float(z[0]), "k": float(z[1]),
+            "rotation_arcsec": [float(v) for v in np.degrees(z[2:5]) * 3600.0],
+            "max_error_px": float(e.max()), "rms_error_px": float(np.sqrt(np.mean(e**2))),
+            "first_order_k": p["q1"] * (w * p["Dx"] / 2.0) ** 2}
+
+
+# -- files ------------------------------------------------------------------------------------
+def sky_attitude(cal: "Calibration", image: str | None) -> tuple[str, Array]:
+    """The attitude (celestial -> sensor) of one image of a night-sky calibration file.
+
+    Parameters
+    ----------
+    cal : Calibration
+    image : str or None
+        The image's name; None picks the only image.
+
+    Returns
+    -------
+    name : str
+    R : ndarray, shape (3, 3)
+
+    Raises
+    ------
+    InputError
+        A lab calibration (no attitude on the sky); no or an unknown image name (the message
+        lists the names); a malformed attitude.
+    """
+    att = cal.extra.get("attitudes")
+    if cal.kind == "lab" or not att:
+        raise InputError(f"{cal.source}: a {cal.kind} calibration has no attitude on the sky, "
+                         "so no image to give a FITS WCS; --to fits-sip needs a night-sky "
+                         "calibration (starcal calibrate-sky)")
+    if not (isinstance(att, list) and all(isinstance(a, dict) for a in att)):
+        raise InputError(f"{cal.source}: \"attitudes\" must be a list of objects")
+    names = [str(a.get("image")) for a in att]
+    shown = ", ".join(names[:8]) + (f", ... ({len(names)} images)" if len(names) > 8 else "")
+    if image is None:
+        if len(att) != 1:
+            raise InputError(f"{cal.source}: --to fits-sip needs --image NAME: the calibration "
+                             f"has {len(att)} images ({shown})")
+        k = 0
+    elif image in names:
+        k = names.index(image)
+    else:
+        raise InputError(f"--image {image!r}: no such image in {cal.source}; its images are "
+                         f"{shown}")
+    R = att[k].get("R_sky_to_sensor")
+    try:
+        R = np.array(R, dtype=float)
+        ok = (R.shape == (3, 3) and np.isfinite(R).all()
+              and np.abs(R @ R.T - np.eye(3)).max() < 1e-6 and np.linalg.det(R) > 0)
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise InputError(f"{cal.source}: attitudes[{k}].R_sky_to_sensor (image {names[k]!r}) "
+                         "must be a 3 x 3 rotation matrix")
+    return names[k], R
+
+
+def export_text(cal: "Calibration", target: str) -> tuple[str, str]:
+    """The JSON text of the ``opencv`` or ``tetra3`` export, and a line saying what it is.
+
+    Parameters
+    ----------
+    cal : Calibration
+    target : {"opencv", "tetra3"}
+
+    Returns
+    -------
+    text : str
+    note : str
+        For the user: the numbers and, for tetra3, the worst approximation error.
+    """
+    intr = cal.intrinsics()
+    res = cal.sensor.resolution_px
+    if target == "opencv":
+        cv = opencv_camera(intr, res)
+        d = {"camera_matrix": cv["camera_matrix"].tolist(),
+             "dist_coeffs": cv["dist_coeffs"].tolist(), "image_size": cv["image_size"],
+             "model": "OpenCV pinhole with distortion [k1, k2, p1, p2, k3] "
+                      "(cv2.projectPoints with rvec = tvec = 0 of sensor-frame directions; "
+                      "pixel (0, 0) the centre of the top-left pixel); exact for starcal's "
+                      "model", "source": cal.source}
+        K = cv["camera_matrix"]
+        note = (f"OpenCV camera (exact): fx {K[0, 0]:.6g}, fy {K[1, 1]:.6g}, cx {K[0, 2]:.6g}, "
+                f"cy {K[1, 2]:.6g} px; dist_coeffs [k1, k2, p1, p2, k3] = "
+                f"[{', '.join(f'{v:.6g}' for v in cv['dist_coeffs'])}]")
+    elif target == "tetra3":
+        try:
+            t = tetra3_equivalent(intr, res)
+        except ValueError as e:
+            raise InputError(f"{cal.source}: {e}") from None
+        d = {"fov_deg": t["fov_deg"], "distortion": t["k"], "image_size": list(res),
+             "max_error_px": t["max_error_px"], "rms_error_px": t["rms_error_px"],
+             "rotation_arcsec": t["rotation_arcsec"],
+             "model": "tetra3 / cedar-solve: pinhole of horizontal field fov_deg centred on "
+                      "the image, r_u = r_d (1 - k r_d^2) / (1 - k) with radii in units of "
+                      "width/2; solve_from_centroids(centroids_yx, (height, width), "
+                      "fov_estimate=fov_deg, distortion=distortion).  max_error_px: the worst "
+                      "|tetra3 pixel - starcal pixel| over the detector (65 x 49 grid, edge to "
+                      "edge) after the small rotation rotation_arcsec that tetra3's attitude "
+                      "absorbs", "source": cal.source}
+        note = (f"tetra3 / cedar-solve: fov_estimate {t['fov_deg']:.6f} deg, distortion "
+                f"{t['k']:+.6g}; worst approximation error over the detector "
+                f"{t['max_error_px']:.3g} px (RMS {t['rms_error_px']:.3g} px)")
+    else:
+        raise InputError(f"unknown export target {target!r}; expected one of "
+                         f"{', '.join(TARGETS)}")
+    return json.dumps(d, indent=2, allow_nan=False) + "\n", note
+
+
+def fits_sip_bytes(cal: "Calibration", image: str | None = None, *,
+                   max_error_px: float = SIP_MAX_ERROR_PX) -> tuple[bytes, str]:
+    """The FITS file (a header without data, like astrometry.net's ``.wcs``) of one image.
+
+    Parameters
+    ----------
+    cal : Calibration
+        A night-sky calibration.
+    image : str, optional
+        The image's name (see :func:`sky_attitude`).
+    max_error_px : float
+        Tolerance of the forward SIP fit over the detector, px.
+
+    Returns
+    -------
+    data : bytes
+    note : str
+
+    Raises
+    ------
+    InputError
+        See :func:`sky_attitude`; a distortion SIP cannot follow.
+    """
+    from astropy.io import fits
+
+    name, R = sky_attitude(cal, image)
+    try:
+        hdr, info = tan_sip_header(cal.intrinsics(), R, cal.sensor.resolution_px,
+                                   max_error_px=max_error_px)
+    except ValueError as e:
+        raise InputError(f"{cal.source}: {e}") from None
+    header = fits.Header()
+    for k, v in hdr.items():
+        header[k] = v
+    header.add_history(f"starcal export --to fits-sip of {cal.source}, image {name}")
+    header.add_comment("pixel (1, 1) is the centre of the first pixel (starcal's (0, 0))")
+    buf = io.BytesIO()
+    fits.PrimaryHDU(header=header).writeto(buf)
+    note = (f"FITS TAN-SIP WCS of image {name}: boresight RA {hdr['CRVAL1']:.6f}, Dec "
+            f"{hdr['CRVAL2']:.6f} deg; SIP order {info['sip_order']} (forward A/B within "
+            f"{info['sip_max_error_px']:.2g} px over the detector; reverse AP/BP exact, order "
+            f"{info['ap_order']})")
+    return buf.getvalue(), note
+
+
+__all__ = ["SIP_MAX_ERROR_PX", "SIP_MAX_ORDER", "TARGETS", "eval_sip", "export_text",
+           "fits_sip_bytes", "forward_sip", "opencv_camera", "reverse_sip", "sky_attitude",
+           "tan_sip_header", "tetra3_equivalent", "tetra3_project", "tetra3_undistort"]
