@@ -1,13 +1,15 @@
 """``starcal simulate``: simulate a turntable session (lab CSV).
 
-Simulate a turntable calibration session: stars spread evenly over the detector, Gaussian
-centroid noise, a seed.  The CSV's first comment is the command that regenerates it (with the
-seed drawn, where none was given).
+Simulate a turntable calibration session: stars spread evenly over the detector (or at the
+turntable angles of a positions file from starcal plan, --positions), Gaussian centroid noise,
+a seed.  The CSV's first comment is the command that regenerates it (with the seed drawn, where
+none was given).
 """
 
 from __future__ import annotations
 
 import contextlib
+import shlex
 
 import numpy as np
 
@@ -26,8 +28,11 @@ def add_parser(sub) -> None:
                    help="sensor and true parameters (paper: MODEL.md §6 as written)")
     p.add_argument("--noise", type=nonneg_float("--noise"), default=0.04, metavar="PX",
                    help="Gaussian centroid noise σ per frame and axis, px")
-    p.add_argument("--points", type=positive_int("--points"), default=197, metavar="N",
-                   help="turntable positions, spread evenly over the detector")
+    p.add_argument("--points", type=positive_int("--points"), default=None, metavar="N",
+                   help="turntable positions, spread evenly over the detector (default 197)")
+    p.add_argument("--positions", metavar="CSV", default=None,
+                   help="the turntable angles to simulate instead (theta1_deg,theta2_deg: "
+                   "starcal plan's output); the preset's truth says where the star lands")
     p.add_argument("--frames", type=positive_int("--frames"), default=1, metavar="K",
                    help="frames per position (the CSV holds their mean)")
     p.add_argument("--frame-level", action="store_true",
@@ -64,19 +69,37 @@ def check_size(points: int, frames: int, frame_level: bool) -> None:
 
 
 def run(args) -> int:
-    check_outputs({}, {"-o": args.output, "--truth": args.truth}, stdout=("-o", "--truth"))
+    if args.positions and args.points is not None:
+        raise InputError("--points and --positions both say where to measure; give one")
+    check_outputs({"--positions": args.positions}, {"-o": args.output, "--truth": args.truth},
+                  stdout=("-o", "--truth"))
+    angles = None
+    if args.positions:
+        from ..io.labcsv import read_positions_csv
+
+        angles = read_positions_csv(args.positions)
+        args.points = len(angles[0])
+    elif args.points is None:
+        args.points = 197
     check_size(args.points, args.frames, args.frame_level)
     # Draw the seed here rather than leave it to numpy, so that the files can say which.
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))
-    sim = simulate(args.preset, n_points=args.points, noise_px=args.noise,
-                   n_frames=args.frames, seed=seed)
+    try:
+        sim = simulate(args.preset, n_points=args.points, noise_px=args.noise,
+                       n_frames=args.frames, seed=seed, angles=angles)
+    except InputError as e:
+        if angles is None:
+            raise
+        raise InputError(f"--positions {args.positions}: {e}") from None
     if not (np.isfinite(sim.frames).all() and np.isfinite(sim.data.xy).all()):
         # numpy's overflow warning is silenced on the command line: say it plainly.
         raise InputError(f"--noise {args.noise:g} px: the noisy centroids are too large to "
                          "write as numbers (not finite); a centroid noise is a few px at most")
+    where = (f"--positions {shlex.quote(args.positions)}" if args.positions
+             else f"--points {args.points}")
     comments = [f"starcal simulate --preset {args.preset} --noise {args.noise:g} "
-                f"--points {args.points} --frames {args.frames} --seed {seed}"
+                f"{where} --frames {args.frames} --seed {seed}"
                 + (" --frame-level" if args.frame_level else "")]
     texts = {args.output: (format_frames_csv(sim.data.theta1, sim.data.theta2, sim.frames,
                                              comments)

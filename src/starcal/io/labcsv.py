@@ -31,6 +31,10 @@ from .table import parse_table, read_text_file  # re-exported: they used to live
 
 REQUIRED = ("theta1_deg", "theta2_deg", "x_px", "y_px")
 OPTIONAL = ("sigma_px", "n_frames", "position")
+#: A positions file (``starcal plan``'s output, ``starcal simulate --positions``' input): the
+#: turntable angles to measure at, and where the star lands at the nominal values.
+POSITIONS = ("theta1_deg", "theta2_deg")
+POSITION_TARGETS = ("target_x_px", "target_y_px")
 
 
 def read_lab_csv(path: str | os.PathLike) -> LabData:
@@ -156,3 +160,52 @@ def format_frames_csv(theta1: np.ndarray, theta2: np.ndarray, frames: np.ndarray
         for fx, fy in frames[i]:
             out.append(f"{i},{a},{b},{fx:.10f},{fy:.10f}")
     return "\n".join(out) + "\n"
+
+
+def format_positions_csv(theta1: np.ndarray, theta2: np.ndarray, targets: np.ndarray,
+                         comments: list[str] | None = None) -> str:
+    """The text of a positions file: ``#`` comments, then
+    ``theta1_deg,theta2_deg,target_x_px,target_y_px``.
+
+    Parameters
+    ----------
+    theta1, theta2 : ndarray, shape (N,)
+        Turntable angles, rad (written in degrees at full precision: what the turntable is set
+        to).
+    targets : ndarray, shape (N, 2)
+        Where the star lands at the nominal values, px (for the operator to check).
+    comments : list of str, optional
+    """
+    out = [f"# {c}" for c in (comments or [])]
+    out.append(",".join(POSITIONS + POSITION_TARGETS))
+    for a, b, (x, y) in zip(np.degrees(theta1), np.degrees(theta2), np.asarray(targets)):
+        out.append(f"{float(a)!r},{float(b)!r},{x:.4f},{y:.4f}")
+    return "\n".join(out) + "\n"
+
+
+def read_positions_csv(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """The turntable angles (rad) of a positions file (columns theta1_deg, theta2_deg; others,
+    such as the targets, are ignored).
+
+    Raises
+    ------
+    InputError
+        Naming the file (and line): missing columns, cells that are not finite numbers, angles
+        beyond ±360°, a position given twice.
+    """
+    source = str(Path(path))
+    _, values, lines, _ = parse_table(read_text_file(path), source, POSITIONS,
+                                      other_columns=True)
+    t1, t2 = values["theta1_deg"], values["theta2_deg"]
+    for name, a in (("theta1_deg", t1), ("theta2_deg", t2)):
+        bad = np.flatnonzero(np.abs(a) > 360.0)
+        if bad.size:
+            raise InputError(f"{source}, line {lines[bad[0]]}: {name} = {a[bad[0]]:g} is beyond "
+                             "±360 deg")
+    order = np.lexsort((t2, t1))
+    same = np.flatnonzero((np.diff(t1[order]) == 0) & (np.diff(t2[order]) == 0))
+    if same.size:
+        i, j = sorted((order[same[0]], order[same[0] + 1]))
+        raise InputError(f"{source}, line {lines[j]}: the same turntable position as line "
+                         f"{lines[i]}")
+    return np.radians(t1), np.radians(t2)

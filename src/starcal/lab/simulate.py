@@ -227,7 +227,7 @@ def pixels_at_angles(truth: Parameters, sensor: Sensor, theta1: Array,
     ------
     InputError
         A position that puts the star behind the sensor or off the detector (naming the first,
-        by its index from 0, and how many).
+        counted from 1, and how many).
     """
     if len(theta1) != len(theta2):
         raise InputError(f"{len(theta1)} theta1 but {len(theta2)} theta2 angles")
@@ -242,7 +242,7 @@ def pixels_at_angles(truth: Parameters, sensor: Sensor, theta1: Array,
                  f"{sensor.resolution_px[0]}x{sensor.resolution_px[1]} detector"
                  if np.isfinite(xy[i]).all() else "is behind the sensor")
         raise InputError(f"{int(off.sum())} of {len(xy)} turntable positions miss the detector "
-                         f"under the true parameters: the star of position {i} "
+                         f"under the true parameters: the star of position #{i + 1} "
                          f"({math.degrees(theta1[i]):.6g}, {math.degrees(theta2[i]):.6g}) deg "
                          f"{where}")
     return xy

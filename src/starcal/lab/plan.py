@@ -1,0 +1,432 @@
+"""Planning a turntable session: where to aim the star so that the calibration is worth most.
+
+The prediction (MODEL.md §5): at nominal parameters θ0 the positions' Jacobian ``J`` (2N x P,
+P free parameters, the installation angles among them) gives the Cramér-Rao covariance
+``σ² (JᵀJ)⁻¹``; its intrinsic block (marginal over the installation) and the rotation-free
+direction derivatives ``G'`` of the pointing map's grid (:mod:`starcal.core.pointing`) give
+the predicted relative pointing uncertainty ``σ_rel,i = σ sqrt(tr(G'_i cov G'_iᵀ))`` at each
+node ``i`` of the map's grid (17 nodes along the longer side).  A design is judged by their
+mean (and shown with their worst).
+
+Designs:
+
+- ``even``: :func:`starcal.lab.simulate.grid_targets`, the simulator's even grid (with the
+  same margin its angles are the simulator's exactly, where θ0 is the simulator's truth);
+- ``optimal``: an exchange algorithm (Fedorov's, with exact scores) over candidate target
+  pixels (a 41 x 41 grid within the margin, plus the even grid's): starting from the even
+  design, each position in turn is removed and the candidate (not already in the design: the
+  calibration refuses repeated positions) that lowers the criterion most is put in its place;
+  passes repeat until one gains less than :data:`PASS_TOLERANCE`.  Removing and adding a
+  position is a rank-2 down- and update of the covariance (Woodbury), so every candidate is
+  scored exactly for all of them at once; the exchange scores on a coarser grid
+  (:data:`SEARCH_NODES` nodes along the longer side), the result is reported on the map's.
+  Starting at the even design and only ever lowering the criterion, the optimal design is
+  never predicted worse than the even one.
+
+Every target is turned into turntable angles through the nominal model
+(:func:`starcal.lab.simulate.angles_for_pixels`): where the installation differs from the
+nominal values by δφ the stars land ``f δφ / D`` px from their targets (6.4 px per mrad on
+the paper's sensor), which the margin must absorb; a prior calibration is the best nominal.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..core import pointing as pt
+from ..errors import InputError
+from ..model.parameters import Parameters
+from ..model.sensor import Sensor
+from .data import LabData
+from .problem import LabProblem
+from .simulate import angles_for_pixels, grid_targets
+
+Array = NDArray[np.float64]
+
+#: Designs of :func:`plan_positions`.
+DESIGNS = ("even", "optimal")
+#: Fraction of each side of the detector kept clear of targets (the simulator's).
+DEFAULT_MARGIN = 0.02
+#: Candidate target pixels of the optimal design: a grid of this many along (x, y).
+CANDIDATES = (41, 41)
+#: Nodes along the detector's longer side of the grid the exchange scores on (the result is
+#: then evaluated on the map's 17-node grid).
+SEARCH_NODES = 9
+#: Exchange passes at most, and the relative gain of a pass below which the search stops.
+MAX_PASSES = 4
+PASS_TOLERANCE = 1e-3
+
+
+def position_jacobian(parameters: Parameters, theta1: ArrayLike, theta2: ArrayLike,
+                      sensor: Sensor | None = None) -> Array:
+    """d(pixel)/d(free parameters) of turntable positions at ``parameters``.
+
+    Parameters
+    ----------
+    parameters : Parameters
+        Nominal values and the free flags.
+    theta1, theta2 : array_like, shape (N,)
+        Turntable angles, rad.
+    sensor : Sensor, optional
+
+    Returns
+    -------
+    ndarray, shape (N, 2, P)
+        Rows (x, y) of each position; columns in ``parameters.free_names`` order.
+    """
+    t1 = np.asarray(theta1, dtype=float)
+    zeros = np.zeros_like(t1)
+    prob = LabProblem(LabData(t1, np.asarray(theta2, dtype=float), zeros, zeros), parameters,
+                      sensor=sensor)
+    _, J = prob.predict_with_jacobian(parameters.values)  # (2, P, N)
+    return np.transpose(J, (2, 0, 1))
+
+
+def relative_operator(parameters: Parameters, resolution: tuple[int, int],
+                      n_long: int = pt.GRID_NODES) -> Array:
+    """Rotation-free direction derivatives on the map's grid, by every free parameter.
+
+    Parameters
+    ----------
+    parameters : Parameters
+    resolution : (int, int)
+    n_long : int
+        Grid nodes along the longer side (:func:`starcal.core.pointing.map_grid`).
+
+    Returns
+    -------
+    ndarray, shape (M, 3, P)
+        ``G'_i`` (rad per unit), zero in the columns of free parameters that are not
+        intrinsics (the installation: marginalised, not held).
+    """
+    xs, ys = pt.map_grid(resolution, n_long)
+    X, Y = (g.ravel() for g in np.meshgrid(xs, ys))
+    free = parameters.free_names
+    idx, intr = pt.intrinsic_columns(free)
+    _, Gr, ok = pt.operators(X, Y, parameters.intrinsics(), intr, resolution)
+    if not ok.all():
+        raise InputError("the nominal distortion cannot be inverted over the detector")
+    out = np.zeros(Gr.shape[:2] + (len(free),))
+    out[..., idx] = Gr
+    return out
+
+
+def _scales(J: Array) -> Array:
+    # Unit-norm columns: parameters span 1e-7 (q2, mm⁻⁴) to 1e3 (u0, px).
+    n = np.sqrt(np.einsum("ij,ij->j", J, J))
+    return 1.0 / np.where(n > 0, n, 1.0)
+
+
+def predicted_relative(J: ArrayLike, Grel: ArrayLike, sigma_px: float) -> Array:
+    """The predicted relative 1σ (arcsec) on a grid of a design.
+
+    Parameters
+    ----------
+    J : array_like, shape (N, 2, P)
+        The design's :func:`position_jacobian`.
+    Grel : array_like, shape (M, 3, P)
+        :func:`relative_operator`.
+    sigma_px : float
+        Centroid noise per axis, px.
+
+    Returns
+    -------
+    ndarray, shape (M,)
+        ``inf`` where the design does not determine the parameters.
+    """
+    J = np.asarray(J, dtype=float).reshape(-1, np.shape(J)[-1])
+    s = _scales(J)
+    Js = J * s
+    try:
+        C = np.linalg.inv(Js.T @ Js)
+    except np.linalg.LinAlgError:
+        return np.full(np.shape(Grel)[0], np.inf)
+    return sigma_px * pt.angle_sigma(np.asarray(Grel) * s, C) * pt.ARCSEC_PER_RAD
+
+
+def _scores(B: Array, var: Array, Jc: Array, C: Array) -> Array:
+    """Mean σ over the grid (unit noise, scaled units) after adding each candidate.
+
+    ``B = G C`` (M, 3, P), ``var`` (M,) the current variances, ``Jc`` (K, 2, P) candidates:
+    adding candidate k lowers ``var_i`` by ``tr(S_k⁻¹ J_k Q_i J_kᵀ)`` with ``Q_i = B_iᵀ B_i``
+    and ``S_k = I + J_k C J_kᵀ`` (Woodbury); for all (k, i) at once that is one product of a
+    (K, P²) and a (P², M) matrix.
+    """
+    M, _, P = B.shape
+    T = Jc @ C  # (K, 2, P)
+    S = np.einsum("kap,kbp->kab", T, Jc)
+    s00, s01, s11 = 1.0 + S[:, 0, 0], S[:, 0, 1], 1.0 + S[:, 1, 1]
+    det = s00 * s11 - s01 * s01
+    i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S⁻¹
+    # Both quadratic forms are symmetric: the upper triangles, off-diagonal terms twice.
+    iu, ju = np.triu_indices(P)
+    w = np.where(iu == ju, 1.0, 2.0)
+    a0, a1, b0, b1 = Jc[:, 0, iu], Jc[:, 1, iu], Jc[:, 0, ju], Jc[:, 1, ju]
+    A = (i00[:, None] * (a0 * b0) + i01[:, None] * (a0 * b1 + a1 * b0)
+         + i11[:, None] * (a1 * b1)) * w
+    Q = np.einsum("mip,miq->mpq", B, B)[:, iu, ju]
+    red = A @ Q.T  # (K, M)
+    return np.sqrt(np.maximum(var[None, :] - red, 0.0)).mean(axis=1)
+
+
+def exchange(Jc: ArrayLike, Grel: ArrayLike, start: ArrayLike, *, max_passes: int = MAX_PASSES,
+             tol: float = PASS_TOLERANCE) -> tuple[NDArray[np.int64], list[float]]:
+    """Exchange optimisation of a design over candidates for the mean relative σ.
+
+    Parameters
+    ----------
+    Jc : array_like, shape (K, 2, P)
+        The candidates' :func:`position_jacobian`.
+    Grel : array_like, shape (M, 3, P)
+        :func:`relative_operator` of the grid to score on.
+    start : array_like of int, shape (N,)
+        Distinct candidate indices of the starting design (``JᵀJ`` not singular).
+    max_passes : int
+        Passes over the design's positions.
+    tol : float
+        A pass that lowers the criterion by less than this fraction ends the search.
+
+    Returns
+    -------
+    design : ndarray of int, shape (N,)
+        Candidate indices (distinct).
+    history : list of float
+        Mean σ (unit noise, rad) of the start and after each pass.
+    """
+    Jc = np.asarray(Jc, dtype=float)
+    s = _scales(Jc.reshape(-1, Jc.shape[-1]))
+    Jc = Jc * s
+    Gs = np.asarray(Grel, dtype=float) * s
+    design = np.array(start, dtype=np.int64)
+    if len(np.unique(design)) != len(design):
+        raise ValueError("the starting design repeats a candidate")
+    eye = np.eye(2)
+
+    def cov(d):
+        Jd = Jc[d].reshape(-1, Jc.shape[-1])
+        return np.linalg.inv(Jd.T @ Jd)
+
+    def crit(C):
+        return float(pt.angle_sigma(Gs, C).mean())
+
+    C = cov(design)
+    history = [crit(C)]
+    in_design = np.zeros(len(Jc), dtype=bool)
+    in_design[design] = True
+    for _ in range(max_passes):
+        current = history[-1]
+        for pos in range(len(design)):
+            j = design[pos]
+            Jj = Jc[j]
+            D = eye - Jj @ C @ Jj.T
+            if np.linalg.det(D) < 1e-9:  # this position holds the design together: keep it
+                continue
+            Cm = C + C @ Jj.T @ np.linalg.solve(D, Jj @ C)  # downdate: without position j
+            B = Gs @ Cm
+            var = np.einsum("mip,mip->m", B, Gs)
+            allowed = ~in_design
+            allowed[j] = True
+            cand = np.flatnonzero(allowed)
+            score = _scores(B, var, Jc[cand], Cm)
+            b = int(np.argmin(score))
+            if cand[b] != j and score[b] < current * (1.0 - 1e-12):
+                best = cand[b]
+                Jb = Jc[best]
+                C = Cm - Cm @ Jb.T @ np.linalg.solve(eye + Jb @ Cm @ Jb.T, Jb @ Cm)
+                in_design[j], in_design[best] = False, True
+                design[pos] = best
+                current = float(score[b])
+        C = cov(design)  # afresh: no drift from the rank-2 updates
+        history.append(crit(C))
+        if history[-1] > history[-2] * (1.0 - tol):
+            break
+    return design, history
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Planned turntable positions and their predicted relative pointing uncertainty.
+
+    Attributes
+    ----------
+    design : str
+        ``"even"`` or ``"optimal"``.
+    theta1, theta2 : ndarray, shape (N,)
+        Turntable angles, rad.
+    targets : ndarray, shape (N, 2)
+        Where the star lands at the nominal values, px.
+    x_px, y_px : ndarray, shapes (nx,), (ny,)
+        The map's grid.
+    relative_arcsec : ndarray, shape (ny, nx)
+        Predicted relative 1σ at ``sigma_px`` (rows follow ``y_px``).
+    sigma_px : float
+        The centroid noise of the prediction, px per axis.
+    time_s : float
+        Time the design took.
+    history_arcsec : list of float
+        The exchange's criterion (on its search grid) at the start and after each pass.
+    """
+
+    design: str
+    theta1: Array
+    theta2: Array
+    targets: Array
+    x_px: Array
+    y_px: Array
+    relative_arcsec: Array
+    sigma_px: float
+    time_s: float
+    history_arcsec: list[float] = field(default_factory=list)
+
+    @property
+    def n_points(self) -> int:
+        return len(self.theta1)
+
+    @property
+    def mean_arcsec(self) -> float:
+        """Mean of the predicted relative map over the grid, arcsec."""
+        return float(np.mean(self.relative_arcsec))
+
+    @property
+    def worst_arcsec(self) -> float:
+        """Largest value of the predicted relative map over the grid, arcsec."""
+        return float(np.max(self.relative_arcsec))
+
+
+class Planner:
+    """Designs for one sensor at one set of nominal values (what every design shares).
+
+    Parameters
+    ----------
+    parameters : Parameters
+        Nominal values (where the stars are aimed and the Jacobian taken) and the free
+        parameters.
+    sensor : Sensor
+    sigma_px : float
+        Centroid noise per axis of the prediction, px.
+    margin : float
+        Fraction of each side of the detector kept clear of targets.
+    candidates : (int, int)
+        The optimal design's candidate grid (nx, ny).
+
+    Raises
+    ------
+    InputError
+        A margin outside [0, 0.4); nominal values that cannot aim at the detector.
+    """
+
+    def __init__(self, parameters: Parameters, sensor: Sensor, *, sigma_px: float = 0.04,
+                 margin: float = DEFAULT_MARGIN, candidates: tuple[int, int] = CANDIDATES):
+        if not (math.isfinite(margin) and 0.0 <= margin < 0.4):
+            raise InputError(f"--margin {margin!r}: expected a fraction of the detector's side "
+                             "from 0 to 0.4")
+        if not (math.isfinite(sigma_px) and sigma_px > 0):
+            raise InputError(f"--noise {sigma_px!r}: expected a centroid σ > 0 px")
+        self.parameters = parameters
+        self.sensor = sensor
+        self.sigma_px = float(sigma_px)
+        self.margin = float(margin)
+        self.candidate_shape = candidates
+        res = sensor.resolution_px
+        self.xs, self.ys = pt.map_grid(res)
+        self.G_map = relative_operator(parameters, res)
+        self.G_search = relative_operator(parameters, res, SEARCH_NODES)
+        w, h = res
+        X, Y = np.meshgrid(np.linspace(-0.5 + margin * w, w - 0.5 - margin * w, candidates[0]),
+                           np.linspace(-0.5 + margin * h, h - 0.5 - margin * h, candidates[1]))
+        self.grid_xy = np.column_stack([X.ravel(), Y.ravel()])
+        self.grid_t1, self.grid_t2, self.grid_J = self._jacobian(self.grid_xy)
+
+    def _jacobian(self, xy: Array) -> tuple[Array, Array, Array]:
+        t1, t2 = angles_for_pixels(self.parameters, xy)
+        return t1, t2, position_jacobian(self.parameters, t1, t2, self.sensor)
+
+    def _plan(self, design: str, xy: Array, t1: Array, t2: Array, t0: float,
+              history: list[float]) -> Plan:
+        J = position_jacobian(self.parameters, t1, t2, self.sensor)
+        rel = predicted_relative(J, self.G_map, self.sigma_px).reshape(len(self.ys),
+                                                                        len(self.xs))
+        scale = self.sigma_px * pt.ARCSEC_PER_RAD
+        return Plan(design, t1, t2, xy, self.xs, self.ys, rel, self.sigma_px,
+                    time.perf_counter() - t0, [h * scale for h in history])
+
+    def minimum_points(self) -> int:
+        """The fewest positions with more equations (2N) than free parameters."""
+        return self.parameters.n_free // 2 + 1
+
+    def even(self, n_points: int) -> Plan:
+        """The even grid of ``n_points`` positions (the simulator's)."""
+        t0 = time.perf_counter()
+        xy = grid_targets(self.sensor, n_points, self.margin)
+        t1, t2 = angles_for_pixels(self.parameters, xy)
+        return self._plan("even", xy, t1, t2, t0, [])
+
+    def optimal(self, n_points: int, *, max_passes: int = MAX_PASSES) -> Plan:
+        """The exchange design of ``n_points`` positions, started at the even grid."""
+        t0 = time.perf_counter()
+        even = grid_targets(self.sensor, n_points, self.margin)
+        et1, et2, eJ = self._jacobian(even)
+        # The candidates: the even targets (the start) and the grid, without repeats.
+        d = np.abs(self.grid_xy[None, :, :] - even[:, None, :]).max(axis=2)
+        grid = ~np.any(d < 1e-6, axis=0)
+        xy = np.concatenate([even, self.grid_xy[grid]])
+        t1 = np.concatenate([et1, self.grid_t1[grid]])
+        t2 = np.concatenate([et2, self.grid_t2[grid]])
+        Jc = np.concatenate([eJ, self.grid_J[grid]])
+        if n_points > len(xy):
+            raise InputError(f"--points {n_points}: the optimal design chooses among "
+                             f"{len(xy)} candidate positions; ask for at most that many")
+        idx, history = exchange(Jc, self.G_search, np.arange(len(even)),
+                                max_passes=max_passes)
+        idx = np.sort(idx)
+        return self._plan("optimal", xy[idx], t1[idx], t2[idx], t0, history)
+
+    def smallest_matching(self, target_mean: float, n_max: int) -> tuple[int, Plan]:
+        """The fewest positions whose optimal design is predicted no worse than
+        ``target_mean`` (arcsec, the mean of the relative map), searched up to ``n_max``.
+
+        The search assumes that the optimal mean falls with N (it does, up to the exchange's
+        local optima): a first probe where σ ∝ 1/sqrt(N) puts it, steps that double away from
+        it until the answer is bracketed, then bisection.
+
+        Returns
+        -------
+        n : int
+        plan : Plan
+            Its optimal design (that of ``n_max`` where even that does not match).
+        """
+        top = self.optimal(n_max)
+        if top.mean_arcsec > target_mean:
+            return n_max, top
+        lo, hi, best = self.minimum_points() - 1, n_max, top  # lo fails (by assumption), hi not
+
+        def probe(k: int) -> bool:
+            nonlocal lo, hi, best
+            p = self.optimal(k)
+            if p.mean_arcsec <= target_mean:
+                hi, best = k, p
+                return True
+            lo = k
+            return False
+
+        k = min(max(math.ceil(n_max * (top.mean_arcsec / target_mean) ** 2), lo + 1), hi - 1)
+        step = max(1, round(0.03 * k))
+        if k > lo and probe(k):
+            while hi - step > lo and probe(hi - step):
+                step *= 2
+        else:
+            while lo + step < hi and not probe(lo + step):
+                step *= 2
+        while hi - lo > 1:
+            probe((lo + hi) // 2)
+        return hi, best
+
+
+__all__ = ["CANDIDATES", "DEFAULT_MARGIN", "DESIGNS", "MAX_PASSES", "PASS_TOLERANCE", "Plan",
+           "Planner", "SEARCH_NODES", "exchange", "position_jacobian",
+           "predicted_relative", "relative_operator"]
