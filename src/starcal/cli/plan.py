@@ -20,7 +20,7 @@ import shlex
 from ..calibration import Calibration
 from ..errors import InputError
 from ..io.labcsv import format_positions_csv
-from ..lab.plan import DEFAULT_MARGIN, DESIGNS, Plan, Planner
+from ..lab.plan import DEFAULT_MARGIN, DESIGNS, OPTIMAL_MAX_POINTS, Plan, Planner
 from ..lab.simulate import check_memory
 from ..model.parameters import DEFAULT_FREE, Parameters
 from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, positive_float,
@@ -129,6 +129,10 @@ def _run(args, out) -> int:
     if n < planner.minimum_points():
         raise InputError(f"--points {n}: too few for {params.n_free} free parameters (need at "
                          f"least {planner.minimum_points()} positions: 2 equations each)")
+    if args.design == "optimal" and n > OPTIMAL_MAX_POINTS:
+        raise InputError(f"--points {n}: the optimal design takes at most {OPTIMAL_MAX_POINTS} "
+                         "positions (its time grows with their number); use --design even "
+                         "for more")
     check_memory(f"--points {n}", n * BYTES_PER_POSITION,
                  f"about {BYTES_PER_POSITION} bytes per position",
                  lambda b: f"--points {b // BYTES_PER_POSITION:,}")

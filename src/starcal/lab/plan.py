@@ -57,6 +57,10 @@ CANDIDATES = (41, 41)
 #: Nodes along the detector's longer side of the grid the exchange scores on (the result is
 #: then evaluated on the map's 17-node grid).
 SEARCH_NODES = 9
+#: Most positions the optimal design takes: its time grows with N × candidates (about 0.5 s
+#: per 100 positions and pass on a 2-core machine), and beyond a few hundred positions the
+#: even grid's uncertainty is already small.
+OPTIMAL_MAX_POINTS = 400
 #: Exchange passes at most, and the relative gain of a pass below which the search stops.
 MAX_PASSES = 4
 PASS_TOLERANCE = 1e-3
@@ -368,6 +372,10 @@ class Planner:
 
     def optimal(self, n_points: int, *, max_passes: int = MAX_PASSES) -> Plan:
         """The exchange design of ``n_points`` positions, started at the even grid."""
+        if n_points > OPTIMAL_MAX_POINTS:
+            raise InputError(f"--points {n_points}: the optimal design takes at most "
+                             f"{OPTIMAL_MAX_POINTS} positions (its time grows with their "
+                             "number); use --design even for more")
         t0 = time.perf_counter()
         even = grid_targets(self.sensor, n_points, self.margin)
         et1, et2, eJ = self._jacobian(even)
@@ -427,6 +435,7 @@ class Planner:
         return hi, best
 
 
-__all__ = ["CANDIDATES", "DEFAULT_MARGIN", "DESIGNS", "MAX_PASSES", "PASS_TOLERANCE", "Plan",
+__all__ = ["CANDIDATES", "DEFAULT_MARGIN", "DESIGNS", "MAX_PASSES", "OPTIMAL_MAX_POINTS",
+           "PASS_TOLERANCE", "Plan",
            "Planner", "SEARCH_NODES", "exchange", "position_jacobian",
            "predicted_relative", "relative_operator"]
