@@ -36,6 +36,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from ..core import pointing as pt
@@ -153,29 +154,71 @@ def predicted_relative(J: ArrayLike, Grel: ArrayLike, sigma_px: float) -> Array:
     return sigma_px * pt.angle_sigma(np.asarray(Grel) * s, C) * pt.ARCSEC_PER_RAD
 
 
-def _scores(B: Array, var: Array, Jc: Array, C: Array) -> Array:
-    """Mean σ over the grid (unit noise, scaled units) after adding each candidate.
+class _Scorer:
+    """Exact scores of adding each of K candidates to a design (Woodbury), all at once.
 
-    ``B = G C`` (M, 3, P), ``var`` (M,) the current variances, ``Jc`` (K, 2, P) candidates:
-    adding candidate k lowers ``var_i`` by ``tr(S_k⁻¹ J_k Q_i J_kᵀ)`` with ``Q_i = B_iᵀ B_i``
-    and ``S_k = I + J_k C J_kᵀ`` (Woodbury); for all (k, i) at once that is one product of a
-    (K, P²) and a (P², M) matrix.
+    Adding candidate k (rows ``J_k``, 2 x P) to a design of covariance ``C`` lowers the
+    variance at grid point i by ``tr(S_k⁻¹ J_k Q_i J_kᵀ)``, ``Q_i = B_iᵀ B_i``, ``B_i = G_i C``,
+    ``S_k = I + J_k C J_kᵀ``.  Every such form ``uᵀ X v`` of a symmetric X is the dot product
+    of X's upper triangle with a fixed vector of u and v, so the candidates' three vectors
+    (rows 0·0, 0·1, 1·1 of ``J_k``) are formed once, and each call is a few matrix-vector
+    products and one (K, P(P+1)/2) x (P(P+1)/2, M) product.
     """
-    M, _, P = B.shape
-    T = Jc @ C  # (K, 2, P)
-    S = np.einsum("kap,kbp->kab", T, Jc)
-    s00, s01, s11 = 1.0 + S[:, 0, 0], S[:, 0, 1], 1.0 + S[:, 1, 1]
-    det = s00 * s11 - s01 * s01
-    i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S⁻¹
-    # Both quadratic forms are symmetric: the upper triangles, off-diagonal terms twice.
-    iu, ju = np.triu_indices(P)
-    w = np.where(iu == ju, 1.0, 2.0)
-    a0, a1, b0, b1 = Jc[:, 0, iu], Jc[:, 1, iu], Jc[:, 0, ju], Jc[:, 1, ju]
-    A = (i00[:, None] * (a0 * b0) + i01[:, None] * (a0 * b1 + a1 * b0)
-         + i11[:, None] * (a1 * b1)) * w
-    Q = np.einsum("mip,miq->mpq", B, B)[:, iu, ju]
-    red = A @ Q.T  # (K, M)
-    return np.sqrt(np.maximum(var[None, :] - red, 0.0)).mean(axis=1)
+
+    def __init__(self, Jc: Array) -> None:
+        P = Jc.shape[-1]
+        self.iu, self.ju = np.triu_indices(P)
+        h = np.where(self.iu == self.ju, 0.5, 1.0)
+
+        def form(u, v):  # uᵀ X v = form(u, v) · X[iu, ju] for symmetric X
+            return (u[:, self.iu] * v[:, self.ju] + u[:, self.ju] * v[:, self.iu]) * h
+
+        J0, J1 = Jc[:, 0], Jc[:, 1]
+        self.E = np.ascontiguousarray(np.stack([form(J0, J0), form(J0, J1), form(J1, J1)]))
+        # (3, K, P(P+1)/2)
+
+    def __call__(self, B: Array, var: Array, C: Array) -> Array:
+        """Mean σ over the grid (unit noise) after adding each candidate, shape (K,)."""
+        Q = np.einsum("mip,miq->mpq", B, B)[:, self.iu, self.ju]
+        out = np.empty(self.E.shape[1])
+        _mean_sigma_after_adding(self.E, np.ascontiguousarray(C[self.iu, self.ju]),
+                                 np.ascontiguousarray(Q), var, out)
+        return out
+
+
+# One pass over the candidates per call, compiled: NumPy's version is as fast on an idle
+# machine, but its (K, M) product runs on OpenBLAS's threads, which a busy 2-core machine
+# slows 10-fold.  fastmath lets the dot products vectorise; the scores only rank candidates,
+# the criterion of the chosen design is computed afresh (exchange's crit).
+@njit(cache=True, fastmath=True)
+def _mean_sigma_after_adding(E, c, Q, var, out):
+    K, L = E.shape[1], E.shape[2]
+    M = Q.shape[0]
+    a = np.empty(L)
+    for k in range(K):
+        s00 = 1.0
+        s01 = 0.0
+        s11 = 1.0
+        for q in range(L):
+            s00 += E[0, k, q] * c[q]
+            s01 += E[1, k, q] * c[q]
+            s11 += E[2, k, q] * c[q]
+        det = s00 * s11 - s01 * s01
+        for q in range(L):  # S⁻¹ applied: the form whose dot with Q_i is the variance removed
+            a[q] = (s11 * E[0, k, q] - 2.0 * s01 * E[1, k, q] + s00 * E[2, k, q]) / det
+        acc = 0.0
+        for m in range(M):
+            r = var[m]
+            for q in range(L):
+                r -= a[q] * Q[m, q]
+            if r > 0.0:
+                acc += math.sqrt(r)
+        out[k] = acc / M
+
+
+def _scores(B: Array, var: Array, Jc: Array, C: Array) -> Array:
+    """:class:`_Scorer` of candidates ``Jc`` (K, 2, P) once: the mean σ after adding each."""
+    return _Scorer(Jc)(B, var, C)
 
 
 def exchange(Jc: ArrayLike, Grel: ArrayLike, start: ArrayLike, *, max_passes: int = MAX_PASSES,
@@ -218,6 +261,7 @@ def exchange(Jc: ArrayLike, Grel: ArrayLike, start: ArrayLike, *, max_passes: in
     def crit(C):
         return float(pt.angle_sigma(Gs, C).mean())
 
+    scorer = _Scorer(Jc)
     C = cov(design)
     history = [crit(C)]
     in_design = np.zeros(len(Jc), dtype=bool)
@@ -233,13 +277,12 @@ def exchange(Jc: ArrayLike, Grel: ArrayLike, start: ArrayLike, *, max_passes: in
             Cm = C + C @ Jj.T @ np.linalg.solve(D, Jj @ C)  # downdate: without position j
             B = Gs @ Cm
             var = np.einsum("mip,mip->m", B, Gs)
-            allowed = ~in_design
-            allowed[j] = True
-            cand = np.flatnonzero(allowed)
-            score = _scores(B, var, Jc[cand], Cm)
+            score = scorer(B, var, Cm)
+            score[in_design] = np.inf  # the calibration refuses a repeated position
+            score[j] = current
             b = int(np.argmin(score))
-            if cand[b] != j and score[b] < current * (1.0 - 1e-12):
-                best = cand[b]
+            if b != j and score[b] < current * (1.0 - 1e-12):
+                best = b
                 Jb = Jc[best]
                 C = Cm - Cm @ Jb.T @ np.linalg.solve(eye + Jb @ Cm @ Jb.T, Jb @ Cm)
                 in_design[j], in_design[best] = False, True
