@@ -128,3 +128,21 @@ def test_simulate_positions_refuses_misses_and_points(truth, tmp_path, capsys):
     assert not (tmp_path / "d.csv").exists()
     a, b = read_positions_csv(pos)
     assert np.allclose(np.degrees(a), [0, 30])
+
+
+def test_a_prior_calibration_gives_its_values_and_free_parameters(tmp_path, capsys):
+    assert main(["simulate", "--seed", "2", "--points", "60", "-o", str(tmp_path / "d.csv")]) == 0
+    assert main(["calibrate", str(tmp_path / "d.csv"), "--method", "lm", "--free",
+                 "f,u0,v0,q1,phi1,phi2,phi3", "-o", str(tmp_path / "c.json")]) == 0
+    code, out, err = _run(["plan", "--calibration", tmp_path / "c.json", "--points", 30,
+                           "-o", tmp_path / "p.csv"], capsys)
+    assert code == 0 and "free: f, u0, v0, q1, phi1, phi2, phi3" in out
+    # Aimed through the calibration: its model puts the stars on the targets.
+    from starcal.calibration import Calibration
+    from starcal.lab.simulate import pixels_at_angles
+
+    cal = Calibration.load(tmp_path / "c.json")
+    t1, t2 = read_positions_csv(tmp_path / "p.csv")
+    xy = pixels_at_angles(cal.lab_parameters(), cal.sensor, t1, t2)
+    targets = np.loadtxt(tmp_path / "p.csv", delimiter=",", comments="#", skiprows=4)[:, 2:]
+    assert np.abs(xy - targets).max() < 1e-3  # the file's 4 decimals

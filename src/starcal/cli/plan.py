@@ -22,7 +22,7 @@ from ..errors import InputError
 from ..io.labcsv import format_positions_csv
 from ..lab.plan import DEFAULT_MARGIN, DESIGNS, OPTIMAL_MAX_POINTS, Plan, Planner
 from ..lab.simulate import check_memory
-from ..model.parameters import DEFAULT_FREE, Parameters
+from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
 from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, positive_float,
                       positive_int, warn, write_output)
 
@@ -91,8 +91,7 @@ def nominal(args) -> tuple[Parameters, object, str]:
                                  "mm: not the same sensor")
             free = desc.parameters.free_names
         else:
-            free = tuple(n for n in cal.stderr if n in DEFAULT_FREE + ("Dx", "Dy", "alpha",
-                                                                       "beta")) or DEFAULT_FREE
+            free = tuple(n for n in PARAMETER_NAMES if n in cal.stderr) or DEFAULT_FREE
         params = cal.lab_parameters(free)
         source = f"--calibration {args.calibration}"
     else:
@@ -155,6 +154,9 @@ def _run(args, out) -> int:
             print(f"the optimal design does not beat the even {n}-position grid with fewer "
                   "positions")
         chosen = opt
+    else:
+        print("(--design optimal finds positions with a lower predicted uncertainty, in a few "
+              "seconds)")
     # Where an installation error moves the stars: f δφ / D px per rad.
     px_per_mrad = 1e-3 * params["f"] / min(sensor.pixel_size_mm)
     clear = args.margin * min(w, h)

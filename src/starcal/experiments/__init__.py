@@ -3,7 +3,8 @@
 - noise sweep (paper Fig. 5), data-size sweep (Fig. 6), a Table-2 style lab-like comparison
   and its residual map (Fig. 7);
 - the model error of every fit against its Cramér-Rao limit (:mod:`.model_error`);
-- the success rate of each method against the initial-guess error.
+- the success rate of each method against the initial-guess error;
+- the pointing-uncertainty maps against the errors of many calibrations (:mod:`.pointing`).
 
 Quick use::
 
