@@ -32,7 +32,8 @@ def main() -> None:
     opt = planner.optimal(a.points)
     print(f"even {a.points}: mean {even.mean_arcsec:.4f}, worst {even.worst_arcsec:.4f} arcsec "
           f"({even.time_s:.3f} s)")
-    print(f"optimal {a.points}: mean {opt.mean_arcsec:.4f} ({opt.mean_arcsec / even.mean_arcsec - 1:+.1%}), "
+    gain = opt.mean_arcsec / even.mean_arcsec - 1
+    print(f"optimal {a.points}: mean {opt.mean_arcsec:.4f} ({gain:+.1%}), "
           f"worst {opt.worst_arcsec:.4f} ({opt.worst_arcsec / even.worst_arcsec - 1:+.1%}) arcsec "
           f"({opt.time_s:.2f} s; passes {[round(h, 4) for h in opt.history_arcsec]})")
     t = time.perf_counter()

@@ -25,8 +25,8 @@ index, file line, centroid, residual in px and in robust σ, and the turntable a
 and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS); ``pointing_uncertainty``
 (the 1σ angle between the true and the calibrated direction of a star on a grid over the
 detector, :mod:`starcal.core.pointing`: ``x_px``, ``y_px``, ``absolute_arcsec`` and
-``relative_arcsec``, rows following ``y_px``, and the ``alignment`` the relative map uses).  Night-sky files also
-hold ``attitudes`` (one rotation per image), ``attitude_convention`` and, after a model
+``relative_arcsec``, rows following ``y_px``, and the ``alignment`` the relative map uses).
+Night-sky files also hold ``attitudes`` (one rotation per image), ``attitude_convention`` and, after a model
 selection, ``model_selection``.  A night-sky file's parameters are f, u0, v0, q1, q2, p1, p2 in
 pixel units, with ``pixel_size_mm`` [1, 1].
 """
@@ -419,4 +419,5 @@ def jsonable(v: Any) -> Any:
     return v
 
 
-__all__ = ["FORMAT", "check_pointing", "dumps", "from_dict", "from_result", "jsonable", "load", "save", "to_dict"]
+__all__ = ["FORMAT", "check_pointing", "dumps", "from_dict", "from_result", "jsonable", "load",
+           "save", "to_dict"]
