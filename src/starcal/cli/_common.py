@@ -315,6 +315,24 @@ def sensor_from_args(args) -> Sensor:
     return Sensor((px, px), res, f)
 
 
+def add_force_option(p: argparse.ArgumentParser, verb: str = "use") -> None:
+    """``--force``: go on with a calibration marked ``"converged": false``."""
+    p.add_argument("--force", action="store_true",
+                   help=f"{verb} a calibration marked \"converged\": false (with a warning)")
+
+
+def load_calibration(path: PathLike, force: bool):
+    """The calibration file ``path``, refused where it is marked ``"converged": false`` unless
+    ``force`` (then with a warning): :meth:`starcal.calibration.Calibration.check_usable`."""
+    from ..calibration import Calibration
+
+    cal = Calibration.load(path)
+    note = cal.check_usable(force)
+    if note:
+        warn(note)
+    return cal
+
+
 def warn(text: str) -> None:
     print(f"starcal: WARNING: {text}", file=sys.stderr)
 

@@ -20,7 +20,10 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import InputError
 from ..io.table import parse_table, read_text_file
-from ._common import add_command, check_outputs, is_stdout, warn, write_output
+from ._common import (add_command, add_force_option, check_outputs, is_stdout, load_calibration,
+                      warn, write_output)
+
+
 PIXEL_COLUMNS = ("x_px", "y_px")
 VECTOR_COLUMNS = ("v1", "v2", "v3")
 
@@ -33,18 +36,14 @@ def add_parser(sub) -> None:
     g.add_argument("--to-pixels", metavar="VECTORS.csv", help="CSV with v1,v2,v3")
     p.add_argument("-o", "--output", metavar="CSV",
                    help="CSV to write (default, or -: standard output)")
-    p.add_argument("--force", action="store_true",
-                   help="use a calibration marked \"converged\": false (with a warning)")
+    add_force_option(p, "use")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
     check_outputs({"CALIB.json": args.calibration, "--to-vectors": args.to_vectors,
                    "--to-pixels": args.to_pixels}, {"-o": args.output}, stdout=("-o",))
-    cal = Calibration.load(args.calibration)
-    note = cal.check_usable(args.force)
-    if note:
-        warn(note)
+    cal = load_calibration(args.calibration, args.force)
     if args.to_vectors:
         text = to_vectors_csv(cal, read_text_file(args.to_vectors), args.to_vectors)
     else:

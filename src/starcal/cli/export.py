@@ -14,11 +14,11 @@ calibration marked "converged": false (unless --force).
 
 from __future__ import annotations
 
-from ..calibration import Calibration
 from ..errors import InputError
 from ..io.atomic import atomic_path
 from ..io.export import TARGETS, export_text, fits_sip_bytes
-from ._common import add_command, check_outputs, data_to_stdout, is_stdout, warn, write_output
+from ._common import (add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
+                      load_calibration, write_output)
 
 
 def add_parser(sub) -> None:
@@ -33,8 +33,7 @@ def add_parser(sub) -> None:
     p.add_argument("-o", "--output", required=True, metavar="FILE",
                    help="file to write (- for standard output, except for the binary FITS of "
                    "fits-sip)")
-    p.add_argument("--force", action="store_true",
-                   help="export a calibration marked \"converged\": false (with a warning)")
+    add_force_option(p, "export")
     p.set_defaults(run=run)
 
 
@@ -46,10 +45,7 @@ def run(args) -> int:
         raise InputError("-o -: a FITS file is binary, not text for standard output; give a "
                          "file name such as NAME.wcs (./- names a file called '-')")
     check_outputs({"CALIB.json": args.calibration}, {"-o": args.output}, stdout=("-o",))
-    cal = Calibration.load(args.calibration)
-    note = cal.check_usable(args.force)
-    if note:
-        warn(note)
+    cal = load_calibration(args.calibration, args.force)
     with data_to_stdout(is_stdout(args.output)) as out:
         if args.to == "fits-sip":
             data, what = fits_sip_bytes(cal, args.image)

@@ -11,10 +11,9 @@ false (unless --force).
 from __future__ import annotations
 
 
-from ..calibration import Calibration
 from ..io.labcsv import read_lab_csv
 from ..lab.validation import FALSE_ALARM, validate
-from ._common import add_command, positive_float, warn
+from ._common import (add_command, add_force_option, load_calibration, positive_float, warn)
 
 
 #: Exit code of a validation whose data do not fit the calibration.
@@ -28,16 +27,12 @@ def add_parser(sub) -> None:
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
                    help="centroid σ of DATA per axis, px (default: its sigma column, else the "
                    "calibration's own noise)")
-    p.add_argument("--force", action="store_true",
-                   help="use a calibration marked \"converged\": false (with a warning)")
+    add_force_option(p, "use")
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
-    cal = Calibration.load(args.calibration)
-    note = cal.check_usable(args.force)
-    if note:
-        warn(note)
+    cal = load_calibration(args.calibration, args.force)
     data = read_lab_csv(args.data)
     v = validate(cal, data, sigma_px=args.noise)
     print(f"validation of {args.calibration} on {args.data}: RMS {v.rms:.5f} px over "
