@@ -107,7 +107,7 @@ def test_pass_counts_are_said(e2e):
 def test_written_matches_beat_the_bars(e2e):
     """The issue's bars: LOIO of the written matches <= 0.155 px on all eight images and <= 0.140
     px on the images cedar-solve matched (five, not six: matches.csv covers five), where
-    cedar's own matches give 0.167 px.  Measured: 0.115 and 0.118 px."""
+    cedar's own matches give 0.167 px.  Measured: 0.117 and 0.122 px."""
     m = read_matches_csv(e2e["matches"])
     assert m.n_images == 8 and m.sigma is not None and m.mag is not None
     cal = json.loads(e2e["json"].read_text())
@@ -214,7 +214,8 @@ def test_a_folder_with_one_image(tmp_path):
     code, stdout, err = _cli(["calibrate-sky", "--images", d, "-o", tmp_path / "c.json"])
     assert code == 2 and stdout == ""
     assert len(err.strip().splitlines()) == 1 and "at least two" in err
-    assert not (tmp_path / "c.json").exists() and not (d / ".starcal-cache").exists()
+    assert not (tmp_path / "c.json").exists() and sorted(p.name for p in d.iterdir()) == [
+        "one.tiff"]
 
 
 def test_no_solver_installed(tmp_path, monkeypatch):
@@ -240,3 +241,45 @@ def test_option_mistakes(argv, words, tmp_path, monkeypatch):
     assert code == 2 and len(err.strip().splitlines()) == 1
     for w in words:
         assert w in err
+
+
+def test_the_default_cache_is_never_beside_the_images(tmp_path, monkeypatch):
+    from starcal.sky.images import default_cache_dir
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert default_cache_dir() == tmp_path / "xdg" / "starcal"
+
+
+def test_a_fifo_or_two_files_of_one_name_are_refused_before_solving(tmp_path):
+    import os
+
+    imgs = _two_images(tmp_path)
+    fifo = tmp_path / "three.tiff"
+    os.mkfifo(fifo)
+    code, _, err = _cli(["calibrate-sky", "--images", *imgs, fifo, "-o", tmp_path / "c.json",
+                         "--cache", tmp_path / "cache"])
+    assert code == 2 and "not a regular file" in err and len(err.strip().splitlines()) == 1
+    other = tmp_path / "night2"
+    other.mkdir()
+    twin = other / "one.tiff"
+    twin.write_bytes(imgs[0].read_bytes())
+    code, _, err = _cli(["calibrate-sky", "--images", *imgs, twin, "-o", tmp_path / "c.json",
+                         "--cache", tmp_path / "cache"])
+    assert code == 2 and "rename one of them" in err
+    assert not (tmp_path / "c.json").exists() and not (tmp_path / "cache").exists()
+
+
+def test_option_mistakes_come_before_solving(tmp_path, monkeypatch):
+    import starcal.sky.platesolve as PS
+
+    def never(*a, **k):
+        raise AssertionError("solve-field ran before the option was refused")
+
+    monkeypatch.setattr(PS, "solve_image", never)
+    imgs = _two_images(tmp_path)
+    for extra, words in ((["--method", "woa"], "--loss linear"),
+                         (["--fov-deg", "200"], "--fov-deg 200"),
+                         (["--resolution", "640x480"], "the images are 64x48 px")):
+        code, _, err = _cli(["calibrate-sky", "--images", *imgs, "--cache", tmp_path / "cache",
+                             "-o", tmp_path / "c.json", *extra])
+        assert code == 2 and words in err, err

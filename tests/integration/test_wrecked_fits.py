@@ -157,3 +157,26 @@ def test_a_biased_method_is_named_as_the_cause():
     r = calibrate(sim.data, "two-step", sensor=sim.sensor)
     assert r.converged and not r.success
     assert "method two-step stops short of the least-squares optimum" in r.diagnosis.causes[0]
+
+
+@pytest.mark.parametrize("how", ["y flipped", "x and y swapped"])
+def test_mirrored_lab_centroids_are_named(how, lab):
+    from starcal import calibrate
+
+    d = lab.data
+    bad = (dataclasses.replace(d, y=1023 - d.y) if how == "y flipped"
+           else dataclasses.replace(d, x=d.y, y=d.x))
+    r = calibrate(bad, "lm", sensor=lab.sensor)
+    assert not r.success
+    assert any("the centroids look mirrored" in c for c in r.diagnosis.causes), r.diagnosis
+
+
+@needs_data
+def test_sky_coordinates_in_radians_are_named(tmp_path, capsys):
+    m = read_matches_csv(MATCHES)
+    p = tmp_path / "rad.csv"
+    text = format_matches_csv(dataclasses.replace(m, ra=np.radians(m.ra), dec=np.radians(m.dec)))
+    p.write_text(text)
+    code, _, err = _cli(["calibrate-sky", p, "--resolution", "1024x768", "--model", "q1"],
+                        capsys)
+    assert code == 3 and "in radians?" in err

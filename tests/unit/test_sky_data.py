@@ -110,3 +110,21 @@ def test_subset_renumbers_images():
     m = parse_matches_csv(GOOD, "g.csv")
     s = m.images([1])
     assert s.names == ("b",) and s.image.tolist() == [0, 0] and s.rows.tolist() == [5, 6]
+
+
+def test_odd_image_names_round_trip():
+    # Names from file names may hold commas, quotes or a leading '#': quoted on writing, so the
+    # reader takes them back (not a 9-field line, not a comment).
+    import dataclasses
+
+    from starcal.sky.simulate import simulate_sky
+
+    sim = simulate_sky(4, 6, 0.1, seed=1)
+    names = ("night, 1", 'x"y #2', "#3", "plain")
+    m = dataclasses.replace(sim.matches, names=names,
+                            sigma=np.linspace(0.05, 0.3, len(sim.matches)))
+    m2 = parse_matches_csv(format_matches_csv(m), "rt.csv")
+    assert m2.names == names
+    np.testing.assert_array_equal(m2.image, m.image)
+    for a in ("x", "y", "ra", "dec", "sigma"):
+        np.testing.assert_allclose(getattr(m2, a), getattr(m, a), rtol=0, atol=1e-9)

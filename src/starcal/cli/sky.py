@@ -22,7 +22,6 @@ import numpy as np
 from ..core.checks import resolve_seed
 from ..core.robust import LOSSES
 from ..errors import InputError
-from ..io.atomic import write_text
 from ..io.corr import SUFFIX, read_corr_files
 from ..io.matches_csv import format_matches_csv, read_matches_csv
 from ..metrics import ARCSEC_PER_RAD
@@ -30,9 +29,9 @@ from ..model.sensor import parse_resolution
 from ..sky.fit import check_sky_data, fit_sky, leave_one_image_out, model_free
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
-from ..solvers import describe, sky_methods
+from ..solvers import describe, get_method, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
-                      make_folder, nonneg_int, positive_float, warn)
+                      make_folder, nonneg_int, positive_float, warn, write_output)
 from .calibrate import check_plot, exit_code, print_outliers, print_pointing, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
@@ -57,18 +56,19 @@ def add_parser(sub) -> None:
                    "is listed and skipped")
     p.add_argument("--centroids", choices=["auto", *CENTROID_METHODS], default=None,
                    help="--images: how each star's centroid is measured: gaussian (2-D Gaussian "
-                   "fit, 7x7 px, with its σ as the weight), sep (windowed, sep.winpos), solver "
+                   "fit, 7x7 px, weighted by its σ with the scatter the fit does not see "
+                   "added), sep (windowed, sep.winpos), solver "
                    "(astrometry.net's own); auto chooses by leave-one-image-out error "
                    f"(default {DEFAULT_CENTROIDS}, the least on the tetra3 images)")
     p.add_argument("--more-stars", type=nonneg_int("--more-stars"), default=None,
                    metavar="N", help="--images: passes that project the catalogue through the "
                    "fitted model, match detected sources and refit (0: only the solver's "
-                   f"matches; default {DEFAULT_MORE_STARS}: a second pass added 1 star to 366 "
+                   f"matches; default {DEFAULT_MORE_STARS}: a second pass added 1 star to 366 in the fit "
                    "on the tetra3 images)")
     p.add_argument("--cache", default=None, metavar="DIR",
                    help="--images: folder for solve-field's work files, so that a second run "
-                   "does not solve again (default .starcal-cache/ beside the first image, or "
-                   "~/.cache/starcal where that folder is not writable)")
+                   "does not solve again (default $XDG_CACHE_HOME/starcal, ~/.cache/starcal; "
+                   "never beside the images)")
     p.add_argument("--solve-timeout", type=positive_float("--solve-timeout"),
                    default=None, metavar="S",
                    help="--images: wall-clock limit of solve-field per image, s, after which "
@@ -132,13 +132,19 @@ def input_files(inputs: list[str]) -> dict[str, Path]:
 
 
 def run(args) -> int:
-    with data_to_stdout(is_stdout(args.output)) as out:
+    with data_to_stdout(is_stdout(args.output) or is_stdout(args.write_matches)) as out:
         return _run(args, out)
 
 
 def _run(args, out) -> int:
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    # Option mistakes now, not after every image is solved.
+    if args.loss != "linear" and not get_method(args.method).takes_robust_loss:
+        raise InputError(f"--method {args.method} cannot take the {args.loss} loss (only methods "
+                         "that end in LM do); add --loss linear")
+    if args.fov_deg is not None and not args.fov_deg < 179:
+        raise InputError(f"--fov-deg {args.fov_deg:g}: expected a field of view in (0, 179) deg")
     if args.images and args.data:
         raise InputError(f"{args.data[0]}: give either matches (a CSV or .corr files) or "
                          "--images, not both")
@@ -159,13 +165,13 @@ def _run(args, out) -> int:
         paths = image_paths(args.images)
         inputs = {f"--images ({p})": p for p in paths}
         cache = args.cache if args.cache is not None else (
-            default_cache_dir(paths[0]) if paths else None)
-        check_outputs(inputs, outputs, folders={"--cache": cache}, stdout=("-o",))
+            default_cache_dir() if paths else None)
+        check_outputs(inputs, outputs, folders={"--cache": cache}, stdout=("-o", "--write-matches"))
         check_plot(args)
         images = _from_images(args, paths, cache, resolution)
         matches, resolution = images.matches, images.resolution
     else:
-        check_outputs(input_files(args.data), outputs, stdout=("-o",))
+        check_outputs(input_files(args.data), outputs, stdout=("-o", "--write-matches"))
         check_plot(args)
         matches = read_matches(args.data, resolution)
     if resolution is None:
@@ -213,8 +219,9 @@ def _run(args, out) -> int:
         warn(w)
     write_outputs(fit, args, out, cv=cv, selection=selection)
     if args.write_matches:
-        write_text(args.write_matches, matches_text(fit, images))
-        print(f"wrote {args.write_matches} ({int((~fit.flagged).sum())} stars)")
+        write_output(args.write_matches, matches_text(fit, images), out)
+        if not is_stdout(args.write_matches):
+            print(f"wrote {args.write_matches} ({int((~fit.flagged).sum())} stars)")
     return exit_code(fit, cv)
 
 
@@ -238,10 +245,7 @@ def _from_images(args, paths, cache, resolution):
                               method=args.method, loss=args.loss, loss_scale=args.loss_scale,
                               seed=seed, progress=bar,
                               timeout_s=TIMEOUT_S if args.solve_timeout is None
-                              else args.solve_timeout)
-    if resolution is not None and tuple(resolution) != tuple(res.resolution):
-        w, h = res.resolution
-        raise InputError(f"--resolution {args.resolution}: the images are {w}x{h} px")
+                              else args.solve_timeout, resolution=resolution)
     print(f"solve-field work files in {cache}")
     print(solve_table(res))
     print()

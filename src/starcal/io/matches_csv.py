@@ -98,6 +98,14 @@ def _common_size(values: dict[str, Array], lines: NDArray[np.int64], image: NDAr
     return int(w[0]), int(h[0])
 
 
+def _text_cell(s: str) -> str:
+    # RFC 4180 quoting where the reader would otherwise split, strip or skip the cell (a comma,
+    # a quote, a line break; a leading "#" would make the line a comment; edge spaces).
+    if any(c in s for c in ',"\n\r') or s.startswith("#") or s != s.strip():
+        return '"' + s.replace('"', '""') + '"'
+    return s
+
+
 def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
     """The text of a matches CSV file for ``m`` (full precision; sizes where ``m`` knows them)."""
     out = [f"# {c}" for c in (comments or [])]
@@ -107,8 +115,8 @@ def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
     out.append(",".join(cols))
     ra, dec = np.degrees(m.ra), np.degrees(m.dec)
     for i in range(len(m)):
-        cells = [m.names[m.image[i]], f"{m.x[i]:.10f}", f"{m.y[i]:.10f}", repr(float(ra[i])),
-                 repr(float(dec[i]))]
+        cells = [_text_cell(m.names[m.image[i]]), f"{m.x[i]:.10f}", f"{m.y[i]:.10f}",
+                 repr(float(ra[i])), repr(float(dec[i]))]
         if m.mag is not None:
             cells.append(f"{m.mag[i]:.3f}")
         if m.sigma is not None:

@@ -10,6 +10,9 @@ times the per-position weights.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -182,16 +185,41 @@ class LabProblem:
         return None
 
     def likely_causes(self, result) -> tuple[str, ...]:
-        """Units: the turntable's angular span against the centroids' at the start values."""
+        """Units (the turntable's angular span against the centroids' at the start values) and
+        axes (the centroids mirrored or x and y swapped fit far better)."""
         beam = self.directions(self.x0())
         un = camera.unproject(self.data.x, self.data.y, *self.parameters.intrinsics())
         a, b = angular_spread(beam), angular_spread(un.V[un.converged])
-        if not (a > 0 and b > 0) or 1 / 3 < a / b < 3:
-            return ()
-        return (f"the turntable angles turn the star through {a:.3g} deg but its centroids span "
-                f"{b:.3g} deg at the nominal focal length and pixel size: are the angles in "
-                "radians (the columns are theta1_deg, theta2_deg)?  Or the focal length or pixel "
-                "size wrong?",)
+        if a > 0 and b > 0 and not 1 / 3 < a / b < 3:
+            return (f"the turntable angles turn the star through {a:.3g} deg but its centroids "
+                    f"span {b:.3g} deg at the nominal focal length and pixel size: are the angles "
+                    "in radians (the columns are theta1_deg, theta2_deg)?  Or the focal length or "
+                    "pixel size wrong?",)
+        return self._axes_hint(result.rms_px)
+
+    def _axes_hint(self, rms_px: float) -> tuple[str, ...]:
+        # LM from the start on the centroids with an axis flipped or x and y swapped: ten
+        # times better means the axes, not the model, are wrong.
+        from ..solvers import lm
+
+        w, h = self.sensor.resolution_px
+        d = self.data
+        tries = {"y flipped (row 0 at the bottom?)": (d.x, (h - 1) - d.y),
+                 "x flipped": ((w - 1) - d.x, d.y), "x and y swapped": (d.y, d.x)}
+        best = None
+        for what, (x, y) in tries.items():
+            p = LabProblem(dataclasses.replace(d, x=x, y=y), self.parameters, self.weights,
+                           sensor=self.sensor)
+            r = lm.solve(p, p.x0())
+            val = math.sqrt(2 * r.cost / p.n_points) if np.isfinite(r.cost) else math.inf
+            if best is None or val < best[1]:
+                best = (what, val)
+        if best is not None and best[1] * 10 < rms_px:
+            return (f"the centroids look mirrored: with {best[0]} they fit {rms_px / best[1]:.0f} "
+                    "times better (a mirror and a rotation are one, and the installation angle "
+                    "takes the rotation); check the axes: x the column, y the row from the top, "
+                    "not swapped",)
+        return ()
 
 
 def angular_spread(V: Array) -> float:

@@ -42,7 +42,8 @@ from ..io.images import Image, image_stem, is_image_file, read_image
 from . import centroids as C
 from . import morestars as MS
 from . import platesolve as PS
-from .data import SkyMatches, radec_to_vector
+from ..metrics import rms
+from .data import SkyMatches, radec_to_vector, vector_to_radec
 from .fit import MIN_STARS_PER_IMAGE, fit_sky, leave_one_image_out
 
 Array = NDArray[np.float64]
@@ -75,33 +76,28 @@ def image_paths(inputs: Sequence[str | os.PathLike]) -> list[Path]:
                 raise InputError(f"{p}: the folder holds no image files (FITS, TIFF, PNG or "
                                  "JPEG)")
             out += found
-        elif p.exists():
+        elif p.is_file():
             out.append(p)
+        elif p.exists():  # a FIFO would hang the reader, a device is no image
+            raise InputError(f"{p}: not a regular file (a FIFO, socket or device is no image)")
         else:
             raise InputError(f"{p}: no such file or folder")
     seen: dict[str, Path] = {}
     for p in out:
         if image_stem(p) in seen:
-            raise InputError(f"{p} and {seen[image_stem(p)]} both name image {image_stem(p)!r}; "
-                             "give each image once")
+            other = seen[image_stem(p)]
+            what = ("the same file given twice" if p.resolve() == other.resolve() else
+                    "an image is named by its file name, so rename one of them")
+            raise InputError(f"{p} and {other} both name image {image_stem(p)!r}: {what}")
         seen[image_stem(p)] = p
     return out
 
 
-#: The cache folder's name beside the images.
-CACHE_NAME = ".starcal-cache"
-
-
-def default_cache_dir(first_image: str | os.PathLike) -> Path:
-    """Where solve-field's work files go unless told: ``.starcal-cache/`` in the first image's
-    folder, or, where that folder cannot be written (a shared or read-only data set),
-    ``$XDG_CACHE_HOME/starcal`` (``~/.cache/starcal``).  Entries are keyed by the image's
-    bytes, so either place is safe for any images."""
-    folder = Path(first_image).resolve().parent
-    beside = folder / CACHE_NAME
-    if (beside.is_dir() and os.access(beside, os.W_OK | os.X_OK)) or (
-            not beside.exists() and os.access(folder, os.W_OK | os.X_OK)):
-        return beside
+def default_cache_dir(first_image: str | os.PathLike | None = None) -> Path:
+    """Where solve-field's work files go unless told: ``$XDG_CACHE_HOME/starcal``
+    (``~/.cache/starcal``).  Never beside the images: a data folder may be shared or read-only
+    (and root may write where it should not).  Entries are keyed by the image's bytes and the
+    solver's options, so one cache serves any images."""
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "starcal"
 
@@ -255,7 +251,8 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
                         working_model: Sequence[str] = ("f", "u0", "v0", "q1", "q2", "p1", "p2"),
                         method: str = "lm", loss: str = "cauchy", loss_scale: float | None = None,
                         seed: int | None = None, timeout_s: float = PS.TIMEOUT_S,
-                        progress: Callable[[int, int], None] | None = None) -> ImagesResult:
+                        progress: Callable[[int, int], None] | None = None,
+                        resolution: tuple[int, int] | None = None) -> ImagesResult:
     """Plate-solve images, re-measure the matched stars, find more; see the module docstring.
 
     Parameters
@@ -279,6 +276,8 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
         Wall-clock limit of solve-field per image, s.
     progress : callable (done, total), optional
         Called after each image is solved.
+    resolution : (int, int), optional
+        The size the images must have (a ``--resolution`` given), checked before solving.
 
     Returns
     -------
@@ -312,6 +311,10 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
             raise InputError(f"{p}: the image is {w}x{h} px but {paths[0]} is {w0}x{h0} px; "
                              "all images must come from one sensor at one size")
         images.append(im)
+    if resolution is not None and tuple(resolution) != images[0].resolution:
+        w, h = images[0].resolution
+        raise InputError(f"--resolution {resolution[0]}x{resolution[1]}: the images are "
+                         f"{w}x{h} px ({paths[0]})")
     solver = PS.find_solver()
     for k, (p, im) in enumerate(zip(paths, images)):
         s = PS.solve_image(solver, im, cache_dir, scale_deg=scale, timeout_s=timeout_s)
@@ -402,7 +405,7 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
 
 def _rms_unflagged(fit: CalibrationResult) -> float:
     r = fit.residuals[~fit.flagged]
-    return float(np.sqrt(np.mean(np.sum(r * r, axis=1)))) if len(r) else math.nan
+    return rms(r) if len(r) else math.nan
 
 
 def _corr_stars(rec: ImageRecord) -> tuple[Array, Array, Array, Array]:
@@ -453,8 +456,8 @@ def _sigma_extra(fit: CalibrationResult, stars: dict[int, _Stars], used: list[in
 def _catalogue(solver: PS.Solver, fit: CalibrationResult, j: int, resolution: tuple[int, int],
                rec: ImageRecord) -> tuple[Array, Array, Array]:
     # The densest index's stars around image j's fitted boresight, out to the corners.
-    R = fit.sky.attitudes[j]
-    ra, dec = np.degrees(np.arctan2(R[2, 1], R[2, 0])) % 360.0, np.degrees(np.arcsin(R[2, 2]))
+    # Row 2 of the attitude (sky to camera) is the boresight in the sky frame.
+    ra, dec = np.degrees(vector_to_radec(fit.sky.attitudes[j][2]))
     radius = MS.field_radius_deg(fit.params["f"], resolution)
     return PS.query_catalogue(solver, float(ra), float(dec), radius,
                               Path(rec.solve.folder) / f"{rec.name}-catalogue.fits")
@@ -559,5 +562,5 @@ def _choose_centroids(images, corr, solved, resolution, working_model, fov_deg, 
     return CentroidChoice(loio, int(inliers.sum()), chosen)
 
 
-__all__ = ["CACHE_NAME", "CentroidChoice", "DEFAULT_CENTROIDS", "default_cache_dir", "DEFAULT_MORE_STARS", "ImageRecord",
+__all__ = ["CentroidChoice", "DEFAULT_CENTROIDS", "default_cache_dir", "DEFAULT_MORE_STARS", "ImageRecord",
            "ImagesResult", "PassRecord", "image_paths", "matches_from_images"]

@@ -364,10 +364,14 @@ def query_catalogue(solver: Solver, ra_deg: float, dec_deg: float, radius_deg: f
     from astropy.io import fits
 
     index = solver.densest_index()
-    cmd = [solver.query_starkd, "-o", str(out_path), "-r", f"{ra_deg:.8f}", "-d",
+    # Written beside its final name and renamed: an interrupted query leaves no half table.
+    out_path = Path(out_path)
+    part = out_path.with_name(out_path.name + ".partial")
+    cmd = [solver.query_starkd, "-o", str(part), "-r", f"{ra_deg:.8f}", "-d",
            f"{dec_deg:.8f}", "-R", f"{radius_deg:.6f}", "-t", "MAG_VT", index]
     try:
         subprocess.run(cmd, check=True, capture_output=True, timeout=timeout_s)
+        os.replace(part, out_path)
         with fits.open(out_path, memmap=False) as h:
             d = h[1].data
             names = {n.upper(): n for n in d.columns.names}
@@ -376,6 +380,7 @@ def query_catalogue(solver: Solver, ra_deg: float, dec_deg: float, radius_deg: f
             mag = (np.asarray(d[names["MAG_VT"]], dtype=float) if "MAG_VT" in names
                    else np.full(len(ra), np.nan))
     except (OSError, subprocess.SubprocessError, KeyError, IndexError, TypeError) as e:
+        part.unlink(missing_ok=True)
         raise InputError(f"{index}: query-starkd could not list its stars ({e})") from None
     return ra, dec, mag
 

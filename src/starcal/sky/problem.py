@@ -223,7 +223,11 @@ class SkyProblem:
 
         out = []
         m = self.data
-        if np.degrees(m.ra).max() <= 24.0:
+        ra, dec = np.degrees(m.ra), np.degrees(m.dec)
+        if ra.max() <= 2 * np.pi + 1e-9 and np.abs(dec).max() <= np.pi / 2 + 1e-9:
+            out.append("every ra_deg lies within 0-2π and every dec_deg within ±π/2: are they "
+                       "in radians? (the columns are degrees)")
+        elif ra.max() <= 24.0:
             out.append("every ra_deg lies within 0-24: is right ascension in hours? (ra_deg is "
                        "degrees)")
         # A mirror leaves star-pair distances as they are, so the pairs' f holds for both.
