@@ -14,6 +14,18 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
+def dense_covariance_at(problem, x: Array, s2: float, n_params: int, warnings: list[str], *,
+                        keep: NDArray[np.bool_] | None = None,
+                        jac: Array | None = None) -> tuple[Array, Array]:
+    """:func:`dense_covariance` of ``problem``'s plain Jacobian at ``x`` (``jac`` where given),
+    over the rows of the points ``keep`` (N,) (default all): the ``covariance`` hook of a
+    problem without block structure."""
+    J = jac if jac is not None else problem.residuals_and_jacobian(x)[1]
+    if keep is not None:
+        J = J[np.concatenate([keep, keep])]
+    return dense_covariance(J, s2, problem.free_names, n_params, warnings)
+
+
 def dense_covariance(J: Array, s2: float, names, n_params: int,
                      warnings: list[str]) -> tuple[Array, Array]:
     """:func:`covariance_from_jacobian` over the whole free vector, split after ``n_params``.
@@ -68,4 +80,4 @@ def covariance_from_jacobian(J: Array, s2: float, names, warnings: list[str]) ->
     return (Vt.T * inv) @ Vt * s2 * scale
 
 
-__all__ = ["covariance_from_jacobian", "dense_covariance"]
+__all__ = ["covariance_from_jacobian", "dense_covariance", "dense_covariance_at"]

@@ -63,6 +63,12 @@ class CrossValidation:
     expected_rms_simple_px: float = math.nan
 
     @property
+    def name(self) -> str:
+        """The scheme as printed: ``"leave-one-image-out"``, ``"10-fold by images"``, ..."""
+        return {"k-fold": f"{self.k}-fold", "k-fold by images": f"{self.k}-fold by images"}.get(
+            self.scheme, self.scheme)
+
+    @property
     def rms_px(self) -> float:
         """RMS over every point of its error when held out, px."""
         return rms(self.residuals)
@@ -83,17 +89,17 @@ class CrossValidation:
         g = np.asarray(groups)
         n = int(g.max()) + 1 if n_groups is None else n_groups
         keep = self.inliers if inliers_only else np.ones(len(g), dtype=bool)
+        # Sums per group by bincount: a loop over 10,000 images would be O(K N).
+        cnt = np.bincount(g[keep], minlength=n)[:n]
+        ssq = np.bincount(g[keep], np.sum(self.residuals[keep] ** 2, axis=1), n)[:n]
         out = np.full(n, math.nan)
-        for j in range(n):
-            sel = (g == j) & keep
-            if sel.any():
-                out[j] = rms(self.residuals[sel])
+        has = cnt > 0
+        out[has] = np.sqrt(ssq[has] / cnt[has])
         return out
 
     def summary(self) -> str:
         """One line: the scheme, the held-out RMS, the expectation where known."""
-        name = {"k-fold": f"{self.k}-fold", "k-fold by images": f"{self.k}-fold by images"}.get(
-            self.scheme, self.scheme)
+        name = self.name
         text = f"{name} cross-validation: held-out RMS {self.rms_px:.5f} px"
         if not self.inliers.all():
             text += (f", {self.rms_inliers_px:.5f} px without the {int((~self.inliers).sum())} "

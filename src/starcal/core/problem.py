@@ -17,12 +17,19 @@ Two protocols:
 - :class:`CalibrationProblem` adds what the runner needs to turn a solver's answer into a
   :class:`~starcal.core.result.CalibrationResult`.
 
+A problem may declare a block structure (:class:`BlockLayout`: shared parameters, then one
+independent block of parameters per group of points, the night sky's attitude per image) and
+give its Jacobian in blocks (``residuals_and_blocks``).  LM then never forms the dense
+(2N × P) Jacobian (:mod:`starcal.solvers.schur`), and nothing else on the way to a result
+does: the covariance is the problem's own (``covariance``), the result's ``jac`` is None.
+
 :class:`starcal.lab.problem.LabProblem` and :class:`starcal.sky.problem.SkyProblem` implement
 both; :class:`starcal.core.robust.RobustProblem` wraps either and is one too.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Mapping, Protocol
 
 import numpy as np
@@ -32,6 +39,31 @@ from ..model.parameters import Parameters
 from ..model.sensor import Sensor
 
 Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class BlockLayout:
+    """The block structure of a free vector ``[shared (p), block 0 (m), block 1 (m), ...]``.
+
+    Point ``i``'s two residuals depend on the shared parameters and on block ``block[i]``
+    only.
+
+    Attributes
+    ----------
+    n_shared : int
+        p, the shared parameters at the head of the free vector.
+    block_size : int
+        m, parameters per block.
+    block : ndarray of int, shape (N,)
+        Each point's block, 0 .. K-1.
+    n_blocks : int
+        K.
+    """
+
+    n_shared: int
+    block_size: int
+    block: NDArray[np.int64]
+    n_blocks: int
 
 
 class LeastSquaresProblem(Protocol):
@@ -56,6 +88,10 @@ class LeastSquaresProblem(Protocol):
     groups : ndarray of int, shape (N,), or None
         Points that share a systematic error beyond their detector position (the stars of one
         image share its attitude); None: all points form one group.
+    block_layout : BlockLayout or None, optional
+        The block structure, where the problem has one and gives ``residuals_and_blocks(x) ->
+        (r (2N,), Js (2N, p), Jb (2N, m))``, the Jacobian's rows of the shared parameters and
+        of each point's own block.  Absent (or None) for a dense problem.
     """
 
     n_free: int
@@ -72,7 +108,8 @@ class LeastSquaresProblem(Protocol):
         ...
 
     def residuals_and_jacobian(self, x: Array) -> tuple[Array, Array]:
-        """Weighted residuals ``(2N,)`` and their Jacobian ``(2N, P)``."""
+        """Weighted residuals ``(2N,)`` and their Jacobian ``(2N, P)`` (a block problem may
+        refuse where that would not fit in memory)."""
         ...
 
     def residuals_batch(self, X: Array) -> Array:
@@ -122,14 +159,33 @@ class CalibrationProblem(LeastSquaresProblem, Protocol):
         """Model unit direction of each point's star in the sensor frame, shape ``(N, 3)``."""
         ...
 
-    def covariance(self, x: Array, J: Any, s2: float,
-                   warnings: list[str]) -> tuple[Array, Array]:
+    def extra_values(self, x: Array) -> dict[str, float]:
+        """Values of the ``extra_names`` parameters in their reported units (of ``units``)."""
+        ...
+
+    def covariance(self, x: Array, s2: float, warnings: list[str], *,
+                   keep: NDArray[np.bool_] | None = None,
+                   jac: Array | None = None) -> tuple[Array, Array]:
         """``s² (JᵀJ)⁻¹`` (:func:`~starcal.core.result.covariance_from_jacobian`) split in two.
+
+        Parameters
+        ----------
+        x : ndarray, shape (P,)
+        s2 : float
+            Residual variance.
+        warnings : list of str
+            Appended to (undetermined directions).
+        keep : ndarray of bool, shape (N,), optional
+            The points whose rows count (a robust fit's unflagged points); default all.
+        jac : ndarray, shape (2N, P), optional
+            The plain Jacobian at ``x`` where the caller holds it (a dense problem need not
+            evaluate it again).
 
         Returns
         -------
         cov : ndarray, shape (Pc, Pc)
-            Over the free calibration parameters (``parameters.free_names``).
+            Over the free calibration parameters (``parameters.free_names`` then
+            ``extra_names``), in the units of ``units``.
         nuisance_sd : ndarray, shape (P − Pc,)
             Standard errors of the remaining (nuisance) entries of the free vector.
         """
@@ -154,4 +210,4 @@ def inf_where_nan(r: Array) -> Array:
     return r
 
 
-__all__ = ["CalibrationProblem", "LeastSquaresProblem", "inf_where_nan"]
+__all__ = ["BlockLayout", "CalibrationProblem", "LeastSquaresProblem", "inf_where_nan"]

@@ -51,11 +51,14 @@ class CalibrationResult:
         Unit of each reported parameter (mm for the lab; pixel units on the sky, where f is in
         px, q1 in px⁻², ...).
     params : dict[str, float]
-        Every reported parameter's value by MODEL.md name (the keys of ``units``).
+        Every reported parameter's value by MODEL.md name (the keys of ``units``), then any
+        calibration-level parameters beyond the camera model (the night sky's
+        ``refraction_constant`` and zenith, where fitted; ``problem.extra_names``).
     stderr : dict[str, float]
         Standard error of each free calibration parameter.
     free_names : tuple of str
-        The free calibration parameters: the order of ``covariance`` and ``correlation``.
+        The free calibration parameters: the order of ``covariance`` and ``correlation``
+        (camera parameters, then the extra ones).
     covariance, correlation : ndarray, shape (Pc, Pc)
     residuals : ndarray, shape (N, 2)
         Unweighted ``x̂ − x`` in px.
@@ -79,7 +82,8 @@ class CalibrationResult:
     x : ndarray, shape (P,)
         The free vector.
     jac : ndarray, shape (2N, P), or None
-        The Jacobian at ``x`` where the solver held it.
+        The Jacobian at ``x`` where the solver held it (None for a block problem, whose dense
+        Jacobian is never formed, and for solvers without one).
     status : int
         The solver's (:data:`starcal.solvers.result.STATUS`), or 7 where it converged but the
         diagnosis found the answer not believable.
@@ -281,9 +285,8 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
         Warnings from before the solve (the night sky's start).
     """
     x = np.asarray(res.x, dtype=float)
-    # Solvers that end in LM already hold the residuals and Jacobian at x.
-    r, J = ((res.fun, res.jac) if res.jac is not None and res.fun is not None
-            else solved.residuals_and_jacobian(x))
+    # Solvers that end in LM already hold the residuals (and, dense, the Jacobian) at x.
+    r = res.fun if res.fun is not None else solved.residuals(x)
     m, P = problem.n_residuals, problem.n_free
     ssq = float(r @ r)
     dof = m - P
@@ -291,19 +294,21 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
     if assessment.inlier_s2 is not None:
         s2 = assessment.inlier_s2
     warnings: list[str] = list(notes)  # (parameters on their bounds: the diagnosis says so)
-    J_cov = J
-    if loss != "linear":
-        # A robust fit's covariance: least squares' rule over the points it did not flag (the
-        # Cauchy estimate scatters like least squares on the inliers; the transformed
-        # Jacobian with the inliers' s² would overstate every stderr by 10-15 %).
-        keep = ~assessment.flags.flagged
-        J_cov = problem.residuals_and_jacobian(x)[1][np.concatenate([keep, keep])]
-    cov, nuisance_sd = problem.covariance(x, J_cov, s2, warnings)
+    # A robust fit's covariance: least squares' rule over the points it did not flag (the
+    # Cauchy estimate scatters like least squares on the inliers; the transformed Jacobian
+    # with the inliers' s² would overstate every stderr by 10-15 %).  The problem computes it
+    # (a block problem from its reduced system, never a dense Jacobian).
+    robust_fit = loss != "linear"
+    cov, nuisance_sd = problem.covariance(
+        x, s2, warnings, keep=~assessment.flags.flagged if robust_fit else None,
+        jac=None if robust_fit else res.jac)
     sd = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
     pc = problem.parameters.n_free
     params = problem.parameters.with_free_values(x[:pc])
+    extra = problem.extra_values(x)
+    free_names = tuple(problem.parameters.free_names) + tuple(problem.extra_names)
     resid = assessment.residuals
     angles = angular_errors(problem.data.x, problem.data.y, params, problem.directions(x))
     warnings += assessment.warnings
@@ -311,18 +316,18 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
     # Over the points that count (the inliers of a robust fit).
     bic = bic_of(resid * problem.weights[:, None], P,
                  ~flags.flagged if loss != "linear" else None)
-    values = params.as_dict()
+    values = {**params.as_dict(), **extra}
     return CalibrationResult(
         method=method, kind=problem.kind, data=problem.data, sensor=problem.sensor,
         parameters=params, units=dict(problem.units),
         params={n: values[n] for n in problem.units},
-        stderr=dict(zip(problem.parameters.free_names, map(float, sd))),
-        free_names=tuple(problem.parameters.free_names), covariance=cov, correlation=corr,
+        stderr=dict(zip(free_names, map(float, sd))),
+        free_names=free_names, covariance=cov, correlation=corr,
         residuals=resid, rms_px=rms(resid), angles_arcsec=angles,
         rms_arcsec=float(math.sqrt(np.nanmean(angles ** 2))) if np.isfinite(angles).any()
         else math.nan,
         sigma_px=math.sqrt(s2) if math.isfinite(s2) else math.nan,
-        n_points=problem.n_points, n_free=P, cost=0.5 * ssq, bic=bic, x=x, jac=J,
+        n_points=problem.n_points, n_free=P, cost=0.5 * ssq, bic=bic, x=x, jac=res.jac,
         status=res.status, message=res.message, success=bool(res.success), nit=res.nit,
         nfev=res.nfev, njev=res.njev, time_s=time_s, info=res.info, warnings=tuple(warnings),
         loss=loss, loss_scale=None if loss == "linear" else loss_scale,

@@ -109,8 +109,8 @@ class RobustProblem:
         Per-point scale ``s_i`` in the units of the weighted residuals (for weights ``w_i``
         and a scale ``c`` in px, ``s_i = c w_i``).
 
-    Other attributes (``parameters``, ``pixel_residuals``, ``predict``, ...) are the wrapped
-    problem's.
+    Other attributes (``parameters``, ``pixel_residuals``, ``predict``, ``block_layout``, ...)
+    are the wrapped problem's.
     """
 
     def __init__(self, problem, loss: str, scale: ArrayLike):
@@ -148,19 +148,36 @@ class RobustProblem:
     def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
         """``r̃`` and its exact Jacobian ``(g I + 2 g' r rᵀ / s²) J`` per point."""
         r, J = self.problem.residuals_and_jacobian(x)
+        return self._transform_rows(r, J)
+
+    def residuals_and_blocks(self, x: ArrayLike) -> tuple[Array, Array, Array]:
+        """``r̃`` and its Jacobian in the wrapped problem's blocks (shared, own block).
+
+        The loss acts on each point's two rows by a 2 × 2 matrix, so the block structure
+        (``block_layout``, the wrapped problem's) is kept: a robust fit of 10,000 night-sky
+        images needs no dense Jacobian either.
+        """
+        r, Js, Jb = self.problem.residuals_and_blocks(x)
+        return self._transform_rows(r, Js, Jb)
+
+    def _transform_rows(self, r: Array, *Js: Array):
+        # r̃ and each Jacobian column block ``J`` (2N, q) mapped point by point.
         n = self._n
         rx, ry = r[:n], r[n:]
         s2 = self.scale * self.scale
         z = (rx * rx + ry * ry) / s2
         if not np.isfinite(z).all():
-            return np.full_like(r, np.inf), J
+            return (np.full_like(r, np.inf),) + Js
         g, dg = _g_and_dg(self.loss, z)
         h = 2 * dg / s2
-        rJ = rx[:, None] * J[:n] + ry[:, None] * J[n:]  # d(|r|²/2)/dx per point, (N, P)
-        Jt = np.empty_like(J)
-        Jt[:n] = g[:, None] * J[:n] + (h * rx)[:, None] * rJ
-        Jt[n:] = g[:, None] * J[n:] + (h * ry)[:, None] * rJ
-        return np.concatenate([g * rx, g * ry]), Jt
+        out = [np.concatenate([g * rx, g * ry])]
+        for J in Js:
+            rJ = rx[:, None] * J[:n] + ry[:, None] * J[n:]  # d(|r|²/2)/dx per point, (N, q)
+            Jt = np.empty_like(J)
+            Jt[:n] = g[:, None] * J[:n] + (h * rx)[:, None] * rJ
+            Jt[n:] = g[:, None] * J[n:] + (h * ry)[:, None] * rJ
+            out.append(Jt)
+        return tuple(out)
 
 
 def robust_sigma(residuals: ArrayLike) -> float:

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..errors import InputError
-from ..solvers import METHODS, get_method
+from ..solvers import METHODS, get_method, lm
 from . import robust
 from .checks import resolve_seed
 from .diagnosis import diagnose
@@ -83,9 +83,9 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
     seed = resolve_seed(seed)
     rng = np.random.default_rng(seed)
     x0 = problem.x0() if x0 is None else np.asarray(x0, dtype=float)
-    # Loads the compiled kernels before the clock starts.
-    problem.residuals_and_jacobian(x0)
-    problem.residuals(x0)
+    # Loads the compiled kernels before the clock starts (the Jacobian in blocks where the
+    # problem has a block structure: 10,000 images' dense Jacobian would take 96 GB).
+    lm.warm_up(problem, x0)
     t0 = time.perf_counter()
     if loss == "linear":
         res, solved = record.solve(problem, x0, rng=rng, **opts), problem

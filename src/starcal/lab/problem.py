@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..core.problem import inf_where_nan
-from ..core.covariance import dense_covariance
+from ..core.covariance import dense_covariance_at
 from ..model import _kernels, camera, turntable
 from ..model.parameters import EXTRINSIC, INDEX, INTRINSIC, UNITS, Parameters
 from ..model.rotations import KX, KY, rx, ry
@@ -48,6 +48,8 @@ class LabProblem:
     units = UNITS
     #: Positions share no systematic error beyond their place on the detector.
     groups = None
+    #: Every free parameter is a MODEL.md parameter.
+    extra_names: tuple[str, ...] = ()
 
     def __init__(self, data: LabData, parameters: Parameters, weights: ArrayLike | None = None,
                  *, sensor: Sensor | None = None):
@@ -173,9 +175,15 @@ class LabProblem:
         """The beam's unit direction in the sensor frame at each position, shape (N, 3)."""
         return self.sensor_frame(self.parameters.unpack(x)).T
 
-    def covariance(self, x, J, s2: float, warnings: list[str]) -> tuple[Array, Array]:
-        """``s² (JᵀJ)⁻¹`` over the free parameters (no nuisance parameters)."""
-        return dense_covariance(J, s2, self.free_names, self.n_free, warnings)
+    def covariance(self, x, s2: float, warnings: list[str], *, keep=None,
+                   jac=None) -> tuple[Array, Array]:
+        """``s² (JᵀJ)⁻¹`` over the rows of ``keep``; no nuisance parameters."""
+        return dense_covariance_at(self, x, s2, self.parameters.n_free, warnings, keep=keep,
+                                   jac=jac)
+
+    def extra_values(self, x) -> dict[str, float]:
+        """No parameters beyond the camera model and the installation."""
+        return {}
 
     def details(self, x, nuisance_sd, residuals, angles_arcsec) -> None:
         """The lab has no part of its own in the result."""

@@ -15,6 +15,18 @@ pushes outward is held there for the step, and the damped system is solved for t
 (Merely clipping the full step makes LM crawl along the bound for thousands of iterations
 when the optimum lies outside the box.)  ``info.active`` lists the indices of free
 parameters that ended on a bound.
+
+One method, two kinds of linear algebra.  The iteration above is written once, over a
+*normal-equations* object that forms the scaled ``AᵀA`` and ``Aᵀ F``, solves the damped system
+for the free (not held) parameters and predicts the undamped step's decrease.  A problem
+without structure gets :class:`DenseNormalEquations` (the dense ``JᵀJ`` of
+``residuals_and_jacobian``, compiled loops: at 197 lab points the whole fit takes about 2 ms).
+A problem that declares a block structure (``block_layout``, a
+:class:`~starcal.core.problem.BlockLayout`: shared parameters plus an independent block per
+image, as on the night sky) gets :class:`~starcal.solvers.schur.BlockNormalEquations`, which
+never forms the dense Jacobian and solves each damped step by the Schur complement, O(N) per
+iteration; the damping, scaling, active set, stopping rules and statuses are the same, so both
+reach the same optimum (tests: cost to 1e-9 relative).  ``METHODS["lm"]`` stays one method.
 """
 
 from __future__ import annotations
@@ -28,6 +40,7 @@ from numpy.typing import ArrayLike
 
 from ..core.problem import LeastSquaresProblem
 from .result import STATUS, SolverResult
+from .schur import BlockNormalEquations
 
 @dataclass(frozen=True)
 class LMInfo:
@@ -76,23 +89,23 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         raise ValueError("growth factor b must be > 1")
     lo, hi = problem.lower, problem.upper
     x = np.minimum(np.maximum(np.array(x0, dtype=float), lo), hi)
-    r, J = problem.residuals_and_jacobian(x)
+    normal = normal_equations(problem)
+    r = normal.evaluate(x)
     nfev = njev = 1
     cost = 0.5 * float(r @ r)
     if not np.isfinite(cost):
-        return SolverResult(x, cost, r, J, 0, "the initial values put points behind the sensor "
-                            "or give non-finite residuals", False, 0, nfev, njev)
+        return SolverResult(x, cost, r, normal.jacobian, 0, "the initial values put points "
+                            "behind the sensor or give non-finite residuals", False, 0, nfev,
+                            njev)
     P = x.size
     D = np.zeros(P)
-    A = np.empty((P, P))
-    g = np.empty(P)
     x_new = np.empty(P)
     c = c1
     status = -1
     nit = 0
     while True:
         # A = D⁻¹JᵀJD⁻¹, g = D⁻¹Jᵀr; D the running maximum of the column norms (or 1).
-        _normal_equations(J, r, D, scale, A, g)
+        g = normal.scaled(D, scale)
         if cost == 0.0:
             status = 4
             break
@@ -110,7 +123,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         accepted = False
         while nit < max_iter:
             nit += 1
-            if not _damped_step(A, g, c, inner, D, x, lo, hi, x_new):
+            if not normal.step(c, inner, D, x, lo, hi, x_new):
                 c *= growth  # not positive definite at this damping
                 continue
             r_new = problem.residuals(x_new)
@@ -123,9 +136,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
             if c > 1e16:
                 # No step reduces the objective.  At the optimum that is round-off, not failure:
                 # accept it when the undamped step predicts less than ftol of relative decrease.
-                A_in, g_in = A[np.ix_(inner, inner)], g[inner]
-                h = np.linalg.lstsq(A_in, -g_in, rcond=None)[0]
-                predicted = -(g_in @ h) - 0.5 * (h @ A_in @ h)
+                predicted = normal.predicted(inner)
                 # (1e-24 per residual: round-off of pixel coordinates ~1e3 is ~1e-13.)
                 status = 2 if predicted <= max(ftol, 1e-14) * cost + 1e-24 * r.size else 0
                 break
@@ -134,7 +145,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         step, size = _scaled_step(x, x_new, D)
         rel_change = (cost - cost_new) / cost
         x, cost = x_new.copy(), cost_new
-        r, J = problem.residuals_and_jacobian(x)
+        r = normal.evaluate(x)
         njev += 1
         nfev += 1
         c = max(c / growth, 1e-15)
@@ -149,8 +160,57 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
             break
     success = status > 0
     on_bound = np.flatnonzero((x <= lo) | (x >= hi))
-    return SolverResult(x, cost, r, J, status, STATUS[status], success, nit, nfev, njev,
-                        info=LMInfo(tuple(int(i) for i in on_bound)))
+    return SolverResult(x, cost, r, normal.jacobian, status, STATUS[status], success, nit, nfev,
+                        njev, info=LMInfo(tuple(int(i) for i in on_bound)))
+
+
+def normal_equations(problem: LeastSquaresProblem):
+    """The normal-equations object LM uses for ``problem`` (module docstring): block-structured
+    where the problem declares a ``block_layout``, dense otherwise."""
+    if getattr(problem, "block_layout", None) is not None:
+        return BlockNormalEquations(problem)
+    return DenseNormalEquations(problem)
+
+
+def warm_up(problem: LeastSquaresProblem, x: ArrayLike) -> None:
+    """Evaluate what LM evaluates once (residuals and the Jacobian, dense or in blocks), so
+    that compiled kernels are loaded before a clock starts."""
+    x = np.asarray(x, dtype=float)
+    normal_equations(problem).evaluate(x)
+    problem.residuals(x)
+
+
+class DenseNormalEquations:
+    """The dense ``JᵀJ`` and ``Jᵀr`` of ``problem.residuals_and_jacobian`` (compiled loops),
+    Marquardt-scaled, and the damped step by Cholesky over the free parameters."""
+
+    def __init__(self, problem: LeastSquaresProblem):
+        self.problem = problem
+        P = problem.n_free
+        self.A = np.empty((P, P))
+        self.g = np.empty(P)
+        self.jacobian = None
+
+    def evaluate(self, x):
+        """Residuals (m,) at ``x``; the Jacobian (m, P) is kept in :attr:`jacobian`."""
+        r, self.jacobian = self.problem.residuals_and_jacobian(x)
+        self.r = r
+        return r
+
+    def scaled(self, D, scale: bool):
+        """Form ``A = D⁻¹JᵀJD⁻¹`` and ``g = D⁻¹Jᵀr``, updating the running norms ``D``; ``g``."""
+        _normal_equations(self.jacobian, self.r, D, scale, self.A, self.g)
+        return self.g
+
+    def step(self, c: float, inner, D, x, lo, hi, x_new) -> bool:
+        """``x_new = clip(x + h / D)``, ``(A + c I) h = −g`` over ``inner``; False if not PD."""
+        return _damped_step(self.A, self.g, c, inner, D, x, lo, hi, x_new)
+
+    def predicted(self, inner) -> float:
+        """Predicted decrease of the undamped (least-squares, minimum-norm) step."""
+        A_in, g_in = self.A[np.ix_(inner, inner)], self.g[inner]
+        h = np.linalg.lstsq(A_in, -g_in, rcond=None)[0]
+        return float(-(g_in @ h) - 0.5 * (h @ A_in @ h))
 
 
 @njit(cache=True)
