@@ -8,7 +8,8 @@ The files they come in are read by :mod:`starcal.io.matches_csv` (the matches CS
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -53,6 +54,12 @@ class SkyMatches:
         The plate solver's confidence in each match (astrometry.net's ``match_weight``).
     files : tuple of str, shape (K,) or None
         The file each image's stars came from, where they came from several.
+    time_utc : tuple of str, shape (K,), or None
+        Each image's time, ISO 8601 UTC (``2019-07-29T20:47:26.000``), where the file gives
+        it (the matches CSV's ``time_utc`` column).
+    apparent : ApparentPlaces or None
+        Apparent places applied to the catalogue directions (:mod:`.apparent`): then
+        :attr:`directions` are those, in :attr:`frame`; None: the catalogue's J2000.
     """
 
     image: NDArray[np.int64]
@@ -68,6 +75,8 @@ class SkyMatches:
     sigma: Array | None = None
     match_weight: Array | None = None
     files: tuple[str, ...] | None = None
+    time_utc: tuple[str, ...] | None = None
+    apparent: Any = field(default=None, repr=False)
 
     #: What messages call one of the points.
     point_noun = "star"
@@ -85,6 +94,13 @@ class SkyMatches:
             object.__setattr__(self, "rows", np.asarray(self.rows, dtype=np.int64))
         if self.files is not None:
             object.__setattr__(self, "files", tuple(self.files))
+        if self.time_utc is not None:
+            object.__setattr__(self, "time_utc", tuple(self.time_utc))
+            if len(self.time_utc) != len(self.names):
+                raise ValueError(f"time_utc has {len(self.time_utc)} times for "
+                                 f"{len(self.names)} images")
+        if self.apparent is not None and len(self.apparent.directions) != n:
+            raise ValueError("the apparent directions must have one row per star")
 
     def __len__(self) -> int:
         return len(self.x)
@@ -100,8 +116,26 @@ class SkyMatches:
 
     @property
     def directions(self) -> Array:
+        """Unit vectors of the stars in :attr:`frame`, shape (N, 3): the catalogue's J2000
+        unless apparent places were applied."""
+        if self.apparent is not None:
+            return self.apparent.directions
+        return radec_to_vector(self.ra, self.dec)
+
+    @property
+    def catalogue_directions(self) -> Array:
         """Catalogue unit vectors in the celestial (J2000) frame, shape (N, 3)."""
         return radec_to_vector(self.ra, self.dec)
+
+    @property
+    def frame(self) -> str:
+        """The frame of :attr:`directions`: ``"icrs"``, ``"gcrs"`` or ``"enu"``
+        (:data:`starcal.sky.problem.FRAMES`)."""
+        return self.apparent.frame if self.apparent is not None else "icrs"
+
+    def with_apparent(self, apparent) -> "SkyMatches":
+        """A copy whose :attr:`directions` are those of ``apparent`` (:mod:`.apparent`)."""
+        return replace(self, apparent=apparent)
 
     def stars_per_image(self) -> NDArray[np.int64]:
         """Number of stars in each image, shape (K,)."""
@@ -114,11 +148,13 @@ class SkyMatches:
         remap = np.full(self.n_images, -1, dtype=np.int64)
         remap[keep] = np.arange(keep.size)
         pick = lambda a: None if a is None else a[index]  # noqa: E731
-        return SkyMatches(remap[img], tuple(self.names[k] for k in keep), self.x[index],
-                          self.y[index], self.ra[index], self.dec[index], pick(self.mag),
-                          self.resolution_px, self.source, pick(self.rows), pick(self.sigma),
-                          pick(self.match_weight),
-                          None if self.files is None else tuple(self.files[k] for k in keep))
+        per_image = lambda t: None if t is None else tuple(t[k] for k in keep)  # noqa: E731
+        return replace(self, image=remap[img], names=per_image(self.names), x=self.x[index],
+                       y=self.y[index], ra=self.ra[index], dec=self.dec[index],
+                       mag=pick(self.mag), rows=pick(self.rows), sigma=pick(self.sigma),
+                       match_weight=pick(self.match_weight), files=per_image(self.files),
+                       time_utc=per_image(self.time_utc),
+                       apparent=None if self.apparent is None else self.apparent.subset(index))
 
     def images(self, which) -> "SkyMatches":
         """The stars of the images with indices ``which`` (iterable of int)."""
@@ -185,22 +221,31 @@ def vector_to_radec(v: ArrayLike) -> tuple[Array, Array]:
 
 
 def check_duplicates(m: SkyMatches) -> None:
-    """Raise :class:`InputError` where one image lists the same star or centroid twice."""
-    d = m.directions
-    for k in range(m.n_images):
-        idx = np.flatnonzero(m.image == k)
-        if idx.size < 2:
-            continue
-        # Chord length ~ angle for tiny separations.
-        sky = np.linalg.norm(d[idx, None] - d[None, idx], axis=-1) < math.radians(DUPLICATE_SKY_DEG)
-        pix = np.hypot(m.x[idx, None] - m.x[None, idx],
-                       m.y[idx, None] - m.y[None, idx]) < DUPLICATE_PIXEL_PX
-        for same, what in ((sky, "catalogue star (same RA/Dec)"), (pix, "centroid (same x/y)")):
-            same = np.triu(same, 1)
-            if same.any():
-                i, j = np.argwhere(same)[0]
-                raise InputError(f"{m.row_label(int(idx[j]))}: the same {what} as "
-                                 f"{m.row_label(int(idx[i]))}, in image {m.names[k]!r}; "
-                                 "each star may be matched once per image")
+    """Raise :class:`InputError` where one image lists the same star or centroid twice.
 
+    One k-d tree per kind over all stars (the image index as an extra coordinate keeps images
+    apart): O(N log N), where comparing every pair of each image in a loop over images was
+    O(K N).  The first duplicate in file order of the first such image is named.
+    """
+    from scipy.spatial import cKDTree
 
+    if len(m) < 2:
+        return
+    found = []  # (image, kind, i, j)
+    # Chord length ~ angle for tiny separations.
+    for kind, (pts, tol) in enumerate(((m.catalogue_directions, math.radians(DUPLICATE_SKY_DEG)),
+                                       (m.xy, DUPLICATE_PIXEL_PX))):
+        # Images 4 tolerances apart along the extra axis never pair up.
+        aug = np.column_stack([pts, m.image * (4.0 * tol)])
+        pairs = cKDTree(aug).query_pairs(tol, output_type="ndarray")
+        if len(pairs):
+            pairs = np.sort(pairs, axis=1)
+            i, j = pairs[:, 0], pairs[:, 1]
+            close = (m.image[i] == m.image[j]) & (np.linalg.norm(pts[i] - pts[j], axis=1) < tol)
+            for a, b in pairs[close]:
+                found.append((int(m.image[a]), kind, int(a), int(b)))
+    if found:
+        k, kind, i, j = min(found)
+        what = ("catalogue star (same RA/Dec)", "centroid (same x/y)")[kind]
+        raise InputError(f"{m.row_label(j)}: the same {what} as {m.row_label(i)}, in image "
+                         f"{m.names[k]!r}; each star may be matched once per image")

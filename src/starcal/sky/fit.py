@@ -21,11 +21,13 @@ from __future__ import annotations
 
 from typing import Any, Iterable, Mapping
 
+import math
+
 import numpy as np
 
 from ..core import robust
 from ..core.checks import (check_equations, check_finite, check_on_detector, check_sigma,
-                           default_weights, resolve_seed, spread_in_two_dimensions)
+                           default_weights, resolve_seed)
 from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult
 from ..core.runner import run
@@ -34,13 +36,25 @@ from ..model import camera
 from ..model.parameters import DISTORTION, Parameters
 from ..model.sensor import Sensor
 from ..solvers import lm
-from .data import SkyMatches
-from .init import SkyStart, initialise, kabsch, sky_parameters
+from .data import SkyMatches, vector_to_radec
+from .init import SkyStart, batched_kabsch, initialise, sky_parameters
 from .problem import SKY_FREE, SkyProblem
+from .refraction import START_CONSTANT_RAD, Refraction, fibonacci_sphere
 
 #: Fewest stars an image may have: 3 attitude parameters need 2 stars, and 4 leave every image
 #: at least 5 equations towards the shared intrinsics (and a held-out image a real test).
 MIN_STARS_PER_IMAGE = 4
+#: Up to this many images cross-validation holds out one image at a time; above it, the
+#: images are dealt into :data:`IMAGE_FOLDS` folds (module docstring).
+LOIO_MAX_IMAGES = 20
+#: Folds of the K-fold cross-validation by images.
+IMAGE_FOLDS = 10
+#: The zenith search of ``--refraction fit``: candidates on the sphere, the most a zenith may
+#: be from any image's boresight (deg), LM iterations per candidate, images it uses at most.
+ZENITH_CANDIDATES = 1000
+ZENITH_MAX_DEG = 80.0
+ZENITH_SEARCH_ITER = 15
+ZENITH_SEARCH_IMAGES = 50
 
 
 def model_free(distortion: Iterable[str] = (), principal_point: bool = True) -> tuple[str, ...]:
@@ -73,8 +87,10 @@ def check_sky_data(matches: SkyMatches, resolution: tuple[int, int], n_intrinsic
         raise InputError(f"{src}: the file says the images are {w}x{h} px, but --resolution is "
                          f"{resolution[0]}x{resolution[1]}")
     counts = matches.stars_per_image()
-    for k in np.flatnonzero(counts < MIN_STARS_PER_IMAGE):
-        first = int(np.flatnonzero(matches.image == k)[0])
+    few = np.flatnonzero(counts < MIN_STARS_PER_IMAGE)
+    if few.size:
+        k = int(few[0])
+        first = int(np.argmax(matches.image == k))
         raise InputError(f"{matches.row_label(first)}: image {matches.names[k]!r} has only "
                          f"{counts[k]} matched star(s); each image needs at least "
                          f"{MIN_STARS_PER_IMAGE} (drop it, or match more stars)")
@@ -83,12 +99,34 @@ def check_sky_data(matches: SkyMatches, resolution: tuple[int, int], n_intrinsic
     check_finite(matches, ("x", "y", "ra", "dec"))
     check_sigma(matches)
     check_on_detector(matches.x, matches.y, sky_sensor(resolution), matches.row_label)
-    for k in range(matches.n_images):
-        idx = np.flatnonzero(matches.image == k)
-        if not spread_in_two_dimensions(matches.xy[idx]):
-            raise InputError(f"{matches.row_label(int(idx[0]))}: the stars of image "
-                             f"{matches.names[k]!r} lie on one line; they fix neither its "
-                             "attitude nor the distortion")
+    line = np.flatnonzero(~spread_per_image(matches))
+    if line.size:
+        k = int(line[0])
+        first = int(np.argmax(matches.image == k))
+        raise InputError(f"{matches.row_label(first)}: the stars of image "
+                         f"{matches.names[k]!r} lie on one line; they fix neither its "
+                         "attitude nor the distortion")
+
+
+def spread_per_image(matches: SkyMatches):
+    """Whether each image's stars span a plane on the detector, shape (K,) of bool.
+
+    :func:`starcal.core.checks.spread_in_two_dimensions` of every image at once: the singular
+    values of the centred centroids are the square roots of the scatter matrix's eigenvalues,
+    so ``s_min > 1e-3 s_max`` is ``λ_min > 1e-6 λ_max`` (sums per image by ``bincount``).
+    """
+    img, K = matches.image, matches.n_images
+    n = np.bincount(img, minlength=K).astype(float)
+    mx = np.bincount(img, matches.x, K) / n
+    my = np.bincount(img, matches.y, K) / n
+    dx, dy = matches.x - mx[img], matches.y - my[img]
+    sxx = np.bincount(img, dx * dx, K)
+    syy = np.bincount(img, dy * dy, K)
+    sxy = np.bincount(img, dx * dy, K)
+    half_tr = 0.5 * (sxx + syy)
+    disc = np.sqrt(np.maximum(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+    lmax, lmin = half_tr + disc, half_tr - disc
+    return (lmax > 0) & (lmin > 1e-6 * lmax)
 
 
 def fit_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
@@ -96,30 +134,36 @@ def fit_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Itera
                    method: str = "lm", seed: int | None = None,
                    options: Mapping[str, Any] | None = None, weights=None,
                    loss: str = "linear", loss_scale: float | None = None,
-                   notes: tuple[str, ...] = ()) -> CalibrationResult:
+                   notes: tuple[str, ...] = (), refraction: Refraction | None = None,
+                   check: bool = True) -> CalibrationResult:
     """One joint solve from a focal length ``f`` (px), rotations ``R0`` (K, 3, 3) and optional
     further intrinsic start ``values``; distortion starts at zero unless given.
 
-    ``weights`` default to 1/σ where the matches give σ; the rest goes to
+    ``weights`` default to 1/σ where the matches give σ; ``refraction`` (its values the start)
+    adds the refraction constant and zenith to the fit; ``check`` is the runner's diagnosis
+    (cross-validation's training fits skip it); the rest goes to
     :func:`starcal.core.runner.run`.
     """
     params = sky_parameters(resolution, f, free=tuple(free), **dict(values or {}))
     w, source = default_weights(matches, weights)
-    problem = SkyProblem(matches, params, R0, w, sensor=sky_sensor(resolution, f))
+    problem = SkyProblem(matches, params, R0, w, sensor=sky_sensor(resolution, f),
+                         refraction=refraction)
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
-               weight_source=source, notes=notes)
+               weight_source=source, notes=notes, check=check)
 
 
 def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str] | None = None,
             *, fov_deg: float | None = None, method: str = "lm", seed: int | None = None,
             options: Mapping[str, Any] | None = None, start: SkyStart | None = None,
             loss: str = "linear", loss_scale: float | None = None,
-            weights=None) -> CalibrationResult:
+            weights=None, refraction: Refraction | str | None = None) -> CalibrationResult:
     """Calibrate from night-sky matches: validate, initialise (see :mod:`.init`), solve.
 
     Parameters
     ----------
     matches : SkyMatches
+        With apparent places applied where known (:mod:`.apparent`): the attitudes then map
+        their frame to the sensor.
     resolution : (int, int)
         Detector (width, height), px.
     free : iterable of str, optional
@@ -139,6 +183,9 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
         Least squares or a robust loss (:mod:`starcal.core.robust`), as for the lab.
     weights : array_like, shape (N,), optional
         Per-star weights; default 1/σ from the matches' ``sigma_px`` where given.
+    refraction : "fit" or Refraction, optional
+        ``--refraction fit``: fit the refraction constant and the zenith with the intrinsics,
+        from :func:`find_refraction` ("fit") or from the given start.
 
     Raises
     ------
@@ -153,22 +200,123 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
     check_sky_data(matches, resolution, len(free))
     seed = resolve_seed(seed)
     start = start or initialise(matches, resolution, fov_deg, seed=seed)
-    return fit_from_start(matches, resolution, free, start.f, start.R0, method=method, seed=seed,
-                          options=options, loss=loss, loss_scale=loss_scale, weights=weights,
-                          notes=tuple(start.notes))
+    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, weights=weights)
+    if isinstance(refraction, str):
+        if refraction != "fit":
+            raise InputError(f"refraction {refraction!r}: expected 'fit' or none")
+        refraction = find_refraction(matches, resolution, free, start, **opts)
+    return fit_from_start(matches, resolution, free, start.f, start.R0, options=options,
+                          notes=tuple(start.notes), refraction=refraction, **opts)
+
+
+def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
+                    start: SkyStart, *, method: str = "lm", seed: int | None = None,
+                    loss: str = "linear", loss_scale: float | None = None, weights=None,
+                    group=None) -> Refraction:
+    """The start of ``--refraction fit``: the zenith and refraction constant nearest the data.
+
+    A fit without refraction gives the intrinsics and attitudes; then every candidate zenith
+    (:data:`ZENITH_CANDIDATES` on the sphere, within :data:`ZENITH_MAX_DEG` of every image's
+    boresight) runs :data:`ZENITH_SEARCH_ITER` LM iterations from it with R = 60″ (on at most
+    :data:`ZENITH_SEARCH_IMAGES` images drawn with ``seed``, with the plain fit's loss), and
+    the cheapest is the start.  The refraction's pull on the stars is small beside the
+    attitudes', so LM from a single guess finds the zenith only when it starts near it.
+
+    Parameters
+    ----------
+    matches, resolution, free, start
+        As for :func:`fit_sky`.
+    method, seed, loss, loss_scale, weights
+        Of the plain fit.
+    group : array_like of int, shape (K,), optional
+        Each image's zenith group (images taken together share a zenith); default one group.
+        The search places every group's zenith at the same candidate.
+
+    Returns
+    -------
+    Refraction
+        Free, with the start values.
+    """
+    free = tuple(free)
+    K = matches.n_images
+    group = np.zeros(K, dtype=np.int64) if group is None else np.asarray(group, np.int64)
+    G = int(group.max()) + 1
+    plain = fit_from_start(matches, resolution, free, start.f, start.R0, method=method,
+                           seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
+                           check=False)
+    R_fit = plain.sky.attitudes
+    cand = fibonacci_sphere(ZENITH_CANDIDATES)
+    near = np.all(cand @ R_fit[:, 2, :].T > math.cos(math.radians(ZENITH_MAX_DEG)), axis=1)
+    cand = cand[near] if near.any() else cand
+    rng = np.random.default_rng(seed)
+    images = (np.sort(rng.choice(K, ZENITH_SEARCH_IMAGES, replace=False))
+              if K > ZENITH_SEARCH_IMAGES else np.arange(K))
+    sel = np.isin(matches.image, images)
+    sub = matches.images(images)
+    w_all, _ = default_weights(matches, weights)
+    w = None if w_all is None else w_all[sel]
+    params = plain.parameters
+    best = None
+    for Z in cand:
+        ra, dec = vector_to_radec(Z)
+        ref = Refraction(START_CONSTANT_RAD, np.tile([float(ra), float(dec)], (G, 1)),
+                         group[images])
+        prob = SkyProblem(sub, params, R_fit[images], w, refraction=ref)
+        solved = (prob if plain.loss == "linear" else
+                  robust.RobustProblem(prob, plain.loss, plain.loss_scale * prob.weights))
+        res = lm.solve(solved, prob.x0(), max_iter=ZENITH_SEARCH_ITER)
+        if np.isfinite(res.cost) and (best is None or res.cost < best[0]):
+            best = (res.cost, prob.refraction_of(res.x))
+    if best is None:
+        raise InputError(f"{matches.source}: no zenith puts every star above the horizon; "
+                         "--refraction fit needs images of the sky above about 10 deg altitude")
+    return Refraction(best[1].constant_rad, best[1].zenith, group)
+
+
+def cross_validation_scheme(n_images: int) -> tuple[str, int]:
+    """The scheme by images and its number of folds for ``n_images``: leave-one-image-out up
+    to :data:`LOIO_MAX_IMAGES`, :data:`IMAGE_FOLDS`-fold by images above."""
+    if n_images <= LOIO_MAX_IMAGES:
+        return "leave-one-image-out", n_images
+    return "k-fold by images", IMAGE_FOLDS
+
+
+def cross_validate_images(matches: SkyMatches, resolution: tuple[int, int],
+                          free: Iterable[str], start: SkyStart, *, method: str = "lm",
+                          seed: int | None = None, loss: str = "linear",
+                          loss_scale: float | None = None, weights=None, inliers=None,
+                          refraction: Refraction | None = None) -> CrossValidation:
+    """Cross-validated reprojection error by images, with the scheme
+    :func:`cross_validation_scheme` chooses (its name is ``result.scheme``).
+
+    K-fold deals the images into folds by a random permutation drawn with ``seed``.  See
+    :func:`leave_one_image_out` for the rest.
+    """
+    scheme, k = cross_validation_scheme(matches.n_images)
+    if scheme == "leave-one-image-out":
+        folds = [np.array([j]) for j in range(matches.n_images)]
+    else:
+        perm = np.random.default_rng(resolve_seed(seed)).permutation(matches.n_images)
+        folds = [np.sort(f) for f in np.array_split(perm, k)]
+    return _by_images(matches, resolution, free, start, folds, scheme, method=method,
+                      seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
+                      inliers=inliers, refraction=refraction)
 
 
 def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
                         start: SkyStart, *, method: str = "lm", seed: int | None = None,
                         loss: str = "linear", loss_scale: float | None = None,
-                        weights=None, inliers=None) -> CrossValidation:
+                        weights=None, inliers=None,
+                        refraction: Refraction | None = None) -> CrossValidation:
     """Cross-validated reprojection error: hold out each image in turn.
 
     The training start is the median of the training images' own pinhole focal lengths, so
     nothing of the held-out image enters its prediction.  The held-out attitude starts from
     Kabsch on directions through the trained intrinsics and is fitted to the held-out stars
     alone (with the training fit's loss and loss scale, so that a mismatched star does not
-    turn the attitude).
+    turn the attitude).  With ``refraction`` every training fit fits it too (from that start:
+    the full data's zenith, a warm start only) and the held-out images are predicted through
+    the trained refraction.
 
     Parameters
     ----------
@@ -178,42 +326,79 @@ def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: 
         Of the training fits (the same ``seed`` for each).
     inliers : ndarray of bool, shape (N,), optional
         The stars the ``*_inliers_px`` figures count (e.g. those a full robust fit did not flag).
+    refraction : Refraction, optional
+        Fit the refraction too (``--refraction fit``).
     """
+    if matches.n_images < 2:
+        raise InputError(f"{matches.source}: leave-one-image-out needs at least 2 images")
+    folds = [np.array([j]) for j in range(matches.n_images)]
+    return _by_images(matches, resolution, free, start, folds, "leave-one-image-out",
+                      method=method, seed=seed, loss=loss, loss_scale=loss_scale,
+                      weights=weights, inliers=inliers, refraction=refraction)
+
+
+def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed, loss,
+               loss_scale, weights, inliers, refraction) -> CrossValidation:
+    # Each fold's images held out together: trained on the others, predicted with the trained
+    # intrinsics (and refraction) and only their own attitudes fitted.
     free = tuple(free)
     K = matches.n_images
     if K < 2:
-        raise InputError(f"{matches.source}: leave-one-image-out needs at least 2 images")
+        raise InputError(f"{matches.source}: cross-validation by images needs at least 2 "
+                         "images")
     w_all, _ = default_weights(matches, weights)
     resid = np.empty((len(matches), 2))
+    fold_of = np.empty(K, dtype=np.int64)
     ok = True
-    for k in range(K):
-        train = [j for j in range(K) if j != k]
-        sel_train = matches.image != k
+    for j, held in enumerate(folds):
+        fold_of[held] = j
+        train = np.setdiff1d(np.arange(K), held)
+        sel_train = ~np.isin(matches.image, held)
         mt = matches.images(train)
         fit = fit_from_start(mt, resolution, free, float(np.median(start.f_images[train])),
                              start.R0[train], method=method, seed=seed, loss=loss,
                              loss_scale=loss_scale,
-                             weights=None if w_all is None else w_all[sel_train])
+                             weights=None if w_all is None else w_all[sel_train],
+                             refraction=None if refraction is None
+                             else refraction.for_images(train), check=False)
         ok &= fit.converged
-        test = np.flatnonzero(matches.image == k)
-        resid[test] = predict_held_out(matches.images([k]), fit.parameters, loss=fit.loss,
-                                       loss_scale=fit.loss_scale,
-                                       weights=None if w_all is None else w_all[test])
+        test = np.flatnonzero(~sel_train)
+        trained = fit.sky.refraction
+        resid[test] = predict_held_out(
+            matches.images(held), fit.parameters, loss=fit.loss, loss_scale=fit.loss_scale,
+            weights=None if w_all is None else w_all[test],
+            refraction=None if trained is None else refraction_for_held(trained, refraction,
+                                                                         held))
     inl = np.ones(len(matches), dtype=bool) if inliers is None else np.asarray(inliers, bool)
-    n_free = len(free) + 3 * K
-    return CrossValidation("leave-one-image-out", K, matches.image.copy(), resid, inl,
-                           bool(ok), n_free, float(len(matches) * (K - 1) / K))
+    n_free = len(free) + (refraction.n_free if refraction is not None else 0) + 3 * K
+    n_train = float(np.mean([len(matches) - np.isin(matches.image, h).sum() for h in folds]))
+    return CrossValidation(scheme, len(folds), fold_of[matches.image], resid, inl, bool(ok),
+                           n_free, n_train)
+
+
+def refraction_for_held(trained: Refraction, full: Refraction, held) -> Refraction:
+    """The trained refraction (held) for the held-out images ``held`` (indices into the full
+    data): their groups' trained zeniths."""
+    return Refraction(trained.constant_rad, trained.zenith, full.group[held], free=False)
 
 
 def predict_held_out(m: SkyMatches, params: Parameters, *, loss: str = "linear",
-                     loss_scale: float | None = None, weights=None):
-    """Residuals (N, 2) px of one image's stars with fixed intrinsics, its attitude fitted.
+                     loss_scale: float | None = None, weights=None,
+                     refraction: Refraction | None = None):
+    """Residuals (N, 2) px of images' stars with fixed intrinsics, their attitudes fitted.
 
-    With a robust loss the attitude is the robust fit's (scale ``loss_scale`` px), refined from
-    the least-squares one.
+    The images are independent with the intrinsics fixed, so they are fitted together (one
+    block problem without shared parameters: each image's own optimum).  With a robust loss
+    each attitude is the robust fit's (scale ``loss_scale`` px), refined from the least-squares
+    one; with ``refraction`` (held) the stars are refracted first.
     """
-    R = kabsch(m.directions, camera.unproject(m.x, m.y, *params.intrinsics()).V)
-    prob = SkyProblem(m, params.with_free(()), R[None], weights)
+    s = m.directions
+    if refraction is not None:
+        s = refraction.held().directions(s, m.image, False)[0]
+    R = batched_kabsch(s, camera.unproject(m.x, m.y, *params.intrinsics()).V, m.image,
+                       m.n_images)
+    prob = SkyProblem(m, params.with_free(()), R, weights,
+                      refraction=None if refraction is None else refraction.held())
     res = lm.solve(prob, prob.x0())
     if loss != "linear" and loss_scale is not None and np.isfinite(res.cost):
         rp = robust.RobustProblem(prob, loss, loss_scale * prob.weights)
@@ -221,5 +406,7 @@ def predict_held_out(m: SkyMatches, params: Parameters, *, loss: str = "linear",
     return prob.pixel_residuals(res.x)
 
 
-__all__ = ["MIN_STARS_PER_IMAGE", "check_sky_data", "fit_from_start", "fit_sky",
-           "leave_one_image_out", "model_free", "predict_held_out", "sky_sensor"]
+__all__ = ["IMAGE_FOLDS", "LOIO_MAX_IMAGES", "MIN_STARS_PER_IMAGE", "check_sky_data",
+           "cross_validate_images", "cross_validation_scheme", "find_refraction",
+           "fit_from_start", "fit_sky", "leave_one_image_out", "model_free", "predict_held_out",
+           "sky_sensor", "spread_per_image"]

@@ -6,12 +6,18 @@
    image is a rough ``f``, which a 1-D fit of the pair angles then refines.
 2. Per image, a pinhole with the principal point at the detector's centre gives sensor-frame
    directions; the rotation that best maps the catalogue directions onto them is Wahba's
-   problem, solved by :func:`kabsch` (SVD).
-3. Per image, LM refines f and the attitude (pinhole, centre fixed).  Where that fails (a rough
-   guess too poor for LM), it is retried from the star pairs' own f, and where a global method
-   is registered as ``"woa-lm"``, that is tried too.
+   problem, solved by :func:`kabsch` (SVD), for every image at once (:func:`batched_kabsch`).
+3. Per image, LM refines f and the attitude (pinhole, centre fixed).  The images are
+   independent, so all of them are one block problem (:class:`PinholeImages`: no shared
+   parameters, a block of (f_k, w_k) per image) that the one LM solves with its block path
+   in O(N) per iteration; each image's answer is its own pinhole optimum.  Where an image's
+   fit is poor (a rough guess too poor for LM), it is retried from the star pairs' own f, and
+   where a global method is registered as ``"woa-lm"``, that is tried too (one image at a
+   time).
 
 The joint start is the median of the per-image focal lengths and each image's refined rotation.
+Everything is vectorised over images: 10,000 images start in a few seconds (a loop of one LM
+per image took 30 s).
 """
 
 from __future__ import annotations
@@ -23,13 +29,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import minimize_scalar
 
+from ..core.problem import BlockLayout, inf_where_nan
 from ..errors import InputError
 from ..metrics import rms
 from ..model.parameters import Parameters
+from ..model.rotations import left_jacobian, rotation_from_vector
 from ..model.sensor import Sensor
 from ..solvers import METHODS, lm
 from .data import SkyMatches
-from .problem import SkyProblem
+from .problem import ATTITUDE_BOUND_RAD, SkyProblem
 
 Array = NDArray[np.float64]
 
@@ -38,6 +46,9 @@ Array = NDArray[np.float64]
 POOR_START_PX = 20.0
 #: The global method tried where LM from the rough guess fails, if registered.
 GLOBAL_METHOD = "woa-lm"
+#: Most star pairs the focal length from pairs uses (all pairs of 10,000 images of 20 stars
+#: are 1.9 million); beyond it a fixed-seed random sample, so the start stays reproducible.
+MAX_PAIRS = 200_000
 
 
 def kabsch(s: ArrayLike, c: ArrayLike, weights: ArrayLike | None = None) -> Array:
@@ -63,6 +74,45 @@ def kabsch(s: ArrayLike, c: ArrayLike, weights: ArrayLike | None = None) -> Arra
     return U @ np.diag([1.0, 1.0, d]) @ Vt
 
 
+def batched_kabsch(s: ArrayLike, c: ArrayLike, image: ArrayLike, n_images: int) -> Array:
+    """:func:`kabsch` of every image at once: rotations (K, 3, 3) minimising
+    ``Σ_{stars of k} |R_k s_i − c_i|²``.
+
+    Parameters
+    ----------
+    s, c : array_like, shape (N, 3)
+        Source (reference frame) and target (sensor) unit vectors.
+    image : array_like of int, shape (N,)
+    n_images : int
+    """
+    s = np.asarray(s, dtype=float)
+    c = np.asarray(c, dtype=float)
+    img = np.asarray(image, dtype=np.int64)
+    outer = (c[:, :, None] * s[:, None, :]).reshape(-1, 9)  # c sᵀ per star
+    B = np.stack([np.bincount(img, outer[:, j], n_images) for j in range(9)], -1)
+    U, _, Vt = np.linalg.svd(B.reshape(-1, 3, 3))
+    d = np.sign(np.linalg.det(U @ Vt))
+    d[d == 0] = 1.0
+    U[:, :, 2] *= d[:, None]
+    return U @ Vt
+
+
+def _image_pairs(matches: SkyMatches) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    # Every pair of stars within an image (i < j in file order), vectorised over images of
+    # equal star counts.
+    counts = matches.stars_per_image()
+    order = np.argsort(matches.image, kind="stable")
+    offs = np.concatenate([[0], np.cumsum(counts)])
+    I_parts, J_parts = [], []
+    for size in np.unique(counts):
+        ks = np.flatnonzero(counts == size)
+        a, b = np.triu_indices(int(size), 1)
+        base = offs[ks][:, None]
+        I_parts.append(order[(base + a).ravel()])
+        J_parts.append(order[(base + b).ravel()])
+    return np.concatenate(I_parts), np.concatenate(J_parts)
+
+
 def focal_from_fov(fov_deg: float, width_px: int) -> float:
     """``f`` in px of a pinhole whose horizontal field across ``width_px`` is ``fov_deg``."""
     if not (math.isfinite(fov_deg) and 0 < fov_deg < 179):
@@ -80,6 +130,9 @@ def pinhole_directions(xy: ArrayLike, f: float, centre: tuple[float, float]) -> 
 def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float]) -> float:
     """Pinhole ``f`` in px from the angles between stars of each image (no FOV needed).
 
+    Uses every pair of stars of each image, or :data:`MAX_PAIRS` of them drawn with a fixed
+    seed where there are more.
+
     Returns
     -------
     float
@@ -87,10 +140,10 @@ def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float]) -> float:
         angles through a pinhole centred at ``centre``.
     """
     s = matches.directions
-    pairs = [np.array(np.triu_indices(int(c), 1)) for c in matches.stars_per_image()]
-    idx = [np.flatnonzero(matches.image == k) for k in range(matches.n_images)]
-    I = np.concatenate([ix[p[0]] for ix, p in zip(idx, pairs)])
-    J = np.concatenate([ix[p[1]] for ix, p in zip(idx, pairs)])
+    I, J = _image_pairs(matches)
+    if I.size > MAX_PAIRS:
+        pick = np.sort(np.random.default_rng(0).choice(I.size, MAX_PAIRS, replace=False))
+        I, J = I[pick], J[pick]
     cat = np.arccos(np.clip(np.sum(s[I] * s[J], axis=1), -1.0, 1.0))
     d = np.hypot(matches.x[I] - matches.x[J], matches.y[I] - matches.y[J])
     ok = (cat > 1e-6) & (d > 1.0)
@@ -98,12 +151,13 @@ def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float]) -> float:
         raise InputError(f"{matches.source}: no two stars of one image are apart on both the "
                          "sky and the detector; the focal length cannot be estimated")
     f0 = float(np.median(d[ok] / cat[ok]))
+    I, J, cat = I[ok], J[ok], cat[ok]
     xy = matches.xy
 
     def mismatch(logf: float) -> float:
         c = pinhole_directions(xy, math.exp(logf), centre)
-        a = np.arccos(np.clip(np.sum(c[I[ok]] * c[J[ok]], axis=1), -1.0, 1.0))
-        return float(np.sum((a - cat[ok]) ** 2))
+        a = np.arccos(np.clip(np.sum(c[I] * c[J], axis=1), -1.0, 1.0))
+        return float(np.sum((a - cat) ** 2))
 
     res = minimize_scalar(mismatch, bounds=(math.log(f0) - 0.5, math.log(f0) + 0.5),
                           method="bounded", options={"xatol": 1e-9})
@@ -162,6 +216,7 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
     Parameters
     ----------
     matches : SkyMatches
+        Star directions in the frame the attitudes will map (``matches.directions``).
     resolution : (int, int)
         Detector (width, height), px.
     fov_deg : float, optional
@@ -177,12 +232,25 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
         else [f_pairs]
     K = matches.n_images
     R0 = np.empty((K, 3, 3))
-    f_img = np.empty(K)
-    rms_img = np.empty(K)
-    methods, notes = [], []
+    f_img = np.full(K, np.nan)
+    rms_img = np.full(K, np.inf)
+    methods = ["lm"] * K
+    notes = []
+    todo = np.arange(K)
+    for g in guesses:  # every image still poor, at once
+        m = matches if todo.size == K else matches.images(todo)
+        f_k, R_k, rms_k = _pinhole_all(m, resolution, g, centre)
+        better = rms_k < rms_img[todo]
+        sel = todo[better]
+        f_img[sel], R0[sel], rms_img[sel] = f_k[better], R_k[better], rms_k[better]
+        # A start need not be converged to the last digit, only close: an image counts as
+        # started where its pinhole fits (the joint fit refines it anyway).
+        todo = todo[~(rms_k <= POOR_START_PX)]
+        if not todo.size:
+            break
     rng = np.random.default_rng(seed)
-    for k in range(K):
-        m = matches.images([k])
+    for k in todo:  # rare: one image at a time, with the global method where LM fails
+        m = matches.images([int(k)])
         best = None
         for g in guesses:
             prob, res, r, used = _refine_image(m, resolution, g, centre, rng)
@@ -191,18 +259,119 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
             if r <= POOR_START_PX:
                 break
         prob, res, r, used = best
-        if not math.isfinite(r) or r > POOR_START_PX:
-            notes.append(f"image {m.names[0]!r}: the pinhole start fits only to {r:.3g} px "
-                         "(wrong --fov-deg, --resolution or mismatched stars?)")
-        f_img[k] = prob.split(res.x)[0][0]
-        R0[k] = prob.attitudes(res.x)[0]
-        rms_img[k] = r
-        methods.append(used)
+        if r < rms_img[k] or not np.isfinite(f_img[k]):
+            f_img[k] = prob.split(res.x)[0][0]
+            R0[k] = prob.attitudes(res.x)[0]
+            rms_img[k] = r
+            methods[k] = used
+        if not math.isfinite(rms_img[k]) or rms_img[k] > POOR_START_PX:
+            notes.append(f"image {m.names[0]!r}: the pinhole start fits only to "
+                         f"{rms_img[k]:.3g} px (wrong --fov-deg, --resolution or mismatched "
+                         "stars?)")
     if fov_deg is not None and not 0.8 < guesses[0] / float(np.median(f_img)) < 1.25:
         notes.append(f"--fov-deg {fov_deg:g} implies f = {guesses[0]:.0f} px but the stars give "
                      f"{np.median(f_img):.0f} px (a horizontal FOV of "
                      f"{math.degrees(2 * math.atan(resolution[0] / 2 / np.median(f_img))):.2f} deg)")
     return SkyStart(float(np.median(f_img)), R0, f_img, rms_img, guesses[0], methods, notes)
+
+
+class PinholeImages:
+    """Every image's pinhole fit (f_k and attitude, principal point at the centre) as one block
+    problem for LM: no shared parameters, a block ``(f_k, w_k)`` of 4 per image.
+
+    Weighted residuals ``(x̂ − x)`` in px, component-major; ``V = Exp(w_k) R0_k s``,
+    ``x̂ = cx + f_k V1/V3``, ``ŷ = cy + f_k V2/V3``.  Bounds as :func:`sky_parameters` and
+    :class:`~starcal.sky.problem.SkyProblem` give one image's pinhole fit: f within a factor 2
+    of the guess, each rotation-vector component within :data:`ATTITUDE_BOUND_RAD`.
+
+    Parameters
+    ----------
+    matches : SkyMatches
+    R0 : ndarray, shape (K, 3, 3)
+    f_guess : float
+        px.
+    centre : (float, float)
+        Principal point, px.
+    """
+
+    def __init__(self, matches: SkyMatches, R0: Array, f_guess: float,
+                 centre: tuple[float, float]):
+        K, n = matches.n_images, len(matches)
+        self.n_images, self.n_points = K, n
+        self.n_free, self.n_residuals = 4 * K, 2 * n
+        self._s = matches.directions
+        self._img = np.asarray(matches.image, dtype=np.int64)
+        self._obs = np.concatenate([matches.x, matches.y])
+        self._c = np.asarray(centre, dtype=float)
+        self.R0 = np.asarray(R0, dtype=float)
+        b = ATTITUDE_BOUND_RAD
+        self.lower = np.tile([0.5 * f_guess, -b, -b, -b], K)
+        self.upper = np.tile([2.0 * f_guess, b, b, b], K)
+        self.f_guess = f_guess
+        self.block_layout = BlockLayout(0, 4, self._img, K)
+
+    def x0(self) -> Array:
+        return np.tile([self.f_guess, 0.0, 0.0, 0.0], self.n_images)
+
+    def _model(self, x):
+        X = np.asarray(x, dtype=float).reshape(-1, 4)
+        f, w = X[:, 0], X[:, 1:]
+        R = rotation_from_vector(w) @ self.R0
+        V = np.einsum("nij,nj->ni", R[self._img], self._s)
+        V[~(V[:, 2] > 0)] = np.nan  # behind the sensor: no pixel
+        ab = V[:, :2] / V[:, 2:3]
+        fk = f[self._img]
+        r = np.concatenate([self._c[0] + fk * ab[:, 0], self._c[1] + fk * ab[:, 1]]) - self._obs
+        return r, V, ab, fk, w
+
+    def residuals(self, x) -> Array:
+        return inf_where_nan(self._model(x)[0])
+
+    def residuals_and_blocks(self, x):
+        r, V, ab, fk, w = self._model(x)
+        n = self.n_points
+        img = self._img
+        Jb = np.zeros((2 * n, 4))
+        Jb[:n, 0], Jb[n:, 0] = ab[:, 0], ab[:, 1]
+        # d(x, y)/dV = (f/V3) [[1, 0, −a], [0, 1, −b]]; dV/dw = −[V]× J_l(w).
+        Jl = left_jacobian(w)[img]
+        M = np.empty((n, 3, 3))
+        V1, V2, V3 = V[:, 0:1], V[:, 1:2], V[:, 2:3]
+        M[:, 0] = V3 * Jl[:, 1] - V2 * Jl[:, 2]
+        M[:, 1] = -V3 * Jl[:, 0] + V1 * Jl[:, 2]
+        M[:, 2] = V2 * Jl[:, 0] - V1 * Jl[:, 1]
+        F = (fk / V[:, 2])[:, None]
+        Jb[:n, 1:] = F * (M[:, 0] - ab[:, 0:1] * M[:, 2])
+        Jb[n:, 1:] = F * (M[:, 1] - ab[:, 1:2] * M[:, 2])
+        bad = ~np.isfinite(r)
+        Jb[bad] = 0.0
+        return inf_where_nan(r), np.zeros((2 * n, 0)), Jb
+
+    def residuals_and_jacobian(self, x):  # (small problems only: tests)
+        r, _, Jb = self.residuals_and_blocks(x)
+        n = self.n_points
+        J = np.zeros((2 * n, self.n_free))
+        cols = 4 * np.concatenate([self._img, self._img])[:, None] + np.arange(4)
+        J[np.arange(2 * n)[:, None], cols] = Jb
+        return r, J
+
+
+def _pinhole_all(m: SkyMatches, resolution: tuple[int, int], f_guess: float,
+                 centre: tuple[float, float]):
+    """Kabsch then the joint LM of :class:`PinholeImages`: per image f (K,), rotations
+    (K, 3, 3) and RMS px (K,)."""
+    R = batched_kabsch(m.directions, pinhole_directions(m.xy, f_guess, centre), m.image,
+                       m.n_images)
+    prob = PinholeImages(m, R, f_guess, centre)
+    res = lm.solve(prob, prob.x0())
+    X = res.x.reshape(-1, 4)
+    r = prob.residuals(res.x)
+    n = prob.n_points
+    with np.errstate(invalid="ignore"):
+        rms_k = np.sqrt(np.bincount(m.image, r[:n] ** 2 + r[n:] ** 2, m.n_images)
+                        / m.stars_per_image())
+    rms_k[~np.isfinite(rms_k)] = np.inf
+    return X[:, 0].copy(), rotation_from_vector(X[:, 1:]) @ R, rms_k
 
 
 def _refine_image(m: SkyMatches, resolution: tuple[int, int], f_guess: float,

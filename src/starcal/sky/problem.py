@@ -1,41 +1,63 @@
 """The night-sky calibration problem: shared intrinsics, one attitude per image.
 
-A star with catalogue unit vector ``s`` (J2000) seen in image ``k`` has the sensor-frame
-direction ``V = Exp(w_k) R0_k s``: ``R0_k`` is a fixed starting rotation (celestial -> sensor, from
+A star with unit direction ``s`` seen in image ``k`` has the sensor-frame direction
+``V = Exp(w_k) R0_k s``: ``R0_k`` is a fixed starting rotation (reference frame -> sensor, from
 :mod:`.init`) and ``w_k`` a rotation vector (rad, 3 parameters) relative to it, so the free
 attitude parameters are near zero and of the same scale, which keeps the fit well conditioned.
 ``V`` is projected by :mod:`starcal.model.camera` (MODEL.md §3) with ``Dx = Dy = 1``: f, u0, v0
 in px, q1 in px⁻², q2 in px⁻⁴, p1, p2 in px⁻¹.
 
-The free vector is ``[free intrinsics (PARAMETER_NAMES order), w_0, w_1, ..., w_{K-1}]``: the
-intrinsics are the calibration parameters, the attitudes nuisance parameters.  Residuals are
-component-major and weighted, as in :class:`starcal.lab.problem.LabProblem`, so every method
-that does not need the turntable model runs on this problem unchanged.
+The reference frame is that of ``matches.directions``: the catalogue's J2000 (ICRS) unless
+apparent places were applied (:mod:`.apparent`: GCRS-apparent directions with the annual
+aberration, or observed East-North-Up directions at each image's time and site); the result
+says which (:attr:`SkyDetails.frame`).  With ``refraction`` (``--refraction fit``,
+:mod:`.refraction`) each ``s`` is first displaced towards a fitted zenith by a fitted
+refraction constant.
+
+The free vector is ``[free intrinsics (PARAMETER_NAMES order), refraction (R, zenith per
+group; only when fitted), w_0, w_1, ..., w_{K-1}]``: the intrinsics (and the refraction) are the
+calibration parameters, the attitudes nuisance parameters.  Residuals are component-major and
+weighted, as in :class:`starcal.lab.problem.LabProblem`, so every method that does not need
+the turntable model runs on this problem unchanged.
+
+Block structure: each star's residuals depend on the shared parameters and on its own image's
+attitude only, so the problem declares a :class:`~starcal.core.problem.BlockLayout` and gives
+its Jacobian in blocks (``residuals_and_blocks``, one compiled pass over the stars,
+:mod:`._kernels`); LM then solves each step by the Schur complement
+(:mod:`starcal.solvers.schur`) and the covariance comes from the reduced system, so a fit of
+10,000 images never forms the dense (2N × P) Jacobian (it would take 96 GB).  ``structured=
+False`` gives the same problem without that declaration (the dense path, for comparison).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core.problem import inf_where_nan
-from ..core.covariance import dense_covariance
-from ..metrics import ARCSEC_PER_RAD, rms
-from ..model import camera
-from ..model.parameters import DISTORTION, INDEX, INTRINSIC, PINHOLE, Parameters
-from ..model.rotations import left_jacobian, rotation_from_vector, skew
+from ..core.covariance import dense_covariance_at
+from ..core.problem import BlockLayout, inf_where_nan
+from ..metrics import ARCSEC_PER_RAD
+from ..model.parameters import DISTORTION, INTRINSIC, PINHOLE, Parameters
+from ..model.rotations import left_jacobian, rotation_from_vector
 from ..model.sensor import Sensor
+from ..solvers.schur import block_covariance
+from ._kernels import sky_rows, unit_rows
 from .data import SkyMatches, vector_to_radec
+from .refraction import Refraction
 
 Array = NDArray[np.float64]
 
-_INTR = [INDEX[n] for n in INTRINSIC]
 #: Default bound on each attitude rotation-vector component, rad (about 5.7 deg): the starting
 #: rotations are within arcminutes, so this only keeps global searches in a sensible box.
 ATTITUDE_BOUND_RAD = 0.1
+#: The sky's seven intrinsics in the kernel's order (a subset of INTRINSIC: no pixel size).
+SKY_INTRINSICS = PINHOLE + DISTORTION
+#: A dense Jacobian beyond this many bytes is refused (the block path needs none).
+MAX_DENSE_JACOBIAN_BYTES = 1 << 30
 
 
 #: Units of the intrinsics in pixel units (``Dx = Dy = 1``).
@@ -43,6 +65,14 @@ UNITS_PX = {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4", "p1
             "p2": "px^-1"}
 #: What a sky fit may estimate: the pixel size only scales f, the rest has no meaning there.
 SKY_FREE = PINHOLE + DISTORTION
+#: How results name each reference frame of the attitudes.
+FRAMES = {
+    "icrs": "ICRS (catalogue J2000 directions; no aberration or refraction applied)",
+    "gcrs": "GCRS (geocentric apparent directions: annual aberration and light deflection "
+            "applied, J2000 axes)",
+    "enu": "observed East-North-Up at each image's time and site (precession-nutation, "
+           "annual and diurnal aberration, refraction applied)",
+}
 
 
 @dataclass(frozen=True)
@@ -54,12 +84,25 @@ class SkyDetails:
     image_names : tuple of str, shape (K,)
     stars_per_image : ndarray of int, shape (K,)
     attitudes : ndarray, shape (K, 3, 3)
-        Rotations celestial (J2000) -> sensor of each image:
-        ``V_sensor = R @ s_J2000``, sensor x along columns, y along rows, z the optical axis.
+        Rotations reference frame -> sensor of each image: ``V_sensor = R @ s``, sensor x
+        along columns, y along rows, z the optical axis; ``s`` in :attr:`frame`.
     attitude_stderr_arcsec : ndarray, shape (K, 3)
         Standard errors of the three small rotations about the sensor axes, arcsec.
     image_rms_px, image_rms_arcsec : ndarray, shape (K,)
         Reprojection RMS of each image, px, and the RMS angle of its stars, arcsec.
+    frame : str
+        The attitudes' reference frame: a key of :data:`FRAMES` (``"icrs"``, ``"gcrs"``,
+        ``"enu"``).
+    boresight_radec : ndarray, shape (K, 2), or None
+        ICRS right ascension and declination (rad) of each optical axis where the frame is not
+        ICRS (computed back through the apparent places); None: from the attitudes.
+    boresight_altaz : ndarray, shape (K, 2), or None
+        Observed altitude and azimuth (rad, azimuth from North through East) of each optical
+        axis, in the ``"enu"`` frame.
+    apparent : ApparentPlaces or None
+        What was applied to the catalogue positions (:mod:`.apparent`); None: nothing.
+    refraction : Refraction or None
+        The fitted refraction (``--refraction fit``), held: what predicts other images.
     """
 
     image_names: tuple[str, ...]
@@ -68,27 +111,34 @@ class SkyDetails:
     attitude_stderr_arcsec: Array
     image_rms_px: Array
     image_rms_arcsec: Array
+    frame: str = "icrs"
+    boresight_radec: Array | None = None
+    boresight_altaz: Array | None = None
+    apparent: Any = None
+    refraction: Refraction | None = None
 
     def boresights(self) -> tuple[Array, Array]:
-        """RA and Dec (rad) of each image's optical axis (the sensor's +z), shape (K,) each."""
+        """ICRS RA and Dec (rad) of each image's optical axis (the sensor's +z), shape (K,) each."""
+        if self.boresight_radec is not None:
+            return self.boresight_radec[:, 0], self.boresight_radec[:, 1]
         return vector_to_radec(self.attitudes[:, 2, :])
 
 
 class SkyProblem:
     """Star matches, intrinsics and one attitude per image: weighted residuals ``(x̂ − x) w``, px.
 
-    Implements :class:`starcal.core.problem.CalibrationProblem`.
+    Implements :class:`starcal.core.problem.CalibrationProblem`, with a block structure.
 
     Parameters
     ----------
     matches : SkyMatches
-        Centroids and catalogue directions.
+        Centroids and star directions (``matches.directions``, in ``matches.frame``).
     parameters : Parameters
         Intrinsic start values, free flags and bounds, in pixel units (``Dx = Dy = 1``).
         Only f, u0, v0, q1, q2, p1, p2 may be free (the installation and beam angles have no
         meaning on the sky, the pixel size only scales f).
     R0 : array_like, shape (K, 3, 3)
-        Starting rotations, celestial -> sensor, one per image.
+        Starting rotations, reference frame -> sensor, one per image.
     weights : array_like, shape (N,), optional
         Per-star weights multiplying both residuals (1/σ for known σ).
     sensor : Sensor, optional
@@ -96,21 +146,28 @@ class SkyProblem:
         that holds every centroid).
     attitude_bound : float
         Bound on each rotation-vector component, rad.
+    refraction : Refraction, optional
+        Displace each direction towards a zenith (:mod:`.refraction`): fitted (its values are
+        the start) or held.
+    structured : bool
+        Declare the block structure (default); False: the dense path (LM on the dense
+        Jacobian, the dense covariance), for comparison on small problems.
 
     Attributes
     ----------
     n_intrinsic : int
-        Free intrinsics at the head of the free vector; ``3 K`` attitude parameters follow.
+        Free intrinsics at the head of the free vector; the extra (refraction) parameters and
+        ``3 K`` attitude parameters follow.
     free_names : tuple of str
-        Intrinsic names, then ``w{k}_x``, ``w{k}_y``, ``w{k}_z`` for image ``k``.
+        Intrinsic names, extra names, then ``w{k}_x``, ``w{k}_y``, ``w{k}_z`` for image ``k``.
     """
 
     kind = "sky"
-    units = UNITS_PX
 
     def __init__(self, matches: SkyMatches, parameters: Parameters, R0: ArrayLike,
                  weights: ArrayLike | None = None, *, sensor: Sensor | None = None,
-                 attitude_bound: float = ATTITUDE_BOUND_RAD):
+                 attitude_bound: float = ATTITUDE_BOUND_RAD,
+                 refraction: Refraction | None = None, structured: bool = True):
         bad = [n for n in parameters.free_names if n not in SKY_FREE]
         if bad:
             raise ValueError(f"only {', '.join(SKY_FREE)} may be free on the sky, not {bad}")
@@ -121,101 +178,171 @@ class SkyProblem:
                                             int(np.ceil(matches.y.max() + 1)) + 1)
             sensor = Sensor((1.0, 1.0), tuple(res), float(parameters["f"]))
         self.sensor = sensor
-        self.R0 = np.asarray(R0, dtype=float).reshape(-1, 3, 3)
+        self.R0 = np.ascontiguousarray(np.asarray(R0, dtype=float).reshape(-1, 3, 3))
         K = matches.n_images
         if self.R0.shape[0] != K:
             raise ValueError(f"R0 holds {self.R0.shape[0]} rotations for {K} images")
+        if refraction is not None and len(refraction.group) != K:
+            raise ValueError(f"refraction has groups for {len(refraction.group)} images, not {K}")
         n = len(matches)
         self.n_images = K
         self.n_points = n
         self.n_residuals = 2 * n
         self.n_intrinsic = parameters.n_free
-        self.n_free = self.n_intrinsic + 3 * K
-        self.free_names = parameters.free_names + tuple(
+        self.refraction = refraction
+        self.extra_names = refraction.names() if refraction is not None else ()
+        self.n_extra = len(self.extra_names)
+        self.n_calibration = self.n_intrinsic + self.n_extra
+        self.n_free = self.n_calibration + 3 * K
+        self.free_names = parameters.free_names + self.extra_names + tuple(
             f"w{k}_{a}" for k in range(K) for a in "xyz")
+        self.units = {**UNITS_PX, **Refraction.units(self.extra_names)}
         lo, hi = parameters.free_bounds
-        self.lower = np.concatenate([lo, np.full(3 * K, -attitude_bound)])
-        self.upper = np.concatenate([hi, np.full(3 * K, attitude_bound)])
+        elo, ehi = refraction.bounds() if self.n_extra else (np.zeros(0), np.zeros(0))
+        self.lower = np.concatenate([lo, elo, np.full(3 * K, -attitude_bound)])
+        self.upper = np.concatenate([hi, ehi, np.full(3 * K, attitude_bound)])
         self.scales = self.upper - self.lower
         self.weights = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
         self.positions = matches.xy
         self.groups = matches.image
-        self._s = matches.directions  # (N, 3)
-        self._img = matches.image
-        self._obs = np.stack([matches.x, matches.y])  # (2, N)
-        self._icols = [INTRINSIC.index(n) for n in parameters.free_names]
-        self._rows = np.arange(n)
+        self.structured = structured
+        self.block_layout = (BlockLayout(self.n_calibration, 3, matches.image, K)
+                             if structured else None)
+        self._s = np.ascontiguousarray(matches.directions)  # (N, 3)
+        self._img = np.ascontiguousarray(matches.image, dtype=np.int64)
+        self._obs = np.ascontiguousarray(np.stack([matches.x, matches.y]))  # (2, N)
+        self._cols = np.array([SKY_INTRINSICS.index(n) for n in parameters.free_names],
+                              dtype=np.int64)
+        self._sky = [INTRINSIC.index(n) for n in SKY_INTRINSICS]
+        self._no_dS = np.zeros((n, 3, 0))
 
     # -- pieces of the free vector ----------------------------------------------------------
     def split(self, x: ArrayLike) -> tuple[Array, Array]:
         """Full parameter vector (14,) and rotation vectors (K, 3) of a free vector."""
         x = np.asarray(x, dtype=float)
-        return self.parameters.unpack(x[: self.n_intrinsic]), x[self.n_intrinsic:].reshape(-1, 3)
+        return (self.parameters.unpack(x[: self.n_intrinsic]),
+                x[self.n_calibration:].reshape(-1, 3))
+
+    def refraction_of(self, x: ArrayLike) -> Refraction | None:
+        """The refraction of a free vector (the held one, or None without refraction)."""
+        if self.refraction is None:
+            return None
+        q = np.asarray(x, dtype=float)[self.n_intrinsic:self.n_calibration]
+        return self.refraction.with_values(q)
 
     def attitudes(self, x: ArrayLike) -> Array:
-        """Rotations celestial -> sensor, shape (K, 3, 3)."""
+        """Rotations reference frame -> sensor, shape (K, 3, 3)."""
         _, w = self.split(x)
         return rotation_from_vector(w) @ self.R0
 
     def x0(self) -> Array:
-        """The free vector of the start values: given intrinsics, attitudes ``R0``."""
-        return np.concatenate([self.parameters.pack(), np.zeros(3 * self.n_images)])
+        """The free vector of the start values: given intrinsics (and refraction), ``R0``."""
+        extra = self.refraction.pack() if self.n_extra else np.zeros(0)
+        return np.concatenate([self.parameters.pack(), extra, np.zeros(3 * self.n_images)])
+
+    def extra_values(self, x: ArrayLike) -> dict[str, float]:
+        """The fitted refraction constant (arcsec) and zenith (deg), where fitted."""
+        ref = self.refraction_of(x)
+        return ref.reported() if ref is not None else {}
 
     # -- model -------------------------------------------------------------------------------
+    def _eval(self, x: ArrayLike, want_jac: bool, weights: Array | None = None,
+              obs: Array | None = None):
+        # One compiled pass: residuals (2N,) and, with want_jac, the Jacobian rows in blocks.
+        x = np.asarray(x, dtype=float)
+        full, w = self.split(x)
+        intr = np.ascontiguousarray(full[self._sky])
+        R = np.ascontiguousarray(rotation_from_vector(w) @ self.R0)
+        Jl = np.ascontiguousarray(left_jacobian(w)) if want_jac else R
+        s, dS = self._s, self._no_dS
+        ref = self.refraction_of(x)
+        if ref is not None:
+            s, dS = ref.directions(self._s, self._img, want_jac and self.n_extra > 0)
+            s = np.ascontiguousarray(s)
+            dS = self._no_dS if dS is None else np.ascontiguousarray(dS)
+        n = self.n_points
+        r = np.empty(2 * n)
+        if want_jac:
+            Js = np.empty((2 * n, self.n_calibration))
+            Jb = np.empty((2 * n, 3))
+        else:
+            Js = Jb = np.empty((0, 0))
+        sky_rows(intr, self._cols, R, Jl, s, dS, self._img,
+                 self._obs if obs is None else obs,
+                 self.weights if weights is None else weights, want_jac, r, Js, Jb)
+        return r, Js, Jb
+
     def directions(self, x: ArrayLike) -> Array:
-        """Each star's catalogue direction in the sensor frame of its image, shape (N, 3)."""
+        """Each star's model direction in the sensor frame of its image, unit, shape (N, 3)."""
+        x = np.asarray(x, dtype=float)
+        s = self._s
+        ref = self.refraction_of(x)
+        if ref is not None:
+            s = ref.directions(self._s, self._img, False)[0]
         R = self.attitudes(x)
-        return np.einsum("nij,nj->ni", R[self._img], self._s)
+        return unit_rows(np.einsum("nij,nj->ni", R[self._img], s))
 
     def predict(self, x: ArrayLike) -> Array:
         """Model pixels (2, N) of a free vector; NaN where a star falls behind the sensor."""
-        full, _ = self.split(x)
-        return camera.project_columns(self.directions(x).T, full[_INTR])
+        r = self._eval(x, False, np.ones(self.n_points), np.zeros((2, self.n_points)))[0]
+        return r.reshape(2, -1)
 
     def residuals(self, x: ArrayLike) -> Array:
         """Weighted residuals (2N,); +inf where a star falls behind the sensor."""
-        r = ((self.predict(x) - self._obs) * self.weights).reshape(-1)
-        return inf_where_nan(r)
+        return inf_where_nan(self._eval(x, False)[0])
+
+    def residuals_and_blocks(self, x: ArrayLike) -> tuple[Array, Array, Array]:
+        """Weighted residuals (2N,) and the Jacobian rows of the shared columns (2N, p)
+        (intrinsics, then refraction) and of each star's own attitude (2N, 3)."""
+        r, Js, Jb = self._eval(x, True)
+        return inf_where_nan(r), Js, Jb
 
     def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
-        """Weighted residuals (2N,) and their Jacobian (2N, P) w.r.t. the free vector."""
-        full, w = self.split(x)
-        R = rotation_from_vector(w) @ self.R0
-        V = np.einsum("nij,nj->ni", R[self._img], self._s)  # (N, 3)
-        xy, dpix_dV, dpix_dintr = camera.project_columns_with_jacobian(V.T, full[_INTR])
-        n, ni = self.n_points, self.n_intrinsic
-        wt = self.weights
-        J = np.zeros((2, n, self.n_free))
-        for col, k in enumerate(self._icols):
-            J[:, :, col] = dpix_dintr[:, k] * wt
-        # dV/dw_k = −[V]× J_l(w_k) for the stars of image k.
-        dV_dw = -skew(V) @ left_jacobian(w)[self._img]  # (N, 3, 3)
-        dpix_dw = np.einsum("ajn,njk->ank", dpix_dV, dV_dw) * wt[:, None]  # (2, N, 3)
-        cols = ni + 3 * self._img[:, None] + np.arange(3)  # (N, 3)
-        J[:, self._rows[:, None], cols] = dpix_dw
-        r = inf_where_nan(((xy - self._obs) * wt).reshape(-1))
-        return r, J.reshape(2 * n, self.n_free)
+        """Weighted residuals (2N,) and their dense Jacobian (2N, P) w.r.t. the free vector
+        (assembled from the blocks; refused beyond :data:`MAX_DENSE_JACOBIAN_BYTES`)."""
+        n, P, p = self.n_points, self.n_free, self.n_calibration
+        if 16 * n * P > MAX_DENSE_JACOBIAN_BYTES:
+            raise MemoryError(f"the dense Jacobian of {self.n_images} images would take "
+                              f"{16 * n * P / 1e9:.1f} GB; the block path needs none")
+        r, Js, Jb = self.residuals_and_blocks(x)
+        J = np.zeros((2 * n, P))
+        J[:, :p] = Js
+        rows = np.arange(2 * n)
+        cols = p + 3 * np.concatenate([self._img, self._img])[:, None] + np.arange(3)
+        J[rows[:, None], cols] = Jb
+        return r, J
 
     def residuals_batch(self, X: ArrayLike) -> Array:
         """Weighted residuals of a population of free vectors: (M, P) -> (M, 2N)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))
-        M = X.shape[0]
-        full = self.parameters.unpack(X[:, : self.n_intrinsic])  # (M, 14)
-        W = X[:, self.n_intrinsic:].reshape(M, self.n_images, 3)
-        R = rotation_from_vector(W) @ self.R0  # (M, K, 3, 3)
-        Vc = np.einsum("mnij,nj->imn", R[:, self._img], self._s)  # (3, M, N)
-        xy = camera.project_columns(Vc, full.T[_INTR][..., None])  # (2, M, N)
-        r = (np.moveaxis(xy, 0, 1) - self._obs) * self.weights
-        return inf_where_nan(r.reshape(M, -1))
+        return np.stack([self.residuals(x) for x in X])
 
     # -- what the runner asks besides -------------------------------------------------------
     def pixel_residuals(self, x: ArrayLike) -> Array:
         """Unweighted residuals ``x̂ − x`` in px, shape (N, 2)."""
-        return (self.predict(x) - self._obs).T
+        return self._eval(x, False, np.ones(self.n_points))[0].reshape(2, -1).T
 
-    def covariance(self, x, J, s2: float, warnings: list[str]) -> tuple[Array, Array]:
-        """``s² (JᵀJ)⁻¹``: the intrinsics' block and the attitudes' standard errors (rad)."""
-        return dense_covariance(J, s2, self.free_names, self.n_intrinsic, warnings)
+    def covariance(self, x, s2: float, warnings: list[str], *, keep=None,
+                   jac=None) -> tuple[Array, Array]:
+        """``s² (JᵀJ)⁻¹``: the calibration parameters' block (intrinsics, then refraction in
+        arcsec and deg) and the attitudes' standard errors (rad).
+
+        From the reduced system (:func:`starcal.solvers.schur.block_covariance`) when
+        structured; the dense rule otherwise.
+        """
+        if self.structured:
+            r, Js, Jb = self.residuals_and_blocks(x)
+            cov, sd = block_covariance(r, Js, Jb, self._img, self.n_images, s2,
+                                       self.free_names[:self.n_calibration], warnings,
+                                       keep=keep)
+            nuisance = sd.reshape(-1)
+        else:
+            cov, nuisance = dense_covariance_at(self, x, s2, self.n_calibration, warnings,
+                                                keep=keep, jac=jac)
+        if self.n_extra:  # refraction in its reported units
+            f = np.concatenate([np.ones(self.n_intrinsic), self.refraction.factors()])
+            cov = cov * np.outer(f, f)
+        return cov, nuisance
 
     def likely_causes(self, result) -> tuple[str, ...]:
         """Right ascension in hours; a mirrored image (one axis flipped)."""
@@ -247,13 +374,24 @@ class SkyProblem:
         return tuple(out)
 
     def details(self, x, nuisance_sd, residuals, angles_arcsec) -> SkyDetails:
-        """Attitudes, their stderr and the per-image figures."""
+        """Attitudes, their stderr, the per-image figures and the frame they are in."""
         K, img = self.n_images, self._img
+        counts = np.bincount(img, minlength=K)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms_px = np.sqrt(np.bincount(img, np.sum(residuals ** 2, axis=1), K) / counts)
+            a2 = np.where(np.isfinite(angles_arcsec), angles_arcsec ** 2, 0.0)
+            na = np.bincount(img, np.isfinite(angles_arcsec).astype(float), K)
+            rms_as = np.sqrt(np.bincount(img, a2, K) / na)
+        R = self.attitudes(x)
+        app = self.data.apparent
+        radec = altaz = None
+        if app is not None and app.frame != "icrs":
+            radec, altaz = app.boresights(R[:, 2, :])
+        ref = self.refraction_of(x)
         return SkyDetails(
-            image_names=self.data.names, stars_per_image=self.data.stars_per_image(),
-            attitudes=self.attitudes(x),
+            image_names=self.data.names, stars_per_image=counts,
+            attitudes=R,
             attitude_stderr_arcsec=np.asarray(nuisance_sd).reshape(K, 3) * ARCSEC_PER_RAD,
-            image_rms_px=np.array([rms(residuals[img == k]) for k in range(K)]),
-            image_rms_arcsec=np.array([math.sqrt(np.nanmean(angles_arcsec[img == k] ** 2))
-                                       for k in range(K)]))
-
+            image_rms_px=rms_px, image_rms_arcsec=rms_as, frame=self.data.frame,
+            boresight_radec=radec, boresight_altaz=altaz, apparent=app,
+            refraction=None if ref is None else ref.held())

@@ -1,9 +1,13 @@
-"""Which distortion terms the night-sky data support: leave-one-image-out CV and BIC.
+"""Which distortion terms the night-sky data support: cross-validation by images and BIC.
 
 Every candidate frees f and the principal point (u0, v0) and some of the distortion terms of
-MODEL.md §3.  The chosen model is the one with the least leave-one-image-out RMS (the error on
-images the fit never saw, which is what a user of the calibration meets); BIC is reported beside
+MODEL.md §3.  The chosen model is the one with the least held-out RMS (the error on images the
+fit never saw, which is what a user of the calibration meets): leave-one-image-out up to
+:data:`~starcal.sky.fit.LOIO_MAX_IMAGES` images, K-fold by images above
+(:func:`~starcal.sky.fit.cross_validate_images`; the rule says which); BIC is reported beside
 it as a second opinion.  Ties (within :data:`TIE_PX`) go to the model with fewer parameters.
+With ``refraction`` every candidate fits the refraction constant and zenith too, from one
+shared start (:func:`~starcal.sky.fit.find_refraction`, with the richest candidate).
 
 With a robust loss every candidate is fitted and cross-validated robustly, and the held-out
 error is measured on the same stars for every candidate: those that a robust fit of the richest
@@ -24,8 +28,10 @@ from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult, bic_of
 from ..model.parameters import DISTORTION
 from .data import SkyMatches
-from .fit import check_sky_data, fit_sky, leave_one_image_out, model_free
+from .fit import (check_sky_data, cross_validate_images, find_refraction, fit_sky,
+                  model_free)
 from .init import SkyStart, initialise
+from .refraction import Refraction
 
 #: Candidate models by name: the free distortion terms (f, u0, v0 always free).
 CANDIDATES: dict[str, tuple[str, ...]] = {
@@ -53,7 +59,8 @@ class Candidate:
 
     @property
     def loio_rms_px(self) -> float:
-        """Leave-one-image-out RMS over the stars the selection counts, px."""
+        """Held-out RMS (leave-one-image-out, or K-fold by images: ``cv.scheme``) over the
+        stars the selection counts, px."""
         return self.cv.rms_inliers_px if self.cv is not None else math.nan
 
 
@@ -74,6 +81,11 @@ class Selection:
         The stars whose held-out error the selection compares (all, for least squares).
     rule : str
         How ``chosen`` was chosen, in words.
+    scheme : str
+        The cross-validation scheme (``"leave-one-image-out"``, ``"k-fold by images"``), or
+        ``"none"`` for one image.
+    refraction : Refraction or None
+        The shared start of the refraction fit, where fitted.
     """
 
     candidates: list[Candidate]
@@ -82,6 +94,8 @@ class Selection:
     start: SkyStart
     inliers: np.ndarray
     rule: str = ""
+    scheme: str = "leave-one-image-out"
+    refraction: Refraction | None = None
 
     def __getitem__(self, name: str) -> Candidate:
         for c in self.candidates:
@@ -96,8 +110,9 @@ class Selection:
     def table(self) -> str:
         """The comparison as text: one row per model."""
         bmin = min(c.bic for c in self.candidates)
+        held = "LOIO px" if self.scheme == "leave-one-image-out" else "CV px"
         head = (f"{'model':<8} {'free intrinsics':<24} {'P':>3} {'RMS px':>8} {'RMS arcsec':>10} "
-                f"{'LOIO px':>8} {'dBIC':>7}  ")
+                f"{held:>8} {'dBIC':>7}  ")
         lines = [head, "-" * len(head)]
         for c in self.candidates:
             mark = "  <- chosen" if c.name == self.chosen else ""
@@ -112,7 +127,8 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
                  candidates: Mapping[str, tuple[str, ...]] = CANDIDATES,
                  fov_deg: float | None = None, start: SkyStart | None = None,
                  method: str = "lm", seed: int | None = None, loss: str = "linear",
-                 loss_scale: float | None = None, weights=None) -> Selection:
+                 loss_scale: float | None = None, weights=None,
+                 refraction: Refraction | str | None = None) -> Selection:
     """Fit every candidate model, cross-validate it by images, and choose.
 
     Parameters
@@ -131,6 +147,9 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
         Of every fit (drawn once when None).
     loss, loss_scale, weights
         As for :func:`~starcal.sky.fit.fit_sky`, for every fit.
+    refraction : "fit" or Refraction, optional
+        Fit the refraction with every candidate (``"fit"``: from
+        :func:`~starcal.sky.fit.find_refraction` with the richest candidate).
 
     Returns
     -------
@@ -141,33 +160,37 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     seed = resolve_seed(seed)
     start = start or initialise(matches, resolution, fov_deg, seed=seed)
     opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, weights=weights)
-    fits = {name: fit_sky(matches, resolution, free, start=start, **opts)
+    richest = max(frees, key=lambda n: len(frees[n]))
+    if isinstance(refraction, str):
+        refraction = find_refraction(matches, resolution, frees[richest], start, **opts)
+    fits = {name: fit_sky(matches, resolution, free, start=start, refraction=refraction, **opts)
             for name, free in frees.items()}
     if loss == "linear":
         inliers = np.ones(len(matches), dtype=bool)
     else:
-        richest = max(frees, key=lambda n: len(frees[n]))
         inliers = ~fits[richest].flagged
     out = []
     for name, free in frees.items():
-        cv = (leave_one_image_out(matches, resolution, free, start, inliers=inliers, **opts)
+        cv = (cross_validate_images(matches, resolution, free, start, inliers=inliers,
+                                    refraction=refraction, **opts)
               if matches.n_images >= 2 else None)
         f = fits[name]
         out.append(Candidate(name, f, cv, bic_of(f.residuals * f.weights[:, None], f.n_free, inliers)))
     by_bic = min(out, key=lambda c: c.bic).name
     usable = [c for c in out if c.fit.success and (c.cv is None or c.cv.converged)] or out
+    scheme = out[0].cv.scheme if out[0].cv is not None else "none"
     if all(c.cv is not None for c in usable):
         best = min(c.loio_rms_px for c in usable)
         ties = [c for c in usable if c.loio_rms_px <= best + TIE_PX]
         chosen = min(ties, key=lambda c: (c.fit.n_free, c.loio_rms_px)).name
-        rule = "least leave-one-image-out RMS" + (
+        rule = f"least {out[0].cv.name} RMS" + (
             "" if inliers.all() else
             f" over the {int(inliers.sum())} stars a robust fit of the richest model does not "
             "flag")
     else:
         chosen = by_bic
         rule = "least BIC (one image: no image to hold out)"
-    return Selection(out, chosen, by_bic, start, inliers, rule)
+    return Selection(out, chosen, by_bic, start, inliers, rule, scheme, refraction)
 
 
 __all__ = ["CANDIDATES", "Candidate", "Selection", "select_model"]

@@ -1,0 +1,146 @@
+"""Compiled per-star loop of the night-sky problem: residuals and Jacobian rows in blocks.
+
+One kernel for residuals alone and with the Jacobian (``want_jac``): the per-star code is
+written out once, inline (a numba helper taking a dozen arrays per call was not inlined and ran
+8 times slower, measured in the research prototype).  The Jacobian comes in the rows of the
+block structure (:mod:`starcal.solvers.schur`): the shared columns (free intrinsics, then any
+extra parameters that move the stars' directions, such as refraction) and each star's own
+image's three attitude columns; the dense (2N × P) matrix is never formed here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def sky_rows(intr, cols, R, Jl, s, dS, img, obs, wt, want_jac, r, Js, Jb):
+    """Weighted residuals and Jacobian rows of every star.
+
+    Parameters
+    ----------
+    intr : ndarray, shape (7,)
+        f, u0, v0, q1, q2, p1, p2 in pixel units.
+    cols : ndarray of int, shape (p,)
+        The free intrinsics' indices into ``intr``: the first ``p`` shared columns.
+    R : ndarray, shape (K, 3, 3)
+        Attitudes, reference frame -> sensor (``Exp(w_k) R0_k``).
+    Jl : ndarray, shape (K, 3, 3)
+        Left Jacobians ``J_l(w_k)``: ``dV/dw_k = −[V]× J_l``.
+    s : ndarray, shape (N, 3)
+        Each star's direction in the reference frame (need not be unit; zero marks a star
+        that has no direction, which gets NaN like one behind the sensor).
+    dS : ndarray, shape (N, 3, q)
+        Derivatives of ``s`` with respect to the ``q`` extra shared parameters (q may be 0).
+    img : ndarray of int, shape (N,)
+    obs : ndarray, shape (2, N)
+        Observed centroids, px (zeros: the outputs are the model's pixels).
+    wt : ndarray, shape (N,)
+        Weights.
+    want_jac : bool
+    r : ndarray, shape (2N,)
+        Out: weighted residuals, component-major; NaN where a star is behind the sensor.
+    Js : ndarray, shape (2N, p + q)
+        Out (``want_jac``): shared columns.
+    Jb : ndarray, shape (2N, 3)
+        Out (``want_jac``): the star's own image's attitude columns.
+    """
+    f, u0, v0, q1, q2, p1, p2 = intr[0], intr[1], intr[2], intr[3], intr[4], intr[5], intr[6]
+    n_pts = s.shape[0]
+    p = cols.size
+    q = dS.shape[2]
+    dI = np.empty((2, 7))
+    for n in range(n_pts):
+        k = img[n]
+        V1 = R[k, 0, 0] * s[n, 0] + R[k, 0, 1] * s[n, 1] + R[k, 0, 2] * s[n, 2]
+        V2 = R[k, 1, 0] * s[n, 0] + R[k, 1, 1] * s[n, 1] + R[k, 1, 2] * s[n, 2]
+        V3 = R[k, 2, 0] * s[n, 0] + R[k, 2, 1] * s[n, 1] + R[k, 2, 2] * s[n, 2]
+        w = wt[n]
+        ix = n
+        iy = n_pts + n
+        if not V3 > 0.0:
+            r[ix] = np.nan
+            r[iy] = np.nan
+            if want_jac:
+                for j in range(p + q):
+                    Js[ix, j] = 0.0
+                    Js[iy, j] = 0.0
+                for j in range(3):
+                    Jb[ix, j] = 0.0
+                    Jb[iy, j] = 0.0
+            continue
+        inv3 = 1.0 / V3
+        a_ = V1 * inv3
+        b_ = V2 * inv3
+        X = f * a_
+        Y = f * b_
+        XX = X * X
+        YY = Y * Y
+        r2 = XX + YY
+        r4 = r2 * r2
+        kk = 1.0 + q1 * r2 + q2 * r4
+        XY = X * Y
+        Tx = r2 + 2.0 * XX
+        Ty = r2 + 2.0 * YY
+        xd = X * kk + p1 * Tx + 2.0 * p2 * XY
+        yd = Y * kk + p2 * Ty + 2.0 * p1 * XY
+        r[ix] = (u0 + xd - obs[0, n]) * w
+        r[iy] = (v0 + yd - obs[1, n]) * w
+        if not want_jac:
+            continue
+        # d(xd, yd)/d(X, Y) = [[D0, c], [c, D1]]; G = d(xd, yd)/df.
+        dk = 2.0 * (q1 + 2.0 * q2 * r2)
+        c = dk * XY + 2.0 * (p1 * Y + p2 * X)
+        D0 = kk + dk * XX + 6.0 * p1 * X + 2.0 * p2 * Y
+        D1 = kk + dk * YY + 6.0 * p2 * Y + 2.0 * p1 * X
+        G0 = D0 * a_ + c * b_
+        G1 = c * a_ + D1 * b_
+        F = f * inv3
+        # E = d(x, y)/dV (2 x 3)
+        e00 = F * D0
+        e01 = F * c
+        e02 = -F * G0
+        e10 = F * c
+        e11 = F * D1
+        e12 = -F * G1
+        dI[0, 0] = G0
+        dI[1, 0] = G1
+        dI[0, 1] = 1.0
+        dI[1, 1] = 0.0
+        dI[0, 2] = 0.0
+        dI[1, 2] = 1.0
+        dI[0, 3] = X * r2
+        dI[1, 3] = Y * r2
+        dI[0, 4] = X * r4
+        dI[1, 4] = Y * r4
+        dI[0, 5] = Tx
+        dI[1, 5] = 2.0 * XY
+        dI[0, 6] = 2.0 * XY
+        dI[1, 6] = Ty
+        for j in range(p):
+            Js[ix, j] = dI[0, cols[j]] * w
+            Js[iy, j] = dI[1, cols[j]] * w
+        # Extra shared parameters move s: d pix = E R_k ds.
+        for j in range(q):
+            d1 = R[k, 0, 0] * dS[n, 0, j] + R[k, 0, 1] * dS[n, 1, j] + R[k, 0, 2] * dS[n, 2, j]
+            d2 = R[k, 1, 0] * dS[n, 0, j] + R[k, 1, 1] * dS[n, 1, j] + R[k, 1, 2] * dS[n, 2, j]
+            d3 = R[k, 2, 0] * dS[n, 0, j] + R[k, 2, 1] * dS[n, 1, j] + R[k, 2, 2] * dS[n, 2, j]
+            Js[ix, p + j] = (e00 * d1 + e01 * d2 + e02 * d3) * w
+            Js[iy, p + j] = (e10 * d1 + e11 * d2 + e12 * d3) * w
+        # dV/dw = −[V]× J_l, with −[V]× = [[0, V3, −V2], [−V3, 0, V1], [V2, −V1, 0]].
+        for j in range(3):
+            m0 = V3 * Jl[k, 1, j] - V2 * Jl[k, 2, j]
+            m1 = -V3 * Jl[k, 0, j] + V1 * Jl[k, 2, j]
+            m2 = V2 * Jl[k, 0, j] - V1 * Jl[k, 1, j]
+            Jb[ix, j] = (e00 * m0 + e01 * m1 + e02 * m2) * w
+            Jb[iy, j] = (e10 * m0 + e11 * m1 + e12 * m2) * w
+
+
+def unit_rows(v):
+    """Rows of ``v`` (N, 3) scaled to unit length (zero rows stay zero)."""
+    nrm = np.sqrt(np.einsum("ij,ij->i", v, v))
+    return v / np.where(nrm > 0, nrm, 1.0)[:, None]
+
+
+__all__ = ["sky_rows", "unit_rows"]

@@ -1,0 +1,193 @@
+"""``--refraction fit``: atmospheric refraction as unknowns of the sky fit (no times or site).
+
+A star of unit direction ``s`` (catalogue J2000, or GCRS-apparent where the date is known) is
+seen displaced towards the zenith ``Z`` (a unit vector in the same frame, shared by the images
+of one group, i.e. taken together) by the angle ``δ`` with
+
+    tan δ = R tan z,     cos z = c = s·Z,
+
+the first term of the usual refraction law ``δ = A tan z + B tan³ z``.  The displaced direction
+is, exactly,
+
+    V = s + R t,    t = Z / c − s,
+
+because ``t`` is perpendicular to ``s`` with length ``tan z`` in the plane of ``s`` and ``Z``
+(``V`` is not unit; the projection divides by ``V3``).  ``R`` is in rad inside (reported in
+arcsec); ``Z = (cos δz cos αz, cos δz sin αz, sin δz)``, where ``αz`` is the local sidereal
+time and ``δz`` the site's latitude (in the axes of the directions).  Each image's attitude
+then maps ``V`` to the sensor as for the plain problem.
+
+Why only ``R``: over altitudes 25–70° the two-term law with ERFA's coefficients (A = 58.2″,
+B = −0.065″ at 1013 hPa, 10 °C) differs from ``R tan z`` with a fitted ``R`` by 0.006 px on the
+real camera's 5114 px focal length, while ``B`` free is undetermined (stderr 7″ on simulated
+ground images, 50″ for R on the five real images); measured in the research prototype.
+
+Jacobian: ``dV/dR = t``; ``dV/dZ = R (I / c − Z sᵀ / c²)``; ``dZ/dαz = (−cos δz sin αz,
+cos δz cos αz, 0)``, ``dZ/dδz = (−sin δz cos αz, −sin δz sin αz, cos δz)``.  A star within
+:data:`MIN_COS_Z` of the horizon or below it has no direction (its residual is infinite).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..metrics import ARCSEC_PER_RAD
+
+Array = NDArray[np.float64]
+
+#: Smallest cos z accepted (zenith distance below 87.1°): closer to the horizon ``R tan z``
+#: is far from any real refraction law.
+MIN_COS_Z = 0.05
+#: Bound on the refraction constant, rad (600 arcsec: ten times the standard atmosphere's).
+MAX_CONSTANT_RAD = 600.0 / ARCSEC_PER_RAD
+#: The start of R in a search for the zenith, rad (about the standard atmosphere's 58″).
+START_CONSTANT_RAD = 60.0 / ARCSEC_PER_RAD
+
+
+def zenith_vector(ra: ArrayLike, dec: ArrayLike) -> Array:
+    """Unit vectors (..., 3) of right ascension and declination (rad)."""
+    a = np.asarray(ra, dtype=float)
+    d = np.asarray(dec, dtype=float)
+    return np.stack([np.cos(d) * np.cos(a), np.cos(d) * np.sin(a), np.sin(d)], axis=-1)
+
+
+@dataclass(frozen=True)
+class Refraction:
+    """Refraction towards a zenith, per group of images: the extra unknowns of a sky fit.
+
+    Attributes
+    ----------
+    constant_rad : float
+        R, rad (the refraction at 45° zenith distance).
+    zenith : ndarray, shape (G, 2)
+        Right ascension and declination (rad) of each group's zenith, in the frame of the
+        star directions.
+    group : ndarray of int, shape (K,)
+        Each image's group.
+    free : bool
+        Fitted (the extra parameters of the problem) or held at these values (predicting
+        held-out images with a trained refraction).
+    """
+
+    constant_rad: float
+    zenith: Array
+    group: NDArray[np.int64]
+    free: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "zenith", np.asarray(self.zenith, dtype=float).reshape(-1, 2))
+        object.__setattr__(self, "group", np.asarray(self.group, dtype=np.int64))
+
+    @property
+    def n_groups(self) -> int:
+        return self.zenith.shape[0]
+
+    @property
+    def n_free(self) -> int:
+        """Extra free parameters: R and two per zenith (0 when held)."""
+        return 1 + 2 * self.n_groups if self.free else 0
+
+    def names(self) -> tuple[str, ...]:
+        """Names of the extra parameters (as reported)."""
+        if not self.free:
+            return ()
+        z = (("zenith_ra", "zenith_dec") if self.n_groups == 1 else
+             tuple(n for g in range(self.n_groups) for n in (f"zenith_ra_{g}", f"zenith_dec_{g}")))
+        return ("refraction_constant",) + z
+
+    @staticmethod
+    def units(names) -> dict[str, str]:
+        """The reported unit of each extra parameter."""
+        return {n: "arcsec" if n == "refraction_constant" else "deg" for n in names}
+
+    def pack(self) -> Array:
+        """The extra free vector ``[R, αz_0, δz_0, ...]`` (rad)."""
+        return np.concatenate([[self.constant_rad], self.zenith.reshape(-1)]) if self.free \
+            else np.zeros(0)
+
+    def with_values(self, q: ArrayLike) -> "Refraction":
+        """A copy with the extra free vector ``q`` (rad)."""
+        if not self.free:
+            return self
+        q = np.asarray(q, dtype=float)
+        return replace(self, constant_rad=float(q[0]), zenith=q[1:].reshape(-1, 2))
+
+    def held(self) -> "Refraction":
+        """The same values, not fitted."""
+        return replace(self, free=False)
+
+    def for_images(self, images: ArrayLike) -> "Refraction":
+        """The refraction of a subset of the images (their indices, in order)."""
+        return replace(self, group=self.group[np.asarray(images, dtype=np.int64)])
+
+    def bounds(self) -> tuple[Array, Array]:
+        """Bounds of the extra free vector: R within ±600″; αz over ±2 turns (no wrap in a
+        fit), δz within ±90°."""
+        G = self.n_groups
+        lo = np.concatenate([[-MAX_CONSTANT_RAD], np.tile([-4 * math.pi, -math.pi / 2], G)])
+        hi = np.concatenate([[MAX_CONSTANT_RAD], np.tile([4 * math.pi, math.pi / 2], G)])
+        return lo, hi
+
+    def reported(self) -> dict[str, float]:
+        """Values by :meth:`names`, in arcsec and deg (RA in [0, 360))."""
+        if not self.free:
+            return {}
+        out = {"refraction_constant": self.constant_rad * ARCSEC_PER_RAD}
+        for n, (a, d) in zip(self.names()[1::2], self.zenith):
+            out[n] = math.degrees(a) % 360.0
+            out[n.replace("_ra", "_dec")] = math.degrees(d)
+        return out
+
+    def factors(self) -> Array:
+        """Reported unit per internal unit of each extra parameter (arcsec/rad, deg/rad)."""
+        return np.concatenate([[ARCSEC_PER_RAD], np.full(2 * self.n_groups, 180.0 / math.pi)]) \
+            if self.free else np.zeros(0)
+
+    def directions(self, s: Array, image: NDArray[np.int64],
+                   want_jac: bool) -> tuple[Array, Array | None]:
+        """Refracted directions ``V`` (N, 3) of unit directions ``s`` and, with ``want_jac``,
+        their derivatives (N, 3, 1 + 2G) with respect to ``[R, αz_0, δz_0, ...]``.
+
+        A star too near the horizon (``cos z <= MIN_COS_Z``) gets ``V = 0`` (no direction).
+        """
+        za, zd = self.zenith[:, 0], self.zenith[:, 1]
+        Zg = zenith_vector(za, zd)
+        gi = self.group[image]
+        Z = Zg[gi]
+        c = np.einsum("ij,ij->i", s, Z)
+        bad = ~(c > MIN_COS_Z)
+        c = np.where(bad, 1.0, c)
+        t = Z / c[:, None] - s
+        R = self.constant_rad
+        V = s + R * t
+        V[bad] = 0.0
+        if not want_jac:
+            return V, None
+        n, G = len(s), self.n_groups
+        dS = np.zeros((n, 3, 1 + 2 * G))
+        dS[:, :, 0] = t
+        # dV/dZ = R (I / c − Z sᵀ / c²), applied to dZ/dαz and dZ/dδz of the star's group.
+        dZa = np.stack([-np.cos(zd) * np.sin(za), np.cos(zd) * np.cos(za), np.zeros(G)], -1)[gi]
+        dZd = np.stack([-np.sin(zd) * np.cos(za), -np.sin(zd) * np.sin(za), np.cos(zd)], -1)[gi]
+        rows = np.arange(n)
+        for col, dZ in ((1 + 2 * gi, dZa), (2 + 2 * gi, dZd)):
+            sd = np.einsum("ij,ij->i", s, dZ)
+            dS[rows, :, col] = R * (dZ / c[:, None] - Z * (sd / (c * c))[:, None])
+        dS[bad] = 0.0
+        return V, dS
+
+
+def fibonacci_sphere(n: int) -> Array:
+    """``n`` nearly uniform unit vectors, shape (n, 3): the zenith search's candidates."""
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    phi = math.pi * (3 - math.sqrt(5)) * i
+    r = np.sqrt(1 - z * z)
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+__all__ = ["MIN_COS_Z", "Refraction", "fibonacci_sphere", "zenith_vector"]
