@@ -264,7 +264,8 @@ def parameter_table(params: Mapping[str, float], stderr: Mapping[str, float],
 
 def build_result(method: str, problem, solved, res: "SolverResult", time_s: float, *,
                  assessment, loss: str, loss_scale: float | None, seed: int | None,
-                 weight_source: str | None, notes: tuple[str, ...] = ()) -> CalibrationResult:
+                 weight_source: str | None, notes: tuple[str, ...] = (),
+                 uncertainties: bool = True) -> CalibrationResult:
     """Wrap a solver's answer: parameters, covariance, residuals, angles, outliers.
 
     Parameters
@@ -283,6 +284,8 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
         Recorded as given.
     notes : tuple of str
         Warnings from before the solve (the night sky's start).
+    uncertainties : bool
+        Compute the covariance; False leaves it (and the stderr) NaN.
     """
     x = np.asarray(res.x, dtype=float)
     # Solvers that end in LM already hold the residuals (and, dense, the Jacobian) at x.
@@ -299,9 +302,13 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
     # with the inliers' s² would overstate every stderr by 10-15 %).  The problem computes it
     # (a block problem from its reduced system, never a dense Jacobian).
     robust_fit = loss != "linear"
-    cov, nuisance_sd = problem.covariance(
-        x, s2, warnings, keep=~assessment.flags.flagged if robust_fit else None,
-        jac=None if robust_fit else res.jac)
+    pc_all = problem.parameters.n_free + len(problem.extra_names)
+    if uncertainties:
+        cov, nuisance_sd = problem.covariance(
+            x, s2, warnings, keep=~assessment.flags.flagged if robust_fit else None,
+            jac=None if robust_fit else res.jac)
+    else:
+        cov, nuisance_sd = np.full((pc_all, pc_all), math.nan), np.full(P - pc_all, math.nan)
     sd = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
@@ -76,25 +77,48 @@ def rho(loss: str, z: Array) -> tuple[Array, Array]:
     raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(LOSSES)}")
 
 
+_LOSS_CODE = {"linear": 0, "huber": 1, "cauchy": 2}
+
+
 def _g_and_dg(loss: str, z: Array) -> tuple[Array, Array]:
     # g = sqrt(ρ/z) and dg/dz, with the z -> 0 limits (g -> 1) evaluated by series where the
-    # closed form would cancel catastrophically.
-    r, dr = rho(loss, z)
-    small = z < 1e-5
-    zs = np.where(small, 1.0, z)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        g = np.sqrt(np.where(small, 1.0, r / zs))
-        dg = (dr * zs - np.where(small, zs, r)) / (2 * zs * zs * g)
-    if loss == "cauchy":
-        # sqrt(ln(1+z)/z) = 1 − z/4 + 13 z²/96 − ...
-        g = np.where(small, 1 - z / 4 + 13 * z * z / 96, g)
-        dg = np.where(small, -0.25 + 13 * z / 48, dg)
-    else:  # linear and huber are exactly ρ = z near 0
-        g = np.where(small, 1.0, g)
-        dg = np.where(small, 0.0, dg)
-    if loss == "huber":
-        dg = np.where(z <= 1, 0.0, dg)
-    return g, dg
+    # closed form would cancel catastrophically (one compiled pass: a NumPy chain of where()
+    # made a dozen temporaries, 6 ms a call at 200,000 stars).
+    if loss not in _LOSS_CODE:
+        raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(LOSSES)}")
+    z = np.asarray(z, dtype=float)
+    g = np.empty(z.size)
+    dg = np.empty(z.size)
+    _g_dg_kernel(_LOSS_CODE[loss], np.ascontiguousarray(z).reshape(-1), g, dg)
+    return g.reshape(z.shape), dg.reshape(z.shape)
+
+
+@njit(cache=True)
+def _g_dg_kernel(code, z, g, dg):
+    for i in range(z.size):
+        zi = z[i]
+        if zi < 1e-5:
+            if code == 2:  # sqrt(ln(1+z)/z) = 1 − z/4 + 13 z²/96 − ...
+                g[i] = 1.0 - zi / 4.0 + 13.0 * zi * zi / 96.0
+                dg[i] = -0.25 + 13.0 * zi / 48.0
+            else:  # linear and huber are exactly ρ = z near 0
+                g[i] = 1.0
+                dg[i] = 0.0
+            continue
+        if code == 0:
+            r, dr = zi, 1.0
+        elif code == 1:
+            if zi <= 1.0:
+                g[i] = 1.0
+                dg[i] = 0.0
+                continue
+            sz = math.sqrt(zi)
+            r, dr = 2.0 * sz - 1.0, 1.0 / sz
+        else:
+            r, dr = math.log1p(zi), 1.0 / (1.0 + zi)
+        gi = math.sqrt(r / zi)
+        g[i] = gi
+        dg[i] = (dr * zi - r) / (2.0 * zi * zi * gi)
 
 
 class RobustProblem:
@@ -172,12 +196,30 @@ class RobustProblem:
         h = 2 * dg / s2
         out = [np.concatenate([g * rx, g * ry])]
         for J in Js:
-            rJ = rx[:, None] * J[:n] + ry[:, None] * J[n:]  # d(|r|²/2)/dx per point, (N, q)
             Jt = np.empty_like(J)
-            Jt[:n] = g[:, None] * J[:n] + (h * rx)[:, None] * rJ
-            Jt[n:] = g[:, None] * J[n:] + (h * ry)[:, None] * rJ
+            _transform_jacobian(np.ascontiguousarray(J), r, g, h, Jt)
             out.append(Jt)
         return tuple(out)
+
+
+@njit(cache=True)
+def _transform_jacobian(J, r, g, h, out):
+    # Point i's rows (i, N + i) of J (2N, q) times g_i I + h_i r_i r_iᵀ (in one pass: the
+    # NumPy expression made five temporaries of J's size, 40 ms a call at 10,000 images).
+    n = g.size
+    q = J.shape[1]
+    for i in range(n):
+        rx = r[i]
+        ry = r[n + i]
+        gi = g[i]
+        hx = h[i] * rx
+        hy = h[i] * ry
+        for j in range(q):
+            a = J[i, j]
+            b = J[n + i, j]
+            rj = rx * a + ry * b  # d(|r|²/2)/dx_j of the point
+            out[i, j] = gi * a + hx * rj
+            out[n + i, j] = gi * b + hy * rj
 
 
 def robust_sigma(residuals: ArrayLike) -> float:

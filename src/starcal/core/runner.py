@@ -30,7 +30,7 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         seed: int | None = None, options: Mapping[str, Any] | None = None,
         loss: str = "linear", loss_scale: float | None = None,
         weight_source: str | None = None, notes: tuple[str, ...] = (),
-        check: bool = True) -> CalibrationResult:
+        check: bool = True, uncertainties: bool = True) -> CalibrationResult:
     """Solve ``problem`` with ``method`` and wrap the answer.
 
     Parameters
@@ -59,6 +59,9 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
     check : bool
         Diagnose the answer (:mod:`starcal.core.diagnosis`); a converged fit that fails a check
         is not a success (status 7), and the causes are among its warnings.
+    uncertainties : bool
+        Compute the covariance (False: stderr and covariance are NaN; for fits whose answer
+        alone is used, such as cross-validation's training fits).
 
     Raises
     ------
@@ -97,7 +100,8 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
     assessment = robust.assess(problem, res.x, loss)
     result = build_result(record.name, problem, solved, res, elapsed, assessment=assessment,
                           loss=loss, loss_scale=loss_scale, seed=seed,
-                          weight_source=weight_source, notes=tuple(notes))
+                          weight_source=weight_source, notes=tuple(notes),
+                          uncertainties=uncertainties)
     if not check:
         return result
 

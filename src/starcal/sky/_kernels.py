@@ -137,10 +137,56 @@ def sky_rows(intr, cols, R, Jl, s, dS, img, obs, wt, want_jac, r, Js, Jb):
             Jb[iy, j] = (e10 * m0 + e11 * m1 + e12 * m2) * w
 
 
+@njit(cache=True)
+def attitudes(w, R0, R, Jl, want_jl):
+    """``R_k = Exp(w_k) R0_k`` and (``want_jl``) ``J_l(w_k)`` for every image, in place.
+
+    The series of :func:`starcal.model.rotations.rotation_from_vector` and ``left_jacobian``
+    (the same coefficients, the same small-angle branch), compiled: NumPy's took 2 ms a call
+    at 10,000 images, twice per LM iteration.
+
+    Parameters
+    ----------
+    w : ndarray, shape (K, 3)
+        Rotation vectors, rad.
+    R0 : ndarray, shape (K, 3, 3)
+    R, Jl : ndarray, shape (K, 3, 3)
+        Out.
+    want_jl : bool
+    """
+    E = np.empty((3, 3))
+    for k in range(w.shape[0]):
+        wx, wy, wz = w[k, 0], w[k, 1], w[k, 2]
+        t2 = wx * wx + wy * wy + wz * wz
+        t = np.sqrt(t2)
+        if t < 1e-4:
+            c0 = 1.0 - t2 / 6.0
+            c1 = 0.5 - t2 / 24.0
+            c2 = 1.0 / 6.0 - t2 / 120.0
+        else:
+            c0 = np.sin(t) / t
+            c1 = (1.0 - np.cos(t)) / t2
+            c2 = (t - np.sin(t)) / (t2 * t)
+        # K = [w]×, K² = w wᵀ − t² I
+        Kx = ((0.0, -wz, wy), (wz, 0.0, -wx), (-wy, wx, 0.0))
+        ww = ((wx * wx, wx * wy, wx * wz), (wy * wx, wy * wy, wy * wz),
+              (wz * wx, wz * wy, wz * wz))
+        for a in range(3):
+            for b in range(3):
+                K2 = ww[a][b] - (t2 if a == b else 0.0)
+                eye = 1.0 if a == b else 0.0
+                E[a, b] = eye + c0 * Kx[a][b] + c1 * K2
+                if want_jl:
+                    Jl[k, a, b] = eye + c1 * Kx[a][b] + c2 * K2
+        for a in range(3):
+            for b in range(3):
+                R[k, a, b] = E[a, 0] * R0[k, 0, b] + E[a, 1] * R0[k, 1, b] + E[a, 2] * R0[k, 2, b]
+
+
 def unit_rows(v):
     """Rows of ``v`` (N, 3) scaled to unit length (zero rows stay zero)."""
     nrm = np.sqrt(np.einsum("ij,ij->i", v, v))
     return v / np.where(nrm > 0, nrm, 1.0)[:, None]
 
 
-__all__ = ["sky_rows", "unit_rows"]
+__all__ = ["attitudes", "sky_rows", "unit_rows"]

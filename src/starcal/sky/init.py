@@ -37,6 +37,7 @@ from ..model.rotations import left_jacobian, rotation_from_vector
 from ..model.sensor import Sensor
 from ..solvers import METHODS, lm
 from .data import SkyMatches
+from ._kernels import attitudes
 from .problem import ATTITUDE_BOUND_RAD, SkyProblem
 
 Array = NDArray[np.float64]
@@ -303,7 +304,7 @@ class PinholeImages:
         self._img = np.asarray(matches.image, dtype=np.int64)
         self._obs = np.concatenate([matches.x, matches.y])
         self._c = np.asarray(centre, dtype=float)
-        self.R0 = np.asarray(R0, dtype=float)
+        self.R0 = np.ascontiguousarray(R0, dtype=float)
         b = ATTITUDE_BOUND_RAD
         self.lower = np.tile([0.5 * f_guess, -b, -b, -b], K)
         self.upper = np.tile([2.0 * f_guess, b, b, b], K)
@@ -315,8 +316,9 @@ class PinholeImages:
 
     def _model(self, x):
         X = np.asarray(x, dtype=float).reshape(-1, 4)
-        f, w = X[:, 0], X[:, 1:]
-        R = rotation_from_vector(w) @ self.R0
+        f, w = X[:, 0], np.ascontiguousarray(X[:, 1:])
+        R = np.empty((self.n_images, 3, 3))
+        attitudes(w, self.R0, R, R, False)
         V = np.einsum("nij,nj->ni", R[self._img], self._s)
         V[~(V[:, 2] > 0)] = np.nan  # behind the sensor: no pixel
         ab = V[:, :2] / V[:, 2:3]

@@ -42,10 +42,10 @@ from ..core.covariance import dense_covariance_at
 from ..core.problem import BlockLayout, inf_where_nan
 from ..metrics import ARCSEC_PER_RAD
 from ..model.parameters import DISTORTION, INTRINSIC, PINHOLE, Parameters
-from ..model.rotations import left_jacobian, rotation_from_vector
+from ..model.rotations import rotation_from_vector
 from ..model.sensor import Sensor
 from ..solvers.schur import block_covariance
-from ._kernels import sky_rows, unit_rows
+from ._kernels import attitudes, sky_rows, unit_rows
 from .data import SkyMatches, vector_to_radec
 from .refraction import Refraction
 
@@ -252,8 +252,10 @@ class SkyProblem:
         x = np.asarray(x, dtype=float)
         full, w = self.split(x)
         intr = np.ascontiguousarray(full[self._sky])
-        R = np.ascontiguousarray(rotation_from_vector(w) @ self.R0)
-        Jl = np.ascontiguousarray(left_jacobian(w)) if want_jac else R
+        K = self.n_images
+        R = np.empty((K, 3, 3))
+        Jl = np.empty((K, 3, 3)) if want_jac else R
+        attitudes(np.ascontiguousarray(w), self.R0, R, Jl, want_jac)
         s, dS = self._s, self._no_dS
         ref = self.refraction_of(x)
         if ref is not None:

@@ -199,41 +199,35 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
 @njit(cache=True)
 def _accumulate(r, Js, Jb, block, A, B, D, g):
     # A = Σ JsᵀJs, B_k = Σ_{points of k} JsᵀJb, D_k = Σ JbᵀJb, g = [Σ Jsᵀr, Σ_k Jbᵀr], unscaled.
+    # Full squares without branches on zeros: twice as fast as the upper triangles with them.
     n2, p = Js.shape
     m = Jb.shape[1]
     n = n2 // 2
-    K = B.shape[0]
-    A[:] = 0.0
     B[:] = 0.0
     D[:] = 0.0
     g[:] = 0.0
+    Al = np.zeros((p, p))
+    gs = np.zeros(p)
     for row in range(n2):
-        k = block[row % n]
+        k = block[row - n if row >= n else row]
         ri = r[row]
+        js = Js[row]
+        jb = Jb[row]
         base = p + m * k
         for u in range(p):
-            ju = Js[row, u]
-            if ju == 0.0:
-                continue
-            for v in range(u, p):
-                A[u, v] += ju * Js[row, v]
+            ju = js[u]
+            for v in range(p):
+                Al[u, v] += ju * js[v]
             for v in range(m):
-                B[k, u, v] += ju * Jb[row, v]
-            g[u] += ju * ri
+                B[k, u, v] += ju * jb[v]
+            gs[u] += ju * ri
         for u in range(m):
-            ju = Jb[row, u]
-            if ju == 0.0:
-                continue
-            for v in range(u, m):
-                D[k, u, v] += ju * Jb[row, v]
+            ju = jb[u]
+            for v in range(m):
+                D[k, u, v] += ju * jb[v]
             g[base + u] += ju * ri
-    for u in range(p):
-        for v in range(u):
-            A[u, v] = A[v, u]
-    for k in range(K):
-        for u in range(m):
-            for v in range(u):
-                D[k, u, v] = D[k, v, u]
+    A[:, :] = Al
+    g[:p] = gs
 
 
 @njit(cache=True)
