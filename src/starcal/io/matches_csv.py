@@ -2,18 +2,23 @@
 
 CSV, header required, ``#`` lines are comments, one row per matched star::
 
-    image,x_px,y_px,ra_deg,dec_deg[,mag][,sigma_px][,width_px,height_px]
+    image,x_px,y_px,ra_deg,dec_deg[,mag][,sigma_px][,width_px,height_px][,time_utc]
 
 ``image`` names the image (any text without commas); ``x_px`` is the column and ``y_px`` the row,
 (0, 0) the centre of the top-left pixel; ``ra_deg``, ``dec_deg`` the catalogue position (J2000);
 ``sigma_px`` the centroid's standard deviation per axis (it weights the fit by 1/σ).  Where the
 file gives ``width_px`` and ``height_px`` (both or neither), every image must have the same size.
+``time_utc`` is the image's time, ISO 8601 in UTC (``2019-07-29T20:47:26``, ``...26.25Z``; an
+explicit offset such as ``+02:00`` is converted to UTC), the same on every row of an image
+(:func:`parse_time_utc`); with a site it gives apparent places (:mod:`starcal.sky.apparent`).
 Every problem is an :class:`~starcal.errors.InputError` naming the file and line.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +29,11 @@ from ..sky.data import SkyMatches, check_duplicates
 from .table import parse_number, read_table, read_text_file
 
 REQUIRED = ("image", "x_px", "y_px", "ra_deg", "dec_deg")
-OPTIONAL = ("mag", "sigma_px", "width_px", "height_px")
+OPTIONAL = ("mag", "sigma_px", "width_px", "height_px", "time_utc")
+#: Columns that are text, not numbers.
+TEXT_COLUMNS = ("image", "time_utc")
+_ISO_TIME = re.compile(r"(\d{4})-(\d{2})-(\d{2})[T ](\d{2}):(\d{2})(?::(\d{2})(\.\d+)?)?"
+                       r"(Z|[+-]\d{2}(?::?\d{2})?)?")
 
 Array = NDArray[np.float64]
 
@@ -47,18 +56,50 @@ def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
     """Parse the text of a matches CSV file; see :func:`read_matches_csv`."""
     t = read_table(text, source, REQUIRED, OPTIONAL, paired=(("width_px", "height_px"),))
     cols = t.columns
-    numeric = [c for c in cols if c != "image"]
-    values = {c: np.empty(len(t)) for c in numeric}
-    lines = np.empty(len(t), dtype=np.int64)
+    records = list(t.records())  # (checks every row's number of cells, first bad row first)
+    numeric = [c for c in cols if c not in TEXT_COLUMNS]
+    lines = np.fromiter((r[1] for r in records), dtype=np.int64, count=len(records))
     names: dict[str, int] = {}
-    image = np.empty(len(t), dtype=np.int64)
-    # Row by row, so that the first bad line of the file is the one reported.
-    for k, lineno, cells in t.records():
-        lines[k] = lineno
-        name = cells[cols["image"]]
-        if not name:
+    image = np.fromiter((names.setdefault(r[2][cols["image"]], len(names)) for r in records),
+                        dtype=np.int64, count=len(records))
+    values = _columns_fast(records, cols, numeric)
+    if values is None or "" in names:
+        # Something is wrong: row by row, so that the first bad line of the file is named.
+        values = _columns_by_row(records, cols, numeric, source)
+    resolution = _common_size(values, lines, image, list(names), source)
+    times = (_image_times([r[2][cols["time_utc"]] for r in records], lines, image, list(names),
+                          source) if "time_utc" in cols else None)
+    m = SkyMatches(image, tuple(names), values["x_px"], values["y_px"],
+                   np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
+                   values.get("mag"), resolution, source, lines, sigma=values.get("sigma_px"),
+                   time_utc=times)
+    check_duplicates(m)
+    return m
+
+
+def _valid(values: dict[str, Array]) -> bool:
+    # The checks of _columns_by_row, for all rows at once.
+    ok = all(np.isfinite(v).all() for v in values.values())
+    ok = ok and bool(np.all((values["ra_deg"] >= 0) & (values["ra_deg"] <= 360)))
+    ok = ok and bool(np.all((values["dec_deg"] >= -90) & (values["dec_deg"] <= 90)))
+    return ok and ("sigma_px" not in values or bool(np.all(values["sigma_px"] > 0)))
+
+
+def _columns_fast(records, cols, numeric) -> dict[str, Array] | None:
+    # Every numeric column converted at once (200,000 rows: a tenth of the time of a Python
+    # loop over cells); None where any cell is bad, for the row-by-row loop to name it.
+    try:
+        values = {c: np.array([r[2][cols[c]] for r in records], dtype=float) for c in numeric}
+    except ValueError:
+        return None
+    return values if _valid(values) else None
+
+
+def _columns_by_row(records, cols, numeric, source) -> dict[str, Array]:
+    values = {c: np.empty(len(records)) for c in numeric}
+    for k, lineno, cells in records:
+        if not cells[cols["image"]]:
             raise InputError(f"{source}, line {lineno}: empty image name")
-        image[k] = names.setdefault(name, len(names))
         for c in numeric:
             values[c][k] = parse_number(cells[cols[c]], c, source, lineno)
         ra, dec = values["ra_deg"][k], values["dec_deg"][k]
@@ -71,12 +112,75 @@ def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
         if "sigma_px" in values and not values["sigma_px"][k] > 0:
             raise InputError(f"{source}, line {lineno}: sigma_px must be > 0, got "
                              f"{cells[cols['sigma_px']]}")
-    resolution = _common_size(values, lines, image, list(names), source)
-    m = SkyMatches(image, tuple(names), values["x_px"], values["y_px"],
-                   np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
-                   values.get("mag"), resolution, source, lines, sigma=values.get("sigma_px"))
-    check_duplicates(m)
-    return m
+    return values
+
+
+def parse_time_utc(cell: str, where: str) -> str:
+    """An ISO 8601 date and time as UTC, normalised to ``YYYY-MM-DDTHH:MM:SS.ffffff``.
+
+    ``T`` or a space between date and time; seconds and their fraction optional (to the
+    microsecond); no zone, ``Z`` or ``+00:00`` mean UTC, another offset is converted.
+
+    Parameters
+    ----------
+    cell : str
+    where : str
+        What to name in a message (``"file.csv, line 7"``).
+
+    Raises
+    ------
+    InputError
+        Not that form, or not a real date and time (month 13, 24:00, a leap second).
+    """
+    m = _ISO_TIME.fullmatch(cell.strip())
+    if m is None:
+        raise InputError(f"{where}: time_utc {cell!r} is not an ISO 8601 date and time "
+                         "(expected e.g. 2019-07-29T20:47:26 or 2019-07-29T20:47:26.5Z, UTC)")
+    y, mo, d, hh, mm, ss, frac, zone = m.groups()
+    if ss == "60":
+        raise InputError(f"{where}: time_utc {cell!r} is a leap second; give the time to "
+                         "23:59:59.999999 or the next second")
+    try:
+        t = _dt.datetime(int(y), int(mo), int(d), int(hh), int(mm), int(ss or 0))
+    except ValueError as e:
+        raise InputError(f"{where}: time_utc {cell!r} is not a real date and time "
+                         f"({e})") from None
+    if frac:  # (a timedelta: 59.9999999 s rounds into the next minute)
+        t += _dt.timedelta(microseconds=round(float(frac) * 1e6))
+    if zone and zone != "Z":
+        sign = 1 if zone[0] == "+" else -1
+        digits = zone[1:].replace(":", "")
+        off = _dt.timedelta(hours=int(digits[:2]), minutes=int(digits[2:] or 0))
+        if off >= _dt.timedelta(hours=24):
+            raise InputError(f"{where}: time_utc {cell!r} has an offset of 24 h or more")
+        t = t - sign * off
+    return t.strftime("%Y-%m-%dT%H:%M:%S.%f")
+
+
+def _image_times(cells: list[str], lines, image, names: list[str], source: str
+                 ) -> tuple[str, ...]:
+    # One time per image: every row of an image gives the same one (after normalising).
+    K = len(names)
+    first: list[int | None] = [None] * K
+    times: list[str | None] = [None] * K
+    for k, (cell, lineno, img) in enumerate(zip(cells, lines, image)):
+        where = f"{source}, line {lineno}"
+        if not cell:
+            others = [i for i in np.flatnonzero(image == img) if cells[i]]
+            if others:
+                raise InputError(f"{where}: no time_utc, but line {lines[others[0]]} of the same "
+                                 f"image {names[img]!r} has one; give the image's time on "
+                                 "every one of its rows")
+            raise InputError(f"{where}: image {names[img]!r} has no time_utc; give every image "
+                             "its time (or drop the time_utc column)")
+        t = parse_time_utc(cell, where)
+        if times[img] is None:
+            times[img], first[img] = t, int(lineno)
+        elif times[img] != t:
+            raise InputError(f"{where}: time_utc {cell} differs from line {first[img]}'s "
+                             f"{times[img].replace('.000000', '')} for the same image "
+                             f"{names[img]!r}; an image has one time")
+    return tuple(times)  # type: ignore[arg-type]
 
 
 def _common_size(values: dict[str, Array], lines: NDArray[np.int64], image: NDArray[np.int64],
@@ -99,13 +203,16 @@ def _common_size(values: dict[str, Array], lines: NDArray[np.int64], image: NDAr
 
 
 def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
-    """The text of a matches CSV file for ``m`` (full precision; sizes where ``m`` knows them)."""
+    """The text of a matches CSV file for ``m`` (full precision; sizes and times where ``m``
+    knows them)."""
     out = [f"# {c}" for c in (comments or [])]
     cols = list(REQUIRED) + (["mag"] if m.mag is not None else []) + (
         ["sigma_px"] if m.sigma is not None else []) + (
-        ["width_px", "height_px"] if m.resolution_px is not None else [])
+        ["width_px", "height_px"] if m.resolution_px is not None else []) + (
+        ["time_utc"] if m.time_utc is not None else [])
     out.append(",".join(cols))
     ra, dec = np.degrees(m.ra), np.degrees(m.dec)
+    times = None if m.time_utc is None else [t.replace(".000000", "") for t in m.time_utc]
     for i in range(len(m)):
         cells = [m.names[m.image[i]], f"{m.x[i]:.10f}", f"{m.y[i]:.10f}", repr(float(ra[i])),
                  repr(float(dec[i]))]
@@ -115,5 +222,11 @@ def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
             cells.append(repr(float(m.sigma[i])))
         if m.resolution_px is not None:
             cells += [str(m.resolution_px[0]), str(m.resolution_px[1])]
+        if times is not None:
+            cells.append(times[m.image[i]] + "Z")
         out.append(",".join(cells))
     return "\n".join(out) + "\n"
+
+
+__all__ = ["OPTIONAL", "REQUIRED", "format_matches_csv", "parse_matches_csv", "parse_time_utc",
+           "read_matches_csv"]
