@@ -27,7 +27,8 @@ from ..io.corr import SUFFIX, read_corr_files
 from ..io.matches_csv import format_matches_csv, read_matches_csv
 from ..metrics import ARCSEC_PER_RAD
 from ..model.sensor import parse_resolution
-from ..sky.fit import check_sky_data, fit_sky, leave_one_image_out, model_free
+from ..sky.fit import (LOIO_MAX_IMAGES, check_sky_data, cross_validate_images,
+                       cross_validation_scheme, fit_sky, model_free)
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
 from ..solvers import describe, sky_methods
@@ -183,7 +184,7 @@ def _run(args, out) -> int:
     if args.model == "auto":
         selection = select_model(matches, resolution, start=start, **opts)
         fit, cv = selection.best.fit, selection.best.cv
-        print("model selection (LOIO: leave-one-image-out RMS; dBIC: BIC minus the least):")
+        print(f"model selection ({_cv_words(matches.n_images)}; dBIC: BIC minus the least):")
         print(selection.table())
         print(f"chosen: {selection.chosen} ({selection.rule}); BIC prefers {selection.by_bic}")
         print()
@@ -192,7 +193,7 @@ def _run(args, out) -> int:
         fit = fit_sky(matches, resolution, free, start=start, **opts)
         # Held-out errors over the stars a robust fit does not flag (all, for least squares).
         inl = ~fit.flagged if fit.loss != "linear" else None
-        cv = (leave_one_image_out(matches, resolution, free, start, inliers=inl, **opts)
+        cv = (cross_validate_images(matches, resolution, free, start, inliers=inl, **opts)
               if matches.n_images >= 2 else None)
     print(fit.table())
     print()
@@ -201,10 +202,13 @@ def _run(args, out) -> int:
         print(f"loss {fit.loss}, scale {fit.loss_scale:.4g} px")
     if cv is not None:
         lo = cv.rms_inliers_px
-        print(f"leave-one-image-out RMS {lo:.4f} px ~ {lo / fit.params['f'] * ARCSEC_PER_RAD:.2f} "
+        print(f"{cv.name} RMS {lo:.4f} px ~ {lo / fit.params['f'] * ARCSEC_PER_RAD:.2f} "
               "arcsec" + ("" if cv.inliers.all() else
                           f" over the {int(cv.inliers.sum())} unflagged stars "
-                          f"({cv.rms_px:.4f} px over all)"))
+                          f"({cv.rms_px:.4f} px over all)")
+              + ("" if cv.scheme == "leave-one-image-out" else
+                 f" (cross-validation: {cv.k}-fold by images, since there are more than "
+                 f"{LOIO_MAX_IMAGES} images)"))
     print()
     print(image_table(fit, cv))
     print_outliers(fit)
@@ -215,6 +219,15 @@ def _run(args, out) -> int:
         write_text(args.write_matches, matches_text(fit, images))
         print(f"wrote {args.write_matches} ({int((~fit.flagged).sum())} stars)")
     return exit_code(fit, cv)
+
+
+def _cv_words(n_images: int) -> str:
+    """What the model table's held-out column means for ``n_images`` images."""
+    scheme, k = cross_validation_scheme(n_images)
+    if scheme == "leave-one-image-out":
+        return "LOIO: leave-one-image-out RMS"
+    return (f"CV: {k}-fold-by-images held-out RMS, since there are more than "
+            f"{LOIO_MAX_IMAGES} images")
 
 
 def _from_images(args, paths, cache, resolution):
@@ -300,22 +313,39 @@ def matches_text(fit, images=None) -> str:
     return format_matches_csv(m.subset(keep), comments)
 
 
+#: Up to this many images the table lists every image; above it, the worst ones.
+TABLE_MAX_IMAGES = 50
+#: How many images (largest RMS first) a long table lists.
+TABLE_WORST = 10
+
+
 def image_table(fit, cv) -> str:
-    """One line per image: stars, flagged, RMS, held-out RMS, boresight."""
+    """One line per image: stars, flagged, RMS, held-out RMS, boresight (above
+    :data:`TABLE_MAX_IMAGES` images only the :data:`TABLE_WORST` of largest RMS; the JSON
+    lists every image)."""
     sky, m = fit.sky, fit.data
     ra, dec = sky.boresights()
     loio = cv.rms_by(m.image, m.n_images) if cv is not None else None
-    head = (f"{'image':<40} {'stars':>5} {'flag':>4} {'RMS px':>8} {'arcsec':>7} {'LOIO px':>8} "
+    held = "LOIO px" if cv is None or cv.scheme == "leave-one-image-out" else "CV px"
+    flags = np.bincount(m.image[fit.flagged], minlength=m.n_images)
+    head = (f"{'image':<40} {'stars':>5} {'flag':>4} {'RMS px':>8} {'arcsec':>7} {held:>8} "
             f"{'RA deg':>9} {'Dec deg':>8}")
     lines = [head, "-" * len(head)]
-    for k, name in enumerate(sky.image_names):
+    K = len(sky.image_names)
+    shown = range(K)
+    if K > TABLE_MAX_IMAGES:
+        shown = np.argsort(-np.nan_to_num(sky.image_rms_px, nan=np.inf), kind="stable")[:TABLE_WORST]
+        lines.insert(0, f"{K} images; the {TABLE_WORST} of largest RMS (the JSON lists every "
+                     f"image; median RMS {np.nanmedian(sky.image_rms_px):.4f} px):")
+    for k in shown:
+        name = sky.image_names[k]
         lo = f"{loio[k]:8.4f}" if loio is not None else f"{'-':>8}"
-        nflag = int(fit.flagged[m.image == k].sum())
+        nflag = int(flags[k])
         lines.append(f"{name[:40]:<40} {sky.stars_per_image[k]:5d} {nflag:4d} "
                      f"{sky.image_rms_px[k]:8.4f} {sky.image_rms_arcsec[k]:7.2f} {lo} "
                      f"{math.degrees(ra[k]):9.4f} {math.degrees(dec[k]):8.4f}")
     return "\n".join(lines)
 
 
-__all__ = ["DEFAULT_LOSS", "add_parser", "image_table", "matches_text", "read_matches", "run",
-           "solve_table"]
+__all__ = ["DEFAULT_LOSS", "TABLE_MAX_IMAGES", "add_parser", "image_table", "matches_text",
+           "read_matches", "run", "solve_table"]

@@ -135,21 +135,21 @@ def fit_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Itera
                    options: Mapping[str, Any] | None = None, weights=None,
                    loss: str = "linear", loss_scale: float | None = None,
                    notes: tuple[str, ...] = (), refraction: Refraction | None = None,
-                   check: bool = True) -> CalibrationResult:
+                   check: bool = True, uncertainties: bool = True) -> CalibrationResult:
     """One joint solve from a focal length ``f`` (px), rotations ``R0`` (K, 3, 3) and optional
     further intrinsic start ``values``; distortion starts at zero unless given.
 
     ``weights`` default to 1/σ where the matches give σ; ``refraction`` (its values the start)
-    adds the refraction constant and zenith to the fit; ``check`` is the runner's diagnosis
-    (cross-validation's training fits skip it); the rest goes to
-    :func:`starcal.core.runner.run`.
+    adds the refraction constant and zenith to the fit; ``check`` (the runner's diagnosis) and
+    ``uncertainties`` (the covariance) may be skipped where only the answer is used (the
+    training fits of cross-validation); the rest goes to :func:`starcal.core.runner.run`.
     """
     params = sky_parameters(resolution, f, free=tuple(free), **dict(values or {}))
     w, source = default_weights(matches, weights)
     problem = SkyProblem(matches, params, R0, w, sensor=sky_sensor(resolution, f),
                          refraction=refraction)
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
-               weight_source=source, notes=notes, check=check)
+               weight_source=source, notes=notes, check=check, uncertainties=uncertainties)
 
 
 def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str] | None = None,
@@ -243,7 +243,7 @@ def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iter
     G = int(group.max()) + 1
     plain = fit_from_start(matches, resolution, free, start.f, start.R0, method=method,
                            seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
-                           check=False)
+                           check=False, uncertainties=False)
     R_fit = plain.sky.attitudes
     cand = fibonacci_sphere(ZENITH_CANDIDATES)
     near = np.all(cand @ R_fit[:, 2, :].T > math.cos(math.radians(ZENITH_MAX_DEG)), axis=1)
@@ -360,7 +360,8 @@ def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed,
                              loss_scale=loss_scale,
                              weights=None if w_all is None else w_all[sel_train],
                              refraction=None if refraction is None
-                             else refraction.for_images(train), check=False)
+                             else refraction.for_images(train), check=False,
+                             uncertainties=False)
         ok &= fit.converged
         test = np.flatnonzero(~sel_train)
         trained = fit.sky.refraction
