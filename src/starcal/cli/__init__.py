@@ -72,9 +72,10 @@ class _Guarded:
 def _commands():
     # Imported inside main(), after the signal handlers are in place: Ctrl-C during these
     # (slow) imports then ends quietly like Ctrl-C anywhere else.
-    from . import apply, calibrate, compare, demo, reproduce, simulate, sky, validate
+    from . import (apply, calibrate, compare, demo, reproduce, simulate, simulate_sky, sky,
+                   validate)
 
-    return [simulate, calibrate, compare, apply, validate, reproduce, sky, demo]
+    return [simulate, calibrate, compare, apply, validate, reproduce, sky, simulate_sky, demo]
 
 
 def __getattr__(name: str):

@@ -6,8 +6,11 @@ files (.corr, one per image, or a folder of them), or the images themselves (--i
 with astrometry.net's solve-field, each star re-measured in the image, more catalogue stars
 found through the fitted model).  Shared intrinsics in pixel units (f in px), one attitude per
 image.  By default every candidate distortion model is fitted and the one with the least
-leave-one-image-out error is kept, with a robust (Cauchy) loss because plate solvers mismatch
-stars.  Exit code 2 for bad input, 3 when the calibration did not converge or is not believable
+held-out error is kept (leave-one-image-out up to 20 images, 10-fold by images above), with a
+robust (Cauchy) loss because plate solvers mismatch stars.  With a time_utc column (ISO 8601
+UTC) and --site, the stars' apparent places (precession-nutation, aberration, refraction from
+the weather) come from astropy and each attitude maps the observed local frame to the sensor;
+--refraction fit fits the refraction and the zenith instead, for data without times or site.  Exit code 2 for bad input, 3 when the calibration did not converge or is not believable
 (systematic residuals: units, a mirrored image; parameters on their bounds: the JSON is still
 written, marked "converged": false).
 """
@@ -97,10 +100,75 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="seed for randomised methods (default: one drawn and written in the "
                    "JSON)")
+    add_apparent_options(p)
+    p.add_argument("--refraction", choices=["fit"], default=None,
+                   help="fit: fit the refraction constant (R tan z) and the zenith direction "
+                   "(local sidereal time and latitude; one for all images: taken together) with "
+                   "the intrinsics, for data without times or site; the output compares the "
+                   "fit without refraction")
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
     p.add_argument("--plot", metavar="PNG", help="residual map of all stars to write")
     p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
     p.set_defaults(run=run)
+
+
+def add_apparent_options(p) -> None:
+    """--site and the weather options (calibrate-sky, simulate-sky)."""
+    from ..sky.apparent import DEFAULT_HUMIDITY, DEFAULT_TEMPERATURE_C, DEFAULT_WAVELENGTH_UM
+
+    p.add_argument("--site", default=None, metavar="LAT,LON[,HEIGHT_M]",
+                   help="observer: geodetic latitude and longitude in deg (longitude east "
+                   "positive) and height in m (default 0); with the images' times it gives "
+                   "apparent places")
+    p.add_argument("--pressure-hpa", type=_float("--pressure-hpa"), default=None, metavar="HPA",
+                   help="air pressure at the site, hPa (default: the standard atmosphere's at "
+                   "the site's height; 0 switches refraction off)")
+    p.add_argument("--temperature-c", type=_float("--temperature-c"), default=None,
+                   metavar="C", help=f"air temperature, deg C (default {DEFAULT_TEMPERATURE_C:g})")
+    p.add_argument("--humidity", type=_float("--humidity"), default=None, metavar="RH",
+                   help=f"relative humidity, 0-1 (default {DEFAULT_HUMIDITY:g})")
+    p.add_argument("--wavelength-um", type=_float("--wavelength-um"), default=None,
+                   metavar="UM", help=f"effective wavelength, um (default "
+                   f"{DEFAULT_WAVELENGTH_UM:g})")
+
+
+def _float(name: str):
+    # A finite number; the ranges are the Weather's to check (one message naming the option).
+    import argparse
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text!r}")
+        return v
+    return parse
+
+
+WEATHER_OPTIONS = ("pressure_hpa", "temperature_c", "humidity", "wavelength_um")
+
+
+def site_and_weather(args):
+    """The ``Site`` and ``Weather`` of the options (None, None without --site).
+
+    Raises
+    ------
+    InputError
+        A malformed or out-of-range site or weather; weather without a site.
+    """
+    from ..sky.apparent import Site, Weather
+
+    given = [f"--{n.replace('_', '-')}" for n in WEATHER_OPTIONS if getattr(args, n) is not None]
+    if args.site is None:
+        if given:
+            raise InputError(f"{given[0]} needs --site LAT,LON[,HEIGHT_M]: the weather is "
+                             "the site's, for the refraction of apparent places")
+        return None, None
+    site = Site.parse(args.site)
+    return site, Weather.at(site, args.pressure_hpa, args.temperature_c, args.humidity,
+                            args.wavelength_um)
 
 
 def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
@@ -140,6 +208,10 @@ def run(args) -> int:
 def _run(args, out) -> int:
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    site, weather = site_and_weather(args)
+    if site is not None and args.refraction == "fit":
+        raise InputError("--refraction fit is for data without times or site; with --site "
+                         "(and the images' times) refraction comes from the weather")
     if args.images and args.data:
         raise InputError(f"{args.data[0]}: give either matches (a CSV or .corr files) or "
                          "--images, not both")
@@ -177,12 +249,14 @@ def _run(args, out) -> int:
     n_intr = max(len(model_free(d)) for d in CANDIDATES.values()) if args.model == "auto" \
         else len(model_free(CANDIDATES[args.model]))
     check_sky_data(matches, resolution, n_intr)
+    matches = _apparent(matches, site, weather, args.refraction)
     seed = resolve_seed(args.seed)
     start = initialise(matches, resolution, args.fov_deg, seed=seed)
     opts = dict(method=args.method, seed=seed, loss=args.loss, loss_scale=args.loss_scale)
     selection = None
     if args.model == "auto":
-        selection = select_model(matches, resolution, start=start, **opts)
+        selection = select_model(matches, resolution, start=start, refraction=args.refraction,
+                                 **opts)
         fit, cv = selection.best.fit, selection.best.cv
         print(f"model selection ({_cv_words(matches.n_images)}; dBIC: BIC minus the least):")
         print(selection.table())
@@ -190,10 +264,12 @@ def _run(args, out) -> int:
         print()
     else:
         free = model_free(CANDIDATES[args.model])
-        fit = fit_sky(matches, resolution, free, start=start, **opts)
+        fit = fit_sky(matches, resolution, free, start=start, refraction=args.refraction, **opts)
         # Held-out errors over the stars a robust fit does not flag (all, for least squares).
         inl = ~fit.flagged if fit.loss != "linear" else None
-        cv = (cross_validate_images(matches, resolution, free, start, inliers=inl, **opts)
+        ref = None if fit.sky.refraction is None else fit.sky.refraction.as_start()
+        cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
+                                    refraction=ref, **opts)
               if matches.n_images >= 2 else None)
     print(fit.table())
     print()
@@ -209,6 +285,8 @@ def _run(args, out) -> int:
               + ("" if cv.scheme == "leave-one-image-out" else
                  f" (cross-validation: {cv.k}-fold by images, since there are more than "
                  f"{LOIO_MAX_IMAGES} images)"))
+    if args.refraction == "fit":
+        print(refraction_comparison(matches, resolution, fit, cv, start, opts))
     print()
     print(image_table(fit, cv))
     print_outliers(fit)
@@ -219,6 +297,56 @@ def _run(args, out) -> int:
         write_text(args.write_matches, matches_text(fit, images))
         print(f"wrote {args.write_matches} ({int((~fit.flagged).sum())} stars)")
     return exit_code(fit, cv)
+
+
+def _apparent(matches, site, weather, refraction):
+    """The matches with the apparent places their times and the site allow; prints what was
+    applied (or that nothing was) and warns of the transforms' notes."""
+    from ..sky.apparent import apparent_places
+
+    m = apparent_places(matches, site, weather)
+    app = m.apparent
+    if app is not None:
+        print(app.describe())
+        for n in app.notes:
+            warn(n)
+    elif refraction == "fit":
+        print("apparent places: refraction fitted (--refraction fit); aberration not corrected "
+              "(give a time_utc column for the annual aberration)")
+    else:
+        print("apparent places: refraction and aberration were not corrected (no time_utc "
+              "column" + (")" if site is None else "") + "; give the images' times and --site "
+              "LAT,LON for apparent places, or --refraction fit)")
+    if app is not None and refraction == "fit":
+        print("refraction: fitted (--refraction fit), with the zenith")
+    return m
+
+
+def refraction_comparison(matches, resolution, fit, cv, start, opts) -> str:
+    """The fitted refraction beside the same model fitted without it: R, the zenith, the change
+    in f (in the plain fit's stderr) and both held-out errors."""
+    from ..sky.apparent import Weather
+
+    free = tuple(n for n in fit.free_names if n in model_free(("q1", "q2", "p1", "p2")))
+    plain = fit_sky(matches, resolution, free, start=start, **opts)
+    inl = cv.inliers if cv is not None else None
+    cvp = (cross_validate_images(matches, resolution, free, start, inliers=inl, **opts)
+           if cv is not None else None)
+    p, se = fit.params, fit.stderr
+    std = Weather().refraction_constants_arcsec()[0]
+    lines = [f"refraction constant {p['refraction']:.1f} ± {se['refraction']:.1f} arcsec (the "
+             f"standard atmosphere at sea level, 10 C: {std:.1f}); zenith RA "
+             f"{p['zenith_ra']:.2f} ± {se['zenith_ra']:.2f} deg, Dec {p['zenith_dec']:.2f} ± "
+             f"{se['zenith_dec']:.2f} deg (about the local sidereal time "
+             f"{p['zenith_ra'] / 15:.2f} h and the latitude, in the axes of the star directions)"]
+    df = p["f"] - plain.params["f"]
+    lines.append(f"without refraction (same model): f = {plain.params['f']:.3f} ± "
+                 f"{plain.stderr['f']:.3f} px; refraction moves f by {df:+.3f} px = "
+                 f"{df / plain.stderr['f']:+.1f} of its stderr")
+    if cvp is not None:
+        lines.append(f"{cv.name} RMS with refraction {cv.rms_inliers_px:.4f} px, without "
+                     f"{cvp.rms_inliers_px:.4f} px")
+    return "\n".join(lines)
 
 
 def _cv_words(n_images: int) -> str:

@@ -233,9 +233,11 @@ class CalibrationResult:
         where = f"{self.n_points} {noun}s"
         if self.sky is not None:
             k = len(self.sky.image_names)
-            where += (f" in {k} images, {self.n_free} free parameters "
-                      f"({len(self.free_names)} intrinsic + {self.n_free - len(self.free_names)} "
-                      "attitude)")
+            n_cam = self.parameters.n_free
+            extra = len(self.free_names) - n_cam
+            where += (f" in {k} images, {self.n_free} free parameters ({n_cam} intrinsic + "
+                      + (f"{extra} refraction + " if extra else "")
+                      + f"{self.n_free - len(self.free_names)} attitude)")
         else:
             where += f", {self.n_free} free parameters"
         return (f"method {self.method}: {state} ({self.message}); RMS {self.rms_px:.5f} px = "

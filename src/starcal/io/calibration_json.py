@@ -25,7 +25,11 @@ index, file line, centroid, residual in px and in robust σ, and the turntable a
 and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS).  Night-sky files also
 hold ``attitudes`` (one rotation per image), ``attitude_convention`` and, after a model
 selection, ``model_selection``.  A night-sky file's parameters are f, u0, v0, q1, q2, p1, p2 in
-pixel units, with ``pixel_size_mm`` [1, 1].
+pixel units, with ``pixel_size_mm`` [1, 1]; its ``apparent_place`` block says what was
+corrected (:func:`starcal.sky.apparent.apparent_place_json`: the attitudes' frame, site,
+weather, a fitted refraction constant and zenith with their stderr), and where the attitudes
+map a frame other than J2000 (apparent places) each gives ``R_frame_to_sensor`` instead of
+``R_sky_to_sensor``.
 """
 
 from __future__ import annotations
@@ -104,16 +108,23 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
         ra, dec = sky.boresights()
         loio = (cv.rms_by(result.data.image, len(sky.image_names))
                 if cv is not None and cv.scheme != "k-fold" else None)
+        key = "R_sky_to_sensor" if sky.frame == "icrs" else "R_frame_to_sensor"
         extra["attitudes"] = [
             {"image": name, "n_stars": int(sky.stars_per_image[k]),
-             "R_sky_to_sensor": sky.attitudes[k].tolist(),
+             key: sky.attitudes[k].tolist(),
              "boresight_ra_deg": math.degrees(ra[k]), "boresight_dec_deg": math.degrees(dec[k]),
              "stderr_arcsec": jsonable(sky.attitude_stderr_arcsec[k]),
              "rms_px": float(sky.image_rms_px[k]), "rms_arcsec": float(sky.image_rms_arcsec[k]),
              "loio_rms_px": None if loio is None else jsonable(float(loio[k]))}
             for k, name in enumerate(sky.image_names)]
-        extra["attitude_convention"] = ("V_sensor = R_sky_to_sensor @ s_J2000; sensor x along "
-                                        "columns, y along rows, z the optical axis")
+        from ..sky.apparent import apparent_place_json
+        from ..sky.problem import FRAMES
+
+        extra["attitude_convention"] = (
+            "V_sensor = R_sky_to_sensor @ s_J2000" if sky.frame == "icrs" else
+            f"V_sensor = R_frame_to_sensor @ s, s in {FRAMES[sky.frame]}") + (
+            "; sensor x along columns, y along rows, z the optical axis")
+        extra["apparent_place"] = apparent_place_json(result)
     if selection is not None:
         extra["model_selection"] = {
             "chosen": selection.chosen, "by_bic": selection.by_bic,
@@ -123,7 +134,10 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
                             "loio_rms_px": c.loio_rms_px, "bic": c.bic,
                             "converged": bool(c.fit.success)}
                            for c in selection.candidates]}
-    return Calibration(result.sensor, dict(result.params), dict(result.stderr), fit, extra)
+    # The camera model's parameters only: the sky's refraction ones are in apparent_place.
+    camera = {k: v for k, v in result.params.items() if k in PARAMETER_NAMES}
+    return Calibration(result.sensor, camera,
+                       {k: v for k, v in result.stderr.items() if k in camera}, fit, extra)
 
 
 def to_dict(cal: "Calibration") -> dict[str, Any]:

@@ -388,7 +388,7 @@ class SkyProblem:
         app = self.data.apparent
         radec = altaz = None
         if app is not None and app.frame != "icrs":
-            radec, altaz = app.boresights(R[:, 2, :])
+            radec, altaz = app.boresights(R[:, 2, :], self.data.time_utc)
         ref = self.refraction_of(x)
         return SkyDetails(
             image_names=self.data.names, stars_per_image=counts,

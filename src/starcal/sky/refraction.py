@@ -97,12 +97,12 @@ class Refraction:
             return ()
         z = (("zenith_ra", "zenith_dec") if self.n_groups == 1 else
              tuple(n for g in range(self.n_groups) for n in (f"zenith_ra_{g}", f"zenith_dec_{g}")))
-        return ("refraction_constant",) + z
+        return ("refraction",) + z
 
     @staticmethod
     def units(names) -> dict[str, str]:
         """The reported unit of each extra parameter."""
-        return {n: "arcsec" if n == "refraction_constant" else "deg" for n in names}
+        return {n: "arcsec" if n == "refraction" else "deg" for n in names}
 
     def pack(self) -> Array:
         """The extra free vector ``[R, αz_0, δz_0, ...]`` (rad)."""
@@ -120,6 +120,10 @@ class Refraction:
         """The same values, not fitted."""
         return replace(self, free=False)
 
+    def as_start(self) -> "Refraction":
+        """The same values as the start of a fit (free)."""
+        return replace(self, free=True)
+
     def for_images(self, images: ArrayLike) -> "Refraction":
         """The refraction of a subset of the images (their indices, in order)."""
         return replace(self, group=self.group[np.asarray(images, dtype=np.int64)])
@@ -136,7 +140,7 @@ class Refraction:
         """Values by :meth:`names`, in arcsec and deg (RA in [0, 360))."""
         if not self.free:
             return {}
-        out = {"refraction_constant": self.constant_rad * ARCSEC_PER_RAD}
+        out = {"refraction": self.constant_rad * ARCSEC_PER_RAD}
         for n, (a, d) in zip(self.names()[1::2], self.zenith):
             out[n] = math.degrees(a) % 360.0
             out[n.replace("_ra", "_dec")] = math.degrees(d)

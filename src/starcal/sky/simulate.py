@@ -6,12 +6,20 @@ uniformly over the detector, turned into sensor-frame directions by the *true* m
 the centroids get noise.  A fraction of the matches can be made mismatches, as plate solvers
 make them: the centroid belongs to another star, several px away from where the catalogue star
 would be.  Everything random comes from one ``numpy.random.default_rng(seed)``.
+
+Ground images (``site`` and ``times_utc``): each image's attitude maps the observed
+East-North-Up frame to the sensor (boresight altitude uniform in ``alt_range_deg``, azimuth and
+roll uniform); each star's direction is its *observed* altitude and azimuth, which astropy's
+``AltAz`` frame (with the weather) turns back into the ICRS position a catalogue lists.  Times
+without a site: the directions are geocentric apparent ones (astropy's ``GCRS`` at the image's
+time), turned back into ICRS.  This goes from the detector to the catalogue, the opposite way
+to the corrections of :mod:`.apparent`, and shares no code with them beyond astropy.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +57,11 @@ class SkySimulation:
         Centroid σ per axis, px.
     mismatched : ndarray of bool, shape (N,)
         The matches whose centroid belongs to another star.
+    frame : str
+        What :attr:`attitudes` map to the sensor: ``"icrs"`` (J2000), ``"gcrs"`` (geocentric
+        apparent, times without a site) or ``"enu"`` (observed East-North-Up, ground images).
+    site, weather : Site, Weather or None
+        Of ground images.
     """
 
     matches: SkyMatches
@@ -57,13 +70,18 @@ class SkySimulation:
     true_xy: Array
     noise_px: float
     mismatched: NDArray[np.bool_]
+    frame: str = "icrs"
+    site: Any = None
+    weather: Any = None
 
 
 def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float = 0.15, *,
                  resolution: tuple[int, int] = (1024, 768),
                  truth: Mapping[str, float] | None = None, seed: int | None = None,
                  margin_px: float = 5.0, mismatch_fraction: float = 0.0,
-                 mismatch_px: tuple[float, float] = (5.0, 30.0)) -> SkySimulation:
+                 mismatch_px: tuple[float, float] = (5.0, 30.0),
+                 times_utc: str | Sequence[str] | None = None, site=None, weather=None,
+                 alt_range_deg: tuple[float, float] = (25.0, 70.0)) -> SkySimulation:
     """Simulate plate-solver matches of ``n_images`` images of random attitude.
 
     Parameters
@@ -83,6 +101,14 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
         moved by a random vector of length uniform in ``mismatch_px``, staying on the detector.
     mismatch_px : (float, float)
         Range of the mismatches' offsets, px.
+    times_utc : str or sequence of str, optional
+        Each image's time (ISO 8601 UTC), or one for all; the matches then have ``time_utc``.
+    site : starcal.sky.apparent.Site, optional
+        Ground images (needs ``times_utc``): see the module docstring.
+    weather : starcal.sky.apparent.Weather, optional
+        Of ground images (default ``Weather.at(site)``).
+    alt_range_deg : (float, float)
+        Boresight altitudes of ground images, deg, within [10, 90].
     """
     if n_images < 1 or stars_per_image < 1:
         raise InputError("simulate_sky: n_images and stars_per_image must be at least 1")
@@ -102,10 +128,31 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
     un = camera.unproject(x, y, *params.intrinsics())
     if not un.converged.all():
         raise InputError("simulate_sky: the true distortion cannot be inverted over the detector")
-    R = random_rotations(rng, n_images)
+    times = _image_times(times_utc, n_images)
+    if site is not None and times is None:
+        raise InputError("simulate_sky: a site needs times_utc (ground images are taken at "
+                         "some time)")
+    if weather is not None and site is None:
+        raise InputError("simulate_sky: weather needs a site")
     image = np.repeat(np.arange(n_images), stars_per_image)
-    s = np.einsum("nji,nj->ni", R[image], un.V)  # Rᵀ V: sensor -> sky
-    ra, dec = vector_to_radec(s)
+    if site is None:
+        R = random_rotations(rng, n_images)
+        frame = "icrs" if times is None else "gcrs"
+    else:
+        lo, hi = alt_range_deg
+        if not 10.0 <= lo <= hi <= 90.0:
+            raise InputError(f"simulate_sky: alt_range_deg {alt_range_deg} must lie within "
+                             "[10, 90] deg, low to high")
+        alt = np.radians(rng.uniform(lo, hi, n_images))
+        az = rng.uniform(0.0, 2 * np.pi, n_images)
+        roll = rng.uniform(0.0, 2 * np.pi, n_images)
+        R = np.stack([attitude_from_pointing(a, z, r) for a, z, r in zip(alt, az, roll)])
+        frame = "enu"
+    s = np.einsum("nji,nj->ni", R[image], un.V)  # Rᵀ V: sensor -> the attitudes' frame
+    if frame == "icrs":
+        ra, dec = vector_to_radec(s)
+    else:
+        ra, dec, weather = _catalogue_of(s, frame, [times[k] for k in image], site, weather)
     xo = x + rng.normal(0.0, noise_px, n) if noise_px > 0 else x.copy()
     yo = y + rng.normal(0.0, noise_px, n) if noise_px > 0 else y.copy()
     bad = np.zeros(n, dtype=bool)
@@ -121,5 +168,70 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
                 xo[i], yo[i] = xi, yi
                 break
     names = tuple(f"sim{k:02d}" for k in range(n_images))
-    m = SkyMatches(image, names, xo, yo, ra, dec, source="simulation")
-    return SkySimulation(m, params, R, np.column_stack([x, y]), float(noise_px), bad)
+    m = SkyMatches(image, names, xo, yo, ra, dec, source="simulation", time_utc=times)
+    return SkySimulation(m, params, R, np.column_stack([x, y]), float(noise_px), bad, frame,
+                         site, weather)
+
+
+def attitude_from_pointing(alt: float, az: float, roll: float) -> Array:
+    """Rotation East-North-Up -> sensor with the optical axis (+z) at altitude ``alt`` and
+    azimuth ``az`` (from North through East) and a ``roll`` about it (rad).
+
+    At zero roll the sensor's +y (image rows, downwards) points away from the zenith, so the
+    top of the image is the upper side of the sky.
+    """
+    c_alt = np.cos(alt)
+    z = np.array([c_alt * np.sin(az), c_alt * np.cos(az), np.sin(alt)])
+    up = np.array([0.0, 0.0, 1.0])
+    y = -(up - (up @ z) * z)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    c, s = np.cos(roll), np.sin(roll)
+    return np.stack([c * x + s * y, -s * x + c * y, z])  # rows: the sensor axes in ENU
+
+
+def _image_times(times_utc, n_images: int) -> tuple[str, ...] | None:
+    # One normalised ISO time per image, or None.
+    if times_utc is None:
+        return None
+    from ..io.matches_csv import parse_time_utc
+
+    t = [times_utc] * n_images if isinstance(times_utc, str) else list(times_utc)
+    if len(t) != n_images:
+        raise InputError(f"simulate_sky: {len(t)} times for {n_images} images")
+    return tuple(parse_time_utc(v, "simulate_sky") for v in t)
+
+
+def _catalogue_of(v: Array, frame: str, times: list[str], site, weather):
+    """ICRS RA, Dec (rad) of unit vectors ``v`` (N, 3) that are observed East-North-Up
+    directions (``frame`` "enu", at ``site`` in ``weather``) or geocentric apparent ones
+    ("gcrs"), each at its time: astropy's AltAz -> ICRS or GCRS -> ICRS, offline."""
+    import warnings
+
+    import astropy.units as u
+    from astropy.coordinates import (GCRS, ICRS, AltAz, CartesianRepresentation, EarthLocation,
+                                     SkyCoord)
+    from astropy.time import Time
+    from astropy.utils import iers
+
+    with iers.conf.set_temp("auto_download", False), \
+            iers.conf.set_temp("iers_degraded_accuracy", "warn"), warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # times beyond the bundled IERS table: extrapolated
+        t = Time(times, format="isot", scale="utc")
+        if frame == "enu":
+            from .apparent import Weather
+
+            weather = weather or Weather.at(site)
+            alt = np.arctan2(v[:, 2], np.hypot(v[:, 0], v[:, 1]))
+            az = np.arctan2(v[:, 0], v[:, 1])
+            loc = EarthLocation.from_geodetic(site.lon_deg * u.deg, site.lat_deg * u.deg,
+                                              site.height_m * u.m)
+            c = SkyCoord(alt=alt * u.rad, az=az * u.rad, frame=AltAz(
+                obstime=t, location=loc, pressure=weather.pressure_hpa * u.hPa,
+                temperature=weather.temperature_c * u.deg_C,
+                relative_humidity=weather.relative_humidity,
+                obswl=weather.wavelength_um * u.micron))
+        else:
+            c = SkyCoord(CartesianRepresentation(v.T * u.one), frame=GCRS(obstime=t))
+        ic = c.transform_to(ICRS())
+    return np.mod(ic.ra.to_value(u.rad), 2 * np.pi), ic.dec.to_value(u.rad), weather

@@ -1,0 +1,156 @@
+"""``starcal simulate-sky``: simulate night-sky star matches (a matches CSV).
+
+Simulate what a plate solver matches in night-sky images: stars uniform over the detector,
+random attitudes, Gaussian centroid noise, the intrinsics given (pixel units: f in px, q1 in
+px^-2, ...), optionally mismatched stars.  With --site and --time-utc the images are taken from
+the ground: each boresight at a random altitude within --alt-deg, and each star's catalogue
+position is its observed place taken back through astropy's AltAz frame (refraction from the
+weather, aberration, precession-nutation); with --time-utc alone the positions are
+geocentric apparent ones taken back (annual aberration).  The CSV gets a time_utc column
+then.  The CSV's first comment is the command that regenerates it (with the seed drawn, where
+none was given).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+from dataclasses import replace
+
+import numpy as np
+
+from ..calibration import Calibration
+from ..errors import InputError
+from ..io.atomic import atomic_path
+from ..io.matches_csv import format_matches_csv, parse_time_utc
+from ..lab.simulate import check_memory
+from ..model.sensor import Sensor, parse_resolution
+from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
+from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, nonneg_float,
+                      nonneg_int, positive_int)
+from .sky import add_apparent_options, site_and_weather
+
+#: Memory per simulated star (arrays, astropy's transform of ground images, the CSV text):
+#: measured about 1 kB at 200,000 stars; a margin.
+BYTES_PER_STAR = 2000
+
+
+def add_parser(sub) -> None:
+    p = add_command(sub, "simulate-sky", __doc__)
+    p.add_argument("--images", type=positive_int("--images"), default=10, metavar="K",
+                   help="images (each its own random attitude)")
+    p.add_argument("--stars", type=positive_int("--stars"), default=20, metavar="N",
+                   help="matched stars per image")
+    p.add_argument("--noise", type=nonneg_float("--noise"), default=0.1, metavar="PX",
+                   help="Gaussian centroid noise σ per axis, px")
+    p.add_argument("--resolution", default="1024x768", metavar="WxH", help="detector size, px")
+    for name, unit in (("f", "px"), ("u0", "px"), ("v0", "px"), ("q1", "px^-2"),
+                       ("q2", "px^-4"), ("p1", "px^-1"), ("p2", "px^-1")):
+        p.add_argument(f"--{name}", type=float, default=None, metavar=unit.upper(),
+                       help=f"true {name}, {unit} (default {DEFAULT_TRUTH[name]:g}, like the "
+                       "real tetra3 camera)")
+    p.add_argument("--mismatch-fraction", type=nonneg_float("--mismatch-fraction"), default=0.0,
+                   metavar="F", help="fraction of the matches whose centroid belongs to another "
+                   "star 5-30 px away")
+    p.add_argument("--time-utc", default=None, metavar="ISO",
+                   help="time of the first image, ISO 8601 UTC (e.g. 2019-07-29T20:47:26); "
+                   "writes a time_utc column")
+    p.add_argument("--cadence-s", type=nonneg_float("--cadence-s"), default=60.0, metavar="S",
+                   help="time between images, s")
+    p.add_argument("--alt-deg", default="25,70", metavar="LO,HI",
+                   help="--site: boresight altitudes drawn uniformly in this range, deg")
+    add_apparent_options(p)
+    p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
+                   help="random seed (default: one drawn from fresh entropy, written in the CSV)")
+    p.add_argument("-o", "--output", required=True, metavar="CSV",
+                   help="matches CSV to write (- for standard output)")
+    p.add_argument("--truth", metavar="JSON", help="also write the true intrinsics (calibration "
+                   "JSON, pixel units; - for standard output)")
+    p.set_defaults(run=run)
+
+
+def _alt_range(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"--alt-deg {text!r}: expected LO,HI in deg, e.g. 25,70") from None
+    if not 10.0 <= lo <= hi <= 90.0:
+        raise InputError(f"--alt-deg {text}: expected 10 <= LO <= HI <= 90 deg")
+    return lo, hi
+
+
+def run(args) -> int:
+    check_outputs({}, {"-o": args.output, "--truth": args.truth}, stdout=("-o", "--truth"))
+    site, weather = site_and_weather(args)
+    if site is not None and args.time_utc is None:
+        raise InputError("--site needs --time-utc: ground images are taken at some time")
+    if not 0.0 <= args.mismatch_fraction <= 1.0:
+        raise InputError(f"--mismatch-fraction {args.mismatch_fraction:g}: expected 0 to 1")
+    resolution = parse_resolution(args.resolution)
+    alt = _alt_range(args.alt_deg)
+    n = args.images * args.stars
+    check_memory(f"--images {args.images} --stars {args.stars}", n * BYTES_PER_STAR,
+                 f"about {BYTES_PER_STAR} bytes per star",
+                 lambda b: f"{b // BYTES_PER_STAR:,} stars in all")
+    times = None
+    if args.time_utc is not None:
+        t0 = _dt.datetime.fromisoformat(parse_time_utc(args.time_utc, "--time-utc"))
+        times = [(t0 + _dt.timedelta(seconds=k * args.cadence_s)).isoformat(timespec="microseconds")
+                 for k in range(args.images)]
+    seed = (args.seed if args.seed is not None
+            else int(np.random.SeedSequence().generate_state(1)[0]))
+    truth = {k: getattr(args, k) for k in DEFAULT_TRUTH if getattr(args, k) is not None}
+    sim = simulate_sky(args.images, args.stars, args.noise, resolution=resolution, truth=truth,
+                       seed=seed, mismatch_fraction=args.mismatch_fraction, times_utc=times,
+                       site=site, weather=weather, alt_range_deg=alt)
+    m = replace(sim.matches, resolution_px=tuple(resolution))
+    command = (f"starcal simulate-sky --images {args.images} --stars {args.stars} "
+               f"--noise {args.noise:g} --resolution {resolution[0]}x{resolution[1]}"
+               + "".join(f" --{k} {v!r}" for k, v in truth.items())
+               + (f" --mismatch-fraction {args.mismatch_fraction:g}"
+                  if args.mismatch_fraction else "")
+               + (f" --time-utc {args.time_utc} --cadence-s {args.cadence_s:g}"
+                  if times is not None else "")
+               + (f" --site {site.lat_deg:g},{site.lon_deg:g},{site.height_m:g} --alt-deg "
+                  f"{alt[0]:g},{alt[1]:g} --pressure-hpa {weather.pressure_hpa:g} "
+                  f"--temperature-c {weather.temperature_c:g} --humidity "
+                  f"{weather.relative_humidity:g} --wavelength-um {weather.wavelength_um:g}"
+                  if site is not None else "")
+               + f" --seed {seed}")
+    texts = {args.output: format_matches_csv(m, [command])}
+    if args.truth:
+        values = {k: sim.truth[k] for k in DEFAULT_TRUTH}
+        key = "R_sky_to_sensor" if sim.frame == "icrs" else "R_frame_to_sensor"
+        texts[args.truth] = Calibration(
+            Sensor((1.0, 1.0), tuple(resolution), values["f"]), values, {},
+            {"method": "simulation truth", "kind": "sky", "rms_px": 0.0, "n_points": len(m),
+             "converged": True, "noise_px": args.noise, "seed": seed},
+            {"units": {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4",
+                       "p1": "px^-1", "p2": "px^-1"},
+             "attitude_frame": sim.frame,
+             "attitudes": [{"image": name, key: sim.attitudes[k].tolist()}
+                           for k, name in enumerate(m.names)]}).to_json()
+    with data_to_stdout(any(map(is_stdout, texts))) as out:
+        _write_all(texts, out)
+        print(f"wrote {len(m)} stars in {args.images} images to "
+              + ("standard output" if is_stdout(args.output) else args.output)
+              + (f" and the truth to {'standard output' if is_stdout(args.truth) else args.truth}"
+                 if args.truth else "")
+              + ("" if args.seed is not None else f" (seed {seed})"))
+    return 0
+
+
+def _write_all(texts: dict[str, str], out) -> None:
+    # Every file's temporary is written before any is renamed: a failure leaves neither the
+    # CSV nor the truth behind.  Standard output last, once the files are in place.
+    with contextlib.ExitStack() as stack:
+        for path, text in texts.items():
+            if not is_stdout(path):
+                stack.enter_context(atomic_path(path)).write_text(text, encoding="utf-8")
+    for path, text in texts.items():
+        if is_stdout(path):
+            out.write(text)
+            out.flush()
+
+
+__all__ = ["BYTES_PER_STAR", "add_parser", "run"]
