@@ -117,7 +117,9 @@ class Selection:
         for c in self.candidates:
             mark = "  <- chosen" if c.name == self.chosen else ""
             conv = "" if c.fit.success and (c.cv is None or c.cv.converged) else " (NOT CONVERGED)"
-            lines.append(f"{c.name:<8} {','.join(c.fit.free_names):<24} {c.fit.n_free:>3} "
+            names = ",".join(c.fit.parameters.free_names) + (
+                "+refraction" if len(c.fit.free_names) > c.fit.parameters.n_free else "")
+            lines.append(f"{c.name:<8} {names:<24} {c.fit.n_free:>3} "
                          f"{c.fit.rms_px:8.4f} {c.fit.rms_arcsec:10.2f} {c.loio_rms_px:8.4f} "
                          f"{c.bic - bmin:7.1f}{conv}{mark}")
         return "\n".join(lines)
