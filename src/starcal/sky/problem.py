@@ -348,7 +348,7 @@ class SkyProblem:
 
     def likely_causes(self, result) -> tuple[str, ...]:
         """Right ascension in hours; a mirrored image (one axis flipped)."""
-        from .init import focal_from_pairs, kabsch, pinhole_directions
+        from .init import batched_kabsch, focal_from_pairs, pinhole_directions
 
         out = []
         m = self.data
@@ -360,15 +360,13 @@ class SkyProblem:
         centre = ((w - 1) / 2.0, (h - 1) / 2.0)
         f = focal_from_pairs(m, centre)
         rms = {}
+        s = m.directions
         for flip in (False, True):
             xy = np.column_stack([m.x, (h - 1) - m.y if flip else m.y])
-            err = []
-            for k in range(m.n_images):
-                s = m.image == k
-                c = pinhole_directions(xy[s], f, centre)
-                err.append(np.linalg.norm(c - (kabsch(m.directions[s], c) @ m.directions[s].T).T,
-                                          axis=1))
-            rms[flip] = float(np.sqrt(np.mean(np.concatenate(err) ** 2)))
+            c = pinhole_directions(xy, f, centre)
+            R = batched_kabsch(s, c, m.image, m.n_images)
+            err = np.linalg.norm(c - np.einsum("nij,nj->ni", R[m.image], s), axis=1)
+            rms[flip] = float(np.sqrt(np.mean(err ** 2)))
         if rms[True] < rms[False] / 5:
             out.append(f"the images look mirrored: with y flipped (or x) the stars fit a pinhole "
                        f"{rms[False] / rms[True]:.0f} times better; check the axes (x the "
