@@ -16,7 +16,9 @@ Rows:
   (``starcal.sky.initialise``): our LM (Schur-complement steps), and scipy's
   ``least_squares(method="trf", tr_solver="lsmr")`` with a finite-difference Jacobian over
   ``jac_sparsity`` (as the issue ran it) and with our analytic Jacobian as a CSR matrix; scipy's
-  default tolerances stop short of the optimum, so its cost excess over ours is printed.
+  default tolerances stop short of the optimum (its cost excess over ours is printed), so the
+  analytic variant runs again with ``lsmr``'s tolerances at 1e-12, which reaches our optimum:
+  the like-for-like comparison.
 
 Targets (issue 10): 10,000 images within 20 s and 2 GB; 2,000 images at least 10x faster than
 scipy; time per image within 2x from 200 to 10,000 images.  Timings on a shared machine: compare
@@ -111,6 +113,8 @@ def worker(mode: str, path: str) -> None:
             return sp.csr_matrix((data.ravel(), cols.ravel(), indptr), shape=(2 * n, prob.n_free))
 
         kw = dict(method="trf", tr_solver="lsmr", x_scale="jac")
+        if mode == "scipy-tight":
+            kw["tr_options"] = {"atol": 1e-12, "btol": 1e-12}
         if mode == "scipy-fd":
             kw.update(jac="2-point", jac_sparsity=csr(np.ones((2 * n, p + 3))))
         else:  # our analytic Jacobian, assembled as CSR
@@ -156,25 +160,29 @@ def main(argv: list[str]) -> int:
                           for _ in range(n_fd)], "t_fit")
             an = _median([_spawn([py, str(HERE), "--worker", "scipy-jac", str(csv)])
                           for _ in range(REPEAT)], "t_fit")
-            r = dict(K=K, cmd=cmd, ours=ours, fd=fd, an=an, load=os.getloadavg()[0])
+            ti = _median([_spawn([py, str(HERE), "--worker", "scipy-tight", str(csv)])
+                          for _ in range(REPEAT)], "t_fit")
+            r = dict(K=K, cmd=cmd, ours=ours, fd=fd, an=an, ti=ti, load=os.getloadavg()[0])
             rows.append(r)
             print(f"K={K}: command {cmd['wall_s']:.2f} s (runs {cmd['all']}), peak "
                   f"{cmd['peak_mb']:.0f} MB; our LM fit {ours['t_fit']:.3f} s ({ours['nit']} "
                   f"iterations), scipy FD+jac_sparsity {fd['t_fit']:.2f} s (runs {fd['all']}), "
-                  f"scipy analytic {an['t_fit']:.2f} s; load {r['load']:.1f}", flush=True)
+                  f"scipy analytic {an['t_fit']:.2f} s, converged {ti['t_fit']:.2f} s; load "
+                  f"{r['load']:.1f}", flush=True)
     print()
     print("| images | stars | command wall s | ms per image | peak MB | our LM fit s | "
           "scipy FD+jac_sparsity s | ratio | cost excess | scipy analytic jac s | ratio | "
-          "cost excess | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "cost excess | scipy converged s | ratio | cost excess | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        c, o, fd, an = r["cmd"], r["ours"], r["fd"], r["an"]
+        c, o, fd, an, ti = r["cmd"], r["ours"], r["fd"], r["an"], r["ti"]
         print(f"| {r['K']} | {r['K'] * STARS} | {c['wall_s']:.2f} | "
               f"{1e3 * c['wall_s'] / r['K']:.2f} | {c['peak_mb']:.0f} | {o['t_fit']:.3f} | "
               f"{fd['t_fit']:.2f} | {fd['t_fit'] / o['t_fit']:.0f}x | "
               f"{(fd['cost'] - o['cost']) / o['cost']:.1e} | {an['t_fit']:.2f} | "
               f"{an['t_fit'] / o['t_fit']:.0f}x | {(an['cost'] - o['cost']) / o['cost']:.1e} | "
-              f"{r['load']:.1f} |")
+              f"{ti['t_fit']:.2f} | {ti['t_fit'] / o['t_fit']:.0f}x | "
+              f"{(ti['cost'] - o['cost']) / o['cost']:.1e} | {r['load']:.1f} |")
     by = {r["K"]: r for r in rows}
     if 200 in by and 10000 in by:
         a, b = by[200], by[10000]
@@ -190,7 +198,8 @@ def main(argv: list[str]) -> int:
         b = by[2000]
         print(f"2,000 images: our fit {b['fd']['t_fit'] / b['ours']['t_fit']:.0f}x faster than "
               f"scipy FD+jac_sparsity, {b['an']['t_fit'] / b['ours']['t_fit']:.0f}x than scipy "
-              "with the analytic Jacobian (target: 10x)")
+              f"with the analytic Jacobian (both stop short), {b['ti']['t_fit'] / b['ours']['t_fit']:.0f}x "
+              "than scipy converged to the same optimum (target: 10x)")
     return 0
 
 
