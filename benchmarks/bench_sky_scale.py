@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -196,10 +195,11 @@ def main(argv: list[str]) -> int:
               "20 s, 2 GB)")
     if 2000 in by:
         b = by[2000]
-        print(f"2,000 images: our fit {b['fd']['t_fit'] / b['ours']['t_fit']:.0f}x faster than "
-              f"scipy FD+jac_sparsity, {b['an']['t_fit'] / b['ours']['t_fit']:.0f}x than scipy "
-              f"with the analytic Jacobian (both stop short), {b['ti']['t_fit'] / b['ours']['t_fit']:.0f}x "
-              "than scipy converged to the same optimum (target: 10x)")
+        t = b["ours"]["t_fit"]
+        print(f"2,000 images: our fit {b['fd']['t_fit'] / t:.0f}x faster than scipy "
+              f"FD+jac_sparsity, {b['an']['t_fit'] / t:.0f}x than scipy with the analytic "
+              f"Jacobian (both stop short), {b['ti']['t_fit'] / t:.0f}x than scipy converged to "
+              "the same optimum (target: 10x)")
     return 0
 
 

@@ -62,7 +62,8 @@ def test_calibrate_sky_with_site_corrects_and_says_so(ground_csv, tmp_path, caps
     # More than 20 images: 10-fold cross-validation by images, and it says so.
     assert "10-fold by images RMS" in out and "since there are more than 20 images" in out
     d = json.loads(out_json.read_text())
-    assert d["cross_validation"]["scheme"] == "k-fold by images" and d["cross_validation"]["k"] == 10
+    cv = d["cross_validation"]
+    assert cv["scheme"] == "k-fold by images" and cv["k"] == 10
     ap = d["apparent_place"]
     assert ap["attitude_frame"] == "enu" and ap["refraction"] == "weather"
     assert ap["site"] == {"lat_deg": 52.0, "lon_deg": 4.4, "height_m": 0.0}

@@ -7,7 +7,6 @@ Statistical tests use fixed seeds; each bound is derived in a comment.
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np

@@ -10,7 +10,8 @@ held-out error is kept (leave-one-image-out up to 20 images, 10-fold by images a
 robust (Cauchy) loss because plate solvers mismatch stars.  With a time_utc column (ISO 8601
 UTC) and --site, the stars' apparent places (precession-nutation, aberration, refraction from
 the weather) come from astropy and each attitude maps the observed local frame to the sensor;
---refraction fit fits the refraction and the zenith instead, for data without times or site.  Exit code 2 for bad input, 3 when the calibration did not converge or is not believable
+--refraction fit fits the refraction and the zenith instead, for data without times or site.
+Exit code 2 for bad input, 3 when the calibration did not converge or is not believable
 (systematic residuals: units, a mirrored image; parameters on their bounds: the JSON is still
 written, marked "converged": false).
 """
@@ -462,7 +463,8 @@ def image_table(fit, cv) -> str:
     K = len(sky.image_names)
     shown = range(K)
     if K > TABLE_MAX_IMAGES:
-        shown = np.argsort(-np.nan_to_num(sky.image_rms_px, nan=np.inf), kind="stable")[:TABLE_WORST]
+        worst = -np.nan_to_num(sky.image_rms_px, nan=np.inf)
+        shown = np.argsort(worst, kind="stable")[:TABLE_WORST]
         lines.insert(0, f"{K} images; the {TABLE_WORST} of largest RMS (the JSON lists every "
                      f"image; median RMS {np.nanmedian(sky.image_rms_px):.4f} px):")
     for k in shown:

@@ -31,7 +31,6 @@ False`` gives the same problem without that declaration (the dense path, for com
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 

@@ -199,7 +199,8 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
 @njit(cache=True)
 def _accumulate(r, Js, Jb, block, A, B, D, g):
     # A = Σ JsᵀJs, B_k = Σ_{points of k} JsᵀJb, D_k = Σ JbᵀJb, g = [Σ Jsᵀr, Σ_k Jbᵀr], unscaled.
-    # Full squares without branches on zeros: twice as fast as the upper triangles with them.
+    # A point's two rows (i, N + i) at once, upper triangles, no branches: 1.5-1.8 times
+    # faster than row by row (measured at 40,000 and 200,000 stars).
     n2, p = Js.shape
     m = Jb.shape[1]
     n = n2 // 2
@@ -208,24 +209,33 @@ def _accumulate(r, Js, Jb, block, A, B, D, g):
     g[:] = 0.0
     Al = np.zeros((p, p))
     gs = np.zeros(p)
-    for row in range(n2):
-        k = block[row - n if row >= n else row]
-        ri = r[row]
-        js = Js[row]
-        jb = Jb[row]
+    for i in range(n):
+        k = block[i]
+        j = n + i
+        rx = r[i]
+        ry = r[j]
         base = p + m * k
         for u in range(p):
-            ju = js[u]
-            for v in range(p):
-                Al[u, v] += ju * js[v]
+            ax = Js[i, u]
+            ay = Js[j, u]
+            for v in range(u, p):
+                Al[u, v] += ax * Js[i, v] + ay * Js[j, v]
             for v in range(m):
-                B[k, u, v] += ju * jb[v]
-            gs[u] += ju * ri
+                B[k, u, v] += ax * Jb[i, v] + ay * Jb[j, v]
+            gs[u] += ax * rx + ay * ry
         for u in range(m):
-            ju = jb[u]
-            for v in range(m):
-                D[k, u, v] += ju * jb[v]
-            g[base + u] += ju * ri
+            bx = Jb[i, u]
+            by = Jb[j, u]
+            for v in range(u, m):
+                D[k, u, v] += bx * Jb[i, v] + by * Jb[j, v]
+            g[base + u] += bx * rx + by * ry
+    for u in range(p):
+        for v in range(u):
+            Al[u, v] = Al[v, u]
+    for k in range(D.shape[0]):
+        for u in range(m):
+            for v in range(u):
+                D[k, u, v] = D[k, v, u]
     A[:, :] = Al
     g[:p] = gs
 
