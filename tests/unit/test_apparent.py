@@ -197,3 +197,17 @@ def test_refraction_fit_and_annual_aberration_on_ground_images():
     # each R within 3.5 of its stderr (~2.6″).
     for R, se in Rs:
         assert abs(R - 58.2) < 3.5 * se, (R, se)
+
+
+def test_many_image_times_are_interpolated_to_the_exact_places(monkeypatch):
+    # Above INTERPOLATE_ABOVE distinct times astropy's ErfaAstromInterpolator (300 s grid) is
+    # used: the same directions to far below a milliarcsecond (5e-9 rad).
+    from starcal.sky import apparent
+
+    times = [f"2019-07-29T2{h}:{m:02d}:00" for h in (0, 1) for m in range(0, 60, 2)]
+    sim = _ground(5, n_images=len(times), times=times)
+    monkeypatch.setattr(apparent, "INTERPOLATE_ABOVE", 10)
+    fast = apparent_places(sim.matches, SITE, Weather()).directions
+    monkeypatch.setattr(apparent, "INTERPOLATE_ABOVE", 10_000)
+    exact = apparent_places(sim.matches, SITE, Weather()).directions
+    assert np.abs(fast - exact).max() < 5e-9
