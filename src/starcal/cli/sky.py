@@ -6,8 +6,12 @@ files (.corr, one per image, or a folder of them), or the images themselves (--i
 with astrometry.net's solve-field, each star re-measured in the image, more catalogue stars
 found through the fitted model).  Shared intrinsics in pixel units (f in px), one attitude per
 image.  By default every candidate distortion model is fitted and the one with the least
-leave-one-image-out error is kept, with a robust (Cauchy) loss because plate solvers mismatch
-stars.  Exit code 2 for bad input, 3 when the calibration did not converge or is not believable
+held-out error is kept (leave-one-image-out up to 20 images, 10-fold by images above), with a
+robust (Cauchy) loss because plate solvers mismatch stars.  With a time_utc column (ISO 8601
+UTC) and --site, the stars' apparent places (precession-nutation, aberration, refraction from
+the weather) come from astropy and each attitude maps the observed local frame to the sensor;
+--refraction fit fits the refraction and the zenith instead, for data without times or site.
+Exit code 2 for bad input, 3 when the calibration did not converge or is not believable
 (systematic residuals: units, a mirrored image; parameters on their bounds: the JSON is still
 written, marked "converged": false).
 """
@@ -26,7 +30,8 @@ from ..io.corr import SUFFIX, read_corr_files
 from ..io.matches_csv import format_matches_csv, read_matches_csv
 from ..metrics import ARCSEC_PER_RAD
 from ..model.sensor import parse_resolution
-from ..sky.fit import check_sky_data, fit_sky, leave_one_image_out, model_free
+from ..sky.fit import (LOIO_MAX_IMAGES, check_sky_data, cross_validate_images,
+                       cross_validation_scheme, fit_sky, model_free)
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
 from ..solvers import describe, get_method, sky_methods
@@ -96,10 +101,75 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="seed for randomised methods (default: one drawn and written in the "
                    "JSON)")
+    add_apparent_options(p)
+    p.add_argument("--refraction", choices=["fit"], default=None,
+                   help="fit: fit the refraction constant (R tan z) and the zenith direction "
+                   "(local sidereal time and latitude; one for all images: taken together) with "
+                   "the intrinsics, for data without times or site; the output compares the "
+                   "fit without refraction")
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
     p.add_argument("--plot", metavar="PNG", help="residual map of all stars to write")
     p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
     p.set_defaults(run=run)
+
+
+def add_apparent_options(p) -> None:
+    """--site and the weather options (calibrate-sky, simulate-sky)."""
+    from ..sky.apparent import DEFAULT_HUMIDITY, DEFAULT_TEMPERATURE_C, DEFAULT_WAVELENGTH_UM
+
+    p.add_argument("--site", default=None, metavar="LAT,LON[,HEIGHT_M]",
+                   help="observer: geodetic latitude and longitude in deg (longitude east "
+                   "positive) and height in m (default 0); with the images' times it gives "
+                   "apparent places (a southern site with '=': --site=-33.9,18.5)")
+    p.add_argument("--pressure-hpa", type=_float("--pressure-hpa"), default=None, metavar="HPA",
+                   help="air pressure at the site, hPa (default: the standard atmosphere's at "
+                   "the site's height; 0 switches refraction off)")
+    p.add_argument("--temperature-c", type=_float("--temperature-c"), default=None,
+                   metavar="C", help=f"air temperature, deg C (default {DEFAULT_TEMPERATURE_C:g})")
+    p.add_argument("--humidity", type=_float("--humidity"), default=None, metavar="RH",
+                   help=f"relative humidity, 0-1 (default {DEFAULT_HUMIDITY:g})")
+    p.add_argument("--wavelength-um", type=_float("--wavelength-um"), default=None,
+                   metavar="UM", help=f"effective wavelength, um (default "
+                   f"{DEFAULT_WAVELENGTH_UM:g})")
+
+
+def _float(name: str):
+    # A finite number; the ranges are the Weather's to check (one message naming the option).
+    import argparse
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text!r}")
+        return v
+    return parse
+
+
+WEATHER_OPTIONS = ("pressure_hpa", "temperature_c", "humidity", "wavelength_um")
+
+
+def site_and_weather(args):
+    """The ``Site`` and ``Weather`` of the options (None, None without --site).
+
+    Raises
+    ------
+    InputError
+        A malformed or out-of-range site or weather; weather without a site.
+    """
+    from ..sky.apparent import Site, Weather
+
+    given = [f"--{n.replace('_', '-')}" for n in WEATHER_OPTIONS if getattr(args, n) is not None]
+    if args.site is None:
+        if given:
+            raise InputError(f"{given[0]} needs --site LAT,LON[,HEIGHT_M]: the weather is "
+                             "the site's, for the refraction of apparent places")
+        return None, None
+    site = Site.parse(args.site)
+    return site, Weather.at(site, args.pressure_hpa, args.temperature_c, args.humidity,
+                            args.wavelength_um)
 
 
 def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
@@ -145,6 +215,10 @@ def _run(args, out) -> int:
                          "that end in LM do); add --loss linear")
     if args.fov_deg is not None and not args.fov_deg < 179:
         raise InputError(f"--fov-deg {args.fov_deg:g}: expected a field of view in (0, 179) deg")
+    site, weather = site_and_weather(args)
+    if site is not None and args.refraction == "fit":
+        raise InputError("--refraction fit is for data without times or site; with --site "
+                         "(and the images' times) refraction comes from the weather")
     if args.images and args.data:
         raise InputError(f"{args.data[0]}: give either matches (a CSV or .corr files) or "
                          "--images, not both")
@@ -182,23 +256,27 @@ def _run(args, out) -> int:
     n_intr = max(len(model_free(d)) for d in CANDIDATES.values()) if args.model == "auto" \
         else len(model_free(CANDIDATES[args.model]))
     check_sky_data(matches, resolution, n_intr)
+    matches = _apparent(matches, site, weather, args.refraction)
     seed = resolve_seed(args.seed)
     start = initialise(matches, resolution, args.fov_deg, seed=seed)
     opts = dict(method=args.method, seed=seed, loss=args.loss, loss_scale=args.loss_scale)
     selection = None
     if args.model == "auto":
-        selection = select_model(matches, resolution, start=start, **opts)
+        selection = select_model(matches, resolution, start=start, refraction=args.refraction,
+                                 **opts)
         fit, cv = selection.best.fit, selection.best.cv
-        print("model selection (LOIO: leave-one-image-out RMS; dBIC: BIC minus the least):")
+        print(f"model selection ({_cv_words(matches.n_images)}; dBIC: BIC minus the least):")
         print(selection.table())
         print(f"chosen: {selection.chosen} ({selection.rule}); BIC prefers {selection.by_bic}")
         print()
     else:
         free = model_free(CANDIDATES[args.model])
-        fit = fit_sky(matches, resolution, free, start=start, **opts)
+        fit = fit_sky(matches, resolution, free, start=start, refraction=args.refraction, **opts)
         # Held-out errors over the stars a robust fit does not flag (all, for least squares).
         inl = ~fit.flagged if fit.loss != "linear" else None
-        cv = (leave_one_image_out(matches, resolution, free, start, inliers=inl, **opts)
+        ref = None if fit.sky.refraction is None else fit.sky.refraction.as_start()
+        cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
+                                    refraction=ref, **opts)
               if matches.n_images >= 2 else None)
     print(fit.table())
     print()
@@ -207,10 +285,15 @@ def _run(args, out) -> int:
         print(f"loss {fit.loss}, scale {fit.loss_scale:.4g} px")
     if cv is not None:
         lo = cv.rms_inliers_px
-        print(f"leave-one-image-out RMS {lo:.4f} px ~ {lo / fit.params['f'] * ARCSEC_PER_RAD:.2f} "
+        print(f"{cv.name} RMS {lo:.4f} px ~ {lo / fit.params['f'] * ARCSEC_PER_RAD:.2f} "
               "arcsec" + ("" if cv.inliers.all() else
                           f" over the {int(cv.inliers.sum())} unflagged stars "
-                          f"({cv.rms_px:.4f} px over all)"))
+                          f"({cv.rms_px:.4f} px over all)")
+              + ("" if cv.scheme == "leave-one-image-out" else
+                 f" (cross-validation: {cv.k}-fold by images, since there are more than "
+                 f"{LOIO_MAX_IMAGES} images)"))
+    if args.refraction == "fit":
+        print(refraction_comparison(matches, resolution, fit, cv, start, opts))
     print_pointing(fit)
     print()
     print(image_table(fit, cv))
@@ -223,6 +306,65 @@ def _run(args, out) -> int:
         if not is_stdout(args.write_matches):
             print(f"wrote {args.write_matches} ({int((~fit.flagged).sum())} stars)")
     return exit_code(fit, cv)
+
+
+def _apparent(matches, site, weather, refraction):
+    """The matches with the apparent places their times and the site allow; prints what was
+    applied (or that nothing was) and warns of the transforms' notes."""
+    from ..sky.apparent import apparent_places
+
+    m = apparent_places(matches, site, weather)
+    app = m.apparent
+    if app is not None:
+        print(app.describe())
+        for n in app.notes:
+            warn(n)
+    elif refraction == "fit":
+        print("apparent places: refraction fitted (--refraction fit); aberration not corrected "
+              "(give a time_utc column for the annual aberration)")
+    else:
+        print("apparent places: refraction and aberration were not corrected (no time_utc "
+              "column" + (")" if site is None else "") + "; give the images' times and --site "
+              "LAT,LON for apparent places, or --refraction fit)")
+    if app is not None and refraction == "fit":
+        print("refraction: fitted (--refraction fit), with the zenith")
+    return m
+
+
+def refraction_comparison(matches, resolution, fit, cv, start, opts) -> str:
+    """The fitted refraction beside the same model fitted without it: R, the zenith, the change
+    in f (in the plain fit's stderr) and both held-out errors."""
+    from ..sky.apparent import Weather
+
+    free = tuple(n for n in fit.free_names if n in model_free(("q1", "q2", "p1", "p2")))
+    plain = fit_sky(matches, resolution, free, start=start, **opts)
+    inl = cv.inliers if cv is not None else None
+    cvp = (cross_validate_images(matches, resolution, free, start, inliers=inl, **opts)
+           if cv is not None else None)
+    p, se = fit.params, fit.stderr
+    std = Weather().refraction_constants_arcsec()[0]
+    lines = [f"refraction constant {p['refraction']:.1f} ± {se['refraction']:.1f} arcsec (the "
+             f"standard atmosphere at sea level, 10 C: {std:.1f}); zenith RA "
+             f"{p['zenith_ra']:.2f} ± {se['zenith_ra']:.2f} deg, Dec {p['zenith_dec']:.2f} ± "
+             f"{se['zenith_dec']:.2f} deg (about the local sidereal time "
+             f"{p['zenith_ra'] / 15:.2f} h and the latitude, in the axes of the star directions)"]
+    df = p["f"] - plain.params["f"]
+    lines.append(f"without refraction (same model): f = {plain.params['f']:.3f} ± "
+                 f"{plain.stderr['f']:.3f} px; refraction moves f by {df:+.3f} px = "
+                 f"{df / plain.stderr['f']:+.1f} of its stderr")
+    if cvp is not None:
+        lines.append(f"{cv.name} RMS with refraction {cv.rms_inliers_px:.4f} px, without "
+                     f"{cvp.rms_inliers_px:.4f} px")
+    return "\n".join(lines)
+
+
+def _cv_words(n_images: int) -> str:
+    """What the model table's held-out column means for ``n_images`` images."""
+    scheme, k = cross_validation_scheme(n_images)
+    if scheme == "leave-one-image-out":
+        return "LOIO: leave-one-image-out RMS"
+    return (f"CV: {k}-fold-by-images held-out RMS, since there are more than "
+            f"{LOIO_MAX_IMAGES} images")
 
 
 def _from_images(args, paths, cache, resolution):
@@ -305,22 +447,40 @@ def matches_text(fit, images=None) -> str:
     return format_matches_csv(m.subset(keep), comments)
 
 
+#: Up to this many images the table lists every image; above it, the worst ones.
+TABLE_MAX_IMAGES = 50
+#: How many images (largest RMS first) a long table lists.
+TABLE_WORST = 10
+
+
 def image_table(fit, cv) -> str:
-    """One line per image: stars, flagged, RMS, held-out RMS, boresight."""
+    """One line per image: stars, flagged, RMS, held-out RMS, boresight (above
+    :data:`TABLE_MAX_IMAGES` images only the :data:`TABLE_WORST` of largest RMS; the JSON
+    lists every image)."""
     sky, m = fit.sky, fit.data
     ra, dec = sky.boresights()
     loio = cv.rms_by(m.image, m.n_images) if cv is not None else None
-    head = (f"{'image':<40} {'stars':>5} {'flag':>4} {'RMS px':>8} {'arcsec':>7} {'LOIO px':>8} "
+    held = "LOIO px" if cv is None or cv.scheme == "leave-one-image-out" else "CV px"
+    flags = np.bincount(m.image[fit.flagged], minlength=m.n_images)
+    head = (f"{'image':<40} {'stars':>5} {'flag':>4} {'RMS px':>8} {'arcsec':>7} {held:>8} "
             f"{'RA deg':>9} {'Dec deg':>8}")
     lines = [head, "-" * len(head)]
-    for k, name in enumerate(sky.image_names):
+    K = len(sky.image_names)
+    shown = range(K)
+    if K > TABLE_MAX_IMAGES:
+        worst = -np.nan_to_num(sky.image_rms_px, nan=np.inf)
+        shown = np.argsort(worst, kind="stable")[:TABLE_WORST]
+        lines.insert(0, f"{K} images; the {TABLE_WORST} of largest RMS (the JSON lists every "
+                     f"image; median RMS {np.nanmedian(sky.image_rms_px):.4f} px):")
+    for k in shown:
+        name = sky.image_names[k]
         lo = f"{loio[k]:8.4f}" if loio is not None else f"{'-':>8}"
-        nflag = int(fit.flagged[m.image == k].sum())
+        nflag = int(flags[k])
         lines.append(f"{name[:40]:<40} {sky.stars_per_image[k]:5d} {nflag:4d} "
                      f"{sky.image_rms_px[k]:8.4f} {sky.image_rms_arcsec[k]:7.2f} {lo} "
                      f"{math.degrees(ra[k]):9.4f} {math.degrees(dec[k]):8.4f}")
     return "\n".join(lines)
 
 
-__all__ = ["DEFAULT_LOSS", "add_parser", "image_table", "matches_text", "read_matches", "run",
-           "solve_table"]
+__all__ = ["DEFAULT_LOSS", "TABLE_MAX_IMAGES", "add_parser", "image_table", "matches_text",
+           "read_matches", "run", "solve_table"]

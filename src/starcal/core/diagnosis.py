@@ -167,9 +167,9 @@ def _pinned(problem, result, solved, causes: list[str], notes: list[str]) -> tup
     past = _released_step(solved, x, result.jac)
     binding, resting = [], []
     for i in on:
-        z = past[i] if past is not None else math.inf
-        # The step's sign that leaves the box: beyond the bound it sits on.
-        beyond = z if x[i] >= hi[i] else -z
+        # The step's sign that leaves the box: beyond the bound it sits on.  Without a dense
+        # Jacobian (block problems) the step is unknown, and the bound counts as binding.
+        beyond = math.inf if past is None else past[i] if x[i] >= hi[i] else -past[i]
         (binding if not beyond <= BOUND_BINDING else resting).append((i, beyond))
     names = problem.free_names
     if binding:
