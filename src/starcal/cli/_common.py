@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TextIO
 
 from ..errors import InputError
-from ..io.atomic import file_kind, write_text
+from ..io.atomic import atomic_path, file_kind, write_text
 from ..model.sensor import Sensor, parse_resolution
 
 PathLike = str | os.PathLike
@@ -269,6 +269,26 @@ def write_stream(stream: TextIO, text: str) -> None:
         stream.flush()
     if not text:
         stream.flush()
+
+
+def write_all(texts: Mapping[str, str], stream: TextIO) -> None:
+    """Write several outputs ({path: text}) all or none: every file's temporary is written before
+    any is renamed into place, so that a failure (disk full, permissions) leaves none of them
+    behind; ``-`` goes to ``stream`` last, once the files are in place.
+    """
+    with contextlib.ExitStack() as stack:
+        for path, text in texts.items():
+            if not is_stdout(path):
+                stack.enter_context(atomic_path(path)).write_text(text, encoding="utf-8")
+    for path, text in texts.items():
+        if is_stdout(path):
+            write_stream(stream, text)
+
+
+def destinations(output: PathLike, truth: PathLike | None) -> str:
+    """``"to OUTPUT[ and the truth to TRUTH]"`` for a simulator's closing line."""
+    name = lambda p: "standard output" if is_stdout(p) else str(p)  # noqa: E731
+    return f"to {name(output)}" + (f" and the truth to {name(truth)}" if truth else "")
 
 
 def make_folder(opt: str, path: PathLike) -> Path:

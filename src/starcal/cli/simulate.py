@@ -8,7 +8,6 @@ none was given).
 
 from __future__ import annotations
 
-import contextlib
 import shlex
 
 import numpy as np
@@ -16,10 +15,9 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import InputError
 from ..lab.simulate import BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memory, simulate
-from ..io.atomic import atomic_path
 from ..io.labcsv import format_frames_csv, format_lab_csv
-from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, nonneg_float,
-                      nonneg_int, positive_int, write_stream)
+from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
+                      nonneg_float, nonneg_int, positive_int, write_all)
 
 
 def add_parser(sub) -> None:
@@ -112,24 +110,8 @@ def run(args) -> int:
              "converged": True, "noise_px": args.noise, "n_frames": args.frames,
              "seed": seed}).to_json()
     with data_to_stdout(any(map(is_stdout, texts))) as out:
-        _write_all(texts, out)
-        print(f"wrote {len(sim.data)} positions to "
-              + ("standard output" if is_stdout(args.output) else args.output)
-              + (f" and the truth to {'standard output' if is_stdout(args.truth) else args.truth}"
-                 if args.truth else "")
+        write_all(texts, out)
+        print(f"wrote {len(sim.data)} positions " + destinations(args.output, args.truth)
               + ("" if args.seed is not None else f" (seed {seed})"))
     return 0
 
-
-def _write_all(texts: dict[str, str], out) -> None:
-    # Every temporary file is written before any is renamed into place, so that a failure
-    # (disk full, permissions) leaves neither the CSV nor the truth behind, not one of them.
-    # Standard output comes last: the files are in place before the reader sees the data.
-    with contextlib.ExitStack() as stack:
-        for path, text in texts.items():
-            if not is_stdout(path):
-                tmp = stack.enter_context(atomic_path(path))
-                tmp.write_text(text, encoding="utf-8")
-    for path, text in texts.items():
-        if is_stdout(path):
-            write_stream(out, text)

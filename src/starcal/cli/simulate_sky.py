@@ -13,7 +13,6 @@ none was given).
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 from dataclasses import replace
 
@@ -21,13 +20,12 @@ import numpy as np
 
 from ..calibration import Calibration
 from ..errors import InputError
-from ..io.atomic import atomic_path
 from ..io.matches_csv import format_matches_csv, parse_time_utc
 from ..lab.simulate import check_memory
 from ..model.sensor import Sensor, parse_resolution
 from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
-from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, nonneg_float,
-                      nonneg_int, positive_int)
+from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
+                      nonneg_float, nonneg_int, positive_int, write_all)
 from .sky import add_apparent_options, site_and_weather
 
 #: Memory per simulated star (arrays, astropy's transform of ground images, the CSV text):
@@ -131,26 +129,12 @@ def run(args) -> int:
              "attitudes": [{"image": name, key: sim.attitudes[k].tolist()}
                            for k, name in enumerate(m.names)]}).to_json()
     with data_to_stdout(any(map(is_stdout, texts))) as out:
-        _write_all(texts, out)
-        print(f"wrote {len(m)} stars in {args.images} images to "
-              + ("standard output" if is_stdout(args.output) else args.output)
-              + (f" and the truth to {'standard output' if is_stdout(args.truth) else args.truth}"
-                 if args.truth else "")
+        write_all(texts, out)
+        print(f"wrote {len(m)} stars in {args.images} images "
+              + destinations(args.output, args.truth)
               + ("" if args.seed is not None else f" (seed {seed})"))
     return 0
 
-
-def _write_all(texts: dict[str, str], out) -> None:
-    # Every file's temporary is written before any is renamed: a failure leaves neither the
-    # CSV nor the truth behind.  Standard output last, once the files are in place.
-    with contextlib.ExitStack() as stack:
-        for path, text in texts.items():
-            if not is_stdout(path):
-                stack.enter_context(atomic_path(path)).write_text(text, encoding="utf-8")
-    for path, text in texts.items():
-        if is_stdout(path):
-            out.write(text)
-            out.flush()
 
 
 __all__ = ["BYTES_PER_STAR", "add_parser", "run"]

@@ -31,7 +31,6 @@ reach the same optimum (tests: cost to 1e-9 relative).  ``METHODS["lm"]`` stays 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +39,7 @@ from numpy.typing import ArrayLike
 
 from ..core.problem import LeastSquaresProblem
 from .result import STATUS, SolverResult
-from .schur import BlockNormalEquations
+from .schur import BlockNormalEquations, cholesky, cholesky_solve, running_scale
 
 @dataclass(frozen=True)
 class LMInfo:
@@ -229,14 +228,7 @@ def _normal_equations(J, r, D, scale, A, g):
             s += J[i, a] * r[i]
         g[a] = s
     for a in range(P):
-        if scale:
-            n = math.sqrt(A[a, a])
-            if n > D[a]:
-                D[a] = n
-            if D[a] == 0.0:
-                D[a] = 1.0
-        else:
-            D[a] = 1.0
+        running_scale(D, a, A[a, a], scale)
     for a in range(P):
         g[a] /= D[a]
         for b in range(P):
@@ -268,30 +260,18 @@ def _damped_step(A, g, c, inner, D, x, lo, hi, x_new):
     # x_new = clip(x + h / D).  False when A + c I is not positive definite.
     idx = np.flatnonzero(inner)
     k = idx.size
+    M = np.empty((k, k))
+    rhs = np.empty((k, 1))
+    for a in range(k):
+        rhs[a, 0] = -g[idx[a]]
+        for b in range(k):
+            M[a, b] = A[idx[a], idx[b]] + (c if a == b else 0.0)
     L = np.zeros((k, k))
-    for a in range(k):
-        for b in range(a + 1):
-            s = A[idx[a], idx[b]] + (c if a == b else 0.0)
-            for j in range(b):
-                s -= L[a, j] * L[b, j]
-            if a == b:
-                if not s > 0.0:
-                    return False
-                L[a, a] = math.sqrt(s)
-            else:
-                L[a, b] = s / L[b, b]
-    y = np.empty(k)
-    for a in range(k):
-        s = -g[idx[a]]
-        for j in range(a):
-            s -= L[a, j] * y[j]
-        y[a] = s / L[a, a]
-    h = np.empty(k)
-    for a in range(k - 1, -1, -1):
-        s = y[a]
-        for j in range(a + 1, k):
-            s -= L[j, a] * h[j]
-        h[a] = s / L[a, a]
+    if not cholesky(M, L):
+        return False
+    h2 = np.empty((k, 1))
+    cholesky_solve(L, rhs, h2)
+    h = h2[:, 0]
     x_new[:] = x
     for a in range(k):
         i = idx[a]

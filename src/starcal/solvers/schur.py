@@ -241,31 +241,30 @@ def _accumulate(r, Js, Jb, block, A, B, D, g):
 
 
 @njit(cache=True)
+def running_scale(d, j, sq, scale):
+    # Marquardt's running scaling of column j, whose squared norm is sq: d[j] <- max(d[j],
+    # sqrt(sq)), with 1 for a zero column; all ones without scaling.
+    if scale:
+        nrm = math.sqrt(sq)
+        if nrm > d[j]:
+            d[j] = nrm
+        if d[j] == 0.0:
+            d[j] = 1.0
+    else:
+        d[j] = 1.0
+
+
+@njit(cache=True)
 def _scale_blocks(A, B, D, g, d, scale):
     # d <- max(d, column norms) (or 1), then A, B, D, g scaled by d in place: the running
     # maximum of lm's Marquardt scaling, block columns included.
     p = A.shape[0]
     K, _, m = B.shape
     for u in range(p):
-        if scale:
-            nrm = math.sqrt(A[u, u])
-            if nrm > d[u]:
-                d[u] = nrm
-            if d[u] == 0.0:
-                d[u] = 1.0
-        else:
-            d[u] = 1.0
+        running_scale(d, u, A[u, u], scale)
     for k in range(K):
         for u in range(m):
-            j = p + m * k + u
-            if scale:
-                nrm = math.sqrt(D[k, u, u])
-                if nrm > d[j]:
-                    d[j] = nrm
-                if d[j] == 0.0:
-                    d[j] = 1.0
-            else:
-                d[j] = 1.0
+            running_scale(d, p + m * k + u, D[k, u, u], scale)
     for u in range(p):
         g[u] /= d[u]
         for v in range(p):
@@ -281,7 +280,7 @@ def _scale_blocks(A, B, D, g, d, scale):
 
 
 @njit(cache=True)
-def _cholesky(M, L):
+def cholesky(M, L):
     # L Lᵀ = M (n × n, in the lower triangle of L); False if M is not positive definite.
     n = M.shape[0]
     for a in range(n):
@@ -299,7 +298,7 @@ def _cholesky(M, L):
 
 
 @njit(cache=True)
-def _cholesky_solve(L, rhs, out):
+def cholesky_solve(L, rhs, out):
     # out = (L Lᵀ)⁻¹ rhs for rhs (n, q).
     n, q = rhs.shape
     z = np.empty(n)
@@ -349,9 +348,9 @@ def _schur_step(A, B, D, g, c, inner, h):
             for u in range(p):
                 R[a, u] = B[k, u, a] if (ia and inner[u]) else 0.0
             R[a, p] = g[base + a] if ia else 0.0
-        if not _cholesky(M, L):
+        if not cholesky(M, L):
             return False
-        _cholesky_solve(L, R, X)
+        cholesky_solve(L, R, X)
         for a in range(m):
             for u in range(p + 1):
                 Y[k, a, u] = X[a, u]
@@ -369,9 +368,9 @@ def _schur_step(A, B, D, g, c, inner, h):
     hs = np.empty((p, 1))
     if p:
         Ls = np.zeros((p, p))
-        if not _cholesky(S, Ls):
+        if not cholesky(S, Ls):
             return False
-        _cholesky_solve(Ls, rhs, hs)
+        cholesky_solve(Ls, rhs, hs)
     for u in range(p):
         h[u] = hs[u, 0]
     for k in range(K):
@@ -384,4 +383,5 @@ def _schur_step(A, B, D, g, c, inner, h):
     return True
 
 
-__all__ = ["BlockNormalEquations", "block_covariance"]
+__all__ = ["BlockNormalEquations", "block_covariance", "cholesky", "cholesky_solve",
+           "running_scale"]
