@@ -131,3 +131,23 @@ def test_cli_report(tmp_path, capsys):
     assert f"wrote {rep}" in capsys.readouterr().out
     text = rep.read_text()
     assert 'id="cross-validation"' in text and text.count("data:image/png;base64,") == 3
+
+
+def test_sky_report_with_many_images_lists_the_worst(tmp_path):
+    # 250 images (above REPORT_MAX_IMAGES): the image table holds the REPORT_WORST of largest
+    # RMS, in that order, and says so.
+    from starcal.reports.calibration import REPORT_MAX_IMAGES, REPORT_WORST
+    from starcal.sky.fit import fit_sky
+    from starcal.sky.simulate import simulate_sky
+
+    sim = simulate_sky(250, 16, 0.1, resolution=(1024, 768), seed=5)
+    assert 250 > REPORT_MAX_IMAGES
+    fit = fit_sky(sim.matches, (1024, 768), ["f", "u0", "v0", "q1"])
+    page = tmp_path / "sky.html"
+    write_report(page, fit)
+    html = page.read_text(encoding="utf-8")
+    assert f"250 images; the {REPORT_WORST} of largest RMS are listed" in html
+    table = html.split('id="images"')[1].split("</table>")[0]
+    names = re.findall(r"<td[^>]*>(sim\d+)</td>", table)
+    worst = np.argsort(-fit.sky.image_rms_px, kind="stable")[:REPORT_WORST]
+    assert names == [fit.sky.image_names[k] for k in worst]

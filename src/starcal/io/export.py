@@ -8,10 +8,14 @@ the sky, where ``Dx = Dy = 1``),
 pixel.
 
 - :func:`opencv_camera`: exact, an algebraic identity (not a fit).
-- :func:`tan_sip_header`: the FITS WCS of one night-sky image (its attitude).  The reverse
-  polynomials AP/BP are exact (our distortion is a polynomial of degree <= 5 in the
-  undistorted coordinates); the forward A/B (pixel -> sky) are least-squares fits of its
-  inverse, of the lowest order that stays within a tolerance over the detector.
+- :func:`tan_sip_header`: the FITS WCS of one night-sky image (its attitude).  For an
+  attitude on the ICRS without corrections it is closed-form: CD from the rotation, the
+  reverse polynomials AP/BP exact (our distortion is a polynomial of degree <= 5 in the
+  undistorted coordinates), the forward A/B (pixel -> sky) least-squares fits of its inverse,
+  of the lowest order that stays within a tolerance over the detector.  Where the attitude
+  maps another frame (observed East-North-Up, geocentric apparent) or the stars were
+  refracted by a fitted refraction, pixel -> ICRS is sampled over the detector with those
+  corrections undone (:class:`SkyImage`) and CD, A/B and AP/BP are fitted to the samples.
 - :func:`tetra3_equivalent`: the field of view and the single radial distortion term of
   tetra3 / cedar-solve closest to our model, with the error that remains.
 
@@ -26,7 +30,8 @@ from __future__ import annotations
 import io
 import json
 import math
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,6 +43,8 @@ from ..model.rotations import rotation_from_vector
 
 if TYPE_CHECKING:
     from ..calibration import Calibration
+    from ..sky.apparent import Site, Weather
+    from ..sky.refraction import Refraction
 
 Array = NDArray[np.float64]
 
@@ -47,6 +54,10 @@ TARGETS = ("opencv", "fits-sip", "tetra3")
 SIP_MAX_ERROR_PX = 0.005
 #: Highest SIP order tried.
 SIP_MAX_ORDER = 9
+#: Grids (nx, ny) over the detector, edge to edge, of the SIP fits and of their error checks;
+#: the fit's points are every 4th of the check's in both directions.
+SIP_FIT_GRID = (65, 49)
+SIP_CHECK_GRID = (257, 193)
 
 
 def _named(intrinsics: Sequence[float]) -> dict[str, float]:
@@ -194,8 +205,14 @@ def forward_sip(intrinsics: Sequence[float], resolution: tuple[int, int], order:
 
 def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
                    resolution: tuple[int, int], *, max_error_px: float = SIP_MAX_ERROR_PX,
-                   max_order: int = SIP_MAX_ORDER) -> tuple[dict[str, Any], dict[str, Any]]:
+                   max_order: int = SIP_MAX_ORDER,
+                   to_icrs: Callable[[Array], Array] | None = None
+                   ) -> tuple[dict[str, Any], dict[str, Any]]:
     """FITS TAN-SIP WCS keywords of one image of a calibrated sensor.
+
+    Without ``to_icrs`` (an attitude on the ICRS, nothing to undo) the WCS is closed-form, as
+    follows; with it, see :func:`_sampled_tan_sip`: the same keywords fitted to pixel -> ICRS
+    samples over the detector.
 
     ``CRPIX = (u0 + 1, v0 + 1)`` (FITS pixels are 1-based at pixel centres, ours 0-based) and
     ``CRVAL`` the RA/Dec of the sensor's +z axis ``R[2]``: the principal point is the centre of
@@ -218,6 +235,10 @@ def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
         Tolerance of the forward (A/B) fit over the detector.
     max_order : int
         Highest SIP order tried.
+    to_icrs : callable, optional
+        Directions in the attitude's frame (N, 3) -> ICRS unit vectors (N, 3), with every
+        correction undone (:meth:`SkyImage.to_icrs`); then ``R_sky_to_sensor`` is the
+        attitude frame -> sensor.
 
     Returns
     -------
@@ -226,7 +247,8 @@ def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
         image size as ``IMAGEW``, ``IMAGEH`` (astrometry.net's keys for a header without data).
     info : dict
         ``sip_order`` (A/B), ``sip_max_error_px`` (forward fit over the detector),
-        ``ap_order`` (reverse, exact).
+        ``ap_order`` (reverse), ``ap_max_error_px`` (its error over the detector: 0 where
+        exact), ``ap_exact`` (closed-form), ``n_samples`` (of a sampled fit, else 0).
 
     Raises
     ------
@@ -238,6 +260,8 @@ def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
 
     p = _named(intrinsics)
     R = np.asarray(R_sky_to_sensor, dtype=float)
+    if to_icrs is not None:
+        return _sampled_tan_sip(intrinsics, R, resolution, to_icrs, max_error_px, max_order)
     ra0, dec0 = (float(t) for t in vector_to_radec(R[2]))
     e = np.array([-math.sin(ra0), math.cos(ra0), 0.0])
     n = np.array([-math.sin(dec0) * math.cos(ra0), -math.sin(dec0) * math.sin(ra0),
@@ -250,15 +274,26 @@ def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
     err = 0.0
     order = 0
     if ap_order:
-        fit, check = (_sip_samples(p, resolution, g) for g in ((65, 49), (257, 193)))
+        fit, check = (_sip_samples(p, resolution, g) for g in (SIP_FIT_GRID, SIP_CHECK_GRID))
         for order in range(2, max_order + 1):
             A, B, err = _fit_sip(fit, check, order, float(max(resolution)))
             if err <= max_error_px:
                 break
         else:
-            raise ValueError(f"no SIP order up to {max_order} stays within {max_error_px:g} px "
-                             f"over the detector (order {max_order}: {err:.3g} px): the "
-                             "distortion is too strong for SIP polynomials")
+            raise ValueError(_no_order(max_order, max_error_px, err, "forward A/B"))
+    hdr = _header(p, resolution, ra0, dec0, CD, order, A, B, ap_order, AP, BP)
+    return hdr, {"sip_order": order, "sip_max_error_px": err, "ap_order": ap_order,
+                 "ap_max_error_px": 0.0, "ap_exact": True, "n_samples": 0}
+
+
+def _no_order(max_order: int, max_error_px: float, err: float, which: str) -> str:
+    return (f"no SIP order up to {max_order} stays within {max_error_px:g} px over the detector "
+            f"({which}, order {max_order}: {err:.3g} px): the distortion is too strong for SIP "
+            "polynomials")
+
+
+def _header(p, resolution, ra0, dec0, CD, order, A, B, ap_order, AP, BP) -> dict[str, Any]:
+    # The keywords, in order; order 0 (no distortion): plain TAN.
     sip = order > 0
     w, h = resolution
     hdr: dict[str, Any] = {
@@ -278,7 +313,97 @@ def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
         hdr.update({f"AP_{a}_{b}": c for (a, b), c in AP.items()})
         hdr["BP_ORDER"] = ap_order
         hdr.update({f"BP_{a}_{b}": c for (a, b), c in BP.items()})
-    return hdr, {"sip_order": order, "sip_max_error_px": err, "ap_order": ap_order}
+    return hdr
+
+
+def _tangent_basis(ra0: float, dec0: float) -> tuple[Array, Array, Array]:
+    # The tangent point c0 and the plane's east e and north n there (unit vectors).
+    c0 = np.array([math.cos(dec0) * math.cos(ra0), math.cos(dec0) * math.sin(ra0),
+                   math.sin(dec0)])
+    e = np.array([-math.sin(ra0), math.cos(ra0), 0.0])
+    n = np.array([-math.sin(dec0) * math.cos(ra0), -math.sin(dec0) * math.sin(ra0),
+                  math.cos(dec0)])
+    return c0, e, n
+
+
+def _sampled_tan_sip(intrinsics: Sequence[float], R: Array, resolution: tuple[int, int],
+                     to_icrs: Callable[[Array], Array], max_error_px: float, max_order: int
+                     ) -> tuple[dict[str, Any], dict[str, Any]]:
+    """TAN-SIP keywords fitted to pixel -> ICRS samples (see :func:`tan_sip_header`).
+
+    Pixels on :data:`SIP_CHECK_GRID` over the detector, edge to edge, are unprojected through
+    the intrinsics to sensor directions ``V``, rotated into the attitude's frame (``Rᵀ V``) and
+    taken to ICRS by ``to_icrs``.  ``CRVAL`` is the ICRS direction of the principal point's
+    ray (``Rᵀ [0, 0, 1]``), ``CRPIX`` the principal point + 1.  Each sample's gnomonic
+    standard coordinates about CRVAL, ``(ξ, η) = (180/π) (d·e, d·n) / d·c0`` deg, are
+    ``CD [u + A(u, v), v + B(u, v)]`` with ``(u, v)`` the pixel's offset from the principal
+    point; written as ``CD [u, v] + P(u, v)`` (``P = CD [A, B]``, terms of order 2 up to the
+    SIP order) that is linear, so CD and P come from one least-squares fit on the
+    :data:`SIP_FIT_GRID` points (every 4th), and ``[A, B] = CD⁻¹ P``.  The forward error is
+    ``|(u, v) + (A, B) − CD⁻¹ (ξ, η)|`` (px of the CD scale) over the check grid, and the order
+    the lowest from 2 within ``max_error_px``.  The reverse ``(u, v) = (U, V) + (AP, BP)(U, V)``,
+    ``(U, V) = CD⁻¹ (ξ, η)``, is fitted to the same samples, its order chosen the same way and
+    its error ``|(u, v)_AP − (u, v)|`` over the check grid reported.
+    """
+    from ..sky.data import vector_to_radec
+
+    p = _named(intrinsics)
+    nx, ny = SIP_CHECK_GRID
+    x, y = (g.ravel() for g in np.meshgrid(np.linspace(-0.5, resolution[0] - 0.5, nx),
+                                           np.linspace(-0.5, resolution[1] - 0.5, ny)))
+    fit = np.zeros((ny, nx), dtype=bool)
+    fit[::(ny - 1) // (SIP_FIT_GRID[1] - 1), ::(nx - 1) // (SIP_FIT_GRID[0] - 1)] = True
+    fit = fit.ravel()
+    un = camera.unproject(x, y, *(p[n] for n in INTRINSIC))
+    if not np.all(un.converged):
+        raise ValueError("the distortion model cannot be inverted over the whole detector")
+    d = np.asarray(to_icrs(np.vstack([R[2], un.V @ R])), dtype=float)
+    ra0, dec0 = (float(t) for t in vector_to_radec(d[0]))
+    c0, e, n = _tangent_basis(ra0, dec0)
+    d = d[1:]
+    dc = d @ c0
+    if not np.all(dc > 0.1):
+        raise ValueError("the image spans more than 84 deg from its centre: too wide for a "
+                         "TAN projection")
+    xi = np.degrees(np.column_stack([d @ e, d @ n]) / dc[:, None])
+    u, v = x - p["u0"], y - p["v0"]
+    S = float(max(resolution))
+    best = None
+    for order in range(2, max_order + 1):
+        terms = _monomials(order)
+        D = np.column_stack([u / S, v / S] + [(u / S) ** a * (v / S) ** b for a, b in terms])
+        c = np.linalg.lstsq(D[fit], xi[fit], rcond=None)[0]
+        CD = c[:2].T / S
+        Ci = np.linalg.inv(CD)
+        UV = xi @ Ci.T  # CD⁻¹ (ξ, η): the undistorted offsets, px
+        fwd = np.column_stack([u, v]) + D[:, 2:] @ (c[2:] @ Ci.T)
+        err = float(np.linalg.norm(fwd - UV, axis=1).max())
+        # Row t: (A_t, B_t) = CD⁻¹ P_t, P_t the coefficient of the unscaled monomial.
+        AB = (c[2:] / np.array([S ** sum(t) for t in terms])[:, None]) @ Ci.T
+        best = (order, CD, Ci, UV, terms, AB, err)
+        if err <= max_error_px:
+            break
+    else:
+        raise ValueError(_no_order(max_order, max_error_px, err, "forward A/B"))
+    order, CD, Ci, UV, terms, AB, err = best
+    A = {t: float(AB[i, 0]) for i, t in enumerate(terms)}
+    B = {t: float(AB[i, 1]) for i, t in enumerate(terms)}
+    uv = np.column_stack([u, v])
+    for ap_order in range(2, max_order + 1):
+        tp = _monomials(ap_order)
+        D = np.column_stack([(UV[:, 0] / S) ** a * (UV[:, 1] / S) ** b for a, b in tp])
+        c = np.linalg.lstsq(D[fit], (uv - UV)[fit], rcond=None)[0]
+        ap_err = float(np.linalg.norm(UV + D @ c - uv, axis=1).max())
+        if ap_err <= max_error_px:
+            break
+    else:
+        raise ValueError(_no_order(max_order, max_error_px, ap_err, "reverse AP/BP"))
+    scale = np.array([S ** sum(t) for t in tp])
+    AP = {t: float(c[i, 0] / scale[i]) for i, t in enumerate(tp)}
+    BP = {t: float(c[i, 1] / scale[i]) for i, t in enumerate(tp)}
+    hdr = _header(p, resolution, ra0, dec0, CD, order, A, B, ap_order, AP, BP)
+    return hdr, {"sip_order": order, "sip_max_error_px": err, "ap_order": ap_order,
+                 "ap_max_error_px": ap_err, "ap_exact": False, "n_samples": int(x.size)}
 
 
 # -- tetra3 / cedar-solve -----------------------------------------------------------------------

@@ -71,10 +71,46 @@ def save_figure(fig, path: str | os.PathLike) -> None:
         fig.savefig(tmp, format=fmt)
 
 
+#: Above this many points :func:`residual_map` draws cell means instead of each residual.
+MAX_ARROWS = 3000
+
+
+def cell_means(xy: ArrayLike, residuals: ArrayLike, resolution: tuple[int, int],
+               columns: int = 32) -> tuple[np.ndarray, np.ndarray, float]:
+    """Mean residual per cell of a grid over the detector (square cells, ``columns`` across).
+
+    Returns
+    -------
+    centres : ndarray, shape (C, 2)
+        Centroid of the points in each non-empty cell, px.
+    means : ndarray, shape (C, 2)
+        Their mean residual, px.
+    per_cell : float
+        Mean number of points per non-empty cell.
+    """
+    xy = np.asarray(xy, float)
+    res = np.asarray(residuals, float)
+    w, h = resolution
+    size = w / columns
+    rows = max(1, int(np.ceil(h / size)))
+    cx = np.clip((xy[:, 0] // size).astype(np.int64), 0, columns - 1)
+    cy = np.clip((xy[:, 1] // size).astype(np.int64), 0, rows - 1)
+    cell = cy * columns + cx
+    n = np.bincount(cell, minlength=columns * rows)
+    on = n > 0
+    mean = lambda v: np.bincount(cell, v, columns * rows)[on] / n[on]  # noqa: E731
+    centres = np.column_stack([mean(xy[:, 0]), mean(xy[:, 1])])
+    means = np.column_stack([mean(res[:, 0]), mean(res[:, 1])])
+    return centres, means, float(n[on].mean()) if on.any() else 0.0
+
+
 def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
                  resolution: tuple[int, int], *, title: str = "Reprojection residuals",
                  rms: float | None = None, flagged: ArrayLike | None = None) -> None:
     """Residual vectors drawn on the detector plane, scaled, with a key (paper Fig. 7).
+
+    Above :data:`MAX_ARROWS` points the unflagged points' mean residual per cell
+    (:func:`cell_means`) is drawn instead, and the title says so.
 
     Parameters
     ----------
@@ -90,6 +126,16 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
     xy = np.asarray(xy, float)
     res = np.asarray(residuals, float)
     w, h = resolution
+    if len(xy) > MAX_ARROWS:
+        # Thousands of images: one arrow per star is an unreadable (and slow) carpet; the
+        # mean residual per cell shows what a map is for, the systematic pattern.
+        keep = ~np.asarray(flagged, bool) if flagged is not None else np.ones(len(xy), bool)
+        xy_c, res_c, per_cell = cell_means(xy[keep], res[keep], resolution)
+        title += f" (mean per cell of {per_cell:.0f} stars on average)"
+        pts = xy[np.asarray(flagged, bool)] if flagged is not None else np.empty((0, 2))
+        flagged = np.r_[np.zeros(len(xy_c), bool), np.ones(len(pts), bool)]
+        xy = np.r_[xy_c, pts]
+        res = np.r_[res_c, np.zeros_like(pts)]
     mag = np.hypot(res[:, 0], res[:, 1])
     typical = float(np.percentile(mag, 90)) if mag.size else 1.0
     typical = typical if typical > 0 else 1.0

@@ -29,6 +29,10 @@ from ..model.parameters import DESCRIPTIONS
 #: |correlation| above which a pair is reported as nearly inseparable.
 CORRELATION_WARNING = 0.95
 
+#: Above this many images the report's image table lists the :data:`REPORT_WORST` of largest RMS.
+REPORT_MAX_IMAGES = 200
+REPORT_WORST = 50
+
 _CSS = """
 body { font-family: system-ui, sans-serif; max-width: 980px; margin: 2em auto; color: #222; }
 h1 { font-size: 1.5em; } h2 { font-size: 1.2em; margin-top: 1.6em; }
@@ -190,14 +194,22 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         out.append("<h2>Images</h2>")
         sky = result.sky
         ra, dec = sky.boresights()
-        loio = (cv.rms_by(data.image, len(sky.image_names))
-                if cv is not None and cv.scheme != "k-fold" else None)
-        rows = [[e(name), str(int(sky.stars_per_image[k])),
-                 str(int(np.sum(result.flagged[data.image == k]))),
+        # Every scheme by images holds each image out once: its held-out RMS is per image.
+        loio = cv.rms_by(data.image, len(sky.image_names)) if cv is not None else None
+        flags = np.bincount(data.image[result.flagged], minlength=len(sky.image_names))
+        shown = np.arange(len(sky.image_names))
+        if len(shown) > REPORT_MAX_IMAGES:
+            # Thousands of rows help nobody: the images most worth a look, the rest in the JSON.
+            shown = np.argsort(-np.nan_to_num(sky.image_rms_px, nan=np.inf),
+                               kind="stable")[:REPORT_WORST]
+            out.append(f"<p>{len(sky.image_names)} images; the {REPORT_WORST} of largest RMS "
+                       f"are listed (median RMS {np.nanmedian(sky.image_rms_px):.4f} px; the "
+                       "calibration JSON lists every image).</p>")
+        rows = [[e(sky.image_names[k]), str(int(sky.stars_per_image[k])), str(int(flags[k])),
                  f"{sky.image_rms_px[k]:.4f}", f"{sky.image_rms_arcsec[k]:.2f}",
                  "—" if loio is None else _fmt(float(loio[k]), ".4f"),
                  f"{math.degrees(ra[k]):.4f}", f"{math.degrees(dec[k]):.4f}"]
-                for k, name in enumerate(sky.image_names)]
+                for k in shown]
         out += _table(rows, ["image", "stars", "flagged", "RMS px", "RMS arcsec", "held-out px",
                              "boresight RA deg", "Dec deg"], table_id="images")
 
@@ -295,4 +307,4 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
                                  source=source))
 
 
-__all__ = ["CORRELATION_WARNING", "render_html", "write_report"]
+__all__ = ["CORRELATION_WARNING", "REPORT_MAX_IMAGES", "REPORT_WORST", "render_html", "write_report"]

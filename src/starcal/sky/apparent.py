@@ -213,24 +213,76 @@ class ApparentPlaces:
         """ICRS RA/Dec (K, 2) rad of directions given in :attr:`frame` at each image's time,
         and, in the ``"enu"`` frame, their observed altitude and azimuth (K, 2) rad."""
         import astropy.units as u
-        from astropy.coordinates import ICRS, SkyCoord
 
         v = np.asarray(vectors, dtype=float)
         with _offline():  # (its warnings were said once already, for the stars)
-            t = _times(times)
-            if self.frame == "enu":
-                alt = np.arctan2(v[:, 2], np.hypot(v[:, 0], v[:, 1]))
-                az = np.mod(np.arctan2(v[:, 0], v[:, 1]), 2 * math.pi)
-                c = SkyCoord(alt=alt * u.rad, az=az * u.rad,
-                             frame=_altaz(t, self.site, self.weather))
-                altaz = np.column_stack([alt, az])
-            else:
-                from astropy.coordinates import GCRS, CartesianRepresentation
-
-                c = SkyCoord(CartesianRepresentation(v.T * u.one), frame=GCRS(obstime=t))
-                altaz = None
-            ic = c.transform_to(ICRS())
+            ic, altaz = _to_icrs(v, self.frame, _times(times), self.site, self.weather)
         return np.column_stack([ic.ra.to_value(u.rad), ic.dec.to_value(u.rad)]), altaz
+
+
+def frame_to_icrs(vectors: ArrayLike, frame: str, time_utc: str, site: Site | None = None,
+                  weather: Weather | None = None) -> tuple[Array, tuple[str, ...]]:
+    """ICRS unit vectors of directions given in an attitude frame at one time: the way back
+    from the apparent places of :func:`apparent_places`.
+
+    ``"enu"``: observed East-North-Up directions at ``site`` in ``weather`` (astropy's
+    ``AltAz`` -> ``ICRS``: refraction, diurnal and annual aberration, light deflection,
+    precession-nutation and polar motion undone); ``"gcrs"``: geocentric apparent directions
+    (``GCRS`` -> ``ICRS``); ``"icrs"``: the vectors, normalised.  astropy's way back inverts
+    its way there to better than 1 mas (measured: 0.75 mas over altitudes 20–85°, 7e-8″ for
+    GCRS).
+
+    Parameters
+    ----------
+    vectors : array_like, shape (N, 3)
+    frame : {"icrs", "gcrs", "enu"}
+    time_utc : str
+        ISO 8601 UTC (``2019-07-29T20:47:26.000000``); not used for ``"icrs"``.
+    site, weather : Site, Weather
+        Of ``"enu"`` (``weather`` default :meth:`Weather.at` the site).
+
+    Returns
+    -------
+    directions : ndarray, shape (N, 3)
+        ICRS unit vectors.
+    notes : tuple of str
+        Warnings of the transform (a time beyond the bundled IERS table).
+    """
+    import astropy.units as u
+    from astropy.time import Time
+
+    v = np.asarray(vectors, dtype=float)
+    if frame == "icrs":
+        return v / np.linalg.norm(v, axis=1, keepdims=True), ()
+    if frame not in ("gcrs", "enu"):
+        raise ValueError(f"unknown attitude frame {frame!r}")
+    if frame == "enu" and site is None:
+        raise ValueError("the enu frame needs a site")
+    with _offline() as off:
+        t = Time(time_utc, format="isot", scale="utc")
+        ic, _ = _to_icrs(v, frame, t, site, (weather or Weather.at(site)) if site else None)
+        notes = off.notes(t)
+    xyz = ic.cartesian.xyz.to_value(u.one).T
+    return xyz / np.linalg.norm(xyz, axis=1, keepdims=True), notes
+
+
+def _to_icrs(v: Array, frame: str, t, site, weather):
+    # Directions v (N, 3) in frame "enu" or "gcrs" at times t -> astropy ICRS coordinates, and
+    # in "enu" their altitude and azimuth (N, 2) rad (inside _offline).
+    import astropy.units as u
+    from astropy.coordinates import ICRS, SkyCoord
+
+    if frame == "enu":
+        alt = np.arctan2(v[:, 2], np.hypot(v[:, 0], v[:, 1]))
+        az = np.mod(np.arctan2(v[:, 0], v[:, 1]), 2 * math.pi)
+        c = SkyCoord(alt=alt * u.rad, az=az * u.rad, frame=_altaz(t, site, weather))
+        altaz = np.column_stack([alt, az])
+    else:
+        from astropy.coordinates import GCRS, CartesianRepresentation
+
+        c = SkyCoord(CartesianRepresentation(v.T * u.one), frame=GCRS(obstime=t))
+        altaz = None
+    return c.transform_to(ICRS()), altaz
 
 
 def apparent_places(matches, site: Site | None = None, weather: Weather | None = None):
@@ -447,5 +499,5 @@ def enu_from_altaz(alt: ArrayLike, az: ArrayLike) -> Array:
 
 __all__ = ["ApparentPlaces", "DEFAULT_HUMIDITY", "DEFAULT_TEMPERATURE_C",
            "DEFAULT_WAVELENGTH_UM", "EFFECTS", "Site", "Weather", "apparent_place_json",
-           "apparent_places",
+           "apparent_places", "frame_to_icrs",
            "enu_from_altaz", "standard_pressure_hpa"]

@@ -46,6 +46,12 @@ MIN_COS_Z = 0.05
 MAX_CONSTANT_RAD = 600.0 / ARCSEC_PER_RAD
 #: The start of R in a search for the zenith, rad (about the standard atmosphere's 58″).
 START_CONSTANT_RAD = 60.0 / ARCSEC_PER_RAD
+#: :meth:`Refraction.undo` stops when the refracted direction of its answer is within this
+#: angle of the given one, rad (2e-7 arcsec).
+UNDO_TOLERANCE_RAD = 1e-12
+#: ... or fails after this many fixed-point iterations (each gains about R sec²z: 3 to 4
+#: digits for the standard atmosphere at z < 80°; 4 iterations suffice there).
+UNDO_MAX_ITER = 30
 
 
 def zenith_vector(ra: ArrayLike, dec: ArrayLike) -> Array:
@@ -184,6 +190,58 @@ class Refraction:
         dS[bad] = 0.0
         return V, dS
 
+    def undo(self, d: ArrayLike, image: ArrayLike, *, tol: float = UNDO_TOLERANCE_RAD,
+             max_iter: int = UNDO_MAX_ITER) -> Array:
+        """The unrefracted unit directions ``s`` whose refracted direction is along ``d``.
+
+        The inverse of :meth:`directions` by fixed-point iteration, ``s ← unit(s + d − V̂(s))``
+        from ``s = d`` (``V̂`` the unit refracted direction): the displacement changes with
+        ``s`` by about ``R sec² z``, so each step gains 3–4 digits near the standard
+        atmosphere's R.  Stops when ``|d − V̂(s)| < tol`` (rad) for every direction.
+
+        Parameters
+        ----------
+        d : array_like, shape (N, 3)
+            Refracted (observed) directions, in the frame of the star directions; any length.
+        image : array_like of int, shape (N,)
+            Each direction's image (for its group's zenith).
+        tol : float
+            Largest angle (rad) between ``d`` and the refracted direction of the answer.
+        max_iter : int
+
+        Returns
+        -------
+        ndarray, shape (N, 3)
+            Unit vectors.
+
+        Raises
+        ------
+        ValueError
+            A direction within :data:`MIN_COS_Z` of its zenith's horizon or below it (the model
+            does not hold there), or no convergence in ``max_iter`` iterations.
+        """
+        d = np.asarray(d, dtype=float)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        image = np.asarray(image, dtype=np.int64)
+        s = d.copy()
+        worst = math.inf
+        for _ in range(max_iter + 1):
+            V, _ = self.directions(s, image, False)
+            norm = np.linalg.norm(V, axis=1, keepdims=True)
+            if not np.all(norm > 0):
+                raise ValueError(f"a direction lies less than "
+                                 f"{90 - math.degrees(math.acos(MIN_COS_Z)):.1f} deg above the "
+                                 "fitted zenith's horizon (or below it), where the refraction "
+                                 "model R tan z does not hold")
+            r = d - V / norm
+            worst = float(np.linalg.norm(r, axis=1).max())
+            if worst < tol:
+                return s
+            s = s + r
+            s /= np.linalg.norm(s, axis=1, keepdims=True)
+        raise ValueError(f"undoing the refraction did not converge in {max_iter} iterations "
+                         f"({worst:.2g} rad left)")
+
 
 def fibonacci_sphere(n: int) -> Array:
     """``n`` nearly uniform unit vectors, shape (n, 3): the zenith search's candidates."""
@@ -194,4 +252,5 @@ def fibonacci_sphere(n: int) -> Array:
     return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
-__all__ = ["MIN_COS_Z", "Refraction", "fibonacci_sphere", "zenith_vector"]
+__all__ = ["MIN_COS_Z", "Refraction", "UNDO_MAX_ITER", "UNDO_TOLERANCE_RAD", "fibonacci_sphere",
+           "zenith_vector"]
