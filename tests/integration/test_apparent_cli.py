@@ -134,6 +134,7 @@ def test_a_date_beyond_the_iers_table_is_a_warning(tmp_path, capsys):
     (None, ["--site", "52,4.4", "--humidity", "2"], "--humidity 2 is outside [0, 1]"),
     (None, ["--site", "52,4.4", "--refraction", "fit"], "--refraction fit is for data without"),
     (None, ["--site=-60,4.4"], "below the horizon"),
+    (None, ["--site", "-60,4.4"], "below the horizon"),  # a negative value, not an option
 ])
 def test_bad_apparent_input_is_exit_2_one_line_nothing_written(ground_csv, tmp_path, capsys,
                                                               edit, extra, message):

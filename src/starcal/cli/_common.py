@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import math
 import os
+import re
 import sys
 import time
 from collections.abc import Callable, Collection, Iterator, Mapping
@@ -37,8 +38,12 @@ def add_command(sub, name: str, doc: str) -> argparse.ArgumentParser:
     """
     first, _, rest = doc.strip().partition("\n")
     summary = first.split(": ", 1)[-1].rstrip(".")
-    return sub.add_parser(name, help=summary, description=" ".join(rest.split()),
-                          formatter_class=HelpFormatter)
+    p = sub.add_parser(name, help=summary, description=" ".join(rest.split()),
+                       formatter_class=HelpFormatter)
+    # "--site -33.9,18.5" and "--p2 -1e-7" give values, not options (as Python 3.13 reads
+    # them; 3.11 takes only plain negative numbers): no starcal option starts "-digit".
+    p._negative_number_matcher = re.compile(r"^-\.?\d")
+    return p
 
 
 def _option_type(name: str, convert: Callable[[str], float], noun: str,

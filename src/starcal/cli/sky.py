@@ -120,7 +120,7 @@ def add_apparent_options(p) -> None:
     p.add_argument("--site", default=None, metavar="LAT,LON[,HEIGHT_M]",
                    help="observer: geodetic latitude and longitude in deg (longitude east "
                    "positive) and height in m (default 0); with the images' times it gives "
-                   "apparent places (a southern site with '=': --site=-33.9,18.5)")
+                   "apparent places (south and west negative: --site -33.9,18.5)")
     p.add_argument("--pressure-hpa", type=_float("--pressure-hpa"), default=None, metavar="HPA",
                    help="air pressure at the site, hPa (default: the standard atmosphere's at "
                    "the site's height; 0 switches refraction off)")

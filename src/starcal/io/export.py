@@ -527,8 +527,102 @@ def tetra3_equivalent(intrinsics: Sequence[float], resolution: tuple[int, int], 
 
 
 # -- files ------------------------------------------------------------------------------------
-def sky_attitude(cal: "Calibration", image: str | None) -> tuple[str, Array]:
-    """The attitude (celestial -> sensor) of one image of a night-sky calibration file.
+@dataclass(frozen=True)
+class SkyImage:
+    """One image of a night-sky calibration file: its attitude, the frame the attitude maps to
+    the sensor and what must be undone to reach ICRS.
+
+    Attributes
+    ----------
+    name : str
+    index : int
+        Its place in the file's ``attitudes``.
+    R : ndarray, shape (3, 3)
+        The attitude, its frame -> sensor (``V_sensor = R s``).
+    frame : {"icrs", "gcrs", "enu"}
+        :data:`starcal.sky.problem.FRAMES`.
+    time_utc : str or None
+        The image's time (ISO 8601 UTC), for ``"gcrs"`` and ``"enu"``.
+    site, weather : Site, Weather or None
+        Of ``"enu"``.
+    applied : tuple of str
+        The apparent-place corrections of the frame (``apparent_place.applied`` without a
+        fitted refraction).
+    refraction : Refraction or None
+        A fitted refraction (``--refraction fit``) in the frame's axes: the stars were
+        displaced towards its zenith before the attitude.
+    """
+
+    name: str
+    index: int
+    R: Array
+    frame: str = "icrs"
+    time_utc: str | None = None
+    site: "Site | None" = None
+    weather: "Weather | None" = None
+    applied: tuple[str, ...] = ()
+    refraction: "Refraction | None" = None
+
+    @property
+    def corrected(self) -> bool:
+        """Whether the attitude's frame is other than the catalogue's ICRS without any
+        correction (so that pixel -> ICRS must undo something)."""
+        return self.frame != "icrs" or self.refraction is not None
+
+    def to_icrs(self, s: ArrayLike) -> Array:
+        """ICRS unit vectors of directions ``s`` (N, 3) in the attitude's frame: the fitted
+        refraction undone (:meth:`~starcal.sky.refraction.Refraction.undo`, to 1e-12 rad),
+        then the frame's apparent places (:func:`~starcal.sky.apparent.frame_to_icrs`)."""
+        from ..sky.apparent import frame_to_icrs
+
+        s = np.asarray(s, dtype=float)
+        if self.refraction is not None:
+            s = self.refraction.undo(s, np.zeros(len(s), dtype=np.int64))
+        out, _ = frame_to_icrs(s, self.frame, self.time_utc or "", self.site, self.weather)
+        return out
+
+    def notes(self) -> tuple[str, ...]:
+        """Warnings of the transform at this image's time (beyond the IERS table)."""
+        if self.frame == "icrs":
+            return ()
+        from ..sky.apparent import frame_to_icrs
+
+        return frame_to_icrs(self.R[2:3], self.frame, self.time_utc or "", self.site,
+                             self.weather)[1]
+
+    def undone(self) -> str:
+        """What :meth:`to_icrs` undoes, in words for the export's note."""
+        parts = []
+        if self.frame != "icrs":
+            time = (self.time_utc or "").replace(".000000", "")
+            what = [e if e != "refraction" else
+                    f"refraction (weather, {self.weather.refraction_constants_arcsec()[0]:.1f} "
+                    "arcsec)" for e in self.applied]
+            if self.frame == "enu":
+                s = self.site
+                where = (f"observed East-North-Up at {time} UTC from {s.lat_deg:g}, "
+                         f"{s.lon_deg:g} deg, {s.height_m:g} m")
+            else:
+                where = f"geocentric apparent at {time} UTC"
+            parts.append(f"{', '.join(what)} ({where})")
+        if self.refraction is not None:
+            r = self.refraction
+            ra, dec = (math.degrees(a) for a in r.zenith[0])
+            parts.append(f"refraction (fitted, {r.constant_rad * 206264.80624709636:.1f} arcsec "
+                         f"towards the zenith RA {ra % 360:.2f}, Dec {dec:.2f} deg)")
+        return "; ".join(parts) + " undone" if parts else "nothing to undo"
+
+
+def sky_image(cal: "Calibration", image: str | None) -> SkyImage:
+    """One image of a night-sky calibration file, with the frame of its attitude.
+
+    The frame is the file's ``apparent_place.attitude_frame`` (``"icrs"`` where the file has no
+    ``apparent_place``, written before apparent places); its attitudes are
+    ``R_sky_to_sensor`` on the ICRS, ``R_frame_to_sensor`` otherwise.  ``"gcrs"`` and
+    ``"enu"`` need the image's ``time_utc`` (written with each attitude; files from before
+    that: the time of all images where ``apparent_place.times`` has one), ``"enu"`` the
+    ``site`` and ``weather``; a fitted refraction (``apparent_place.refraction`` ``"fit"``)
+    its ``refraction_constant_arcsec`` and one ``zenith``.
 
     Parameters
     ----------
@@ -538,45 +632,142 @@ def sky_attitude(cal: "Calibration", image: str | None) -> tuple[str, Array]:
 
     Returns
     -------
-    name : str
-    R : ndarray, shape (3, 3)
+    SkyImage
 
     Raises
     ------
     InputError
         A lab calibration (no attitude on the sky); no or an unknown image name (the message
-        lists the names); a malformed attitude.
+        lists the names); a malformed attitude; an ``apparent_place`` block that does not say
+        what is needed (the image's time above all: the message says to calibrate again).
     """
+    from ..sky.apparent import Site, Weather
+    from ..sky.problem import FRAMES
+
+    src = cal.source
     att = cal.extra.get("attitudes")
     if cal.kind == "lab" or not att:
-        raise InputError(f"{cal.source}: a {cal.kind} calibration has no attitude on the sky, "
+        raise InputError(f"{src}: a {cal.kind} calibration has no attitude on the sky, "
                          "so no image to give a FITS WCS; --to fits-sip needs a night-sky "
                          "calibration (starcal calibrate-sky)")
     if not (isinstance(att, list) and all(isinstance(a, dict) for a in att)):
-        raise InputError(f"{cal.source}: \"attitudes\" must be a list of objects")
+        raise InputError(f"{src}: \"attitudes\" must be a list of objects")
     names = [str(a.get("image")) for a in att]
     shown = ", ".join(names[:8]) + (f", ... ({len(names)} images)" if len(names) > 8 else "")
     if image is None:
         if len(att) != 1:
-            raise InputError(f"{cal.source}: --to fits-sip needs --image NAME: the calibration "
+            raise InputError(f"{src}: --to fits-sip needs --image NAME: the calibration "
                              f"has {len(att)} images ({shown})")
         k = 0
     elif image in names:
         k = names.index(image)
     else:
-        raise InputError(f"--image {image!r}: no such image in {cal.source}; its images are "
+        raise InputError(f"--image {image!r}: no such image in {src}; its images are "
                          f"{shown}")
-    R = att[k].get("R_sky_to_sensor")
+    name, a = names[k], att[k]
+    ap = cal.extra.get("apparent_place")
+    if ap is None:
+        ap = {}
+    elif not isinstance(ap, dict):
+        raise InputError(f"{src}: \"apparent_place\" must be an object")
+    frame = ap.get("attitude_frame") or "icrs"
+    if frame not in FRAMES:
+        raise InputError(f"{src}: apparent_place.attitude_frame {frame!r} is not one of "
+                         f"{', '.join(FRAMES)}")
+    key = "R_sky_to_sensor" if frame == "icrs" else "R_frame_to_sensor"
+    where = f"{src}: attitudes[{k}].{key} (image {name!r})"
+    if key not in a:
+        other = "R_frame_to_sensor" if frame == "icrs" else "R_sky_to_sensor"
+        hint = (f" (it gives {other}: is the apparent_place block missing or changed?)"
+                if other in a else "")
+        raise InputError(f"{where} is missing: the attitudes' frame is {frame!r}{hint}")
     try:
-        R = np.array(R, dtype=float)
+        R = np.array(a[key], dtype=float)
         ok = (R.shape == (3, 3) and np.isfinite(R).all()
               and np.abs(R @ R.T - np.eye(3)).max() < 1e-6 and np.linalg.det(R) > 0)
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise InputError(f"{cal.source}: attitudes[{k}].R_sky_to_sensor (image {names[k]!r}) "
-                         "must be a 3 x 3 rotation matrix")
-    return names[k], R
+        raise InputError(f"{where} must be a 3 x 3 rotation matrix")
+    out: dict[str, Any] = {"name": name, "index": k, "R": R, "frame": frame}
+    if frame != "icrs":
+        out["time_utc"] = _image_time(src, k, name, a, ap, frame)
+        applied = ap.get("applied")
+        out["applied"] = tuple(str(e) for e in applied if e != "refraction"
+                               or ap.get("refraction") != "fit") \
+            if isinstance(applied, list) else ()
+    if frame == "enu":
+        try:
+            out["site"] = Site(**_floats(ap.get("site"), ("lat_deg", "lon_deg", "height_m")))
+            w = Weather(**_floats(ap.get("weather"), ("pressure_hpa", "temperature_c",
+                                                      "relative_humidity", "wavelength_um")))
+        except (InputError, TypeError) as e:
+            raise InputError(f"{src}: apparent_place.site and .weather must give the site "
+                             "(lat_deg, lon_deg, height_m) and weather (pressure_hpa, "
+                             "temperature_c, relative_humidity, wavelength_um) of the "
+                             f"East-North-Up attitudes ({str(e).split(': ')[-1]})") from None
+        out["weather"] = w
+    if ap.get("refraction") == "fit":
+        out["refraction"] = _fitted_refraction(src, ap)
+    return SkyImage(**out)
+
+
+def _floats(d: Any, keys: tuple[str, ...]) -> dict[str, float]:
+    # The numbers of an object, or TypeError naming what is amiss.
+    if not isinstance(d, dict):
+        raise TypeError(f"got {type(d).__name__}")
+    vals = {k: d.get(k) for k in keys}
+    bad = [k for k, v in vals.items()
+           if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)]
+    if bad:
+        raise TypeError(f"{', '.join(bad)} not a number")
+    return {k: float(v) for k, v in vals.items()}
+
+
+def _image_time(src: str, k: int, name: str, a: dict, ap: dict, frame: str) -> str:
+    # The image's time: its attitude's time_utc, or the one time of all images.
+    from .matches_csv import parse_time_utc
+
+    t = a.get("time_utc")
+    if t is None:
+        times = ap.get("times")
+        if isinstance(times, dict) and times.get("first") is not None \
+                and times.get("first") == times.get("last"):
+            t = times["first"]
+        else:
+            what = ("observed East-North-Up" if frame == "enu" else "geocentric apparent")
+            raise InputError(f"{src}: attitudes[{k}] (image {name!r}) has no time_utc, and its "
+                             f"attitude maps the {what} frame at the image's time to the sensor, "
+                             "so a FITS WCS (ICRS) needs that time; the file was written before "
+                             "starcal stored each image's time: run starcal calibrate-sky again "
+                             "to rewrite it")
+    if not isinstance(t, str):
+        raise InputError(f"{src}: attitudes[{k}].time_utc (image {name!r}) must be a string "
+                         f"(ISO 8601 UTC), got {t!r}")
+    return parse_time_utc(t, f"{src}: attitudes[{k}] (image {name!r})")
+
+
+def _fitted_refraction(src: str, ap: dict) -> "Refraction":
+    # The fitted refraction of apparent_place: R and the one zenith of all images.
+    from ..sky.refraction import Refraction
+
+    zen = ap.get("zenith")
+    try:
+        r = _floats(ap, ("refraction_constant_arcsec",))["refraction_constant_arcsec"]
+        if not (isinstance(zen, list) and len(zen) >= 1):
+            raise TypeError("no zenith")
+        z = _floats(zen[0], ("ra_deg", "dec_deg"))
+    except TypeError as e:
+        raise InputError(f"{src}: apparent_place says the refraction was fitted, so it must "
+                         "give refraction_constant_arcsec and a zenith (ra_deg, dec_deg) "
+                         f"({e})") from None
+    if len(zen) != 1:
+        raise InputError(f"{src}: apparent_place has {len(zen)} fitted zeniths, and the file "
+                         "does not say which image belongs to which; --to fits-sip can undo "
+                         "the refraction of one zenith only")
+    return Refraction(r / 206264.80624709636, [[math.radians(z["ra_deg"]),
+                                                math.radians(z["dec_deg"])]],
+                      [0], free=False)
 
 
 def export_text(cal: "Calibration", target: str) -> tuple[str, str]:
