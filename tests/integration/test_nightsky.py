@@ -35,8 +35,8 @@ def test_real_matches_choose_a_model_that_generalises(selection):
     assert all(c.fit.success and c.cv.converged for c in selection.candidates)
     # The bar: the chosen model's leave-one-image-out RMS beats the pinhole (f and
     # principal point only) and is not worse than the full model.
-    assert chosen.loio_rms_px < selection["pinhole"].loio_rms_px
-    assert chosen.loio_rms_px <= selection["full"].loio_rms_px
+    assert chosen.held_out_rms_px < selection["pinhole"].held_out_rms_px
+    assert chosen.held_out_rms_px <= selection["full"].held_out_rms_px
     # Sanity of the real fit: 116 stars in 5 images; cedar-solve's own per-image fits (FOV plus
     # one radial term) report 5.9-7.5 arcsec, so a joint fit with one shared camera cannot be
     # far outside that band (at f ≈ 5100 px, 1 px ≈ 40 arcsec).
@@ -69,7 +69,7 @@ def test_cli_on_real_matches(tmp_path, capsys):
     assert len(d["attitudes"]) == 5 and d["fit"]["converged"] is True
     assert d["cross_validation"]["rms_inliers_px"] == pytest.approx(
         [c for c in d["model_selection"]["candidates"]
-         if c["name"] == d["model_selection"]["chosen"]][0]["loio_rms_px"])
+         if c["name"] == d["model_selection"]["chosen"]][0]["held_out_rms_px"])
     # The file is usable: each image's catalogue stars through its attitude land on their
     # centroids to the fit's RMS.
     cal = Calibration.load(out)

@@ -103,8 +103,8 @@ def test_selection_finds_the_distortion_it_was_given():
     sim = simulate_sky(5, 24, SIGMA, seed=6, truth={"q1": 2e-8, "q2": 0.0, "p1": 0.0, "p2": 0.0})
     sel = select_model(sim.matches, RES)
     assert "q1" in sel[sel.chosen].fit.free_names
-    assert sel.best.loio_rms_px < 0.9 * sel["pinhole"].loio_rms_px
-    assert sel.best.loio_rms_px <= sel["full"].loio_rms_px
+    assert sel.best.held_out_rms_px < 0.9 * sel["pinhole"].held_out_rms_px
+    assert sel.best.held_out_rms_px <= sel["full"].held_out_rms_px
     assert "<- chosen" in sel.table()
 
 

@@ -97,10 +97,10 @@ def test_robust_model_selection_compares_the_same_stars():
     for c in sel.candidates:
         assert c.fit.loss == "cauchy"
         np.testing.assert_array_equal(c.cv.inliers, sel.inliers)
-        assert c.loio_rms_px == pytest.approx(c.cv.rms_inliers_px)
+        assert c.held_out_rms_px == pytest.approx(c.cv.rms_inliers_px)
     # On the good stars the chosen model predicts held-out images near the noise
     # (σ sqrt(2) = 0.21 px; each held-out image fits its own attitude).
-    assert sel.best.loio_rms_px < 0.3
+    assert sel.best.held_out_rms_px < 0.3
 
 
 def test_sigma_column_weights_the_sky_fit():

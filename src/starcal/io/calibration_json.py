@@ -121,7 +121,7 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
              "boresight_ra_deg": math.degrees(ra[k]), "boresight_dec_deg": math.degrees(dec[k]),
              "stderr_arcsec": jsonable(sky.attitude_stderr_arcsec[k]),
              "rms_px": float(sky.image_rms_px[k]), "rms_arcsec": float(sky.image_rms_arcsec[k]),
-             "loio_rms_px": None if loio is None else jsonable(float(loio[k]))}
+             "held_out_rms_px": None if loio is None else jsonable(float(loio[k]))}
             for k, name in enumerate(sky.image_names)]
         from ..sky.apparent import apparent_place_json
         from ..sky.problem import FRAMES
@@ -134,10 +134,10 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
     if selection is not None:
         extra["model_selection"] = {
             "chosen": selection.chosen, "by_bic": selection.by_bic,
-            "rule": selection.rule,
+            "rule": selection.rule, "scheme": selection.scheme,
             "candidates": [{"name": c.name, "free": list(c.fit.free_names),
                             "n_free": c.fit.n_free, "rms_px": c.fit.rms_px,
-                            "loio_rms_px": c.loio_rms_px, "bic": c.bic,
+                            "held_out_rms_px": c.held_out_rms_px, "bic": c.bic,
                             "converged": bool(c.fit.success)}
                            for c in selection.candidates]}
     # The camera model's parameters only: the sky's refraction ones are in apparent_place.

@@ -181,7 +181,7 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         bmin = min(c.bic for c in selection.candidates)
         rows = [[e(c.name) + (" (chosen)" if c.name == selection.chosen else ""),
                  e(",".join(c.fit.free_names)), str(c.fit.n_free), f"{c.fit.rms_px:.4f}",
-                 _fmt(c.loio_rms_px, ".4f"), f"{c.bic - bmin:.1f}",
+                 _fmt(c.held_out_rms_px, ".4f"), f"{c.bic - bmin:.1f}",
                  "yes" if c.fit.success and (c.cv is None or c.cv.converged) else "NO"]
                 for c in selection.candidates]
         out.append(f"<p>Chosen: <b>{e(selection.chosen)}</b>, by {e(selection.rule)} (ties "

@@ -58,7 +58,7 @@ class Candidate:
     bic: float = math.nan
 
     @property
-    def loio_rms_px(self) -> float:
+    def held_out_rms_px(self) -> float:
         """Held-out RMS (leave-one-image-out, or K-fold by images: ``cv.scheme``) over the
         stars the selection counts, px."""
         return self.cv.rms_inliers_px if self.cv is not None else math.nan
@@ -122,8 +122,8 @@ class Selection:
                                             if c.fit.diagnosis else "see warnings") + ")")
             names = ",".join(c.fit.parameters.free_names) + (
                 "+refraction" if len(c.fit.free_names) > c.fit.parameters.n_free else "")
-            lines.append(f"{c.name:<8} {names:<24} {c.fit.n_free:>3} "
-                         f"{c.fit.rms_px:8.4f} {c.fit.rms_arcsec:10.2f} {c.loio_rms_px:8.4f} "
+            lines.append(f"{c.name:<8} {names:<24} {c.fit.n_free:>3} {c.fit.rms_px:8.4f} "
+                         f"{c.fit.rms_arcsec:10.2f} {c.held_out_rms_px:8.4f} "
                          f"{c.bic - bmin:7.1f}{conv}{mark}")
         return "\n".join(lines)
 
@@ -185,9 +185,9 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     usable = [c for c in out if c.fit.success and (c.cv is None or c.cv.converged)] or out
     scheme = out[0].cv.scheme if out[0].cv is not None else "none"
     if all(c.cv is not None for c in usable):
-        best = min(c.loio_rms_px for c in usable)
-        ties = [c for c in usable if c.loio_rms_px <= best + TIE_PX]
-        chosen = min(ties, key=lambda c: (c.fit.n_free, c.loio_rms_px)).name
+        best = min(c.held_out_rms_px for c in usable)
+        ties = [c for c in usable if c.held_out_rms_px <= best + TIE_PX]
+        chosen = min(ties, key=lambda c: (c.fit.n_free, c.held_out_rms_px)).name
         rule = f"least {out[0].cv.name} RMS" + (
             "" if inliers.all() else
             f" over the {int(inliers.sum())} stars a robust fit of the richest model does not "
