@@ -26,7 +26,8 @@ and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS); ``poi
 (the 1σ angle between the true and the calibrated direction of a star on a grid over the
 detector, :mod:`starcal.core.pointing`: ``x_px``, ``y_px``, ``absolute_arcsec`` and
 ``relative_arcsec``, rows following ``y_px``, and the ``alignment`` the relative map uses).
-Night-sky files also hold ``attitudes`` (one rotation per image), ``attitude_convention`` and, after a model
+Night-sky files also hold ``attitudes`` (one rotation per image, with the image's
+``time_utc`` where the matches gave times), ``attitude_convention`` and, after a model
 selection, ``model_selection``.  A night-sky file's parameters are f, u0, v0, q1, q2, p1, p2 in
 pixel units, with ``pixel_size_mm`` [1, 1]; its ``apparent_place`` block says what was
 corrected (:func:`starcal.sky.apparent.apparent_place_json`: the attitudes' frame, site,
@@ -115,8 +116,10 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
         loio = (cv.rms_by(result.data.image, len(sky.image_names))
                 if cv is not None and cv.scheme != "k-fold" else None)
         key = "R_sky_to_sensor" if sky.frame == "icrs" else "R_frame_to_sensor"
+        times = result.data.time_utc
         extra["attitudes"] = [
-            {"image": name, "n_stars": int(sky.stars_per_image[k]),
+            {"image": name, **({} if times is None else {"time_utc": times[k]}),
+             "n_stars": int(sky.stars_per_image[k]),
              key: sky.attitudes[k].tolist(),
              "boresight_ra_deg": math.degrees(ra[k]), "boresight_dec_deg": math.degrees(dec[k]),
              "stderr_arcsec": jsonable(sky.attitude_stderr_arcsec[k]),
