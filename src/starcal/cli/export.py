@@ -5,7 +5,11 @@ model.  --to opencv: a JSON with camera_matrix (3x3), dist_coeffs [k1, k2, p1, p
 image_size [w, h], exact for starcal's model (cv2.projectPoints of sensor-frame directions
 with rvec = tvec = 0 gives starcal's pixels).  --to fits-sip --image NAME: a FITS header (a
 .wcs file without data, like astrometry.net's) of one night-sky image's attitude, TAN-SIP,
-the SIP order the lowest that stays within 0.005 px over the detector.  --to tetra3: the field
+pixels to ICRS, the SIP order the lowest that stays within 0.005 px over the detector; where
+the calibration applied apparent places (--site with times: observed East-North-Up; times
+only: geocentric apparent) or fitted the refraction, those corrections are undone at the
+image's time, site and weather and the WCS is fitted to pixel -> ICRS samples over the
+detector (the output says what was undone and the fit's errors).  --to tetra3: the field
 of view and the single radial distortion term of tetra3 / cedar-solve closest to the model
 (fov_estimate and distortion of solve_from_centroids), with the worst approximation error
 over the detector printed.  Exit code 2 for bad input (nothing is written then), 3 for a

@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
+from ..metrics import ARCSEC_PER_RAD
 from ..model import camera
 from ..model.parameters import INTRINSIC
 from ..model.rotations import rotation_from_vector
@@ -286,10 +287,16 @@ def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
                  "ap_max_error_px": 0.0, "ap_exact": True, "n_samples": 0}
 
 
-def _no_order(max_order: int, max_error_px: float, err: float, which: str) -> str:
+def _no_order(max_order: int, max_error_px: float, err: float, which: str,
+              why: str = "the distortion is too strong for SIP polynomials") -> str:
     return (f"no SIP order up to {max_order} stays within {max_error_px:g} px over the detector "
-            f"({which}, order {max_order}: {err:.3g} px): the distortion is too strong for SIP "
-            "polynomials")
+            f"({which}, order {max_order}: {err:.3g} px): {why}")
+
+
+#: Why a sampled fit may fail.
+_NOT_SMOOTH = ("pixel -> ICRS with the corrections undone is not smooth enough for SIP "
+               "polynomials (is the Sun in or near the image? its light deflection is steep "
+               "there)")
 
 
 def _header(p, resolution, ra0, dec0, CD, order, A, B, ap_order, AP, BP) -> dict[str, Any]:
@@ -384,7 +391,7 @@ def _sampled_tan_sip(intrinsics: Sequence[float], R: Array, resolution: tuple[in
         if err <= max_error_px:
             break
     else:
-        raise ValueError(_no_order(max_order, max_error_px, err, "forward A/B"))
+        raise ValueError(_no_order(max_order, max_error_px, err, "forward A/B", _NOT_SMOOTH))
     order, CD, Ci, UV, terms, AB, err = best
     A = {t: float(AB[i, 0]) for i, t in enumerate(terms)}
     B = {t: float(AB[i, 1]) for i, t in enumerate(terms)}
@@ -397,7 +404,8 @@ def _sampled_tan_sip(intrinsics: Sequence[float], R: Array, resolution: tuple[in
         if ap_err <= max_error_px:
             break
     else:
-        raise ValueError(_no_order(max_order, max_error_px, ap_err, "reverse AP/BP"))
+        raise ValueError(_no_order(max_order, max_error_px, ap_err, "reverse AP/BP",
+                                   _NOT_SMOOTH))
     scale = np.array([S ** sum(t) for t in tp])
     AP = {t: float(c[i, 0] / scale[i]) for i, t in enumerate(tp)}
     BP = {t: float(c[i, 1] / scale[i]) for i, t in enumerate(tp)}
@@ -591,8 +599,14 @@ class SkyImage:
                              self.weather)[1]
 
     def undone(self) -> str:
-        """What :meth:`to_icrs` undoes, in words for the export's note."""
+        """What :meth:`to_icrs` undoes, in words for the export's note: ``"corrections undone:
+        refraction (fitted, 54.9 arcsec ...)"``, or ``"nothing to undo"``."""
         parts = []
+        if self.refraction is not None:
+            r = self.refraction
+            ra, dec = (math.degrees(a) for a in r.zenith[0])
+            parts.append(f"refraction (fitted, {r.constant_rad * ARCSEC_PER_RAD:.1f} arcsec "
+                         f"towards the zenith RA {ra % 360:.2f}, Dec {dec:.2f} deg)")
         if self.frame != "icrs":
             time = (self.time_utc or "").replace(".000000", "")
             what = [e if e != "refraction" else
@@ -604,13 +618,8 @@ class SkyImage:
                          f"{s.lon_deg:g} deg, {s.height_m:g} m")
             else:
                 where = f"geocentric apparent at {time} UTC"
-            parts.append(f"{', '.join(what)} ({where})")
-        if self.refraction is not None:
-            r = self.refraction
-            ra, dec = (math.degrees(a) for a in r.zenith[0])
-            parts.append(f"refraction (fitted, {r.constant_rad * 206264.80624709636:.1f} arcsec "
-                         f"towards the zenith RA {ra % 360:.2f}, Dec {dec:.2f} deg)")
-        return "; ".join(parts) + " undone" if parts else "nothing to undo"
+            parts.append(f"{', '.join(what) or 'the frame'} ({where})")
+        return "corrections undone: " + "; ".join(parts) if parts else "nothing to undo"
 
 
 def sky_image(cal: "Calibration", image: str | None) -> SkyImage:
@@ -765,7 +774,7 @@ def _fitted_refraction(src: str, ap: dict) -> "Refraction":
         raise InputError(f"{src}: apparent_place has {len(zen)} fitted zeniths, and the file "
                          "does not say which image belongs to which; --to fits-sip can undo "
                          "the refraction of one zenith only")
-    return Refraction(r / 206264.80624709636, [[math.radians(z["ra_deg"]),
+    return Refraction(r / ARCSEC_PER_RAD, [[math.radians(z["ra_deg"]),
                                                 math.radians(z["dec_deg"])]],
                       [0], free=False)
 
@@ -826,47 +835,68 @@ def fits_sip_bytes(cal: "Calibration", image: str | None = None, *,
                    max_error_px: float = SIP_MAX_ERROR_PX) -> tuple[bytes, str]:
     """The FITS file (a header without data, like astrometry.net's ``.wcs``) of one image.
 
+    Pixels to ICRS: closed-form for an attitude on the ICRS without corrections, otherwise
+    fitted to samples with the corrections undone (:class:`SkyImage`, :func:`tan_sip_header`).
+
     Parameters
     ----------
     cal : Calibration
         A night-sky calibration.
     image : str, optional
-        The image's name (see :func:`sky_attitude`).
+        The image's name (see :func:`sky_image`).
     max_error_px : float
-        Tolerance of the forward SIP fit over the detector, px.
+        Tolerance of the forward SIP fit (and of the reverse one, where fitted) over the
+        detector, px.
 
     Returns
     -------
     data : bytes
     note : str
+        One line: the image, CRVAL, the corrections undone, the SIP orders and their errors.
 
     Raises
     ------
     InputError
-        See :func:`sky_attitude`; a distortion SIP cannot follow.
+        See :func:`sky_image`; a distortion SIP cannot follow.
     """
     from astropy.io import fits
 
-    name, R = sky_attitude(cal, image)
+    img = sky_image(cal, image)
+    name = img.name
     try:
-        hdr, info = tan_sip_header(cal.intrinsics(), R, cal.sensor.resolution_px,
-                                   max_error_px=max_error_px)
+        hdr, info = tan_sip_header(cal.intrinsics(), img.R, cal.sensor.resolution_px,
+                                   max_error_px=max_error_px,
+                                   to_icrs=img.to_icrs if img.corrected else None)
     except ValueError as e:
-        raise InputError(f"{cal.source}: {e}") from None
+        raise InputError(f"{cal.source}: image {name}: {e}") from None
     header = fits.Header()
     for k, v in hdr.items():
         header[k] = v
     header.add_history(f"starcal export --to fits-sip of {cal.source}, image {name}")
     header.add_comment("pixel (1, 1) is the centre of the first pixel (starcal's (0, 0))")
+    if img.corrected:
+        header.add_comment(f"pixel -> ICRS, {img.undone()}; CD and SIP fitted to "
+                           f"{info['n_samples']} pixels over the detector")
     buf = io.BytesIO()
     fits.PrimaryHDU(header=header).writeto(buf)
-    note = (f"FITS TAN-SIP WCS of image {name}: boresight RA {hdr['CRVAL1']:.6f}, Dec "
-            f"{hdr['CRVAL2']:.6f} deg; SIP order {info['sip_order']} (forward A/B within "
-            f"{info['sip_max_error_px']:.2g} px over the detector; reverse AP/BP exact, order "
-            f"{info['ap_order']})")
+    head = (f"FITS TAN-SIP WCS of image {name}: boresight RA {hdr['CRVAL1']:.6f}, Dec "
+            f"{hdr['CRVAL2']:.6f} deg")
+    if not img.corrected:
+        note = (f"{head}; SIP order {info['sip_order']} (forward A/B within "
+                f"{info['sip_max_error_px']:.2g} px over the detector; reverse AP/BP exact, "
+                f"order {info['ap_order']})")
+    else:
+        note = (f"{head} (ICRS, the principal point's ray); {img.undone()}; CD and SIP fitted "
+                f"to {info['n_samples']} pixels over the detector: forward A/B order "
+                f"{info['sip_order']} within {info['sip_max_error_px']:.2g} px, reverse AP/BP "
+                f"order {info['ap_order']} within {info['ap_max_error_px']:.2g} px")
+        notes = img.notes()
+        if notes:
+            note += "; " + "; ".join(notes)
     return buf.getvalue(), note
 
 
-__all__ = ["SIP_MAX_ERROR_PX", "SIP_MAX_ORDER", "TARGETS", "eval_sip", "export_text",
-           "fits_sip_bytes", "forward_sip", "opencv_camera", "reverse_sip", "sky_attitude",
-           "tan_sip_header", "tetra3_equivalent", "tetra3_project", "tetra3_undistort"]
+__all__ = ["SIP_CHECK_GRID", "SIP_FIT_GRID", "SIP_MAX_ERROR_PX", "SIP_MAX_ORDER", "SkyImage",
+           "TARGETS", "eval_sip", "export_text", "fits_sip_bytes", "forward_sip",
+           "opencv_camera", "reverse_sip", "sky_image", "tan_sip_header", "tetra3_equivalent",
+           "tetra3_project", "tetra3_undistort"]

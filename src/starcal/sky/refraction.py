@@ -46,12 +46,11 @@ MIN_COS_Z = 0.05
 MAX_CONSTANT_RAD = 600.0 / ARCSEC_PER_RAD
 #: The start of R in a search for the zenith, rad (about the standard atmosphere's 58″).
 START_CONSTANT_RAD = 60.0 / ARCSEC_PER_RAD
-#: :meth:`Refraction.undo` stops when the refracted direction of its answer is within this
-#: angle of the given one, rad (2e-7 arcsec).
+#: :meth:`Refraction.undo` answers with directions whose refracted direction is within this
+#: angle of the given one, rad (2e-7 arcsec) ...
 UNDO_TOLERANCE_RAD = 1e-12
-#: ... or fails after this many fixed-point iterations (each gains about R sec²z: 3 to 4
-#: digits for the standard atmosphere at z < 80°; 4 iterations suffice there).
-UNDO_MAX_ITER = 30
+#: ... in at most this many Newton steps (3 suffice for the standard atmosphere).
+UNDO_MAX_ITER = 20
 
 
 def zenith_vector(ra: ArrayLike, dec: ArrayLike) -> Array:
@@ -194,10 +193,12 @@ class Refraction:
              max_iter: int = UNDO_MAX_ITER) -> Array:
         """The unrefracted unit directions ``s`` whose refracted direction is along ``d``.
 
-        The inverse of :meth:`directions` by fixed-point iteration, ``s ← unit(s + d − V̂(s))``
-        from ``s = d`` (``V̂`` the unit refracted direction): the displacement changes with
-        ``s`` by about ``R sec² z``, so each step gains 3–4 digits near the standard
-        atmosphere's R.  Stops when ``|d − V̂(s)| < tol`` (rad) for every direction.
+        The inverse of :meth:`directions`: ``s`` lies in the plane of ``d`` and the zenith
+        ``Z``, ``s = cos z Z + sin z ĥ`` (``ĥ`` the unit horizontal part of ``d``), with ``z``
+        the root of ``z − atan(R tan z) = z'`` (``z'`` the zenith distance of ``d``), found
+        by Newton's method from ``z = z'`` (quadratic: 3 steps for the standard atmosphere).
+        The answer is then checked against :meth:`directions` itself: its refracted
+        direction lies within ``tol`` (rad) of ``d``.
 
         Parameters
         ----------
@@ -208,6 +209,7 @@ class Refraction:
         tol : float
             Largest angle (rad) between ``d`` and the refracted direction of the answer.
         max_iter : int
+            Newton steps at most.
 
         Returns
         -------
@@ -217,30 +219,42 @@ class Refraction:
         Raises
         ------
         ValueError
-            A direction within :data:`MIN_COS_Z` of its zenith's horizon or below it (the model
-            does not hold there), or no convergence in ``max_iter`` iterations.
+            A direction whose unrefracted one lies within :data:`MIN_COS_Z` of its zenith's
+            horizon or below it (the model does not hold there), or no convergence.
         """
         d = np.asarray(d, dtype=float)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         image = np.asarray(image, dtype=np.int64)
-        s = d.copy()
-        worst = math.inf
-        for _ in range(max_iter + 1):
-            V, _ = self.directions(s, image, False)
-            norm = np.linalg.norm(V, axis=1, keepdims=True)
-            if not np.all(norm > 0):
-                raise ValueError(f"a direction lies less than "
-                                 f"{90 - math.degrees(math.acos(MIN_COS_Z)):.1f} deg above the "
-                                 "fitted zenith's horizon (or below it), where the refraction "
-                                 "model R tan z does not hold")
-            r = d - V / norm
-            worst = float(np.linalg.norm(r, axis=1).max())
-            if worst < tol:
-                return s
-            s = s + r
-            s /= np.linalg.norm(s, axis=1, keepdims=True)
-        raise ValueError(f"undoing the refraction did not converge in {max_iter} iterations "
-                         f"({worst:.2g} rad left)")
+        Z = zenith_vector(self.zenith[:, 0], self.zenith[:, 1])[self.group[image]]
+        c = np.clip(np.einsum("ij,ij->i", d, Z), -1.0, 1.0)
+        low = ("a direction lies less than "
+               f"{90 - math.degrees(math.acos(MIN_COS_Z)):.1f} deg above the fitted zenith's "
+               "horizon (or below it), where the refraction model R tan z does not hold")
+        if not np.all(c > MIN_COS_Z):
+            raise ValueError(low)
+        h = d - c[:, None] * Z
+        hn = np.linalg.norm(h, axis=1)
+        h = np.divide(h, hn[:, None], out=np.zeros_like(h), where=hn[:, None] > 0)
+        zp = np.arctan2(hn, c)
+        R = self.constant_rad
+        z = zp.copy()
+        for _ in range(max_iter):
+            tz = np.tan(z)
+            step = (z - np.arctan(R * tz) - zp) / (1.0 - R * (1 + tz * tz) / (1 + (R * tz) ** 2))
+            z = np.clip(z - step, 0.0, math.pi / 2)
+            if np.all(np.abs(step) < 0.01 * tol):
+                break
+        s = np.cos(z)[:, None] * Z + np.sin(z)[:, None] * np.where(hn[:, None] > 0, h, 0.0)
+        s /= np.linalg.norm(s, axis=1, keepdims=True)
+        V, _ = self.directions(s, image, False)
+        norm = np.linalg.norm(V, axis=1, keepdims=True)
+        if not np.all(norm > 0):
+            raise ValueError(low)
+        worst = float(np.linalg.norm(d - V / norm, axis=1).max())
+        if not worst < tol:
+            raise ValueError(f"undoing the refraction did not converge in {max_iter} Newton "
+                             f"steps ({worst:.2g} rad left)")
+        return s
 
 
 def fibonacci_sphere(n: int) -> Array:
