@@ -7,6 +7,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from starcal.calibration import Calibration
@@ -110,6 +111,23 @@ def test_tetra3_refraction_fit(tmp_path, capsys):
     assert with_r < without  # measured 0.1632 against 0.1674 px
     # The fitted zenith's declination is the site's latitude, about 50° (tetra3's images).
     assert 40 < ap["zenith"][0]["dec_deg"] < 60
+    # Each boresight is a catalogue place: refracted by the fitted refraction it is the
+    # attitude's optical axis (to 1e-6 arcsec: the inversion's 1e-12 rad and the JSON's
+    # degrees), and it is not that axis itself (R tan z is ~40-60 arcsec at these altitudes).
+    from starcal.sky.data import radec_to_vector
+    from starcal.sky.refraction import Refraction
+
+    z = ap["zenith"][0]
+    ref = Refraction(np.array([np.radians(ap["refraction_constant_arcsec"] / 3600)]),
+                     np.radians([[z["ra_deg"], z["dec_deg"]]]), np.zeros(5, dtype=np.int64))
+    for k, a in enumerate(d["attitudes"]):
+        s = radec_to_vector(np.radians(a["boresight_ra_deg"]), np.radians(a["boresight_dec_deg"]))
+        V, _ = ref.directions(s[None], np.array([k]), False)
+        axis = np.array(a["R_sky_to_sensor"])[2]
+        angle = lambda a, b: np.degrees(  # noqa: E731
+            np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b)) * 3600
+        assert angle(V[0], axis) < 1e-6
+        assert angle(s, axis) > 20
 
 
 def test_a_date_beyond_the_iers_table_is_a_warning(tmp_path, capsys):

@@ -94,7 +94,8 @@ class SkyDetails:
         ``"enu"``).
     boresight_radec : ndarray, shape (K, 2), or None
         ICRS right ascension and declination (rad) of each optical axis where the frame is not
-        ICRS (computed back through the apparent places); None: from the attitudes.
+        ICRS (computed back through the apparent places) or a fitted refraction displaced the
+        stars (taken back through it); None: from the attitudes.
     boresight_altaz : ndarray, shape (K, 2), or None
         Observed altitude and azimuth (rad, azimuth from North through East) of each optical
         axis, in the ``"enu"`` frame.
@@ -387,10 +388,20 @@ class SkyProblem:
             rms_as = np.sqrt(np.bincount(img, a2, K) / na)
         R = self.attitudes(x)
         app = self.data.apparent
+        ref = self.refraction_of(x)
+        axis = R[:, 2, :]
+        if ref is not None:
+            # The attitudes map refracted directions: a boresight's place is the unrefracted
+            # direction whose refracted one is the optical axis.
+            try:
+                axis = ref.undo(axis, np.arange(K))
+            except ValueError:  # an axis at the horizon, where no refraction law applies
+                pass
         radec = altaz = None
         if app is not None and app.frame != "icrs":
-            radec, altaz = app.boresights(R[:, 2, :], self.data.time_utc)
-        ref = self.refraction_of(x)
+            radec, altaz = app.boresights(axis, self.data.time_utc)
+        elif ref is not None:
+            radec = np.column_stack(vector_to_radec(axis))
         return SkyDetails(
             image_names=self.data.names, stars_per_image=counts,
             attitudes=R,
