@@ -92,6 +92,9 @@ class LeastSquaresProblem(Protocol):
         The block structure, where the problem has one and gives ``residuals_and_blocks(x) ->
         (r (2N,), Js (2N, p), Jb (2N, m))``, the Jacobian's rows of the shared parameters and
         of each point's own block.  Absent (or None) for a dense problem.
+    lm_damping : float, optional
+        The initial LM damping the problem's start warrants (:func:`starcal.solvers.lm.solve`
+        without ``c1``); absent: the paper's 0.01.
     """
 
     n_free: int

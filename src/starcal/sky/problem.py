@@ -64,6 +64,8 @@ UNITS_PX = {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4", "p1
             "p2": "px^-1"}
 #: What a sky fit may estimate: the pixel size only scales f, the rest has no meaning there.
 SKY_FREE = PINHOLE + DISTORTION
+#: The initial LM damping of a joint sky fit (:attr:`SkyProblem.lm_damping`).
+LM_DAMPING = 1e-6
 #: How results name each reference frame of the attitudes.
 FRAMES = {
     "icrs": "ICRS (catalogue J2000 directions; no aberration or refraction applied)",
@@ -208,6 +210,11 @@ class SkyProblem:
         self.structured = structured
         self.block_layout = (BlockLayout(self.n_calibration, 3, matches.image, K)
                              if structured else None)
+        # The start (every image's pinhole fit, batched Kabsch) is near the optimum, where the
+        # paper's damping of 0.01 holds back the first Gauss-Newton steps (measured, to the
+        # same optimum: 4 LM iterations instead of 24 at 10,000 images, 5 instead of 12 on
+        # the tetra3 matches; one data set of 50 in 24 instead of 20).
+        self.lm_damping = LM_DAMPING
         self._s = np.ascontiguousarray(matches.directions)  # (N, 3)
         self._img = np.ascontiguousarray(matches.image, dtype=np.int64)
         self._obs = np.ascontiguousarray(np.stack([matches.x, matches.y]))  # (2, N)

@@ -52,7 +52,11 @@ class LMInfo:
 PAPER_OPTIONS = {"ftol": 0.01, "xtol": 0.0, "gtol": 0.0, "scale": False}
 
 
-def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 0.01,
+#: The paper's initial damping, for problems that declare none (``lm_damping``).
+C1 = 0.01
+
+
+def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float | None = None,
           growth: float = 10.0, ftol: float = 1e-12, xtol: float = 1e-12, gtol: float = 1e-12,
           max_iter: int = 200, scale: bool = True) -> SolverResult:
     """Minimise ``0.5 |F(x)|²`` from ``x0`` by Levenberg-Marquardt.
@@ -65,8 +69,9 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
         Initial free vector.
     rng : ignored
         Accepted for the common solver signature; LM is deterministic.
-    c1 : float
-        Initial damping (paper: 0.01).
+    c1 : float, optional
+        Initial damping; default the problem's ``lm_damping`` where it declares one, else the
+        paper's :data:`C1` = 0.01.
     growth : float
         Damping growth factor b > 1.
     ftol : float
@@ -86,6 +91,8 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float = 
     """
     if growth <= 1:
         raise ValueError("growth factor b must be > 1")
+    if c1 is None:
+        c1 = getattr(problem, "lm_damping", None) or C1
     lo, hi = problem.lower, problem.upper
     x = np.minimum(np.maximum(np.array(x0, dtype=float), lo), hi)
     normal = normal_equations(problem)
