@@ -45,6 +45,60 @@ def _rotation_only(phi1, phi2, phi3):
             -c1 * s2 * c3 + s1 * s3, c1 * s2 * s3 + s1 * c3, c1 * c2)
 
 
+@njit(inline="always")
+def project(V0, V1, V2, f, q1, q2, p1, p2):
+    """Distorted focal-plane point ``(xd, yd)`` of the sensor-frame vector V (V2 > 0), scalars.
+
+    MODEL.md §2: X = f V0/V2, Y = f V1/V2, then the distortion.  Inlined (numba) into every
+    compiled kernel, lab and sky, so the compiled model is written once, beside its NumPy
+    reference :func:`starcal.model.camera.project_cm`.  numba's cache does not see an edit here
+    from the kernels of other modules (:mod:`starcal.sky._kernels`): after editing, delete the
+    ``__pycache__`` folders.
+    """
+    inv3 = 1.0 / V2
+    X = f * (V0 * inv3)
+    Y = f * (V1 * inv3)
+    XX, YY, XY = X * X, Y * Y, X * Y
+    r2 = XX + YY
+    kk = 1.0 + q1 * r2 + q2 * (r2 * r2)  # as in project_with_partials, to the last bit
+    return (X * kk + p1 * (r2 + 2.0 * XX) + 2.0 * p2 * XY,
+            Y * kk + p2 * (r2 + 2.0 * YY) + 2.0 * p1 * XY)
+
+
+@njit(inline="always")
+def project_with_partials(V0, V1, V2, f, q1, q2, p1, p2, dD, off):
+    """:func:`project` and its derivatives, scalars.
+
+    Returns ``xd, yd, D0, c, D1, G0, G1, F``: ``d(xd, yd)/d(X, Y) = [[D0, c], [c, D1]]``,
+    ``d(xd, yd)/df = (G0, G1)`` and ``d(xd, yd)/dV = F [[D0, c, −G0], [c, D1, −G1]]`` with
+    ``F = f / V2``; ``d(xd, yd)/d(q1, q2, p1, p2)`` go into ``dD[0:2, off:off + 4]``.
+    """
+    inv3 = 1.0 / V2
+    a = V0 * inv3
+    b = V1 * inv3
+    X = f * a
+    Y = f * b
+    XX, YY, XY = X * X, Y * Y, X * Y
+    r2 = XX + YY
+    r4 = r2 * r2
+    kk = 1.0 + q1 * r2 + q2 * r4
+    Tx = r2 + 2.0 * XX
+    Ty = r2 + 2.0 * YY
+    dk = 2.0 * (q1 + 2.0 * q2 * r2)
+    c = dk * XY + 2.0 * (p1 * Y + p2 * X)
+    D0 = kk + dk * XX + 6.0 * p1 * X + 2.0 * p2 * Y
+    D1 = kk + dk * YY + 6.0 * p2 * Y + 2.0 * p1 * X
+    dD[0, off] = X * r2
+    dD[1, off] = Y * r2
+    dD[0, off + 1] = X * r4
+    dD[1, off + 1] = Y * r4
+    dD[0, off + 2] = Tx
+    dD[1, off + 2] = 2.0 * XY
+    dD[0, off + 3] = 2.0 * XY
+    dD[1, off + 3] = Ty
+    return (X * kk + p1 * Tx + 2.0 * p2 * XY, Y * kk + p2 * Ty + 2.0 * p1 * XY,
+            D0, c, D1, D0 * a + c * b, c * a + D1 * b, f * inv3)
+
 @njit(cache=True)
 def lab_residuals(full, wc, obs, weights, out):
     """Weighted residuals (component-major, length 2N) of one full vector; +inf behind the sensor.
@@ -62,14 +116,8 @@ def lab_residuals(full, wc, obs, weights, out):
             out[i] = np.inf
             out[n + i] = np.inf
             continue
-        s = f / V2
-        X = s * (r00 * w0 + r01 * w1 + r02 * w2)
-        Y = s * (r10 * w0 + r11 * w1 + r12 * w2)
-        XX, YY, XY = X * X, Y * Y, X * Y
-        r2 = XX + YY
-        k = 1.0 + r2 * (q1 + q2 * r2)
-        xd = X * k + p1 * (r2 + 2.0 * XX) + 2.0 * p2 * XY
-        yd = Y * k + p2 * (r2 + 2.0 * YY) + 2.0 * p1 * XY
+        xd, yd = project(r00 * w0 + r01 * w1 + r02 * w2, r10 * w0 + r11 * w1 + r12 * w2, V2,
+                         f, q1, q2, p1, p2)
         wt = weights[i]
         out[i] = (u0 + xd * sx - obs[0, i]) * wt
         out[n + i] = (v0 + yd * sy - obs[1, i]) * wt
@@ -99,6 +147,7 @@ def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, cols, r, J):
     dV = np.empty((5, 3))
     jx = np.zeros(14)  # one point's full Jacobian rows; copied to the free columns below
     jy = np.zeros(14)
+    dD = np.empty((2, 4))  # d(xd, yd)/d(q1, q2, p1, p2) of one point
     for i in range(n):
         w0, w1, w2 = wc[0, i], wc[1, i], wc[2, i]
         V0 = R[0, 0] * w0 + R[0, 1] * w1 + R[0, 2] * w2
@@ -111,28 +160,9 @@ def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, cols, r, J):
             J[i, :] = 0.0
             J[n + i, :] = 0.0
             continue
-        inv3 = 1.0 / V2
-        a = V0 * inv3
-        b = V1 * inv3
-        X = f * a
-        Y = f * b
-        XX, YY, XY = X * X, Y * Y, X * Y
-        r2 = XX + YY
-        r4 = r2 * r2
-        kk = 1.0 + q1 * r2 + q2 * r4
-        t1 = r2 + 2.0 * XX
-        t2 = r2 + 2.0 * YY
-        xd = X * kk + p1 * t1 + 2.0 * p2 * XY
-        yd = Y * kk + p2 * t2 + 2.0 * p1 * XY
+        xd, yd, xX, c, yY, gx, gy, F = project_with_partials(V0, V1, V2, f, q1, q2, p1, p2, dD, 0)
         r[i] = (u0 + xd * sx - obs[0, i]) * wt
         r[n + i] = (v0 + yd * sy - obs[1, i]) * wt
-        # d(xd, yd)/d(X, Y) = [[xX, c], [c, yY]]
-        dk = 2.0 * (q1 + 2.0 * q2 * r2)
-        c = dk * XY + 2.0 * (p1 * Y + p2 * X)
-        xX = kk + dk * XX + 6.0 * p1 * X + 2.0 * p2 * Y
-        yY = kk + dk * YY + 6.0 * p2 * Y + 2.0 * p1 * X
-        gx = xX * a + c * b
-        gy = c * a + yY * b
         ax, ay = sx * wt, sy * wt
         jx[0] = ax * gx
         jy[0] = ay * gy
@@ -140,14 +170,9 @@ def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, cols, r, J):
         jy[1] = 0.0
         jx[2] = 0.0
         jy[2] = wt
-        jx[3] = ax * X * r2
-        jy[3] = ay * Y * r2
-        jx[4] = ax * X * r4
-        jy[4] = ay * Y * r4
-        jx[5] = ax * t1
-        jy[5] = ay * 2.0 * XY
-        jx[6] = ax * 2.0 * XY
-        jy[6] = ay * t2
+        for j in range(4):
+            jx[3 + j] = ax * dD[0, j]
+            jy[3 + j] = ay * dD[1, j]
         jx[10] = -xd * sx * ax
         jy[10] = 0.0
         jx[11] = 0.0
@@ -160,8 +185,8 @@ def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, cols, r, J):
             for j in range(3):
                 dV[3 + k, j] = (R[j, 0] * dwc[k, 0, i] + R[j, 1] * dwc[k, 1, i]
                                 + R[j, 2] * dwc[k, 2, i])
-        fx = f * inv3 * ax
-        fy = f * inv3 * ay
+        fx = F * ax
+        fy = F * ay
         for k in range(5):
             col = 7 + k if k < 3 else 9 + k
             jx[col] = fx * (xX * dV[k, 0] + c * dV[k, 1] - gx * dV[k, 2])

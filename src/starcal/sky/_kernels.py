@@ -2,7 +2,8 @@
 
 One kernel for residuals alone and with the Jacobian (``want_jac``): the per-star code is
 written out once, inline (a numba helper taking a dozen arrays per call was not inlined and ran
-8 times slower, measured in the research prototype).  The Jacobian comes in the rows of the
+8 times slower, measured in the research prototype); the projection and its derivatives are the
+lab kernels' scalar helpers, which numba inlines (``inline="always"``).  The Jacobian comes in the rows of the
 block structure (:mod:`starcal.solvers.schur`): the shared columns (free intrinsics, then any
 extra parameters that move the stars' directions, such as refraction) and each star's own
 image's three attitude columns; the dense (2N × P) matrix is never formed here.
@@ -12,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+from ..model._kernels import project, project_with_partials
 
 
 @njit(cache=True)
@@ -50,7 +53,10 @@ def sky_rows(intr, cols, R, Jl, s, dS, img, obs, wt, want_jac, r, Js, Jb):
     n_pts = s.shape[0]
     p = cols.size
     q = dS.shape[2]
-    dI = np.empty((2, 7))
+    # d(x, y)/d(f, u0, v0, q1, q2, p1, p2) of one star: u0 and v0 enter after the distortion.
+    dI = np.zeros((2, 7))
+    dI[0, 1] = 1.0
+    dI[1, 2] = 1.0
     for n in range(n_pts):
         k = img[n]
         V1 = R[k, 0, 0] * s[n, 0] + R[k, 0, 1] * s[n, 1] + R[k, 0, 2] * s[n, 2]
@@ -70,33 +76,14 @@ def sky_rows(intr, cols, R, Jl, s, dS, img, obs, wt, want_jac, r, Js, Jb):
                     Jb[ix, j] = 0.0
                     Jb[iy, j] = 0.0
             continue
-        inv3 = 1.0 / V3
-        a_ = V1 * inv3
-        b_ = V2 * inv3
-        X = f * a_
-        Y = f * b_
-        XX = X * X
-        YY = Y * Y
-        r2 = XX + YY
-        r4 = r2 * r2
-        kk = 1.0 + q1 * r2 + q2 * r4
-        XY = X * Y
-        Tx = r2 + 2.0 * XX
-        Ty = r2 + 2.0 * YY
-        xd = X * kk + p1 * Tx + 2.0 * p2 * XY
-        yd = Y * kk + p2 * Ty + 2.0 * p1 * XY
+        if not want_jac:
+            xd, yd = project(V1, V2, V3, f, q1, q2, p1, p2)
+            r[ix] = (u0 + xd - obs[0, n]) * w
+            r[iy] = (v0 + yd - obs[1, n]) * w
+            continue
+        xd, yd, D0, c, D1, G0, G1, F = project_with_partials(V1, V2, V3, f, q1, q2, p1, p2, dI, 3)
         r[ix] = (u0 + xd - obs[0, n]) * w
         r[iy] = (v0 + yd - obs[1, n]) * w
-        if not want_jac:
-            continue
-        # d(xd, yd)/d(X, Y) = [[D0, c], [c, D1]]; G = d(xd, yd)/df.
-        dk = 2.0 * (q1 + 2.0 * q2 * r2)
-        c = dk * XY + 2.0 * (p1 * Y + p2 * X)
-        D0 = kk + dk * XX + 6.0 * p1 * X + 2.0 * p2 * Y
-        D1 = kk + dk * YY + 6.0 * p2 * Y + 2.0 * p1 * X
-        G0 = D0 * a_ + c * b_
-        G1 = c * a_ + D1 * b_
-        F = f * inv3
         # E = d(x, y)/dV (2 x 3)
         e00 = F * D0
         e01 = F * c
@@ -106,18 +93,6 @@ def sky_rows(intr, cols, R, Jl, s, dS, img, obs, wt, want_jac, r, Js, Jb):
         e12 = -F * G1
         dI[0, 0] = G0
         dI[1, 0] = G1
-        dI[0, 1] = 1.0
-        dI[1, 1] = 0.0
-        dI[0, 2] = 0.0
-        dI[1, 2] = 1.0
-        dI[0, 3] = X * r2
-        dI[1, 3] = Y * r2
-        dI[0, 4] = X * r4
-        dI[1, 4] = Y * r4
-        dI[0, 5] = Tx
-        dI[1, 5] = 2.0 * XY
-        dI[0, 6] = 2.0 * XY
-        dI[1, 6] = Ty
         for j in range(p):
             Js[ix, j] = dI[0, cols[j]] * w
             Js[iy, j] = dI[1, cols[j]] * w
