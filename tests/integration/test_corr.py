@@ -95,6 +95,22 @@ def test_feb16_calibrates_end_to_end(tmp_path, capsys):
     assert 'id="images"' in text and 'id="model-selection"' in text
 
 
+@needs_feb16
+def test_one_corr_file_with_a_candidate_that_fails(tmp_path, capsys):
+    """One image, default model selection: its q2 candidates end on their bounds (not
+    believable), and the table still prints (this raised AttributeError: one image has no
+    cross-validation), BIC choosing."""
+    out = tmp_path / "one.json"
+    code = main(["calibrate-sky", str(FEB16 / "2.corr"), "--resolution", "1392x1040",
+                 "--seed", "1", "-o", str(out)])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err
+    rows = [r for r in cap.out.splitlines() if r.startswith(("pinhole ", "q1q2 ", "full "))]
+    assert len(rows) == 3 and all(r.split()[5] == "-" for r in rows), cap.out
+    assert "not believable" in cap.out and "least BIC" in cap.out
+    assert json.loads(out.read_text())["model_selection"]["scheme"] == "none"
+
+
 def _refused(argv, capsys, *words, tmp: Path):
     before = sorted(p.name for p in tmp.iterdir())
     code = main([str(a) for a in argv])

@@ -324,8 +324,8 @@ def _apparent(matches, site, weather, refraction):
               "(give a time_utc column for the annual aberration)")
     else:
         print("apparent places: refraction and aberration were not corrected (no time_utc "
-              "column" + (")" if site is None else "") + "; give the images' times and --site "
-              "LAT,LON for apparent places, or --refraction fit)")
+              "column); give the images' times and --site LAT,LON for apparent places, or "
+              "--refraction fit")
     if app is not None and refraction == "fit":
         print("refraction: fitted (--refraction fit), with the zenith")
     return m
@@ -360,6 +360,8 @@ def refraction_comparison(matches, resolution, fit, cv, start, opts) -> str:
 
 def _cv_words(n_images: int) -> str:
     """What the model table's held-out column means for ``n_images`` images."""
+    if n_images < 2:
+        return "held: no image to hold out in one image, so BIC chooses"
     scheme, k = cross_validation_scheme(n_images)
     if scheme == "leave-one-image-out":
         return "LOIO: leave-one-image-out RMS"

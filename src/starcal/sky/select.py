@@ -110,22 +110,29 @@ class Selection:
     def table(self) -> str:
         """The comparison as text: one row per model."""
         bmin = min(c.bic for c in self.candidates)
-        held = "LOIO px" if self.scheme == "leave-one-image-out" else "CV px"
-        head = (f"{'model':<8} {'free intrinsics':<24} {'P':>3} {'RMS px':>8} {'RMS arcsec':>10} "
+        held = {"leave-one-image-out": "LOIO px", "none": "held px"}.get(self.scheme, "CV px")
+        names = {c.name: ",".join(c.fit.parameters.free_names) + (
+            "+refraction" if len(c.fit.free_names) > c.fit.parameters.n_free else "")
+            for c in self.candidates}
+        w = max(24, *map(len, names.values()))
+        head = (f"{'model':<8} {'free intrinsics':<{w}} {'P':>3} {'RMS px':>8} {'RMS arcsec':>10} "
                 f"{held:>8} {'dBIC':>7}  ")
         lines = [head, "-" * len(head)]
         for c in self.candidates:
             mark = "  <- chosen" if c.name == self.chosen else ""
-            conv = ("" if c.fit.success and (c.cv is None or c.cv.converged) else
-                    " (NOT CONVERGED)" if not c.fit.converged or not c.cv.converged else
+            cv_ok = c.cv is None or c.cv.converged
+            conv = ("" if c.fit.success and cv_ok else
+                    " (NOT CONVERGED)" if not c.fit.converged or not cv_ok else
                     " (not believable: " + (c.fit.diagnosis.causes[0].split(":")[0]
                                             if c.fit.diagnosis else "see warnings") + ")")
-            names = ",".join(c.fit.parameters.free_names) + (
-                "+refraction" if len(c.fit.free_names) > c.fit.parameters.n_free else "")
-            lines.append(f"{c.name:<8} {names:<24} {c.fit.n_free:>3} {c.fit.rms_px:8.4f} "
-                         f"{c.fit.rms_arcsec:10.2f} {c.held_out_rms_px:8.4f} "
+            lines.append(f"{c.name:<8} {names[c.name]:<{w}} {c.fit.n_free:>3} {c.fit.rms_px:8.4f} "
+                         f"{c.fit.rms_arcsec:10.2f} {_held(c.held_out_rms_px)} "
                          f"{c.bic - bmin:7.1f}{conv}{mark}")
         return "\n".join(lines)
+
+
+def _held(v: float) -> str:
+    return f"{'-':>8}" if math.isnan(v) else f"{v:8.4f}"
 
 
 def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
