@@ -128,6 +128,16 @@ def test_tetra3_refraction_fit(tmp_path, capsys):
             np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b)) * 3600
         assert angle(V[0], axis) < 1e-6
         assert angle(s, axis) > 20
+    # The attitude convention the file states, taken as written, reproduces every image's
+    # RMS (to 1e-9 px: the JSON's digits): the refraction acts on the stars before R.
+    assert d["attitude_convention"].startswith("V_sensor = R_sky_to_sensor @ refract(s_J2000)")
+    cal = Calibration.load(j)
+    m = read_matches_csv(MATCHES)
+    V, _ = ref.directions(radec_to_vector(m.ra, m.dec), m.image, False)
+    for k, a in enumerate(d["attitudes"]):
+        sel = m.image == k
+        res = cal.vector_to_pixel(V[sel] @ np.array(a["R_sky_to_sensor"]).T) - m.xy[sel]
+        assert abs(np.sqrt(np.mean(np.sum(res**2, axis=1))) - a["rms_px"]) < 1e-9
 
 
 def test_a_date_beyond_the_iers_table_is_a_warning(tmp_path, capsys):
@@ -176,7 +186,10 @@ def test_simulate_sky_bad_options(tmp_path, capsys):
     for args, message in ((["--site", "52,4"], "--site needs --time-utc"),
                           (["--pressure-hpa", "900"], "--pressure-hpa needs --site"),
                           (["--time-utc", "noon"], "is not an ISO 8601"),
-                          (["--alt-deg", "5,40"], "--alt-deg 5,40")):
+                          (["--site", "52,4", "--time-utc", "2019-07-29T20:47:26",
+                            "--alt-deg", "5,40"], "--alt-deg 5,40"),
+                          # Was ignored without a word: altitudes are of ground images.
+                          (["--alt-deg", "10,20"], "--alt-deg needs --site")):
         rc, _, err = _run(["simulate-sky", *args, "-o", str(tmp_path / "s.csv")], capsys)
         assert rc == 2 and message in err, (args, err)
         assert not (tmp_path / "s.csv").exists()

@@ -129,9 +129,15 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
         from ..sky.apparent import apparent_place_json
         from ..sky.problem import FRAMES
 
+        s_of = "s_J2000" if sky.frame == "icrs" else "s"
+        if "refraction" in result.params:
+            # The fitted refraction acts on the star directions before the attitude.
+            s_of = (f"refract({s_of}), refract moving each star towards apparent_place.zenith "
+                    "by atan(R tan z) (apparent_place.model; R = "
+                    "apparent_place.refraction_constant_arcsec)")
         extra["attitude_convention"] = (
-            "V_sensor = R_sky_to_sensor @ s_J2000" if sky.frame == "icrs" else
-            f"V_sensor = R_frame_to_sensor @ s, s in {FRAMES[sky.frame]}") + (
+            f"V_sensor = R_sky_to_sensor @ {s_of}" if sky.frame == "icrs" else
+            f"V_sensor = R_frame_to_sensor @ {s_of}, s in {FRAMES[sky.frame]}") + (
             "; sensor x along columns, y along rows, z the optical axis")
         extra["apparent_place"] = apparent_place_json(result)
     if selection is not None:
