@@ -12,7 +12,7 @@ from starcal.sky.init import (focal_from_fov, focal_from_pairs, initialise, kabs
                               pinhole_directions, sky_parameters)
 from starcal.model.rotations import left_jacobian, random_rotations, rotation_from_vector
 from starcal.sky.problem import SkyProblem
-from starcal.sky.simulate import DEFAULT_TRUTH, simulate_sky
+from starcal.sky.simulate import DEFAULT_TRUTH, default_truth, simulate_sky
 from starcal.solvers import lm
 
 RES = (1024, 768)
@@ -173,3 +173,22 @@ def test_global_method_is_tried_where_lm_start_is_poor(monkeypatch):
     st = skyinit.initialise(sim.matches, RES)
     assert calls == [4, 4]  # one call per image: f and 3 attitude parameters
     assert len(st.notes) == 2  # still "poor" by the zero threshold: reported, not hidden
+
+
+def test_default_truth_is_the_same_optics_on_any_detector():
+    """The default intrinsics scaled to another resolution image every direction at the
+    corresponding pixel (was: the 1024x768 camera's u0 = 511 px on a 10x10 detector)."""
+    from starcal.model import camera
+
+    assert default_truth((1024, 768)) == DEFAULT_TRUTH
+    t0 = [DEFAULT_TRUTH[n] for n in ("f", "u0", "v0", "q1", "q2", "p1", "p2")]
+    x, y = np.meshgrid(np.linspace(-0.5, 1023.5, 9), np.linspace(-0.5, 767.5, 7))
+    for w, h in ((2048, 1536), (640, 480), (4096, 3072)):
+        s = w / 1024
+        t = default_truth((w, h))
+        t1 = [t[n] for n in ("f", "u0", "v0", "q1", "q2", "p1", "p2")]
+        a = camera.unproject(x, y, *t0, 1.0, 1.0)
+        b = camera.unproject((w - 1) / 2 + (x - 511.5) * s, (h - 1) / 2 + (y - 383.5) * s,
+                             *t1, 1.0, 1.0)
+        unit = lambda V: V / np.linalg.norm(V, axis=-1, keepdims=True)  # noqa: E731
+        np.testing.assert_allclose(unit(b.V), unit(a.V), atol=1e-13)

@@ -45,8 +45,8 @@ def add_parser(sub) -> None:
     for name, unit in (("f", "px"), ("u0", "px"), ("v0", "px"), ("q1", "px^-2"),
                        ("q2", "px^-4"), ("p1", "px^-1"), ("p2", "px^-1")):
         p.add_argument(f"--{name}", type=float, default=None, metavar=unit.upper(),
-                       help=f"true {name}, {unit} (default {DEFAULT_TRUTH[name]:g}, like the "
-                       "real tetra3 camera)")
+                       help=f"true {name}, {unit} (default {DEFAULT_TRUTH[name]:g}, the real "
+                       "tetra3 camera's at 1024x768, scaled to --resolution)")
     p.add_argument("--mismatch-fraction", type=nonneg_float("--mismatch-fraction"), default=0.0,
                    metavar="F", help="fraction of the matches whose centroid belongs to another "
                    "star 5-30 px away")
@@ -55,8 +55,9 @@ def add_parser(sub) -> None:
                    "writes a time_utc column")
     p.add_argument("--cadence-s", type=nonneg_float("--cadence-s"), default=60.0, metavar="S",
                    help="time between images, s")
-    p.add_argument("--alt-deg", default="25,70", metavar="LO,HI",
-                   help="--site: boresight altitudes drawn uniformly in this range, deg")
+    p.add_argument("--alt-deg", default=None, metavar="LO,HI",
+                   help="with --site: boresight altitudes drawn uniformly in this range, deg "
+                   "(default 25,70)")
     add_apparent_options(p)
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="random seed (default: one drawn from fresh entropy, written in the CSV)")
@@ -85,7 +86,9 @@ def run(args) -> int:
     if not 0.0 <= args.mismatch_fraction <= 1.0:
         raise InputError(f"--mismatch-fraction {args.mismatch_fraction:g}: expected 0 to 1")
     resolution = parse_resolution(args.resolution)
-    alt = _alt_range(args.alt_deg)
+    if args.alt_deg is not None and site is None:
+        raise InputError("--alt-deg needs --site: altitudes are of ground images")
+    alt = _alt_range(args.alt_deg or "25,70")
     n = args.images * args.stars
     check_memory(f"--images {args.images} --stars {args.stars}", n * BYTES_PER_STAR,
                  f"about {BYTES_PER_STAR} bytes per star",

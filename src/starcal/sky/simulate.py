@@ -38,6 +38,28 @@ Array = NDArray[np.float64]
 #: Pixel units: f, u0, v0 px; q1 px⁻²; q2 px⁻⁴; p1, p2 px⁻¹.
 DEFAULT_TRUTH = {"f": 5114.4, "u0": 511.1, "v0": 386.6, "q1": 3.44e-9, "q2": 1.0e-15,
                  "p1": 2.0e-7, "p2": -1.0e-7}
+#: The detector :data:`DEFAULT_TRUTH` belongs to, (width, height) px.
+DEFAULT_RESOLUTION = (1024, 768)
+
+
+def default_truth(resolution: tuple[int, int]) -> dict[str, float]:
+    """:data:`DEFAULT_TRUTH` scaled to a detector of ``resolution`` (width, height) px.
+
+    The same optics on another pixel grid: f in proportion to the width (the same horizontal
+    field of view), the principal point as far from the detector's centre in proportion, and
+    each distortion term scaled so that it moves the corresponding point by the same fraction
+    of the detector (q1 by s⁻², q2 by s⁻⁴, p1 and p2 by s⁻¹, s = width / 1024).  Exactly
+    :data:`DEFAULT_TRUTH` on the 1024x768 detector.
+    """
+    w, h = resolution
+    if (w, h) == DEFAULT_RESOLUTION:
+        return dict(DEFAULT_TRUTH)
+    t, (w0, h0) = DEFAULT_TRUTH, DEFAULT_RESOLUTION
+    s = w / w0
+    return {"f": t["f"] * s,
+            "u0": (w - 1) / 2 + (t["u0"] - (w0 - 1) / 2) * s,
+            "v0": (h - 1) / 2 + (t["v0"] - (h0 - 1) / 2) * s,
+            "q1": t["q1"] / s**2, "q2": t["q2"] / s**4, "p1": t["p1"] / s, "p2": t["p2"] / s}
 
 
 @dataclass(frozen=True)
@@ -92,7 +114,8 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
     resolution : (int, int)
         Detector (width, height), px.
     truth : mapping, optional
-        Intrinsics by MODEL.md name (pixel units); :data:`DEFAULT_TRUTH` fills the rest.
+        Intrinsics by MODEL.md name (pixel units); :func:`default_truth` of the resolution
+        fills the rest.
     seed : int, optional
     margin_px : float
         Stars are drawn at least this far inside the detector's edge.
@@ -118,7 +141,7 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
         raise InputError(f"simulate_sky: mismatch_fraction must be in [0, 1], got "
                          f"{mismatch_fraction!r}")
     rng = np.random.default_rng(seed)
-    t = dict(DEFAULT_TRUTH)
+    t = default_truth(resolution)
     t.update(truth or {})
     params = sky_parameters(resolution, t["f"], free=()).replace(**t)
     w, h = resolution
