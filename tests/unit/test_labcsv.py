@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from starcal.errors import InputError
-from starcal.io.labcsv import (format_frames_csv, format_lab_csv, parse_lab_csv, parse_table,
-                               read_lab_csv)
+from starcal.io.labcsv import (format_frames_csv, format_lab_csv, moderated_variances,
+                               parse_lab_csv, parse_table, read_lab_csv)
 
 HEADER = "theta1_deg,theta2_deg,x_px,y_px"
 
@@ -23,9 +23,10 @@ def test_frames_are_averaged_in_file_order_with_lines():
     np.testing.assert_array_equal(d.n_frames, [2, 3])
     np.testing.assert_array_equal(d.rows, [3, 4])
     np.testing.assert_allclose(np.degrees(d.theta1), [1.0, 0.5])
-    # Position 7: deviations ±1 in x and y -> s² = (4 * 1) / (2 * 1) = 2; σ_mean = sqrt(2 / 2).
-    # Position 3: deviations (-1, 1, 0) in both -> s² = 4 / 4 = 1; σ_mean = sqrt(1 / 3).
-    np.testing.assert_allclose(d.sigma, [1.0, np.sqrt(1 / 3)])
+    # Position 7: deviations ±1 in x and y -> s² = (4 * 1) / (2 * 1) = 2 on 2 dof.
+    # Position 3: deviations (-1, 1, 0) in both -> s² = 4 / 4 = 1 on 4 dof.  Two positions
+    # cannot show that their noise differs: both get the pooled s² = (2·2 + 4·1) / 6 = 4/3.
+    np.testing.assert_allclose(d.sigma, [np.sqrt(4 / 3 / 2), np.sqrt(4 / 3 / 3)])
 
 
 def test_single_frame_position_gets_the_pooled_sigma():
@@ -110,3 +111,52 @@ def test_bad_files(tmp_path):
     p.write_bytes(b"\xff\xfe\x00\x81")
     with pytest.raises(InputError, match="not UTF-8"):
         read_lab_csv(p)
+
+
+def test_frames_identical_but_for_rounding_are_identical(capsys):
+    """30 equal frames whose mean rounds (sum / 30 of 1234.5678901 is not exact): their
+    scatter of ~1e-13 px is not a σ (it gave weights 1e13 and a wrecked fit, exit 3)."""
+    rows = [f"0,0,0,{1234.5678901 + 0.0},{987.6543210}"] * 30
+    rows += [f"1,1,1,{500 + 0.01 * k},{400 - 0.01 * k}" for k in range(30)]
+    d = None
+    with pytest.raises(InputError, match=r"line 2: the frames of position 0 are identical"):
+        d = parse_lab_csv("position," + HEADER + "\n" + "\n".join(rows) + "\n", "f.csv")
+    assert d is None
+
+
+def test_moderated_variances_pool_a_common_noise_and_keep_real_differences(rng):
+    """Common σ, 2 dof each: shrunk to within 10 % of the pooled value (raw: χ²₂ spread, a
+    factor 30 between the 5 % and 95 % points).  σ differing by 4× on 58 dof each: kept."""
+    nu = np.full(400, 2)
+    s2 = rng.chisquare(2, 400) / 2 * 0.04**2
+    m = moderated_variances(s2, nu)
+    pooled = np.sum(s2 * nu) / np.sum(nu)
+    assert np.all(np.abs(m / pooled - 1) < 0.1)
+    true = np.where(np.arange(400) % 2 == 0, 0.02, 0.08) ** 2
+    nu = np.full(400, 58)
+    s2 = true * rng.chisquare(58, 400) / 58
+    m = moderated_variances(s2, nu)
+    # A χ²₅₈ / 58 sample varies by ±19 % (1σ); the shrinkage keeps the 16× between the groups.
+    assert np.median(m[1::2]) / np.median(m[::2]) > 12
+    np.testing.assert_allclose(m, s2, rtol=0.35)
+    # Single-frame positions (nu 0) get the common value.
+    m = moderated_variances(np.array([1.0, 2.0, 1.5, np.nan]), np.array([4, 4, 4, 0]))
+    assert np.isfinite(m).all()
+
+
+def test_few_frames_per_position_give_honest_stderr():
+    """Must-hold: 2 frames per position, each position weighted by its own scatter, made the
+    stderr of f 2.8 times too small (z-RMS 2.84 over 150 sessions, error 3× unweighted's).
+    Over 60 seeded sessions at σ 0.04 px the mean z² of f must lie within [0.45, 1.6]: for
+    honest stderr its sd is sqrt(2 / 60) = 0.18, so 3.3 sd either side."""
+    import starcal
+
+    free = ["f", "u0", "v0", "q1", "q2", "p1", "p2", "phi1", "phi2", "phi3"]
+    z2 = []
+    for seed in range(60):
+        sim = starcal.simulate("paper", n_points=197, noise_px=0.04, n_frames=2, seed=seed)
+        text = format_frames_csv(sim.data.theta1, sim.data.theta2, sim.frames)
+        d = parse_lab_csv(text)
+        r = starcal.calibrate(d, method="lm", parameters=sim.truth.with_free(free))
+        z2.append(((r.params["f"] - sim.truth.values[0]) / r.stderr["f"]) ** 2)
+    assert 0.45 < np.mean(z2) < 1.6, np.mean(z2)

@@ -6,9 +6,11 @@ One row per turntable position, header required, ``#`` lines are comments::
 
 With a ``position`` column each row is one frame: the frames of a position are averaged, and
 the position's centroid σ is estimated from their scatter (``σ_mean = s / sqrt(n)``, ``s`` the
-per-axis sample standard deviation pooled over x and y, ``2(n − 1)`` degrees of freedom).  A
-position with a single frame has no scatter of its own: it gets the per-frame σ pooled over the
-positions that have several frames.  Where the frames carry ``sigma_px`` (the per-frame σ), the
+per-axis sample standard deviation pooled over x and y, ``2(n − 1)`` degrees of freedom),
+each ``s²`` first shrunk towards the positions' common variance as far as the data say their
+noise is common (:func:`moderated_variances`: with few frames per position a raw ``s`` is too
+noisy to weight by).  A position with a single frame has no scatter of its own: it gets the
+common per-frame σ.  Where the frames carry ``sigma_px`` (the per-frame σ), the
 mean's σ is ``rms(sigma_px) / sqrt(n)`` instead.  :func:`~starcal.lab.fit.calibrate` weights
 each position by ``1/σ``.  Every problem is reported as an :class:`~starcal.errors.InputError`
 naming the file and line.
@@ -35,6 +37,59 @@ OPTIONAL = ("sigma_px", "n_frames", "position")
 #: turntable angles to measure at, and where the star lands at the nominal values.
 POSITIONS = ("theta1_deg", "theta2_deg")
 POSITION_TARGETS = ("target_x_px", "target_y_px")
+
+
+#: Frames of one position whose scatter is below this fraction of their centroid's magnitude
+#: (px) are identical: 1e-9 px at 1000 px, far below any real scatter and far above the
+#: rounding of their mean (about 1e-13 px).
+IDENTICAL_FRAMES_REL = 1e-12
+
+
+def moderated_variances(s2: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """Each position's variance shrunk towards the positions' common one (empirical Bayes).
+
+    A variance from a few frames is so uncertain (2 frames: χ² with 2 degrees of freedom) that
+    weighting by its inverse square root wrecks a fit and makes its stderr too small (z-RMS
+    2.8 at 2 frames per position, measured).  Smyth's moderated variance (Stat. Appl. Genet.
+    Mol. Biol. 3, 2004): the true variances are taken as drawn from a scaled inverse χ² with
+    ``d0`` degrees of freedom about ``s0²``, both estimated from the spread of ``log s2`` beyond
+    what sampling explains (its trigamma); each position gets
+    ``(d0 s0² + nu s2) / (d0 + nu)``.  Where the spread is no more than sampling explains
+    (``d0`` infinite: one noise for all), every position gets the pooled variance; with many
+    frames per position, real differences survive.
+
+    Parameters
+    ----------
+    s2 : ndarray, shape (M,)
+        Sample variances (NaN where ``nu`` is 0).
+    nu : ndarray of int, shape (M,)
+        Their degrees of freedom (0 for a position of one frame: it gets the prior ``s0²``).
+
+    Returns
+    -------
+    ndarray, shape (M,)
+    """
+    from scipy import optimize, special
+
+    have = nu > 0
+    pooled = float(np.sum(s2[have] * nu[have]) / np.sum(nu[have]))
+    out = np.full(s2.shape, pooled)
+    if have.sum() < 3:  # too few to estimate a spread of the variances
+        return out
+    h = nu[have] / 2.0
+    z = np.log(s2[have]) - special.digamma(h) + np.log(h)  # unbiased for log σ²
+    m = z.size
+    excess = float(np.sum((z - z.mean()) ** 2) / (m - 1) - np.mean(special.polygamma(1, h)))
+    if not excess > 0:
+        return out
+    # trigamma(d0 / 2) = excess; trigamma falls from +inf to 0, so the root is unique.
+    half = optimize.brentq(lambda t: float(special.polygamma(1, t)) - excess, 1e-8, 1e12,
+                           xtol=1e-12, rtol=1e-10)
+    d0 = 2.0 * half
+    s0 = float(np.exp(z.mean() + special.digamma(half) - np.log(half)))
+    out[have] = (d0 * s0 + nu[have] * s2[have]) / (d0 + nu[have])
+    out[~have] = s0
+    return out
 
 
 def read_lab_csv(path: str | os.PathLike) -> LabData:
@@ -108,17 +163,18 @@ def _average_frames(values: dict[str, np.ndarray], lines: np.ndarray, source: st
         dx = values["x_px"] - x[inverse]
         dy = values["y_px"] - y[inverse]
         ss = sums(dx * dx + dy * dy)
-        multi = counts >= 2
+        nu = 2 * (counts - 1)  # degrees of freedom of each position's scatter (x and y)
         with np.errstate(invalid="ignore", divide="ignore"):
-            s2 = ss / (2 * (counts - 1))  # per-frame variance, pooled over both axes
-        # Single-frame positions: the per-frame variance pooled over the others.
-        s2[~multi] = ss[multi].sum() / (2 * (counts[multi] - 1)).sum()
-        sigma = np.sqrt(s2 / counts)
-        if not (sigma > 0).all():
-            k = int(np.flatnonzero(~(sigma > 0))[0])
+            s2 = ss / nu  # per-frame variance, pooled over both axes
+        # Frames identical but for the rounding of their mean: no scatter to estimate σ from.
+        scale = np.maximum(np.abs(x), np.abs(y)) + 1.0
+        flat = (counts >= 2) & ~(np.sqrt(s2) > IDENTICAL_FRAMES_REL * scale)
+        if flat.any():
+            k = int(np.flatnonzero(flat)[0])
             raise InputError(f"{source}, line {lines[first[k]]}: the frames of position "
                              f"{keys[k]:g} are identical, so their scatter gives no σ; give a "
                              "sigma_px column")
+        sigma = np.sqrt(moderated_variances(s2, nu) / counts)
     sel = lambda a: None if a is None else a[order]  # noqa: E731
     return LabData(np.radians(t1[first][order]), np.radians(t2[first][order]), x[order],
                    y[order], sel(sigma), counts[order].astype(np.int64), source,
