@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -53,3 +54,29 @@ def test_exit_4_when_the_sensor_moved(tmp_path, capsys):
     assert main(["validate", str(cal), str(p)]) == 4
     err = capsys.readouterr().err
     assert "does NOT FIT" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("calib_frames", [30, "30 but one 29"])
+def test_new_data_of_another_frame_count_are_judged_by_their_own_noise(tmp_path, capsys,
+                                                                       calib_frames):
+    """A calibration from means of 30 frames, validated on single frames: the expected noise
+    is the calibration's noise of one frame, not that of its 30-frame means (was exit 4 with
+    "expected 0.0105 px", p = 3e-176, on correct data; and the file's noise meant per frame or
+    per mean depending on whether the frame counts differed)."""
+    a = simulate("paper", n_points=197, noise_px=0.04, n_frames=30, seed=1)
+    data = a.data
+    if calib_frames != 30:
+        data = dataclasses.replace(data, n_frames=np.where(np.arange(197) == 1, 29, 30))
+    src, cal, new = tmp_path / "a.csv", tmp_path / "a.json", tmp_path / "one.csv"
+    src.write_text(format_lab_csv(data))
+    assert main(["calibrate", str(src), "-o", str(cal)]) == 0
+    d = Calibration.load(cal).fit
+    # σ 0.04 px per frame, estimated on 2N − P = 384 dof: within 4 sd (0.04 / sqrt(768)).
+    assert abs(d["noise_per_frame_px"] - 0.04) < 4 * 0.04 / math.sqrt(2 * 384)
+    new.write_text(format_lab_csv(simulate("paper", n_points=197, noise_px=0.04, n_frames=1,
+                                           seed=3).data))
+    capsys.readouterr()
+    code = main(["validate", str(cal), str(new)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "centroid σ 0.040" in out

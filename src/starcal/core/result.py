@@ -202,6 +202,25 @@ class CalibrationResult:
             return math.nan
         return float(math.sqrt(np.sum(r * r) / (2 * n - self.n_free)))
 
+    @property
+    def noise_per_frame_px(self) -> float | None:
+        """Per-axis noise of one frame, px, where each point is a mean of ``n_frames`` frames.
+
+        ``sqrt(Σ n_i |r_i|² / (2 N_in − P))`` over the unflagged points (a mean of ``n`` frames
+        has σ²/n), whatever the weights: the figure new data of any frame count can be judged
+        by (:func:`starcal.lab.validation.validate`).  None without frame counts.
+        """
+        frames = getattr(self.data, "n_frames", None)
+        if frames is None:
+            return None
+        keep = ~self.flagged
+        r = self.residuals[keep]
+        n = len(r)
+        if 2 * n <= self.n_free:
+            return math.nan
+        nf = np.asarray(frames, dtype=float)[keep]
+        return float(math.sqrt(np.sum(nf * np.sum(r * r, axis=1)) / (2 * n - self.n_free)))
+
     def strongly_correlated(self, threshold: float = 0.95) -> list[tuple[str, str, float]]:
         """Pairs of free parameters whose |correlation| exceeds ``threshold``."""
         out = []

@@ -16,7 +16,9 @@ solver converged (``solver_converged``) *and* the answer passed the checks of
 :mod:`starcal.core.diagnosis` (``diagnosis``: whiteness, shift under a robust loss, pinned
 parameters, causes); the solver's status, message and counts, the seed of its
 random numbers (``seed``), the weights (``weights``) and residual scale (``sigma_px`` in px, or
-``residual_scale``, dimensionless, for a fit weighted by given σ), ``noise_px``, the loss
+``residual_scale``, dimensionless, for a fit weighted by given σ), ``noise_px`` (the implied
+noise of one point) and, where the points are means of ``n_frames`` frames,
+``noise_per_frame_px`` (the implied noise of one frame), the loss
 (``loss``, ``loss_scale_px``), ``robust_sigma_px`` and ``bic``; ``units`` (each parameter's
 unit: mm on a turntable, pixel units on the sky); ``correlation`` (names and matrix of the free
 parameters); ``outliers`` (``threshold_robust_sigma``, its ``false_alarm_rate`` over the whole
@@ -91,6 +93,8 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
            "jacobian_evaluations": result.njev, "loss": result.loss,
            "loss_scale_px": result.loss_scale, "robust_sigma_px": result.robust_sigma_px,
            "noise_px": result.noise_px, "bic": result.bic}
+    if result.noise_per_frame_px is not None:
+        fit["noise_per_frame_px"] = result.noise_per_frame_px
     extra: dict[str, Any] = {
         "units": dict(result.units),
         "correlation": {"names": list(result.free_names),
@@ -294,7 +298,7 @@ _POSITIVE_PARAMETERS = frozenset({"f", "Dx", "Dy"})
 
 #: Types of the ``fit`` entries that code reads or MODEL.md §8 lists; each may also be null.
 _FIT_TYPES = {"method": "str", "kind": "str", "rms_px": "nonneg", "n_points": "count", "converged": "bool",
-              "noise_px": "nonneg", "sigma_px": "nonneg", "residual_scale": "nonneg",
+              "noise_px": "nonneg", "noise_per_frame_px": "nonneg", "sigma_px": "nonneg", "residual_scale": "nonneg",
               "n_free": "count", "seed": "count"}
 
 

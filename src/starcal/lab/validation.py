@@ -124,7 +124,10 @@ def validate(calibration: Calibration, data: LabData, *,
     data : LabData
     sigma_px : float, optional
         Centroid noise of ``data`` per axis, px, for the expected RMS.  Default: the data's
-        ``sigma`` column, else the calibration's ``fit.noise_px`` (the noise of its own data).
+        ``sigma`` column; else, where the calibration knows its noise of one frame
+        (``fit.noise_per_frame_px``) and ``data`` has ``n_frames``, that over
+        ``sqrt(n_frames)`` for each position; else the calibration's ``fit.noise_px`` (the
+        noise of its own points).
 
     Raises
     ------
@@ -150,8 +153,14 @@ def validate(calibration: Calibration, data: LabData, *,
     elif data.sigma is not None:
         sig = data.sigma
     else:
-        sig = np.full(len(data), float(calibration.fit.get("noise_px") or math.nan))
         fit = calibration.fit
+        per_frame = fit.get("noise_per_frame_px")
+        if per_frame is not None and data.n_frames is not None:
+            # The calibration's noise of one frame, and each new position's own frame count
+            # (its noise_px is that of its own points: means of their frames).
+            sig = float(per_frame) / np.sqrt(data.n_frames.astype(float))
+        else:
+            sig = np.full(len(data), float(fit.get("noise_px") or math.nan))
         if fit.get("n_points") and fit.get("n_free") is not None:
             sigma_dof = 2 * int(fit["n_points"]) - int(fit["n_free"])
     q = np.zeros(len(data))
