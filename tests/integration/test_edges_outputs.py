@@ -312,14 +312,42 @@ def test_hard_link_is_broken_and_keeps_the_old_content(tmp_path, capsys):
     assert os.stat(out).st_nlink == 1 and os.stat(tmp_path / "backup.csv").st_nlink == 1
 
 
-def test_read_only_file_is_refused(tmp_path, capsys):
-    if os.geteuid() == 0:
-        pytest.skip("root may write any file, so a read-only file is writable for this run")
+@pytest.mark.parametrize("mode", [0o444, 0o400, 0o000], ids=["0444", "0400", "0000"])
+def test_read_only_file_is_refused(tmp_path, capsys, mode):
+    # No write bit for anyone: refused whoever runs it, root included (root's os.access says
+    # "writable"; before, root replaced the file and exited 0).
     out = tmp_path / "data.csv"
     out.write_text("old")
-    os.chmod(out, 0o444)
-    _refused(["simulate", "--points", "20", "-o", out], capsys, "read-only")
-    assert out.read_text() == "old"
+    os.chmod(out, mode)
+    _refused(["simulate", "--points", "20", "-o", out], capsys, f"-o {out}", "is read-only")
+    with pytest.raises(InputError, match="it is read-only .*refusing to replace it"):
+        write_text(out, "new")
+    os.chmod(out, 0o600)
+    assert out.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["data.csv"]
+
+
+def test_read_only_calibration_json_is_refused_before_the_fit(tmp_path, capsys):
+    # The reviewer's case: chmod 444 ro.json; calibrate data.csv -o ro.json (as root: exit 0).
+    data, ro = tmp_path / "data.csv", tmp_path / "ro.json"
+    assert main(["simulate", "--seed", "1", "--points", "60", "-o", str(data)]) == 0
+    ro.write_text("{}")
+    os.chmod(ro, 0o444)
+    capsys.readouterr()
+    _refused(["calibrate", data, "-o", ro], capsys, f"-o {ro}", "is read-only")
+    assert ro.read_text() == "{}" and stat.S_IMODE(os.stat(ro).st_mode) == 0o444
+
+
+def test_a_file_writable_by_its_group_only_is_still_written(tmp_path, capsys):
+    # Some write bit set and os.access saying yes: written, bits kept (the rule is "no write
+    # bit for anyone", not "not writable by its owner").
+    out = tmp_path / "g.csv"
+    out.write_text("old")
+    os.chmod(out, 0o464)
+    if not os.access(out, os.W_OK):
+        pytest.skip("this user may not write a group-writable file it owns")
+    code, _, err = _run(["simulate", "--points", "20", "--seed", "1", "-o", out], capsys)
+    assert code == 0, err
+    assert out.read_text().startswith("# starcal") and stat.S_IMODE(os.stat(out).st_mode) == 0o464
 
 
 def test_read_only_file_is_refused_whoever_runs_the_test(tmp_path, capsys, monkeypatch):

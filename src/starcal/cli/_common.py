@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import TextIO
 
 from ..errors import InputError
-from ..io.atomic import atomic_path, file_kind, write_text
+from ..io.atomic import atomic_path, file_kind, read_only, write_text
 from ..model.sensor import Sensor, parse_resolution
 
 PathLike = str | os.PathLike
@@ -186,18 +186,19 @@ def check_outputs(inputs: Mapping[str, PathLike | None],
         if target.is_dir():
             raise InputError(f"{opt} {path}{via}: is a folder; give a file name")
         try:
-            mode = os.stat(target).st_mode
+            st = os.stat(target)
         except FileNotFoundError:
-            mode = None
+            st = None
         except OSError as e:
             raise InputError(f"{opt} {path}: {e.strerror or e}") from None
+        mode = None if st is None else st.st_mode
         kind = file_kind(mode) if mode is not None else None
         if kind is not None:
             hint = (f"; for standard output give {opt} - (then redirect it: {opt} - > {path})"
                     if opt in stdout else "")
             raise InputError(f"{opt} {path}{via}: is a {kind}, not a regular file; starcal "
                              f"writes only regular files{hint}")
-        if mode is not None and not os.access(target, os.W_OK):
+        if st is not None and read_only(target, st):  # mode 0444 even for root
             raise InputError(f"{opt} {path}{via}: is read-only; refusing to replace it")
         folder = target.parent
         if not folder.is_dir():

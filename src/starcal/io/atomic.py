@@ -8,7 +8,9 @@ What happens to the path that is written (as a careful Unix tool does it):
   a link to one, is refused: renaming over it would turn it into an ordinary file.
 - An existing file keeps its permission bits (and its owner and group, where the operating
   system lets this process set them).  A file this process may not write is refused, as the
-  shell's ``>`` refuses it, even though its folder would allow the rename.
+  shell's ``>`` refuses it, even though its folder would allow the rename; so is a file with
+  no write permission bit for anyone (mode ``0444``), even for root, whom ``os.access`` lets
+  write anything: a file made read-only on purpose is not replaced (:func:`read_only`).
 - Hard links are broken: the rename gives the path a new file, and the file's other names keep
   the old content (as ``sed -i``, ``rsync`` and most editors do).  Writing in place would keep
   the link but not the promise that an interrupted or failed write leaves the old file whole,
@@ -55,6 +57,16 @@ def file_kind(mode: int) -> str | None:
     return "special file"
 
 
+def read_only(path: str | os.PathLike, st: os.stat_result) -> bool:
+    """Whether an existing file ``path`` (its ``os.stat`` ``st``) is not to be replaced.
+
+    True where no one has a write permission bit (``st_mode & 0o222 == 0``: made read-only on
+    purpose; root's ``os.access`` would say "writable") or where ``os.access`` says this process
+    may not write it.
+    """
+    return not st.st_mode & 0o222 or not os.access(path, os.W_OK)
+
+
 def _stat(path: Path, shown: Path) -> os.stat_result | None:
     try:
         return os.stat(path)  # follows links; a FIFO is not opened, so this never blocks
@@ -93,7 +105,7 @@ def output_target(path: str | os.PathLike) -> Path:
         if kind is not None:
             raise InputError(f"cannot write {shown}{via}: it is a {kind}, not a regular file; "
                              "only regular files are written")
-        if not os.access(target, os.W_OK):
+        if read_only(target, st):
             raise InputError(f"cannot write {shown}{via}: it is read-only (no write "
                              "permission); refusing to replace it")
     folder = target.parent
