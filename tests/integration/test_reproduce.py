@@ -177,7 +177,11 @@ def test_unreachable_dask_scheduler_is_an_input_error():
 @pytest.mark.parametrize("argv, text", [
     (["--trials", "0"], "--trials must be at least 1"),
     (["--workers", "0"], "--workers must be at least 1"),
-    (["--methods", "nope"], "none of nope is registered"),
+    (["--methods", "nope"], "--methods: unknown method 'nope'; expected some of "
+     "woa-lm, lm, woa, two-step, li"),
+    # A typo beside a good name was a note ("'wao' ... skipped") and exit 0; compare exits 2.
+    (["--methods", "lm,wao", "--trials", "1", "--experiments", "guess"],
+     "--methods: unknown method 'wao'; expected some of woa-lm, lm, woa, two-step, li"),
     (["--experiments", "noise,bogus"], "unknown experiment 'bogus'"),
 ])
 def test_bad_options_exit_2_with_one_line(tmp_path, capsys, argv, text):

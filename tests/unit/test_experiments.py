@@ -58,14 +58,14 @@ def test_plan_rejects_bad_arguments(kw, text):
         plan(**args)
 
 
-def test_unregistered_methods_are_skipped_and_named():
-    run, skipped = resolve_methods(["lm", "no-such-method"])
-    assert run == ("lm",) and skipped == ("no-such-method",)
-    with pytest.raises(InputError, match="none of"):
-        resolve_methods(["no-such-method"])
-    run, skipped = resolve_methods(None)
-    assert set(run) | set(skipped) == {"woa-lm", "woa", "two-step", "li", "lm"}
-    assert all(m in METHODS for m in run)
+def test_an_unregistered_method_is_refused_listing_the_known_ones():
+    # Before, a typo was skipped with a note and the run went on without that method.
+    known = ", ".join(METHODS)
+    with pytest.raises(InputError, match=f"unknown method 'no-such-method'; expected some of "
+                       f"{known}$"):
+        resolve_methods(["lm", "no-such-method"])
+    assert resolve_methods(["lm", "woa", "lm"]) == ("lm", "woa")
+    assert set(resolve_methods(None)) == {"woa-lm", "woa", "two-step", "li", "lm"}
 
 
 def test_paper_values_are_the_endpoints_of_model_md():

@@ -30,8 +30,7 @@ def add_parser(sub) -> None:
                    help="run the trials on the Dask cluster at ADDRESS (tcp://host:8786); "
                    "needs pip install 'starcal[dask]'")
     p.add_argument("--methods", default=None, metavar="NAMES",
-                   help=f"comma-separated methods (default {','.join(DEFAULT_METHODS)}, "
-                   "where registered)")
+                   help=f"comma-separated methods (default {','.join(DEFAULT_METHODS)})")
     p.add_argument("--experiments", default=None, metavar="NAMES",
                    help="comma-separated subset of noise,size,table2,guess (default all)")
     p.set_defaults(run=run)
@@ -69,7 +68,7 @@ def check_size(trials: int, workers: int | None) -> None:
 
 
 def run(args) -> int:
-    from ..experiments import EXPERIMENTS, default_workers, reproduce
+    from ..experiments import EXPERIMENTS, default_workers, reproduce, resolve_methods
     from ..reports.experiments import check_folder, headline_check, write_outputs
 
     if args.trials < 1:
@@ -77,6 +76,7 @@ def run(args) -> int:
     workers = default_workers() if args.workers is None else args.workers
     if workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
+    methods = resolve_methods(_names(args.methods, "--methods"))  # a typo: exit 2, now
     experiments = _names(args.experiments, "--experiments") or list(EXPERIMENTS)
     check_outputs({}, {}, folders={"--out": args.out})  # before the long run, not after it
     check_folder(args.out)
@@ -84,7 +84,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     bar = ProgressBar()
     try:
-        res = reproduce(args.trials, args.seed, methods=_names(args.methods, "--methods"),
+        res = reproduce(args.trials, args.seed, methods=methods,
                         experiments=experiments, workers=workers, dask_address=args.dask,
                         progress=bar)
     finally:

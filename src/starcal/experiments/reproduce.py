@@ -52,7 +52,8 @@ class ReproduceResult:
     methods : tuple of str
         Methods run, in display order.
     skipped : tuple of str
-        Requested methods that are not registered (not run).
+        Always empty: an unknown method name is refused (:func:`resolve_methods`); kept so that
+        code reading it keeps working.
     headline : str
         The method whose curve is compared with the floor (WOA-LM, or LM until it exists).
     residual_map : dict or None
@@ -86,20 +87,22 @@ class ReproduceResult:
         return [r for r in self.rows if r["error"]]
 
 
-def resolve_methods(methods: Iterable[str] | None) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """(registered methods to run, requested names not registered).
+def resolve_methods(methods: Iterable[str] | None) -> tuple[str, ...]:
+    """The methods to run, each once, in the order given.
 
-    ``None`` asks for the paper's four methods and LM; unregistered ones are skipped (the
-    caller says so).  An explicitly requested unknown name is skipped the same way, but if
-    nothing is left that is an :class:`InputError`.
+    ``None`` asks for :data:`~starcal.experiments.paper.DEFAULT_METHODS` (the paper's methods
+    and LM: all registered).  A name that is not registered is an :class:`InputError` listing
+    the registered ones, as for ``compare --methods``: a typo must not silently drop a method
+    from a long run.
     """
     wanted = tuple(dict.fromkeys(DEFAULT_METHODS if methods is None else methods))
-    run = tuple(m for m in wanted if m in METHODS)
-    skipped = tuple(m for m in wanted if m not in METHODS)
-    if not run:
-        raise InputError(f"--methods: none of {', '.join(wanted) or '(none)'} is registered; "
-                         f"expected some of {', '.join(METHODS)}")
-    return run, skipped
+    unknown = [m for m in wanted if m not in METHODS]
+    if unknown:
+        raise InputError(f"--methods: unknown method {unknown[0]!r}; expected some of "
+                         f"{', '.join(METHODS)}")
+    if not wanted:
+        raise InputError(f"--methods: no method given; expected some of {', '.join(METHODS)}")
+    return wanted
 
 
 def headline_method(methods: Sequence[str]) -> str:
@@ -169,7 +172,7 @@ def reproduce(trials: int = 30, seed: int = 0, *, methods: Iterable[str] | None 
     -------
     ReproduceResult
     """
-    run, skipped = resolve_methods(methods)
+    run = resolve_methods(methods)
     tasks = plan(trials, seed, run, experiments)
     t0 = time.perf_counter()
     results = run_tasks(tasks, workers=workers, dask_address=dask_address,
@@ -182,10 +185,8 @@ def reproduce(trials: int = 30, seed: int = 0, *, methods: Iterable[str] | None 
         if head in r.residuals:
             residual_map = dict(r.residuals[head], method=head)
             break
-    notes = [f"method {m!r} is not registered in starcal.solvers.METHODS: skipped"
-             for m in skipped]
-    return ReproduceResult(rows, summarize(rows), run, skipped, head, residual_map, trials,
-                           seed, workers, elapsed, notes)
+    return ReproduceResult(rows, summarize(rows), run, (), head, residual_map, trials,
+                           seed, workers, elapsed, [])
 
 
 def _qmean(v: np.ndarray) -> float:
