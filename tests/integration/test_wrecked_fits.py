@@ -180,3 +180,60 @@ def test_sky_coordinates_in_radians_are_named(tmp_path, capsys):
     code, _, err = _cli(["calibrate-sky", p, "--resolution", "1024x768", "--model", "q1"],
                         capsys)
     assert code == 3 and "in radians?" in err
+
+
+SENSOR_U0_BOX = """\
+[sensor]
+pixel_size_mm = 0.0055
+resolution_px = [1024, 1024]
+focal_length_mm = 35.042
+
+[parameters]
+free = ["f", "u0", "v0", "q1", "q2", "p1", "p2", "phi1", "phi2", "phi3"]
+
+[parameters.bounds]
+u0 = [400, 600]
+"""
+
+
+@pytest.mark.parametrize("method", ["woa-lm", "lm"])
+def test_a_bound_that_blocks_the_fit_is_named(method, tmp_path, capsys):
+    # The paper's u0 is 988 px; a box u0 in [400, 600] keeps the fit 36 px RMS from it.
+    # woa-lm does not converge: before, its JSON said noise_like true, pinned [] and the message
+    # only "systematic residuals".  LM converges on the bound: before, the bounds were notes
+    # "within their scatter" (0.2 stderr), the stderr being scaled by the 36 px residuals.
+    data, toml = tmp_path / "data.csv", tmp_path / "sb.toml"
+    assert main(["simulate", "--seed", "1", "-o", str(data)]) == 0
+    toml.write_text(SENSOR_U0_BOX)
+    out = tmp_path / "sb.json"
+    code, _, err = _cli(["calibrate", data, "--sensor", toml, "--method", method, "--seed", "0",
+                         "-o", out], capsys)
+    assert code == 3
+    fit = json.loads(out.read_text())["fit"]
+    diag = fit["diagnosis"]
+    assert {"u0", "phi2"} <= set(diag["pinned"])
+    named = [c for c in diag["causes"] if "ended on the search box's bounds" in c]
+    assert len(named) == 1 and named[0].startswith("u0 = 600, ")
+    assert "rests on its bound" not in err
+    if method == "woa-lm":
+        assert fit["solver_converged"] is False and diag["noise_like"] is None
+        line = [ln for ln in err.splitlines() if "DID NOT CONVERGE" in ln]
+        assert len(line) == 1 and "u0 = 600, " in line[0] and "u0 = 600, " in fit["message"]
+        assert err.count("u0 = 600, ") == 1  # in the one line, not repeated as a warning
+    else:
+        assert fit["solver_converged"] is True and diag["noise_like"] is False
+        assert "NOT BELIEVABLE" in err
+
+
+def test_an_unconverged_fit_is_not_judged_noise_like():
+    # LM stopped after 2 iterations from the nominal values: not an optimum, so its residuals
+    # are not judged (noise_like None, whiteness NaN); the distortion it left on the box's
+    # bounds on the way (q1, q2) is named in the message all the same.
+    from starcal import calibrate
+
+    sim = simulate("paper", n_points=197, noise_px=0.04, seed=3)
+    r = calibrate(sim.data, "lm", sensor=sim.sensor, options={"max_iter": 2})
+    assert not r.converged and not r.success
+    assert r.diagnosis.noise_like is None and not r.diagnosis.judged
+    assert math.isnan(r.diagnosis.whiteness) and r.diagnosis.pinned == ("q1", "q2")
+    assert "q1 = " in r.message and "ended on the search box's bounds" in r.message

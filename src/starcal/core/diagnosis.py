@@ -24,10 +24,14 @@ them):
    binds: where the Gauss-Newton step with it released would go more than
    :data:`BOUND_BINDING` (3) stderr past it.  A parameter that merely sits there, within the
    scatter the data allow (noisy data, a term the data barely determine), gets a note.
-   Parameters whose box is the whole circle (φ3) are periodic, never bounded.
+   Parameters whose box is the whole circle (φ3) are periodic, never bounded.  After check 1
+   failed, with no outliers of check 2 to explain it, the stderr are scaled by residuals that
+   are not noise, so every parameter on a bound is then a cause: the bound may be what keeps
+   the fit from the optimum.
 
-Checks 1–3 judge a solver's *optimum*; after a fit that did not converge only the problem's
-hints are given.  Where a check fails the problem adds what it can tell about the likely cause
+Checks 1 and 2 judge a solver's *optimum*.  After a fit that did not converge ``noise_like`` is
+None (not judged), but check 3 still runs: a bound that excludes the optimum is a likely reason
+the fit did not converge, and is named; the problem's hints are given as notes.  Where a check fails the problem adds what it can tell about the likely cause
 (``problem.likely_causes``: angles in radians, right ascension in hours, a mirrored image).
 """
 
@@ -66,6 +70,8 @@ class Diagnosis:
     notes : tuple of str
         What is worth knowing but fails nothing (a parameter resting on a bound that does not
         bind; the problem's hints after a fit that did not converge).
+    judged : bool
+        The fit converged, so checks 1 and 2 ran (False: only check 3 did).
     """
 
     whiteness: float
@@ -73,11 +79,13 @@ class Diagnosis:
     pinned: tuple[str, ...]
     causes: tuple[str, ...]
     notes: tuple[str, ...] = ()
+    judged: bool = True
 
     @property
-    def noise_like(self) -> bool:
-        """No check failed."""
-        return not self.causes
+    def noise_like(self) -> bool | None:
+        """No check failed; None for a fit that did not converge (its residuals are not those
+        of an optimum, so they are not judged; ``null`` in the calibration JSON)."""
+        return None if not self.judged else not self.causes
 
 
 def diagnose(problem, result, *, solved=None, refit=None, polish=None) -> Diagnosis:
@@ -101,7 +109,11 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None) -> Diagno
     notes: list[str] = []
     shift = math.nan
     if not result.converged:
-        return Diagnosis(math.nan, shift, (), (), tuple(problem.likely_causes(result)))
+        # Not an optimum: checks 1 and 2 would judge residuals the solver did not finish with.
+        # A bound that excludes the optimum may be why it did not converge: check 3 names it.
+        pinned = _pinned(problem, result, solved or problem, causes, notes, optimum=False)
+        return Diagnosis(math.nan, shift, pinned, tuple(causes),
+                         tuple(notes) + tuple(problem.likely_causes(result)), judged=False)
     w = residual_whiteness(problem, result)
     if w < WHITENESS_MIN:
         better = polish(result.x) if polish is not None else None
@@ -114,6 +126,9 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None) -> Diagno
         else:
             causes.append(f"the residuals are systematic, not noise (whiteness {w:.2f} < "
                           f"{WHITENESS_MIN:g}): the model does not describe the data")
+    # Residuals that are not noise scale the stderr of check 3 too: it cannot then tell a bound
+    # that binds from one the data leave alone (unless outliers explain them, below).
+    systematic = bool(causes)
     # The Cauchy refinement asks whether a few points decide the answer: after a least-squares
     # fit with flagged points, or one already found wanting (whose outliers may hide in a
     # wrong answer's large residuals).
@@ -133,7 +148,8 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None) -> Diagno
                 causes.append(f"{len(robust.outliers)} outlier(s) ({listed}) pull this "
                               f"least-squares fit: {worst} moves by {shift:.1f} stderr when "
                               "they are down-weighted; remove them or use --loss cauchy")
-    pinned = _pinned(problem, result, solved or problem, causes, notes)
+                systematic = False  # the outliers are the cause to fix first
+    pinned = _pinned(problem, result, solved or problem, causes, notes, optimum=not systematic)
     if causes:
         causes += list(problem.likely_causes(result))
     return Diagnosis(w, shift, pinned, tuple(causes), tuple(notes))
@@ -154,8 +170,15 @@ def residual_whiteness(problem, result) -> float:
     return whiteness(e, nn)
 
 
-def _pinned(problem, result, solved, causes: list[str], notes: list[str]) -> tuple[str, ...]:
-    """Check 3: parameters on their bounds, binding (a cause) or resting (a note)."""
+def _pinned(problem, result, solved, causes: list[str], notes: list[str], *,
+            optimum: bool = True) -> tuple[str, ...]:
+    """Check 3: parameters on their bounds, binding (a cause) or resting (a note).
+
+    Away from a noise-like optimum (``optimum=False``: a fit that did not converge, or whose
+    residuals failed check 1 without outliers to blame) the stderr are scaled by residuals that
+    are not noise, so "within the scatter" means nothing: every parameter on a bound is named
+    in one cause.
+    """
     x = np.asarray(result.x)
     lo, hi = np.asarray(problem.lower), np.asarray(problem.upper)
     # An angle whose box is a whole turn (φ3) has no bound at all.
@@ -164,6 +187,13 @@ def _pinned(problem, result, solved, causes: list[str], notes: list[str]) -> tup
     on = np.flatnonzero(((x <= lo) | (x >= hi)) & ~periodic)
     if not on.size:
         return ()
+    names = problem.free_names
+    if not optimum:
+        causes.append(", ".join(f"{names[i]} = {x[i]:.6g}" for i in on)
+                      + " ended on the search box's bounds, with residuals that are not "
+                      "noise: a bound that excludes the optimum may be what stops the fit there "
+                      "(widen the bounds, or check the nominal values and the data)")
+        return tuple(names[i] for i in on)
     past = _released_step(solved, x, result.jac)
     binding, resting = [], []
     for i in on:
@@ -171,7 +201,6 @@ def _pinned(problem, result, solved, causes: list[str], notes: list[str]) -> tup
         # Jacobian (block problems) the step is unknown, and the bound counts as binding.
         beyond = math.inf if past is None else past[i] if x[i] >= hi[i] else -past[i]
         (binding if not beyond <= BOUND_BINDING else resting).append((i, beyond))
-    names = problem.free_names
     if binding:
         causes.append(", ".join(f"{names[i]} = {x[i]:.6g}" for i, _ in binding)
                       + " ended on the search box's bounds, which bind (the data put the optimum"

@@ -113,7 +113,13 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
 
     diag = diagnose(problem, result, solved=solved, refit=refit,
                     polish=None if record.ends_in_lm or loss != "linear" else polish)
-    warnings = result.warnings + diag.notes + diag.causes
+    warnings = result.warnings + diag.notes
+    if not diag.judged:
+        # Did not converge: the message says so already; parameters on bounds are named in it
+        # (once: not among the warnings too).
+        message = "; ".join((result.message,) + diag.causes)
+        return dataclasses.replace(result, diagnosis=diag, message=message, warnings=warnings)
+    warnings += diag.causes
     if diag.noise_like:
         return dataclasses.replace(result, diagnosis=diag, warnings=warnings)
     failed = result.success

@@ -13,7 +13,8 @@ Further keys written by :func:`from_result` (extensions of version 1; readers ig
 do not know): ``sensor.focal_length_nominal_mm``; in ``fit`` the kind of data (``kind``:
 ``"lab"`` or ``"sky"``), ``rms_arcsec``; ``converged`` means the calibration can be used: the
 solver converged (``solver_converged``) *and* the answer passed the checks of
-:mod:`starcal.core.diagnosis` (``diagnosis``: whiteness, shift under a robust loss, pinned
+:mod:`starcal.core.diagnosis` (``diagnosis``: ``noise_like``, null for a fit that did not
+converge, whose residuals are not judged; whiteness, shift under a robust loss, pinned
 parameters, causes); the solver's status, message and counts, the seed of its
 random numbers (``seed``), the weights (``weights``) and residual scale (``sigma_px`` in px, or
 ``residual_scale``, dimensionless, for a fit weighted by given σ), ``noise_px``, the loss
