@@ -3,8 +3,8 @@
 Calibrate a star sensor from turntable data (lab CSV, MODEL.md §8).  Prints the parameter table
 (value ± stderr) and the RMS; writes the calibration JSON.  Exit code 2 for bad input, 3 when
 the calibration did not converge or is not believable (systematic residuals, outliers that
-decide the answer, parameters on their bounds: the JSON is still written, marked "converged":
-false).  Positions whose residual exceeds t(N) robust σ are listed as outliers (and in the
+decide the answer, parameters on their bounds, residuals far above a stated --noise: the JSON is
+still written, marked "converged": false).  Positions whose residual exceeds t(N) robust σ are listed as outliers (and in the
 JSON), t chosen so that pure noise has any position flagged with probability 0.01 (t ≈ 4.6 at
 60-200 positions); --loss huber or cauchy keeps them from pulling the fit.
 """
@@ -14,10 +14,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..calibration import Calibration
+from ..core.diagnosis import NOISE_FALSE_ALARM
 from ..core.robust import FALSE_ALARM_RATE, LOSSES
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
-from ..lab.fit import calibrate
+from ..lab.fit import calibrate, stated_noise
 from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
 from ..solvers import METHODS, describe, get_method
@@ -53,7 +54,10 @@ def add_parser(sub) -> None:
                    help="seed for randomised methods (default: one drawn and written in the "
                    "JSON)")
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
-                   help="known centroid σ, px: prints the statistical floor beside the RMS")
+                   help="known centroid σ per frame and axis, px (a position averaging n_frames "
+                   "frames has σ/√n): prints the statistical floor beside the RMS, and a fit "
+                   "whose residuals are far above it is not believable (exit 3; χ² bound at a "
+                   f"false-alarm rate of {NOISE_FALSE_ALARM:g} per calibration)")
     p.add_argument("--free", default=None, metavar="NAMES",
                    help="comma-separated parameters to estimate (default "
                    f"{','.join(DEFAULT_FREE)}; also {', '.join(n for n in PARAMETER_NAMES if n not in DEFAULT_FREE)})")
@@ -100,7 +104,8 @@ def _run(args, out) -> int:
     options = get_method(args.method).with_lm_options(
         {}, {"ftol": args.ftol} if args.ftol is not None else {})
     res = calibrate(data, args.method, sensor=sensor, parameters=params, free=free,
-                    seed=args.seed, options=options, loss=args.loss, loss_scale=args.loss_scale)
+                    seed=args.seed, options=options, loss=args.loss, loss_scale=args.loss_scale,
+                    noise_px=args.noise)
     cv = None
     if args.cv is not None:
         from ..lab.validation import cross_validate
@@ -112,9 +117,15 @@ def _run(args, out) -> int:
     print()
     print(res.summary())
     if args.noise is not None:
-        fl = statistical_floor(args.noise, res.n_points, res.n_free)
-        print(f"statistical floor at σ = {args.noise:g} px: {fl:.5f} px; RMS / floor = "
+        # The same σ per position as the diagnosis's χ² test: σ/√n_frames where frames are
+        # counted (a mean of 30 frames is √30 less noisy than --noise).
+        noise = stated_noise(data, args.noise)
+        fl = statistical_floor(noise.rms_sigma_px, res.n_points, res.n_free)
+        print(f"statistical floor at σ = {noise.label}: {fl:.5f} px; RMS / floor = "
               f"{res.rms_px / fl:.4f}")
+        test = res.diagnosis.noise_test if res.diagnosis is not None else None
+        if test is not None:
+            print(f"noise test: {test.describe()}")
     print_pointing(res)
     if res.loss != "linear":
         print(f"loss {res.loss}, scale {res.loss_scale:.4g} px")

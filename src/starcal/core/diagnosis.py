@@ -25,13 +25,22 @@ them):
    :data:`BOUND_BINDING` (3) stderr past it.  A parameter that merely sits there, within the
    scatter the data allow (noisy data, a term the data barely determine), gets a note.
    Parameters whose box is the whole circle (φ3) are periodic, never bounded.  After check 1
-   failed, with no outliers of check 2 to explain it, the stderr are scaled by residuals that
-   are not noise, so every parameter on a bound is then a cause: the bound may be what keeps
-   the fit from the optimum.
+   or 4 failed, with no outliers of check 2 to explain it, the stderr are scaled by residuals
+   that are not noise, so every parameter on a bound is then a cause: the bound may be what
+   keeps the fit from the optimum.
+4. **Where the centroid noise is stated, do the residuals match it?**  With σ_i the stated
+   σ of point i (``calibrate --noise``: the per-frame σ over √n_frames), ``χ² = Σ |r_i|² / σ_i²``
+   over the unflagged points follows χ²(2N − P) at the least-squares optimum of honest data.
+   Above its upper :data:`NOISE_FALSE_ALARM` (10⁻³) quantile the fit fails: the model does not
+   describe the data, the method stops short, or the noise is larger than stated (at 2N − P =
+   384 the bound is χ²/dof = 1.24, RMS / floor = 1.11).  Below the lower 10⁻³ quantile the
+   residuals are far below the stated noise: a note only (the noise is smaller than stated;
+   nothing is wrong with the fit for that).  Honest data fail with probability 10⁻³ per
+   calibration.
 
-Checks 1 and 2 judge a solver's *optimum*.  After a fit that did not converge ``noise_like`` is
-None (not judged), but check 3 still runs: a bound that excludes the optimum is a likely reason
-the fit did not converge, and is named; the problem's hints are given as notes.  Where a check fails the problem adds what it can tell about the likely cause
+Checks 1–4 judge a solver's *optimum*.  After a fit that did not converge ``noise_like`` is None
+(not judged), but check 3 still runs: a bound that binds is a likely reason the fit did not
+converge, and is named; the problem's hints are given as notes.  Where a check fails the problem adds what it can tell about the likely cause
 (``problem.likely_causes``: angles in radians, right ascension in hours, a mirrored image).
 """
 
@@ -50,6 +59,88 @@ MIN_POINTS = 30
 ROBUST_SHIFT_MAX = 3.0
 #: A bound binds where the released Gauss-Newton step goes this many stderr past it.
 BOUND_BINDING = 3.0
+#: Chance that honest data at the stated noise fail check 4 (per calibration), and the chance
+#: of the note for residuals far below it.
+NOISE_FALSE_ALARM = 1e-3
+
+
+@dataclass(frozen=True)
+class StatedNoise:
+    """The centroid noise a user states: what check 4 holds the residuals against.
+
+    Attributes
+    ----------
+    sigma_px : ndarray, shape (N,)
+        Per-axis σ of each point's centroid, px.
+    label : str
+        How messages give it (``"0.04 px"``, ``"0.04 px per frame (0.0073 px per position,
+        30 frames)"``).
+    """
+
+    sigma_px: np.ndarray
+    label: str
+
+    @classmethod
+    def per_frame(cls, sigma_px: float, n_points: int, n_frames=None) -> "StatedNoise":
+        """σ per frame and axis; a point that averages ``n_frames[i]`` frames has σ/√n_i.
+
+        Parameters
+        ----------
+        sigma_px : float
+            Stated per-frame σ, px (finite, > 0).
+        n_points : int
+        n_frames : array_like of int, shape (N,), optional
+            Frames averaged into each point (default one each).
+        """
+        n = np.ones(n_points) if n_frames is None else np.asarray(n_frames, dtype=float)
+        sig = float(sigma_px) / np.sqrt(n)
+        label = f"{sigma_px:g} px"
+        if (n > 1).any():
+            eff = float(np.sqrt(np.mean(sig ** 2)))  # what the floor uses
+            frames = f"{int(n[0])} frames" if np.ptp(n) == 0 else (
+                f"{int(n.min())}-{int(n.max())} frames")
+            label += f" per frame ({eff:.4g} px per position, {frames})"
+        return cls(sig, label)
+
+    @property
+    def rms_sigma_px(self) -> float:
+        """Quadratic mean of the points' σ: the σ of the statistical floor."""
+        return float(np.sqrt(np.mean(self.sigma_px ** 2)))
+
+
+@dataclass(frozen=True)
+class NoiseTest:
+    """Check 4's numbers: the residuals' χ² against the stated noise.
+
+    Attributes
+    ----------
+    label : str
+        The stated noise (:attr:`StatedNoise.label`).
+    chi2 : float
+        ``Σ |r_i|² / σ_i²`` over the unflagged points.
+    dof : int
+        ``2 N_in − P``.
+    lower, upper : float
+        The χ²(dof) quantiles at :data:`NOISE_FALSE_ALARM` and 1 − it.
+    """
+
+    label: str
+    chi2: float
+    dof: int
+    lower: float
+    upper: float
+
+    @property
+    def implied_sigma_ratio(self) -> float:
+        """``sqrt(χ² / dof)``: the residuals' noise over the stated one (≈ 1 when right)."""
+        return math.sqrt(self.chi2 / self.dof)
+
+    def describe(self) -> str:
+        """One clause: χ², its degrees of freedom and the bound passed or crossed."""
+        return (f"χ² = {self.chi2:.1f} on {self.dof} degrees of freedom (χ²/dof "
+                f"{self.chi2 / self.dof:.3f}; noise-like within [{self.lower:.1f}, "
+                f"{self.upper:.1f}] at a false-alarm rate of {NOISE_FALSE_ALARM:g} per "
+                "calibration)")
 
 
 @dataclass(frozen=True)
@@ -69,9 +160,12 @@ class Diagnosis:
         One sentence per failed check, with the likely cause where the problem can tell.
     notes : tuple of str
         What is worth knowing but fails nothing (a parameter resting on a bound that does not
-        bind; the problem's hints after a fit that did not converge).
+        bind; residuals far below the stated noise; the problem's hints after a fit that did
+        not converge).
     judged : bool
-        The fit converged, so checks 1 and 2 ran (False: only check 3 did).
+        The fit converged, so checks 1, 2 and 4 ran (False: only check 3 did).
+    noise_test : NoiseTest or None
+        Check 4's numbers, where a noise was stated and the fit converged.
     """
 
     whiteness: float
@@ -80,6 +174,7 @@ class Diagnosis:
     causes: tuple[str, ...]
     notes: tuple[str, ...] = ()
     judged: bool = True
+    noise_test: NoiseTest | None = None
 
     @property
     def noise_like(self) -> bool | None:
@@ -88,7 +183,8 @@ class Diagnosis:
         return None if not self.judged else not self.causes
 
 
-def diagnose(problem, result, *, solved=None, refit=None, polish=None) -> Diagnosis:
+def diagnose(problem, result, *, solved=None, refit=None, polish=None,
+             noise: StatedNoise | None = None) -> Diagnosis:
     """Run the checks of the module docstring on ``result``, a fit of ``problem``.
 
     Parameters
@@ -103,29 +199,55 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None) -> Diagno
         None).
     polish : callable, optional
         ``polish(x0) -> CalibrationResult``: LM from the answer, for a method that does not end
-        in LM (check 1's second part).
+        in LM (checks 1 and 4: is it the method that stops short?).
+    noise : StatedNoise, optional
+        The centroid noise the user states, for check 4 (skipped when None).
     """
     causes: list[str] = []
     notes: list[str] = []
     shift = math.nan
     if not result.converged:
-        # Not an optimum: checks 1 and 2 would judge residuals the solver did not finish with.
-        # A bound that excludes the optimum may be why it did not converge: check 3 names it.
+        # Not an optimum: checks 1, 2 and 4 would judge residuals the solver did not finish
+        # with.  A bound that binds may be why it did not converge, so check 3 still names it.
         pinned = _pinned(problem, result, solved or problem, causes, notes, optimum=False)
         return Diagnosis(math.nan, shift, pinned, tuple(causes),
                          tuple(notes) + tuple(problem.likely_causes(result)), judged=False)
+    polished: list = []
+
+    def better():  # LM from the method's answer, computed once for checks 1 and 4
+        if not polished:
+            polished.append(polish(result.x) if polish is not None else None)
+        return polished[0]
+
     w = residual_whiteness(problem, result)
     if w < WHITENESS_MIN:
-        better = polish(result.x) if polish is not None else None
-        if better is not None and residual_whiteness(problem, better) >= WHITENESS_MIN \
-                and better.rms_px < result.rms_px:
+        b = better()
+        if b is not None and residual_whiteness(problem, b) >= WHITENESS_MIN \
+                and b.rms_px < result.rms_px:
             causes.append(f"the residuals are systematic (whiteness {w:.2f} < {WHITENESS_MIN:g}) "
                           f"because method {result.method} stops short of the least-squares "
-                          f"optimum: LM from its answer reaches RMS {better.rms_px:.4g} px (from "
+                          f"optimum: LM from its answer reaches RMS {b.rms_px:.4g} px (from "
                           f"{result.rms_px:.4g}) with noise-like residuals; use woa-lm or lm")
         else:
             causes.append(f"the residuals are systematic, not noise (whiteness {w:.2f} < "
                           f"{WHITENESS_MIN:g}): the model does not describe the data")
+    test = None if noise is None else noise_test(result, noise)
+    if test is not None and test.chi2 > test.upper:
+        b = better()
+        bt = None if b is None else noise_test(b, noise)
+        if bt is not None and bt.chi2 <= bt.upper:
+            causes.append(f"the residuals are far above the stated noise σ = {test.label} "
+                          f"because method {result.method} stops short of the least-squares "
+                          f"optimum: {test.describe()}, while LM from its answer reaches RMS "
+                          f"{b.rms_px:.4g} px (from {result.rms_px:.4g}), within the stated "
+                          "noise; use woa-lm or lm")
+        else:
+            causes.append(f"the residuals are far above the stated noise σ = {test.label}: "
+                          f"{test.describe()}: the model does not describe the data, or the "
+                          "noise is larger than stated")
+    elif test is not None and test.chi2 < test.lower:
+        notes.append(f"the residuals are far below the stated noise σ = {test.label}: "
+                     f"{test.describe()}: the noise is smaller than stated")
     # Residuals that are not noise scale the stderr of check 3 too: it cannot then tell a bound
     # that binds from one the data leave alone (unless outliers explain them, below).
     systematic = bool(causes)
@@ -152,7 +274,23 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None) -> Diagno
     pinned = _pinned(problem, result, solved or problem, causes, notes, optimum=not systematic)
     if causes:
         causes += list(problem.likely_causes(result))
-    return Diagnosis(w, shift, pinned, tuple(causes), tuple(notes))
+    return Diagnosis(w, shift, pinned, tuple(causes), tuple(notes), noise_test=test)
+
+
+def noise_test(result, noise: StatedNoise) -> NoiseTest | None:
+    """Check 4's χ² of ``result``'s unflagged pixel residuals against ``noise`` (None where
+    there are no more residuals than free parameters)."""
+    from scipy.stats import chi2 as chi2_dist
+
+    keep = ~result.flagged
+    dof = 2 * int(np.count_nonzero(keep)) - int(result.n_free)
+    if dof < 1:
+        return None
+    r = np.asarray(result.residuals)[keep]
+    s = np.broadcast_to(np.asarray(noise.sigma_px, dtype=float), keep.shape)[keep]
+    chi2 = float(np.sum(np.sum(r * r, axis=1) / (s * s)))
+    return NoiseTest(noise.label, chi2, dof, float(chi2_dist.ppf(NOISE_FALSE_ALARM, dof)),
+                     float(chi2_dist.isf(NOISE_FALSE_ALARM, dof)))
 
 
 def residual_whiteness(problem, result) -> float:
@@ -175,9 +313,8 @@ def _pinned(problem, result, solved, causes: list[str], notes: list[str], *,
     """Check 3: parameters on their bounds, binding (a cause) or resting (a note).
 
     Away from a noise-like optimum (``optimum=False``: a fit that did not converge, or whose
-    residuals failed check 1 without outliers to blame) the stderr are scaled by residuals that
-    are not noise, so "within the scatter" means nothing: every parameter on a bound is named
-    in one cause.
+    residuals failed check 1 or 4 without outliers to blame) the stderr are scaled by residuals that are not noise, so
+    "within the scatter" means nothing: every parameter on a bound is named in one cause.
     """
     x = np.asarray(result.x)
     lo, hi = np.asarray(problem.lower), np.asarray(problem.upper)
@@ -234,5 +371,5 @@ def _released_step(solved, x, J) -> np.ndarray | None:
         return step / np.sqrt(var)
 
 
-__all__ = ["BOUND_BINDING", "Diagnosis", "MIN_POINTS", "ROBUST_SHIFT_MAX", "WHITENESS_MIN",
-           "diagnose"]
+__all__ = ["BOUND_BINDING", "Diagnosis", "MIN_POINTS", "NOISE_FALSE_ALARM", "NoiseTest",
+           "ROBUST_SHIFT_MAX", "StatedNoise", "WHITENESS_MIN", "diagnose", "noise_test"]

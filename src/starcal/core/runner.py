@@ -21,7 +21,7 @@ from ..errors import InputError
 from ..solvers import METHODS, get_method, lm
 from . import robust
 from .checks import resolve_seed
-from .diagnosis import diagnose
+from .diagnosis import StatedNoise, diagnose
 from .problem import CalibrationProblem
 from .result import CalibrationResult, build_result
 
@@ -30,7 +30,8 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         seed: int | None = None, options: Mapping[str, Any] | None = None,
         loss: str = "linear", loss_scale: float | None = None,
         weight_source: str | None = None, notes: tuple[str, ...] = (),
-        check: bool = True, uncertainties: bool = True) -> CalibrationResult:
+        check: bool = True, uncertainties: bool = True,
+        noise: StatedNoise | None = None) -> CalibrationResult:
     """Solve ``problem`` with ``method`` and wrap the answer.
 
     Parameters
@@ -62,6 +63,10 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
     uncertainties : bool
         Compute the covariance (False: stderr and covariance are NaN; for fits whose answer
         alone is used, such as cross-validation's training fits).
+    noise : StatedNoise, optional
+        The centroid noise the user states: the diagnosis holds the residuals against it (a
+        fit far above it is not a success).  Without it, woa-lm's option ``noise_px`` (in
+        residual units, px × weight, as its acceptance test reads it) is used where given.
 
     Raises
     ------
@@ -111,8 +116,14 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
     def polish(x):  # LM from a method's answer: does the method stop short?
         return run(problem, "lm", x0=x, weight_source=weight_source, check=False)
 
+    if noise is None and opts.get("noise_px") is not None:
+        # The solver was told the noise; an answer far above it must not pass as a success.
+        w = np.asarray(problem.weights, dtype=float)
+        noise = StatedNoise(float(opts["noise_px"]) / w, f"{opts['noise_px']:g} px" + (
+            "" if np.all(w == 1) else " (option noise_px, in weighted residual units)"))
     diag = diagnose(problem, result, solved=solved, refit=refit,
-                    polish=None if record.ends_in_lm or loss != "linear" else polish)
+                    polish=None if record.ends_in_lm or loss != "linear" else polish,
+                    noise=noise)
     warnings = result.warnings + diag.notes
     if not diag.judged:
         # Did not converge: the message says so already; parameters on bounds are named in it

@@ -15,7 +15,8 @@ do not know): ``sensor.focal_length_nominal_mm``; in ``fit`` the kind of data (`
 solver converged (``solver_converged``) *and* the answer passed the checks of
 :mod:`starcal.core.diagnosis` (``diagnosis``: ``noise_like``, null for a fit that did not
 converge, whose residuals are not judged; whiteness, shift under a robust loss, pinned
-parameters, causes); the solver's status, message and counts, the seed of its
+parameters, causes, and ``noise_test`` where a noise was stated: its χ², degrees of freedom,
+bounds and false-alarm rate); the solver's status, message and counts, the seed of its
 random numbers (``seed``), the weights (``weights``) and residual scale (``sigma_px`` in px, or
 ``residual_scale``, dimensionless, for a fit weighted by given σ), ``noise_px``, the loss
 (``loss``, ``loss_scale_px``), ``robust_sigma_px`` and ``bic``; ``units`` (each parameter's
@@ -62,6 +63,16 @@ _REQUIRED = PINHOLE + DISTORTION
 
 
 # -- writing ----------------------------------------------------------------------------------
+def _noise_test(test) -> dict[str, Any] | None:
+    """The stated-noise test of the diagnosis (check 4), or None where no noise was stated."""
+    if test is None:
+        return None
+    from ..core.diagnosis import NOISE_FALSE_ALARM
+
+    return {"stated_noise": test.label, "chi2": test.chi2, "dof": test.dof,
+            "lower": test.lower, "upper": test.upper, "false_alarm_rate": NOISE_FALSE_ALARM}
+
+
 def from_result(result, *, cv=None, selection=None) -> "Calibration":
     """The :class:`~starcal.calibration.Calibration` a :class:`~starcal.core.result.CalibrationResult`
     found, lab or sky, with its cross-validation and model selection where given.
@@ -83,7 +94,7 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
            "diagnosis": None if diag is None else {
                "noise_like": diag.noise_like, "whiteness": diag.whiteness,
                "robust_shift_stderr": diag.robust_shift, "pinned": list(diag.pinned),
-               "causes": list(diag.causes)},
+               "causes": list(diag.causes), "noise_test": _noise_test(diag.noise_test)},
            "status": result.status,
            "message": result.message, "n_free": result.n_free,
            "seed": int(seed) if seed is not None else None,

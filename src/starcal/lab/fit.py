@@ -9,6 +9,7 @@ import numpy as np
 
 from ..core.checks import (check_equations, check_finite, check_on_detector, check_sigma,
                            default_weights, spread_in_two_dimensions)
+from ..core.diagnosis import StatedNoise
 from ..core.result import CalibrationResult
 from ..core.runner import run
 from ..errors import InputError
@@ -23,7 +24,7 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
               parameters: Parameters | None = None, free: Iterable[str] | None = None,
               seed: int | None = None, weights: Any = None,
               options: Mapping[str, Any] | None = None, loss: str = "linear",
-              loss_scale: float | None = None) -> CalibrationResult:
+              loss_scale: float | None = None, noise_px: float | None = None) -> CalibrationResult:
     """Calibrate a star sensor from turntable data.
 
     Parameters
@@ -54,6 +55,11 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     loss_scale : float, optional
         Robust loss scale in px (default: 1.345 (huber) or 2.385 (cauchy) robust σ of a
         preliminary least-squares fit; :data:`starcal.core.robust.DEFAULT_SCALE_SIGMAS`).
+    noise_px : float, optional
+        The known centroid σ per frame and axis, px (a position averaging n frames has
+        σ/√n).  The residuals are then held against it (χ² at a false-alarm rate of
+        :data:`~starcal.core.diagnosis.NOISE_FALSE_ALARM` per calibration): a fit far above
+        it is not a success.
 
     Returns
     -------
@@ -63,8 +69,10 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     ------
     InputError
         Unknown method, too few points, points behind the sensor or off the detector,
-        duplicate positions, a degenerate layout.
+        duplicate positions, a degenerate layout; a ``noise_px`` that is not finite and > 0.
     """
+    if noise_px is not None and not (math.isfinite(noise_px) and noise_px > 0):
+        raise InputError(f"noise_px must be a finite number of px > 0, got {noise_px!r}")
     sensor = sensor or Sensor()
     params = parameters if parameters is not None else Parameters.nominal(sensor)
     if free is not None:
@@ -73,7 +81,15 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     weights, weight_source = default_weights(data, weights)
     problem = LabProblem(data, params, weights, sensor=sensor)
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
-               weight_source=weight_source)
+               weight_source=weight_source, noise=stated_noise(data, noise_px))
+
+
+def stated_noise(data: LabData, noise_px: float | None) -> StatedNoise | None:
+    """The per-position σ of a per-frame ``noise_px`` (σ/√n_frames where the data count
+    frames), or None."""
+    if noise_px is None:
+        return None
+    return StatedNoise.per_frame(noise_px, len(data), data.n_frames)
 
 
 def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
@@ -123,4 +139,4 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
                          "a calibration needs positions spread over the detector in both axes")
 
 
-__all__ = ["calibrate", "check_lab_data"]
+__all__ = ["calibrate", "check_lab_data", "stated_noise"]
