@@ -16,7 +16,7 @@ import numpy as np
 from .core.result import CalibrationResult
 from .errors import InputError
 from .lab.data import LabData
-from .lab.fit import calibrate
+from .lab.fit import calibrate, stated_noise
 from .metrics import statistical_floor
 from .model.parameters import Parameters
 from .model.sensor import Sensor
@@ -78,6 +78,8 @@ class Comparison:
         (the residual noise of the lowest-cost answer, which then has RMS/floor = 1 by
         construction: the other rows read as ratios to the best fit).
     n_points, n_free : int
+    sigma_label : str
+        The given σ as stated (per frame, with the per-position value it implies), or "".
     """
 
     rows: list[ComparisonRow]
@@ -86,6 +88,7 @@ class Comparison:
     floor_source: str
     n_points: int
     n_free: int
+    sigma_label: str = ""
 
 
 def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor | None = None,
@@ -104,8 +107,10 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
     seed : int or None
         The same seed for every randomised method.
     noise_px : float, optional
-        Known centroid σ, px, for the floor.  Without it the file's ``sigma_px`` is used, and
-        without that σ is estimated from the best fit.
+        Known centroid σ of one frame, px, as for :func:`~starcal.lab.fit.calibrate` (a
+        position that averages ``n`` frames has σ/√n): the floor's σ, and every method's
+        results are held against it (a fit far above it is not believable).  Without it the
+        file's ``sigma_px`` is used, and without that σ is estimated from the best fit.
     options : mapping of method -> mapping, optional
         Solver options per method.
 
@@ -124,10 +129,13 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
         raise InputError(f"noise must be a positive number of px, got {noise_px!r}")
     options = dict(options or {})
     results = [calibrate(data, m, sensor=sensor, parameters=parameters, free=free, seed=seed,
-                         weights=weights, options=options.get(m)) for m in methods]
+                         weights=weights, options=options.get(m), noise_px=noise_px)
+               for m in methods]
     n, p = results[0].n_points, results[0].n_free
+    label = ""
     if noise_px is not None:
-        sigma, source = float(noise_px), "given"
+        stated = stated_noise(data, noise_px)
+        sigma, source, label = stated.rms_sigma_px, "given", stated.label
     elif data.sigma is not None:
         sigma, source = float(np.sqrt(np.mean(data.sigma ** 2))), "data"
     else:
@@ -139,7 +147,7 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
     rows = [ComparisonRow(r.method, r.rms_px, r.rms_px / floor if floor > 0 else math.inf, r.time_s,
                           r.nfev, r.njev, r.converged, r.success, r.message, r)
             for r in results]
-    return Comparison(rows, floor, sigma, source, n, p)
+    return Comparison(rows, floor, sigma, source, n, p, label)
 
 
 def format_table(comp: Comparison) -> str:
@@ -152,7 +160,7 @@ def format_table(comp: Comparison) -> str:
                 "NO" if _RECORDS[r.method].claims_convergence else "no (budget spent)")
         lines.append(f"{r.method:<9} {r.rms:10.5f} {r.rms_over_floor:10.4f} "
                      f"{r.time_s * 1e3:9.1f} {r.nfev:7d} {r.njev:9d}  {conv}")
-    src = {"given": "the given σ",
+    src = {"given": f"the given σ = {comp.sigma_label}" if comp.sigma_label else "the given σ",
            "data": "the file's sigma_px",
            "estimated": "σ estimated from the best fit (so the best row reads 1 by "
                         "construction; give --noise for the true floor)"}[comp.floor_source]

@@ -149,3 +149,21 @@ def test_positions_with_different_frame_counts_pass_at_their_own_sigma():
             assert "1-30 frames" in r.diagnosis.noise_test.label
             assert not calibrate(d, "lm", sensor=sim.sensor, noise_px=0.04 / 1.3).success
     assert fails == 0
+
+
+def test_compare_reads_noise_as_calibrate_does(seed1, tmp_path, capsys):
+    """compare --noise: σ of one frame too (it took it per position: RMS / floor 0.18 on honest
+    30-frame means), and each method is held against it (two-step's χ² 775 on 384 dof)."""
+    code, out, err = _cli(["compare", seed1, "--noise", "0.04", "--methods", "lm,two-step"],
+                          capsys)
+    assert code == 0
+    rows = {line.split()[0]: line for line in out.splitlines() if line[:3] in ("lm ", "two")}
+    assert rows["two-step"].endswith("not believable") and "far above the stated noise" in err
+    assert rows["lm"].endswith("yes")
+    frames = tmp_path / "avg30.csv"
+    assert main(["simulate", "--frames", "30", "--seed", "1", "-o", str(frames)]) == 0
+    code, out, _ = _cli(["compare", frames, "--noise", "0.04", "--methods", "lm"], capsys)
+    ratio = float(next(line for line in out.splitlines() if line.startswith("lm ")).split()[2])
+    # RMS / floor of honest data: sd about 1 / sqrt(2 (2N − P)) = 0.036; bound 4 sd.
+    assert abs(ratio - 1) < 4 * 0.036, out
+    assert "0.04 px per frame" in out

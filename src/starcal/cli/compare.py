@@ -22,7 +22,8 @@ def add_parser(sub) -> None:
                    help=f"comma-separated methods (of {', '.join(METHODS)})")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=0, help="seed for the randomised methods")
     p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
-                   help="known centroid σ, px, for the floor (default: the file's sigma_px, "
+                   help="known centroid σ of one frame, px (a mean of n frames: σ/√n), for the floor and "
+                   "each method's noise test (default: the file's sigma_px, "
                    "else estimated from the best fit)")
     p.add_argument("--plot", metavar="DIR", help="folder for one residual map per method")
     add_sensor_options(p)
