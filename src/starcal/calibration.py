@@ -115,6 +115,8 @@ class Calibration:
     def vector_to_pixel(self, V: ArrayLike) -> Array:
         """Pixels (x, y) of sensor-frame directions ``V`` (..., 3), shape ``(..., 2)``.
 
+        A direction with a NaN component gives NaN pixels (NumPy's rule for missing values).
+
         Raises
         ------
         InputError
@@ -123,7 +125,7 @@ class Calibration:
         V = np.asarray(V, dtype=float)
         if V.shape[-1:] != (3,):
             raise InputError(f"directions must have 3 components, got shape {V.shape}")
-        if np.any(~(V[..., 2] > 0)):
+        if np.any(V[..., 2] <= 0):
             raise InputError("a direction has V3 <= 0: it is behind the sensor")
         x, y = camera.project(V, *self._intrinsics())
         return np.stack([x, y], axis=-1)
@@ -137,7 +139,10 @@ class Calibration:
         cov : ndarray, shape (P, P)
             In the units of :attr:`parameters`; infinite where a stderr is null (undetermined).
         names : tuple of str, length P
-            The free parameters (``correlation.names``).
+            The free camera parameters (``correlation.names``).  A sky fit's extra unknowns
+            (a fitted refraction's constant and zenith, whose stderr are in
+            ``apparent_place``) are left out: the camera parameters' marginal covariance is
+            the submatrix of theirs.
 
         Raises
         ------
@@ -155,7 +160,9 @@ class Calibration:
         if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
             raise InputError(f"{self.source}: correlation.names must be a list of parameter "
                              "names")
-        missing = [n for n in names if n not in self.stderr]
+        # A fitted refraction's unknowns (their stderr are in apparent_place) may be left out.
+        extra = [n for n in names if n == "refraction" or n.startswith(("zenith_ra", "zenith_dec"))]
+        missing = [n for n in names if n not in self.stderr and n not in extra]
         if missing:
             raise InputError(f"{self.source}: correlation.names: {missing[0]} has no stderr")
         P = len(names)
@@ -166,7 +173,10 @@ class Calibration:
         if not ok:
             raise InputError(f"{self.source}: correlation.matrix must be {P} x {P} numbers "
                              "(or null)")
-        return covariance_from_file(matrix, [self.stderr[n] for n in names]), tuple(names)
+        keep = [i for i, n in enumerate(names) if n not in extra]
+        sub = [[matrix[i][j] for j in keep] for i in keep]
+        cam = tuple(names[i] for i in keep)
+        return covariance_from_file(sub, [self.stderr[n] for n in cam]), cam
 
     def pointing_uncertainty(self, x: ArrayLike, y: ArrayLike, relative: bool = True) -> Array:
         """The 1σ angle (arcsec) between the true and the calibrated direction of a star at
@@ -253,6 +263,10 @@ class Calibration:
 
         See :func:`starcal.io.calibration_json.from_result`.
         """
+        from .core.checks import require_type
+        from .core.result import CalibrationResult
+
+        require_type(result, CalibrationResult, "Calibration.from_result(result)")
         return calibration_json.from_result(result, cv=cv, selection=selection)
 
     def to_dict(self) -> dict[str, Any]:

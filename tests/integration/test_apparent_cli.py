@@ -138,6 +138,14 @@ def test_tetra3_refraction_fit(tmp_path, capsys):
         sel = m.image == k
         res = cal.vector_to_pixel(V[sel] @ np.array(a["R_sky_to_sensor"]).T) - m.xy[sel]
         assert abs(np.sqrt(np.mean(np.sum(res**2, axis=1))) - a["rms_px"]) < 1e-9
+    # The file's own covariance gives the pointing map it stores (it raised "refraction has no
+    # stderr": the correlation holds the refraction, the camera's stderr do not), to the
+    # rounding of the stored correlations (measured 4e-6).
+    pu = d["pointing_uncertainty"]
+    x, y = np.meshgrid(pu["x_px"], pu["y_px"])
+    for relative, key in ((True, "relative_arcsec"), (False, "absolute_arcsec")):
+        got = cal.pointing_uncertainty(x, y, relative=relative)
+        np.testing.assert_allclose(got, np.array(pu[key]), rtol=1e-4)
 
 
 def test_a_date_beyond_the_iers_table_is_a_warning(tmp_path, capsys):
