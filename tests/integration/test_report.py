@@ -85,6 +85,12 @@ def test_not_converged_is_loud(fitted):
     html = render_html(failed, {"residuals": "data:,", "distortion": "data:,"},
                        title="t")
     assert 'class="error" id="not-converged"' in html and "Do not use" in html
+    # Converged but failing the diagnosis (status 7): said so, not "did not converge".
+    doubtful = dataclasses.replace(res, success=False, status=7,
+                                   message="converged: ftol; but the residuals are systematic")
+    html = render_html(doubtful, {"residuals": "data:,", "distortion": "data:,"}, title="t")
+    assert "not-converged" not in html and "DID NOT CONVERGE" not in html
+    assert 'class="error" id="not-believable"' in html and "NOT BELIEVABLE" in html
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="no Chromium found (install Debian's chromium "

@@ -94,8 +94,8 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
            "rms_arcsec": result.rms_arcsec, "n_points": result.n_points,
            "converged": bool(result.success), "solver_converged": bool(result.converged),
            "diagnosis": None if diag is None else {
-               "noise_like": diag.noise_like, "whiteness": diag.whiteness,
-               "robust_shift_stderr": diag.robust_shift, "pinned": list(diag.pinned),
+               "noise_like": diag.noise_like, "whiteness": jsonable(diag.whiteness),
+               "robust_shift_stderr": jsonable(diag.robust_shift), "pinned": list(diag.pinned),
                "causes": list(diag.causes), "noise_test": _noise_test(diag.noise_test)},
            "status": result.status,
            "message": result.message, "n_free": result.n_free,
@@ -163,7 +163,8 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
             "candidates": [{"name": c.name, "free": list(c.fit.free_names),
                             "n_free": c.fit.n_free, "rms_px": c.fit.rms_px,
                             "held_out_rms_px": c.held_out_rms_px, "bic": c.bic,
-                            "converged": bool(c.fit.success)}
+                            "converged": bool(c.fit.success),
+                            "solver_converged": bool(c.fit.converged)}
                            for c in selection.candidates]}
     # The camera model's parameters only: the sky's refraction ones are in apparent_place.
     camera = {k: v for k, v in result.params.items() if k in PARAMETER_NAMES}

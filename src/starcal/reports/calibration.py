@@ -114,10 +114,17 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
     out = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\">",
            f"<title>{e(title)}</title><style>{_CSS}</style></head><body>",
            f"<h1>{e(title)}</h1>"]
-    state = "converged" if result.success else "DID NOT CONVERGE"
-    if not result.success:
+    state = ("converged" if result.success else
+             "converged but NOT BELIEVABLE" if result.converged else "DID NOT CONVERGE")
+    if not result.converged:
         out.append(f"<p class=\"error\" id=\"not-converged\">The calibration did not converge: "
                    f"{e(result.message)}. Do not use these parameters.</p>")
+    elif not result.success:
+        # The solver converged, but the answer failed the checks of starcal.core.diagnosis.
+        causes = result.diagnosis.causes if result.diagnosis is not None else ()
+        why = "; ".join(causes) if causes else result.message
+        out.append(f"<p class=\"error\" id=\"not-believable\">The solver converged, but the "
+                   f"calibration is not believable: {e(why)}. Do not use these parameters.</p>")
     where = (f"{result.n_points} {noun}s in {len(result.sky.image_names)} images"
              if result.sky is not None else f"{result.n_points} {noun}s")
     out.append(f"<p id=\"summary\">Data: {e(source or data.source)} ({result.kind}). Method "
@@ -182,7 +189,9 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         rows = [[e(c.name) + (" (chosen)" if c.name == selection.chosen else ""),
                  e(",".join(c.fit.free_names)), str(c.fit.n_free), f"{c.fit.rms_px:.4f}",
                  _fmt(c.held_out_rms_px, ".4f"), f"{c.bic - bmin:.1f}",
-                 "yes" if c.fit.success and (c.cv is None or c.cv.converged) else "NO"]
+                 "yes" if c.fit.success and (c.cv is None or c.cv.converged) else
+                 "NO" if not c.fit.converged or not (c.cv is None or c.cv.converged) else
+                 "not believable"]
                 for c in selection.candidates]
         out.append(f"<p>Chosen: <b>{e(selection.chosen)}</b>, by {e(selection.rule)} (ties "
                    f"within 1e-4 px go to fewer parameters); BIC prefers "
@@ -276,6 +285,10 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
     from ..plots.pointing import pointing_heat_map
     from ..plots.residuals import residual_map, residual_maps
 
+    from ..core.checks import require_type
+    from ..core.result import CalibrationResult
+
+    require_type(result, CalibrationResult, "write_report(result)")
     data = result.data
     title = title or f"starcal {result.kind} calibration report"
     with tempfile.TemporaryDirectory(prefix="starcal-report-") as tmp:
