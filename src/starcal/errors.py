@@ -17,5 +17,10 @@ class InputError(StarcalError, ValueError):
     """Bad input: a file, a row, a column, an option or an argument that makes no sense."""
 
 
+class InputTypeError(InputError, TypeError):
+    """An argument of the wrong kind (night-sky matches where turntable data belong, a
+    simulation where its data belong): an :class:`InputError` that is also a TypeError."""
+
+
 class ConvergenceError(StarcalError, RuntimeError):
     """An iteration (undistortion, calibration) did not converge."""

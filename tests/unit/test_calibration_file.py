@@ -164,16 +164,14 @@ def test_from_result_writes_the_seed_and_sigma(sim, tmp_path):
     assert Calibration.load(p).fit["seed"] == fit["seed"]
 
 
-def test_from_result_without_a_seed_attribute_writes_null(sim):
+def test_from_result_without_a_seed_writes_null_and_refuses_other_objects(sim):
+    import dataclasses
+
     res = calibrate(sim.data, "lm", sensor=sim.sensor, seed=1)
-
-    class NoSeed:  # a result from before CalibrationResult had a seed
-        def __getattr__(self, name):
-            if name == "seed":
-                raise AttributeError(name)
-            return getattr(res, name)
-
-    assert Calibration.from_result(NoSeed()).fit["seed"] is None
+    assert Calibration.from_result(dataclasses.replace(res, seed=None)).fit["seed"] is None
+    cal = Calibration.from_result(res)
+    with pytest.raises(TypeError, match=r"must be a CalibrationResult, got Calibration"):
+        Calibration.from_result(cal)
 
 
 def test_weighted_fit_writes_a_dimensionless_residual_scale(sim, tmp_path):

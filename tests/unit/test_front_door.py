@@ -127,3 +127,57 @@ def test_robust_loss_needs_a_method_that_ends_in_lm(sim, method):
 def test_seed_true_is_refused(sim):
     with pytest.raises(InputError, match="seed"):
         calibrate(sim.data, "lm", sensor=sim.sensor, seed=True)
+
+
+def test_the_wrong_kind_of_object_is_named_with_the_fix(sim):
+    """Each front door names what it got and what to pass (these were AttributeErrors)."""
+    import starcal
+    from starcal.calibration import Calibration
+    from starcal.lab.validation import validate
+    from starcal.reports.calibration import write_report
+    from starcal.sky.simulate import simulate_sky
+
+    sky = simulate_sky(3, 10, 0.1, seed=1)
+    res = calibrate(sim.data, "lm", sensor=sim.sensor, seed=1)
+    cal = Calibration.from_result(res)
+    cases = [
+        (lambda: calibrate(sky.matches), "calibrate(data) must be a LabData, got SkyMatches; "
+                                         "night-sky matches go to starcal.fit_sky"),
+        (lambda: calibrate(sim), "got Simulation; pass its .data"),
+        (lambda: starcal.fit_sky(sim.data, (1024, 1024)), "turntable data go to starcal.calibrate"),
+        (lambda: starcal.fit_sky(sky, (1024, 768)), "got SkySimulation; pass its .matches"),
+        (lambda: validate(res, sim.data), "make one with Calibration.from_result(result)"),
+        (lambda: write_report("r.html", cal), "write_report(result) must be a CalibrationResult"),
+        (lambda: Calibration.from_result(cal), "must be a CalibrationResult, got Calibration"),
+    ]
+    for call, text in cases:
+        with pytest.raises(InputError, match=None) as e:
+            call()
+        assert isinstance(e.value, TypeError) and text in str(e.value), str(e.value)
+
+
+def test_a_result_is_frozen_all_the_way_down(sim):
+    res = calibrate(sim.data, "lm", sensor=sim.sensor, seed=1)
+    with pytest.raises(TypeError):
+        res.params["f"] = 0.0
+    with pytest.raises(ValueError):
+        res.residuals[0, 0] = 0.0
+    assert dict(res.params) == {n: res.params[n] for n in res.params}  # still a mapping
+
+
+def test_strings_and_numpy_values_where_names_and_sizes_go():
+    """free="q1" is one name (was split into "q", "1"); a NumPy or whole-float resolution is a
+    resolution (was "np.int64(1024) px makes no sense")."""
+    import starcal
+    from starcal.sky.simulate import simulate_sky
+
+    assert starcal.sky.model_free("q1") == ("f", "u0", "v0", "q1")
+    m = simulate_sky(3, 12, 0.1, seed=2).matches
+    for res in (np.array([1024, 768]), (1024.0, 768.0)):
+        r = starcal.fit_sky(m, res, "f,u0,v0,q1")
+        assert r.free_names[:4] == ("f", "u0", "v0", "q1") and r.sensor.resolution_px == (1024, 768)
+    with pytest.raises(InputError, match="resolution width = 1024.5 px"):
+        starcal.fit_sky(m, (1024.5, 768))
+    s = simulate("paper", n_points=80, noise_px=0.04, seed=4)
+    assert calibrate(s.data, "lm", sensor=s.sensor, free="f,u0,v0,phi1,phi2,phi3",
+                     seed=1).free_names == ("f", "u0", "v0", "phi1", "phi2", "phi3")

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..errors import InputError
+from ..errors import InputError, InputTypeError
 from ..model.sensor import Sensor
 
 Array = NDArray[np.float64]
@@ -47,6 +47,33 @@ def set_float_columns(obj: object, names: Iterable[str], n: int) -> None:
                 raise ValueError(f"{a} has shape {v.shape}, expected ({n},)")
             # Frozen dataclasses refuse ordinary assignment, even in __post_init__.
             object.__setattr__(obj, a, v)
+
+
+def require_type(obj: Any, cls: type, what: str) -> None:
+    """Raise :class:`InputError` (also a TypeError) unless ``obj`` is a ``cls``, with the
+    likely fix: an object that holds one (a simulation's ``data`` or ``matches``, a
+    calibration result to be made a ``Calibration``) is named.
+
+    Parameters
+    ----------
+    what : str
+        The argument as a user would name it (``"calibrate(data)"``).
+    """
+    if isinstance(obj, cls):
+        return
+    hint = ""
+    for attr in ("data", "matches"):
+        if isinstance(getattr(obj, attr, None), cls):
+            hint = f"; pass its .{attr}"
+            break
+    else:
+        if cls.__name__ == "Calibration" and hasattr(obj, "sigma_is_scale"):
+            hint = "; make one with Calibration.from_result(result)"
+        elif cls.__name__ == "LabData" and hasattr(obj, "ra"):
+            hint = "; night-sky matches go to starcal.fit_sky"
+        elif cls.__name__ == "SkyMatches" and hasattr(obj, "theta1"):
+            hint = "; turntable data go to starcal.calibrate"
+    raise InputTypeError(f"{what} must be a {cls.__name__}, got {type(obj).__name__}{hint}")
 
 
 def resolve_seed(seed: Any) -> int:
@@ -159,5 +186,5 @@ def default_weights(data: Any, weights: Any = None) -> tuple[Array | None, str |
 
 
 __all__ = ["OFF_DETECTOR_MARGIN_PX", "check_equations", "check_finite", "check_on_detector",
-           "check_sigma", "default_weights", "resolve_seed", "set_float_columns",
+           "check_sigma", "default_weights", "require_type", "resolve_seed", "set_float_columns",
            "spread_in_two_dimensions"]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
@@ -168,6 +169,19 @@ class CalibrationResult:
     seed: int | None
     diagnosis: Any = field(default=None, repr=False)
     sky: Any = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        # Frozen all the way down: the mappings become read-only views and the arrays
+        # read-only, so that a result cannot be edited by accident (copy to change one).
+        for name in ("units", "params", "stderr"):
+            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+        for name in ("covariance", "correlation", "residuals", "angles_arcsec", "x", "jac",
+                     "flagged", "weights"):
+            a = getattr(self, name)
+            if isinstance(a, np.ndarray):
+                a = a.view()
+                a.flags.writeable = False
+                object.__setattr__(self, name, a)
 
     # -- derived --------------------------------------------------------------------------
     @property

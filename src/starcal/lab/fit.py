@@ -8,7 +8,7 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..core.checks import (check_equations, check_finite, check_on_detector, check_sigma,
-                           default_weights, spread_in_two_dimensions)
+                           default_weights, require_type, spread_in_two_dimensions)
 from ..core.diagnosis import StatedNoise
 from ..core.result import CalibrationResult
 from ..core.runner import run
@@ -71,6 +71,7 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
         Unknown method, too few points, points behind the sensor or off the detector,
         duplicate positions, a degenerate layout; a ``noise_px`` that is not finite and > 0.
     """
+    require_type(data, LabData, "calibrate(data)")
     if noise_px is not None and not (math.isfinite(noise_px) and noise_px > 0):
         raise InputError(f"noise_px must be a finite number of px > 0, got {noise_px!r}")
     sensor = sensor or Sensor()

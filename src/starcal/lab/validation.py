@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from ..calibration import Calibration
-from ..core.checks import check_on_detector, default_weights
+from ..core.checks import check_on_detector, default_weights, require_type
 from ..core.crossval import CrossValidation
 from ..core.robust import Flags, flag_outliers
 from ..errors import InputError
@@ -134,6 +134,8 @@ def validate(calibration: Calibration, data: LabData, *,
     InputError
         Not a lab calibration; a position off the detector or behind the sensor.
     """
+    require_type(calibration, Calibration, "validate(calibration)")
+    require_type(data, LabData, "validate(data)")
     params = calibration.lab_parameters()
     sensor = calibration.sensor
     check_on_detector(data.x, data.y, sensor, data.row_label, "the calibration's", "")

@@ -208,8 +208,16 @@ def _index(name: str) -> int:
                          f"{', '.join(PARAMETER_NAMES)}") from None
 
 
+def as_names(names: str | Iterable[str]) -> tuple[str, ...]:
+    """Parameter names from an iterable of them or one string ("q1", or "f,u0,v0"): a string
+    is a comma-separated list, not a sequence of one-letter names."""
+    if isinstance(names, str):
+        return tuple(n.strip() for n in names.split(",") if n.strip())
+    return tuple(names)
+
+
 def _mask(names: Iterable[str]) -> NDArray[np.bool_]:
     m = np.zeros(len(PARAMETER_NAMES), dtype=bool)
-    for n in names:
+    for n in as_names(names):
         m[_index(n)] = True
     return m

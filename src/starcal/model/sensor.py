@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
+
+import numpy as np
 
 from ..errors import InputError
 
@@ -32,18 +35,21 @@ class Sensor:
         # Pixel units (night sky) use 1; physical pixels are micrometres.  Outside this range
         # the distortion bounds (∝ diagonal⁻⁴) underflow or overflow.
         for name, v in (("Dx", dx), ("Dy", dy)):
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool)
+            if not (isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
                     and math.isfinite(v) and 1e-6 <= v <= 10):
                 raise InputError(f"pixel size {name} = {v!r} mm makes no sense "
                                  "(expected a value from 1e-6 to 10 mm)")
         w, h = self.resolution_px
         for name, v in (("width", w), ("height", h)):
-            if not (isinstance(v, int) and not isinstance(v, bool) and 2 <= v <= 1_000_000):
+            # NumPy integers and whole floats (1024.0) are whole numbers too.
+            if not (isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+                    and math.isfinite(v) and v == int(v) and 2 <= v <= 1_000_000):
                 raise InputError(f"resolution {name} = {v!r} px makes no sense "
                                  "(expected an integer from 2 to 1000000)")
+        w, h = int(w), int(h)
         f = self.focal_length_mm
-        if not (isinstance(f, (int, float)) and not isinstance(f, bool) and math.isfinite(f)
-                and f > 0):
+        if not (isinstance(f, numbers.Real) and not isinstance(f, (bool, np.bool_))
+                and math.isfinite(f) and f > 0):
             raise InputError(f"focal length {f!r} makes no sense (expected a positive finite value)")
         # A star sensor sees less than a hemisphere and more than a speck: the half-diagonal
         # field of view must lie between 0.01° and 80°.
@@ -53,6 +59,7 @@ class Sensor:
                              f"pixels gives a half field of view of {half:.3g} deg; expected "
                              "0.01 to 80 deg (wrong units?)")
         object.__setattr__(self, "pixel_size_mm", (float(dx), float(dy)))
+        object.__setattr__(self, "resolution_px", (w, h))
         object.__setattr__(self, "focal_length_mm", float(f))
 
     @property

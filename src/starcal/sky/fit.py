@@ -27,13 +27,13 @@ import numpy as np
 
 from ..core import robust
 from ..core.checks import (check_equations, check_finite, check_on_detector, check_sigma,
-                           default_weights, resolve_seed)
+                           default_weights, require_type, resolve_seed)
 from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult
 from ..core.runner import run
 from ..errors import InputError
 from ..model import camera
-from ..model.parameters import DISTORTION, Parameters
+from ..model.parameters import DISTORTION, Parameters, as_names
 from ..model.sensor import Sensor
 from ..solvers import lm
 from .data import SkyMatches, vector_to_radec
@@ -59,7 +59,7 @@ ZENITH_SEARCH_IMAGES = 50
 
 def model_free(distortion: Iterable[str] = (), principal_point: bool = True) -> tuple[str, ...]:
     """Free intrinsics of a model: f, (u0, v0), and the named distortion terms."""
-    d = tuple(distortion)
+    d = as_names(distortion)
     bad = [n for n in d if n not in DISTORTION]
     if bad:
         raise InputError(f"unknown distortion term(s) {', '.join(bad)}; expected some of "
@@ -144,7 +144,7 @@ def fit_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Itera
     ``uncertainties`` (the covariance) may be skipped where only the answer is used (the
     training fits of cross-validation); the rest goes to :func:`starcal.core.runner.run`.
     """
-    params = sky_parameters(resolution, f, free=tuple(free), **dict(values or {}))
+    params = sky_parameters(resolution, f, free=as_names(free), **dict(values or {}))
     w, source = default_weights(matches, weights)
     problem = SkyProblem(matches, params, R0, w, sensor=sky_sensor(resolution, f),
                          refraction=refraction)
@@ -192,7 +192,8 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
     InputError
         See :func:`check_sky_data`; an unknown method or distortion term.
     """
-    free = model_free() if free is None else tuple(free)
+    require_type(matches, SkyMatches, "fit_sky(matches)")
+    free = model_free() if free is None else as_names(free)
     unknown = [n for n in free if n not in SKY_FREE]
     if unknown:
         raise InputError(f"cannot estimate {', '.join(unknown)} from the sky; choose among "
@@ -237,7 +238,7 @@ def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iter
     Refraction
         Free, with the start values.
     """
-    free = tuple(free)
+    free = as_names(free)
     K = matches.n_images
     group = np.zeros(K, dtype=np.int64) if group is None else np.asarray(group, np.int64)
     G = int(group.max()) + 1
@@ -341,7 +342,7 @@ def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed,
                loss_scale, weights, inliers, refraction) -> CrossValidation:
     # Each fold's images held out together: trained on the others, predicted with the trained
     # intrinsics (and refraction) and only their own attitudes fitted.
-    free = tuple(free)
+    free = as_names(free)
     K = matches.n_images
     if K < 2:
         raise InputError(f"{matches.source}: cross-validation by images needs at least 2 "

@@ -23,7 +23,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ..core.checks import resolve_seed
+from ..core.checks import require_type, resolve_seed
 from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult, bic_of
 from ..model.parameters import DISTORTION
@@ -167,6 +167,7 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     -------
     Selection
     """
+    require_type(matches, SkyMatches, "select_model(matches)")
     frees = {name: model_free(d) for name, d in candidates.items()}
     check_sky_data(matches, resolution, max(len(f) for f in frees.values()))
     seed = resolve_seed(seed)
