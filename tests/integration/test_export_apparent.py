@@ -376,3 +376,23 @@ def test_an_old_file_whose_images_share_one_time_needs_no_per_image_time(tmp_pat
     keys = [k for k in new if k not in ("HISTORY", "COMMENT")]
     assert keys == [k for k in old if k not in ("HISTORY", "COMMENT")]
     assert all(new[k] == old[k] for k in keys)
+
+
+@pytest.mark.parametrize("ground", [["--site", "52,4.4", "--time-utc", "2019-07-29T20:47:26"],
+                                    ["--time-utc", "2019-07-29T20:47:26"], []],
+                         ids=["enu", "gcrs", "icrs"])
+def test_simulate_sky_truth_exports_to_a_wcs_that_reproduces_its_stars(tmp_path, ground):
+    """The truth simulate-sky writes says what its attitudes map (it had no apparent_place
+    and no times, so an ENU or GCRS truth could not be exported): exported, its WCS puts the
+    catalogue stars of noise-free matches on their pixels within TOL_PX (measured 1.7e-5 px
+    for ENU).  The simulator goes backwards through astropy's AltAz / GCRS; the export undoes
+    the corrections forwards: the two share only astropy."""
+    csv, truth, wcs = tmp_path / "s.csv", tmp_path / "t.json", tmp_path / "s.wcs"
+    assert main(["simulate-sky", "--images", "3", "--stars", "25", "--noise", "0", *ground,
+                 "--seed", "3", "-o", str(csv), "--truth", str(truth)]) == 0
+    assert main(["export", str(truth), "--to", "fits-sip", "--image", "sim01",
+                 "-o", str(wcs)]) == 0
+    m = read_matches_csv(csv)
+    sel = m.image == 1
+    x, y = _wcs(wcs).all_world2pix(np.degrees(m.ra[sel]), np.degrees(m.dec[sel]), 0)
+    assert np.hypot(x - m.xy[sel, 0], y - m.xy[sel, 1]).max() < TOL_PX

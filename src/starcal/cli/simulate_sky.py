@@ -23,6 +23,7 @@ from ..errors import InputError
 from ..io.matches_csv import format_matches_csv, parse_time_utc
 from ..lab.simulate import check_memory
 from ..model.sensor import Sensor, parse_resolution
+from ..sky.apparent import effects
 from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
                       nonneg_float, nonneg_int, positive_int, write_all)
@@ -122,14 +123,30 @@ def run(args) -> int:
     if args.truth:
         values = {k: sim.truth[k] for k in DEFAULT_TRUTH}
         key = "R_sky_to_sensor" if sim.frame == "icrs" else "R_frame_to_sensor"
+        # What the true attitudes map, as a calibration says it: export can take them back.
+        applied, not_corrected = effects(sim.frame, sim.weather)
+        refr = "refraction" in applied
+        apparent = {"attitude_frame": sim.frame, "applied": list(applied),
+                    "not_corrected": list(not_corrected),
+                    "times": None if m.time_utc is None else {
+                        "n_images": len(m.time_utc), "first": min(m.time_utc),
+                        "last": max(m.time_utc), "scale": "utc"},
+                    "site": None if site is None else site.as_dict(),
+                    "weather": None if sim.weather is None else sim.weather.as_dict(),
+                    "refraction": "weather" if refr else "none",
+                    "refraction_constant_arcsec":
+                        sim.weather.refraction_constants_arcsec()[0] if refr else None,
+                    "notes": []}
         texts[args.truth] = Calibration(
             Sensor((1.0, 1.0), tuple(resolution), values["f"]), values, {},
             {"method": "simulation truth", "kind": "sky", "rms_px": 0.0, "n_points": len(m),
              "converged": True, "noise_px": args.noise, "seed": seed},
             {"units": {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4",
                        "p1": "px^-1", "p2": "px^-1"},
-             "attitude_frame": sim.frame,
-             "attitudes": [{"image": name, key: sim.attitudes[k].tolist()}
+             "attitude_frame": sim.frame, "apparent_place": apparent,
+             "attitudes": [{"image": name,
+                            **({} if m.time_utc is None else {"time_utc": m.time_utc[k]}),
+                            key: sim.attitudes[k].tolist()}
                            for k, name in enumerate(m.names)]}).to_json()
     with data_to_stdout(any(map(is_stdout, texts))) as out:
         write_all(texts, out)

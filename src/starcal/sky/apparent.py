@@ -316,8 +316,7 @@ def apparent_places(matches, site: Site | None = None, weather: Weather | None =
         return matches
     if site is None:
         dirs, notes = _gcrs(matches.ra, matches.dec, times, matches.image)
-        app = ApparentPlaces("gcrs", dirs, ("annual aberration", "light deflection"),
-                             ("refraction", "diurnal aberration"), notes=notes)
+        app = ApparentPlaces("gcrs", dirs, *effects("gcrs"), notes=notes)
         return matches.with_apparent(app)
     weather = weather or Weather.at(site)
     alt, az, notes = _observed(matches.ra, matches.dec, times, matches.image, site, weather)
@@ -331,10 +330,26 @@ def apparent_places(matches, site: Site | None = None, weather: Weather | None =
                          "star(s)); wrong --site (longitude east positive) or times not in UTC?")
     dirs = enu_from_altaz(alt, az)
     refr = weather.pressure_hpa > 0
-    applied = tuple(e for e in EFFECTS if refr or e != "refraction")
-    app = ApparentPlaces("enu", dirs, applied, () if refr else ("refraction",), site, weather,
+    app = ApparentPlaces("enu", dirs, *effects("enu", weather), site, weather,
                          weather.refraction_constants_arcsec()[0] if refr else None, notes)
     return matches.with_apparent(app)
+
+
+def effects(frame: str, weather: "Weather | None" = None) -> tuple[tuple[str, ...],
+                                                                   tuple[str, ...]]:
+    """``(applied, not_corrected)`` (of :data:`EFFECTS`) of directions in ``frame``.
+
+    ``"icrs"``: catalogue places, nothing applied; ``"gcrs"``: geocentric apparent (annual
+    aberration and light deflection); ``"enu"``: observed from a site, everything, refraction
+    only where ``weather`` has air (pressure > 0).
+    """
+    if frame == "icrs":
+        return (), ("refraction", "annual aberration", "diurnal aberration")
+    if frame == "gcrs":
+        return ("annual aberration", "light deflection"), ("refraction", "diurnal aberration")
+    refr = weather is None or weather.pressure_hpa > 0
+    return (tuple(e for e in EFFECTS if refr or e != "refraction"),
+            () if refr else ("refraction",))
 
 
 # -- astropy ----------------------------------------------------------------------------------
@@ -456,8 +471,7 @@ def apparent_place_json(result) -> dict:
     if app is None:
         applied: tuple[str, ...] = ("refraction",) if fitted else ()
         out["applied"] = list(applied)
-        out["not_corrected"] = [e for e in ("refraction", "annual aberration",
-                                            "diurnal aberration") if e not in applied]
+        out["not_corrected"] = [e for e in effects("icrs")[1] if e not in applied]
     else:
         out["applied"] = list(app.applied) + (["refraction"] if fitted else [])
         out["not_corrected"] = [e for e in app.not_corrected if not (fitted and e == "refraction")]
@@ -499,5 +513,5 @@ def enu_from_altaz(alt: ArrayLike, az: ArrayLike) -> Array:
 
 __all__ = ["ApparentPlaces", "DEFAULT_HUMIDITY", "DEFAULT_TEMPERATURE_C",
            "DEFAULT_WAVELENGTH_UM", "EFFECTS", "Site", "Weather", "apparent_place_json",
-           "apparent_places", "frame_to_icrs",
+           "apparent_places", "effects", "frame_to_icrs",
            "enu_from_altaz", "standard_pressure_hpa"]
