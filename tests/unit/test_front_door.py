@@ -163,6 +163,18 @@ def test_a_result_is_frozen_all_the_way_down(sim):
     with pytest.raises(ValueError):
         res.residuals[0, 0] = 0.0
     assert dict(res.params) == {n: res.params[n] for n in res.params}  # still a mapping
+    # ... and still a dict where it crosses a boundary: pickled (process pools), deep-copied,
+    # JSON-dumped (a mappingproxy did none of these).
+    import copy
+    import json
+    import pickle
+
+    back = pickle.loads(pickle.dumps(res))
+    assert back.params == res.params and back.stderr == res.stderr
+    assert copy.deepcopy(res).params == res.params
+    assert json.loads(json.dumps(res.params)) == dict(res.params)
+    with pytest.raises(TypeError):
+        back.params.update(f=0.0)
 
 
 def test_strings_and_numpy_values_where_names_and_sizes_go():

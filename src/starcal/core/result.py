@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
@@ -32,6 +31,24 @@ if TYPE_CHECKING:
 
 Array = NDArray[np.float64]
 
+
+
+class ReadOnlyDict(dict):
+    """A dict that refuses changes: a frozen result's mappings.
+
+    A dict still (``json.dumps``, ``isinstance(d, dict)``), and it pickles, copies and
+    ``dataclasses.asdict``-s as one, so results cross process boundaries.
+    """
+
+    def _refuse(self, *args, **kwargs):
+        raise TypeError("a calibration result's mapping is read-only: copy it (dict(...)) to "
+                        "change it")
+
+    __setitem__ = __delitem__ = __ior__ = _refuse
+    clear = pop = popitem = setdefault = update = _refuse
+
+    def __reduce__(self):
+        return (type(self), (dict(self),))
 
 
 @dataclass(frozen=True)
@@ -174,7 +191,7 @@ class CalibrationResult:
         # Frozen all the way down: the mappings become read-only views and the arrays
         # read-only, so that a result cannot be edited by accident (copy to change one).
         for name in ("units", "params", "stderr"):
-            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
+            object.__setattr__(self, name, ReadOnlyDict(getattr(self, name)))
         for name in ("covariance", "correlation", "residuals", "angles_arcsec", "x", "jac",
                      "flagged", "weights"):
             a = getattr(self, name)
