@@ -212,7 +212,7 @@ def test_a_bound_that_blocks_the_fit_is_named(method, tmp_path, capsys):
     fit = json.loads(out.read_text())["fit"]
     diag = fit["diagnosis"]
     assert {"u0", "phi2"} <= set(diag["pinned"])
-    named = [c for c in diag["causes"] if "ended on the search box's bounds" in c]
+    named = [c for c in diag["causes"] if "on the search box's bounds" in c]
     assert len(named) == 1 and named[0].startswith("u0 = 600, ")
     assert "rests on its bound" not in err
     if method == "woa-lm":
@@ -228,7 +228,9 @@ def test_a_bound_that_blocks_the_fit_is_named(method, tmp_path, capsys):
 def test_an_unconverged_fit_is_not_judged_noise_like():
     # LM stopped after 2 iterations from the nominal values: not an optimum, so its residuals
     # are not judged (noise_like None, whiteness NaN); the distortion it left on the box's
-    # bounds on the way (q1, q2) is named in the message all the same.
+    # bounds on the way (q1, q2) is named in the message all the same, as where it stopped
+    # (converged, the same data put q1 and q2 well inside their bounds): nothing is claimed of
+    # the residuals.
     from starcal import calibrate
 
     sim = simulate("paper", n_points=197, noise_px=0.04, seed=3)
@@ -236,4 +238,5 @@ def test_an_unconverged_fit_is_not_judged_noise_like():
     assert not r.converged and not r.success
     assert r.diagnosis.noise_like is None and not r.diagnosis.judged
     assert math.isnan(r.diagnosis.whiteness) and r.diagnosis.pinned == ("q1", "q2")
-    assert "q1 = " in r.message and "ended on the search box's bounds" in r.message
+    assert "q1 = " in r.message and "on the search box's bounds when the solver stopped" in \
+        r.message and "not noise" not in r.message

@@ -39,8 +39,10 @@ them):
    calibration.
 
 Checks 1–4 judge a solver's *optimum*.  After a fit that did not converge ``noise_like`` is None
-(not judged), but check 3 still runs: a bound that binds is a likely reason the fit did not
-converge, and is named; the problem's hints are given as notes.  Where a check fails the problem adds what it can tell about the likely cause
+(not judged), and the parameters on the search box's bounds where the solver stopped are named
+(a bound may be why it did not converge, or they may be passing it on the way: without an
+optimum the binding test cannot tell); the problem's hints are given as notes.  Where a check
+fails the problem adds what it can tell about the likely cause
 (``problem.likely_causes``: angles in radians, right ascension in hours, a mirrored image).
 """
 
@@ -209,7 +211,8 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None,
     if not result.converged:
         # Not an optimum: checks 1, 2 and 4 would judge residuals the solver did not finish
         # with.  A bound that binds may be why it did not converge, so check 3 still names it.
-        pinned = _pinned(problem, result, solved or problem, causes, notes, optimum=False)
+        pinned = _pinned(problem, result, solved or problem, causes, notes, optimum=False,
+                         stopped=True)
         return Diagnosis(math.nan, shift, pinned, tuple(causes),
                          tuple(notes) + tuple(problem.likely_causes(result)), judged=False)
     polished: list = []
@@ -309,7 +312,7 @@ def residual_whiteness(problem, result) -> float:
 
 
 def _pinned(problem, result, solved, causes: list[str], notes: list[str], *,
-            optimum: bool = True) -> tuple[str, ...]:
+            optimum: bool = True, stopped: bool = False) -> tuple[str, ...]:
     """Check 3: parameters on their bounds, binding (a cause) or resting (a note).
 
     Away from a noise-like optimum (``optimum=False``: a fit that did not converge, or whose
@@ -325,9 +328,16 @@ def _pinned(problem, result, solved, causes: list[str], notes: list[str], *,
     if not on.size:
         return ()
     names = problem.free_names
+    listed = ", ".join(f"{names[i]} = {x[i]:.6g}" for i in on)
+    if stopped:
+        # Where the solver stopped, not an optimum: nothing is known of the residuals, and a
+        # parameter may merely be passing its bound on the way (LM holds it there a while).
+        causes.append(f"{listed} were on the search box's bounds when the solver stopped (if "
+                      "they are still there once it converges, a bound may exclude the "
+                      "optimum: widen the bounds, or check the nominal values and the data)")
+        return tuple(names[i] for i in on)
     if not optimum:
-        causes.append(", ".join(f"{names[i]} = {x[i]:.6g}" for i in on)
-                      + " ended on the search box's bounds, with residuals that are not "
+        causes.append(f"{listed} ended on the search box's bounds, with residuals that are not "
                       "noise: a bound that excludes the optimum may be what stops the fit there "
                       "(widen the bounds, or check the nominal values and the data)")
         return tuple(names[i] for i in on)
