@@ -160,3 +160,31 @@ def test_few_frames_per_position_give_honest_stderr():
         r = starcal.calibrate(d, method="lm", parameters=sim.truth.with_free(free))
         z2.append(((r.params["f"] - sim.truth.values[0]) / r.stderr["f"]) ** 2)
     assert 0.45 < np.mean(z2) < 1.6, np.mean(z2)
+
+
+def test_moderated_variances_resist_one_wild_position(rng):
+    """One position 1000× noisier (a stray frame) among 100 at 5 frames: the others keep their
+    shrinkage and single-frame positions the common variance (with the plain pooled variance
+    and spread, the others' log-variance sd went from 0.027 to 0.44 and single frames got 0.56
+    of the truth).  Bounds: 5 sd of the honest spread (0.018 measured) and 15 %."""
+    nu = np.full(100, 8)
+    nu[:10] = 0
+    s2 = rng.chisquare(8, 100) / 8
+    s2[:10] = np.nan
+    s2[10] *= 1e6
+    m = moderated_variances(s2, nu)
+    assert np.all(np.abs(np.log(m[11:])) < 5 * 0.018 + 0.1)  # + the sampling of the centre
+    assert np.all(np.abs(m[:10] - 1) < 0.15)
+
+
+def test_moderated_variances_with_a_spread_just_above_sampling():
+    """An excess spread below trigamma(1e12) has no root in brentq's bracket: it is no excess
+    (it raised ValueError: f(a) and f(b) must have different signs)."""
+    from scipy import special
+
+    nu = np.full(9, 2)  # fewer than 10 positions: nothing is pulled in
+    z = np.linspace(-1, 1, 9)
+    z = z / z.std(ddof=1) * np.sqrt(float(special.polygamma(1, 1.0)) + 1e-13)
+    s2 = np.exp(z + special.digamma(1.0))
+    m = moderated_variances(s2, nu)
+    np.testing.assert_allclose(m, np.exp(z.mean()), rtol=1e-12)

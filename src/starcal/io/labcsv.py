@@ -52,18 +52,25 @@ def moderated_variances(s2: np.ndarray, nu: np.ndarray) -> np.ndarray:
     weighting by its inverse square root wrecks a fit and makes its stderr too small (z-RMS
     2.8 at 2 frames per position, measured).  Smyth's moderated variance (Stat. Appl. Genet.
     Mol. Biol. 3, 2004): the true variances are taken as drawn from a scaled inverse χ² with
-    ``d0`` degrees of freedom about ``s0²``, both estimated from the spread of ``log s2`` beyond
-    what sampling explains (its trigamma); each position gets
-    ``(d0 s0² + nu s2) / (d0 + nu)``.  Where the spread is no more than sampling explains
-    (``d0`` infinite: one noise for all), every position gets the pooled variance; with many
-    frames per position, real differences survive.
+    ``d0`` degrees of freedom about ``s0²``, both estimated from ``z = log s2`` (its sampling
+    mean and spread, digamma and trigamma of ``nu / 2``, taken off); each position gets
+    ``(d0 s0² + nu s2) / (d0 + nu)``.  Where the spread of ``z`` is no more than sampling
+    explains (``d0`` infinite: one noise for all) every position gets the common variance;
+    with many frames per position, real differences survive.
+
+    Robust to a few wild positions (a stray frame): ``z``'s extreme 1 % at either end (at least
+    one position each, from 10 positions up) are pulled in to the next value before its mean and
+    spread are taken, so that one position 1000× noisier neither drags the common variance
+    (the plain pooled variance would take it up 10,000× at 100 positions) nor turns the
+    shrinkage off for the others.
 
     Parameters
     ----------
     s2 : ndarray, shape (M,)
         Sample variances (NaN where ``nu`` is 0).
     nu : ndarray of int, shape (M,)
-        Their degrees of freedom (0 for a position of one frame: it gets the prior ``s0²``).
+        Their degrees of freedom (0 for a position of one frame: it gets the common variance,
+        the prior's mean).
 
     Returns
     -------
@@ -72,23 +79,27 @@ def moderated_variances(s2: np.ndarray, nu: np.ndarray) -> np.ndarray:
     from scipy import optimize, special
 
     have = nu > 0
-    pooled = float(np.sum(s2[have] * nu[have]) / np.sum(nu[have]))
-    out = np.full(s2.shape, pooled)
-    if have.sum() < 3:  # too few to estimate a spread of the variances
-        return out
+    if have.sum() < 3:  # too few to estimate a spread of the variances: pool them
+        return np.full(s2.shape, float(np.sum(s2[have] * nu[have]) / np.sum(nu[have])))
     h = nu[have] / 2.0
     z = np.log(s2[have]) - special.digamma(h) + np.log(h)  # unbiased for log σ²
     m = z.size
-    excess = float(np.sum((z - z.mean()) ** 2) / (m - 1) - np.mean(special.polygamma(1, h)))
-    if not excess > 0:
-        return out
-    # trigamma(d0 / 2) = excess; trigamma falls from +inf to 0, so the root is unique.
+    if m >= 10:
+        k = int(np.ceil(0.01 * m))
+        lo, hi = np.sort(z)[[k, m - 1 - k]]
+        z = np.clip(z, lo, hi)
+    excess = float(np.var(z, ddof=1) - np.mean(special.polygamma(1, h)))
+    # trigamma(t) = excess has its root in t < 1e12 only where excess > trigamma(1e12).
+    if not excess > float(special.polygamma(1, 1e12)):
+        return np.full(s2.shape, float(np.exp(z.mean())))
     half = optimize.brentq(lambda t: float(special.polygamma(1, t)) - excess, 1e-8, 1e12,
                            xtol=1e-12, rtol=1e-10)
     d0 = 2.0 * half
     s0 = float(np.exp(z.mean() + special.digamma(half) - np.log(half)))
+    out = np.empty(s2.shape)
     out[have] = (d0 * s0 + nu[have] * s2[have]) / (d0 + nu[have])
-    out[~have] = s0
+    # The prior's mean where it has one (d0 > 2), else its scale.
+    out[~have] = s0 * d0 / (d0 - 2.0) if d0 > 2.0 else s0
     return out
 
 
