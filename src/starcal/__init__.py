@@ -28,7 +28,7 @@ __version__ = "0.2.0"
 _EXPORTS = {
     "Calibration": ".calibration", "CalibrationResult": ".core.result",
     "ConvergenceError": ".errors", "CrossValidation": ".core.crossval",
-    "InputError": ".errors", "LabData": ".lab.data", "METHODS": ".solvers",
+    "InputError": ".errors", "InputTypeError": ".errors", "LabData": ".lab.data", "METHODS": ".solvers",
     "PARAMETER_NAMES": ".model.parameters", "PRESETS": ".lab.simulate",
     "Parameters": ".model.parameters", "Sensor": ".model.sensor", "Simulation": ".lab.simulate",
     "SkyMatches": ".sky.data", "StarcalError": ".errors", "calibrate": ".lab.fit",
@@ -64,7 +64,7 @@ if TYPE_CHECKING:  # what static tools see
     from .core.crossval import CrossValidation  # noqa: F401
     from .core.result import CalibrationResult  # noqa: F401
     from .core.runner import run  # noqa: F401
-    from .errors import ConvergenceError, InputError, StarcalError  # noqa: F401
+    from .errors import ConvergenceError, InputError, InputTypeError, StarcalError  # noqa: F401
     from .io.corr import read_corr_files  # noqa: F401
     from .io.labcsv import read_lab_csv, write_lab_csv  # noqa: F401
     from .io.matches_csv import read_matches_csv  # noqa: F401

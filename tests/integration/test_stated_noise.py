@@ -167,3 +167,15 @@ def test_compare_reads_noise_as_calibrate_does(seed1, tmp_path, capsys):
     # RMS / floor of honest data: sd about 1 / sqrt(2 (2N − P)) = 0.036; bound 4 sd.
     assert abs(ratio - 1) < 4 * 0.036, out
     assert "0.04 px per frame" in out
+
+
+def test_compare_takes_a_sensor_file_as_calibrate_does(seed1, tmp_path, capsys):
+    """README: the sensor options or --sensor TOML (compare refused --sensor)."""
+    from pathlib import Path
+
+    toml = Path(__file__).parents[2] / "src" / "starcal" / "examples" / "sensor.toml"
+    code, out, _ = _cli(["compare", seed1, "--sensor", toml, "--methods", "lm"], capsys)
+    assert code == 0 and out.splitlines()[2].startswith("lm ")
+    code, _, err = _cli(["compare", seed1, "--sensor", toml, "--resolution", "1024x1024"],
+                        capsys)
+    assert code == 2 and "--sensor describes the sensor" in err

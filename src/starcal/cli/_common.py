@@ -330,6 +330,36 @@ def add_sensor_options(p: argparse.ArgumentParser) -> None:
                    f"(default {d.focal_length_mm:g})")
 
 
+def add_sensor_file_option(p: argparse.ArgumentParser) -> None:
+    """``--sensor TOML``, beside :func:`add_sensor_options` (and exclusive of them)."""
+    p.add_argument("--sensor", metavar="TOML", help="sensor description file (pixel size, "
+                   "resolution, nominal values, free parameters, bounds); excludes "
+                   "--pixel-size, --resolution, --focal-length.  Example: "
+                   "src/starcal/examples/sensor.toml")
+
+
+def check_sensor_options(args) -> None:
+    """Refuse ``--sensor`` together with the options it replaces (before any work)."""
+    if args.sensor and any(getattr(args, a) is not None
+                           for a in ("pixel_size", "resolution", "focal_length")):
+        raise InputError("--sensor describes the sensor: give it without --pixel-size, "
+                         "--resolution or --focal-length")
+
+
+def sensor_and_parameters(args):
+    """``(Sensor, Parameters)`` of ``--sensor TOML``, else of the sensor options with the
+    nominal parameters."""
+    from ..model.parameters import Parameters
+
+    if args.sensor:
+        from ..io.sensor_toml import read_sensor_toml
+
+        desc = read_sensor_toml(args.sensor)
+        return desc.sensor, desc.parameters
+    sensor = sensor_from_args(args)
+    return sensor, Parameters.nominal(sensor)
+
+
 def sensor_from_args(args) -> Sensor:
     d = Sensor()
     px = args.pixel_size if args.pixel_size is not None else d.pixel_size_mm[0]

@@ -20,10 +20,11 @@ from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..lab.fit import calibrate, stated_noise
 from ..metrics import statistical_floor
-from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
+from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES
 from ..solvers import METHODS, describe, get_method
-from ._common import (add_command, add_sensor_options, check_outputs, data_to_stdout, is_stdout,
-                      nonneg_int, positive_float, sensor_from_args, warn, write_output)
+from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
+                      check_sensor_options, data_to_stdout, is_stdout, nonneg_int,
+                      positive_float, sensor_and_parameters, warn, write_output)
 
 #: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7: the
 #: paper's ε = 0.01 is far too loose to reach the statistical floor).
@@ -36,10 +37,7 @@ def add_parser(sub) -> None:
     p.add_argument("--method", choices=list(METHODS), default="woa-lm",
                    help=f"calibration method ({describe(METHODS)})")
     add_sensor_options(p)
-    p.add_argument("--sensor", metavar="TOML", help="sensor description file (pixel size, "
-                   "resolution, nominal values, free parameters, bounds); excludes "
-                   "--pixel-size, --resolution, --focal-length.  Example: "
-                   "src/starcal/examples/sensor.toml")
+    add_sensor_file_option(p)
     p.add_argument("--loss", choices=LOSSES, default="linear",
                    help="linear: least squares; huber, cauchy: robust against bad centroids")
     p.add_argument("--loss-scale", type=positive_float("--loss-scale"), default=None,
@@ -75,10 +73,7 @@ def run(args) -> int:
 
 
 def _run(args, out) -> int:
-    if args.sensor and any(getattr(args, a) is not None
-                           for a in ("pixel_size", "resolution", "focal_length")):
-        raise InputError("--sensor describes the sensor: give it without --pixel-size, "
-                         "--resolution or --focal-length")
+    check_sensor_options(args)
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     # Before any work, so that a bad path never leaves some files written or an input lost.
@@ -86,14 +81,7 @@ def _run(args, out) -> int:
                   {"-o": args.output, "--plot": args.plot, "--report": args.report},
                   stdout=("-o",))
     check_plot(args)
-    if args.sensor:
-        from ..io.sensor_toml import read_sensor_toml
-
-        desc = read_sensor_toml(args.sensor)
-        sensor, params = desc.sensor, desc.parameters
-    else:
-        sensor = sensor_from_args(args)
-        params = Parameters.nominal(sensor)
+    sensor, params = sensor_and_parameters(args)
     truth = load_truth(args.truth, sensor) if args.truth else None
     data = read_lab_csv(args.data)
     if args.cv is not None and not 2 <= args.cv <= len(data):

@@ -10,9 +10,9 @@ from ..compare import METHODS, compare, format_table
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..solvers import METHODS as RECORDS
-from ..model.parameters import Parameters
-from ._common import (add_command, add_sensor_options, check_outputs, make_folder, nonneg_int,
-                      positive_float, sensor_from_args, warn)
+from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
+                      check_sensor_options, make_folder, nonneg_int, positive_float,
+                      sensor_and_parameters, warn)
 
 
 def add_parser(sub) -> None:
@@ -27,6 +27,7 @@ def add_parser(sub) -> None:
                    "else estimated from the best fit)")
     p.add_argument("--plot", metavar="DIR", help="folder for one residual map per method")
     add_sensor_options(p)
+    add_sensor_file_option(p)
     p.set_defaults(run=run)
 
 
@@ -36,11 +37,13 @@ def run(args) -> int:
     if bad or not methods:
         raise InputError(f"--methods: unknown method {bad[0]!r}; expected some of "
                          f"{', '.join(METHODS)}" if bad else "--methods: no method given")
+    check_sensor_options(args)
     # The folder is checked now and created after the fits, so that bad input leaves none.
-    check_outputs({"DATA.csv": args.data}, {}, folders={"--plot": args.plot})
-    sensor = sensor_from_args(args)
+    check_outputs({"DATA.csv": args.data, "--sensor": args.sensor}, {},
+                  folders={"--plot": args.plot})
+    sensor, params = sensor_and_parameters(args)
     data = read_lab_csv(args.data)
-    comp = compare(data, methods, sensor=sensor, parameters=Parameters.nominal(sensor),
+    comp = compare(data, methods, sensor=sensor, parameters=params,
                    seed=args.seed, noise_px=args.noise)
     print(format_table(comp))
     for r in comp.rows:

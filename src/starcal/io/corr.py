@@ -179,8 +179,8 @@ def read_corr_files(paths: Sequence[str | os.PathLike],
                 size, size_from = s, f
         parts.append((k, t))
     if size is None:
-        raise InputError(f"{files[0]}: no image size: pass --resolution WxH (or keep "
-                         f"solve-field's {files[0].stem}.wcs beside it)")
+        raise InputError(f"{files[0]}: no image size: pass --resolution WxH (resolution= in "
+                         f"Python), or keep solve-field's {files[0].stem}.wcs beside it")
     cat = {c: np.concatenate([t[c] for _, t in parts]) for c in ("x", "y", "ra", "dec",
                                                                  "match_weight")}
     image = np.concatenate([np.full(len(t["x"]), k) for k, t in parts])
