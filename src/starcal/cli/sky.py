@@ -3,8 +3,8 @@
 Calibrate a star sensor's intrinsics from stars matched in night-sky images by a plate solver: a
 matches CSV (image,x_px,y_px,ra_deg,dec_deg[,mag][,sigma_px][,width_px,height_px][,time_utc]),
 astrometry.net correspondence files (.corr, one per image, or a folder of them), or the images
-themselves (--images: solved with astrometry.net's solve-field, each star re-measured in the image, more catalogue stars
-found through the fitted model).  Shared intrinsics in pixel units (f in px), one attitude per
+themselves (--images: solved with astrometry.net's solve-field, each star re-measured in the
+image, more catalogue stars found through the fitted model).  Shared intrinsics in pixel units (f in px), one attitude per
 image.  By default every candidate distortion model is fitted and the one with the least
 held-out error is kept (leave-one-image-out up to 20 images, 10-fold by images above), with a
 robust (Cauchy) loss because plate solvers mismatch stars.  With a time_utc column (ISO 8601
