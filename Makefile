@@ -12,6 +12,11 @@ $(BIN)/python:
 
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[test,dask]"
+	# cedar-solve (the tetra3 module) is an oracle of one export test only.  Without its
+	# dependencies: it pins numpy < 2 and Pillow < 9, yet the two functions the test calls run
+	# with today's; where it cannot be had, that one test skips.
+	$(BIN)/python -m pip install --quiet --no-deps "cedar-solve>=0.5" \
+		|| echo "make: cedar-solve not installed; the tetra3 cross-check will be skipped"
 	touch $(STAMP)
 
 demo: $(STAMP)
