@@ -187,9 +187,9 @@ def _two_images(tmp_path) -> list[Path]:
     import tifffile
 
     out = []
-    for name in ("one", "two"):
+    for k, name in enumerate(("one", "two")):
         p = tmp_path / f"{name}.tiff"
-        tifffile.imwrite(p, np.full((48, 64), 1000, np.uint16))
+        tifffile.imwrite(p, np.full((48, 64), 1000 + k, np.uint16))  # not the same bytes
         out.append(p)
     return out
 
@@ -283,3 +283,26 @@ def test_option_mistakes_come_before_solving(tmp_path, monkeypatch):
         code, _, err = _cli(["calibrate-sky", "--images", *imgs, "--cache", tmp_path / "cache",
                              "-o", tmp_path / "c.json", *extra])
         assert code == 2 and words in err, err
+
+
+@needs_solver
+@needs_images
+def test_renamed_copies_hit_the_cache_and_a_copy_beside_its_original_is_refused(e2e, tmp_path):
+    """The cache is keyed by the bytes (README: "a renamed copy hits"; the entry's name held
+    the image's, so it missed), and the same bytes twice in one run are one view counted twice
+    (it gave a leave-one-image-out error equal to the in-sample one and stderr √3 too small)."""
+    src = sorted(IMAGES.glob("*.tiff"))[:3]
+    night = tmp_path / "renamed"
+    night.mkdir()
+    for k, p in enumerate(src):
+        (night / f"view{k}.tiff").write_bytes(p.read_bytes())
+    code, out, err = _cli(["calibrate-sky", "--images", night, "--fov-deg", "11.4", "--cache",
+                           e2e["cache"], "--model", "q1", "--more-stars", "0", "--seed", "0"])
+    assert code == 0, err
+    rows = [ln for ln in out.split("centroids:")[0].splitlines() if ln.startswith("view")]
+    assert len(rows) == 3 and all(ln.rstrip().endswith("cached") for ln in rows), out
+    (night / "again.tiff").write_bytes(src[0].read_bytes())
+    code, _, err = _cli(["calibrate-sky", "--images", night, "--fov-deg", "11.4", "--cache",
+                         tmp_path / "c2", "-o", tmp_path / "c.json"])
+    assert code == 2 and "hold the same bytes" in err and len(_error_lines(err)) == 1
+    assert not (tmp_path / "c.json").exists() and not (tmp_path / "c2").exists()

@@ -24,6 +24,7 @@ against 0.1413 px at σ_extra = 0.05, 0.1413 at 0.1), and it lets faint stars co
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import time
@@ -90,6 +91,23 @@ def image_paths(inputs: Sequence[str | os.PathLike]) -> list[Path]:
                     "an image is named by its file name, so rename one of them")
             raise InputError(f"{p} and {other} both name image {image_stem(p)!r}: {what}")
         seen[image_stem(p)] = p
+    # The same bytes under two names would be one view counted twice: its held-out error would
+    # be an in-sample one, and every stderr too small.
+    by_bytes: dict[bytes, Path] = {}
+    for p in out:
+        h = hashlib.sha256()
+        try:
+            with open(p, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+        except OSError as e:
+            raise InputError(f"{p}: cannot read it ({e.strerror or e})") from None
+        d = h.digest()
+        if d in by_bytes:
+            raise InputError(f"{p} and {by_bytes[d]} hold the same bytes: one image given "
+                             "twice would count one view as two (its held-out error in-sample, "
+                             "every stderr too small); give each image once")
+        by_bytes[d] = p
     return out
 
 
@@ -460,7 +478,7 @@ def _catalogue(solver: PS.Solver, fit: CalibrationResult, j: int, resolution: tu
     ra, dec = np.degrees(vector_to_radec(fit.sky.attitudes[j][2]))
     radius = MS.field_radius_deg(fit.params["f"], resolution)
     return PS.query_catalogue(solver, float(ra), float(dec), radius,
-                              Path(rec.solve.folder) / f"{rec.name}-catalogue.fits")
+                              Path(rec.solve.folder) / f"{PS.FIELD}-catalogue.fits")
 
 
 def _angles_arcsec(ra1, dec1, ra2, dec2) -> tuple[Array, NDArray[np.int64]]:

@@ -51,8 +51,11 @@ DEFAULT_INDEX_DIR = "/usr/share/astrometry"
 CPULIMIT_S = 20.0
 #: Wall-clock limit per image, s (the process group is killed after it).
 TIMEOUT_S = 60.0
-#: Bumped whenever the command or the cached files change meaning.
-CACHE_FORMAT = 1
+#: Bumped whenever the command or the cached files change meaning.  2: an entry is named by
+#: its key alone and holds ``field.*``, so that a renamed copy of an image hits.
+CACHE_FORMAT = 2
+#: The base name of solve-field's outputs inside a cache entry (whatever the image's name).
+FIELD = "field"
 #: solve-field outputs kept in the cache (``.new``, plots and the temporary FITS are not).
 OUTPUTS = (".axy", ".corr", ".rdls", ".wcs", ".solved", ".match", "-indx.xyls", ".xyls")
 
@@ -168,7 +171,7 @@ class Solve:
     reason : str
         Why it did not solve, in words ("solved" when it did).
     folder : str
-        The cache entry holding solve-field's files (``name.corr``, ``name.xyls``, ...).
+        The cache entry holding solve-field's files (``field.corr``, ``field.xyls``, ...).
     wall_s, cpu_s : float
         Of the solve-field run (as recorded when it ran, for a cached entry).
     cached : bool
@@ -186,7 +189,7 @@ class Solve:
 
     def file(self, suffix: str) -> Path:
         """Path of one of solve-field's outputs (``".corr"``, ``".xyls"``, ...)."""
-        return Path(self.folder) / (self.name + suffix)
+        return Path(self.folder) / (FIELD + suffix)
 
 
 def cache_key(path: str | os.PathLike, command_options: str) -> str:
@@ -228,7 +231,7 @@ def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
     name = image_stem(image.path)
     opts = f"{solver.version}|{scale_deg[0]:.6g}|{scale_deg[1]:.6g}|{cpulimit_s:g}"
     cache = Path(cache_dir)
-    entry = cache / f"{name}-{cache_key(image.path, opts)}"
+    entry = cache / cache_key(image.path, opts)  # the bytes and options: a renamed copy hits
     record = entry / "solve.json"
     if record.is_file():
         try:
@@ -245,16 +248,16 @@ def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
     except OSError as e:
         raise InputError(f"--cache {cache}: cannot write there ({e.strerror or e})") from None
     try:
-        fits_path = write_solver_fits(image, work / f"{name}-input.fits")
-        cmd = solve_field_command(solver, str(fits_path), str(work), name, scale_deg, cpulimit_s)
+        fits_path = write_solver_fits(image, work / f"{FIELD}-input.fits")
+        cmd = solve_field_command(solver, str(fits_path), str(work), FIELD, scale_deg, cpulimit_s)
         rc, timed_out, log, wall, cpu = _run(cmd, timeout_s)
         fits_path.unlink(missing_ok=True)
-        solved = (work / f"{name}.solved").is_file() and (work / f"{name}.corr").is_file()
+        solved = (work / f"{FIELD}.solved").is_file() and (work / f"{FIELD}.corr").is_file()
         reason = _reason(solved, rc, timed_out, log, wall)
         if timed_out:  # might solve with more time or less load: not cached
             return Solve(name, image.path, False, reason, str(work), wall, cpu, False)
         for f in work.iterdir():  # keep the outputs, not solve-field's leftovers
-            if not any(f.name == name + s for s in OUTPUTS):
+            if not any(f.name == FIELD + s for s in OUTPUTS):
                 _remove(f)
         (work / "solve.json").write_text(json.dumps(
             {"solved": solved, "reason": reason, "wall_s": wall, "cpu_s": cpu, "command": cmd,
@@ -314,7 +317,7 @@ def _reason(solved: bool, rc: int | None, timed_out: bool, log: str, wall: float
     if solved:
         return "solved"
     if timed_out:
-        return f"solve-field stopped after {wall:.0f} s (timeout)"
+        return f"solve-field stopped after {wall:.3g} s (timeout)"
     if rc not in (0, None):
         last = [ln.strip() for ln in log.strip().splitlines() if ln.strip()][-1:]
         return f"solve-field failed (exit {rc}): {' '.join(last)[:160]}"
