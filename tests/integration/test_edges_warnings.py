@@ -32,7 +32,7 @@ def _cases(d):
         "simulate overflowing noise": (["simulate", "--noise", "1e308", "--points", "10",
                                         "--frames", "3", "-o", d / "n.csv"], 2, "not finite"),
         "validate huge noise": (["validate", d / "truth.json", d / "data.csv", "--noise",
-                                 "1e300"], 0, None),
+                                 "1e300"], 2, "from 1e-09 to 1e+06"),
         "calibrate tiny loss scale": (["calibrate", d / "data.csv", "--method", "lm", "--loss",
                                        "huber", "--loss-scale", "1e-300"], 3, "DID NOT CONVERGE"),
     }

@@ -179,3 +179,46 @@ def test_compare_takes_a_sensor_file_as_calibrate_does(seed1, tmp_path, capsys):
     code, _, err = _cli(["compare", seed1, "--sensor", toml, "--resolution", "1024x1024"],
                         capsys)
     assert code == 2 and "--sensor describes the sensor" in err
+
+
+def test_validate_noise_is_per_frame_too(tmp_path, capsys):
+    """validate --noise as calibrate's: σ of one frame (it took σ per position, so a two-step
+    calibration that failed on 30-frame data passed validate at --noise 0.04)."""
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert main(["simulate", "--frames", "30", "--seed", "1", "-o", str(a)]) == 0
+    assert main(["simulate", "--frames", "30", "--seed", "5", "-o", str(b)]) == 0
+    cal = tmp_path / "ts.json"
+    code, _, _ = _cli(["calibrate", a, "--method", "two-step", "-o", cal], capsys)
+    code, out, err = _cli(["validate", cal, b, "--noise", "0.04", "--force"], capsys)
+    assert code == 4 and "centroid σ 0.00730" in out and "does NOT FIT" in err
+    good = tmp_path / "lm.json"
+    assert main(["calibrate", str(a), "--method", "lm", "-o", str(good)]) == 0
+    code, _, err = _cli(["validate", good, b, "--noise", "0.04"], capsys)
+    assert code == 0 and "far below" not in err
+    code, _, err = _cli(["validate", good, b, "--noise", "0.4"], capsys)  # 10x too large
+    assert code == 0 and "far below the noise assumed" in err
+
+
+def test_a_loose_ftol_that_stops_short_is_not_a_success(seed1, capsys):
+    """woa-lm at --ftol 0.5 stopped at RMS 0.087 px (optimum 0.051), u0 25 stderr off, and
+    exited 0 "global optimum accepted"; its residuals pass the whiteness test."""
+    code, _, err = _cli(["calibrate", seed1, "--method", "woa-lm", "--seed", "1", "--ftol",
+                         "0.5"], capsys)
+    assert code == 3 and "stops short of the least-squares optimum (its loose ftol)" in err
+    code, _, err = _cli(["calibrate", seed1, "--method", "woa-lm", "--seed", "1", "--ftol",
+                         "1e-5"], capsys)
+    assert code == 0, err  # loose, but within a stderr of the optimum: a warning only
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["calibrate", "--noise", "1e-200"], "from 1e-09"),  # the floor underflowed: a traceback
+    (["calibrate", "--free", "f,,u0"], "an empty name"),
+    (["calibrate", "--free", "f,f,u0"], "names 'f' twice"),
+    (["calibrate", "-o", "out.json/"], "a trailing slash names a folder"),
+    (["compare", "--noise", "0"], "from 1e-09"),
+])
+def test_option_mistakes_of_the_lab_commands(seed1, tmp_path, capsys, argv, words, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = _cli([argv[0], seed1, *argv[1:]], capsys)
+    assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "out.json").exists()

@@ -66,6 +66,13 @@ def positive_float(name: str) -> Callable[[str], float]:
                         "a positive finite number")
 
 
+def noise_option(name: str = "--noise") -> Callable[[str], float]:
+    """An argparse ``type`` for a stated centroid σ, px: from 1e-9 (no centroid is known
+    better; below it the floor and χ² underflow) to 1e6 (larger than any detector)."""
+    return _option_type(name, float, "a number", lambda v: 1e-9 <= v <= 1e6,
+                        "a centroid σ in px from 1e-09 to 1e+06")
+
+
 def nonneg_float(name: str) -> Callable[[str], float]:
     """An argparse ``type`` for option ``name``: a finite number >= 0 (a noise level)."""
     return _option_type(name, float, "a number", lambda v: math.isfinite(v) and v >= 0,
@@ -168,6 +175,11 @@ def check_outputs(inputs: Mapping[str, PathLike | None],
     for opt, v in (folders or {}).items():
         if is_stdout(v):
             raise _not_stdout(opt, stdout, folder=True)
+    for opt, v in outputs.items():
+        # Path() drops a trailing slash, which names a folder: "-o out.json/" is no file name.
+        if v is not None and not is_stdout(v) and str(v).endswith(("/", os.sep)):
+            raise InputError(f"{opt} {v}: a trailing slash names a folder; {opt} writes a "
+                             "file (give its name without the slash)")
     files = [(k, Path(v)) for k, v in outputs.items() if v is not None and not is_stdout(v)]
     dirs = [(k, Path(v)) for k, v in (folders or {}).items() if v is not None]
     written = files + dirs

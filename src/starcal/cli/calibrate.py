@@ -22,13 +22,13 @@ from ..lab.fit import calibrate, stated_noise
 from ..metrics import statistical_floor
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES
 from ..solvers import METHODS, describe, get_method
+from ..solvers.lm import LOOSE_FTOL as LM_LOOSE_FTOL
 from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
-                      check_sensor_options, data_to_stdout, is_stdout, nonneg_int,
+                      check_sensor_options, data_to_stdout, is_stdout, noise_option, nonneg_int,
                       positive_float, sensor_and_parameters, warn, write_output)
 
-#: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7: the
-#: paper's ε = 0.01 is far too loose to reach the statistical floor).
-LOOSE_FTOL = 1e-6
+#: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7).
+LOOSE_FTOL = LM_LOOSE_FTOL
 
 
 def add_parser(sub) -> None:
@@ -51,7 +51,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="seed for randomised methods (default: one drawn and written in the "
                    "JSON)")
-    p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
+    p.add_argument("--noise", type=noise_option(), default=None, metavar="PX",
                    help="known centroid σ per frame and axis, px (a position averaging n_frames "
                    "frames has σ/√n): prints the statistical floor beside the RMS, and a fit "
                    "whose residuals are far above it is not believable (exit 3; χ² bound at a "
@@ -87,7 +87,16 @@ def _run(args, out) -> int:
     if args.cv is not None and not 2 <= args.cv <= len(data):
         raise InputError(f"--cv {args.cv}: K must be from 2 to {len(data)} (the number of "
                          "positions)")
-    free = None if args.free is None else [s.strip() for s in args.free.split(",") if s.strip()]
+    free = None if args.free is None else [s.strip() for s in args.free.split(",")]
+    if free is not None and not any(free):
+        free = []  # nothing named: refused below as "no parameter is free"
+    if free:
+        if "" in free:
+            raise InputError(f"--free {args.free!r}: an empty name (two commas, or one at an "
+                             "end); give names separated by single commas")
+        twice = sorted({n for n in free if free.count(n) > 1})
+        if twice:
+            raise InputError(f"--free {args.free!r}: names {twice[0]!r} twice")
     # --ftol is LM's stopping rule: the method's record says where its LM takes it.
     options = get_method(args.method).with_lm_options(
         {}, {"ftol": args.ftol} if args.ftol is not None else {})

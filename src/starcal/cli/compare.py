@@ -11,7 +11,7 @@ from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..solvers import METHODS as RECORDS
 from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
-                      check_sensor_options, make_folder, nonneg_int, positive_float,
+                      check_sensor_options, make_folder, noise_option, nonneg_int,
                       sensor_and_parameters, warn)
 
 
@@ -21,7 +21,7 @@ def add_parser(sub) -> None:
     p.add_argument("--methods", default=",".join(METHODS), metavar="NAMES",
                    help=f"comma-separated methods (of {', '.join(METHODS)})")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=0, help="seed for the randomised methods")
-    p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
+    p.add_argument("--noise", type=noise_option(), default=None, metavar="PX",
                    help="known centroid σ of one frame, px (a mean of n frames: σ/√n), for the floor and "
                    "each method's noise test (default: the file's sigma_px, "
                    "else estimated from the best fit)")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from ..io.labcsv import read_lab_csv
 from ..lab.validation import FALSE_ALARM, validate
-from ._common import (add_command, add_force_option, load_calibration, positive_float, warn)
+from ._common import add_command, add_force_option, load_calibration, noise_option, warn
 
 
 #: Exit code of a validation whose data do not fit the calibration.
@@ -24,8 +24,9 @@ def add_parser(sub) -> None:
     p = add_command(sub, "validate", __doc__)
     p.add_argument("calibration", metavar="CALIB.json", help="lab calibration file")
     p.add_argument("data", metavar="DATA.csv", help="lab CSV not used in the fit")
-    p.add_argument("--noise", type=positive_float("--noise"), default=None, metavar="PX",
-                   help="centroid σ of DATA per axis, px (default: its sigma column, else the "
+    p.add_argument("--noise", type=noise_option(), default=None, metavar="PX",
+                   help="centroid σ of one frame of DATA per axis, px, as calibrate --noise (a "
+                   "position of n frames: σ/√n; default: its sigma column, else the "
                    "calibration's own noise)")
     add_force_option(p, "use")
     p.set_defaults(run=run)
@@ -60,4 +61,7 @@ def run(args) -> int:
              f"{v.expected_rms:.4g} px is expected (p = {v.p_value:.2g} < {FALSE_ALARM:g}); the "
              "sensor or its mounting changed, or the data are not what they say (units, noise)")
         return EXIT_DOES_NOT_FIT
+    if v.far_below:
+        warn(f"the misfit is far below the noise assumed (σ {v.sigma_px:.4g} px): the stated "
+             "noise is too large, or these data were part of the calibration's own fit")
     return 0

@@ -64,6 +64,8 @@ BOUND_BINDING = 3.0
 #: Chance that honest data at the stated noise fail check 4 (per calibration), and the chance
 #: of the note for residuals far below it.
 NOISE_FALSE_ALARM = 1e-3
+#: With a loose stopping rule, an answer that LM moves by more than this many stderr stops short.
+STOP_SHORT_STDERR = 1.0
 
 
 @dataclass(frozen=True)
@@ -186,7 +188,7 @@ class Diagnosis:
 
 
 def diagnose(problem, result, *, solved=None, refit=None, polish=None,
-             noise: StatedNoise | None = None) -> Diagnosis:
+             noise: StatedNoise | None = None, loose: bool = False) -> Diagnosis:
     """Run the checks of the module docstring on ``result``, a fit of ``problem``.
 
     Parameters
@@ -204,6 +206,10 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None,
         in LM (checks 1 and 4: is it the method that stops short?).
     noise : StatedNoise, optional
         The centroid noise the user states, for check 4 (skipped when None).
+    loose : bool
+        The method's LM was given a loose stopping rule (``ftol`` above 1e-6): check 1 then also
+        asks ``polish`` whether the answer stops short where its residuals look like noise (a
+        stop a few stderr short leaves residuals that still pass the whiteness test).
     """
     causes: list[str] = []
     notes: list[str] = []
@@ -234,6 +240,14 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None,
         else:
             causes.append(f"the residuals are systematic, not noise (whiteness {w:.2f} < "
                           f"{WHITENESS_MIN:g}): the model does not describe the data")
+    elif loose and polish is not None:
+        b = better()
+        moved = _moved_stderr(result, b) if b is not None and b.converged else None
+        if moved is not None and moved[1] > STOP_SHORT_STDERR:
+            causes.append(f"method {result.method} stops short of the least-squares optimum "
+                          f"(its loose ftol): LM from its answer moves {moved[0]} by "
+                          f"{moved[1]:.1f} stderr and reaches RMS {b.rms_px:.4g} px (from "
+                          f"{result.rms_px:.4g}); leave --ftol at its default")
     test = None if noise is None else noise_test(result, noise)
     if test is not None and test.chi2 > test.upper:
         b = better()
@@ -278,6 +292,18 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None,
     if causes:
         causes += list(problem.likely_causes(result))
     return Diagnosis(w, shift, pinned, tuple(causes), tuple(notes), noise_test=test)
+
+
+def _moved_stderr(result, better) -> tuple[str, float] | None:
+    """The free parameter that ``better`` moves most from ``result``, in ``better``'s stderr."""
+    worst = None
+    for n in result.free_names:
+        se = better.stderr.get(n)
+        if n in better.params and n in result.params and se and math.isfinite(se) and se > 0:
+            z = abs(better.params[n] - result.params[n]) / se
+            if worst is None or z > worst[1]:
+                worst = (n, z)
+    return worst
 
 
 def noise_test(result, noise: StatedNoise) -> NoiseTest | None:

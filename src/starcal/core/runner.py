@@ -121,9 +121,10 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         w = np.asarray(problem.weights, dtype=float)
         noise = StatedNoise(float(opts["noise_px"]) / w, f"{opts['noise_px']:g} px" + (
             "" if np.all(w == 1) else " (option noise_px, in weighted residual units)"))
+    loose = _loose(opts)
     diag = diagnose(problem, result, solved=solved, refit=refit,
-                    polish=None if record.ends_in_lm or loss != "linear" else polish,
-                    noise=noise)
+                    polish=None if (record.ends_in_lm and not loose) or loss != "linear"
+                    else polish, noise=noise, loose=loose)
     warnings = result.warnings + diag.notes
     if not diag.judged:
         # Did not converge: the message says so already; parameters on bounds are named in it
@@ -138,6 +139,19 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         result, diagnosis=diag, success=False, status=7 if failed else result.status,
         message=(f"{result.message}; but {diag.causes[0]}" if failed else result.message),
         warnings=warnings)
+
+
+def _loose(opts) -> bool:
+    """Whether the options (or the LM options nested in them) loosen LM's ftol past
+    :data:`starcal.solvers.lm.LOOSE_FTOL`."""
+    from ..solvers.lm import LOOSE_FTOL
+
+    for k, v in dict(opts or {}).items():
+        if isinstance(v, Mapping) and _loose(v):
+            return True
+        if k == "ftol" and isinstance(v, (int, float)) and v > LOOSE_FTOL:
+            return True
+    return False
 
 
 __all__ = ["run"]

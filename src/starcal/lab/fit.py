@@ -72,8 +72,9 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
         duplicate positions, a degenerate layout; a ``noise_px`` that is not finite and > 0.
     """
     require_type(data, LabData, "calibrate(data)")
-    if noise_px is not None and not (math.isfinite(noise_px) and noise_px > 0):
-        raise InputError(f"noise_px must be a finite number of px > 0, got {noise_px!r}")
+    if noise_px is not None and not (math.isfinite(noise_px) and noise_px >= MIN_NOISE_PX):
+        raise InputError(f"noise_px must be a finite number of px >= {MIN_NOISE_PX:g} (no "
+                         f"centroid is known better), got {noise_px!r}")
     sensor = sensor or Sensor()
     params = parameters if parameters is not None else Parameters.nominal(sensor)
     if free is not None:
@@ -83,6 +84,11 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     problem = LabProblem(data, params, weights, sensor=sensor)
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
                weight_source=weight_source, noise=stated_noise(data, noise_px))
+
+
+#: The smallest centroid σ a user may state, px: far below any real centroid's, far above
+#: where the statistical floor and χ² underflow or overflow.
+MIN_NOISE_PX = 1e-9
 
 
 def stated_noise(data: LabData, noise_px: float | None) -> StatedNoise | None:

@@ -109,6 +109,17 @@ class Validation:
         return self.p_value >= FALSE_ALARM
 
     @property
+    def far_below(self) -> bool:
+        """The misfit is far *smaller* than the noise implies: ``P(χ² < chi2)`` below
+        :data:`FALSE_ALARM` (the stated noise is too large, or the data were in the fit)."""
+        n2 = 2 * int((~self.flags.flagged).sum())
+        if not math.isfinite(self.chi2) or n2 < 1:
+            return False
+        if math.isinf(self.sigma_dof) or self.sigma_dof <= 0:
+            return float(stats.chi2.cdf(self.chi2, n2)) < FALSE_ALARM
+        return float(stats.f.cdf(self.chi2 / n2, n2, self.sigma_dof)) < FALSE_ALARM
+
+    @property
     def max_residual_px(self) -> float:
         return float(np.hypot(self.residuals[:, 0], self.residuals[:, 1]).max())
 
@@ -123,7 +134,8 @@ def validate(calibration: Calibration, data: LabData, *,
         A lab calibration (it must hold the installation angles φ1, φ2, φ3).
     data : LabData
     sigma_px : float, optional
-        Centroid noise of ``data`` per axis, px, for the expected RMS.  Default: the data's
+        Centroid noise of one frame per axis, px, as ``calibrate``'s ``noise_px`` (a position
+        that averages ``n_frames`` frames has ``sigma_px / sqrt(n_frames)``).  Default: the data's
         ``sigma`` column; else, where the calibration knows its noise of one frame
         (``fit.noise_per_frame_px``) and ``data`` has ``n_frames``, that over
         ``sqrt(n_frames)`` for each position; else the calibration's ``fit.noise_px`` (the
@@ -150,8 +162,12 @@ def validate(calibration: Calibration, data: LabData, *,
     # Degrees of freedom of σ: infinite where it is given, 2N − P of the calibration's own fit
     # where its noise_px is used (an estimate: the test is then an F test, not χ²).
     sigma_dof = math.inf
+    if sigma_px is not None and not (math.isfinite(sigma_px) and sigma_px >= 1e-9):
+        raise InputError(f"noise must be a finite number of px >= 1e-09 (no centroid is known "
+                         f"better), got {sigma_px!r}")
     if sigma_px is not None:
-        sig = np.full(len(data), float(sigma_px))
+        nf = np.ones(len(data)) if data.n_frames is None else data.n_frames.astype(float)
+        sig = float(sigma_px) / np.sqrt(nf)
     elif data.sigma is not None:
         sig = data.sigma
     else:

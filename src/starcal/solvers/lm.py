@@ -50,6 +50,9 @@ class LMInfo:
 
 #: The paper's settings: stop on a relative change of the objective below 0.01, no scaling.
 PAPER_OPTIONS = {"ftol": 0.01, "xtol": 0.0, "gtol": 0.0, "scale": False}
+#: Above this ftol LM may stop short of the least-squares optimum (MODEL.md §7: the paper's
+#: ε = 0.01 is far too loose to reach the statistical floor); the diagnosis then asks.
+LOOSE_FTOL = 1e-6
 
 
 #: The paper's initial damping, for problems that declare none (``lm_damping``).
