@@ -90,6 +90,17 @@ def test_eight_images_end_to_end(e2e):
     cal = json.loads(e2e["json"].read_text())
     assert cal["fit"]["converged"] is True
     assert e2e["report"].stat().st_size > 10_000
+    # The file and the report record how the stars were found (they did not: only the
+    # terminal said which images were skipped, the centroid method and the passes).
+    rec = cal["images"]
+    assert [r["image"] for r in rec["images"]] == sorted(p.stem for p in IMAGES.glob("*.tiff"))
+    assert all(r["solved"] and r["used"] for r in rec["images"])
+    assert rec["centroids"] == "gaussian" and 0 < rec["sigma_extra_px"] < 0.2
+    assert [p["pass"] for p in rec["passes"]] == [0, 1]
+    assert sum(r["stars"] for r in rec["images"]) == rec["passes"][-1]["stars"] == cal["fit"][
+        "n_points"]
+    page = e2e["report"].read_text()
+    assert 'id="plate-solving"' in page and 'id="passes"' in page
     # Cold cache, one process, all eight solved: the budget is 30 s on this machine
     # (measured 9-18 s); 120 s here so that a loaded CI machine does not fail it.
     assert e2e["seconds"] < 120

@@ -197,12 +197,15 @@ def check_plot(args) -> None:
         image_format(args.plot, "--plot")
 
 
-def write_outputs(res, args, out, *, cv=None, selection=None) -> None:
+def write_outputs(res, args, out, *, cv=None, selection=None, images=None) -> None:
     """The files a calibration command writes: ``-o`` JSON (``-``: the data stream ``out``),
-    ``--plot`` figure, ``--report`` HTML."""
+    ``--plot`` figure, ``--report`` HTML; ``images`` (``ImagesResult.as_json()``, from
+    ``calibrate-sky --images``) goes into both as the record of how the stars were found."""
     if args.output:
-        write_output(args.output, Calibration.from_result(res, cv=cv, selection=selection)
-                     .to_json(), out)
+        cal = Calibration.from_result(res, cv=cv, selection=selection)
+        if images is not None:
+            cal.extra["images"] = images
+        write_output(args.output, cal.to_json(), out)
         if not is_stdout(args.output):
             print(f"wrote {args.output}")
     if args.plot:
@@ -214,5 +217,5 @@ def write_outputs(res, args, out, *, cv=None, selection=None) -> None:
     if args.report:
         from ..reports.calibration import write_report
 
-        write_report(args.report, res, cv=cv, selection=selection)
+        write_report(args.report, res, cv=cv, selection=selection, images=images)
         print(f"wrote {args.report}")

@@ -287,7 +287,10 @@ def _run(args, out) -> int:
         lo = cv.rms_inliers_px
         print(f"{cv.name} RMS {lo:.4f} px ~ {lo / fit.params['f'] * ARCSEC_PER_RAD:.2f} "
               "arcsec" + ("" if cv.inliers.all() else
-                          f" over the {int(cv.inliers.sum())} unflagged stars "
+                          f" over the {int(cv.inliers.sum())} stars "
+                          + ("the fit does not flag" if np.array_equal(cv.inliers, ~fit.flagged)
+                             else "a robust fit of the richest model does not flag (the model "
+                             "selection's common set)") + " "
                           f"({cv.rms_px:.4f} px over all)")
               + ("" if cv.scheme == "leave-one-image-out" else
                  f" (cross-validation: {cv.k}-fold by images, since there are more than "
@@ -300,7 +303,8 @@ def _run(args, out) -> int:
     print_outliers(fit)
     for w in fit.warnings:
         warn(w)
-    write_outputs(fit, args, out, cv=cv, selection=selection)
+    write_outputs(fit, args, out, cv=cv, selection=selection,
+                  images=None if images is None else images.as_json())
     if args.write_matches:
         write_output(args.write_matches, matches_text(fit, images), out)
         if not is_stdout(args.write_matches):
@@ -418,21 +422,15 @@ def _from_images(args, paths, cache, resolution):
 
 def solve_table(res) -> str:
     """One line per image given: solved, solve time, stars matched, measured, used."""
-    origin = res.origin
-    m = res.matches
     head = (f"{'image':<40} {'solved':>6} {'solve s':>7} {'matched':>7} {'measured':>8} "
             f"{'added':>5} {'stars':>5}  note")
     lines = [head, "-" * len(head)]
-    index = {n: k for k, n in enumerate(m.names)}
-    for r in res.images:
-        s = r.solve
-        k = index.get(r.name)
-        stars = int((m.image == k).sum()) if k is not None else 0
-        added = int(((m.image == k) & (origin > 0)).sum()) if k is not None else 0
-        t = f"{s.wall_s:7.2f}" if s is not None else f"{'-':>7}"
-        note = r.note or ("cached" if s is not None and s.cached else "")
-        lines.append(f"{r.name[:40]:<40} {'yes' if s is not None and s.solved else 'no':>6} {t} "
-                     f"{r.corr_stars:7d} {r.measured:8d} {added:5d} {stars:5d}  {note}")
+    for r in res.rows():
+        t = f"{r['solve_s']:7.2f}" if r["solve_s"] is not None else f"{'-':>7}"
+        note = r["note"] or ("cached" if r["cached"] else "")
+        lines.append(f"{r['image'][:40]:<40} {'yes' if r['solved'] else 'no':>6} {t} "
+                     f"{r['matched']:7d} {r['measured']:8d} {r['added']:5d} {r['stars']:5d}  "
+                     f"{note}")
     return "\n".join(lines)
 
 

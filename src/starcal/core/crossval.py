@@ -103,7 +103,7 @@ class CrossValidation:
         text = f"{name} cross-validation: held-out RMS {self.rms_px:.5f} px"
         if not self.inliers.all():
             text += (f", {self.rms_inliers_px:.5f} px without the {int((~self.inliers).sum())} "
-                     "flagged point(s)")
+                     "point(s) it leaves out (flagged by a robust fit)")
         if math.isfinite(self.expected_rms_px):
             text += (f" (expected {self.expected_rms_px:.5f} px from the fit's noise "
                      f"{self.sigma_px:.5f} px; ratio "

@@ -92,7 +92,8 @@ def _table(rows: list[list[str]], head: list[str], *, table_id: str | None = Non
 
 
 def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
-                selection: Any = None, source: str | None = None) -> str:
+                selection: Any = None, source: str | None = None,
+                solving: dict | None = None) -> str:
     """The HTML text of the report.
 
     Parameters
@@ -199,6 +200,28 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         out += _table(rows, ["model", "free intrinsics", "P", "RMS px", "held-out px", "ΔBIC",
                              "converged"], table_id="model-selection", left=2)
 
+    if solving is not None:
+        # calibrate-sky --images: how each image was solved and how its stars were found.
+        out.append("<h2>Plate solving</h2>")
+        choice = solving.get("centroid_choice")
+        extra = solving.get("sigma_extra_px")
+        out.append(f"<p>Centroids: <b>{e(str(solving.get('centroids')))}</b>"
+                   + (f" (chosen by leave-one-image-out RMS over {choice['stars']} stars: "
+                      + ", ".join(f"{e(k)} {v:.4f} px" for k, v in choice["loio_px"].items())
+                      + ")" if choice else "")
+                   + (f"; each star's σ is its fit's with {extra:.4f} px per axis added"
+                      if extra is not None else "") + ".</p>")
+        rows = [[e(r["image"]), "yes" if r["solved"] else "no",
+                 _fmt(r["solve_s"], ".2f"), str(r["matched"]), str(r["measured"]),
+                 str(r["added"]), str(r["stars"]),
+                 e(r["note"] or ("cached" if r["cached"] else ""))]
+                for r in solving.get("images", [])]
+        out += _table(rows, ["image", "solved", "solve s", "matched", "measured", "added",
+                             "stars", "note"], table_id="plate-solving")
+        out += _table([[str(p["pass"]), str(p["stars"]), str(p["added"]), str(p["flagged"]),
+                        f"{p['rms_px']:.4f}"] for p in solving.get("passes", [])],
+                      ["pass", "stars", "added", "flagged", "RMS px"], table_id="passes")
+
     if result.sky is not None:
         out.append("<h2>Images</h2>")
         sky = result.sky
@@ -269,7 +292,8 @@ def _pointing_section(pmap, uri: str | None) -> list[str]:
 
 
 def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: Any = None,
-                 title: str | None = None, source: str | None = None) -> None:
+                 title: str | None = None, source: str | None = None,
+                 images: dict | None = None) -> None:
     """Write the self-contained HTML report of a calibration (lab or sky), atomically.
 
     Parameters
@@ -279,6 +303,10 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
     cv : CrossValidation, optional
     selection : starcal.sky.select.Selection, optional
     title, source : str, optional
+    images : dict, optional
+        ``ImagesResult.as_json()`` of ``calibrate-sky --images``: a "Plate solving" section
+        (every image given, solved or why not, its stars at each step; the centroid method;
+        each pass).
     """
     from ..core.pointing import result_map
     from ..plots.distortion import distortion_field
@@ -314,10 +342,10 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
             pngs["pointing"] = Path(tmp) / "pointing.png"
             pointing_heat_map(pngs["pointing"], pmap, result.sensor.resolution_px,
                               principal_point=(result.params["u0"], result.params["v0"]))
-        images: dict[str, Any] = {k: _png_data_uri(p) for k, p in pngs.items()}
-        images["pointing_map"] = pmap
-    write_text(path, render_html(result, images, title=title, cv=cv, selection=selection,
-                                 source=source))
+        pictures: dict[str, Any] = {k: _png_data_uri(p) for k, p in pngs.items()}
+        pictures["pointing_map"] = pmap
+    write_text(path, render_html(result, pictures, title=title, cv=cv, selection=selection,
+                                 source=source, solving=images))
 
 
 __all__ = ["CORRELATION_WARNING", "REPORT_MAX_IMAGES", "REPORT_WORST", "render_html", "write_report"]

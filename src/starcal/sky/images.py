@@ -31,6 +31,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -242,6 +243,39 @@ class ImagesResult:
     @property
     def skipped(self) -> list[ImageRecord]:
         return [r for r in self.images if not r.used]
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One record per image given, in order: how it was solved and how many of its stars
+        each step kept (the command's image table, the calibration file's ``images``)."""
+        m, origin = self.matches, self.origin
+        index = {n: k for k, n in enumerate(m.names)}
+        out = []
+        for r in self.images:
+            s, k = r.solve, index.get(r.name)
+            mine = (m.image == k) if k is not None else np.zeros(len(m), dtype=bool)
+            out.append({"image": r.name, "file": r.path,
+                        "solved": bool(s is not None and s.solved),
+                        "reason": s.reason if s is not None else r.note,
+                        "solve_s": None if s is None else float(s.wall_s),
+                        "cached": bool(s is not None and s.cached),
+                        "matched": int(r.corr_stars), "measured": int(r.measured),
+                        "added": int((mine & (origin > 0)).sum()), "stars": int(mine.sum()),
+                        "used": bool(r.used), "note": r.note})
+        return out
+
+    def as_json(self) -> dict[str, Any]:
+        """What the calibration file records of the images: every image's row (:meth:`rows`,
+        the skipped ones with their reason), the centroid method (and ``auto``'s comparison),
+        the σ added to each star's, and each pass of the working model."""
+        extra = self.sigma_extra_px
+        return {"images": self.rows(), "centroids": self.centroids,
+                "centroid_choice": None if self.choice is None else {
+                    "loio_px": dict(self.choice.loio_px), "stars": self.choice.stars,
+                    "chosen": self.choice.chosen},
+                "sigma_extra_px": float(extra) if math.isfinite(extra) else None,
+                "passes": [{"pass": p.number, "stars": p.stars, "added": p.added,
+                            "flagged": p.flagged, "rms_px": p.rms_px, "counts": dict(p.counts)}
+                           for p in self.passes]}
 
 
 @dataclass
