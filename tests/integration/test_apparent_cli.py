@@ -14,16 +14,12 @@ from starcal.calibration import Calibration
 from starcal.cli import main
 from starcal.io.matches_csv import read_matches_csv
 
+from ..cli import run_cli as _run
+
 MATCHES = Path(__file__).parents[2].parent / "shared" / "data" / "nightsky" / "matches.csv"
 needs_data = pytest.mark.skipif(not MATCHES.is_file(),
                                 reason=f"real night-sky matches not found at {MATCHES}")
 GROUND = ["--site", "52,4.4", "--time-utc", "2019-07-29T20:47:26", "--cadence-s", "20"]
-
-
-def _run(args, capsys):
-    rc = main(args)
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 @pytest.fixture(scope="module")

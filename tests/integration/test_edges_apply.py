@@ -15,6 +15,8 @@ import pytest
 
 from starcal.cli import main
 
+from ..cli import run_cli as _run
+
 
 @pytest.fixture(scope="module")
 def cal(tmp_path_factory):
@@ -22,13 +24,6 @@ def cal(tmp_path_factory):
     assert main(["simulate", "--points", "20", "--seed", "3", "-o", str(d / "data.csv"),
                  "--truth", str(d / "truth.json")]) == 0
     return d / "truth.json"
-
-
-def _run(argv, capsys):
-    capsys.readouterr()
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
 
 
 @pytest.mark.parametrize("mode, text, column, out_cols", [

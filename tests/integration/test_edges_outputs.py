@@ -21,14 +21,9 @@ from starcal.cli import main
 from starcal.errors import InputError
 from starcal.io.atomic import atomic_path, output_target, write_text
 
+from ..cli import run_cli as _run
+
 PNG = b"\x89PNG\r\n\x1a\n"
-
-
-def _run(argv, capsys):
-    capsys.readouterr()
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
 
 
 def _refused(argv, capsys, *words):

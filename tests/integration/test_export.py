@@ -22,6 +22,8 @@ from starcal.sky import fit_sky, model_free, simulate_sky
 from starcal.sky.data import radec_to_vector, vector_to_radec
 from starcal.sky.simulate import DEFAULT_TRUTH
 
+from ..cli import run_cli as _run
+
 LAB = list(starcal.simulate("paper").truth.intrinsics())
 SKY = [DEFAULT_TRUTH[n] for n in ("f", "u0", "v0", "q1", "q2", "p1", "p2")] + [1.0, 1.0]
 ORDER = ("f", "u0", "v0", "q1", "q2", "p1", "p2", "Dx", "Dy")
@@ -40,13 +42,6 @@ def _detector(res, n=(65, 65)):
     x, y = np.meshgrid(np.linspace(-0.5, res[0] - 0.5, n[0]),
                        np.linspace(-0.5, res[1] - 0.5, n[1]))
     return x.ravel(), y.ravel()
-
-
-def _run(argv, capsys):
-    capsys.readouterr()
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
 
 
 # -- OpenCV -----------------------------------------------------------------------------------

@@ -40,6 +40,8 @@ from starcal.sky.apparent import Site, Weather, apparent_places, frame_to_icrs
 from starcal.sky.data import radec_to_vector
 from starcal.sky.refraction import Refraction, zenith_vector
 
+from ..cli import run_cli as _run
+
 MATCHES = Path(__file__).parents[2].parent / "shared" / "data" / "nightsky" / "matches.csv"
 needs_data = pytest.mark.skipif(not MATCHES.is_file(),
                                 reason=f"real night-sky matches not found at {MATCHES}")
@@ -48,13 +50,6 @@ SITE = Site(52.0, 4.4)
 TIME = "2019-07-29T20:47:26"
 #: The WCS against the model it was fitted to (module docstring).
 TOL_PX = ex.SIP_MAX_ERROR_PX + 1e-4
-
-
-def _run(argv, capsys):
-    capsys.readouterr()
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
 
 
 def _wcs(path_or_header):

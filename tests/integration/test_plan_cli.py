@@ -13,14 +13,9 @@ from starcal.cli import main
 from starcal.experiments.pointing import lab_trials
 from starcal.io.labcsv import read_positions_csv
 
+from ..cli import run_cli as _run
+
 N = 60  # a reduced size (the README's figures are for 197)
-
-
-def _run(argv, capsys):
-    capsys.readouterr()
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    return code, cap.out, cap.err
 
 
 @pytest.fixture(scope="module")

@@ -16,12 +16,7 @@ from starcal.cli import main
 from starcal.core.diagnosis import NOISE_FALSE_ALARM
 from starcal.lab.simulate import simulate
 
-
-def _cli(argv, capsys):
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    assert "Traceback" not in cap.err
-    return code, cap.out, cap.err
+from ..cli import run_cli as _cli
 
 
 @pytest.fixture(scope="module")

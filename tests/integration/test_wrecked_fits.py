@@ -17,16 +17,11 @@ from starcal.io.matches_csv import format_matches_csv, read_matches_csv
 from starcal.lab.simulate import simulate
 from starcal.sky.fit import fit_sky, model_free
 
+from ..cli import run_cli as _cli
+
 MATCHES = Path(__file__).resolve().parents[3] / "shared" / "data" / "nightsky" / "matches.csv"
 needs_data = pytest.mark.skipif(not MATCHES.is_file(), reason=f"no real matches at {MATCHES}")
 RES = (1024, 768)
-
-
-def _cli(argv, capsys):
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    assert "Traceback" not in cap.err
-    return code, cap.out, cap.err
 
 
 @pytest.fixture(scope="module")
