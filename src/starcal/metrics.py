@@ -29,3 +29,14 @@ def statistical_floor(sigma_px: float, n_points: int, n_free: int) -> float:
     A method reporting less is over-fitting or mis-computing; more means it stopped short.
     """
     return float(sigma_px * math.sqrt((2 * n_points - n_free) / n_points))
+
+
+def angles_between(U: ArrayLike, V: ArrayLike) -> np.ndarray:
+    """Angle (rad) between directions (..., 3), ``atan2(|U × V|, U·V)``; shape ``(...)``.
+
+    Accurate for the arcsecond angles of star directions (acos is not); the vectors need not
+    be unit, the ratio is what counts.
+    """
+    U = np.asarray(U, dtype=float)
+    V = np.asarray(V, dtype=float)
+    return np.arctan2(np.linalg.norm(np.cross(U, V), axis=-1), np.sum(U * V, axis=-1))

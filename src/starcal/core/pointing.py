@@ -45,7 +45,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..metrics import ARCSEC_PER_RAD
+from ..metrics import ARCSEC_PER_RAD, angles_between
 from ..model import camera
 from ..model.parameters import INTRINSIC
 from ..model.rotations import skew
@@ -467,13 +467,6 @@ def covariance_from_file(correlation: ArrayLike, stderr: Sequence[float | None])
 
 
 # -- actual errors, where the truth is known (simulations, Monte Carlo) ----------------------
-def angles_between(U: ArrayLike, V: ArrayLike) -> Array:
-    """Angle (rad) between unit vectors, ``atan2(|U × V|, U·V)``; shape ``(...)``."""
-    U = np.asarray(U, dtype=float)
-    V = np.asarray(V, dtype=float)
-    return np.arctan2(np.linalg.norm(np.cross(U, V), axis=-1), np.sum(U * V, axis=-1))
-
-
 def pointing_errors(true_intrinsics: Sequence[float], calibrated_intrinsics: Sequence[float],
                     x: ArrayLike, y: ArrayLike, resolution: tuple[int, int], *,
                     n_align: int = ALIGNMENT_CELLS) -> tuple[Array, Array]:

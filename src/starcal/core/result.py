@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from ..metrics import ARCSEC_PER_RAD, rms
+from ..metrics import ARCSEC_PER_RAD, angles_between, rms
 from ..model import camera
 from ..model.parameters import DESCRIPTIONS, Parameters
 from ..model.sensor import Sensor
@@ -420,9 +420,7 @@ def angular_errors(x: Array, y: Array, params: Parameters, V: Array) -> Array:
     """
     un = camera.unproject(x, y, *params.intrinsics())
     obs = np.where(un.converged[:, None], un.V, np.nan)
-    # atan2 of |cross| and dot: accurate for the arcsecond angles here (acos is not).
-    cr = np.linalg.norm(np.cross(obs, V), axis=1)
-    return np.arctan2(cr, np.sum(obs * V, axis=1)) * ARCSEC_PER_RAD
+    return angles_between(obs, V) * ARCSEC_PER_RAD
 
 
 __all__ = ["ARCSEC_PER_RAD", "CalibrationResult", "DESCRIPTIONS", "angular_errors",

@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..metrics import ARCSEC_PER_RAD
+from .data import radec_to_vector
 
 Array = NDArray[np.float64]
 
@@ -53,11 +54,8 @@ UNDO_TOLERANCE_RAD = 1e-12
 UNDO_MAX_ITER = 20
 
 
-def zenith_vector(ra: ArrayLike, dec: ArrayLike) -> Array:
-    """Unit vectors (..., 3) of right ascension and declination (rad)."""
-    a = np.asarray(ra, dtype=float)
-    d = np.asarray(dec, dtype=float)
-    return np.stack([np.cos(d) * np.cos(a), np.cos(d) * np.sin(a), np.sin(d)], axis=-1)
+#: The zenith's unit vector (..., 3) of its right ascension and declination (rad).
+zenith_vector = radec_to_vector
 
 
 @dataclass(frozen=True)

@@ -63,7 +63,6 @@ class BlockNormalEquations:
     def __init__(self, problem):
         lay = problem.block_layout
         self.problem = problem
-        self.layout = lay
         p, m, K = lay.n_shared, lay.block_size, lay.n_blocks
         self.block = np.ascontiguousarray(lay.block, dtype=np.int64)
         self.A = np.empty((p, p))
