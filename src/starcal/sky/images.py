@@ -24,7 +24,6 @@ against 0.1413 px at σ_extra = 0.05, 0.1413 at 0.1), and it lets faint stars co
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import time
@@ -96,14 +95,10 @@ def image_paths(inputs: Sequence[str | os.PathLike]) -> list[Path]:
     # be an in-sample one, and every stderr too small.
     by_bytes: dict[bytes, Path] = {}
     for p in out:
-        h = hashlib.sha256()
         try:
-            with open(p, "rb") as f:
-                for block in iter(lambda: f.read(1 << 20), b""):
-                    h.update(block)
+            d = PS.file_sha256(p).digest()
         except OSError as e:
             raise InputError(f"{p}: cannot read it ({e.strerror or e})") from None
-        d = h.digest()
         if d in by_bytes:
             raise InputError(f"{p} and {by_bytes[d]} hold the same bytes: one image given "
                              "twice would count one view as two (its held-out error in-sample, "

@@ -192,12 +192,18 @@ class Solve:
         return Path(self.folder) / (FIELD + suffix)
 
 
-def cache_key(path: str | os.PathLike, command_options: str) -> str:
-    """SHA-256 (first 16 hex digits) of the file's bytes and the solver options."""
+def file_sha256(path: str | os.PathLike):
+    """A running SHA-256 of the file's bytes (``hashlib`` object), read in 1 MiB blocks."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
+    return h
+
+
+def cache_key(path: str | os.PathLike, command_options: str) -> str:
+    """SHA-256 (first 16 hex digits) of the file's bytes and the solver options."""
+    h = file_sha256(path)
     h.update(f"\0{CACHE_FORMAT}\0{command_options}".encode())
     return h.hexdigest()[:16]
 
@@ -389,5 +395,5 @@ def query_catalogue(solver: Solver, ra_deg: float, dec_deg: float, radius_deg: f
 
 
 __all__ = ["CPULIMIT_S", "INSTALL_HINT", "PACKAGES", "Solve", "Solver", "TIMEOUT_S",
-           "find_solver", "query_catalogue", "read_source_list", "scale_hint",
+           "file_sha256", "find_solver", "query_catalogue", "read_source_list", "scale_hint",
            "solve_field_command", "solve_image"]
