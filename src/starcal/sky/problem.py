@@ -222,6 +222,10 @@ class SkyProblem:
                               dtype=np.int64)
         self._sky = [INTRINSIC.index(n) for n in SKY_INTRINSICS]
         self._no_dS = np.zeros((n, 3, 0))
+        # A held refraction (a trained one predicting held-out images) moves the stars the
+        # same way at every evaluation: once, here, not per LM step.
+        self._held = (np.ascontiguousarray(refraction.directions(self._s, self._img, False)[0])
+                      if refraction is not None and not self.n_extra else None)
 
     # -- pieces of the free vector ----------------------------------------------------------
     def split(self, x: ArrayLike) -> tuple[Array, Array]:
@@ -263,10 +267,9 @@ class SkyProblem:
         R = np.empty((K, 3, 3))
         Jl = np.empty((K, 3, 3)) if want_jac else R
         attitudes(np.ascontiguousarray(w), self.R0, R, Jl, want_jac)
-        s, dS = self._s, self._no_dS
-        ref = self.refraction_of(x)
-        if ref is not None:
-            s, dS = ref.directions(self._s, self._img, want_jac and self.n_extra > 0)
+        s, dS = self._s if self._held is None else self._held, self._no_dS
+        if self.n_extra:
+            s, dS = self.refraction_of(x).directions(self._s, self._img, want_jac)
             s = np.ascontiguousarray(s)
             dS = self._no_dS if dS is None else np.ascontiguousarray(dS)
         n = self.n_points
@@ -284,10 +287,9 @@ class SkyProblem:
     def directions(self, x: ArrayLike) -> Array:
         """Each star's model direction in the sensor frame of its image, unit, shape (N, 3)."""
         x = np.asarray(x, dtype=float)
-        s = self._s
-        ref = self.refraction_of(x)
-        if ref is not None:
-            s = ref.directions(self._s, self._img, False)[0]
+        s = self._s if self._held is None else self._held
+        if self.n_extra:
+            s = self.refraction_of(x).directions(self._s, self._img, False)[0]
         R = self.attitudes(x)
         return unit_rows(np.einsum("nij,nj->ni", R[self._img], s))
 
