@@ -273,15 +273,10 @@ def diagnose(problem, result, *, solved=None, refit=None, polish=None,
     # wrong answer's large residuals).
     if refit is not None and result.loss == "linear" and (result.outliers or causes):
         robust = refit(result.x)
-        names = robust.free_names
-        sd = np.array([robust.stderr[n] for n in names])
-        d = np.abs(np.array([result.params[n] - robust.params[n] for n in names]))
-        ok = np.isfinite(sd) & (sd > 0)
-        if ok.any() and robust.outliers:
-            z = d[ok] / sd[ok]
-            shift = float(z.max())
+        moved = _moved_stderr(result, robust) if robust.outliers else None
+        if moved is not None:
+            worst, shift = moved
             if shift > ROBUST_SHIFT_MAX:
-                worst = names[int(np.flatnonzero(ok)[int(np.argmax(z))])]
                 listed = "; ".join(o.where() for o in robust.outliers[:5]) + (
                     "; ..." if len(robust.outliers) > 5 else "")
                 causes.append(f"{len(robust.outliers)} outlier(s) ({listed}) pull this "

@@ -113,15 +113,18 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
     def refit(x):  # the Cauchy refinement that asks whether outliers decide the answer
         return run(problem, "lm", x0=x, loss="cauchy", weight_source=weight_source, check=False)
 
+    loose = _loose(opts)
+
     def polish(x):  # LM from a method's answer: does the method stop short?
-        return run(problem, "lm", x0=x, weight_source=weight_source, check=False)
+        # Its stderr are read only under a loose ftol (how far it moves the answer).
+        return run(problem, "lm", x0=x, weight_source=weight_source, check=False,
+                   uncertainties=loose)
 
     if noise is None and opts.get("noise_px") is not None:
         # The solver was told the noise; an answer far above it must not pass as a success.
         w = np.asarray(problem.weights, dtype=float)
         noise = StatedNoise(float(opts["noise_px"]) / w, f"{opts['noise_px']:g} px" + (
             "" if np.all(w == 1) else " (option noise_px, in weighted residual units)"))
-    loose = _loose(opts)
     diag = diagnose(problem, result, solved=solved, refit=refit,
                     polish=None if (record.ends_in_lm and not loose) or loss != "linear"
                     else polish, noise=noise, loose=loose)
