@@ -15,6 +15,7 @@ from typing import TextIO
 
 from ..errors import InputError
 from ..io.atomic import atomic_path, file_kind, read_only, write_text
+from ..core.checks import MIN_NOISE_PX
 from ..model.sensor import Sensor, parse_resolution
 
 PathLike = str | os.PathLike
@@ -69,7 +70,7 @@ def positive_float(name: str) -> Callable[[str], float]:
 def noise_option(name: str = "--noise") -> Callable[[str], float]:
     """An argparse ``type`` for a stated centroid σ, px: from 1e-9 (no centroid is known
     better; below it the floor and χ² underflow) to 1e6 (larger than any detector)."""
-    return _option_type(name, float, "a number", lambda v: 1e-9 <= v <= 1e6,
+    return _option_type(name, float, "a number", lambda v: MIN_NOISE_PX <= v <= 1e6,
                         "a centroid σ in px from 1e-09 to 1e+06")
 
 

@@ -7,6 +7,7 @@ stars per image, ...) live beside their data; these are the ones they share.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -74,6 +75,19 @@ def require_type(obj: Any, cls: type, what: str) -> None:
         elif cls.__name__ == "SkyMatches" and hasattr(obj, "theta1"):
             hint = "; turntable data go to starcal.calibrate"
     raise InputTypeError(f"{what} must be a {cls.__name__}, got {type(obj).__name__}{hint}")
+
+
+#: The smallest centroid σ a user may state, px: far below any real centroid's, far above
+#: where the statistical floor and χ² underflow or overflow.
+MIN_NOISE_PX = 1e-9
+
+
+def check_noise_px(value: Any, what: str = "noise_px") -> None:
+    """Raise :class:`InputError` unless a stated centroid σ ``value`` (px) is finite and at
+    least :data:`MIN_NOISE_PX`; ``what`` names it in the message."""
+    if value is not None and not (math.isfinite(value) and value >= MIN_NOISE_PX):
+        raise InputError(f"{what} must be a finite number of px >= {MIN_NOISE_PX:g} (no "
+                         f"centroid is known better), got {value!r}")
 
 
 def resolve_seed(seed: Any) -> int:
@@ -185,6 +199,6 @@ def default_weights(data: Any, weights: Any = None) -> tuple[Array | None, str |
     return None, None
 
 
-__all__ = ["OFF_DETECTOR_MARGIN_PX", "check_equations", "check_finite", "check_on_detector",
+__all__ = ["MIN_NOISE_PX", "OFF_DETECTOR_MARGIN_PX", "check_equations", "check_noise_px", "check_finite", "check_on_detector",
            "check_sigma", "default_weights", "require_type", "resolve_seed", "set_float_columns",
            "spread_in_two_dimensions"]

@@ -8,7 +8,8 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..core.checks import (check_equations, check_finite, check_on_detector, check_sigma,
-                           default_weights, require_type, spread_in_two_dimensions)
+                           check_noise_px, default_weights, require_type,
+                           spread_in_two_dimensions)
 from ..core.diagnosis import StatedNoise
 from ..core.result import CalibrationResult
 from ..core.runner import run
@@ -72,9 +73,7 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
         duplicate positions, a degenerate layout; a ``noise_px`` that is not finite and > 0.
     """
     require_type(data, LabData, "calibrate(data)")
-    if noise_px is not None and not (math.isfinite(noise_px) and noise_px >= MIN_NOISE_PX):
-        raise InputError(f"noise_px must be a finite number of px >= {MIN_NOISE_PX:g} (no "
-                         f"centroid is known better), got {noise_px!r}")
+    check_noise_px(noise_px)
     sensor = sensor or Sensor()
     params = parameters if parameters is not None else Parameters.nominal(sensor)
     if free is not None:
@@ -84,11 +83,6 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     problem = LabProblem(data, params, weights, sensor=sensor)
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
                weight_source=weight_source, noise=stated_noise(data, noise_px))
-
-
-#: The smallest centroid σ a user may state, px: far below any real centroid's, far above
-#: where the statistical floor and χ² underflow or overflow.
-MIN_NOISE_PX = 1e-9
 
 
 def stated_noise(data: LabData, noise_px: float | None) -> StatedNoise | None:

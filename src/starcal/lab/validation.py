@@ -29,7 +29,8 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from ..calibration import Calibration
-from ..core.checks import check_on_detector, default_weights, require_type
+from ..core.checks import check_noise_px, check_on_detector, default_weights, require_type
+from ..core.diagnosis import StatedNoise
 from ..core.crossval import CrossValidation
 from ..core.robust import Flags, flag_outliers
 from ..errors import InputError
@@ -115,9 +116,8 @@ class Validation:
         n2 = 2 * int((~self.flags.flagged).sum())
         if not math.isfinite(self.chi2) or n2 < 1:
             return False
-        if math.isinf(self.sigma_dof) or self.sigma_dof <= 0:
-            return float(stats.chi2.cdf(self.chi2, n2)) < FALSE_ALARM
-        return float(stats.f.cdf(self.chi2 / n2, n2, self.sigma_dof)) < FALSE_ALARM
+        dist, scale = _misfit_distribution(n2, self.sigma_dof)
+        return float(dist.cdf(self.chi2 / scale)) < FALSE_ALARM
 
     @property
     def max_residual_px(self) -> float:
@@ -162,12 +162,9 @@ def validate(calibration: Calibration, data: LabData, *,
     # Degrees of freedom of σ: infinite where it is given, 2N − P of the calibration's own fit
     # where its noise_px is used (an estimate: the test is then an F test, not χ²).
     sigma_dof = math.inf
-    if sigma_px is not None and not (math.isfinite(sigma_px) and sigma_px >= 1e-9):
-        raise InputError(f"noise must be a finite number of px >= 1e-09 (no centroid is known "
-                         f"better), got {sigma_px!r}")
+    check_noise_px(sigma_px, "noise")
     if sigma_px is not None:
-        nf = np.ones(len(data)) if data.n_frames is None else data.n_frames.astype(float)
-        sig = float(sigma_px) / np.sqrt(nf)
+        sig = StatedNoise.per_frame(sigma_px, len(data), data.n_frames).sigma_px
     elif data.sigma is not None:
         sig = data.sigma
     else:
@@ -176,7 +173,7 @@ def validate(calibration: Calibration, data: LabData, *,
         if per_frame is not None and data.n_frames is not None:
             # The calibration's noise of one frame, and each new position's own frame count
             # (its noise_px is that of its own points: means of their frames).
-            sig = float(per_frame) / np.sqrt(data.n_frames.astype(float))
+            sig = StatedNoise.per_frame(per_frame, len(data), data.n_frames).sigma_px
         else:
             sig = np.full(len(data), float(fit.get("noise_px") or math.nan))
         if fit.get("n_points") and fit.get("n_free") is not None:
@@ -192,12 +189,19 @@ def validate(calibration: Calibration, data: LabData, *,
     n2 = 2 * int(keep.sum())
     if not math.isfinite(chi2):
         p = math.nan
-    elif math.isinf(sigma_dof) or sigma_dof <= 0:
-        p = float(stats.chi2.sf(chi2, n2))
     else:
-        p = float(stats.f.sf(chi2 / n2, n2, sigma_dof))
+        dist, scale = _misfit_distribution(n2, sigma_dof)
+        p = float(dist.sf(chi2 / scale))
     return Validation(rms(resid), resid, len(data), float(np.sqrt(np.mean(sig * sig))),
                       expected, flags, data.source, chi2, p, sigma_dof)
+
+
+def _misfit_distribution(n2: int, sigma_dof: float):
+    """The distribution of ``chi2 / scale`` where the data fit, and ``scale``: χ²(2N_in) with σ
+    given, F(2N_in, ν) of ``chi2 / 2N_in`` with σ the calibration's estimate on ν dof."""
+    if math.isinf(sigma_dof) or sigma_dof <= 0:
+        return stats.chi2(n2), 1
+    return stats.f(n2, sigma_dof), n2
 
 
 def _file_covariance(calibration: Calibration, names: tuple[str, ...]) -> Array | None:
