@@ -139,14 +139,14 @@ def lab_trials(trials: int, *, seed0: int = 0, noise_px: float = 0.04, preset: s
     """
     sim0 = simulate(preset, noise_px=noise_px, seed=seed0, angles=angles, truth=truth)
     start = sim0.truth.with_free(tuple(free))
-    acc = _Accumulator(sim0.sensor.resolution_px)
-    t0 = time.perf_counter()
-    for t in range(trials):
+
+    def one(t):
         sim = sim0 if t == 0 else simulate(preset, noise_px=noise_px, seed=seed0 + t,
                                            angles=angles, truth=sim0.truth)
-        res = run(LabProblem(sim.data, start, sensor=sim.sensor), "lm", seed=0, check=False)
-        acc.add(sim.truth, res)
-    return acc.check(time.perf_counter() - t0)
+        return sim.truth, run(LabProblem(sim.data, start, sensor=sim.sensor), "lm", seed=0,
+                              check=False)
+
+    return _trials(sim0.sensor.resolution_px, trials, one)
 
 
 def sky_trials(trials: int, *, seed0: int = 0, noise_px: float = 0.15, n_images: int = 5,
@@ -180,15 +180,23 @@ def sky_trials(trials: int, *, seed0: int = 0, noise_px: float = 0.15, n_images:
     free = model_free(tuple(distortion))
     if truth is None:
         truth = {n: 0.0 for n in ("q1", "q2", "p1", "p2") if n not in free}
-    acc = _Accumulator(resolution)
-    t0 = time.perf_counter()
-    for t in range(trials):
+
+    def one(t):
         s = simulate_sky(n_images, stars_per_image, noise_px, seed=seed0 + t, truth=truth,
                          resolution=resolution)
         values = {n: s.truth[n] for n in free if n != "f"}
-        res = fit_from_start(s.matches, resolution, free, s.truth["f"], s.attitudes,
-                             values=values)
-        acc.add(s.truth, res)
+        return s.truth, fit_from_start(s.matches, resolution, free, s.truth["f"], s.attitudes,
+                                       values=values)
+
+    return _trials(resolution, trials, one)
+
+
+def _trials(resolution: tuple[int, int], trials: int, one) -> PointingCheck:
+    # Trials t = 0 .. trials-1, ``one(t) -> (truth, result)``, against their pointing maps.
+    acc = _Accumulator(resolution)
+    t0 = time.perf_counter()
+    for t in range(trials):
+        acc.add(*one(t))
     return acc.check(time.perf_counter() - t0)
 
 
