@@ -17,14 +17,13 @@ from __future__ import annotations
 import math
 import shlex
 
-from ..calibration import Calibration
 from ..errors import InputError
 from ..io.labcsv import format_positions_csv
 from ..lab.plan import DEFAULT_MARGIN, DESIGNS, OPTIMAL_MAX_POINTS, Plan, Planner
 from ..lab.simulate import check_memory
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
-from ._common import (add_command, check_outputs, data_to_stdout, is_stdout, positive_float,
-                      positive_int, warn, write_output)
+from ._common import (add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
+                      load_calibration, positive_float, positive_int, warn, write_output)
 
 #: Memory of one position of the even design (targets, angles, Jacobian, CSV line; measured
 #: about 600 bytes, with a margin).
@@ -54,8 +53,7 @@ def add_parser(sub) -> None:
     p.add_argument("--free", default=None, metavar="NAMES",
                    help="comma-separated parameters the calibration will estimate (default: "
                    f"the file's, else {','.join(DEFAULT_FREE)})")
-    p.add_argument("--force", action="store_true",
-                   help="plan with a --calibration marked \"converged\": false")
+    add_force_option(p, "plan with")
     p.add_argument("-o", "--output", required=True, metavar="CSV",
                    help="positions CSV to write (- for standard output)")
     p.set_defaults(run=run)
@@ -71,10 +69,7 @@ def nominal(args) -> tuple[Parameters, object, str]:
                          "that aim the stars)")
     desc = read_sensor_toml(args.sensor) if args.sensor else None
     if args.calibration:
-        cal = Calibration.load(args.calibration)
-        note = cal.check_usable(args.force)
-        if note:
-            warn(note)
+        cal = load_calibration(args.calibration, args.force)
         if cal.kind != "lab" or not cal.has_installation:
             raise InputError(f"--calibration {args.calibration}: a {cal.kind} calibration; "
                              "plan needs a lab (turntable) calibration, with the installation "
