@@ -23,7 +23,8 @@ from ..errors import InputError
 from ..io.matches_csv import format_matches_csv, parse_time_utc
 from ..lab.simulate import check_memory
 from ..model.sensor import Sensor, parse_resolution
-from ..sky.apparent import effects
+from ..sky.apparent import effects, place_json
+from ..sky.problem import UNITS_PX, attitude_key
 from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
                       nonneg_float, nonneg_int, positive_int, write_all)
@@ -43,8 +44,7 @@ def add_parser(sub) -> None:
     p.add_argument("--noise", type=nonneg_float("--noise"), default=0.1, metavar="PX",
                    help="Gaussian centroid noise σ per axis, px")
     p.add_argument("--resolution", default="1024x768", metavar="WxH", help="detector size, px")
-    for name, unit in (("f", "px"), ("u0", "px"), ("v0", "px"), ("q1", "px^-2"),
-                       ("q2", "px^-4"), ("p1", "px^-1"), ("p2", "px^-1")):
+    for name, unit in UNITS_PX.items():
         p.add_argument(f"--{name}", type=float, default=None, metavar=unit.upper(),
                        help=f"true {name}, {unit} (default {DEFAULT_TRUTH[name]:g}, the real "
                        "tetra3 camera's at 1024x768, scaled to --resolution)")
@@ -122,17 +122,12 @@ def run(args) -> int:
     texts = {args.output: format_matches_csv(m, [command])}
     if args.truth:
         values = {k: sim.truth[k] for k in DEFAULT_TRUTH}
-        key = "R_sky_to_sensor" if sim.frame == "icrs" else "R_frame_to_sensor"
+        key = attitude_key(sim.frame)
         # What the true attitudes map, as a calibration says it: export can take them back.
         applied, not_corrected = effects(sim.frame, sim.weather)
         refr = "refraction" in applied
-        apparent = {"attitude_frame": sim.frame, "applied": list(applied),
-                    "not_corrected": list(not_corrected),
-                    "times": None if m.time_utc is None else {
-                        "n_images": len(m.time_utc), "first": min(m.time_utc),
-                        "last": max(m.time_utc), "scale": "utc"},
-                    "site": None if site is None else site.as_dict(),
-                    "weather": None if sim.weather is None else sim.weather.as_dict(),
+        apparent = {**place_json(sim.frame, applied, not_corrected, m.time_utc, site,
+                                 sim.weather),
                     "refraction": "weather" if refr else "none",
                     "refraction_constant_arcsec":
                         sim.weather.refraction_constants_arcsec()[0] if refr else None,
@@ -141,8 +136,7 @@ def run(args) -> int:
             Sensor((1.0, 1.0), tuple(resolution), values["f"]), values, {},
             {"method": "simulation truth", "kind": "sky", "rms_px": 0.0, "n_points": len(m),
              "converged": True, "noise_px": args.noise, "seed": seed},
-            {"units": {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4",
-                       "p1": "px^-1", "p2": "px^-1"},
+            {"units": dict(UNITS_PX),
              "attitude_frame": sim.frame, "apparent_place": apparent,
              "attitudes": [{"image": name,
                             **({} if m.time_utc is None else {"time_utc": m.time_utc[k]}),

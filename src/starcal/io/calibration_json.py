@@ -128,10 +128,13 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
         fit["n_images"] = len(sky.image_names)
         extra["units"]["note"] = ("pixel units: the pixel size is unknown, so pixel_size_mm is "
                                   "[1, 1] and f is in px")
+        from ..sky.apparent import apparent_place_json
+        from ..sky.problem import FRAMES, attitude_key
+
         ra, dec = sky.boresights()
-        loio = (cv.rms_by(result.data.image, len(sky.image_names))
-                if cv is not None and cv.scheme != "k-fold" else None)
-        key = "R_sky_to_sensor" if sky.frame == "icrs" else "R_frame_to_sensor"
+        # Every scheme by images holds each image out once: its held-out RMS is per image.
+        loio = cv.rms_by(result.data.image, len(sky.image_names)) if cv is not None else None
+        key = attitude_key(sky.frame)
         times = result.data.time_utc
         extra["attitudes"] = [
             {"image": name, **({} if times is None else {"time_utc": times[k]}),
@@ -142,8 +145,6 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
              "rms_px": float(sky.image_rms_px[k]), "rms_arcsec": float(sky.image_rms_arcsec[k]),
              "held_out_rms_px": None if loio is None else jsonable(float(loio[k]))}
             for k, name in enumerate(sky.image_names)]
-        from ..sky.apparent import apparent_place_json
-        from ..sky.problem import FRAMES
 
         s_of = "s_J2000" if sky.frame == "icrs" else "s"
         if "refraction" in result.params:

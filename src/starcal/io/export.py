@@ -651,7 +651,7 @@ def sky_image(cal: "Calibration", image: str | None) -> SkyImage:
         what is needed (the image's time above all: the message says to calibrate again).
     """
     from ..sky.apparent import Site, Weather
-    from ..sky.problem import FRAMES
+    from ..sky.problem import FRAMES, attitude_key
 
     src = cal.source
     att = cal.extra.get("attitudes")
@@ -683,7 +683,7 @@ def sky_image(cal: "Calibration", image: str | None) -> SkyImage:
     if frame not in FRAMES:
         raise InputError(f"{src}: apparent_place.attitude_frame {frame!r} is not one of "
                          f"{', '.join(FRAMES)}")
-    key = "R_sky_to_sensor" if frame == "icrs" else "R_frame_to_sensor"
+    key = attitude_key(frame)
     where = f"{src}: attitudes[{k}].{key} (image {name!r})"
     if key not in a:
         other = "R_frame_to_sensor" if frame == "icrs" else "R_sky_to_sensor"

@@ -467,19 +467,14 @@ def apparent_place_json(result) -> dict:
     sky = result.sky
     app = sky.apparent
     fitted = "refraction" in result.params
-    out: dict = {"attitude_frame": sky.frame}
     if app is None:
-        applied: tuple[str, ...] = ("refraction",) if fitted else ()
-        out["applied"] = list(applied)
-        out["not_corrected"] = [e for e in effects("icrs")[1] if e not in applied]
+        applied: list[str] = ["refraction"] if fitted else []
+        not_corrected = [e for e in effects("icrs")[1] if e not in applied]
     else:
-        out["applied"] = list(app.applied) + (["refraction"] if fitted else [])
-        out["not_corrected"] = [e for e in app.not_corrected if not (fitted and e == "refraction")]
-    times = result.data.time_utc
-    out["times"] = None if times is None else {"n_images": len(times), "first": min(times),
-                                               "last": max(times), "scale": "utc"}
-    out["site"] = None if app is None or app.site is None else app.site.as_dict()
-    out["weather"] = None if app is None or app.weather is None else app.weather.as_dict()
+        applied = list(app.applied) + (["refraction"] if fitted else [])
+        not_corrected = [e for e in app.not_corrected if not (fitted and e == "refraction")]
+    out = place_json(sky.frame, applied, not_corrected, result.data.time_utc,
+                     None if app is None else app.site, None if app is None else app.weather)
     if fitted:
         out["refraction"] = "fit"
         out["refraction_constant_arcsec"] = result.params["refraction"]
@@ -503,6 +498,19 @@ def apparent_place_json(result) -> dict:
     return out
 
 
+def place_json(frame: str, applied, not_corrected, times, site, weather) -> dict:
+    """The head of an ``apparent_place`` block: ``attitude_frame``, ``applied``,
+    ``not_corrected``, ``times`` (how many images had one, first, last), ``site``,
+    ``weather``; the refraction keys follow (:func:`apparent_place_json`, simulate-sky's
+    truth)."""
+    return {"attitude_frame": frame, "applied": list(applied),
+            "not_corrected": list(not_corrected),
+            "times": None if times is None else {"n_images": len(times), "first": min(times),
+                                                 "last": max(times), "scale": "utc"},
+            "site": None if site is None else site.as_dict(),
+            "weather": None if weather is None else weather.as_dict()}
+
+
 def enu_from_altaz(alt: ArrayLike, az: ArrayLike) -> Array:
     """East-North-Up unit vectors (..., 3) of altitude/azimuth (rad, azimuth N through E)."""
     alt = np.asarray(alt, dtype=float)
@@ -513,5 +521,5 @@ def enu_from_altaz(alt: ArrayLike, az: ArrayLike) -> Array:
 
 __all__ = ["ApparentPlaces", "DEFAULT_HUMIDITY", "DEFAULT_TEMPERATURE_C",
            "DEFAULT_WAVELENGTH_UM", "EFFECTS", "Site", "Weather", "apparent_place_json",
-           "apparent_places", "effects", "frame_to_icrs",
+           "apparent_places", "effects", "place_json", "frame_to_icrs",
            "enu_from_altaz", "standard_pressure_hpa"]

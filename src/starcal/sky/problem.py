@@ -76,6 +76,12 @@ FRAMES = {
 }
 
 
+
+def attitude_key(frame: str) -> str:
+    """The calibration file's key of an attitude mapping ``frame`` to the sensor."""
+    return "R_sky_to_sensor" if frame == "icrs" else "R_frame_to_sensor"
+
+
 @dataclass(frozen=True)
 class SkyDetails:
     """The night sky's own part of a :class:`~starcal.core.result.CalibrationResult`.
