@@ -61,6 +61,11 @@ def _option_type(name: str, convert: Callable[[str], float], noun: str,
     return parse
 
 
+def finite_float(name: str) -> Callable[[str], float]:
+    """An argparse ``type`` for option ``name``: a finite number (its range checked later)."""
+    return _option_type(name, float, "a number", math.isfinite, "a finite number")
+
+
 def positive_float(name: str) -> Callable[[str], float]:
     """An argparse ``type`` for option ``name``: a finite number > 0."""
     return _option_type(name, float, "a number", lambda v: math.isfinite(v) and v > 0,

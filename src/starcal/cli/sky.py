@@ -36,7 +36,7 @@ from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
 from ..solvers import describe, get_method, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
-                      make_folder, nonneg_int, positive_float, warn, write_output)
+                      finite_float, make_folder, nonneg_int, positive_float, warn, write_output)
 from .calibrate import check_plot, exit_code, print_outliers, print_pointing, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
@@ -121,31 +121,16 @@ def add_apparent_options(p) -> None:
                    help="observer: geodetic latitude and longitude in deg (longitude east "
                    "positive) and height in m (default 0); with the images' times it gives "
                    "apparent places (south and west negative: --site -33.9,18.5)")
-    p.add_argument("--pressure-hpa", type=_float("--pressure-hpa"), default=None, metavar="HPA",
+    p.add_argument("--pressure-hpa", type=finite_float("--pressure-hpa"), default=None, metavar="HPA",
                    help="air pressure at the site, hPa (default: the standard atmosphere's at "
                    "the site's height; 0 switches refraction off)")
-    p.add_argument("--temperature-c", type=_float("--temperature-c"), default=None,
+    p.add_argument("--temperature-c", type=finite_float("--temperature-c"), default=None,
                    metavar="C", help=f"air temperature, deg C (default {DEFAULT_TEMPERATURE_C:g})")
-    p.add_argument("--humidity", type=_float("--humidity"), default=None, metavar="RH",
+    p.add_argument("--humidity", type=finite_float("--humidity"), default=None, metavar="RH",
                    help=f"relative humidity, 0-1 (default {DEFAULT_HUMIDITY:g})")
-    p.add_argument("--wavelength-um", type=_float("--wavelength-um"), default=None,
+    p.add_argument("--wavelength-um", type=finite_float("--wavelength-um"), default=None,
                    metavar="UM", help=f"effective wavelength, um (default "
                    f"{DEFAULT_WAVELENGTH_UM:g})")
-
-
-def _float(name: str):
-    # A finite number; the ranges are the Weather's to check (one message naming the option).
-    import argparse
-
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r} is not a number") from None
-        if not math.isfinite(v):
-            raise argparse.ArgumentTypeError(f"{name} must be a finite number, got {text!r}")
-        return v
-    return parse
 
 
 WEATHER_OPTIONS = ("pressure_hpa", "temperature_c", "humidity", "wavelength_um")

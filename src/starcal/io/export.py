@@ -264,9 +264,7 @@ def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
     if to_icrs is not None:
         return _sampled_tan_sip(intrinsics, R, resolution, to_icrs, max_error_px, max_order)
     ra0, dec0 = (float(t) for t in vector_to_radec(R[2]))
-    e = np.array([-math.sin(ra0), math.cos(ra0), 0.0])
-    n = np.array([-math.sin(dec0) * math.cos(ra0), -math.sin(dec0) * math.sin(ra0),
-                  math.cos(dec0)])
+    _, e, n = _tangent_basis(ra0, dec0)
     M = np.array([[R[0] @ e, R[1] @ e], [R[0] @ n, R[1] @ n]])
     CD = np.degrees(M @ np.diag([p["Dx"] / p["f"], p["Dy"] / p["f"]]))
     AP, BP, ap_order = reverse_sip(intrinsics)
