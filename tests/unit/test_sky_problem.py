@@ -100,8 +100,15 @@ def test_behind_the_sensor_is_infinite():
 
 def test_only_intrinsics_may_be_free():
     sim = simulate_sky(n_images=1, stars_per_image=6, seed=0)
+    # The sky's parameters are its camera model's: an installation angle has no name there,
+    with pytest.raises(ValueError, match="unknown parameter 'phi1'; expected one of f, u0"):
+        sky_parameters(RES, 5000.0, free=("f", "phi1"))
+    # and a lab parameter set with one free is refused by the problem.
+    from starcal.model.parameters import Parameters
+    from starcal.model.sensor import Sensor
+    lab = Parameters.nominal(Sensor((1.0, 1.0), RES, 5000.0), ("f", "phi1"))
     with pytest.raises(ValueError, match="only f, u0"):
-        SkyProblem(sim.matches, sky_parameters(RES, 5000.0, free=("f", "phi1")), sim.attitudes)
+        SkyProblem(sim.matches, lab, sim.attitudes)
 
 
 def test_lm_recovers_noise_free_truth():

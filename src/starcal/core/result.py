@@ -21,7 +21,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..metrics import ARCSEC_PER_RAD, angles_between, rms
-from ..model import camera
 from ..model.parameters import DESCRIPTIONS, Parameters
 from ..model.sensor import Sensor
 from .covariance import covariance_from_jacobian, dense_covariance
@@ -418,8 +417,8 @@ def angular_errors(x: Array, y: Array, params: Parameters, V: Array) -> Array:
     The centroids ``(x, y)`` (N,) px are unprojected through the intrinsics of ``params``.
     Points where the undistortion fails get NaN.
     """
-    un = camera.unproject(x, y, *params.intrinsics())
-    obs = np.where(un.converged[:, None], un.V, np.nan)
+    V_obs, ok = params.unproject(x, y)
+    obs = np.where(ok[:, None], V_obs, np.nan)
     return angles_between(obs, V) * ARCSEC_PER_RAD
 
 

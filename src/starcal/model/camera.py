@@ -17,10 +17,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .parameters import INTRINSIC
-
-#: Order of the intrinsic parameters in the columns of :func:`project_with_jacobian`.
-INTRINSIC_NAMES = INTRINSIC
+#: Order of the intrinsic parameters in the columns of :func:`project_with_jacobian`
+#: (:data:`starcal.model.parameters.INTRINSIC`).
+INTRINSIC_NAMES = ("f", "u0", "v0", "q1", "q2", "p1", "p2", "Dx", "Dy")
 
 Array = NDArray[np.float64]
 

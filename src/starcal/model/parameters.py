@@ -1,20 +1,24 @@
 """Parameters as data (MODEL.md §4): names, units, values, free flags and bounds.
 
-The order of :data:`PARAMETER_NAMES` is declared here once; every full parameter vector in
-starcal uses it.  Solvers only ever see the *free* vector: :meth:`Parameters.pack` and
-:meth:`Parameters.unpack` are the one place that maps between the two.
+Each problem owns its parameters: a :class:`Parameters` holds its own ``names`` and the
+``camera_model`` they belong to.  A lab problem's are :data:`PARAMETER_NAMES` (Brown in mm,
+the pixel size, the installation and beam angles, declared here once); a sky problem's are its
+camera model's (:mod:`starcal.model.cameras`, pixel units).  Solvers only ever see the *free*
+vector: :meth:`Parameters.pack` and :meth:`Parameters.unpack` are the one place that maps
+between the two.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Iterable, Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
+from . import camera
 from .sensor import Sensor
 
 PARAMETER_NAMES = ("f", "u0", "v0", "q1", "q2", "p1", "p2",
@@ -38,7 +42,7 @@ DEFAULT_FREE = ("f", "u0", "v0", "q1", "q2", "p1", "p2", "phi1", "phi2", "phi3")
 PINHOLE = ("f", "u0", "v0")
 DISTORTION = ("q1", "q2", "p1", "p2")
 PIXEL_SIZE = ("Dx", "Dy")
-INTRINSIC = PINHOLE + DISTORTION + PIXEL_SIZE
+INTRINSIC = camera.INTRINSIC_NAMES  # PINHOLE + DISTORTION + PIXEL_SIZE, beside its kernel
 INSTALLATION = ("phi1", "phi2", "phi3")
 BEAM = ("alpha", "beta")
 EXTRINSIC = INSTALLATION + BEAM
@@ -48,25 +52,33 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class Parameters:
-    """A full parameter set: values, free flags and bounds, in :data:`PARAMETER_NAMES` order.
+    """A full parameter set: values, free flags and bounds, in the order of ``names``.
 
     Attributes
     ----------
-    values : ndarray, shape (14,)
-        Values in the units of :data:`UNITS`.
-    free : ndarray of bool, shape (14,)
+    values : ndarray, shape (M,)
+        Values in the units of :data:`UNITS` (lab) or of the camera model (sky).
+    free : ndarray of bool, shape (M,)
         Which parameters a fit estimates.
-    lower, upper : ndarray, shape (14,)
+    lower, upper : ndarray, shape (M,)
         Bounds (used as the search box of global methods and enforced by every solver).
+    names : tuple of str, shape (M,)
+        Default :data:`PARAMETER_NAMES` (the lab's 14).
+    camera_model : str
+        The :mod:`starcal.model.cameras` model whose parameters these are (with the lab's
+        names: Brown in mm).
     """
 
     values: Array
     free: NDArray[np.bool_]
     lower: Array
     upper: Array
-    names: tuple[str, ...] = field(default=PARAMETER_NAMES, init=False)
+    names: tuple[str, ...] = PARAMETER_NAMES
+    camera_model: str = "brown"
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "names", tuple(self.names))
+        object.__setattr__(self, "_index_of", {n: i for i, n in enumerate(self.names)})
         for a in ("values", "lower", "upper"):
             arr = np.array(getattr(self, a), dtype=float)
             arr.setflags(write=False)
@@ -76,8 +88,8 @@ class Parameters:
         object.__setattr__(self, "free", free)
         bad = ~(self.lower <= self.values) | ~(self.values <= self.upper)
         if bad.any():
-            n = PARAMETER_NAMES[int(np.flatnonzero(bad)[0])]
-            i = INDEX[n]
+            i = int(np.flatnonzero(bad)[0])
+            n = self.names[i]
             raise InputError(f"parameter {n} = {self.values[i]:.10g} lies outside its bounds "
                              f"[{self.lower[i]:.10g}, {self.upper[i]:.10g}]")
 
@@ -92,8 +104,19 @@ class Parameters:
         v[INDEX["u0"]], v[INDEX["v0"]] = sensor.centre_px
         v[INDEX["Dx"]], v[INDEX["Dy"]] = sensor.pixel_size_mm
         lo, hi = default_bounds(sensor)
-        p = cls(v, _mask(free), lo, hi)
+        p = cls(v, np.zeros(len(v), bool), lo, hi).with_free(free)
         return p.replace(**values) if values else p
+
+    @classmethod
+    def for_camera(cls, model, values: Mapping[str, float], bounds: Mapping[str, tuple],
+                   free: Iterable[str] = ("f", "u0", "v0")) -> "Parameters":
+        """A camera model's parameters (pixel units): ``values`` by name (distortion absent:
+        zero), ``bounds`` (lower, upper) of every parameter, the named ones free."""
+        theta = model.theta(values)
+        lo = np.array([bounds[n][0] for n in model.names], dtype=float)
+        hi = np.array([bounds[n][1] for n in model.names], dtype=float)
+        p = cls(theta, np.zeros(len(theta), bool), lo, hi, model.names, model.name)
+        return p.with_free(free)
 
     @classmethod
     def from_dict(cls, sensor: Sensor, values: Mapping[str, float],
@@ -103,7 +126,7 @@ class Parameters:
         p = cls.nominal(sensor, free)
         lo, hi, v = p.lower.copy(), p.upper.copy(), p.values.copy()
         for n, x in values.items():
-            i = _index(n)
+            i = p._index(n)
             v[i] = float(x)
             lo[i], hi[i] = min(lo[i], v[i]), max(hi[i], v[i])
         return cls(v, p.free, lo, hi)
@@ -112,18 +135,18 @@ class Parameters:
         """A copy with some values changed (by MODEL.md name)."""
         v = self.values.copy()
         for n, x in values.items():
-            v[_index(n)] = float(x)
+            v[self._index(n)] = float(x)
         return replace(self, values=v)
 
     def with_free(self, free: Iterable[str]) -> "Parameters":
         """A copy in which exactly the named parameters are free."""
-        return replace(self, free=_mask(free))
+        return replace(self, free=self._mask(free))
 
     def with_bounds(self, **bounds: tuple[float, float]) -> "Parameters":
         """A copy with new ``(lower, upper)`` bounds for the named parameters."""
         lo, hi = self.lower.copy(), self.upper.copy()
         for n, (a, b) in bounds.items():
-            i = _index(n)
+            i = self._index(n)
             if not a < b:
                 raise InputError(f"bounds of {n}: lower {a!r} must be below upper {b!r}")
             lo[i], hi[i] = a, b
@@ -133,7 +156,7 @@ class Parameters:
     @property
     def free_names(self) -> tuple[str, ...]:
         """Names of the free parameters, in order."""
-        return tuple(n for n, f in zip(PARAMETER_NAMES, self.free) if f)
+        return tuple(n for n, f in zip(self.names, self.free) if f)
 
     @property
     def n_free(self) -> int:
@@ -145,7 +168,7 @@ class Parameters:
         return v[..., self.free].copy()
 
     def unpack(self, x: ArrayLike) -> Array:
-        """Full vector(s) ``(..., 14)`` from free vector(s) ``(..., P)``; fixed values filled in."""
+        """Full vector(s) ``(..., M)`` from free vector(s) ``(..., P)``; fixed values filled in."""
         x = np.asarray(x, dtype=float)
         if x.ndim == 1:  # the hot path of every solver step
             full = self.values.copy()
@@ -165,14 +188,73 @@ class Parameters:
 
     def as_dict(self) -> dict[str, float]:
         """Values by MODEL.md name."""
-        return {n: float(v) for n, v in zip(PARAMETER_NAMES, self.values)}
+        return {n: float(v) for n, v in zip(self.names, self.values)}
 
     def __getitem__(self, name: str) -> float:
-        return float(self.values[_index(name)])
+        return float(self.values[self._index(name)])
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._index_of
 
     def intrinsics(self) -> tuple[float, ...]:
-        """The camera model's arguments ``f, u0, v0, q1, q2, p1, p2, Dx, Dy`` (:data:`INTRINSIC`)."""
-        return tuple(float(self.values[INDEX[n]]) for n in INTRINSIC)
+        """The lab camera model's arguments ``f, u0, v0, q1, q2, p1, p2, Dx, Dy``
+        (:data:`INTRINSIC`; a sky parameter set has a pixel size of 1)."""
+        if self.camera_model != "brown":
+            raise InputError(f"intrinsics() is Brown's; these parameters are of the "
+                             f"{self.camera_model} model (use camera() instead)")
+        d = {"Dx": 1.0, "Dy": 1.0, **self.as_dict()}
+        return tuple(float(d[n]) for n in INTRINSIC)
+
+    def camera(self):
+        """The camera model record and its parameter vector in pixel units ``(model, theta)``
+        (a lab parameter set in mm: its Brown terms taken to px through its pixel size, which
+        must be square)."""
+        from .cameras import get_camera_model
+        model = get_camera_model(self.camera_model)
+        if self.names == model.names:
+            return model, self.values.copy()
+        d = self.as_dict()
+        dx, dy = d.get("Dx", 1.0), d.get("Dy", 1.0)
+        if dx != dy:
+            raise InputError(f"pixels of {dx:g} x {dy:g} mm are not square: the pixel-unit "
+                             "camera model needs square pixels")
+        scale = {"f": 1 / dx, "u0": 1.0, "v0": 1.0, "q1": dx ** 2, "q2": dx ** 4, "p1": dx,
+                 "p2": dx}
+        return model, np.array([d[n] * scale[n] for n in model.names])
+
+    def unproject(self, x: ArrayLike, y: ArrayLike) -> tuple[Array, NDArray[np.bool_]]:
+        """Unit sensor-frame directions (..., 3) of pixels and the mask of those that
+        converged, through these parameters' camera model (Brown: :func:`.camera.unproject`
+        with the pixel size, exactly as before models were records)."""
+        if self.camera_model == "brown":
+            un = camera.unproject(x, y, *self.intrinsics())
+            return un.V, np.asarray(un.converged, dtype=bool)
+        model, theta = self.camera()
+        return model.unproject(np.stack(np.broadcast_arrays(np.asarray(x, float),
+                                                            np.asarray(y, float)), -1), theta)
+
+    def project(self, V: ArrayLike) -> tuple[Array, Array]:
+        """Pixels ``(x, y)`` of sensor-frame directions ``V`` (..., 3) through the camera
+        model (Brown: :func:`.camera.project`; the caller keeps V3 > 0)."""
+        if self.camera_model == "brown":
+            return camera.project(V, *self.intrinsics())
+        model, theta = self.camera()
+        xy = model.project(V, theta)
+        return xy[..., 0], xy[..., 1]
+
+    # -- names -----------------------------------------------------------------------------
+    def _index(self, name: str) -> int:
+        try:
+            return self._index_of[name]
+        except KeyError:
+            raise InputError(f"unknown parameter {name!r}; expected one of "
+                             f"{', '.join(self.names)}") from None
+
+    def _mask(self, names: Iterable[str]) -> NDArray[np.bool_]:
+        m = np.zeros(len(self.names), dtype=bool)
+        for n in as_names(names):
+            m[self._index(n)] = True
+        return m
 
 
 def default_bounds(sensor: Sensor) -> tuple[Array, Array]:
@@ -200,24 +282,9 @@ def default_bounds(sensor: Sensor) -> tuple[Array, Array]:
     return lo, hi
 
 
-def _index(name: str) -> int:
-    try:
-        return INDEX[name]
-    except KeyError:
-        raise InputError(f"unknown parameter {name!r}; expected one of "
-                         f"{', '.join(PARAMETER_NAMES)}") from None
-
-
 def as_names(names: str | Iterable[str]) -> tuple[str, ...]:
     """Parameter names from an iterable of them or one string ("q1", or "f,u0,v0"): a string
     is a comma-separated list, not a sequence of one-letter names."""
     if isinstance(names, str):
         return tuple(n.strip() for n in names.split(",") if n.strip())
     return tuple(names)
-
-
-def _mask(names: Iterable[str]) -> NDArray[np.bool_]:
-    m = np.zeros(len(PARAMETER_NAMES), dtype=bool)
-    for n in as_names(names):
-        m[_index(n)] = True
-    return m

@@ -1,10 +1,12 @@
-"""Compiled per-star loop of the night-sky problem: residuals and Jacobian rows in blocks.
+"""Compiled per-star loops of the night-sky problem: residuals and Jacobian rows in blocks.
 
-One kernel for residuals alone and with the Jacobian (``want_jac``): the per-star code is
-written out once, inline (a numba helper taking a dozen arrays per call was not inlined and ran
-8 times slower, measured in the research prototype); the projection and its derivatives are the
-lab kernels' scalar helpers, which numba inlines (``inline="always"``).  The Jacobian comes in the rows of the
-block structure (:mod:`starcal.solvers.schur`): the shared columns (free intrinsics, then any
+Three passes per evaluation: :func:`sensor_directions` (each star into its image's sensor
+frame), the camera model's own compiled kernel (:mod:`starcal.model.cameras`: pixels, d/dV,
+d/d(parameters)), and :func:`sky_rows` (weights, the attitude and extra columns).  The model
+is a separate pass rather than a function argument because numba does not cache a kernel
+that takes a compiled function as an argument (it recompiled on every start: 0.5 s, measured),
+and so that a new model is its module alone.  The Jacobian comes in the rows of the block
+structure (:mod:`starcal.solvers.schur`): the shared columns (free camera parameters, then any
 extra parameters that move the stars' directions, such as refraction) and each star's own
 image's three attitude columns; the dense (2N × P) matrix is never formed here.
 """
@@ -14,28 +16,44 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..model._kernels import project, project_with_partials
 
 
 @njit(cache=True)
-def sky_rows(intr, cols, R, Jl, s, dS, img, obs, wt, want_jac, r, Js, Jb):
-    """Weighted residuals and Jacobian rows of every star.
+def sensor_directions(R, s, img, V):
+    """``V_n = R[img_n] s_n`` (N, 3) into ``V``: each star in its image's sensor frame."""
+    for n in range(s.shape[0]):
+        k = img[n]
+        for a in range(3):
+            V[n, a] = R[k, a, 0] * s[n, 0] + R[k, a, 1] * s[n, 1] + R[k, a, 2] * s[n, 2]
+
+
+@njit(cache=True)
+def sky_rows(xy, E, D, cols, R, Jl, V, dS, img, obs, wt, want_jac, r, Js, Jb):
+    """Weighted residuals and Jacobian rows of every star from its camera-model projection.
+
+    The camera model's compiled kernel (:mod:`starcal.model.cameras`) gave each star's pixel
+    and its derivatives; this pass, the same for every model, weights them and chains the
+    attitude and the extra shared parameters through ``V``.
 
     Parameters
     ----------
-    intr : ndarray, shape (7,)
-        f, u0, v0, q1, q2, p1, p2 in pixel units.
+    xy : ndarray, shape (N, 2)
+        Model pixels (NaN: no pixel, beyond the model's field).
+    E : ndarray, shape (N, 2, 3)
+        d(x, y)/dV (read with ``want_jac``).
+    D : ndarray, shape (N, 2, M)
+        d(x, y)/d(camera parameters) (read with ``want_jac``).
     cols : ndarray of int, shape (p,)
-        The free intrinsics' indices into ``intr``: the first ``p`` shared columns.
+        The free camera parameters' indices into the model's: the first ``p`` shared columns.
     R : ndarray, shape (K, 3, 3)
         Attitudes, reference frame -> sensor (``Exp(w_k) R0_k``).
     Jl : ndarray, shape (K, 3, 3)
         Left Jacobians ``J_l(w_k)``: ``dV/dw_k = −[V]× J_l``.
-    s : ndarray, shape (N, 3)
-        Each star's direction in the reference frame (need not be unit; zero marks a star
-        that has no direction, which gets NaN like one behind the sensor).
+    V : ndarray, shape (N, 3)
+        Each star's direction in its image's sensor frame (:func:`sensor_directions`).
     dS : ndarray, shape (N, 3, q)
-        Derivatives of ``s`` with respect to the ``q`` extra shared parameters (q may be 0).
+        Derivatives of the reference-frame directions with respect to the ``q`` extra shared
+        parameters (q may be 0).
     img : ndarray of int, shape (N,)
     obs : ndarray, shape (2, N)
         Observed centroids, px (zeros: the outputs are the model's pixels).
@@ -43,59 +61,37 @@ def sky_rows(intr, cols, R, Jl, s, dS, img, obs, wt, want_jac, r, Js, Jb):
         Weights.
     want_jac : bool
     r : ndarray, shape (2N,)
-        Out: weighted residuals, component-major; NaN where a star is behind the sensor.
+        Out: weighted residuals, component-major; NaN where a star has no pixel.
     Js : ndarray, shape (2N, p + q)
         Out (``want_jac``): shared columns.
     Jb : ndarray, shape (2N, 3)
         Out (``want_jac``): the star's own image's attitude columns.
     """
-    f, u0, v0, q1, q2, p1, p2 = intr[0], intr[1], intr[2], intr[3], intr[4], intr[5], intr[6]
-    n_pts = s.shape[0]
+    n_pts = V.shape[0]
     p = cols.size
     q = dS.shape[2]
-    # d(x, y)/d(f, u0, v0, q1, q2, p1, p2) of one star: u0 and v0 enter after the distortion.
-    dI = np.zeros((2, 7))
-    dI[0, 1] = 1.0
-    dI[1, 2] = 1.0
     for n in range(n_pts):
         k = img[n]
-        V1 = R[k, 0, 0] * s[n, 0] + R[k, 0, 1] * s[n, 1] + R[k, 0, 2] * s[n, 2]
-        V2 = R[k, 1, 0] * s[n, 0] + R[k, 1, 1] * s[n, 1] + R[k, 1, 2] * s[n, 2]
-        V3 = R[k, 2, 0] * s[n, 0] + R[k, 2, 1] * s[n, 1] + R[k, 2, 2] * s[n, 2]
         w = wt[n]
         ix = n
         iy = n_pts + n
-        if not V3 > 0.0:
-            r[ix] = np.nan
-            r[iy] = np.nan
-            if want_jac:
-                for j in range(p + q):
-                    Js[ix, j] = 0.0
-                    Js[iy, j] = 0.0
-                for j in range(3):
-                    Jb[ix, j] = 0.0
-                    Jb[iy, j] = 0.0
-            continue
+        r[ix] = (xy[n, 0] - obs[0, n]) * w
+        r[iy] = (xy[n, 1] - obs[1, n]) * w
         if not want_jac:
-            xd, yd = project(V1, V2, V3, f, q1, q2, p1, p2)
-            r[ix] = (u0 + xd - obs[0, n]) * w
-            r[iy] = (v0 + yd - obs[1, n]) * w
             continue
-        xd, yd, D0, c, D1, G0, G1, F = project_with_partials(V1, V2, V3, f, q1, q2, p1, p2, dI, 3)
-        r[ix] = (u0 + xd - obs[0, n]) * w
-        r[iy] = (v0 + yd - obs[1, n]) * w
-        # E = d(x, y)/dV (2 x 3)
-        e00 = F * D0
-        e01 = F * c
-        e02 = -F * G0
-        e10 = F * c
-        e11 = F * D1
-        e12 = -F * G1
-        dI[0, 0] = G0
-        dI[1, 0] = G1
+        if not (xy[n, 0] == xy[n, 0]):  # NaN: no pixel, no derivatives
+            for j in range(p + q):
+                Js[ix, j] = 0.0
+                Js[iy, j] = 0.0
+            for j in range(3):
+                Jb[ix, j] = 0.0
+                Jb[iy, j] = 0.0
+            continue
+        e00, e01, e02 = E[n, 0, 0], E[n, 0, 1], E[n, 0, 2]
+        e10, e11, e12 = E[n, 1, 0], E[n, 1, 1], E[n, 1, 2]
         for j in range(p):
-            Js[ix, j] = dI[0, cols[j]] * w
-            Js[iy, j] = dI[1, cols[j]] * w
+            Js[ix, j] = D[n, 0, cols[j]] * w
+            Js[iy, j] = D[n, 1, cols[j]] * w
         # Extra shared parameters move s: d pix = E R_k ds.
         for j in range(q):
             d1 = R[k, 0, 0] * dS[n, 0, j] + R[k, 0, 1] * dS[n, 1, j] + R[k, 0, 2] * dS[n, 2, j]
@@ -104,6 +100,7 @@ def sky_rows(intr, cols, R, Jl, s, dS, img, obs, wt, want_jac, r, Js, Jb):
             Js[ix, p + j] = (e00 * d1 + e01 * d2 + e02 * d3) * w
             Js[iy, p + j] = (e10 * d1 + e11 * d2 + e12 * d3) * w
         # dV/dw = −[V]× J_l, with −[V]× = [[0, V3, −V2], [−V3, 0, V1], [V2, −V1, 0]].
+        V1, V2, V3 = V[n, 0], V[n, 1], V[n, 2]
         for j in range(3):
             m0 = V3 * Jl[k, 1, j] - V2 * Jl[k, 2, j]
             m1 = -V3 * Jl[k, 0, j] + V1 * Jl[k, 2, j]
@@ -164,4 +161,4 @@ def unit_rows(v):
     return v / np.where(nrm > 0, nrm, 1.0)[:, None]
 
 
-__all__ = ["attitudes", "sky_rows", "unit_rows"]
+__all__ = ["attitudes", "sensor_directions", "sky_rows", "unit_rows"]

@@ -32,7 +32,6 @@ from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult
 from ..core.runner import run
 from ..errors import InputError
-from ..model import camera
 from ..model.parameters import DISTORTION, Parameters, as_names
 from ..model.sensor import Sensor
 from ..solvers import lm
@@ -397,8 +396,7 @@ def predict_held_out(m: SkyMatches, params: Parameters, *, loss: str = "linear",
     s = m.directions
     if refraction is not None:
         s = refraction.held().directions(s, m.image, False)[0]
-    R = batched_kabsch(s, camera.unproject(m.x, m.y, *params.intrinsics()).V, m.image,
-                       m.n_images)
+    R = batched_kabsch(s, params.unproject(m.x, m.y)[0], m.image, m.n_images)
     prob = SkyProblem(m, params.with_free(()), R, weights,
                       refraction=None if refraction is None else refraction.held())
     res = lm.solve(prob, prob.x0())

@@ -32,6 +32,7 @@ from scipy.optimize import minimize_scalar
 from ..core.problem import BlockLayout, inf_where_nan
 from ..errors import InputError
 from ..metrics import rms
+from ..model.cameras import get_camera_model
 from ..model.parameters import Parameters
 from ..model.rotations import left_jacobian, rotation_from_vector
 from ..model.sensor import Sensor
@@ -179,17 +180,20 @@ def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float]) -> float:
 
 
 def sky_parameters(resolution: tuple[int, int], f: float, free=("f", "u0", "v0"),
-                   **values: float) -> Parameters:
-    """Intrinsic parameters in pixel units (``Dx = Dy = 1``) with bounds for a sky fit.
+                   camera_model: str | None = None, **values: float) -> Parameters:
+    """A camera model's parameters in pixel units with bounds for a sky fit (Brown default).
 
-    Bounds: f within a factor 2 of ``f`` (the start may be rough); the principal point on the
-    detector; distortion as :func:`starcal.model.parameters.default_bounds` gives them for a
-    detector of this size in px (radial terms move a point at the full diagonal by at most 5 %
-    of its radius, tangential ones by 1 %).
+    Start: f, the principal point at the detector's centre, no distortion.  Bounds
+    (:meth:`~starcal.model.cameras.record.CameraModel.default_bounds`): f within a factor 2
+    of ``f`` (the start may be rough); the principal point on the detector; Brown's distortion
+    as :func:`starcal.model.parameters.default_bounds` gives it for a detector of this size in
+    px (radial terms move a point at the full diagonal by at most 5 % of its radius,
+    tangential ones by 1 %), each other model's as it declares.
     """
-    sensor = Sensor((1.0, 1.0), tuple(resolution), f)
-    p = Parameters.nominal(sensor, free)
-    p = p.with_bounds(f=(0.5 * f, 2.0 * f))
+    model = get_camera_model(camera_model)
+    w, h = resolution
+    p = Parameters.for_camera(model, {"f": f, "u0": (w - 1) / 2.0, "v0": (h - 1) / 2.0},
+                              model.default_bounds(f, resolution), free)
     return p.replace(**values) if values else p
 
 

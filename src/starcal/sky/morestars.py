@@ -19,7 +19,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..io.images import Image
-from ..model import camera
 from ..model.parameters import Parameters
 from .data import radec_to_vector
 
@@ -68,7 +67,7 @@ def project(params: Parameters, R: ArrayLike, ra_deg: ArrayLike, dec_deg: ArrayL
     x = np.full(len(V), np.nan)
     y = np.full(len(V), np.nan)
     if front.any():
-        x[front], y[front] = camera.project(V[front], *params.intrinsics())
+        x[front], y[front] = params.project(V[front])
     return x, y
 
 

@@ -4,8 +4,9 @@ A star with unit direction ``s`` seen in image ``k`` has the sensor-frame direct
 ``V = Exp(w_k) R0_k s``: ``R0_k`` is a fixed starting rotation (reference frame -> sensor, from
 :mod:`.init`) and ``w_k`` a rotation vector (rad, 3 parameters) relative to it, so the free
 attitude parameters are near zero and of the same scale, which keeps the fit well conditioned.
-``V`` is projected by :mod:`starcal.model.camera` (MODEL.md §3) with ``Dx = Dy = 1``: f, u0, v0
-in px, q1 in px⁻², q2 in px⁻⁴, p1, p2 in px⁻¹.
+``V`` is projected by the parameters' camera model (:mod:`starcal.model.cameras`; Brown by
+default, MODEL.md §3, with ``Dx = Dy = 1``: f, u0, v0 in px, q1 in px⁻², q2 in px⁻⁴, p1, p2 in
+px⁻¹).
 
 The reference frame is that of ``matches.directions``: the catalogue's J2000 (ICRS) unless
 apparent places were applied (:mod:`.apparent`: GCRS-apparent directions with the annual
@@ -14,7 +15,7 @@ says which (:attr:`SkyDetails.frame`).  With ``refraction`` (``--refraction fit`
 :mod:`.refraction`) each ``s`` is first displaced towards a fitted zenith by a fitted
 refraction constant.
 
-The free vector is ``[free intrinsics (PARAMETER_NAMES order), refraction (R, zenith per
+The free vector is ``[free intrinsics (the camera model's order), refraction (R, zenith per
 group; only when fitted), w_0, w_1, ..., w_{K-1}]``: the intrinsics (and the refraction) are the
 calibration parameters, the attitudes nuisance parameters.  Residuals are component-major and
 weighted, as in :class:`starcal.lab.problem.LabProblem`, so every method that does not need
@@ -40,11 +41,12 @@ from numpy.typing import ArrayLike, NDArray
 from ..core.covariance import dense_covariance_at
 from ..core.problem import BlockLayout, inf_where_nan
 from ..metrics import ARCSEC_PER_RAD
-from ..model.parameters import DISTORTION, INTRINSIC, PINHOLE, Parameters
+from ..model.cameras import get_camera_model
+from ..model.parameters import DISTORTION, PINHOLE, Parameters
 from ..model.rotations import rotation_from_vector
 from ..model.sensor import Sensor
 from ..solvers.schur import block_covariance
-from ._kernels import attitudes, sky_rows, unit_rows
+from ._kernels import attitudes, sensor_directions, sky_rows, unit_rows
 from .data import SkyMatches, vector_to_radec
 from .refraction import Refraction
 
@@ -53,16 +55,14 @@ Array = NDArray[np.float64]
 #: Default bound on each attitude rotation-vector component, rad (about 5.7 deg): the starting
 #: rotations are within arcminutes, so this only keeps global searches in a sensible box.
 ATTITUDE_BOUND_RAD = 0.1
-#: The sky's seven intrinsics in the kernel's order (a subset of INTRINSIC: no pixel size).
-SKY_INTRINSICS = PINHOLE + DISTORTION
 #: A dense Jacobian beyond this many bytes is refused (the block path needs none).
 MAX_DENSE_JACOBIAN_BYTES = 1 << 30
 
 
-#: Units of the intrinsics in pixel units (``Dx = Dy = 1``).
-UNITS_PX = {"f": "px", "u0": "px", "v0": "px", "q1": "px^-2", "q2": "px^-4", "p1": "px^-1",
-            "p2": "px^-1"}
-#: What a sky fit may estimate: the pixel size only scales f, the rest has no meaning there.
+#: Units of Brown's intrinsics in pixel units (``Dx = Dy = 1``); each model declares its own.
+UNITS_PX = dict(get_camera_model("brown").units)
+#: What a sky fit of the Brown model may estimate: the pixel size only scales f, the rest has
+#: no meaning there.  Each camera model's parameters are its own ``names``.
 SKY_FREE = PINHOLE + DISTORTION
 #: The initial LM damping of a joint sky fit (:attr:`SkyProblem.lm_damping`).
 LM_DAMPING = 1e-6
@@ -142,9 +142,10 @@ class SkyProblem:
     matches : SkyMatches
         Centroids and star directions (``matches.directions``, in ``matches.frame``).
     parameters : Parameters
-        Intrinsic start values, free flags and bounds, in pixel units (``Dx = Dy = 1``).
-        Only f, u0, v0, q1, q2, p1, p2 may be free (the installation and beam angles have no
-        meaning on the sky, the pixel size only scales f).
+        The camera model's parameters (:meth:`Parameters.for_camera`, pixel units): start
+        values, free flags and bounds.  A lab parameter set (14 names) is taken through its
+        Brown intrinsics with a pixel size of 1, where only f, u0, v0, q1, q2, p1, p2 may be
+        free.
     R0 : array_like, shape (K, 3, 3)
         Starting rotations, reference frame -> sensor, one per image.
     weights : array_like, shape (N,), optional
@@ -176,9 +177,21 @@ class SkyProblem:
                  weights: ArrayLike | None = None, *, sensor: Sensor | None = None,
                  attitude_bound: float = ATTITUDE_BOUND_RAD,
                  refraction: Refraction | None = None, structured: bool = True):
-        bad = [n for n in parameters.free_names if n not in SKY_FREE]
-        if bad:
-            raise ValueError(f"only {', '.join(SKY_FREE)} may be free on the sky, not {bad}")
+        self.camera = get_camera_model(parameters.camera_model)
+        if parameters.names != self.camera.names:
+            bad = [n for n in parameters.free_names if n not in self.camera.names]
+            if bad:
+                raise ValueError(f"only {', '.join(self.camera.names)} may be free on the "
+                                 f"sky, not {bad}")
+            values = {n: parameters[n] for n in self.camera.names}
+            parameters = Parameters(
+                np.array([values[n] for n in self.camera.names]),
+                np.array([n in parameters.free_names for n in self.camera.names]),
+                np.array([parameters.lower[parameters.names.index(n)]
+                          for n in self.camera.names]),
+                np.array([parameters.upper[parameters.names.index(n)]
+                          for n in self.camera.names]),
+                self.camera.names, self.camera.name)
         self.data = matches
         self.parameters = parameters
         if sensor is None:
@@ -204,7 +217,7 @@ class SkyProblem:
         self.n_free = self.n_calibration + 3 * K
         self.free_names = parameters.free_names + self.extra_names + tuple(
             f"w{k}_{a}" for k in range(K) for a in "xyz")
-        self.units = {**UNITS_PX, **Refraction.units(self.extra_names)}
+        self.units = {**self.camera.units, **Refraction.units(self.extra_names)}
         lo, hi = parameters.free_bounds
         elo, ehi = refraction.bounds() if self.n_extra else (np.zeros(0), np.zeros(0))
         self.lower = np.concatenate([lo, elo, np.full(3 * K, -attitude_bound)])
@@ -224,9 +237,8 @@ class SkyProblem:
         self._s = np.ascontiguousarray(matches.directions)  # (N, 3)
         self._img = np.ascontiguousarray(matches.image, dtype=np.int64)
         self._obs = np.ascontiguousarray(np.stack([matches.x, matches.y]))  # (2, N)
-        self._cols = np.array([SKY_INTRINSICS.index(n) for n in parameters.free_names],
+        self._cols = np.array([self.camera.names.index(n) for n in parameters.free_names],
                               dtype=np.int64)
-        self._sky = [INTRINSIC.index(n) for n in SKY_INTRINSICS]
         self._no_dS = np.zeros((n, 3, 0))
         # A held refraction (a trained one predicting held-out images) moves the stars the
         # same way at every evaluation: once, here, not per LM step.
@@ -235,7 +247,8 @@ class SkyProblem:
 
     # -- pieces of the free vector ----------------------------------------------------------
     def split(self, x: ArrayLike) -> tuple[Array, Array]:
-        """Full parameter vector (14,) and rotation vectors (K, 3) of a free vector."""
+        """The camera model's parameter vector (M,) and rotation vectors (K, 3) of a free
+        vector."""
         x = np.asarray(x, dtype=float)
         return (self.parameters.unpack(x[: self.n_intrinsic]),
                 x[self.n_calibration:].reshape(-1, 3))
@@ -267,8 +280,7 @@ class SkyProblem:
               obs: Array | None = None):
         # One compiled pass: residuals (2N,) and, with want_jac, the Jacobian rows in blocks.
         x = np.asarray(x, dtype=float)
-        full, w = self.split(x)
-        intr = np.ascontiguousarray(full[self._sky])
+        theta, w = self.split(x)
         K = self.n_images
         R = np.empty((K, 3, 3))
         Jl = np.empty((K, 3, 3)) if want_jac else R
@@ -279,13 +291,20 @@ class SkyProblem:
             s = np.ascontiguousarray(s)
             dS = self._no_dS if dS is None else np.ascontiguousarray(dS)
         n = self.n_points
+        V = np.empty((n, 3))
+        sensor_directions(R, np.ascontiguousarray(s), self._img, V)
+        xy = np.empty((n, 2))
         r = np.empty(2 * n)
         if want_jac:
+            E = np.empty((n, 2, 3))
+            D = np.empty((n, 2, self.camera.n_params))
             Js = np.empty((2 * n, self.n_calibration))
             Jb = np.empty((2 * n, 3))
         else:
+            E, D = np.empty((0, 2, 3)), np.empty((0, 2, self.camera.n_params))
             Js = Jb = np.empty((0, 0))
-        sky_rows(intr, self._cols, R, Jl, s, dS, self._img,
+        self.camera.rows(V, theta, want_jac, xy, E, D)
+        sky_rows(xy, E, D, self._cols, R, Jl, V, dS, self._img,
                  self._obs if obs is None else obs,
                  self.weights if weights is None else weights, want_jac, r, Js, Jb)
         return r, Js, Jb

@@ -2,7 +2,7 @@
 
 Works backwards from the detector, like :mod:`starcal.lab.simulate`: star pixels are drawn
 uniformly over the detector, turned into sensor-frame directions by the *true* model
-(:func:`starcal.model.camera.unproject`), rotated to the sky by a random attitude per image, and
+(its camera model's ``unproject``; Brown by default), rotated to the sky by a random attitude per image, and
 the centroids get noise.  A fraction of the matches can be made mismatches, as plate solvers
 make them: the centroid belongs to another star, several px away from where the catalogue star
 would be.  Everything random comes from one ``numpy.random.default_rng(seed)``.
@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
-from ..model import camera
+from ..model.cameras import get_camera_model
 from ..model.parameters import Parameters
 from ..model.rotations import random_rotations
 from .data import SkyMatches, vector_to_radec
@@ -103,7 +103,9 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
                  margin_px: float = 5.0, mismatch_fraction: float = 0.0,
                  mismatch_px: tuple[float, float] = (5.0, 30.0),
                  times_utc: str | Sequence[str] | None = None, site=None, weather=None,
-                 alt_range_deg: tuple[float, float] = (25.0, 70.0)) -> SkySimulation:
+                 alt_range_deg: tuple[float, float] = (25.0, 70.0),
+                 camera_model: str | None = None,
+                 fov_deg: float | None = None) -> SkySimulation:
     """Simulate plate-solver matches of ``n_images`` images of random attitude.
 
     Parameters
@@ -132,6 +134,14 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
         Of ground images (default ``Weather.at(site)``).
     alt_range_deg : (float, float)
         Boresight altitudes of ground images, deg, within [10, 90].
+    camera_model : str, optional
+        A :data:`starcal.model.cameras.CAMERA_MODELS` name (default ``"brown"``).  Other
+        models' distortion defaults to zero unless ``truth`` gives it.
+    fov_deg : float, optional
+        Horizontal field of view across the width, deg: sets f through the model's
+        undistorted projection (required for a model other than Brown unless ``truth`` gives
+        f).  Stars are drawn over the detector where the model sees the sky (an all-sky
+        image's circle).
     """
     if n_images < 1 or stars_per_image < 1:
         raise InputError("simulate_sky: n_images and stars_per_image must be at least 1")
@@ -141,16 +151,28 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
         raise InputError(f"simulate_sky: mismatch_fraction must be in [0, 1], got "
                          f"{mismatch_fraction!r}")
     rng = np.random.default_rng(seed)
-    t = default_truth(resolution)
-    t.update(truth or {})
-    params = sky_parameters(resolution, t["f"], free=()).replace(**t)
+    model = get_camera_model(camera_model)
     w, h = resolution
+    if model.name == "brown":
+        t = default_truth(resolution)
+    else:
+        t = {"u0": (w - 1) / 2.0, "v0": (h - 1) / 2.0}
+        if fov_deg is None and "f" not in (truth or {}):
+            raise InputError(f"simulate_sky: the {model.name} model needs fov_deg (or f in "
+                             "truth)")
+    if fov_deg is not None:
+        if not 0.0 < fov_deg < 2.0 * np.degrees(model.max_field_rad):
+            raise InputError(f"simulate_sky: fov_deg {fov_deg!r} must lie between 0 and "
+                             f"{2 * np.degrees(model.max_field_rad):g} deg for {model.name}")
+        t["f"] = model.focal_from_fov(np.radians(fov_deg) / 2.0, w / 2.0)
+    t.update(truth or {})
+    unknown = sorted(set(t) - set(model.names))
+    if unknown:
+        raise InputError(f"simulate_sky: the {model.name} model has no parameter "
+                         f"{', '.join(unknown)}")
+    params = sky_parameters(resolution, t["f"], free=(), camera_model=model.name).replace(**t)
     n = n_images * stars_per_image
-    x = rng.uniform(margin_px - 0.5, w - 0.5 - margin_px, n)
-    y = rng.uniform(margin_px - 0.5, h - 0.5 - margin_px, n)
-    un = camera.unproject(x, y, *params.intrinsics())
-    if not un.converged.all():
-        raise InputError("simulate_sky: the true distortion cannot be inverted over the detector")
+    x, y, V = _stars_on_detector(params, n, resolution, margin_px, rng)
     times = _image_times(times_utc, n_images)
     if site is not None and times is None:
         raise InputError("simulate_sky: a site needs times_utc (ground images are taken at "
@@ -171,7 +193,7 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
         roll = rng.uniform(0.0, 2 * np.pi, n_images)
         R = np.stack([attitude_from_pointing(a, z, r) for a, z, r in zip(alt, az, roll)])
         frame = "enu"
-    s = np.einsum("nji,nj->ni", R[image], un.V)  # Rᵀ V: sensor -> the attitudes' frame
+    s = np.einsum("nji,nj->ni", R[image], V)  # Rᵀ V: sensor -> the attitudes' frame
     if frame == "icrs":
         ra, dec = vector_to_radec(s)
     else:
@@ -194,6 +216,32 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
     m = SkyMatches(image, names, xo, yo, ra, dec, source="simulation", time_utc=times)
     return SkySimulation(m, params, R, np.column_stack([x, y]), float(noise_px), bad, frame,
                          site, weather)
+
+
+def _stars_on_detector(params: Parameters, n: int, resolution: tuple[int, int],
+                       margin_px: float, rng: np.random.Generator):
+    """``n`` pixels uniform over the detector (``margin_px`` inside its edge) where the true
+    model has a direction, and those directions: (x, y, V (n, 3)).  For a narrow camera every
+    pixel has one (one draw, as before models were records); an all-sky image's corners lie
+    outside its circle, so draws there are replaced."""
+    w, h = resolution
+    x = rng.uniform(margin_px - 0.5, w - 0.5 - margin_px, n)
+    y = rng.uniform(margin_px - 0.5, h - 0.5 - margin_px, n)
+    V, ok = params.unproject(x, y)
+    if params.camera_model == "brown":
+        if not ok.all():
+            raise InputError("simulate_sky: the true distortion cannot be inverted over the "
+                             "detector")
+        return x, y, V
+    for _ in range(100):
+        bad = np.flatnonzero(~ok)
+        if not bad.size:
+            return x, y, V
+        x[bad] = rng.uniform(margin_px - 0.5, w - 0.5 - margin_px, bad.size)
+        y[bad] = rng.uniform(margin_px - 0.5, h - 0.5 - margin_px, bad.size)
+        V[bad], ok[bad] = params.unproject(x[bad], y[bad])
+    raise InputError(f"simulate_sky: the true {params.camera_model} model sees the sky on "
+                     "almost none of the detector")
 
 
 def attitude_from_pointing(alt: float, az: float, roll: float) -> Array:
