@@ -40,6 +40,9 @@ class Calibration:
         Other top-level keys of the file, kept as read.
     source : str
         Where it came from (the file name), for messages.
+    camera_model : str
+        The :mod:`starcal.model.cameras` model of :attr:`parameters` (a file without the key:
+        ``"brown"``).
     """
 
     sensor: Sensor
@@ -48,6 +51,7 @@ class Calibration:
     fit: dict[str, Any] = field(default_factory=dict)
     extra: dict[str, Any] = field(default_factory=dict)
     source: str = field(default="<calibration>", compare=False)
+    camera_model: str = "brown"
 
     # -- conversions ----------------------------------------------------------------------
     def intrinsics(self) -> list[float]:
@@ -56,6 +60,9 @@ class Calibration:
         return self._intrinsics()
 
     def _intrinsics(self) -> list[float]:
+        if self.camera_model != "brown":
+            raise InputError(f"{self.source}: a {self.camera_model} calibration has no Brown "
+                             "intrinsics")
         p = dict(self.parameters)
         p.setdefault("Dx", self.sensor.pixel_size_mm[0])
         p.setdefault("Dy", self.sensor.pixel_size_mm[1])
@@ -69,8 +76,24 @@ class Calibration:
         non-positive Jacobian determinant, or mirrors the point) is a root of the polynomial but
         not the star's direction: it counts as not converged.
         """
+        if self.camera_model != "brown":
+            model, theta = self.camera()
+            return model.unproject(np.stack(np.broadcast_arrays(
+                np.asarray(x, dtype=float), np.asarray(y, dtype=float)), -1), theta)
         un = camera.unproject(x, y, *self._intrinsics())  # its mask excludes roots beyond a fold
         return un.V, np.asarray(un.converged, dtype=bool)
+
+    def camera(self):
+        """The camera model record and its parameter vector in pixel units ``(model, theta)``."""
+        from .model.cameras import get_camera_model
+        model = get_camera_model(self.camera_model)
+        if self.camera_model == "brown":
+            from .model.parameters import Parameters
+            p = Parameters.from_dict(self.sensor, {k: v for k, v in self.parameters.items()
+                                                   if k in PARAMETER_NAMES}, ())
+            return p.camera()
+        return model, model.theta({k: v for k, v in self.parameters.items()
+                                   if k in model.names})
 
     @property
     def has_installation(self) -> bool:
@@ -125,6 +148,15 @@ class Calibration:
         V = np.asarray(V, dtype=float)
         if V.shape[-1:] != (3,):
             raise InputError(f"directions must have 3 components, got shape {V.shape}")
+        if self.camera_model != "brown":
+            model, theta = self.camera()
+            xy = model.project(V, theta)
+            far = ~np.isfinite(xy).all(axis=-1) & np.isfinite(V).all(axis=-1)
+            if far.any():
+                raise InputError(f"a direction lies beyond the {self.camera_model} model's "
+                                 f"field ({np.degrees(model.valid_angle(theta)):.1f} deg off "
+                                 "the axis)")
+            return xy
         if np.any(V[..., 2] <= 0):
             raise InputError("a direction has V3 <= 0: it is behind the sensor")
         x, y = camera.project(V, *self._intrinsics())
@@ -206,8 +238,15 @@ class Calibration:
             cannot be inverted over its own detector.
         """
         cov, names = self.covariance()
+        if self.camera_model == "brown":
+            intrinsics = self._intrinsics()
+        else:
+            from .model.parameters import Parameters
+            model, theta = self.camera()
+            intrinsics = Parameters.for_camera(model, dict(zip(model.names, theta)),
+                                               {n: (-np.inf, np.inf) for n in model.names}, ())
         try:
-            return pointing_sigma(x, y, self._intrinsics(), cov, names,
+            return pointing_sigma(x, y, intrinsics, cov, names,
                                   self.sensor.resolution_px, relative=relative)
         except ValueError as e:
             raise InputError(f"{self.source}: {e}") from None

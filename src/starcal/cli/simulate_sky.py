@@ -24,10 +24,11 @@ from ..io.matches_csv import format_matches_csv, parse_time_utc
 from ..lab.simulate import check_memory
 from ..model.sensor import Sensor, parse_resolution
 from ..sky.apparent import effects, place_json
+from ..model.cameras import CAMERA_MODELS
 from ..sky.problem import UNITS_PX, attitude_key
 from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
-                      nonneg_float, nonneg_int, positive_int, write_all)
+                      nonneg_float, nonneg_int, positive_float, positive_int, write_all)
 from .sky import add_apparent_options, site_and_weather
 
 #: Memory per simulated star (arrays, astropy's transform of ground images, the CSV text):
@@ -44,10 +45,20 @@ def add_parser(sub) -> None:
     p.add_argument("--noise", type=nonneg_float("--noise"), default=0.1, metavar="PX",
                    help="Gaussian centroid noise σ per axis, px")
     p.add_argument("--resolution", default="1024x768", metavar="WxH", help="detector size, px")
+    p.add_argument("--camera-model", default="brown", choices=list(CAMERA_MODELS),
+                   help="the true lens model (default brown)")
+    p.add_argument("--fov-deg", type=positive_float("--fov-deg"), default=None, metavar="DEG",
+                   help="horizontal field of view across the width, deg: sets the true f "
+                   "(required for a model other than brown unless --f is given)")
     for name, unit in UNITS_PX.items():
         p.add_argument(f"--{name}", type=float, default=None, metavar=unit.upper(),
-                       help=f"true {name}, {unit} (default {DEFAULT_TRUTH[name]:g}, the real "
-                       "tetra3 camera's at 1024x768, scaled to --resolution)")
+                       help=f"true {name}, {unit} (brown's default {DEFAULT_TRUTH[name]:g}, "
+                       "the real tetra3 camera's at 1024x768, scaled to --resolution)")
+    for m in CAMERA_MODELS.values():
+        for name in m.distortion:
+            if name not in UNITS_PX:
+                p.add_argument(f"--{name}", type=float, default=None, metavar=m.units[name].upper(),
+                               help=f"true {name} of {m.name}, {m.units[name]} (default 0)")
     p.add_argument("--mismatch-fraction", type=nonneg_float("--mismatch-fraction"), default=0.0,
                    metavar="F", help="fraction of the matches whose centroid belongs to another "
                    "star 5-30 px away")
@@ -101,13 +112,25 @@ def run(args) -> int:
                  for k in range(args.images)]
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))
-    truth = {k: getattr(args, k) for k in DEFAULT_TRUTH if getattr(args, k) is not None}
+    model = CAMERA_MODELS[args.camera_model]
+    given = {k: getattr(args, k) for m in CAMERA_MODELS.values() for k in m.names
+             if getattr(args, k, None) is not None}
+    wrong = [k for k in given if k not in model.names]
+    if wrong:
+        raise InputError(f"--{wrong[0]} is not a parameter of the {model.name} camera model "
+                         f"({', '.join(model.names)})")
+    if model.name != "brown" and args.fov_deg is None and "f" not in given:
+        raise InputError(f"--camera-model {model.name} needs --fov-deg (or --f)")
+    truth = given
     sim = simulate_sky(args.images, args.stars, args.noise, resolution=resolution, truth=truth,
                        seed=seed, mismatch_fraction=args.mismatch_fraction, times_utc=times,
-                       site=site, weather=weather, alt_range_deg=alt)
+                       site=site, weather=weather, alt_range_deg=alt,
+                       camera_model=model.name, fov_deg=args.fov_deg)
     m = replace(sim.matches, resolution_px=tuple(resolution))
     command = (f"starcal simulate-sky --images {args.images} --stars {args.stars} "
                f"--noise {args.noise:g} --resolution {resolution[0]}x{resolution[1]}"
+               + ("" if model.name == "brown" else f" --camera-model {model.name}")
+               + ("" if args.fov_deg is None else f" --fov-deg {args.fov_deg:g}")
                + "".join(f" --{k} {v!r}" for k, v in truth.items())
                + (f" --mismatch-fraction {args.mismatch_fraction:g}"
                   if args.mismatch_fraction else "")
@@ -121,7 +144,7 @@ def run(args) -> int:
                + f" --seed {seed}")
     texts = {args.output: format_matches_csv(m, [command])}
     if args.truth:
-        values = {k: sim.truth[k] for k in DEFAULT_TRUTH}
+        values = {k: sim.truth[k] for k in model.names}
         key = attitude_key(sim.frame)
         # What the true attitudes map, as a calibration says it: export can take them back.
         applied, not_corrected = effects(sim.frame, sim.weather)
@@ -136,12 +159,13 @@ def run(args) -> int:
             Sensor((1.0, 1.0), tuple(resolution), values["f"]), values, {},
             {"method": "simulation truth", "kind": "sky", "rms_px": 0.0, "n_points": len(m),
              "converged": True, "noise_px": args.noise, "seed": seed},
-            {"units": dict(UNITS_PX),
+            {"units": dict(model.units),
              "attitude_frame": sim.frame, "apparent_place": apparent,
              "attitudes": [{"image": name,
                             **({} if m.time_utc is None else {"time_utc": m.time_utc[k]}),
                             key: sim.attitudes[k].tolist()}
-                           for k, name in enumerate(m.names)]}).to_json()
+                           for k, name in enumerate(m.names)]},
+            camera_model=model.name).to_json()
     with data_to_stdout(any(map(is_stdout, texts))) as out:
         write_all(texts, out)
         print(f"wrote {len(m)} stars in {args.images} images "

@@ -33,7 +33,8 @@ from ..model.sensor import parse_resolution
 from ..sky.fit import (LOIO_MAX_IMAGES, check_sky_data, cross_validate_images,
                        cross_validation_scheme, fit_sky, model_free)
 from ..sky.init import initialise
-from ..sky.select import CANDIDATES, select_model
+from ..model.cameras import CAMERA_MODELS, describe_models
+from ..sky.select import CANDIDATES, select_camera_model, select_model
 from ..solvers import describe, get_method, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
                       finite_float, make_folder, nonneg_int, positive_float, warn, write_output)
@@ -88,8 +89,18 @@ def add_parser(sub) -> None:
                    help="rough horizontal field of view (default: estimated from star pairs; "
                    "with --images also solve-field's scale hint, ±15 %%, else it searches "
                    "1-60 deg)")
-    p.add_argument("--model", default="auto", choices=["auto", *CANDIDATES],
-                   help="distortion model; auto chooses by leave-one-image-out error")
+    p.add_argument("--camera-model", default="brown", metavar="NAME",
+                   choices=["auto", "list", *CAMERA_MODELS],
+                   help="lens model: " + ", ".join(CAMERA_MODELS) + " (default brown); auto "
+                   "chooses among them and their distortion terms by the held-out error; "
+                   "list prints each model's parameters")
+    p.add_argument("--model", default="auto", metavar="TERMS",
+                   choices=["auto", *dict.fromkeys(c for m in CAMERA_MODELS.values()
+                                                   for c in m.candidates)],
+                   help="distortion terms of the camera model (brown: "
+                   + ", ".join(CANDIDATES) + "; kannala-brandt: "
+                   + ", ".join(CAMERA_MODELS["kannala-brandt"].candidates)
+                   + "); auto chooses by leave-one-image-out error")
     p.add_argument("--method", choices=sky_methods(), default="lm",
                    help=f"solver of the joint fit ({describe(sky_methods())})")
     p.add_argument("--loss", choices=LOSSES, default=DEFAULT_LOSS,
@@ -192,6 +203,20 @@ def run(args) -> int:
 
 
 def _run(args, out) -> int:
+    if args.camera_model == "list":
+        print(describe_models())
+        return 0
+    models = list(CAMERA_MODELS) if args.camera_model == "auto" else [args.camera_model]
+    if args.model != "auto":
+        lacking = [m for m in models if args.model not in CAMERA_MODELS[m].candidates]
+        if lacking:
+            raise InputError(f"--model {args.model} is not a choice of the {lacking[0]} camera "
+                             "model; its choices are "
+                             + ", ".join(CAMERA_MODELS[lacking[0]].candidates))
+    if args.images and models != ["brown"]:
+        raise InputError("--images fits the brown camera model only so far; solve the images "
+                         "(solve-field's .corr files, or --write-matches) and give those with "
+                         f"--camera-model {args.camera_model}")
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     # Option mistakes now, not after every image is solved.
@@ -238,25 +263,49 @@ def _run(args, out) -> int:
             raise InputError(f"{args.data[0]}: the file gives no image size; pass "
                              "--resolution WxH")
         resolution = matches.resolution_px
-    n_intr = max(len(model_free(d)) for d in CANDIDATES.values()) if args.model == "auto" \
-        else len(model_free(CANDIDATES[args.model]))
+    n_intr = max(len(model_free(d, camera_model=m)) for m in models
+                 for d in CAMERA_MODELS[m].candidates.values()) if args.model == "auto" \
+        else max(len(model_free(CAMERA_MODELS[m].candidates[args.model], camera_model=m))
+                 for m in models)
     check_sky_data(matches, resolution, n_intr)
     matches = _apparent(matches, site, weather, args.refraction)
     seed = resolve_seed(args.seed)
-    start = initialise(matches, resolution, args.fov_deg, seed=seed)
+    for m in models:
+        if not CAMERA_MODELS[m].accepts_method(args.method):
+            raise InputError(f"--method {args.method} does not take the {m} camera model; it "
+                             f"takes {', '.join(CAMERA_MODELS[m].methods)}")
     opts = dict(method=args.method, seed=seed, loss=args.loss, loss_scale=args.loss_scale)
     selection = None
-    if args.model == "auto":
+    if len(models) > 1:
+        starts = {m: initialise(matches, resolution, args.fov_deg, seed=seed, camera_model=m)
+                  for m in models}
+        cands = None if args.model == "auto" else {args.model: None}
+        selection, table = select_camera_model(matches, resolution, starts, cands,
+                                               refraction=args.refraction, **opts)
+        fit, cv = selection.best.fit, selection.best.cv
+        start = starts[fit.parameters.camera_model]
+        print(f"camera model selection ({_cv_words(matches.n_images)}; each model's own "
+              "choice of terms):")
+        print(table)
+        print(f"chosen: {fit.parameters.camera_model} {selection.chosen} ({selection.rule})")
+        print()
+    elif args.model == "auto":
+        start = initialise(matches, resolution, args.fov_deg, seed=seed, camera_model=models[0])
         selection = select_model(matches, resolution, start=start, refraction=args.refraction,
-                                 **opts)
+                                 camera_model=models[0], **opts)
         fit, cv = selection.best.fit, selection.best.cv
         print(f"model selection ({_cv_words(matches.n_images)}; dBIC: BIC minus the least):")
         print(selection.table())
         print(f"chosen: {selection.chosen} ({selection.rule}); BIC prefers {selection.by_bic}")
         print()
     else:
-        free = model_free(CANDIDATES[args.model])
+        start = initialise(matches, resolution, args.fov_deg, seed=seed, camera_model=models[0])
+        opts["camera_model"] = models[0]
+        free = model_free(CAMERA_MODELS[models[0]].candidates[args.model],
+                          camera_model=models[0])
         fit = fit_sky(matches, resolution, free, start=start, refraction=args.refraction, **opts)
+    opts["camera_model"] = fit.parameters.camera_model
+    if selection is None:
         # Held-out errors over the stars a robust fit does not flag (all, for least squares).
         inl = ~fit.flagged if fit.loss != "linear" else None
         ref = None if fit.sky.refraction is None else fit.sky.refraction.as_start()

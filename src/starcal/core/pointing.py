@@ -47,7 +47,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..metrics import ARCSEC_PER_RAD, angles_between
 from ..model import camera
-from ..model.parameters import INTRINSIC
+from ..model.cameras import CAMERA_MODELS
+from ..model.parameters import INTRINSIC, Parameters
 from ..model.rotations import skew
 
 Array = NDArray[np.float64]
@@ -134,7 +135,7 @@ def intrinsic_columns(names: Sequence[str]) -> tuple[list[int], tuple[str, ...]]
     kept : tuple of str
         Their names, in the order of ``names``.
     """
-    idx = [i for i, n in enumerate(names) if n in INTRINSIC]
+    idx = [i for i, n in enumerate(names) if n in _CAMERA_NAMES]
     return idx, tuple(names[i] for i in idx)
 
 
@@ -161,7 +162,11 @@ def marginal_covariance(covariance: ArrayLike, names: Sequence[str]) -> tuple[Ar
     return C[np.ix_(idx, idx)], kept
 
 
-def direction_jacobian(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
+#: The names of camera parameters: the lab's intrinsics and every registered model's.
+_CAMERA_NAMES = frozenset(INTRINSIC).union(*(m.names for m in CAMERA_MODELS.values()))
+
+
+def direction_jacobian(x: ArrayLike, y: ArrayLike, intrinsics,
                        names: Sequence[str]) -> tuple[Array, Array, NDArray[np.bool_]]:
     """Unit directions of pixels and their derivatives by the intrinsics at a fixed pixel.
 
@@ -169,9 +174,10 @@ def direction_jacobian(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
     ----------
     x, y : array_like, shape (M,)
         Pixels, px.
-    intrinsics : sequence of float, length 9
+    intrinsics : sequence of float, length 9, or Parameters
         ``f, u0, v0, q1, q2, p1, p2, Dx, Dy`` (:data:`~starcal.model.parameters.INTRINSIC`
-        order; units of the calibration).
+        order; units of the calibration) of Brown, or any camera model's
+        :class:`~starcal.model.parameters.Parameters` (pixel units).
     names : sequence of str, length P
         The intrinsics to differentiate by.
 
@@ -184,9 +190,13 @@ def direction_jacobian(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
     ok : ndarray of bool, shape (M,)
         Where the undistortion converged (elsewhere ``V`` and ``G`` are NaN).
     """
-    vals = [float(v) for v in intrinsics]
     x = np.atleast_1d(np.asarray(x, dtype=float)).ravel()
     y = np.atleast_1d(np.asarray(y, dtype=float)).ravel()
+    if isinstance(intrinsics, Parameters):
+        if intrinsics.camera_model != "brown":
+            return _model_direction_jacobian(x, y, *intrinsics.camera(), names)
+        intrinsics = intrinsics.intrinsics()
+    vals = [float(v) for v in intrinsics]
     un = camera.unproject(x, y, *vals)
     ok = np.asarray(un.converged, dtype=bool)
     V = np.where(ok[:, None], un.V, np.nan)
@@ -196,6 +206,21 @@ def direction_jacobian(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
     pr = camera.project_with_jacobian(np.where(ok[:, None], V, [0.0, 0.0, 1.0]), *vals)
     A = pr.d_dV  # (M, 2, 3)
     B = pr.d_dintrinsics[..., cols]  # (M, 2, P)
+    At = np.swapaxes(A, -1, -2)
+    G = -At @ np.linalg.solve(A @ At, B)
+    G[~ok] = np.nan
+    return V, G, ok
+
+
+def _model_direction_jacobian(x, y, model, theta, names):
+    # direction_jacobian through a camera model record (pixel units).
+    V, ok = model.unproject(np.column_stack([x, y]), theta)
+    V = np.where(ok[:, None], V, np.nan)
+    cols = [model.names.index(n) for n in names]
+    if not cols:
+        return V, np.zeros((len(x), 3, 0)), ok
+    _, A, D = model.project_with_jacobian(np.where(ok[:, None], V, [0.0, 0.0, 1.0]), theta)
+    B = D[..., cols]
     At = np.swapaxes(A, -1, -2)
     G = -At @ np.linalg.solve(A @ At, B)
     G[~ok] = np.nan
@@ -434,7 +459,9 @@ def pointing_map(intrinsics: Sequence[float], covariance: ArrayLike, names: Sequ
 
 def result_map(result, n_long: int = GRID_NODES) -> PointingMap:
     """:func:`pointing_map` of a :class:`~starcal.core.result.CalibrationResult` (lab or sky)."""
-    return pointing_map(result.parameters.intrinsics(), result.covariance, result.free_names,
+    p = result.parameters
+    return pointing_map(p.intrinsics() if p.camera_model == "brown" else p, result.covariance,
+                        result.free_names,
                         result.sensor.resolution_px, n_long=n_long)
 
 

@@ -52,6 +52,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import InputError
+from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, get_camera_model
 from ..model.parameters import DISTORTION, PARAMETER_NAMES, PINHOLE
 from ..model.sensor import Sensor
 from .atomic import write_text
@@ -168,15 +169,19 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
                             "solver_converged": bool(c.fit.converged)}
                            for c in selection.candidates]}
     # The camera model's parameters only: the sky's refraction ones are in apparent_place.
-    camera = {k: v for k, v in result.params.items() if k in PARAMETER_NAMES}
+    model = get_camera_model(getattr(result.parameters, "camera_model", None))
+    names = PARAMETER_NAMES if model.name == "brown" else model.names
+    camera = {k: v for k, v in result.params.items() if k in names}
     return Calibration(result.sensor, camera,
-                       {k: v for k, v in result.stderr.items() if k in camera}, fit, extra)
+                       {k: v for k, v in result.stderr.items() if k in camera}, fit, extra,
+                       camera_model=model.name)
 
 
 def to_dict(cal: "Calibration") -> dict[str, Any]:
     """The JSON object of a calibration."""
     d: dict[str, Any] = {
         "format": FORMAT,
+        "camera_model": cal.camera_model,
         "sensor": {"pixel_size_mm": list(cal.sensor.pixel_size_mm),
                    "resolution_px": list(cal.sensor.resolution_px),
                    "focal_length_nominal_mm": cal.sensor.focal_length_mm},
@@ -275,7 +280,12 @@ def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
     for k, v in p.items():
         params[k] = _number(v, f"parameters.{k}", source,
                             positive=k in _POSITIVE_PARAMETERS)
-    missing = [k for k in _REQUIRED if k not in params]
+    cm = d.get("camera_model", DEFAULT_CAMERA_MODEL)
+    if not isinstance(cm, str) or cm not in CAMERA_MODELS:
+        raise InputError(f"{source}: camera_model {cm!r} is not a registered camera model "
+                         f"({', '.join(CAMERA_MODELS)})")
+    model = CAMERA_MODELS[cm]
+    missing = [k for k in (_REQUIRED if cm == "brown" else model.names) if k not in params]
     if missing:
         raise InputError(f"{source}: parameters lack {', '.join(missing)}")
     pixel = _pair(s, "pixel_size_mm", source, lambda v, w: _number(v, w, source,
@@ -297,14 +307,14 @@ def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
     for k, kind in _FIT_TYPES.items():
         if fit.get(k) is not None:
             _check_fit_value(fit[k], k, kind, source)
-    unknown = [k for k in params if k not in PARAMETER_NAMES]
+    unknown = [k for k in params if k not in PARAMETER_NAMES and k not in model.names]
     extra = {k: v for k, v in d.items()
-             if k not in ("format", "sensor", "parameters", "stderr", "fit")}
+             if k not in ("format", "camera_model", "sensor", "parameters", "stderr", "fit")}
     if extra.get("pointing_uncertainty") is not None:
         extra["pointing_uncertainty"] = check_pointing(extra["pointing_uncertainty"], source)
     if unknown:
         extra.setdefault("unknown_parameters", unknown)
-    return Calibration(sensor, params, stderr, dict(fit), extra, source)
+    return Calibration(sensor, params, stderr, dict(fit), extra, source, cm)
 
 
 #: Parameters that are lengths or scales: zero or negative is nonsense (f = -35 mm).

@@ -32,7 +32,8 @@ from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult
 from ..core.runner import run
 from ..errors import InputError
-from ..model.parameters import DISTORTION, Parameters, as_names
+from ..model.cameras import get_camera_model
+from ..model.parameters import Parameters, as_names
 from ..model.sensor import Sensor
 from ..solvers import lm
 from .data import SkyMatches, vector_to_radec
@@ -56,15 +57,18 @@ ZENITH_SEARCH_ITER = 15
 ZENITH_SEARCH_IMAGES = 50
 
 
-def model_free(distortion: Iterable[str] = (), principal_point: bool = True) -> tuple[str, ...]:
-    """Free intrinsics of a model: f, (u0, v0), and the named distortion terms."""
+def model_free(distortion: Iterable[str] = (), principal_point: bool = True,
+               camera_model: str | None = None) -> tuple[str, ...]:
+    """Free intrinsics of a model: f, (u0, v0), and the named distortion terms of the camera
+    model (Brown by default)."""
+    dist = get_camera_model(camera_model).distortion
     d = as_names(distortion)
-    bad = [n for n in d if n not in DISTORTION]
+    bad = [n for n in d if n not in dist]
     if bad:
         raise InputError(f"unknown distortion term(s) {', '.join(bad)}; expected some of "
-                         f"{', '.join(DISTORTION)}")
+                         f"{', '.join(dist)}")
     return ("f",) + (("u0", "v0") if principal_point else ()) + tuple(
-        n for n in DISTORTION if n in d)
+        n for n in dist if n in d)
 
 
 def sky_sensor(resolution: tuple[int, int], f: float | None = None) -> Sensor:
@@ -134,7 +138,8 @@ def fit_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Itera
                    options: Mapping[str, Any] | None = None, weights=None,
                    loss: str = "linear", loss_scale: float | None = None,
                    notes: tuple[str, ...] = (), refraction: Refraction | None = None,
-                   check: bool = True, uncertainties: bool = True) -> CalibrationResult:
+                   check: bool = True, uncertainties: bool = True,
+                   camera_model: str | None = None) -> CalibrationResult:
     """One joint solve from a focal length ``f`` (px), rotations ``R0`` (K, 3, 3) and optional
     further intrinsic start ``values``; distortion starts at zero unless given.
 
@@ -143,7 +148,8 @@ def fit_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Itera
     ``uncertainties`` (the covariance) may be skipped where only the answer is used (the
     training fits of cross-validation); the rest goes to :func:`starcal.core.runner.run`.
     """
-    params = sky_parameters(resolution, f, free=as_names(free), **dict(values or {}))
+    params = sky_parameters(resolution, f, free=as_names(free), camera_model=camera_model,
+                            **dict(values or {}))
     w, source = default_weights(matches, weights)
     problem = SkyProblem(matches, params, R0, w, sensor=sky_sensor(resolution, f),
                          refraction=refraction)
@@ -155,7 +161,8 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
             *, fov_deg: float | None = None, method: str = "lm", seed: int | None = None,
             options: Mapping[str, Any] | None = None, start: SkyStart | None = None,
             loss: str = "linear", loss_scale: float | None = None,
-            weights=None, refraction: Refraction | str | None = None) -> CalibrationResult:
+            weights=None, refraction: Refraction | str | None = None,
+            camera_model: str | None = None) -> CalibrationResult:
     """Calibrate from night-sky matches: validate, initialise (see :mod:`.init`), solve.
 
     Parameters
@@ -185,6 +192,9 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
     refraction : "fit" or Refraction, optional
         ``--refraction fit``: fit the refraction constant and the zenith with the intrinsics,
         from :func:`find_refraction` ("fit") or from the given start.
+    camera_model : str, optional
+        A :data:`starcal.model.cameras.CAMERA_MODELS` name (default ``"brown"``); ``free``
+        then names its parameters.
 
     Raises
     ------
@@ -192,15 +202,21 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
         See :func:`check_sky_data`; an unknown method or distortion term.
     """
     require_type(matches, SkyMatches, "fit_sky(matches)")
+    model = get_camera_model(camera_model)
     free = model_free() if free is None else as_names(free)
-    unknown = [n for n in free if n not in SKY_FREE]
+    unknown = [n for n in free if n not in model.names]
     if unknown:
-        raise InputError(f"cannot estimate {', '.join(unknown)} from the sky; choose among "
-                         f"{', '.join(SKY_FREE)}")
+        raise InputError(f"cannot estimate {', '.join(unknown)} from the sky with the "
+                         f"{model.name} camera model; choose among {', '.join(model.names)}")
+    if not model.accepts_method(method):
+        raise InputError(f"method {method!r} does not take the {model.name} camera model; "
+                         f"it takes {', '.join(model.methods)}")
     check_sky_data(matches, resolution, len(free))
     seed = resolve_seed(seed)
-    start = start or initialise(matches, resolution, fov_deg, seed=seed)
-    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, weights=weights)
+    start = start or initialise(matches, resolution, fov_deg, seed=seed,
+                                camera_model=model.name)
+    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
+                camera_model=model.name)
     if isinstance(refraction, str):
         if refraction != "fit":
             raise InputError(f"refraction {refraction!r}: expected 'fit' or none")
@@ -212,7 +228,7 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
 def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
                     start: SkyStart, *, method: str = "lm", seed: int | None = None,
                     loss: str = "linear", loss_scale: float | None = None, weights=None,
-                    group=None) -> Refraction:
+                    group=None, camera_model: str | None = None) -> Refraction:
     """The start of ``--refraction fit``: the zenith and refraction constant nearest the data.
 
     A fit without refraction gives the intrinsics and attitudes; then every candidate zenith
@@ -243,7 +259,7 @@ def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iter
     G = int(group.max()) + 1
     plain = fit_from_start(matches, resolution, free, start.f, start.R0, method=method,
                            seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
-                           check=False, uncertainties=False)
+                           check=False, uncertainties=False, camera_model=camera_model)
     R_fit = plain.sky.attitudes
     cand = fibonacci_sphere(ZENITH_CANDIDATES)
     near = np.all(cand @ R_fit[:, 2, :].T > math.cos(math.radians(ZENITH_MAX_DEG)), axis=1)
@@ -285,7 +301,8 @@ def cross_validate_images(matches: SkyMatches, resolution: tuple[int, int],
                           free: Iterable[str], start: SkyStart, *, method: str = "lm",
                           seed: int | None = None, loss: str = "linear",
                           loss_scale: float | None = None, weights=None, inliers=None,
-                          refraction: Refraction | None = None) -> CrossValidation:
+                          refraction: Refraction | None = None,
+                          camera_model: str | None = None) -> CrossValidation:
     """Cross-validated reprojection error by images, with the scheme
     :func:`cross_validation_scheme` chooses (its name is ``result.scheme``).
 
@@ -300,14 +317,15 @@ def cross_validate_images(matches: SkyMatches, resolution: tuple[int, int],
         folds = [np.sort(f) for f in np.array_split(perm, k)]
     return _by_images(matches, resolution, free, start, folds, scheme, method=method,
                       seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
-                      inliers=inliers, refraction=refraction)
+                      inliers=inliers, refraction=refraction, camera_model=camera_model)
 
 
 def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
                         start: SkyStart, *, method: str = "lm", seed: int | None = None,
                         loss: str = "linear", loss_scale: float | None = None,
                         weights=None, inliers=None,
-                        refraction: Refraction | None = None) -> CrossValidation:
+                        refraction: Refraction | None = None,
+                        camera_model: str | None = None) -> CrossValidation:
     """Cross-validated reprojection error: hold out each image in turn.
 
     The training start is the median of the training images' own pinhole focal lengths, so
@@ -334,11 +352,12 @@ def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: 
     folds = [np.array([j]) for j in range(matches.n_images)]
     return _by_images(matches, resolution, free, start, folds, "leave-one-image-out",
                       method=method, seed=seed, loss=loss, loss_scale=loss_scale,
-                      weights=weights, inliers=inliers, refraction=refraction)
+                      weights=weights, inliers=inliers, refraction=refraction,
+                      camera_model=camera_model)
 
 
 def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed, loss,
-               loss_scale, weights, inliers, refraction) -> CrossValidation:
+               loss_scale, weights, inliers, refraction, camera_model=None) -> CrossValidation:
     # Each fold's images held out together: trained on the others, predicted with the trained
     # intrinsics (and refraction) and only their own attitudes fitted.
     free = as_names(free)
@@ -361,7 +380,7 @@ def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed,
                              weights=None if w_all is None else w_all[sel_train],
                              refraction=None if refraction is None
                              else refraction.for_images(train), check=False,
-                             uncertainties=False)
+                             uncertainties=False, camera_model=camera_model)
         ok &= fit.converged
         test = np.flatnonzero(~sel_train)
         trained = fit.sky.refraction

@@ -142,18 +142,24 @@ def pinhole_directions(xy: ArrayLike, f: float, centre: tuple[float, float]) -> 
     return V / np.linalg.norm(V, axis=1, keepdims=True)
 
 
-def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float]) -> float:
+def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float],
+                     directions=None) -> float:
     """Pinhole ``f`` in px from the angles between stars of each image (no FOV needed).
 
     Uses every pair of stars of each image, or :data:`MAX_PAIRS` of them drawn with a fixed
     seed where there are more.
 
+    ``directions(xy, f, centre)`` (default :func:`pinhole_directions`) gives the unit
+    directions of pixels at a trial f: another camera model's undistorted unprojection (an
+    equidistant fisheye's pairs have distance ≈ f × angle as a pinhole's do near the axis).
+
     Returns
     -------
     float
         ``f`` minimising the squared differences between the pairs' catalogue angles and their
-        angles through a pinhole centred at ``centre``.
+        angles through the model centred at ``centre``.
     """
+    directions = pinhole_directions if directions is None else directions
     s = matches.directions
     I, J = _image_pairs(matches)
     if I.size > MAX_PAIRS:
@@ -170,9 +176,9 @@ def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float]) -> float:
     xy = matches.xy
 
     def mismatch(logf: float) -> float:
-        c = pinhole_directions(xy, math.exp(logf), centre)
+        c = directions(xy, math.exp(logf), centre)
         a = np.arccos(np.clip(np.sum(c[I] * c[J], axis=1), -1.0, 1.0))
-        return float(np.sum((a - cat) ** 2))
+        return float(np.nansum((a - cat) ** 2)) if np.isfinite(a).any() else math.inf
 
     res = minimize_scalar(mismatch, bounds=(math.log(f0) - 0.5, math.log(f0) + 0.5),
                           method="bounded", options={"xatol": 1e-9})
@@ -228,7 +234,7 @@ class SkyStart:
 
 
 def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float | None = None,
-               *, seed: int | None = None) -> SkyStart:
+               *, seed: int | None = None, camera_model: str | None = None) -> SkyStart:
     """Per-image pinhole fits (Kabsch, then LM over f and the attitude) and the joint start.
 
     Parameters
@@ -241,7 +247,14 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
         Rough horizontal field of view, deg; estimated from star pairs when absent.
     seed : int, optional
         Seed of the global method, where one is needed.
+    camera_model : str, optional
+        Brown (default) starts from per-image pinholes as above; another model from its own
+        undistorted unprojection (:func:`model_start`), since a pinhole cannot hold a wide
+        field.
     """
+    model = get_camera_model(camera_model)
+    if model.name != "brown":
+        return model_start(matches, resolution, model, fov_deg)
     centre = ((resolution[0] - 1) / 2.0, (resolution[1] - 1) / 2.0)
     f_pairs = focal_from_pairs(matches, centre)
     # A given FOV goes first; the star pairs' own f is the fallback for images where it fails
@@ -291,6 +304,50 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
                      f"{np.median(f_img):.0f} px (a horizontal FOV of "
                      f"{math.degrees(2 * math.atan(resolution[0] / 2 / np.median(f_img))):.2f} deg)")
     return SkyStart(float(np.median(f_img)), R0, f_img, rms_img, guesses[0], methods, notes)
+
+
+def model_start(matches: SkyMatches, resolution: tuple[int, int], model,
+                fov_deg: float | None = None) -> SkyStart:
+    """The start of a camera model other than Brown: its own undistorted projection.
+
+    f from ``fov_deg`` (:attr:`~starcal.model.cameras.record.CameraModel.focal_from_fov`)
+    or from the star pairs through the model's unprojection; each image's rotation by Kabsch
+    on those directions; then one LM over f and every attitude together (the principal point
+    at the centre, no distortion), robust to a wide field where a pinhole fails (a 124°
+    fisheye started as a pinhole was 50-60 px off per image).  Each image's f is the joint one.
+    """
+    w, h = resolution
+    centre = ((w - 1) / 2.0, (h - 1) / 2.0)
+
+    def directions(xy, f, c):
+        t = model.theta({"f": f, "u0": c[0], "v0": c[1]})
+        V, ok = model.unproject(np.asarray(xy, dtype=float), t)
+        return np.where(ok[:, None], V, np.nan)
+
+    notes = []
+    f_pairs = focal_from_pairs(matches, centre, directions)
+    f0 = f_pairs
+    if fov_deg is not None:
+        f_fov = model.focal_from_fov(math.radians(fov_deg) / 2.0, w / 2.0)
+        if 0.8 < f_fov / f_pairs < 1.25:
+            f0 = f_fov
+        else:
+            notes.append(f"--fov-deg {fov_deg:g} implies f = {f_fov:.0f} px but the stars give "
+                         f"{f_pairs:.0f} px; started from the stars")
+    V = directions(matches.xy, f0, centre)
+    ok = np.all(np.isfinite(V), axis=1)
+    R = batched_kabsch(matches.directions[ok], V[ok], matches.image[ok], matches.n_images)
+    prob = SkyProblem(matches, sky_parameters(resolution, f0, free=("f",),
+                                              camera_model=model.name), R)
+    res = lm.solve(prob, prob.x0())
+    f = float(prob.split(res.x)[0][0])
+    r = prob.pixel_residuals(res.x)
+    with np.errstate(invalid="ignore"):
+        rms_k = np.sqrt(np.bincount(matches.image, np.sum(r ** 2, axis=1), matches.n_images)
+                        / matches.stars_per_image())
+    rms_k[~np.isfinite(rms_k)] = np.inf
+    K = matches.n_images
+    return SkyStart(f, prob.attitudes(res.x), np.full(K, f), rms_k, f0, ["lm"] * K, notes)
 
 
 class PinholeImages:

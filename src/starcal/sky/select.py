@@ -19,29 +19,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
 from ..core.checks import require_type, resolve_seed
 from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult, bic_of
-from ..model.parameters import DISTORTION
+from ..model.cameras import get_camera_model
 from .data import SkyMatches
 from .fit import (check_sky_data, cross_validate_images, find_refraction, fit_sky,
                   model_free)
 from .init import SkyStart, initialise
 from .refraction import Refraction
 
-#: Candidate models by name: the free distortion terms (f, u0, v0 always free).
-CANDIDATES: dict[str, tuple[str, ...]] = {
-    "pinhole": (),
-    "q1": ("q1",),
-    "q1q2": ("q1", "q2"),
-    "p1p2": ("p1", "p2"),
-    "q1p1p2": ("q1", "p1", "p2"),
-    "full": DISTORTION,
-}
+#: Brown's candidate models by name: the free distortion terms (f, u0, v0 always free); each
+#: camera model declares its own (``CameraModel.candidates``).
+CANDIDATES: dict[str, tuple[str, ...]] = dict(get_camera_model("brown").candidates)
 #: Leave-one-image-out RMS differences below this (px) count as ties (1e-4 px is far below any
 #: centroid noise, so a tie means the extra terms bought nothing).
 TIE_PX = 1e-4
@@ -136,11 +130,12 @@ def _held(v: float) -> str:
 
 
 def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
-                 candidates: Mapping[str, tuple[str, ...]] = CANDIDATES,
+                 candidates: Mapping[str, tuple[str, ...]] | None = None,
                  fov_deg: float | None = None, start: SkyStart | None = None,
                  method: str = "lm", seed: int | None = None, loss: str = "linear",
                  loss_scale: float | None = None, weights=None,
-                 refraction: Refraction | str | None = None) -> Selection:
+                 refraction: Refraction | str | None = None,
+                 camera_model: str | None = None) -> Selection:
     """Fit every candidate model, cross-validate it by images, and choose.
 
     Parameters
@@ -148,7 +143,8 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     matches : SkyMatches
     resolution : (int, int)
         Detector (width, height), px.
-    candidates : mapping of name -> distortion terms
+    candidates : mapping of name -> distortion terms, optional
+        Default: the camera model's own (:data:`CANDIDATES` for Brown).
     fov_deg : float, optional
         Rough horizontal field of view, deg.
     start : SkyStart, optional
@@ -162,17 +158,23 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     refraction : "fit" or Refraction, optional
         Fit the refraction with every candidate (``"fit"``: from
         :func:`~starcal.sky.fit.find_refraction` with the richest candidate).
+    camera_model : str, optional
+        The camera model every candidate is of (default ``"brown"``).
 
     Returns
     -------
     Selection
     """
     require_type(matches, SkyMatches, "select_model(matches)")
-    frees = {name: model_free(d) for name, d in candidates.items()}
+    model = get_camera_model(camera_model)
+    candidates = model.candidates if candidates is None else candidates
+    frees = {name: model_free(d, camera_model=model.name) for name, d in candidates.items()}
     check_sky_data(matches, resolution, max(len(f) for f in frees.values()))
     seed = resolve_seed(seed)
-    start = start or initialise(matches, resolution, fov_deg, seed=seed)
-    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, weights=weights)
+    start = start or initialise(matches, resolution, fov_deg, seed=seed,
+                                camera_model=model.name)
+    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
+                camera_model=model.name)
     richest = max(frees, key=lambda n: len(frees[n]))
     if isinstance(refraction, str):
         refraction = find_refraction(matches, resolution, frees[richest], start, **opts)
@@ -193,9 +195,13 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     usable = [c for c in out if c.fit.success and (c.cv is None or c.cv.converged)] or out
     scheme = out[0].cv.scheme if out[0].cv is not None else "none"
     if all(c.cv is not None for c in usable):
-        best = min(c.held_out_rms_px for c in usable)
-        ties = [c for c in usable if c.held_out_rms_px <= best + TIE_PX]
-        chosen = min(ties, key=lambda c: (c.fit.n_free, c.held_out_rms_px)).name
+        # A candidate that could not predict the held-out images (NaN: stars beyond its
+        # field) is never the least.
+        held = {c.name: c.held_out_rms_px if math.isfinite(c.held_out_rms_px) else math.inf
+                for c in usable}
+        best = min(held.values())
+        ties = [c for c in usable if held[c.name] <= best + TIE_PX]
+        chosen = min(ties, key=lambda c: (c.fit.n_free, held[c.name])).name
         rule = f"least {out[0].cv.name} RMS" + (
             "" if inliers.all() else
             f" over the {int(inliers.sum())} stars a robust fit of the richest model does not "
@@ -206,4 +212,57 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     return Selection(out, chosen, by_bic, start, inliers, rule, scheme, refraction)
 
 
-__all__ = ["CANDIDATES", "Candidate", "Selection", "select_model"]
+def select_camera_model(matches: SkyMatches, resolution: tuple[int, int],
+                        starts: Mapping[str, SkyStart],
+                        candidates: Mapping[str, Any] | None = None, *,
+                        refraction: Refraction | str | None = None,
+                        **opts) -> tuple[Selection, str]:
+    """Choose among camera models: each model's own :func:`select_model`, then the model
+    whose chosen terms predict the held-out images best (ties within :data:`TIE_PX`: fewer
+    free parameters; one image: least BIC).
+
+    Parameters
+    ----------
+    matches, resolution
+        As for :func:`select_model`.
+    starts : mapping of model name -> SkyStart
+        The models to compare and each one's start (:func:`~starcal.sky.init.initialise`).
+    candidates : mapping, optional
+        Candidate names to restrict every model to (each model's own terms of that name);
+        default every model's candidates.
+    refraction, **opts
+        As for :func:`select_model`.
+
+    Returns
+    -------
+    selection : Selection
+        The chosen model's.
+    table : str
+        One line per model: its chosen terms and their figures.
+    """
+    sels = {}
+    for name, start in starts.items():
+        model = get_camera_model(name)
+        cands = None if candidates is None else {c: model.candidates[c] for c in candidates}
+        sels[name] = select_model(matches, resolution, start=start, candidates=cands,
+                                  refraction=refraction, camera_model=name, **opts)
+    usable = [n for n, s in sels.items() if s.best.fit.success] or list(sels)
+    if all(sels[n].best.cv is not None for n in usable):
+        held = {n: sels[n].best.held_out_rms_px for n in usable}
+        held = {n: v if math.isfinite(v) else math.inf for n, v in held.items()}
+        best = min(held.values())
+        ties = [n for n in usable if held[n] <= best + TIE_PX]
+        chosen = min(ties, key=lambda n: (sels[n].best.fit.n_free, held[n]))
+    else:
+        chosen = min(usable, key=lambda n: sels[n].best.bic)
+    lines = [f"{'camera model':16s} {'terms':14s} {'free':>5s} {'RMS px':>8s} "
+             f"{'held-out':>8s}  converged"]
+    for n, s in sels.items():
+        c = s.best
+        lines.append(f"{n:16s} {c.name:14s} {c.fit.n_free:5d} {c.fit.rms_px:8.4f} "
+                     f"{_held(c.held_out_rms_px)}  "
+                     f"{'yes' if c.fit.success else 'NO'}{'  <- chosen' if n == chosen else ''}")
+    return sels[chosen], "\n".join(lines)
+
+
+__all__ = ["CANDIDATES", "Candidate", "Selection", "select_camera_model", "select_model"]
