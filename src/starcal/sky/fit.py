@@ -36,6 +36,7 @@ from ..model import camera
 from ..model.parameters import DISTORTION, Parameters, as_names
 from ..model.sensor import Sensor
 from ..solvers import lm
+from .consistency import judge_images
 from .data import SkyMatches, vector_to_radec
 from .init import SkyStart, batched_kabsch, initialise, sky_parameters
 from .problem import SKY_FREE, SkyProblem
@@ -206,8 +207,10 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
         if refraction != "fit":
             raise InputError(f"refraction {refraction!r}: expected 'fit' or none")
         refraction = find_refraction(matches, resolution, free, start, **opts)
-    return fit_from_start(matches, resolution, free, start.f, start.R0, options=options,
-                          notes=tuple(start.notes), refraction=refraction, **opts)
+    fit = fit_from_start(matches, resolution, free, start.f, start.R0, options=options,
+                         notes=tuple(start.notes), refraction=refraction, **opts)
+    # An image the robust fit all but rejected keeps a meaningless attitude: not a success.
+    return judge_images(fit, resolution)
 
 
 def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
