@@ -34,6 +34,7 @@ from ..sky.fit import (LOIO_MAX_IMAGES, check_sky_data, cross_validate_images,
                        cross_validation_scheme, fit_sky, model_free)
 from ..sky.init import initialise
 from ..sky.select import CANDIDATES, select_model
+from ..sky.views import check_distinct_views
 from ..solvers import describe, get_method, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
                       finite_float, make_folder, nonneg_int, positive_float, warn, write_output)
@@ -241,6 +242,7 @@ def _run(args, out) -> int:
     n_intr = max(len(model_free(d)) for d in CANDIDATES.values()) if args.model == "auto" \
         else len(model_free(CANDIDATES[args.model]))
     check_sky_data(matches, resolution, n_intr)
+    check_distinct_views(matches, resolution)  # in the catalogue's frame, before apparent places
     matches = _apparent(matches, site, weather, args.refraction)
     seed = resolve_seed(args.seed)
     start = initialise(matches, resolution, args.fov_deg, seed=seed)

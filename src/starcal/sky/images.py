@@ -46,6 +46,7 @@ from . import platesolve as PS
 from ..metrics import rms
 from .data import SkyMatches, radec_to_vector, vector_to_radec
 from .fit import MIN_STARS_PER_IMAGE, fit_sky, leave_one_image_out
+from .views import TWICE, pixel_digest
 
 Array = NDArray[np.float64]
 #: The default centroid method: the one with the least leave-one-image-out error on the
@@ -333,7 +334,8 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
     Raises
     ------
     InputError
-        Fewer than two images; a file that is not a readable image; images of different sizes
+        Fewer than two images; a file that is not a readable image; two images of the same
+        decoded pixels; images of different sizes
         (all checked before anything is solved); astrometry.net or its index files missing; fewer than two images solved (each listed
         with its reason); an unknown centroid method.
     """
@@ -350,6 +352,7 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
     images: list[Image] = []
     records: list[ImageRecord] = []
     scale = PS.scale_hint(fov_deg)
+    by_pixels: dict[bytes, Path] = {}
     for p in paths:  # every image read and checked before any is solved
         im = read_image(p)
         if images and im.resolution != images[0].resolution:
@@ -357,6 +360,12 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
             w0, h0 = images[0].resolution
             raise InputError(f"{p}: the image is {w}x{h} px but {paths[0]} is {w0}x{h0} px; "
                              "all images must come from one sensor at one size")
+        # The same pixels in another format (a TIFF saved as FITS) are one view, as the same
+        # bytes are (image_paths).
+        d = pixel_digest(im.data)
+        if d in by_pixels:
+            raise InputError(f"{p} and {by_pixels[d]} hold the same pixels: {TWICE}")
+        by_pixels[d] = p
         images.append(im)
     if resolution is not None and tuple(resolution) != images[0].resolution:
         w, h = images[0].resolution
