@@ -35,6 +35,7 @@ from ..sky.fit import (LOIO_MAX_IMAGES, check_sky_data, cross_validate_images,
 from ..sky.init import initialise
 from ..model.cameras import CAMERA_MODELS, describe_models
 from ..sky.select import CANDIDATES, select_camera_model, select_model
+from ..sky.views import check_distinct_views
 from ..solvers import describe, get_method, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
                       finite_float, make_folder, nonneg_int, positive_float, warn, write_output)
@@ -268,6 +269,7 @@ def _run(args, out) -> int:
         else max(len(model_free(CAMERA_MODELS[m].candidates[args.model], camera_model=m))
                  for m in models)
     check_sky_data(matches, resolution, n_intr)
+    check_distinct_views(matches, resolution)  # in the catalogue's frame, before apparent places
     matches = _apparent(matches, site, weather, args.refraction)
     seed = resolve_seed(args.seed)
     for m in models:
