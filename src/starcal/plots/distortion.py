@@ -8,6 +8,7 @@ from typing import Mapping
 import numpy as np
 
 from ..model import camera
+from ..model.cameras import CAMERA_MODELS
 from .residuals import image_format, pyplot, save_figure
 
 
@@ -33,7 +34,19 @@ def distortion_grid(params: Mapping[str, float], resolution: tuple[int, int],
     w, h = resolution
     gx, gy = np.meshgrid(np.linspace(-0.5, w - 0.5, n), np.linspace(-0.5, h - 0.5, n))
     x, y = gx.ravel(), gy.ravel()
-    Dx, Dy = params["Dx"], params["Dy"]
+    model = next((m for m in CAMERA_MODELS.values()
+                  if m.name != "brown" and set(m.names) <= set(params)), None)
+    if model is not None:
+        # Another camera model: the displacement from its undistorted projection (the same
+        # direction through the model with its distortion terms at zero).
+        theta = model.theta({n: params[n] for n in model.names})
+        ideal = theta.copy()
+        ideal[3:] = 0.0
+        xy = np.column_stack([x, y])
+        V, ok = model.unproject(xy, ideal)
+        d = model.project(np.where(ok[:, None], V, np.nan), theta) - xy
+        return xy, d
+    Dx, Dy = params.get("Dx", 1.0), params.get("Dy", 1.0)  # a sky fit: pixel units
     X = (x - params["u0"]) * Dx
     Y = (y - params["v0"]) * Dy
     dx, dy = camera.distortion(X, Y, params["q1"], params["q2"], params["p1"], params["p2"])

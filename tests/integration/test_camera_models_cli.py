@@ -1,0 +1,95 @@
+"""Camera models by name on the command line: a wide-field fisheye end to end.
+
+Simulated matches of a 124° Kannala-Brandt fisheye (40 images x 60 stars, σ 0.2 px, the
+issue's case): fitted with ``--camera-model kannala-brandt`` the calibration's directions
+agree with the truth's; the JSON names its model and apply reads it.  (Brown on these data
+exits 3 and ``--camera-model auto`` chooses the fisheye, but each takes 3.5 min here: Brown's
+per-image start falls back to the global method on every image, so those runs are not in
+``make test``.)
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from starcal.io.calibration_json import load as load_calibration
+from starcal.sky.init import kabsch
+from tests.cli import run_cli
+
+RES = (1280, 1024)
+SIM = ["simulate-sky", "--camera-model", "kannala-brandt", "--fov-deg", "124",
+       "--resolution", "1280x1024", "--images", "40", "--stars", "60", "--noise", "0.2",
+       "--k1", "-0.04", "--k2", "5e-4", "--k3", "-1e-5", "--seed", "5"]
+
+
+@pytest.fixture(scope="module")
+def fisheye(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fisheye")
+    from starcal.cli import main
+    assert main(SIM + ["-o", str(d / "fe.csv"), "--truth", str(d / "truth.json")]) == 0
+    return d
+
+
+def grid_directions(cal, n=17):
+    gx, gy = np.meshgrid(np.linspace(0, RES[0] - 1, n), np.linspace(0, RES[1] - 1, n))
+    return cal.pixel_to_vector(gx.ravel(), gy.ravel())
+
+
+def test_fisheye_directions_agree_with_the_truth(fisheye, capsys):
+    code, out, err = run_cli(["calibrate-sky", fisheye / "fe.csv", "--camera-model",
+                              "kannala-brandt", "--model", "full", "--seed", "1",
+                              "-o", fisheye / "kb.json"], capsys)
+    assert code == 0, err
+    d = json.loads((fisheye / "kb.json").read_text())
+    assert d["camera_model"] == "kannala-brandt"
+    assert set(d["parameters"]) == {"f", "u0", "v0", "k1", "k2", "k3", "k4"}
+    cal, truth = load_calibration(fisheye / "kb.json"), load_calibration(fisheye / "truth.json")
+    assert truth.camera_model == "kannala-brandt"
+    Vc, Vt = grid_directions(cal), grid_directions(truth)
+    R = kabsch(Vc, Vt)  # the one rotation that aligns the two sensor frames
+    err_rad = np.linalg.norm(Vt - Vc @ R.T, axis=1)
+    scale = 1.0 / truth.parameters["f"]  # rad per px on the axis of an equidistant lens
+    # Bound: 0.05 px (the issue's); the statistics predict about 0.01 px RMS over the grid
+    # (the file's relative pointing uncertainty, median 2-3 arcsec at 349 arcsec per px).
+    assert np.sqrt(np.mean(err_rad ** 2)) < 0.05 * scale
+    assert np.median(err_rad) < 0.05 * scale
+
+
+def test_apply_reads_the_model(fisheye, capsys, tmp_path):
+    cal = fisheye / "truth.json"
+    (tmp_path / "px.csv").write_text("x_px,y_px\n639.5,511.5\n10,20\n")
+    code, out, err = run_cli(["apply", cal, "--to-vectors", tmp_path / "px.csv",
+                              "-o", tmp_path / "v.csv"], capsys)
+    assert code == 0, err
+    rows = (tmp_path / "v.csv").read_text().splitlines()
+    v = np.array([float(t) for t in rows[-2].split(",")[-3:]])
+    assert np.allclose(v, [0, 0, 1], atol=1e-12)
+    # a field angle beyond 90°: the corner pixel of a 124° equidistant lens is at 79°
+    v = np.array([float(t) for t in rows[-1].split(",")[-3:]])
+    assert 0 < v[2] < math.cos(math.radians(70))
+
+
+def test_the_models_are_listed(capsys):
+    code, out, err = run_cli(["calibrate-sky", "--camera-model", "list"], capsys)
+    assert code == 0
+    assert "brown" in out and "kannala-brandt" in out and "k1, k2, k3, k4" in out
+
+
+def test_an_unknown_camera_model_in_a_file_is_refused(fisheye, capsys, tmp_path):
+    d = json.loads((fisheye / "truth.json").read_text())
+    d["camera_model"] = "fishy"
+    (tmp_path / "c.json").write_text(json.dumps(d))
+    (tmp_path / "px.csv").write_text("x_px,y_px\n1,2\n")
+    code, out, err = run_cli(["apply", tmp_path / "c.json", "--to-vectors", tmp_path / "px.csv",
+                              "-o", tmp_path / "v.csv"], capsys)
+    assert code == 2
+    assert "camera_model 'fishy'" in err and not (tmp_path / "v.csv").exists()
+
+
+def test_a_brown_term_with_the_fisheye_is_refused(capsys, tmp_path):
+    code, out, err = run_cli(SIM[:1] + ["--camera-model", "kannala-brandt", "--fov-deg", "120",
+                                        "--q1", "1e-9", "-o", tmp_path / "x.csv"], capsys)
+    assert code == 2
+    assert "--q1 is not a parameter of the kannala-brandt camera model" in err
