@@ -77,7 +77,7 @@ def test_jacobian_against_central_differences(model):
         num = (model.project(V + dV, theta) - model.project(V - dV, theta)) / (2 * h)
         assert np.allclose(E[:, :, j], num, rtol=1e-6, atol=1e-5), (model.name, j)
     for j, name in enumerate(model.names):
-        h = 1e-6 * max(abs(theta[j]), 1e-3 if j < 3 else 1e-6 / (abs(D[:, :, j]).max() + 1e-30))
+        h = 1e-4 / np.abs(D[:, :, j]).max()  # moves the farthest pixel by 1e-4 px
         tp, tm = theta.copy(), theta.copy()
         tp[j] += h
         tm[j] -= h
