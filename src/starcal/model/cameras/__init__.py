@@ -8,12 +8,13 @@ line below.  ``tests/unit/test_cameras.py`` runs one suite over every registered
 from __future__ import annotations
 
 from ...errors import InputError
-from . import brown, kannala_brandt
+from . import brown, brown3, kannala_brandt
 from .record import PINHOLE, CameraModel
 
 #: The registered models, by name.
 CAMERA_MODELS: dict[str, CameraModel] = {m.name: m for m in (
     brown.MODEL,
+    brown3.MODEL,
     kannala_brandt.MODEL,
 )}
 #: What a file without a ``"camera_model"`` key, and every command by default, uses.
