@@ -2,10 +2,8 @@
 
 Simulated matches of a 124° Kannala-Brandt fisheye (40 images x 60 stars, σ 0.2 px, the
 issue's case): fitted with ``--camera-model kannala-brandt`` the calibration's directions
-agree with the truth's; the JSON names its model and apply reads it.  (Brown on these data
-exits 3 and ``--camera-model auto`` chooses the fisheye, but each takes 3.5 min here: Brown's
-per-image start falls back to the global method on every image, so those runs are not in
-``make test``.)
+agree with the truth's; Brown cannot represent the field (exit 3, with the hint); ``auto``
+chooses the fisheye; the JSON names its model and apply reads it.
 """
 
 import json
@@ -55,6 +53,28 @@ def test_fisheye_directions_agree_with_the_truth(fisheye, capsys):
     # (the file's relative pointing uncertainty, median 2-3 arcsec at 349 arcsec per px).
     assert np.sqrt(np.mean(err_rad ** 2)) < 0.05 * scale
     assert np.median(err_rad) < 0.05 * scale
+
+
+def test_brown_cannot_hold_the_fisheye(fisheye, capsys):
+    code, out, err = run_cli(["calibrate-sky", fisheye / "fe.csv", "--model", "full",
+                              "--seed", "1"], capsys)
+    assert code == 3
+    assert "DID NOT CONVERGE" in out
+    assert "try --camera-model kannala-brandt" in err
+
+
+def test_auto_chooses_the_fisheye_at_the_noise(fisheye, capsys):
+    code, out, err = run_cli(["calibrate-sky", fisheye / "fe.csv", "--camera-model", "auto",
+                              "--model", "full", "--seed", "1", "-o", fisheye / "auto.json"],
+                             capsys)
+    assert code == 0, err
+    assert "chosen: kannala-brandt full" in out
+    d = json.loads((fisheye / "auto.json").read_text())
+    assert d["camera_model"] == "kannala-brandt"
+    # RMS over both axes against σ √2 √((2N − P)/2N) for σ = 0.2 px (N = 2400, P = 127):
+    # its relative sampling error is about 1/√(2N) = 1.4 %, so 5 % is over 3 sd.
+    floor = 0.2 * math.sqrt(2) * math.sqrt((4800 - 127) / 4800)
+    assert d["fit"]["rms_px"] < 1.05 * floor
 
 
 def test_apply_reads_the_model(fisheye, capsys, tmp_path):

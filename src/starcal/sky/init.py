@@ -280,7 +280,14 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
         if not todo.size:
             break
     rng = np.random.default_rng(seed)
+    hopeless = False
     for k in todo:  # rare: one image at a time, with the global method where LM fails
+        if hopeless:
+            if not np.isfinite(f_img[k]):  # nothing fitted: the rough guess, Kabsch
+                m = matches.images([int(k)])
+                f_img[k] = guesses[-1]
+                R0[k] = kabsch(m.directions, pinhole_directions(m.xy, f_img[k], centre))
+            continue
         m = matches.images([int(k)])
         best = None
         for g in guesses:
@@ -299,6 +306,12 @@ def initialise(matches: SkyMatches, resolution: tuple[int, int], fov_deg: float 
             notes.append(f"image {m.names[0]!r}: the pinhole start fits only to "
                          f"{rms_img[k]:.3g} px (wrong --fov-deg, --resolution or mismatched "
                          "stars?)")
+            # Every image poor and the global method no help on the first: the lens, not the
+            # start (a fisheye through a pinhole); the others would take minutes for nothing.
+            hopeless = todo.size == K and K > 1
+            if hopeless:
+                notes.append(f"no image fits a pinhole start ({todo.size} of {K}): a wide-field "
+                             "lens? try --camera-model kannala-brandt (or auto)")
     if fov_deg is not None and not 0.8 < guesses[0] / float(np.median(f_img)) < 1.25:
         notes.append(f"--fov-deg {fov_deg:g} implies f = {guesses[0]:.0f} px but the stars give "
                      f"{np.median(f_img):.0f} px (a horizontal FOV of "

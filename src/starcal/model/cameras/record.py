@@ -17,6 +17,7 @@ every registered model.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
@@ -35,7 +36,7 @@ PINHOLE_DESCRIPTIONS = {"f": "focal length", "u0": "principal point, column",
                         "v0": "principal point, row"}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CameraModel:
     """A lens model: names, units and groups of its parameters and its paired functions.
 
@@ -101,12 +102,20 @@ class CameraModel:
     exports: tuple[str, ...] = ()
     bound_fraction: Mapping[str, float] = field(default_factory=dict)
 
-    def valid_angle(self, theta: ArrayLike, n: int = 721) -> float:
+    def valid_angle(self, theta: ArrayLike) -> float:
         """The largest angle off the axis (rad) up to which the model is one-to-one: its
         :attr:`max_field_rad`, or less where the distortion folds over before it (the distance
-        from the principal point stops growing along some azimuth).  ``project`` gives NaN
-        beyond it, so a fit never places a star past a fold."""
-        t = np.asarray(theta, dtype=float)
+        from the principal point stops growing along one of 8 azimuths, sampled every
+        :data:`VALID_ANGLE_STEP_RAD`).  ``project`` gives NaN beyond it, so a fit never places
+        a star past a fold.  Remembered per parameter vector: a fit asks at every evaluation,
+        and most evaluations (attitudes, refraction) keep the camera's parameters."""
+        t = np.ascontiguousarray(theta, dtype=float)
+        if not np.any(t[3:]):
+            return self.max_field_rad  # no distortion: the undistorted model, one-to-one
+        return _valid_angle(self, t.tobytes())
+
+    def _scan_valid_angle(self, t: Array) -> float:
+        n = int(math.ceil(self.max_field_rad / VALID_ANGLE_STEP_RAD)) + 1
         a = np.linspace(0.0, self.max_field_rad, n)[1:]
         az = np.arange(8) * (np.pi / 4)
         V = np.stack([np.sin(a)[:, None] * np.cos(az), np.sin(a)[:, None] * np.sin(az),
@@ -244,6 +253,16 @@ class CameraModel:
         return (f"camera model {self.name} folds over inside the detector (at pixel "
                 f"({xy[i, 0]:.0f}, {xy[i, 1]:.0f}) two directions meet): the distortion is "
                 "not monotonic there")
+
+
+#: The sampling of :meth:`CameraModel.valid_angle`: a fold is found to within this, rad
+#: (0.25°; a fold is a region of the field, not a line).
+VALID_ANGLE_STEP_RAD = math.radians(0.25)
+
+
+@functools.lru_cache(maxsize=256)
+def _valid_angle(model: CameraModel, theta_bytes: bytes) -> float:
+    return model._scan_valid_angle(np.frombuffer(theta_bytes, dtype=float))
 
 
 def _order(unit: str) -> int:
