@@ -113,3 +113,46 @@ def test_a_brown_term_with_the_fisheye_is_refused(capsys, tmp_path):
                                         "--q1", "1e-9", "-o", tmp_path / "x.csv"], capsys)
     assert code == 2
     assert "--q1 is not a parameter of the kannala-brandt camera model" in err
+
+
+def test_the_fisheye_exports_to_cv2_fisheye_exactly(fisheye, capsys, tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    code, out, err = run_cli(["export", fisheye / "truth.json", "--to", "opencv",
+                              "-o", tmp_path / "cam.json"], capsys)
+    assert code == 0, err
+    cam = json.loads((tmp_path / "cam.json").read_text())
+    assert "fisheye" in cam["model"]
+    K, D = np.array(cam["camera_matrix"]), np.array(cam["dist_coeffs"])
+    truth = load_calibration(fisheye / "truth.json")
+    V = grid_directions(truth)
+    V = V[V[:, 2] > 0.05]  # OpenCV's fisheye stops at 90 deg off the axis
+    ours = truth.vector_to_pixel(V)
+    theirs, _ = cv2.fisheye.projectPoints(V.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)
+    assert np.abs(theirs.reshape(-1, 2) - ours).max() < 1e-4
+
+
+def test_no_tan_sip_of_a_fisheye(fisheye, capsys, tmp_path):
+    code, out, err = run_cli(["export", fisheye / "truth.json", "--to", "fits-sip",
+                              "--image", "sim00", "-o", tmp_path / "x.wcs"], capsys)
+    assert code == 2
+    assert "kannala-brandt calibration has no fits-sip form" in err
+    assert not (tmp_path / "x.wcs").exists()
+
+
+def test_brown3_exports_to_opencv_exactly(capsys, tmp_path):
+    cv2 = pytest.importorskip("cv2")
+    from starcal.cli import main
+    assert main(["simulate-sky", "--camera-model", "brown3", "--resolution", "1024x768",
+                 "--q1", "3e-9", "--q3", "-2e-21", "--p1", "2e-7", "--images", "3",
+                 "--stars", "10", "--seed", "2", "-o", str(tmp_path / "m.csv"),
+                 "--truth", str(tmp_path / "t.json")]) == 0
+    code, out, err = run_cli(["export", tmp_path / "t.json", "--to", "opencv",
+                              "-o", tmp_path / "cam.json"], capsys)
+    assert code == 0, err
+    cam = json.loads((tmp_path / "cam.json").read_text())
+    truth = load_calibration(tmp_path / "t.json")
+    V = grid_directions(truth)
+    ours = truth.vector_to_pixel(V)
+    theirs, _ = cv2.projectPoints(V, np.zeros(3), np.zeros(3), np.array(cam["camera_matrix"]),
+                                  np.array(cam["dist_coeffs"]))
+    assert np.abs(theirs.reshape(-1, 2) - ours).max() < 1e-6

@@ -49,7 +49,7 @@ def add_parser(sub) -> None:
                    help="the true lens model (default brown)")
     p.add_argument("--fov-deg", type=positive_float("--fov-deg"), default=None, metavar="DEG",
                    help="horizontal field of view across the width, deg: sets the true f "
-                   "(required for a model other than brown unless --f is given)")
+                   "(required for a fisheye model unless --f is given)")
     for name, unit in UNITS_PX.items():
         p.add_argument(f"--{name}", type=float, default=None, metavar=unit.upper(),
                        help=f"true {name}, {unit} (brown's default {DEFAULT_TRUTH[name]:g}, "
@@ -119,7 +119,8 @@ def run(args) -> int:
     if wrong:
         raise InputError(f"--{wrong[0]} is not a parameter of the {model.name} camera model "
                          f"({', '.join(model.names)})")
-    if model.name != "brown" and args.fov_deg is None and "f" not in given:
+    if (model.max_field_rad > CAMERA_MODELS["brown"].max_field_rad and args.fov_deg is None
+            and "f" not in given):
         raise InputError(f"--camera-model {model.name} needs --fov-deg (or --f)")
     truth = given
     sim = simulate_sky(args.images, args.stars, args.noise, resolution=resolution, truth=truth,

@@ -791,8 +791,11 @@ def export_text(cal: "Calibration", target: str) -> tuple[str, str]:
     note : str
         For the user: the numbers and, for tetra3, the worst approximation error.
     """
-    intr = cal.intrinsics()
     res = cal.sensor.resolution_px
+    check_exportable(cal, target)
+    if cal.camera_model != "brown":
+        return _model_export(cal, target)
+    intr = cal.intrinsics()
     if target == "opencv":
         cv = opencv_camera(intr, res)
         d = {"camera_matrix": cv["camera_matrix"].tolist(),
@@ -829,6 +832,46 @@ def export_text(cal: "Calibration", target: str) -> tuple[str, str]:
     return json.dumps(d, indent=2, allow_nan=False) + "\n", note
 
 
+def check_exportable(cal: "Calibration", target: str) -> None:
+    """An :class:`InputError` where the calibration's camera model has no exact form in
+    ``target`` (its record's ``exports``)."""
+    from ..model.cameras import get_camera_model
+
+    model = get_camera_model(cal.camera_model)
+    if target in TARGETS and target not in model.exports:
+        why = (" (a TAN projection cannot hold its field)" if target == "fits-sip" else "")
+        raise InputError(f"{cal.source}: a {model.name} calibration has no {target} form"
+                         f"{why}; it exports to {', '.join(model.exports) or 'nothing yet'}")
+
+
+def _model_export(cal: "Calibration", target: str) -> tuple[str, str]:
+    # The OpenCV forms of the other camera models: exact, as opencv_camera is for Brown.
+    model, theta = cal.camera()
+    p = dict(zip(model.names, (float(v) for v in theta)))
+    f, res = p["f"], cal.sensor.resolution_px
+    K = [[f, 0.0, p["u0"]], [0.0, f, p["v0"]], [0.0, 0.0, 1.0]]
+    if model.name == "kannala-brandt":
+        D = [p["k1"], p["k2"], p["k3"], p["k4"]]
+        d = {"camera_matrix": K, "dist_coeffs": D, "image_size": list(res),
+             "model": "OpenCV fisheye (cv2.fisheye.projectPoints with rvec = tvec = 0 of "
+                      "sensor-frame directions, K = camera_matrix, D = dist_coeffs; pixel "
+                      "(0, 0) the centre of the top-left pixel); exact for starcal's "
+                      "kannala-brandt model within 90 deg of the axis (OpenCV's θ = atan(r) "
+                      "stops there)", "source": cal.source}
+        note = (f"OpenCV fisheye (exact within 90 deg): f {f:.6g}, cx {p['u0']:.6g}, "
+                f"cy {p['v0']:.6g} px; D [k1, k2, k3, k4] = [{', '.join(f'{v:.6g}' for v in D)}]")
+    else:  # brown3: k1 = q1 f², k2 = q2 f⁴, k3 = q3 f⁶; OpenCV's P1, P2 are our p2, p1 (× f)
+        dist = [p["q1"] * f**2, p["q2"] * f**4, p["p2"] * f, p["p1"] * f, p["q3"] * f**6]
+        d = {"camera_matrix": K, "dist_coeffs": dist, "image_size": list(res),
+             "model": "OpenCV pinhole with distortion [k1, k2, p1, p2, k3] "
+                      "(cv2.projectPoints with rvec = tvec = 0 of sensor-frame directions; "
+                      "pixel (0, 0) the centre of the top-left pixel); exact for starcal's "
+                      f"{model.name} model", "source": cal.source}
+        note = (f"OpenCV camera (exact): f {f:.6g}, cx {p['u0']:.6g}, cy {p['v0']:.6g} px; "
+                f"dist_coeffs [k1, k2, p1, p2, k3] = [{', '.join(f'{v:.6g}' for v in dist)}]")
+    return json.dumps(d, indent=2, allow_nan=False) + "\n", note
+
+
 def fits_sip_bytes(cal: "Calibration", image: str | None = None, *,
                    max_error_px: float = SIP_MAX_ERROR_PX) -> tuple[bytes, str]:
     """The FITS file (a header without data, like astrometry.net's ``.wcs``) of one image.
@@ -859,6 +902,7 @@ def fits_sip_bytes(cal: "Calibration", image: str | None = None, *,
     """
     from astropy.io import fits
 
+    check_exportable(cal, "fits-sip")
     img = sky_image(cal, image)
     name = img.name
     try:

@@ -153,8 +153,11 @@ def simulate_sky(n_images: int = 5, stars_per_image: int = 24, noise_px: float =
     rng = np.random.default_rng(seed)
     model = get_camera_model(camera_model)
     w, h = resolution
-    if model.name == "brown":
-        t = default_truth(resolution)
+    brown = get_camera_model("brown")
+    if model.max_field_rad <= brown.max_field_rad:
+        # A pinhole-like model: the tetra3 camera's values of the terms it shares with Brown.
+        t = {k: v for k, v in default_truth(resolution).items()
+             if k in model.names and model.units[k] == brown.units[k]}
     else:
         t = {"u0": (w - 1) / 2.0, "v0": (h - 1) / 2.0}
         if fov_deg is None and "f" not in (truth or {}):

@@ -188,6 +188,6 @@ MODEL = CameraModel(
                 "k1k2k3": ("k1", "k2", "k3"), "full": ("k1", "k2", "k3", "k4")},
     project_raw=project, project_with_jacobian=project_with_jacobian, unproject_raw=unproject,
     kernel=rows, radial_extent=radial_extent, focal_from_fov=focal_from_fov,
-    methods=("lm", "woa", "woa-lm"), exports=("opencv-fisheye",),
+    methods=("lm", "woa", "woa-lm"), exports=("opencv",),
     bound_fraction={"k1": 0.5, "k2": 0.5, "k3": 0.5, "k4": 0.5},
 )
