@@ -49,6 +49,7 @@ from ..metrics import ARCSEC_PER_RAD, angles_between
 from ..model import camera
 from ..model.cameras import CAMERA_MODELS
 from ..model.parameters import INTRINSIC, Parameters
+from ..model.rotations import kabsch
 from ..model.rotations import skew
 
 Array = NDArray[np.float64]
@@ -515,7 +516,6 @@ def pointing_errors(true_intrinsics: Sequence[float], calibrated_intrinsics: Seq
     absolute, relative : ndarray, shape (M,)
         rad.
     """
-    from ..sky.init import kabsch  # Wahba's problem, solved once in the package
 
     xa, ya = alignment_points(resolution, n_align)
     t = [float(v) for v in true_intrinsics]

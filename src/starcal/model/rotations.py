@@ -96,3 +96,50 @@ def random_rotations(rng: np.random.Generator, n: int) -> NDArray[np.float64]:
         np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
         np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
     ], axis=1)
+
+
+def kabsch(s: ArrayLike, c: ArrayLike, weights: ArrayLike | None = None) -> NDArray[np.float64]:
+    """The rotation ``R`` (det +1) minimising ``Σ w |R s_i − c_i|²`` (Wahba's problem).
+
+    Parameters
+    ----------
+    s, c : array_like, shape (N, 3)
+        Unit vectors in the source (celestial) and target (sensor) frames; N >= 2, not all
+        parallel.
+    weights : array_like, shape (N,), optional
+
+    Returns
+    -------
+    ndarray, shape (3, 3)
+    """
+    s = np.asarray(s, dtype=float)
+    c = np.asarray(c, dtype=float)
+    w = np.ones(len(s)) if weights is None else np.asarray(weights, dtype=float)
+    B = (c * w[:, None]).T @ s  # Σ w c sᵀ
+    U, _, Vt = np.linalg.svd(B)
+    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
+    return U @ np.diag([1.0, 1.0, d]) @ Vt
+
+
+def batched_kabsch(s: ArrayLike, c: ArrayLike, image: ArrayLike,
+                   n_images: int) -> NDArray[np.float64]:
+    """:func:`kabsch` of every image at once: rotations (K, 3, 3) minimising
+    ``Σ_{stars of k} |R_k s_i − c_i|²``.
+
+    Parameters
+    ----------
+    s, c : array_like, shape (N, 3)
+        Source (reference frame) and target (sensor) unit vectors.
+    image : array_like of int, shape (N,)
+    n_images : int
+    """
+    s = np.asarray(s, dtype=float)
+    c = np.asarray(c, dtype=float)
+    img = np.asarray(image, dtype=np.int64)
+    outer = (c[:, :, None] * s[:, None, :]).reshape(-1, 9)  # c sᵀ per star
+    B = np.stack([np.bincount(img, outer[:, j], n_images) for j in range(9)], -1)
+    U, _, Vt = np.linalg.svd(B.reshape(-1, 3, 3))
+    d = np.sign(np.linalg.det(U @ Vt))
+    d[d == 0] = 1.0
+    U[:, :, 2] *= d[:, None]
+    return U @ Vt

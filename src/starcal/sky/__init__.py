@@ -22,7 +22,8 @@ from .data import SkyMatches, SkyOutlier, radec_to_vector, vector_to_radec
 from .apparent import Site, Weather, apparent_places
 from .fit import (check_sky_data, cross_validate_images, fit_from_start, fit_sky,
                   leave_one_image_out, model_free)
-from .init import initialise, kabsch
+from ..model.rotations import kabsch
+from .init import initialise
 from .problem import SkyDetails, SkyProblem
 from .select import CANDIDATES, Selection, select_model
 from .simulate import SkySimulation, simulate_sky

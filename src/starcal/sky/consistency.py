@@ -32,6 +32,8 @@ import math
 import numpy as np
 
 from ..core.result import CalibrationResult
+from ..model.rotations import batched_kabsch
+from .pinhole import focal_from_pairs, pinhole_directions
 
 #: Chance per calibration that images of one flag rate fail check 1 (the diagnosis's rate).
 IMAGE_FALSE_ALARM = 1e-3
@@ -80,7 +82,6 @@ def mirrored_images(result: CalibrationResult, resolution: tuple[int, int]
     """Indices of the images whose stars fit a pinhole of the fitted f :data:`MIRROR_FACTOR`
     times better with their rows flipped (about the centre of a ``resolution`` detector), and
     that factor for every image."""
-    from .init import batched_kabsch, pinhole_directions
 
     m = result.data
     w, h = resolution

@@ -38,7 +38,8 @@ from ..model.sensor import Sensor
 from ..solvers import lm
 from .consistency import judge_images
 from .data import SkyMatches, vector_to_radec
-from .init import SkyStart, batched_kabsch, initialise, sky_parameters
+from ..model.rotations import batched_kabsch
+from .init import SkyStart, initialise, sky_parameters
 from .problem import SKY_FREE, SkyProblem
 from .refraction import START_CONSTANT_RAD, Refraction, fibonacci_sphere
 

@@ -27,17 +27,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.optimize import minimize_scalar
 
 from ..core.problem import BlockLayout, inf_where_nan
 from ..errors import InputError
 from ..metrics import rms
 from ..model.cameras import get_camera_model
 from ..model.parameters import Parameters
-from ..model.rotations import left_jacobian, rotation_from_vector
+from ..model.rotations import batched_kabsch, kabsch, left_jacobian, rotation_from_vector
 from ..model.sensor import Sensor
 from ..solvers import METHODS, lm
 from .data import SkyMatches
+from .pinhole import MAX_PAIRS, focal_from_fov, focal_from_pairs, pinhole_directions
 from ._kernels import attitudes
 from .problem import ATTITUDE_BOUND_RAD, SkyProblem
 
@@ -48,141 +48,6 @@ Array = NDArray[np.float64]
 POOR_START_PX = 20.0
 #: The global method tried where LM from the rough guess fails, if registered.
 GLOBAL_METHOD = "woa-lm"
-#: Most star pairs the focal length from pairs uses (all pairs of 10,000 images of 20 stars
-#: are 1.9 million); beyond it a fixed-seed random sample, so the start stays reproducible.
-MAX_PAIRS = 200_000
-
-
-def kabsch(s: ArrayLike, c: ArrayLike, weights: ArrayLike | None = None) -> Array:
-    """The rotation ``R`` (det +1) minimising ``Σ w |R s_i − c_i|²`` (Wahba's problem).
-
-    Parameters
-    ----------
-    s, c : array_like, shape (N, 3)
-        Unit vectors in the source (celestial) and target (sensor) frames; N >= 2, not all
-        parallel.
-    weights : array_like, shape (N,), optional
-
-    Returns
-    -------
-    ndarray, shape (3, 3)
-    """
-    s = np.asarray(s, dtype=float)
-    c = np.asarray(c, dtype=float)
-    w = np.ones(len(s)) if weights is None else np.asarray(weights, dtype=float)
-    B = (c * w[:, None]).T @ s  # Σ w c sᵀ
-    U, _, Vt = np.linalg.svd(B)
-    d = np.sign(np.linalg.det(U @ Vt)) or 1.0
-    return U @ np.diag([1.0, 1.0, d]) @ Vt
-
-
-def batched_kabsch(s: ArrayLike, c: ArrayLike, image: ArrayLike, n_images: int) -> Array:
-    """:func:`kabsch` of every image at once: rotations (K, 3, 3) minimising
-    ``Σ_{stars of k} |R_k s_i − c_i|²``.
-
-    Parameters
-    ----------
-    s, c : array_like, shape (N, 3)
-        Source (reference frame) and target (sensor) unit vectors.
-    image : array_like of int, shape (N,)
-    n_images : int
-    """
-    s = np.asarray(s, dtype=float)
-    c = np.asarray(c, dtype=float)
-    img = np.asarray(image, dtype=np.int64)
-    outer = (c[:, :, None] * s[:, None, :]).reshape(-1, 9)  # c sᵀ per star
-    B = np.stack([np.bincount(img, outer[:, j], n_images) for j in range(9)], -1)
-    U, _, Vt = np.linalg.svd(B.reshape(-1, 3, 3))
-    d = np.sign(np.linalg.det(U @ Vt))
-    d[d == 0] = 1.0
-    U[:, :, 2] *= d[:, None]
-    return U @ Vt
-
-
-def _image_pairs(matches: SkyMatches) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    # Every pair of stars within an image (i < j in file order), vectorised over images of
-    # equal star counts.
-    counts = matches.stars_per_image()
-    order = np.argsort(matches.image, kind="stable")
-    offs = np.concatenate([[0], np.cumsum(counts)])
-    I_parts, J_parts = [], []
-    for size in np.unique(counts):
-        ks = np.flatnonzero(counts == size)
-        a, b = np.triu_indices(int(size), 1)
-        base = offs[ks][:, None]
-        I_parts.append(order[(base + a).ravel()])
-        J_parts.append(order[(base + b).ravel()])
-    return np.concatenate(I_parts), np.concatenate(J_parts)
-
-
-def focal_from_fov(fov_deg: float, width_px: int, height_px: int | None = None) -> float:
-    """``f`` in px of a pinhole whose horizontal field across ``width_px`` is ``fov_deg``.
-
-    Raises
-    ------
-    InputError
-        Naming ``--fov-deg``: not a field a star sensor can have (the model takes half-diagonal
-        fields up to 80°, :class:`~starcal.model.sensor.Sensor`).
-    """
-    if not (math.isfinite(fov_deg) and 0 < fov_deg < 179):
-        raise InputError(f"--fov-deg {fov_deg!r}: expected a field of view in (0, 179) deg")
-    f = (width_px / 2.0) / math.tan(math.radians(fov_deg) / 2.0)
-    half = math.degrees(math.atan(math.hypot(width_px, height_px or width_px) / 2.0 / f))
-    if half > 80.0:
-        raise InputError(f"--fov-deg {fov_deg:g}: a {fov_deg:g} deg horizontal field gives a "
-                         f"half-diagonal field of {half:.0f} deg; a star sensor's is at most "
-                         "80 deg (wrong units?)")
-    return f
-
-
-def pinhole_directions(xy: ArrayLike, f: float, centre: tuple[float, float]) -> Array:
-    """Unit sensor-frame directions of pixels (N, 2) through a pinhole; shape (N, 3)."""
-    xy = np.asarray(xy, dtype=float)
-    V = np.column_stack([xy[:, 0] - centre[0], xy[:, 1] - centre[1], np.full(len(xy), f)])
-    return V / np.linalg.norm(V, axis=1, keepdims=True)
-
-
-def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float],
-                     directions=None) -> float:
-    """Pinhole ``f`` in px from the angles between stars of each image (no FOV needed).
-
-    Uses every pair of stars of each image, or :data:`MAX_PAIRS` of them drawn with a fixed
-    seed where there are more.
-
-    ``directions(xy, f, centre)`` (default :func:`pinhole_directions`) gives the unit
-    directions of pixels at a trial f: another camera model's undistorted unprojection (an
-    equidistant fisheye's pairs have distance ≈ f × angle as a pinhole's do near the axis).
-
-    Returns
-    -------
-    float
-        ``f`` minimising the squared differences between the pairs' catalogue angles and their
-        angles through the model centred at ``centre``.
-    """
-    directions = pinhole_directions if directions is None else directions
-    s = matches.directions
-    I, J = _image_pairs(matches)
-    if I.size > MAX_PAIRS:
-        pick = np.sort(np.random.default_rng(0).choice(I.size, MAX_PAIRS, replace=False))
-        I, J = I[pick], J[pick]
-    cat = np.arccos(np.clip(np.sum(s[I] * s[J], axis=1), -1.0, 1.0))
-    d = np.hypot(matches.x[I] - matches.x[J], matches.y[I] - matches.y[J])
-    ok = (cat > 1e-6) & (d > 1.0)
-    if not ok.any():
-        raise InputError(f"{matches.source}: no two stars of one image are apart on both the "
-                         "sky and the detector; the focal length cannot be estimated")
-    f0 = float(np.median(d[ok] / cat[ok]))
-    I, J, cat = I[ok], J[ok], cat[ok]
-    xy = matches.xy
-
-    def mismatch(logf: float) -> float:
-        c = directions(xy, math.exp(logf), centre)
-        a = np.arccos(np.clip(np.sum(c[I] * c[J], axis=1), -1.0, 1.0))
-        return float(np.nansum((a - cat) ** 2)) if np.isfinite(a).any() else math.inf
-
-    res = minimize_scalar(mismatch, bounds=(math.log(f0) - 0.5, math.log(f0) + 0.5),
-                          method="bounded", options={"xatol": 1e-9})
-    return float(math.exp(res.x))
 
 
 def sky_parameters(resolution: tuple[int, int], f: float, free=("f", "u0", "v0"),

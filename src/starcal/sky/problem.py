@@ -43,11 +43,12 @@ from ..core.problem import BlockLayout, inf_where_nan
 from ..metrics import ARCSEC_PER_RAD
 from ..model.cameras import get_camera_model
 from ..model.parameters import DISTORTION, PINHOLE, Parameters
-from ..model.rotations import rotation_from_vector
+from ..model.rotations import batched_kabsch, rotation_from_vector
 from ..model.sensor import Sensor
 from ..solvers.schur import block_covariance
 from ._kernels import attitudes, sensor_directions, sky_rows, unit_rows
 from .data import SkyMatches, vector_to_radec
+from .pinhole import focal_from_pairs, pinhole_directions
 from .refraction import Refraction
 
 Array = NDArray[np.float64]
@@ -382,8 +383,6 @@ class SkyProblem:
 
     def likely_causes(self, result) -> tuple[str, ...]:
         """Right ascension in hours; a mirrored image (one axis flipped)."""
-        from .init import batched_kabsch, focal_from_pairs, pinhole_directions
-
         out = []
         m = self.data
         ra, dec = np.degrees(m.ra), np.degrees(m.dec)

@@ -24,6 +24,8 @@ import numpy as np
 
 from ..errors import InputError
 from .data import DUPLICATE_SKY_DEG, SkyMatches
+from ..model.rotations import batched_kabsch
+from .pinhole import focal_from_pairs, pinhole_directions
 
 #: Two images whose every star is within this of the other's (px) show one view: ten times the
 #: matches CSV's rounding (1e-4 px), ten times below the least centroid σ any method states
@@ -97,7 +99,6 @@ def check_distinct_views(matches: SkyMatches, resolution: tuple[int, int]) -> No
 def _boresights(matches: SkyMatches, resolution: tuple[int, int]) -> np.ndarray:
     """Each image's optical axis in the matches' frame, unit (K, 3): Kabsch of its stars through
     a pinhole of the star pairs' f, centred (the same for two copies, whatever f's error)."""
-    from .init import batched_kabsch, focal_from_pairs, pinhole_directions
 
     w, h = resolution
     centre = ((w - 1) / 2.0, (h - 1) / 2.0)
