@@ -176,10 +176,15 @@ def test_global_method_is_tried_where_lm_start_is_poor(monkeypatch):
 
     monkeypatch.setitem(METHODS, "woa-lm", dataclasses.replace(METHODS["woa-lm"], solve=fake_global))
     monkeypatch.setattr(skyinit, "POOR_START_PX", 0.0)  # every LM start now counts as poor
-    sim = simulate_sky(n_images=2, seed=1)
+    sim = simulate_sky(n_images=3, seed=1)
     st = skyinit.initialise(sim.matches, RES)
-    assert calls == [4, 4]  # one call per image: f and 3 attitude parameters
+    # Tried on the first image (f and 3 attitude parameters); with every image poor and that
+    # no help, the lens is the likelier cause than the start: the others are not tried (a
+    # 124° fisheye through a pinhole took 3.5 min of this for nothing) and the note says so.
+    assert calls == [4]
     assert len(st.notes) == 2  # still "poor" by the zero threshold: reported, not hidden
+    assert "no image fits a pinhole start (3 of 3)" in st.notes[1]
+    assert np.all(np.isfinite(st.f_images)) and np.all(np.isfinite(st.R0))
 
 
 def test_default_truth_is_the_same_optics_on_any_detector():
