@@ -103,9 +103,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: The signal :func:`_on_signal` raised for, if any (an extension module that was loading
+#: turns the KeyboardInterrupt into "ImportError: initialization failed").
+_RECEIVED: list[int] = []
+
+
 def _on_signal(signum, frame):
     # Raise once, in the main thread, so that every finally and context manager runs (worker
     # processes ended, temporary files removed); repeats are ignored while that cleanup runs.
+    _RECEIVED.append(signum)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise KeyboardInterrupt if signum == signal.SIGINT else Terminated()
@@ -190,6 +196,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             except Terminated:
                 _say("starcal: terminated")
                 return EXIT_TERMINATED
+            except ImportError:
+                if not _RECEIVED:
+                    raise
+                # The signal arrived while a compiled module initialised (scipy's HiGHS
+                # wrapper, measured at 0.9 s into a command): an interrupt, not a fault.
+                interrupted = _RECEIVED[-1] == signal.SIGINT
+                _say("starcal: interrupted" if interrupted else "starcal: terminated")
+                return EXIT_INTERRUPTED if interrupted else EXIT_TERMINATED
             except _StreamError as e:
                 broken = isinstance(e.error, BrokenPipeError)
                 if e.name == "standard output":
