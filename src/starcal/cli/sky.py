@@ -38,7 +38,8 @@ from ..sky.select import CANDIDATES, select_camera_model, select_model
 from ..sky.views import check_distinct_views
 from ..solvers import describe, get_method, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
-                      finite_float, make_folder, nonneg_int, positive_float, warn, write_output)
+                      finite_float, make_folder, nonneg_int, positive_float, positive_int, warn,
+                      write_output)
 from .calibrate import check_plot, exit_code, print_outliers, print_pointing, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
@@ -80,6 +81,11 @@ def add_parser(sub) -> None:
                    default=None, metavar="S",
                    help="--images: wall-clock limit of solve-field per image, s, after which "
                    f"it is killed (default {TIMEOUT_S:g})")
+    p.add_argument("--solve-crop", type=positive_int("--solve-crop"), default=None, metavar="PX",
+                   help="with --images: plate-solve only the central PX x PX pixels (a "
+                   "fisheye's centre: astrometry.net cannot solve a whole 180 deg frame; "
+                   "about a third of the image height), then grow the matches outward through "
+                   "the fitted --camera-model")
     p.add_argument("--write-matches", default=None, metavar="CSV",
                    help="write the stars the fit used (its unflagged stars) and their centroids "
                    "as a matches CSV")
@@ -214,10 +220,10 @@ def _run(args, out) -> int:
             raise InputError(f"--model {args.model} is not a choice of the {lacking[0]} camera "
                              "model; its choices are "
                              + ", ".join(CAMERA_MODELS[lacking[0]].candidates))
-    if args.images and models != ["brown"]:
-        raise InputError("--images fits the brown camera model only so far; solve the images "
-                         "(solve-field's .corr files, or --write-matches) and give those with "
-                         f"--camera-model {args.camera_model}")
+    if args.images and len(models) > 1:
+        raise InputError("--images takes one --camera-model (the passes between solving and "
+                         "the fit need one); choose it, or write the matches (--write-matches) "
+                         "and give them with --camera-model auto")
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     # Option mistakes now, not after every image is solved.
@@ -237,7 +243,8 @@ def _run(args, out) -> int:
         raise InputError("nothing to calibrate: give a matches CSV, .corr files, or --images")
     if not args.images:
         for opt, given in (("--centroids", args.centroids), ("--more-stars", args.more_stars),
-                           ("--cache", args.cache), ("--solve-timeout", args.solve_timeout)):
+                           ("--cache", args.cache), ("--solve-timeout", args.solve_timeout),
+                           ("--solve-crop", args.solve_crop)):
             if given is not None:
                 raise InputError(f"{opt} applies to --images only")
     outputs = {"-o": args.output, "--plot": args.plot, "--report": args.report,
@@ -420,7 +427,9 @@ def _from_images(args, paths, cache, resolution):
     args.seed = seed  # the same seed for the fits that follow
     bar = ProgressBar(noun="images solved")
     # The fits between passes: the model asked for, else the richest (the choice comes after).
-    working = model_free(CANDIDATES["full" if args.model == "auto" else args.model])
+    model = CAMERA_MODELS[args.camera_model]
+    working = model_free(model.candidates["full" if args.model == "auto" else args.model],
+                         camera_model=model.name)
     res = matches_from_images(paths, fov_deg=args.fov_deg, cache_dir=cache,
                               working_model=working,
                               centroids=args.centroids or DEFAULT_CENTROIDS,
@@ -429,7 +438,8 @@ def _from_images(args, paths, cache, resolution):
                               method=args.method, loss=args.loss, loss_scale=args.loss_scale,
                               seed=seed, progress=bar,
                               timeout_s=TIMEOUT_S if args.solve_timeout is None
-                              else args.solve_timeout, resolution=resolution)
+                              else args.solve_timeout, resolution=resolution,
+                              camera_model=model.name, solve_crop_px=args.solve_crop)
     print(f"solve-field work files in {cache}")
     print(solve_table(res))
     print()

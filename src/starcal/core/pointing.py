@@ -312,8 +312,18 @@ def operators(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float], names: Se
     V, G, ok = direction_jacobian(x, y, intrinsics, names)
     Va, Ga, ok_a = direction_jacobian(*alignment_points(resolution, n_align), intrinsics, names)
     if not ok_a.all():
-        raise ValueError("the distortion model cannot be inverted over the whole detector")
+        if not (_sees_a_circle(intrinsics) and ok_a.sum() >= 3):
+            raise ValueError("the distortion model cannot be inverted over the whole detector")
+        Va, Ga = Va[ok_a], Ga[ok_a]  # an all-sky image: aligned over its circle
     return G, remove_rotation(V, G, Va, Ga), ok
+
+
+def _sees_a_circle(intrinsics) -> bool:
+    # A fisheye (a model past 90° off the axis) may image the sky in a circle inside the
+    # detector: its corners have no direction, and the maps are NaN there.
+    if not isinstance(intrinsics, Parameters) or intrinsics.camera_model == "brown":
+        return False
+    return intrinsics.camera()[0].max_field_rad > math.pi / 2
 
 
 def pointing_sigma(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
@@ -375,23 +385,26 @@ class PointingMap:
 
     @property
     def finite(self) -> bool:
-        """Whether every value is a number (not an undetermined covariance)."""
-        return bool(np.isfinite(self.absolute_arcsec).all()
-                    and np.isfinite(self.relative_arcsec).all())
+        """Whether every value is a number (not an undetermined covariance); NaN marks a node
+        outside an all-sky image's circle, which has no direction."""
+        return bool(not np.isinf(self.absolute_arcsec).any()
+                    and not np.isinf(self.relative_arcsec).any()
+                    and np.isfinite(self.relative_arcsec).any())
 
     def median_relative(self) -> float:
-        """Median of the relative map over the grid, arcsec."""
-        return float(np.median(self.relative_arcsec))
+        """Median of the relative map over the grid (where it has directions), arcsec."""
+        return float(np.nanmedian(self.relative_arcsec))
 
     def worst_relative(self) -> tuple[float, float, float]:
         """The largest relative value (arcsec) and its pixel (x, y)."""
-        r = np.where(np.isfinite(self.relative_arcsec), self.relative_arcsec, np.inf)
+        # inf (undetermined) is the worst; NaN (outside an all-sky circle) is no value.
+        r = np.where(np.isnan(self.relative_arcsec), -np.inf, self.relative_arcsec)
         i, j = np.unravel_index(int(np.argmax(r)), r.shape)
         return float(r[i, j]), float(self.x_px[j]), float(self.y_px[i])
 
     def absolute_range(self) -> tuple[float, float]:
         """Smallest and largest absolute value over the grid, arcsec."""
-        return float(np.min(self.absolute_arcsec)), float(np.max(self.absolute_arcsec))
+        return float(np.nanmin(self.absolute_arcsec)), float(np.nanmax(self.absolute_arcsec))
 
     def summary(self) -> str:
         """One line: the median and worst relative values, the absolute range."""
@@ -451,10 +464,11 @@ def pointing_map(intrinsics: Sequence[float], covariance: ArrayLike, names: Sequ
     X, Y = np.meshgrid(xs, ys)
     C, kept = marginal_covariance(covariance, names)
     G, Gr, ok = operators(X.ravel(), Y.ravel(), intrinsics, kept, resolution, n_align)
-    if not ok.all():
+    if not ok.all() and not _sees_a_circle(intrinsics):
         raise ValueError("the distortion model cannot be inverted over the whole detector")
     a = angle_sigma(G, C) * ARCSEC_PER_RAD
     r = angle_sigma(Gr, C) * ARCSEC_PER_RAD
+    a[~ok] = r[~ok] = np.nan  # outside an all-sky image's circle: no direction
     return PointingMap(xs, ys, a.reshape(X.shape), r.reshape(X.shape))
 
 

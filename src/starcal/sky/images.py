@@ -40,6 +40,7 @@ from ..core.result import CalibrationResult
 from ..errors import InputError
 from ..io.corr import read_corr_table
 from ..io.images import Image, image_stem, is_image_file, read_image
+from ..model.cameras import get_camera_model
 from . import centroids as C
 from . import morestars as MS
 from . import platesolve as PS
@@ -143,6 +144,8 @@ class ImageRecord:
     measured: int = 0
     used: bool = False
     note: str = ""
+    #: The full image's pixel of the solved crop's (0, 0) (``--solve-crop``), else (0, 0).
+    origin: tuple[int, int] = (0, 0)
 
 
 @dataclass(frozen=True)
@@ -300,7 +303,9 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
                         method: str = "lm", loss: str = "cauchy", loss_scale: float | None = None,
                         seed: int | None = None, timeout_s: float = PS.TIMEOUT_S,
                         progress: Callable[[int, int], None] | None = None,
-                        resolution: tuple[int, int] | None = None) -> ImagesResult:
+                        resolution: tuple[int, int] | None = None,
+                        camera_model: str | None = None,
+                        solve_crop_px: int | None = None) -> ImagesResult:
     """Plate-solve images, re-measure the matched stars, find more; see the module docstring.
 
     Parameters
@@ -326,6 +331,12 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
         Called after each image is solved.
     resolution : (int, int), optional
         The size the images must have (a ``--resolution`` given), checked before solving.
+    camera_model : str, optional
+        Of every fit (default ``"brown"``); ``working_model`` names its parameters.  A fisheye
+        (a model past 90° off the axis) may be calibrated from one image.
+    solve_crop_px : int, optional
+        Plate-solve the central square of this size only (a fisheye's centre); the more-stars
+        passes then grow the matches outward through the fitted model.
 
     Returns
     -------
@@ -343,7 +354,9 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
         raise InputError(f"unknown centroid method {centroids!r}; expected auto or one of "
                          f"{', '.join(C.METHODS)}")
     paths = image_paths(inputs)
-    if len(paths) < 2:
+    model = get_camera_model(camera_model)
+    one_ok = model.max_field_rad > math.pi / 2  # an all-sky frame holds enough stars
+    if len(paths) < (1 if one_ok else 2):
         raise InputError(f"{paths[0] if paths else inputs[0]}: one image only; a night-sky "
                          "calibration needs at least two (each has its own attitude, and "
                          "leave-one-image-out needs one to hold out)")
@@ -352,6 +365,11 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
     images: list[Image] = []
     records: list[ImageRecord] = []
     scale = PS.scale_hint(fov_deg)
+    if solve_crop_px is not None:
+        # The crop's own width: a fisheye's centre is near equidistant (angle ∝ radius), and a
+        # 180° lens's central third spans about 60°, past the default search.
+        scale = (PS.scale_hint(None)[0], 100.0) if fov_deg is None else \
+            PS.scale_hint(fov_deg * solve_crop_px / max(read_image(paths[0]).resolution))
     by_pixels: dict[bytes, Path] = {}
     for p in paths:  # every image read and checked before any is solved
         im = read_image(p)
@@ -373,15 +391,18 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
                          f"{w}x{h} px ({paths[0]})")
     solver = PS.find_solver()
     for k, (p, im) in enumerate(zip(paths, images)):
-        s = PS.solve_image(solver, im, cache_dir, scale_deg=scale, timeout_s=timeout_s)
+        s = PS.solve_image(solver, im, cache_dir, scale_deg=scale, timeout_s=timeout_s,
+                           crop_px=solve_crop_px)
+        origin = (0, 0) if solve_crop_px is None else PS.crop_origin(im.resolution,
+                                                                     solve_crop_px)
         records.append(ImageRecord(image_stem(p), str(p), s, used=s.solved,
-                                   note="" if s.solved else s.reason))
+                                   note="" if s.solved else s.reason, origin=origin))
         if progress is not None:
             progress(k + 1, len(paths))
     resolution = images[0].resolution
     timings = {"read + solve": time.perf_counter() - t0}
     solved = [k for k, r in enumerate(records) if r.used]
-    if len(solved) < 2:
+    if len(solved) < (1 if one_ok else 2):
         listing = "; ".join(f"{r.name}: {r.note}" for r in records if not r.used)
         raise InputError(f"only {len(solved)} of {len(paths)} images solved (at least 2 must): "
                          f"{listing}")
@@ -391,10 +412,12 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
     for k in solved:
         records[k].corr_stars = len(corr[k][0])
     choice = None
+    if centroids == "auto" and len(solved) < 2:
+        centroids = DEFAULT_CENTROIDS  # the choice holds images out: one image takes the default
     if centroids == "auto":
         choice = _choose_centroids(images, corr, solved, resolution, working_model, fov_deg,
                                    dict(method=method, seed=seed, loss=loss,
-                                        loss_scale=loss_scale))
+                                        loss_scale=loss_scale, camera_model=model.name))
         centroids = choice.chosen
     stars: dict[int, _Stars] = {}
     for k in solved:
@@ -405,12 +428,13 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
             records[k].note = (f"only {len(stars[k])} of its {records[k].corr_stars} matched "
                                f"stars measured (at least {MIN_STARS_PER_IMAGE} needed)")
     used = [k for k in solved if records[k].used]
-    if len(used) < 2:
+    if len(used) < (1 if one_ok else 2):
         listing = "; ".join(f"{r.name}: {r.note}" for r in records if not r.used)
         raise InputError(f"only {len(used)} image(s) have enough measured stars: {listing}")
     timings["centroids"] = time.perf_counter() - t1
 
-    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale)
+    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale,
+                camera_model=model.name)
     t2 = time.perf_counter()
     names = [records[k].name for k in used]
     m = _matches(stars, used, names, resolution, None)
@@ -475,7 +499,9 @@ def _corr_stars(rec: ImageRecord) -> tuple[Array, Array, Array, Array]:
     keep = order[np.sort(a)]
     _, b = np.unique(pix[np.sort(a)], axis=0, return_index=True)
     keep = np.sort(keep[np.sort(b)])
-    return t["x"][keep], t["y"][keep], np.degrees(t["ra"][keep]), np.degrees(t["dec"][keep])
+    x0, y0 = rec.origin
+    return (t["x"][keep] + x0, t["y"][keep] + y0, np.degrees(t["ra"][keep]),
+            np.degrees(t["dec"][keep]))
 
 
 def _measure_corr(image: Image, corr, method: str) -> _Stars:
@@ -514,7 +540,7 @@ def _catalogue(solver: PS.Solver, fit: CalibrationResult, j: int, resolution: tu
     # The densest index's stars around image j's fitted boresight, out to the corners.
     # Row 2 of the attitude (sky to camera) is the boresight in the sky frame.
     ra, dec = np.degrees(vector_to_radec(fit.sky.attitudes[j][2]))
-    radius = MS.field_radius_deg(fit.params["f"], resolution)
+    radius = MS.field_radius_deg(fit.params["f"], resolution, params=fit.parameters)
     return PS.query_catalogue(solver, float(ra), float(dec), radius,
                               Path(rec.solve.folder) / f"{PS.FIELD}-catalogue.fits")
 

@@ -63,7 +63,8 @@ def project(params: Parameters, R: ArrayLike, ra_deg: ArrayLike, dec_deg: ArrayL
     """
     s = radec_to_vector(np.radians(ra_deg), np.radians(dec_deg))
     V = s @ np.asarray(R, dtype=float).T
-    front = V[:, 2] > 1e-6
+    # A pinhole sees the front hemisphere; a fisheye model past it (NaN beyond its field).
+    front = V[:, 2] > 1e-6 if params.camera_model == "brown" else np.ones(len(V), bool)
     x = np.full(len(V), np.nan)
     y = np.full(len(V), np.nan)
     if front.any():
@@ -192,9 +193,24 @@ def magnitude_outliers(flux: ArrayLike, mag: ArrayLike, tolerance: float = MAG_C
     return ~ok | (np.abs(dm - np.median(dm[ok])) > tolerance)
 
 
-def field_radius_deg(f_px: float, resolution: tuple[int, int], margin_deg: float = 0.2) -> float:
+def field_radius_deg(f_px: float, resolution: tuple[int, int], margin_deg: float = 0.2,
+                     params=None) -> float:
     """Angle from the optical axis to the detector's corner for focal length ``f_px``, plus a
-    margin (distortion and a principal point off centre), deg."""
+    margin (distortion and a principal point off centre), deg.  With ``params`` of another
+    camera model than Brown: the largest angle its unprojection gives on the detector's
+    edge (an all-sky image's circle: its valid angle)."""
+    if params is not None and params.camera_model != "brown":
+        w, h = resolution
+        t = np.linspace(0.0, 1.0, 33)
+        edge = np.concatenate([np.column_stack([t * (w - 1), np.zeros_like(t)]),
+                               np.column_stack([t * (w - 1), np.full_like(t, h - 1)]),
+                               np.column_stack([np.zeros_like(t), t * (h - 1)]),
+                               np.column_stack([np.full_like(t, w - 1), t * (h - 1)])])
+        V, ok = params.unproject(edge[:, 0], edge[:, 1])
+        model, theta = params.camera()
+        ang = np.degrees(np.arccos(np.clip(V[ok, 2], -1, 1))) if ok.any() else np.array([])
+        lim = math.degrees(model.valid_angle(theta))
+        return min(float(ang.max()) if ang.size and ok.all() else lim, lim) + margin_deg
     half_diagonal = 0.5 * math.hypot(*resolution)
     return math.degrees(math.atan(half_diagonal / f_px)) + margin_deg
 

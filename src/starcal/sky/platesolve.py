@@ -22,6 +22,8 @@ readers here and :mod:`starcal.io.corr` return starcal's 0-based pixels.
 
 from __future__ import annotations
 
+import dataclasses
+
 import hashlib
 import json
 import os
@@ -139,6 +141,15 @@ def scale_hint(fov_deg: float | None) -> tuple[float, float]:
     return 0.85 * fov_deg, 1.15 * fov_deg
 
 
+def crop_origin(resolution: tuple[int, int], crop_px: int) -> tuple[int, int]:
+    """The full image's pixel of a central ``crop_px`` square's pixel (0, 0)."""
+    w, h = resolution
+    if not 16 <= crop_px <= min(w, h):
+        raise InputError(f"--solve-crop {crop_px}: expected 16 to {min(w, h)} px (the "
+                         f"image is {w}x{h})")
+    return (w - crop_px) // 2, (h - crop_px) // 2
+
+
 def solve_field_command(solver: Solver, image: str, out_dir: str, name: str,
                         scale_deg: tuple[float, float], cpulimit_s: float = CPULIMIT_S) -> list[str]:
     """solve-field's arguments.
@@ -210,7 +221,7 @@ def cache_key(path: str | os.PathLike, command_options: str) -> str:
 
 def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
                 scale_deg: tuple[float, float], timeout_s: float = TIMEOUT_S,
-                cpulimit_s: float = CPULIMIT_S) -> Solve:
+                cpulimit_s: float = CPULIMIT_S, crop_px: int | None = None) -> Solve:
     """Solve one image with solve-field, or read its cached result.
 
     Parameters
@@ -224,6 +235,10 @@ def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
         Bounds on the image width, deg (:func:`scale_hint`).
     timeout_s, cpulimit_s : float
         Wall-clock limit (the process group is killed) and solve-field's soft CPU limit, s.
+    crop_px : int, optional
+        Solve only the central ``crop_px`` × ``crop_px`` pixels (a fisheye's centre, which a
+        TAN-SIP solution can represent; astrometry.net does not solve a whole 180° frame).
+        The ``.corr`` then holds crop pixels: add :func:`crop_origin` to them.
 
     Returns
     -------
@@ -236,6 +251,12 @@ def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
     """
     name = image_stem(image.path)
     opts = f"{solver.version}|{scale_deg[0]:.6g}|{scale_deg[1]:.6g}|{cpulimit_s:g}"
+    if crop_px is not None:
+        x0, y0 = crop_origin(image.resolution, crop_px)
+        opts += f"|crop {crop_px}"
+        image = dataclasses.replace(image, data=image.data[y0:y0 + crop_px, x0:x0 + crop_px],
+                                    saturated=image.saturated[y0:y0 + crop_px,
+                                                              x0:x0 + crop_px])
     cache = Path(cache_dir)
     entry = cache / cache_key(image.path, opts)  # the bytes and options: a renamed copy hits
     record = entry / "solve.json"
