@@ -30,8 +30,8 @@ from ..io.corr import SUFFIX, read_corr_files
 from ..io.matches_csv import format_matches_csv, read_matches_csv
 from ..metrics import ARCSEC_PER_RAD
 from ..model.sensor import parse_resolution
-from ..sky.fit import (LOIO_MAX_IMAGES, check_sky_data, cross_validate_images,
-                       cross_validation_scheme, fit_sky, model_free)
+from ..sky.fit import (LOIO_MAX_IMAGES, STAR_FOLDS, check_sky_data, cross_validate_images,
+                       cross_validation_scheme, fit_sky, model_free, splits_stars)
 from ..sky.init import initialise
 from ..model.cameras import CAMERA_MODELS, describe_models
 from ..sky.select import CANDIDATES, select_camera_model, select_model
@@ -303,7 +303,8 @@ def _run(args, out) -> int:
         selection = select_model(matches, resolution, start=start, refraction=args.refraction,
                                  camera_model=models[0], **opts)
         fit, cv = selection.best.fit, selection.best.cv
-        print(f"model selection ({_cv_words(matches.n_images)}; dBIC: BIC minus the least):")
+        print(f"model selection ({_cv_words(matches.n_images, models[0])}; dBIC: BIC minus "
+              "the least):")
         print(selection.table())
         print(f"chosen: {selection.chosen} ({selection.rule}); BIC prefers {selection.by_bic}")
         print()
@@ -320,7 +321,7 @@ def _run(args, out) -> int:
         ref = None if fit.sky.refraction is None else fit.sky.refraction.as_start()
         cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
                                     refraction=ref, **opts)
-              if matches.n_images >= 2 else None)
+              if matches.n_images >= 2 or splits_stars(1, opts["camera_model"]) else None)
     print(fit.table())
     print()
     print(fit.summary())
@@ -336,6 +337,8 @@ def _run(args, out) -> int:
                              "selection's common set)") + " "
                           f"({cv.rms_px:.4f} px over all)")
               + ("" if cv.scheme == "leave-one-image-out" else
+                 f" (cross-validation: {cv.k}-fold by stars of the one all-sky image)"
+                 if cv.scheme == "k-fold by stars" else
                  f" (cross-validation: {cv.k}-fold by images, since there are more than "
                  f"{LOIO_MAX_IMAGES} images)"))
     if args.refraction == "fit":
@@ -405,8 +408,10 @@ def refraction_comparison(matches, resolution, fit, cv, start, opts) -> str:
     return "\n".join(lines)
 
 
-def _cv_words(n_images: int) -> str:
+def _cv_words(n_images: int, camera_model: str | None = None) -> str:
     """What the model table's held-out column means for ``n_images`` images."""
+    if splits_stars(n_images, camera_model):
+        return f"CV: {STAR_FOLDS}-fold-by-stars held-out RMS of the one all-sky image"
     if n_images < 2:
         return "held: no image to hold out in one image, so BIC chooses"
     scheme, k = cross_validation_scheme(n_images)

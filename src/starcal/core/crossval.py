@@ -24,8 +24,8 @@ class CrossValidation:
     Attributes
     ----------
     scheme : str
-        ``"k-fold"`` (lab positions dealt into folds), ``"leave-one-image-out"`` or
-        ``"k-fold by images"``.
+        ``"k-fold"`` (lab positions dealt into folds), ``"leave-one-image-out"``,
+        ``"k-fold by images"`` or ``"k-fold by stars"`` (one all-sky image).
     k : int
         Number of folds.
     fold : ndarray of int, shape (N,)
@@ -65,8 +65,8 @@ class CrossValidation:
     @property
     def name(self) -> str:
         """The scheme as printed: ``"leave-one-image-out"``, ``"10-fold by images"``, ..."""
-        return {"k-fold": f"{self.k}-fold", "k-fold by images": f"{self.k}-fold by images"}.get(
-            self.scheme, self.scheme)
+        return {"k-fold": f"{self.k}-fold", "k-fold by images": f"{self.k}-fold by images",
+                "k-fold by stars": f"{self.k}-fold by stars"}.get(self.scheme, self.scheme)
 
     @property
     def rms_px(self) -> float:

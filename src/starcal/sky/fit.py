@@ -51,6 +51,8 @@ MIN_STARS_PER_IMAGE = 4
 LOIO_MAX_IMAGES = 20
 #: Folds of the K-fold cross-validation by images.
 IMAGE_FOLDS = 10
+#: Folds of the cross-validation of one image by its stars (an all-sky frame).
+STAR_FOLDS = 10
 #: The zenith search of ``--refraction fit``: candidates on the sphere, the most a zenith may
 #: be from any image's boresight (deg), LM iterations per candidate, images it uses at most.
 ZENITH_CANDIDATES = 1000
@@ -293,9 +295,18 @@ def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iter
     return Refraction(best[1].constant_rad, best[1].zenith, group)
 
 
-def cross_validation_scheme(n_images: int) -> tuple[str, int]:
-    """The scheme by images and its number of folds for ``n_images``: leave-one-image-out up
-    to :data:`LOIO_MAX_IMAGES`, :data:`IMAGE_FOLDS`-fold by images above."""
+def splits_stars(n_images: int, camera_model: str | None = None) -> bool:
+    """Whether one image is cross-validated by its stars: an all-sky frame (a fisheye model,
+    past 90° off the axis) holds enough stars on its own; a narrow one is judged by BIC."""
+    return n_images == 1 and get_camera_model(camera_model).max_field_rad > math.pi / 2
+
+
+def cross_validation_scheme(n_images: int, camera_model: str | None = None) -> tuple[str, int]:
+    """The scheme and its number of folds for ``n_images``: leave-one-image-out up to
+    :data:`LOIO_MAX_IMAGES`, :data:`IMAGE_FOLDS`-fold by images above; one all-sky image
+    (:func:`splits_stars`) :data:`STAR_FOLDS`-fold by its stars."""
+    if splits_stars(n_images, camera_model):
+        return "k-fold by stars", STAR_FOLDS
     if n_images <= LOIO_MAX_IMAGES:
         return "leave-one-image-out", n_images
     return "k-fold by images", IMAGE_FOLDS
@@ -313,7 +324,11 @@ def cross_validate_images(matches: SkyMatches, resolution: tuple[int, int],
     K-fold deals the images into folds by a random permutation drawn with ``seed``.  See
     :func:`leave_one_image_out` for the rest.
     """
-    scheme, k = cross_validation_scheme(matches.n_images)
+    scheme, k = cross_validation_scheme(matches.n_images, camera_model)
+    if scheme == "k-fold by stars":
+        return _by_stars(matches, resolution, free, start, k, method=method, seed=seed,
+                         loss=loss, loss_scale=loss_scale, weights=weights, inliers=inliers,
+                         refraction=refraction, camera_model=camera_model)
     if scheme == "leave-one-image-out":
         folds = [np.array([j]) for j in range(matches.n_images)]
     else:
@@ -398,6 +413,43 @@ def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed,
     n_train = float(np.mean([len(matches) - np.isin(matches.image, h).sum() for h in folds]))
     return CrossValidation(scheme, len(folds), fold_of[matches.image], resid, inl, bool(ok),
                            n_free, n_train)
+
+
+def _by_stars(matches, resolution, free, start, k, *, method, seed, loss, loss_scale, weights,
+              inliers, refraction, camera_model=None) -> CrossValidation:
+    # One image (an all-sky frame): its stars dealt into k folds by a permutation drawn with
+    # the seed; each fold predicted by the intrinsics and the attitude trained on the others
+    # (the held-out stars fit nothing, not even the attitude).
+    free = as_names(free)
+    n = len(matches)
+    if n < 2 * k:
+        raise InputError(f"{matches.source}: one image of {n} stars: cross-validation by "
+                         f"stars needs at least {2 * k}")
+    perm = np.random.default_rng(resolve_seed(seed)).permutation(n)
+    folds = [np.sort(f) for f in np.array_split(perm, k)]
+    w_all, _ = default_weights(matches, weights)
+    resid = np.empty((n, 2))
+    fold_of = np.empty(n, dtype=np.int64)
+    ok = True
+    for j, held in enumerate(folds):
+        fold_of[held] = j
+        train = np.ones(n, dtype=bool)
+        train[held] = False
+        fit = fit_from_start(matches.subset(train), resolution, free, start.f, start.R0,
+                             method=method, seed=seed, loss=loss, loss_scale=loss_scale,
+                             weights=None if w_all is None else w_all[train],
+                             refraction=None if refraction is None else refraction,
+                             check=False, uncertainties=False, camera_model=camera_model)
+        ok &= fit.converged
+        test = matches.subset(~train)
+        prob = SkyProblem(test, fit.parameters.with_free(()), fit.sky.attitudes,
+                          refraction=None if fit.sky.refraction is None
+                          else fit.sky.refraction.held())
+        resid[held] = prob.pixel_residuals(prob.x0())
+    inl = np.ones(n, dtype=bool) if inliers is None else np.asarray(inliers, bool)
+    n_free = len(free) + (refraction.n_free if refraction is not None else 0) + 3
+    return CrossValidation("k-fold by stars", k, fold_of, resid, inl, bool(ok), n_free,
+                           float(n - n / k))
 
 
 def refraction_for_held(trained: Refraction, full: Refraction, held) -> Refraction:

@@ -29,7 +29,7 @@ from ..core.result import CalibrationResult, bic_of
 from ..model.cameras import get_camera_model
 from .data import SkyMatches
 from .fit import (check_sky_data, cross_validate_images, find_refraction, fit_sky,
-                  model_free)
+                  model_free, splits_stars)
 from .init import SkyStart, initialise
 from .refraction import Refraction
 
@@ -188,7 +188,7 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     for name, free in frees.items():
         cv = (cross_validate_images(matches, resolution, free, start, inliers=inliers,
                                     refraction=refraction, **opts)
-              if matches.n_images >= 2 else None)
+              if matches.n_images >= 2 or splits_stars(1, model.name) else None)
         f = fits[name]
         out.append(Candidate(name, f, cv, bic_of(f.residuals * f.weights[:, None], f.n_free, inliers)))
     by_bic = min(out, key=lambda c: c.bic).name
