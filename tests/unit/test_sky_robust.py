@@ -177,3 +177,21 @@ def test_robust_stderr_cover_the_truth():
     m = np.mean(z2, axis=0)
     print("mean z² of f, u0, v0, q1 (Cauchy):", np.round(m, 3))
     assert np.all(np.abs(m - 1) < 0.45) and abs(m.mean() - 1) < 0.3
+
+
+def test_the_summary_gives_the_rms_without_the_flagged_stars():
+    """One mismatched star dominated the headline RMS of an intact robust fit (issue: 'RMS
+    41.28 px' where the other stars fit to the noise); the summary now gives both."""
+    from starcal.sky.fit import fit_sky
+    from starcal.sky.simulate import simulate_sky
+
+    sim = simulate_sky(n_images=6, stars_per_image=20, noise_px=0.1, seed=4,
+                       mismatch_fraction=1 / 120, mismatch_px=(200.0, 300.0))
+    fit = fit_sky(sim.matches, (1024, 768), ("f", "u0", "v0", "q1"), loss="cauchy", seed=1)
+    assert fit.flagged.sum() == 1 and fit.flagged[sim.mismatched].all()
+    text = fit.summary()
+    assert f"over the {len(sim.matches) - 1} stars not flagged" in text
+    clean = float(text.split("; RMS ")[2].split(" px")[0])  # after the headline's
+    # σ √2 is the RMS over both axes; 1.2 is 3 sd of its sampling error at 119 stars (sd 4.6 %)
+    # on top of the fit's 22 parameters (which only lower it).
+    assert clean < 1.2 * 0.1 * np.sqrt(2) < fit.rms_px / 10

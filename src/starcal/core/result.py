@@ -289,6 +289,10 @@ class CalibrationResult:
                       + f"{self.n_free - len(self.free_names)} attitude)")
         else:
             where += f", {self.n_free} free parameters"
+        fl = np.asarray(self.flagged, dtype=bool)
+        if fl.any() and not fl.all():  # a robust fit's outliers would dominate the headline
+            where += (f"; RMS {rms(np.asarray(self.residuals)[~fl]):.5f} px over the "
+                      f"{int((~fl).sum())} {noun}s not flagged")
         return (f"method {self.method}: {state} ({self.message}); RMS {self.rms_px:.5f} px = "
                 f"{self.rms_arcsec:.3g} arcsec over {where}; {noise}; {self.nit} iterations, "
                 f"{self.nfev} evaluations, {self.njev} Jacobians, {self.time_s * 1e3:.1f} ms")
