@@ -366,9 +366,14 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
     records: list[ImageRecord] = []
     scale = PS.scale_hint(fov_deg)
     if solve_crop_px is not None:
-        # The crop's own width: a fisheye's centre is near equidistant (angle ∝ radius), and a
-        # 180° lens's central third spans about 60°, past the default search.
-        scale = (PS.scale_hint(None)[0], 100.0) if fov_deg is None else \
+        # The crop's own width: a fisheye's centre is near equidistant (angle ∝ radius).
+        # Without a field given, at most what it spans where the detector's short side holds
+        # a 180° circle (60° for a third of it, past the default search), down to 4.5 times
+        # less; a 1-100° search failed on three of the four UMD frames (40 s each), this range
+        # solved them (measured: 15-72°, 8 s).
+        short = min(read_image(paths[0]).resolution)
+        widest = math.degrees(solve_crop_px * math.pi / short)
+        scale = (1.15 * widest / 4.5, 1.15 * widest) if fov_deg is None else \
             PS.scale_hint(fov_deg * solve_crop_px / max(read_image(paths[0]).resolution))
     by_pixels: dict[bytes, Path] = {}
     for p in paths:  # every image read and checked before any is solved
