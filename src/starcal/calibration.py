@@ -104,7 +104,10 @@ class Calibration:
         """The full :class:`~starcal.model.parameters.Parameters` of a lab calibration.
 
         ``free`` defaults to the parameters that have a stderr in the file (those the fit
-        estimated).  Raises :class:`InputError` when the installation angles are missing.
+        estimated).  A calibration of another camera model than Brown gives that model's
+        parameters (pixel units) and the angles
+        (:meth:`~starcal.model.parameters.Parameters.for_lab_camera`).  Raises
+        :class:`InputError` when the installation angles are missing.
         """
         from .model.parameters import Parameters
 
@@ -112,6 +115,16 @@ class Calibration:
             raise InputError(f"{self.source}: a {self.kind} calibration, without the "
                              "installation angles (phi1, phi2, phi3): it cannot predict "
                              "turntable data")
+        if self.camera_model != "brown":
+            # Its camera model's pixel-unit parameters and the angles (for_lab_camera).
+            from .model.cameras import get_camera_model
+            from .model.parameters import EXTRINSIC
+            names = get_camera_model(self.camera_model).names + EXTRINSIC
+            if free is None:
+                free = [n for n in names if n in self.stderr]
+            return Parameters.for_lab_camera(
+                self.camera_model, self.sensor,
+                {k: v for k, v in self.parameters.items() if k in names}, free)
         values = {k: v for k, v in self.parameters.items() if k in PARAMETER_NAMES}
         values.setdefault("Dx", self.sensor.pixel_size_mm[0])
         values.setdefault("Dy", self.sensor.pixel_size_mm[1])

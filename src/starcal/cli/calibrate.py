@@ -20,7 +20,8 @@ from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..lab.fit import calibrate, stated_noise
 from ..metrics import statistical_floor
-from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES
+from ..model.cameras import CAMERA_MODELS, get_camera_model
+from ..model.parameters import DEFAULT_FREE, EXTRINSIC, INSTALLATION, PARAMETER_NAMES, Parameters
 from ..solvers import METHODS, describe, get_method
 from ..solvers.lm import LOOSE_FTOL as LM_LOOSE_FTOL
 from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
@@ -56,9 +57,15 @@ def add_parser(sub) -> None:
                    "frames has σ/√n): prints the statistical floor beside the RMS, and a fit "
                    "whose residuals are far above it is not believable (exit 3; χ² bound at a "
                    f"false-alarm rate of {NOISE_FALSE_ALARM:g} per calibration)")
+    p.add_argument("--camera-model", default=None, choices=list(CAMERA_MODELS),
+                   help="the lens model (default brown: MODEL.md §3 in mm); another model's "
+                   "parameters are its own in pixel units (f in px) and phi1, phi2, phi3, "
+                   "alpha, beta (methods: lm, woa, woa-lm)")
     p.add_argument("--free", default=None, metavar="NAMES",
                    help="comma-separated parameters to estimate (default "
-                   f"{','.join(DEFAULT_FREE)}; also {', '.join(n for n in PARAMETER_NAMES if n not in DEFAULT_FREE)})")
+                   f"{','.join(DEFAULT_FREE)}; also {', '.join(n for n in PARAMETER_NAMES if n not in DEFAULT_FREE)}; "
+                   "with --camera-model: the model's parameters and "
+                   f"{', '.join(EXTRINSIC)}, default all but {', '.join(n for n in EXTRINSIC if n not in INSTALLATION)})")
     p.add_argument("--ftol", type=positive_float("--ftol"), default=None,
                    help="LM: stop on this relative change of the objective (paper: 0.01, too "
                    f"loose: a warning above {LOOSE_FTOL:g}; default 1e-12)")
@@ -82,7 +89,8 @@ def _run(args, out) -> int:
                   stdout=("-o",))
     check_plot(args)
     sensor, params = sensor_and_parameters(args)
-    truth = load_truth(args.truth, sensor) if args.truth else None
+    params = camera_parameters(args, sensor, params)
+    truth = load_truth(args.truth, sensor, params.camera_model) if args.truth else None
     data = read_lab_csv(args.data)
     if args.cv is not None and not 2 <= args.cv <= len(data):
         raise InputError(f"--cv {args.cv}: K must be from 2 to {len(data)} (the number of "
@@ -155,13 +163,38 @@ def exit_code(res, cv=None) -> int:
     return 3
 
 
-def load_truth(path, sensor) -> dict[str, float]:
-    """The true parameters of ``--truth``, refused unless in the units of a lab fit on ``sensor``."""
+def camera_parameters(args, sensor, params: Parameters) -> Parameters:
+    """The start of a ``--camera-model`` fit: the nominal :meth:`Parameters.for_lab_camera`
+    of ``sensor`` (``params``, of Brown, where no other model is named).  A ``--sensor`` file's
+    ``[parameters]`` are Brown's in mm: refused with another model rather than ignored."""
+    model = get_camera_model(args.camera_model)
+    if model.name == "brown":
+        return params
+    if args.sensor:
+        nominal = Parameters.nominal(sensor)
+        same = (np.array_equal(params.values, nominal.values)
+                and np.array_equal(params.lower, nominal.lower)
+                and np.array_equal(params.upper, nominal.upper)
+                and np.array_equal(params.free, nominal.free))
+        if not same:
+            raise InputError(f"--sensor {args.sensor}: its [parameters] are the brown model's "
+                             f"(in mm) and cannot start a --camera-model {model.name} fit; keep "
+                             "only its [sensor] section and name the free parameters with "
+                             "--free")
+    return Parameters.for_lab_camera(model, sensor)
+
+
+def load_truth(path, sensor, camera_model: str = "brown") -> dict[str, float]:
+    """The true parameters of ``--truth``, refused unless in the units of a lab fit of
+    ``camera_model`` on ``sensor``."""
     cal = Calibration.load(path)
     if cal.kind != "lab" or tuple(cal.sensor.pixel_size_mm) != tuple(sensor.pixel_size_mm):
         raise InputError(f"--truth {path}: a {cal.kind} calibration with pixels of "
                          f"{cal.sensor.pixel_size_mm[0]:g} mm; this fit's parameters are in mm "
                          f"on {sensor.pixel_size_mm[0]:g} mm pixels, so they cannot be compared")
+    if cal.camera_model != camera_model:
+        raise InputError(f"--truth {path}: parameters of the {cal.camera_model} camera model; "
+                         f"this fit's are of {camera_model}, so they cannot be compared")
     return cal.parameters
 
 

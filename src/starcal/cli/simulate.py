@@ -14,6 +14,8 @@ import numpy as np
 
 from ..calibration import Calibration
 from ..errors import InputError
+from ..model.cameras import CAMERA_MODELS
+from ..model.parameters import EXTRINSIC
 from ..lab.simulate import BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memory, simulate
 from ..io.labcsv import format_frames_csv, format_lab_csv
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
@@ -35,6 +37,18 @@ def add_parser(sub) -> None:
                    help="frames per position (the CSV holds their mean)")
     p.add_argument("--frame-level", action="store_true",
                    help="write every frame with a position column instead of the means")
+    p.add_argument("--camera-model", default="brown", choices=list(CAMERA_MODELS),
+                   help="the true lens model (default brown, the preset's as MODEL.md gives "
+                   "it); another model takes the preset's f in px, principal point, angles "
+                   "and the distortion terms it shares with brown in pixel units")
+    for name in distortion_options():
+        units = ", ".join(f"{m.name}: {m.units[name]}" for m in CAMERA_MODELS.values()
+                          if name in m.distortion and m.name != "brown")
+        p.add_argument(f"--{name}", type=float, default=None, metavar="VALUE",
+                       help=f"true {name} of the camera model ({units}"
+                       + ("; brown: MODEL.md's mm units" if name in
+                          CAMERA_MODELS["brown"].distortion else "")
+                       + "; default the preset's, else 0)")
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="random seed (default: one drawn from fresh entropy, written in the "
                    "CSV and the truth)")
@@ -43,6 +57,25 @@ def add_parser(sub) -> None:
     p.add_argument("--truth", metavar="JSON", help="also write the true parameters "
                    "(calibration JSON format; - for standard output)")
     p.set_defaults(run=run)
+
+
+def distortion_options() -> list[str]:
+    """Every registered model's distortion terms, once each (``--q3``, ``--k1``, ...)."""
+    out: list[str] = []
+    for m in CAMERA_MODELS.values():
+        out += [n for n in m.distortion if n not in out]
+    return out
+
+
+def given_distortion(args) -> dict[str, float]:
+    """The distortion options given, refused where the camera model has no such term."""
+    model = CAMERA_MODELS[args.camera_model]
+    given = {n: getattr(args, n) for n in distortion_options() if getattr(args, n) is not None}
+    wrong = [n for n in given if n not in model.distortion]
+    if wrong:
+        raise InputError(f"--{wrong[0]} is not a parameter of the {model.name} camera model "
+                         f"({', '.join(model.names)})")
+    return given
 
 
 #: Memory of a frame's line of --frame-level CSV text (measured: about 300 bytes; a margin).
@@ -79,13 +112,15 @@ def run(args) -> int:
         args.points = len(angles[0])
     elif args.points is None:
         args.points = 197
+    truth = given_distortion(args)
     check_size(args.points, args.frames, args.frame_level)
     # Draw the seed here rather than leave it to numpy, so that the files can say which.
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))
     try:
         sim = simulate(args.preset, n_points=args.points, noise_px=args.noise,
-                       n_frames=args.frames, seed=seed, angles=angles)
+                       n_frames=args.frames, seed=seed, angles=angles, truth=truth,
+                       camera_model=args.camera_model)
     except InputError as e:
         if angles is None:
             raise
@@ -96,19 +131,25 @@ def run(args) -> int:
                          "write as numbers (not finite); a centroid noise is a few px at most")
     where = (f"--positions {shlex.quote(args.positions)}" if args.positions
              else f"--points {args.points}")
+    model = ("" if args.camera_model == "brown" else f" --camera-model {args.camera_model}")
     comments = [f"starcal simulate --preset {args.preset} --noise {args.noise:g} "
-                f"{where} --frames {args.frames} --seed {seed}"
+                f"{where} --frames {args.frames}{model}"
+                + "".join(f" --{k} {v!r}" for k, v in truth.items()) + f" --seed {seed}"
                 + (" --frame-level" if args.frame_level else "")]
     texts = {args.output: (format_frames_csv(sim.data.theta1, sim.data.theta2, sim.frames,
                                              comments)
                            if args.frame_level else format_lab_csv(sim.data, comments))}
     if args.truth:
         # rms_px and converged as MODEL.md §8 lists them: the truth fits itself exactly.
+        # A model other than brown says its units, as a calibration of it does.
+        extra = ({} if args.camera_model == "brown" else
+                 {"units": {**CAMERA_MODELS[args.camera_model].units,
+                            **{n: "rad" for n in EXTRINSIC}}})
         texts[args.truth] = Calibration(
             sim.sensor, sim.truth.as_dict(), {},
             {"method": "simulation truth", "rms_px": 0.0, "n_points": len(sim.data),
              "converged": True, "noise_px": args.noise, "n_frames": args.frames,
-             "seed": seed}).to_json()
+             "seed": seed}, extra, camera_model=args.camera_model).to_json()
     with data_to_stdout(any(map(is_stdout, texts))) as out:
         write_all(texts, out)
         print(f"wrote {len(sim.data)} positions " + destinations(args.output, args.truth)

@@ -171,6 +171,8 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
     # The camera model's parameters only: the sky's refraction ones are in apparent_place.
     model = get_camera_model(getattr(result.parameters, "camera_model", None))
     names = PARAMETER_NAMES if model.name == "brown" else model.names
+    if result.kind == "lab":  # a lab fit of any model: its own names, with the angles
+        names = tuple(result.parameters.names)
     camera = {k: v for k, v in result.params.items() if k in names}
     return Calibration(result.sensor, camera,
                        {k: v for k, v in result.stderr.items() if k in camera}, fit, extra,

@@ -1,4 +1,9 @@
-"""The laboratory front door: validate turntable data, build the problem, hand it to the runner."""
+"""The laboratory front door: validate turntable data, build the problem, hand it to the runner.
+
+The camera model is taken by name (``camera_model``): Brown is the lab's own mm model
+(:class:`~starcal.lab.problem.LabProblem`), any other registered model is fitted in pixel
+units with the same turntable geometry (:class:`~starcal.lab.camera_problem.CameraLabProblem`).
+"""
 
 from __future__ import annotations
 
@@ -15,17 +20,20 @@ from ..core.result import CalibrationResult
 from ..core.runner import run
 from ..errors import InputError
 from ..model import turntable
-from ..model.parameters import INDEX, Parameters
+from ..model.cameras import get_camera_model
+from ..model.parameters import Parameters
 from ..model.sensor import Sensor
+from ..solvers import get_method
+from .camera_problem import lab_problem
 from .data import LabData
-from .problem import LabProblem
 
 
 def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = None,
               parameters: Parameters | None = None, free: Iterable[str] | None = None,
               seed: int | None = None, weights: Any = None,
               options: Mapping[str, Any] | None = None, loss: str = "linear",
-              loss_scale: float | None = None, noise_px: float | None = None) -> CalibrationResult:
+              loss_scale: float | None = None, noise_px: float | None = None,
+              camera_model: str | None = None) -> CalibrationResult:
     """Calibrate a star sensor from turntable data.
 
     Parameters
@@ -37,7 +45,8 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     sensor : Sensor, optional
         Pixel size, resolution and nominal focal length (default: the paper's sensor).
     parameters : Parameters, optional
-        Initial values, free flags and bounds; default :meth:`Parameters.nominal` of ``sensor``.
+        Initial values, free flags and bounds; default :meth:`Parameters.nominal` of ``sensor``
+        (Brown), :meth:`Parameters.for_lab_camera` for another ``camera_model``.
     free : iterable of str, optional
         Names of the parameters to estimate (overrides the flags in ``parameters``).
     seed : int, optional
@@ -61,6 +70,11 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
         σ/√n).  The residuals are then held against it (χ² at a false-alarm rate of
         :data:`~starcal.core.diagnosis.NOISE_FALSE_ALARM` per calibration): a fit far above
         it is not a success.
+    camera_model : str, optional
+        A :data:`~starcal.model.cameras.CAMERA_MODELS` name; default that of ``parameters``
+        where given, else ``"brown"`` (MODEL.md §3, in mm: the lab's own model, unchanged).
+        Another model's parameters are its own in pixel units (f in px) and the angles
+        ``phi1, phi2, phi3, alpha, beta`` (rad).
 
     Returns
     -------
@@ -70,19 +84,43 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     ------
     InputError
         Unknown method, too few points, points behind the sensor or off the detector,
-        duplicate positions, a degenerate layout; a ``noise_px`` that is not finite and > 0.
+        duplicate positions, a degenerate layout; a ``noise_px`` that is not finite and > 0;
+        an unknown camera model, one that ``parameters`` are not of, or a method that does not
+        take it (``CameraModel.methods``: Li and two-step are Brown's).
     """
     require_type(data, LabData, "calibrate(data)")
     check_noise_px(noise_px)
     sensor = sensor or Sensor()
-    params = parameters if parameters is not None else Parameters.nominal(sensor)
+    params = lab_parameters(sensor, parameters, camera_model)
+    model = get_camera_model(params.camera_model)
+    record = get_method(method)
+    if not model.accepts_method(record.name):
+        raise InputError(f"method {record.name} does not take the {model.name} camera model; "
+                         f"it takes {', '.join(model.methods)}")
     if free is not None:
         params = params.with_free(free)
     check_lab_data(data, sensor, params)
     weights, weight_source = default_weights(data, weights)
-    problem = LabProblem(data, params, weights, sensor=sensor)
+    problem = lab_problem(data, params, weights, sensor=sensor)
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
                weight_source=weight_source, noise=stated_noise(data, noise_px))
+
+
+def lab_parameters(sensor: Sensor, parameters: Parameters | None = None,
+                   camera_model: str | None = None) -> Parameters:
+    """The start of a lab fit: ``parameters`` where given (they must be of ``camera_model``,
+    where that is given too), else the nominal ones of ``sensor`` for ``camera_model``
+    (:meth:`Parameters.nominal` for Brown, :meth:`Parameters.for_lab_camera` otherwise)."""
+    if parameters is not None:
+        if camera_model is not None and get_camera_model(camera_model).name != \
+                parameters.camera_model:
+            raise InputError(f"camera model {camera_model}, but the parameters given are of "
+                             f"the {parameters.camera_model} model")
+        return parameters
+    model = get_camera_model(camera_model)
+    if model.name == "brown":
+        return Parameters.nominal(sensor)
+    return Parameters.for_lab_camera(model, sensor)
 
 
 def stated_noise(data: LabData, noise_px: float | None) -> StatedNoise | None:
@@ -117,9 +155,8 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
             raise InputError(f"{data.row_label(int(bad[0]))}: n_frames must be >= 1")
     check_on_detector(data.x, data.y, sensor, data.row_label)
     R_rot = turntable.turntable_rotation(data.theta1, data.theta2)
-    v = params.values
-    V = turntable.beam_in_sensor(R_rot, v[INDEX["phi1"]], v[INDEX["phi2"]], v[INDEX["phi3"]],
-                                 v[INDEX["alpha"]], v[INDEX["beta"]])
+    V = turntable.beam_in_sensor(R_rot, params["phi1"], params["phi2"], params["phi3"],
+                                 params["alpha"], params["beta"])
     behind = np.flatnonzero(V[:, 2] <= math.cos(math.radians(89.0)))
     if behind.size:
         i = int(behind[0])
@@ -140,4 +177,4 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
                          "a calibration needs positions spread over the detector in both axes")
 
 
-__all__ = ["calibrate", "check_lab_data", "stated_noise"]
+__all__ = ["calibrate", "check_lab_data", "lab_parameters", "stated_noise"]

@@ -206,28 +206,36 @@ class LabProblem:
         return self._axes_hint(result.rms_px)
 
     def _axes_hint(self, rms_px: float) -> tuple[str, ...]:
-        # LM from the start on the centroids with an axis flipped or x and y swapped: ten
-        # times better means the axes, not the model, are wrong.
-        from ..solvers import lm
+        return axes_hint(self, rms_px)
 
-        w, h = self.sensor.resolution_px
-        d = self.data
-        tries = {"y flipped (row 0 at the bottom?)": (d.x, (h - 1) - d.y),
-                 "x flipped": ((w - 1) - d.x, d.y), "x and y swapped": (d.y, d.x)}
-        best = None
-        for what, (x, y) in tries.items():
-            p = LabProblem(dataclasses.replace(d, x=x, y=y), self.parameters, self.weights,
-                           sensor=self.sensor)
-            r = lm.solve(p, p.x0())
-            val = math.sqrt(2 * r.cost / p.n_points) if np.isfinite(r.cost) else math.inf
-            if best is None or val < best[1]:
-                best = (what, val)
-        if best is not None and best[1] * 10 < rms_px:
-            return (f"the centroids look mirrored: with {best[0]} they fit {rms_px / best[1]:.0f} "
-                    "times better (a mirror and a rotation are one, and the installation angle "
-                    "takes the rotation); check the axes: x the column, y the row from the top, "
-                    "not swapped",)
-        return ()
+
+def axes_hint(problem, rms_px: float) -> tuple[str, ...]:
+    """The sentence of a lab problem (of any camera model) whose centroids look mirrored or
+    swapped, or nothing.
+
+    LM from the start on the centroids with an axis flipped or x and y swapped: ten times
+    better means the axes, not the model, are wrong.
+    """
+    from ..solvers import lm
+
+    w, h = problem.sensor.resolution_px
+    d = problem.data
+    tries = {"y flipped (row 0 at the bottom?)": (d.x, (h - 1) - d.y),
+             "x flipped": ((w - 1) - d.x, d.y), "x and y swapped": (d.y, d.x)}
+    best = None
+    for what, (x, y) in tries.items():
+        p = type(problem)(dataclasses.replace(d, x=x, y=y), problem.parameters,
+                          problem.weights, sensor=problem.sensor)
+        r = lm.solve(p, p.x0())
+        val = math.sqrt(2 * r.cost / p.n_points) if np.isfinite(r.cost) else math.inf
+        if best is None or val < best[1]:
+            best = (what, val)
+    if best is not None and best[1] * 10 < rms_px:
+        return (f"the centroids look mirrored: with {best[0]} they fit {rms_px / best[1]:.0f} "
+                "times better (a mirror and a rotation are one, and the installation angle "
+                "takes the rotation); check the axes: x the column, y the row from the top, "
+                "not swapped",)
+    return ()
 
 
 def angular_spread(V: Array) -> float:

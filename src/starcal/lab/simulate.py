@@ -18,10 +18,11 @@ from numpy.typing import NDArray
 
 from ..errors import InputError
 from ..model import camera, turntable
-from ..model.parameters import INDEX, Parameters
+from ..model.cameras import get_camera_model
+from ..model.parameters import EXTRINSIC, INDEX, Parameters
 from ..model.sensor import Sensor
+from .camera_problem import lab_problem
 from .data import LabData
-from .problem import LabProblem
 
 Array = NDArray[np.float64]
 
@@ -208,15 +209,19 @@ def grid_targets(sensor: Sensor, n_points: int, margin: float = 0.02) -> Array:
 
 def angles_for_pixels(truth: Parameters, xy: Array) -> tuple[Array, Array]:
     """Turntable angles (rad) that put the star on pixels ``xy`` (N, 2) under ``truth``."""
-    v = truth.values
-    intr = [v[INDEX[n]] for n in camera.INTRINSIC_NAMES]
-    un = camera.unproject(xy[:, 0], xy[:, 1], *intr)
-    if not un.converged.all():
+    if truth.camera_model == "brown":
+        v = truth.values
+        intr = [v[INDEX[n]] for n in camera.INTRINSIC_NAMES]
+        un = camera.unproject(xy[:, 0], xy[:, 1], *intr)
+        V, ok = un.V, un.converged
+    else:
+        V, ok = truth.unproject(xy[:, 0], xy[:, 1])
+    if not np.all(ok):
         raise InputError("the true distortion cannot be inverted over the detector "
                          "(undistortion did not converge); the parameters are not plausible")
-    R_mr = turntable.installation_rotation(v[INDEX["phi1"]], v[INDEX["phi2"]], v[INDEX["phi3"]])
-    w = un.V @ R_mr  # R_mrᵀ V, row-wise
-    return turntable.angles_for_direction(w, v[INDEX["alpha"]], v[INDEX["beta"]])
+    R_mr = turntable.installation_rotation(truth["phi1"], truth["phi2"], truth["phi3"])
+    w = V @ R_mr  # R_mrᵀ V, row-wise
+    return turntable.angles_for_direction(w, truth["alpha"], truth["beta"])
 
 
 def pixels_at_angles(truth: Parameters, sensor: Sensor, theta1: Array,
@@ -232,8 +237,8 @@ def pixels_at_angles(truth: Parameters, sensor: Sensor, theta1: Array,
     if len(theta1) != len(theta2):
         raise InputError(f"{len(theta1)} theta1 but {len(theta2)} theta2 angles")
     zeros = np.zeros(len(theta1))
-    prob = LabProblem(LabData(theta1, theta2, zeros, zeros), truth.with_free(()),
-                      sensor=sensor)
+    prob = lab_problem(LabData(theta1, theta2, zeros, zeros), truth.with_free(()),
+                       sensor=sensor)
     xy = prob.predict(truth.values).T
     off = ~(np.isfinite(xy).all(axis=1) & sensor.contains(xy[:, 0], xy[:, 1]))
     if off.any():
@@ -248,11 +253,44 @@ def pixels_at_angles(truth: Parameters, sensor: Sensor, theta1: Array,
     return xy
 
 
+def preset_truth(preset: str, sensor: Sensor, camera_model: str,
+                 values: Mapping[str, float] | None = None) -> Parameters:
+    """The true lab parameters of a preset for a pixel-unit camera model.
+
+    Parameters
+    ----------
+    preset : str
+        A key of :data:`PRESETS`.
+    sensor : Sensor
+        Its pixel size (square) converts the preset's mm values: ``f / Dx`` px, ``q1 Dx²``
+        px⁻², ``q2 Dx⁴`` px⁻⁴, ``p1 Dx``, ``p2 Dx`` px⁻¹ (the terms the model shares with
+        Brown; the others 0).
+    camera_model : str
+    values : mapping of str to float, optional
+        Values by name (pixel units, angles in rad) replacing those.
+
+    Returns
+    -------
+    Parameters
+        Of :meth:`Parameters.for_lab_camera`; bounds widened to hold the values.
+    """
+    model = get_camera_model(camera_model)
+    p = PRESETS[preset][1]
+    dx = sensor.pixel_size_mm[0]
+    scale = {"f": 1 / dx, "u0": 1.0, "v0": 1.0, "q1": dx ** 2, "q2": dx ** 4, "p1": dx,
+             "p2": dx}
+    v = {n: p[n] * scale[n] for n in model.names if n in p and n in scale}
+    v.update({n: p[n] for n in EXTRINSIC if n in p})
+    v.update(values or {})
+    return Parameters.for_lab_camera(model, sensor, v)
+
+
 def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.0,
              n_frames: int = 1, seed: int | None = None, sensor: Sensor | None = None,
              truth: Mapping[str, float] | Parameters | None = None,
              targets: Array | None = None,
-             angles: tuple[Array, Array] | None = None) -> Simulation:
+             angles: tuple[Array, Array] | None = None,
+             camera_model: str | None = None) -> Simulation:
     """Simulate a turntable session.
 
     Parameters
@@ -269,13 +307,19 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
         Seed of ``numpy.random.default_rng``.
     sensor : Sensor, optional
     truth : mapping or Parameters, optional
-        True parameter values by MODEL.md name (missing ones from the preset).
+        True parameter values by name (missing ones from the preset): MODEL.md's for Brown,
+        the camera model's (pixel units) and the angles otherwise.
     targets : ndarray, shape (N, 2), optional
         Noise-free pixels to aim at instead of the even grid.
     angles : (ndarray, ndarray), each shape (N,), optional
         Turntable angles (θ1, θ2) in rad to use as they are (a planned session, see
         :mod:`starcal.lab.plan`); the true model says where the star lands.  Excludes
         ``targets``.
+    camera_model : str, optional
+        The true lens model (default Brown, MODEL.md §3 in mm).  Another model's truth is
+        :func:`preset_truth`: the preset's f in px, principal point and angles, and the
+        distortion terms it shares with Brown converted to pixel units (brown3's q1, q2, p1,
+        p2; q3 and a fisheye's terms 0 unless ``truth`` gives them).
 
     Returns
     -------
@@ -298,6 +342,8 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
     sensor = sensor or p_sensor
     if isinstance(truth, Parameters):
         true_params = truth
+    elif get_camera_model(camera_model).name != "brown":
+        true_params = preset_truth(preset, sensor, camera_model, truth)
     else:
         values = dict(p_values)
         values["Dx"], values["Dy"] = sensor.pixel_size_mm

@@ -35,6 +35,7 @@ from ..core.crossval import CrossValidation
 from ..core.robust import Flags, flag_outliers
 from ..errors import InputError
 from ..metrics import rms
+from .camera_problem import lab_problem
 from .data import LabData
 from .problem import LabProblem
 
@@ -151,7 +152,7 @@ def validate(calibration: Calibration, data: LabData, *,
     params = calibration.lab_parameters()
     sensor = calibration.sensor
     check_on_detector(data.x, data.y, sensor, data.row_label, "the calibration's", "")
-    problem = LabProblem(data, params)
+    problem = lab_problem(data, params, sensor=sensor)
     pred = problem.predict(params.values)
     bad = np.flatnonzero(~np.isfinite(pred).all(axis=0))
     if bad.size:
@@ -277,7 +278,7 @@ def cross_validate(data: LabData, k: int, method: str = "lm", *, seed: int | Non
         except InputError as e:
             raise InputError(f"cross-validation fold {j + 1} of {k}: {e}") from None
         converged &= bool(fit.converged)
-        tp = LabProblem(data.subset(test), fit.parameters)
+        tp = lab_problem(data.subset(test), fit.parameters)
         resid[test] = tp.pixel_residuals(fit.x)
         scale = (full.sigma_px / fit.sigma_px) ** 2 if fit.sigma_px > 0 else 1.0
         q[test] = _prediction_variance(tp, fit.x, fit.covariance * scale)

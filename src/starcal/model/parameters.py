@@ -3,9 +3,10 @@
 Each problem owns its parameters: a :class:`Parameters` holds its own ``names`` and the
 ``camera_model`` they belong to.  A lab problem's are :data:`PARAMETER_NAMES` (Brown in mm,
 the pixel size, the installation and beam angles, declared here once); a sky problem's are its
-camera model's (:mod:`starcal.model.cameras`, pixel units).  Solvers only ever see the *free*
-vector: :meth:`Parameters.pack` and :meth:`Parameters.unpack` are the one place that maps
-between the two.
+camera model's (:mod:`starcal.model.cameras`, pixel units); a lab problem of another camera
+model's are that model's followed by the angles (:meth:`Parameters.for_lab_camera`).  Solvers
+only ever see the *free* vector: :meth:`Parameters.pack` and :meth:`Parameters.unpack` are the
+one place that maps between the two.
 """
 
 from __future__ import annotations
@@ -63,7 +64,9 @@ class Parameters:
     lower, upper : ndarray, shape (M,)
         Bounds (used as the search box of global methods and enforced by every solver).
     names : tuple of str, shape (M,)
-        Default :data:`PARAMETER_NAMES` (the lab's 14).
+        Default :data:`PARAMETER_NAMES` (the lab's 14); a sky problem's: its camera model's; a
+        lab problem of another camera model: the model's then :data:`EXTRINSIC`
+        (:meth:`for_lab_camera`).
     camera_model : str
         The :mod:`starcal.model.cameras` model whose parameters these are (with the lab's
         names: Brown in mm).
@@ -117,6 +120,64 @@ class Parameters:
         hi = np.array([bounds[n][1] for n in model.names], dtype=float)
         p = cls(theta, np.zeros(len(theta), bool), lo, hi, model.names, model.name)
         return p.with_free(free)
+
+    @classmethod
+    def for_lab_camera(cls, model, sensor: Sensor, values: Mapping[str, float] | None = None,
+                       free: Iterable[str] | None = None) -> "Parameters":
+        """A lab problem's parameters for a pixel-unit camera model: the model's names, then
+        :data:`EXTRINSIC` (``phi1, phi2, phi3, alpha, beta``, rad).
+
+        Parameters
+        ----------
+        model : str or CameraModel
+            A :data:`starcal.model.cameras.CAMERA_MODELS` model.
+        sensor : Sensor
+            Nominal values: ``f = focal_length_mm / pixel size`` px (square pixels required),
+            the principal point at the detector's centre, distortion and angles 0.
+        values : mapping of str to float, optional
+            Values by name (the model's pixel units, angles in rad) replacing the nominal
+            ones; bounds widen to hold them (as :meth:`from_dict`).
+        free : iterable of str, optional
+            The free parameters; default the model's and the installation angles (the beam
+            angles fixed, as :data:`DEFAULT_FREE`).
+
+        Returns
+        -------
+        Parameters
+            Bounds: the model's :meth:`~starcal.model.cameras.CameraModel.default_bounds` at
+            the nominal f for the camera part, :func:`default_bounds` for the angles.
+
+        Raises
+        ------
+        InputError
+            Pixels that are not square; an unknown name.
+        """
+        from .cameras import get_camera_model
+
+        model = get_camera_model(model)
+        dx, dy = sensor.pixel_size_mm
+        if dx != dy:
+            raise InputError(f"the {model.name} camera model is in pixel units and needs square "
+                             f"pixels, but the sensor's are {dx:g} x {dy:g} mm")
+        f_px = sensor.focal_length_mm / dx
+        cx, cy = sensor.centre_px
+        names = model.names + EXTRINSIC
+        cam = model.default_bounds(f_px, sensor.resolution_px)
+        lo_l, hi_l = default_bounds(sensor)
+        lo = np.array([cam[n][0] for n in model.names] + [lo_l[INDEX[n]] for n in EXTRINSIC])
+        hi = np.array([cam[n][1] for n in model.names] + [hi_l[INDEX[n]] for n in EXTRINSIC])
+        v = np.concatenate([model.theta({"f": f_px, "u0": cx, "v0": cy}),
+                            np.zeros(len(EXTRINSIC))])
+        index = {n: i for i, n in enumerate(names)}
+        for n, x in (values or {}).items():
+            if n not in index:
+                raise InputError(f"unknown parameter {n!r} of a lab {model.name} calibration; "
+                                 f"expected one of {', '.join(names)}")
+            i = index[n]
+            v[i] = float(x)
+            lo[i], hi[i] = min(lo[i], v[i]), max(hi[i], v[i])
+        p = cls(v, np.zeros(len(v), bool), lo, hi, names, model.name)
+        return p.with_free(model.names + INSTALLATION if free is None else free)
 
     @classmethod
     def from_dict(cls, sensor: Sensor, values: Mapping[str, float],
@@ -213,6 +274,8 @@ class Parameters:
         model = get_camera_model(self.camera_model)
         if self.names == model.names:
             return model, self.values.copy()
+        if self.names == model.names + EXTRINSIC:  # a lab problem's (for_lab_camera)
+            return model, self.values[:model.n_params].copy()
         d = self.as_dict()
         dx, dy = d.get("Dx", 1.0), d.get("Dy", 1.0)
         if dx != dy:
