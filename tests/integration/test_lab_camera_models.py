@@ -219,3 +219,12 @@ def test_user_mistakes_are_one_line(brown3_session, tmp_path, capsys):
     code, out, err = run_cli(["calibrate", b3, "--camera-model", "brown3", "--method", "lm",
                               "--sensor", tmp_path / "s2.toml"], capsys)
     assert code == 0, err
+
+
+def test_plan_refuses_a_brown3_calibration(brown3_fit, tmp_path, capsys):
+    # plan's pointing operators are Brown's in mm: one line, not a developer's message.
+    _, d = brown3_fit
+    code, out, err = run_cli(["plan", "--calibration", d / "cal.json", "--points", "50", "-o",
+                              tmp_path / "pl.csv"], capsys)
+    assert code == 2 and "plan takes the brown model's" in err
+    assert err.strip().count("\n") == 0

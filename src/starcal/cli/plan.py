@@ -74,6 +74,11 @@ def nominal(args) -> tuple[Parameters, object, str]:
             raise InputError(f"--calibration {args.calibration}: a {cal.kind} calibration; "
                              "plan needs a lab (turntable) calibration, with the installation "
                              "angles and the pixel size in mm")
+        if cal.camera_model != "brown":
+            # The plan's pointing operators are the lab's Brown model in mm.
+            raise InputError(f"--calibration {args.calibration}: a lab calibration of the "
+                             f"{cal.camera_model} camera model; plan takes the brown model's "
+                             "(calibrate without --camera-model)")
         sensor = cal.sensor
         if desc is not None:
             if (tuple(desc.sensor.pixel_size_mm) != tuple(sensor.pixel_size_mm)
