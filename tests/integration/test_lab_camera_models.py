@@ -128,9 +128,13 @@ def test_brown3_with_q3_fixed_finds_the_brown_optimum():
     assert abs(r3.rms_px / rb.rms_px - 1) < 1e-9
     dx = sim.sensor.pixel_size_mm[0]
     scale = {"f": 1 / dx, "q1": dx ** 2, "q2": dx ** 4, "p1": dx, "p2": dx}
+    # LM stops once a step gains less than ftol = 1e-12 of the cost C = (2N - P) s^2 / 2; a
+    # point k stderr from the optimum costs k^2 s^2 / 2 more, so each stop lies within
+    # k = sqrt(2N ftol) stderr of it, the two within 2k (4e-5 at N = 197; seen 3e-8 to 1.3e-6).
+    k = math.sqrt(2 * rb.n_points * 1e-12)
     for n in free:
         b = rb.params[n] * scale.get(n, 1.0)
-        assert abs(r3.params[n] - b) < 1e-6 * r3.stderr[n], n
+        assert abs(r3.params[n] - b) < 2 * k * r3.stderr[n], n
         assert r3.stderr[n] == pytest.approx(rb.stderr[n] * scale.get(n, 1.0), rel=1e-5), n
     assert r3.params["f"] == pytest.approx(rb.params["f"] / dx, rel=1e-9)
     assert r3.params["q3"] == 0.0
