@@ -313,13 +313,13 @@ class Calibration:
     def from_result(cls, result, *, cv=None, selection=None) -> Calibration:
         """The calibration a :class:`~starcal.core.result.CalibrationResult` found (lab or sky).
 
-        See :func:`starcal.io.calibration_json.from_result`.
+        See :func:`starcal.io.calibration_json.fields_from_result`.
         """
         from .core.checks import require_type
         from .core.result import CalibrationResult
 
         require_type(result, CalibrationResult, "Calibration.from_result(result)")
-        return calibration_json.from_result(result, cv=cv, selection=selection)
+        return cls(**calibration_json.fields_from_result(result, cv=cv, selection=selection))
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of the file."""
@@ -336,10 +336,10 @@ class Calibration:
     @classmethod
     def load(cls, path: str | os.PathLike) -> Calibration:
         """Read a ``starcal.calibration/1`` JSON file, with a clear error for anything amiss."""
-        return calibration_json.load(path)
+        return cls(**calibration_json.read_fields(path))
 
     @classmethod
     def from_dict(cls, d: Any, source: str = "<calibration>") -> Calibration:
         """A calibration from the parsed JSON of a file (see
-        :func:`starcal.io.calibration_json.from_dict` for what is checked)."""
-        return calibration_json.from_dict(d, source)
+        :func:`starcal.io.calibration_json.fields_from_dict` for what is checked)."""
+        return cls(**calibration_json.fields_from_dict(d, source))

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from starcal.io.calibration_json import load as load_calibration
+from starcal.calibration import Calibration
 from starcal.sky.init import kabsch
 from tests.cli import run_cli
 
@@ -43,7 +43,7 @@ def test_fisheye_directions_agree_with_the_truth(fisheye, capsys):
     d = json.loads((fisheye / "kb.json").read_text())
     assert d["camera_model"] == "kannala-brandt"
     assert set(d["parameters"]) == {"f", "u0", "v0", "k1", "k2", "k3", "k4"}
-    cal, truth = load_calibration(fisheye / "kb.json"), load_calibration(fisheye / "truth.json")
+    cal, truth = Calibration.load(fisheye / "kb.json"), Calibration.load(fisheye / "truth.json")
     assert truth.camera_model == "kannala-brandt"
     Vc, Vt = grid_directions(cal), grid_directions(truth)
     R = kabsch(Vc, Vt)  # the one rotation that aligns the two sensor frames
@@ -123,7 +123,7 @@ def test_the_fisheye_exports_to_cv2_fisheye_exactly(fisheye, capsys, tmp_path):
     cam = json.loads((tmp_path / "cam.json").read_text())
     assert "fisheye" in cam["model"]
     K, D = np.array(cam["camera_matrix"]), np.array(cam["dist_coeffs"])
-    truth = load_calibration(fisheye / "truth.json")
+    truth = Calibration.load(fisheye / "truth.json")
     V = grid_directions(truth)
     V = V[V[:, 2] > 0.05]  # OpenCV's fisheye stops at 90 deg off the axis
     ours = truth.vector_to_pixel(V)
@@ -150,7 +150,7 @@ def test_brown3_exports_to_opencv_exactly(capsys, tmp_path):
                               "-o", tmp_path / "cam.json"], capsys)
     assert code == 0, err
     cam = json.loads((tmp_path / "cam.json").read_text())
-    truth = load_calibration(tmp_path / "t.json")
+    truth = Calibration.load(tmp_path / "t.json")
     V = grid_directions(truth)
     ours = truth.vector_to_pixel(V)
     theirs, _ = cv2.projectPoints(V, np.zeros(3), np.zeros(3), np.array(cam["camera_matrix"]),

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from starcal.sky import platesolve
+from starcal.imaging import platesolve
 from tests.cli import run_cli
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data"

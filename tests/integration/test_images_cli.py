@@ -21,7 +21,7 @@ import pytest
 from starcal.cli import main
 from starcal.io.matches_csv import read_matches_csv
 from starcal.sky import initialise, leave_one_image_out, model_free
-from starcal.sky import platesolve
+from starcal.imaging import platesolve
 
 DATA = Path(__file__).parents[2].parent / "shared" / "data" / "nightsky"
 IMAGES = DATA / "images"
@@ -255,7 +255,7 @@ def test_option_mistakes(argv, words, tmp_path, monkeypatch):
 
 
 def test_the_default_cache_is_never_beside_the_images(tmp_path, monkeypatch):
-    from starcal.sky.images import default_cache_dir
+    from starcal.imaging.matches import default_cache_dir
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert default_cache_dir() == tmp_path / "xdg" / "starcal"
@@ -281,7 +281,7 @@ def test_a_fifo_or_two_files_of_one_name_are_refused_before_solving(tmp_path):
 
 
 def test_option_mistakes_come_before_solving(tmp_path, monkeypatch):
-    import starcal.sky.platesolve as PS
+    import starcal.imaging.platesolve as PS
 
     def never(*a, **k):
         raise AssertionError("solve-field ran before the option was refused")

@@ -9,8 +9,8 @@ import numpy as np
 
 from starcal.io.images import Image
 from starcal.model import camera
-from starcal.sky import centroids as C
-from starcal.sky import morestars as MS
+from starcal.imaging import centroids as C
+from starcal.imaging import morestars as MS
 from starcal.sky.init import sky_parameters
 
 

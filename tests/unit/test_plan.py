@@ -7,7 +7,7 @@ import pytest
 
 import starcal
 from starcal.core import pointing as pt
-from starcal.core.covariance import covariance_from_jacobian
+from starcal.solvers.covariance import covariance_from_jacobian
 from starcal.errors import InputError
 from starcal.io.labcsv import format_positions_csv, read_positions_csv
 from starcal.lab import plan as pl

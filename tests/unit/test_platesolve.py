@@ -12,7 +12,7 @@ import pytest
 
 from starcal.errors import InputError
 from starcal.io.images import Image
-from starcal.sky import platesolve as PS
+from starcal.imaging import platesolve as PS
 
 FAKE_SOLVE = """#!/bin/sh
 # A stand-in for solve-field: counts its runs, then behaves as $FAKE_MODE says.

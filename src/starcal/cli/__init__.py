@@ -91,7 +91,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .. import __version__
+    from .._version import __version__
 
     parser = _Parser(prog="starcal", description="Calibrate star sensors: turntable lab data, "
                      "simulation, and the paper's methods (WOA-LM and its rivals).")

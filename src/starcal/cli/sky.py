@@ -47,9 +47,9 @@ DEFAULT_LOSS = "cauchy"
 
 
 def add_parser(sub) -> None:
-    from ..sky.centroids import METHODS as CENTROID_METHODS
-    from ..sky.images import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS
-    from ..sky.platesolve import TIMEOUT_S
+    from ..imaging.centroids import METHODS as CENTROID_METHODS
+    from ..imaging.matches import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS
+    from ..imaging.platesolve import TIMEOUT_S
 
     p = add_command(sub, "calibrate-sky", __doc__)
     p.add_argument("data", nargs="*", metavar="MATCHES",
@@ -252,7 +252,7 @@ def _run(args, out) -> int:
     resolution = parse_resolution(args.resolution) if args.resolution else None
     images = None
     if args.images:
-        from ..sky.images import default_cache_dir, image_paths
+        from ..imaging.matches import default_cache_dir, image_paths
 
         paths = image_paths(args.images)
         inputs = {f"--images ({p})": p for p in paths}
@@ -423,8 +423,8 @@ def _cv_words(n_images: int, camera_model: str | None = None) -> str:
 
 def _from_images(args, paths, cache, resolution):
     """The matches of ``--images``: solve, measure, more stars; prints what each step did."""
-    from ..sky.images import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS, matches_from_images
-    from ..sky.platesolve import TIMEOUT_S
+    from ..imaging.matches import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS, matches_from_images
+    from ..imaging.platesolve import TIMEOUT_S
 
     if len(paths) >= 2:
         make_folder("--cache", cache)

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from ..metrics import ARCSEC_PER_RAD, angles_between, rms
 from ..model.parameters import DESCRIPTIONS, Parameters
 from ..model.sensor import Sensor
-from .covariance import covariance_from_jacobian, dense_covariance
+from ..solvers.covariance import covariance_from_jacobian, dense_covariance
 
 if TYPE_CHECKING:
     from ..solvers.result import SolverResult

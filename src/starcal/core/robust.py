@@ -11,7 +11,7 @@ The loss acts on a point's whole centroid (both components together): a bad cent
 bad in x and y at once.  :class:`RobustProblem` rewrites the objective as an ordinary least-
 squares problem with residuals ``r̃_i = g(z_i) r_i``, ``g = sqrt(ρ(z)/z)``, so that
 ``Σ |r̃_i|² = Σ s_i² ρ(z_i)`` exactly, and returns the *exact* Jacobian of ``r̃``.  Every solver
-of the :class:`~starcal.core.problem.LeastSquaresProblem` protocol (LM, population methods through
+of the :class:`~starcal.solvers.problem.LeastSquaresProblem` protocol (LM, population methods through
 ``residuals_batch``) then minimises the robust objective without knowing about it, and the plain
 path (``loss="linear"``) is not touched at all.
 

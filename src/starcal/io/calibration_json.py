@@ -9,7 +9,7 @@ lab and night-sky calibrations alike.
      "stderr": {...free parameters only...},
      "fit": {"method": ..., "rms_px": ..., "n_points": ..., "converged": ..., ...}}
 
-Further keys written by :func:`from_result` (extensions of version 1; readers ignore what they
+Further keys written by :func:`fields_from_result` (extensions of version 1; readers ignore what they
 do not know): ``sensor.focal_length_nominal_mm``; in ``fit`` the kind of data (``kind``:
 ``"lab"`` or ``"sky"``), ``rms_arcsec``; ``converged`` means the calibration can be used: the
 solver converged (``solver_converged``) *and* the answer passed the checks of
@@ -47,7 +47,7 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -56,9 +56,6 @@ from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, get_camera_mode
 from ..model.parameters import DISTORTION, PARAMETER_NAMES, PINHOLE
 from ..model.sensor import Sensor
 from .atomic import write_text
-
-if TYPE_CHECKING:
-    from ..calibration import Calibration
 
 FORMAT = "starcal.calibration/1"
 #: Parameters a file must give (MODEL.md §8); night-sky files omit the installation angles.
@@ -76,16 +73,17 @@ def _noise_test(test) -> dict[str, Any] | None:
             "lower": test.lower, "upper": test.upper, "false_alarm_rate": NOISE_FALSE_ALARM}
 
 
-def from_result(result, *, cv=None, selection=None) -> "Calibration":
-    """The :class:`~starcal.calibration.Calibration` a :class:`~starcal.core.result.CalibrationResult`
-    found, lab or sky, with its cross-validation and model selection where given.
+def fields_from_result(result, *, cv=None, selection=None) -> dict[str, Any]:
+    """The fields of the :class:`~starcal.calibration.Calibration` a
+    :class:`~starcal.core.result.CalibrationResult` found, lab or sky, with its cross-validation
+    and model selection where given: the keyword arguments of its constructor (this format
+    module builds no object of the layer above it; ``Calibration.from_result`` does).
 
     ``fit`` records the seed of the method's random numbers (``seed``), so that the fit can be
     repeated, and the residual scale: ``sigma_px`` (px; per frame when positions are weighted by
     their frame counts) or ``residual_scale`` (dimensionless, about 1 when the given σ are
     right) for a fit weighted by σ; ``weights`` says which.
     """
-    from ..calibration import Calibration
     from ..core.robust import FALSE_ALARM_RATE
 
     seed = getattr(result, "seed", None)
@@ -174,12 +172,12 @@ def from_result(result, *, cv=None, selection=None) -> "Calibration":
     if result.kind == "lab":  # a lab fit of any model: its own names, with the angles
         names = tuple(result.parameters.names)
     camera = {k: v for k, v in result.params.items() if k in names}
-    return Calibration(result.sensor, camera,
-                       {k: v for k, v in result.stderr.items() if k in camera}, fit, extra,
-                       camera_model=model.name)
+    return dict(sensor=result.sensor, parameters=camera,
+                stderr={k: v for k, v in result.stderr.items() if k in camera}, fit=fit,
+                extra=extra, camera_model=model.name)
 
 
-def to_dict(cal: "Calibration") -> dict[str, Any]:
+def to_dict(cal) -> dict[str, Any]:
     """The JSON object of a calibration."""
     d: dict[str, Any] = {
         "format": FORMAT,
@@ -195,12 +193,12 @@ def to_dict(cal: "Calibration") -> dict[str, Any]:
     return d
 
 
-def dumps(cal: "Calibration") -> str:
+def dumps(cal) -> str:
     """The text of the JSON file (no NaN or infinity: those are written as null)."""
     return json.dumps(to_dict(cal), indent=2, allow_nan=False) + "\n"
 
 
-def save(cal: "Calibration", path: str | os.PathLike) -> None:
+def save(cal, path: str | os.PathLike) -> None:
     """Write the JSON file atomically."""
     write_text(path, dumps(cal))
 
@@ -219,8 +217,9 @@ def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def load(path: str | os.PathLike) -> "Calibration":
-    """Read a ``starcal.calibration/1`` JSON file, with a clear error for anything amiss."""
+def read_fields(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a ``starcal.calibration/1`` JSON file, with a clear error for anything amiss: the
+    keyword arguments of :class:`~starcal.calibration.Calibration` (see :func:`fields_from_dict`)."""
     p = Path(path)
     try:
         # A BOM from an editor is harmless; a key given twice is not (JSON keeps the last).
@@ -236,11 +235,13 @@ def load(path: str | os.PathLike) -> "Calibration":
         raise InputError(f"{p}: not a JSON file ({e})") from None
     except OSError as e:
         raise InputError(f"{p}: cannot read ({e.strerror})") from None
-    return from_dict(d, str(p))
+    return fields_from_dict(d, str(p))
 
 
-def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
-    """A calibration from the parsed JSON of a ``starcal.calibration/1`` file.
+def fields_from_dict(d: Any, source: str = "<calibration>") -> dict[str, Any]:
+    """The fields of a calibration (the keyword arguments of
+    :class:`~starcal.calibration.Calibration`) from the parsed JSON of a
+    ``starcal.calibration/1`` file.
 
     Every section is type-checked, so that a malformed file is one :class:`InputError`
     naming ``source`` and the key, never a crash later or a silently changed value.
@@ -254,7 +255,8 @@ def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
 
     Returns
     -------
-    Calibration
+    fields : dict
+        ``sensor``, ``parameters``, ``stderr``, ``fit``, ``extra``, ``source``, ``camera_model``.
 
     Raises
     ------
@@ -265,8 +267,6 @@ def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
         stderr that is not a number >= 0 or null, or names no parameter; a ``fit`` entry of
         the wrong type.
     """
-    from ..calibration import Calibration
-
     fmt = d.get("format") if isinstance(d, dict) else None
     if isinstance(fmt, str) and fmt.startswith("starcal.calibration/") and fmt != FORMAT:
         version = fmt.rsplit("/", 1)[1]
@@ -316,7 +316,8 @@ def from_dict(d: Any, source: str = "<calibration>") -> "Calibration":
         extra["pointing_uncertainty"] = check_pointing(extra["pointing_uncertainty"], source)
     if unknown:
         extra.setdefault("unknown_parameters", unknown)
-    return Calibration(sensor, params, stderr, dict(fit), extra, source, cm)
+    return dict(sensor=sensor, parameters=params, stderr=stderr, fit=dict(fit), extra=extra,
+                source=source, camera_model=cm)
 
 
 #: Parameters that are lengths or scales: zero or negative is nonsense (f = -35 mm).

@@ -16,24 +16,20 @@ Every problem is an :class:`~starcal.errors.InputError` naming the file and line
 
 from __future__ import annotations
 
-import datetime as _dt
 import os
-import re
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
-from ..sky.data import SkyMatches, check_duplicates
+from ..sky.data import SkyMatches, check_duplicates, parse_time_utc
 from .table import parse_number, read_table, read_text_file
 
 REQUIRED = ("image", "x_px", "y_px", "ra_deg", "dec_deg")
 OPTIONAL = ("mag", "sigma_px", "width_px", "height_px", "time_utc")
 #: Columns that are text, not numbers.
 TEXT_COLUMNS = ("image", "time_utc")
-_ISO_TIME = re.compile(r"(\d{4})-(\d{2})-(\d{2})[T ](\d{2}):(\d{2})(?::(\d{2})(\.\d+)?)?"
-                       r"(Z|[+-]\d{2}(?::?\d{2})?)?")
 
 Array = NDArray[np.float64]
 
@@ -113,48 +109,6 @@ def _columns_by_row(records, cols, numeric, source) -> dict[str, Array]:
             raise InputError(f"{source}, line {lineno}: sigma_px must be > 0, got "
                              f"{cells[cols['sigma_px']]}")
     return values
-
-
-def parse_time_utc(cell: str, where: str) -> str:
-    """An ISO 8601 date and time as UTC, normalised to ``YYYY-MM-DDTHH:MM:SS.ffffff``.
-
-    ``T`` or a space between date and time; seconds and their fraction optional (to the
-    microsecond); no zone, ``Z`` or ``+00:00`` mean UTC, another offset is converted.
-
-    Parameters
-    ----------
-    cell : str
-    where : str
-        What to name in a message (``"file.csv, line 7"``).
-
-    Raises
-    ------
-    InputError
-        Not that form, or not a real date and time (month 13, 24:00, a leap second).
-    """
-    m = _ISO_TIME.fullmatch(cell.strip())
-    if m is None:
-        raise InputError(f"{where}: time_utc {cell!r} is not an ISO 8601 date and time "
-                         "(expected e.g. 2019-07-29T20:47:26 or 2019-07-29T20:47:26.5Z, UTC)")
-    y, mo, d, hh, mm, ss, frac, zone = m.groups()
-    if ss == "60":
-        raise InputError(f"{where}: time_utc {cell!r} is a leap second; give the time to "
-                         "23:59:59.999999 or the next second")
-    try:
-        t = _dt.datetime(int(y), int(mo), int(d), int(hh), int(mm), int(ss or 0))
-    except ValueError as e:
-        raise InputError(f"{where}: time_utc {cell!r} is not a real date and time "
-                         f"({e})") from None
-    if frac:  # (a timedelta: 59.9999999 s rounds into the next minute)
-        t += _dt.timedelta(microseconds=round(float(frac) * 1e6))
-    if zone and zone != "Z":
-        sign = 1 if zone[0] == "+" else -1
-        digits = zone[1:].replace(":", "")
-        off = _dt.timedelta(hours=int(digits[:2]), minutes=int(digits[2:] or 0))
-        if off >= _dt.timedelta(hours=24):
-            raise InputError(f"{where}: time_utc {cell!r} has an offset of 24 h or more")
-        t = t - sign * off
-    return t.strftime("%Y-%m-%dT%H:%M:%S.%f")
 
 
 def _image_times(cells: list[str], lines, image, names: list[str], source: str

@@ -23,8 +23,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from ..core.covariance import dense_covariance_at
-from ..core.problem import inf_where_nan
+from ..solvers.covariance import dense_covariance_at
+from ..solvers.problem import inf_where_nan
 from ..model import turntable
 from ..model._kernels import _rotation
 from ..model.cameras import get_camera_model

@@ -16,8 +16,8 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core.problem import inf_where_nan
-from ..core.covariance import dense_covariance_at
+from ..solvers.problem import inf_where_nan
+from ..solvers.covariance import dense_covariance_at
 from ..model import _kernels, camera, turntable
 from ..model.parameters import EXTRINSIC, INDEX, INTRINSIC, UNITS, Parameters
 from ..model.rotations import KX, KY, rx, ry
@@ -53,6 +53,9 @@ class LabProblem:
     groups = None
     #: Every free parameter is a MODEL.md parameter.
     extra_names: tuple[str, ...] = ()
+    #: The focal-plane form Li's and the two-step method need: Brown in mm, observed points
+    #: ``data.x``, ``data.y`` (:mod:`starcal.solvers.twostep`).
+    focal_plane_brown = True
 
     def __init__(self, data: LabData, parameters: Parameters, weights: ArrayLike | None = None,
                  *, sensor: Sensor | None = None):
@@ -87,6 +90,10 @@ class LabProblem:
     def x0(self) -> Array:
         """The free vector of the start values."""
         return self.parameters.pack()
+
+    def with_parameters(self, parameters: Parameters) -> "LabProblem":
+        """The same data, weights and sensor with other parameters (values, free flags, bounds)."""
+        return LabProblem(self.data, parameters, self.weights, sensor=self.sensor)
 
     # -- full-vector model (NumPy; the reference the compiled kernels are tested against) --
     def sensor_frame(self, full: ArrayLike) -> Array:

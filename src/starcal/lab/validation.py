@@ -28,12 +28,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from ..calibration import Calibration
 from ..core.checks import check_noise_px, check_on_detector, default_weights, require_type
 from ..core.diagnosis import StatedNoise
 from ..core.crossval import CrossValidation
 from ..core.robust import Flags, flag_outliers
-from ..errors import InputError
+from ..errors import InputError, InputTypeError
 from ..metrics import rms
 from .camera_problem import lab_problem
 from .data import LabData
@@ -125,13 +124,13 @@ class Validation:
         return float(np.hypot(self.residuals[:, 0], self.residuals[:, 1]).max())
 
 
-def validate(calibration: Calibration, data: LabData, *,
+def validate(calibration, data: LabData, *,
              sigma_px: float | None = None) -> Validation:
     """Reprojection error of ``calibration`` on turntable ``data`` not used in its fit.
 
     Parameters
     ----------
-    calibration : Calibration
+    calibration : starcal.calibration.Calibration
         A lab calibration (it must hold the installation angles φ1, φ2, φ3).
     data : LabData
     sigma_px : float, optional
@@ -147,7 +146,12 @@ def validate(calibration: Calibration, data: LabData, *,
     InputError
         Not a lab calibration; a position off the detector or behind the sensor.
     """
-    require_type(calibration, Calibration, "validate(calibration)")
+    # Duck-typed (the Calibration type sits above the kinds of problem, in the formats' layer).
+    if not callable(getattr(calibration, "lab_parameters", None)):
+        hint = ("; make one with Calibration.from_result(result)"
+                if hasattr(calibration, "sigma_is_scale") else "")
+        raise InputTypeError(f"validate(calibration) must be a Calibration, got "
+                             f"{type(calibration).__name__}{hint}")
     require_type(data, LabData, "validate(data)")
     params = calibration.lab_parameters()
     sensor = calibration.sensor
@@ -205,7 +209,7 @@ def _misfit_distribution(n2: int, sigma_dof: float):
     return stats.f(n2, sigma_dof), n2
 
 
-def _file_covariance(calibration: Calibration, names: tuple[str, ...]) -> Array | None:
+def _file_covariance(calibration, names: tuple[str, ...]) -> Array | None:
     # cov = corr ∘ (sd sdᵀ) from the file; None where either is missing or not finite.
     corr = calibration.extra.get("correlation")
     try:

@@ -341,7 +341,7 @@ def _reading(result: ReproduceResult) -> list[str]:
 
 def build_report(result: ReproduceResult, figures: dict[str, str]) -> _Doc:
     """The report as blocks; ``figures`` maps figure file names to captions."""
-    from .. import __version__
+    from .._version import __version__
 
     doc = _Doc()
     doc.h(1, "starcal reproduce: the paper's experiments beside the statistical floor")

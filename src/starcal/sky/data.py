@@ -7,7 +7,9 @@ The files they come in are read by :mod:`starcal.io.matches_csv` (the matches CS
 
 from __future__ import annotations
 
+import datetime as _dt
 import math
+import re
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -24,6 +26,53 @@ DUPLICATE_SKY_DEG = 1e-5
 DUPLICATE_PIXEL_PX = 1e-3
 
 Array = NDArray[np.float64]
+
+
+#: An ISO 8601 date and time: date, T or a space, hh:mm[:ss[.fff]], optional zone.
+_ISO_TIME = re.compile(r"(\d{4})-(\d{2})-(\d{2})[T ](\d{2}):(\d{2})(?::(\d{2})(\.\d+)?)?"
+                       r"(Z|[+-]\d{2}(?::?\d{2})?)?")
+
+
+def parse_time_utc(cell: str, where: str) -> str:
+    """An ISO 8601 date and time as UTC, normalised to ``YYYY-MM-DDTHH:MM:SS.ffffff``.
+
+    ``T`` or a space between date and time; seconds and their fraction optional (to the
+    microsecond); no zone, ``Z`` or ``+00:00`` mean UTC, another offset is converted.
+
+    Parameters
+    ----------
+    cell : str
+    where : str
+        What to name in a message (``"file.csv, line 7"``).
+
+    Raises
+    ------
+    InputError
+        Not that form, or not a real date and time (month 13, 24:00, a leap second).
+    """
+    m = _ISO_TIME.fullmatch(cell.strip())
+    if m is None:
+        raise InputError(f"{where}: time_utc {cell!r} is not an ISO 8601 date and time "
+                         "(expected e.g. 2019-07-29T20:47:26 or 2019-07-29T20:47:26.5Z, UTC)")
+    y, mo, d, hh, mm, ss, frac, zone = m.groups()
+    if ss == "60":
+        raise InputError(f"{where}: time_utc {cell!r} is a leap second; give the time to "
+                         "23:59:59.999999 or the next second")
+    try:
+        t = _dt.datetime(int(y), int(mo), int(d), int(hh), int(mm), int(ss or 0))
+    except ValueError as e:
+        raise InputError(f"{where}: time_utc {cell!r} is not a real date and time "
+                         f"({e})") from None
+    if frac:  # (a timedelta: 59.9999999 s rounds into the next minute)
+        t += _dt.timedelta(microseconds=round(float(frac) * 1e6))
+    if zone and zone != "Z":
+        sign = 1 if zone[0] == "+" else -1
+        digits = zone[1:].replace(":", "")
+        off = _dt.timedelta(hours=int(digits[:2]), minutes=int(digits[2:] or 0))
+        if off >= _dt.timedelta(hours=24):
+            raise InputError(f"{where}: time_utc {cell!r} has an offset of 24 h or more")
+        t = t - sign * off
+    return t.strftime("%Y-%m-%dT%H:%M:%S.%f")
 
 
 @dataclass(frozen=True)

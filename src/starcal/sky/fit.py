@@ -9,7 +9,7 @@ attitudes and per-image figures), made by the same runner as the lab's.
 Units: pixel units throughout (``Dx = Dy = 1``): f, u0, v0 in px, q1 in px⁻², q2 in px⁻⁴,
 p1, p2 in px⁻¹; angles in rad inside, arcsec in reports.
 
-Covariance: the one rule (:mod:`starcal.core.covariance`) over every free parameter, intrinsics
+Covariance: the one rule (:mod:`starcal.solvers.covariance`) over every free parameter, intrinsics
 and attitudes; the intrinsics' block is reported.  It is the linearised (Cramér-Rao) value: in
 simulations like the real matches (5 images x 24 stars, σ 0.15 px) it covers f, u0, v0, q1 as
 stated, but with q2, p1, p2 free as well the stderr of u0, v0, p1, p2 come out 10-20 % too

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core.problem import BlockLayout, inf_where_nan
+from ..solvers.problem import BlockLayout, inf_where_nan
 from ..errors import InputError
 from ..metrics import rms
 from ..model.cameras import get_camera_model

@@ -22,7 +22,7 @@ weighted, as in :class:`starcal.lab.problem.LabProblem`, so every method that do
 the turntable model runs on this problem unchanged.
 
 Block structure: each star's residuals depend on the shared parameters and on its own image's
-attitude only, so the problem declares a :class:`~starcal.core.problem.BlockLayout` and gives
+attitude only, so the problem declares a :class:`~starcal.solvers.problem.BlockLayout` and gives
 its Jacobian in blocks (``residuals_and_blocks``, one compiled pass over the stars,
 :mod:`._kernels`); LM then solves each step by the Schur complement
 (:mod:`starcal.solvers.schur`) and the covariance comes from the reduced system, so a fit of
@@ -38,8 +38,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..core.covariance import dense_covariance_at
-from ..core.problem import BlockLayout, inf_where_nan
+from ..solvers.covariance import dense_covariance_at
+from ..solvers.problem import BlockLayout, inf_where_nan
 from ..metrics import ARCSEC_PER_RAD
 from ..model.cameras import get_camera_model
 from ..model.parameters import DISTORTION, PINHOLE, Parameters

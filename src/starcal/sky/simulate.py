@@ -268,7 +268,7 @@ def _image_times(times_utc, n_images: int) -> tuple[str, ...] | None:
     # One normalised ISO time per image, or None.
     if times_utc is None:
         return None
-    from ..io.matches_csv import parse_time_utc
+    from .data import parse_time_utc
 
     t = [times_utc] * n_images if isinstance(times_utc, str) else list(times_utc)
     if len(t) != n_images:

@@ -2,7 +2,7 @@
 
 A view counted twice makes its held-out error an in-sample one (the copy predicts itself) and
 every stderr too small (the same stars weigh twice: f of the feb16 files 8.32 -> 7.57 px with one
-``.corr`` copied).  :func:`~starcal.sky.images.image_paths` refuses two files of the same bytes;
+``.corr`` copied).  :func:`~starcal.imaging.matches.image_paths` refuses two files of the same bytes;
 this module catches the same view in other clothes, for every input:
 
 - :func:`check_distinct_views` (matches CSV, ``.corr`` files, and the stars ``--images`` found):

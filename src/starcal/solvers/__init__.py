@@ -1,7 +1,7 @@
 """Calibration methods: one module each, one signature, one result type, and their traits.
 
 Every solver is ``solve(problem, x0, *, rng=None, **options) -> SolverResult`` where ``problem``
-implements :class:`~starcal.core.problem.LeastSquaresProblem` and ``x0`` is the free vector to
+implements :class:`~starcal.solvers.problem.LeastSquaresProblem` and ``x0`` is the free vector to
 start from (global methods may ignore it and search the bounds).
 
 What the rest of starcal needs to know about a method (its label, whether its answer is an LM

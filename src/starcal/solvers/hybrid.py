@@ -54,7 +54,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
-from ..core.problem import LeastSquaresProblem
+from .problem import LeastSquaresProblem
 from . import lm
 from .result import SolverResult
 from .woa import Swarm

@@ -21,7 +21,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..model.parameters import DISTORTION, INDEX
-from ..lab.problem import LabProblem
 from . import lm
 from .twostep import distortion_basis, require_lab, undistorted_problem
 from .result import SolverResult
@@ -30,14 +29,14 @@ Array = NDArray[np.float64]
 
 
 class LiProblem:
-    """Li's residuals and Jacobian over the same free vector as the wrapped :class:`LabProblem`.
+    """Li's residuals and Jacobian over the same free vector as the wrapped :class:`~starcal.lab.problem.LabProblem`.
 
     Parameters
     ----------
-    problem : LabProblem
+    problem : starcal.lab.problem.LabProblem
     """
 
-    def __init__(self, problem: LabProblem):
+    def __init__(self, problem):
         self.base = problem
         self.parameters = problem.parameters
         self.n_free = problem.n_free
@@ -116,12 +115,12 @@ class LiProblem:
         return np.stack([self.residuals(x) for x in np.atleast_2d(X)])
 
 
-def solve(problem: LabProblem, x0: ArrayLike, *, rng=None, **lm_options) -> SolverResult:
+def solve(problem, x0: ArrayLike, *, rng=None, **lm_options) -> SolverResult:
     """Li's method: :func:`.lm.solve` on :class:`LiProblem` from ``x0``.
 
     Parameters
     ----------
-    problem : LabProblem
+    problem : starcal.lab.problem.LabProblem
     x0 : array_like, shape (P,)
         Initial free vector (the nominal values at the front door).
     rng : ignored

@@ -22,7 +22,7 @@ for the free (not held) parameters and predicts the undamped step's decrease.  A
 without structure gets :class:`DenseNormalEquations` (the dense ``JᵀJ`` of
 ``residuals_and_jacobian``, compiled loops: at 197 lab points the whole fit takes about 2 ms).
 A problem that declares a block structure (``block_layout``, a
-:class:`~starcal.core.problem.BlockLayout`: shared parameters plus an independent block per
+:class:`~starcal.solvers.problem.BlockLayout`: shared parameters plus an independent block per
 image, as on the night sky) gets :class:`~starcal.solvers.schur.BlockNormalEquations`, which
 never forms the dense Jacobian and solves each damped step by the Schur complement, O(N) per
 iteration; the damping, scaling, active set, stopping rules and statuses are the same, so both
@@ -37,7 +37,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
-from ..core.problem import LeastSquaresProblem
+from .problem import LeastSquaresProblem
 from .result import STATUS, SolverResult
 from .schur import BlockNormalEquations, cholesky, cholesky_solve, running_scale
 

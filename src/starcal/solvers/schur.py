@@ -1,6 +1,6 @@
 """Normal equations of block-structured least squares: the Schur-complement step of LM.
 
-A *block problem* (:class:`~starcal.core.problem.BlockLayout`) has a free vector
+A *block problem* (:class:`~starcal.solvers.problem.BlockLayout`) has a free vector
 ``x = [s (p shared parameters), b_0, ..., b_{K-1} (m each)]`` and residuals of which each point's
 two depend on ``s`` and on its own block ``b_k`` only (the night sky: the intrinsics, and one
 attitude per image).  Then
@@ -25,10 +25,10 @@ blocks it eliminates the blocks:
 Cholesky factorisation of any of them plays the part of the dense one's.  Forming the blocks
 and the step costs O(N p² + K p³) per iteration, against O(N P²) and O(P³) dense (P = p + mK).
 
-:func:`block_covariance` is the covariance rule of :mod:`starcal.core.covariance` from the
+:func:`block_covariance` is the covariance rule of :mod:`starcal.solvers.covariance` from the
 reduced system: the shared block of ``s² (JᵀJ)⁻¹`` is ``s² S⁻¹``, and ``S`` is the Gram matrix
 of the *projected* shared Jacobian ``J̃_s = Js − Jb D_k⁻¹ B_kᵀ`` (row by row), whose SVD
-(:func:`~starcal.core.covariance.covariance_from_jacobian`) keeps the accuracy of the dense
+(:func:`~starcal.solvers.covariance.covariance_from_jacobian`) keeps the accuracy of the dense
 rule (inverting ``S`` itself would square a condition number that the principal point's
 0.999 correlation with the tilts makes large); each block's marginal covariance is
 ``s² (D_k⁻¹ + D_k⁻¹ B_kᵀ S⁻¹ B_k D_k⁻¹)``.
@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from ..core.covariance import covariance_from_jacobian
+from .covariance import covariance_from_jacobian
 
 Array = NDArray[np.float64]
 
@@ -56,7 +56,7 @@ class BlockNormalEquations:
     Parameters
     ----------
     problem : block problem
-        With ``block_layout`` (:class:`~starcal.core.problem.BlockLayout`) and
+        With ``block_layout`` (:class:`~starcal.solvers.problem.BlockLayout`) and
         ``residuals_and_blocks(x) -> (r (2N,), Js (2N, p), Jb (2N, m))``.
     """
 

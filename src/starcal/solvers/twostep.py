@@ -15,25 +15,25 @@ how much.  ``fun``/``cost``/``jac`` are those of the complete model at the two-s
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
 from ..model.parameters import DISTORTION, INDEX
-from ..lab.problem import LabProblem
 from . import lm
 from .result import STATUS, SolverResult
 
 Array = NDArray[np.float64]
 
 
-def solve(problem: LabProblem, x0: ArrayLike, *, rng=None, **lm_options) -> SolverResult:
+def solve(problem, x0: ArrayLike, *, rng=None, **lm_options) -> SolverResult:
     """Two-step calibration from ``x0``.
 
     Parameters
     ----------
-    problem : LabProblem
+    problem : starcal.lab.problem.LabProblem
     x0 : array_like, shape (P,)
         Initial free vector; its distortion entries are not used (step 1 fixes them at 0).
     rng : ignored
@@ -108,20 +108,23 @@ class TwoStepInfo:
 
 
 # -- helpers shared with Li's method (both need the lab model's structure) --------------
-def require_lab(problem, method: str) -> LabProblem:
-    """The problem as a :class:`LabProblem`, or a clear error: these methods need its model."""
-    if not isinstance(problem, LabProblem):
+def require_lab(problem, method: str):
+    """The problem itself where it has the lab's Brown focal plane (``focal_plane_brown``:
+    :class:`~starcal.lab.problem.LabProblem`), or a clear error: these methods need its model.
+    Duck-typed, so that the solvers import nothing of the kinds above them."""
+    if not getattr(problem, "focal_plane_brown", False):
         raise InputError(f"method {method} works on turntable lab data only "
                          f"(got a {type(problem).__name__})")
     return problem
 
 
-def undistorted_problem(problem: LabProblem) -> tuple[LabProblem, Array, Array]:
+def undistorted_problem(problem) -> tuple[Any, Array, Array]:
     """The same data with distortion fixed at zero and the other free parameters still free.
 
     Returns
     -------
     inner : LabProblem
+        ``problem.with_parameters`` of the undistorted parameters.
     keep : ndarray of int
         Positions of ``inner``'s free parameters within ``problem``'s free vector.
     dist : ndarray of int
@@ -136,7 +139,7 @@ def undistorted_problem(problem: LabProblem) -> tuple[LabProblem, Array, Array]:
     names = problem.free_names
     inner_free = [n for n in names if n not in DISTORTION]
     inner_params = replace(p, values=v, lower=lo, upper=hi).with_free(inner_free)
-    inner = LabProblem(problem.data, inner_params, problem.weights)
+    inner = problem.with_parameters(inner_params)
     keep = np.array([k for k, n in enumerate(names) if n not in DISTORTION], dtype=int)
     dist = np.array([k for k, n in enumerate(names) if n in DISTORTION], dtype=int)
     return inner, keep, dist

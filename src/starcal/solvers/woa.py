@@ -50,7 +50,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
-from ..core.problem import LeastSquaresProblem
+from .problem import LeastSquaresProblem
 from .result import STATUS, SolverResult
 
 Array = NDArray[np.float64]

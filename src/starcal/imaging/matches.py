@@ -45,9 +45,9 @@ from . import centroids as C
 from . import morestars as MS
 from . import platesolve as PS
 from ..metrics import rms
-from .data import SkyMatches, radec_to_vector, vector_to_radec
-from .fit import MIN_STARS_PER_IMAGE, fit_sky, leave_one_image_out
-from .views import TWICE, pixel_digest
+from ..sky.data import SkyMatches, radec_to_vector, vector_to_radec
+from ..sky.fit import MIN_STARS_PER_IMAGE, fit_sky, leave_one_image_out
+from ..sky.views import TWICE, pixel_digest
 
 Array = NDArray[np.float64]
 #: The default centroid method: the one with the least leave-one-image-out error on the
@@ -640,7 +640,7 @@ def _choose_centroids(images, corr, solved, resolution, working_model, fov_deg, 
     inliers = ~np.logical_or.reduce([f.flagged for f in fits.values()])
     loio = {}
     for name, m in sets.items():
-        from .init import initialise
+        from ..sky.init import initialise
 
         start = initialise(m, resolution, fov_deg, seed=opts["seed"])
         cv = leave_one_image_out(m, resolution, working_model, start, inliers=inliers, **opts)

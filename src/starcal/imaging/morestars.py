@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..io.images import Image
 from ..model.parameters import Parameters
-from .data import radec_to_vector
+from ..sky.data import radec_to_vector
 
 Array = NDArray[np.float64]
 
