@@ -157,7 +157,7 @@ def test_fits_sip_of_the_real_night_sky_reproduces_the_calibrations_pixels(tmp_p
     Calibration.from_result(fit).save(cal_path)
     cal = Calibration.load(cal_path)
     worst = 0.0
-    for k, name in enumerate(fit.sky.image_names):
+    for k, name in enumerate(fit.details.image_names):
         out = tmp_path / f"{name}.wcs"
         code, text, err = _run(["export", cal_path, "--to", "fits-sip", "--image", name,
                                 "-o", out], capsys)

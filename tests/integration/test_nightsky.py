@@ -41,7 +41,7 @@ def test_real_matches_choose_a_model_that_generalises(selection):
     # one radial term) report 5.9-7.5 arcsec, so a joint fit with one shared camera cannot be
     # far outside that band (at f ≈ 5100 px, 1 px ≈ 40 arcsec).
     f = chosen.fit
-    assert f.n_points == 116 and len(f.sky.attitudes) == 5
+    assert f.n_points == 116 and len(f.details.attitudes) == 5
     assert 4.0 < f.rms_arcsec < 9.0
     assert f.rms_arcsec == pytest.approx(f.rms_px / f.params["f"] * 206264.8, rel=0.02)
     # Horizontal field of view implied by f: the solver said 11.42 deg.

@@ -142,7 +142,7 @@ def test_cli_report(tmp_path, capsys):
 def test_sky_report_with_many_images_lists_the_worst(tmp_path):
     # 250 images (above REPORT_MAX_IMAGES): the image table holds the REPORT_WORST of largest
     # RMS, in that order, and says so.
-    from starcal.reports.calibration import REPORT_MAX_IMAGES, REPORT_WORST
+    from starcal.sky.details import REPORT_MAX_IMAGES, REPORT_WORST
     from starcal.sky.fit import fit_sky
     from starcal.sky.simulate import simulate_sky
 
@@ -155,5 +155,5 @@ def test_sky_report_with_many_images_lists_the_worst(tmp_path):
     assert f"250 images; the {REPORT_WORST} of largest RMS are listed" in html
     table = html.split('id="images"')[1].split("</table>")[0]
     names = re.findall(r"<td[^>]*>(sim\d+)</td>", table)
-    worst = np.argsort(-fit.sky.image_rms_px, kind="stable")[:REPORT_WORST]
-    assert names == [fit.sky.image_names[k] for k in worst]
+    worst = np.argsort(-fit.details.image_rms_px, kind="stable")[:REPORT_WORST]
+    assert names == [fit.details.image_names[k] for k in worst]

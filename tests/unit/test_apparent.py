@@ -157,12 +157,12 @@ def test_apparent_places_remove_the_bias_of_ground_images(ground_fits):
     # No bias left: the mean of 10 z has sd 0.32; 3.5 sd.
     assert np.abs(z.mean(axis=0)).max() < 1.1, z.mean(axis=0)
     for s, _, c in ground_fits:
-        assert c.sky.frame == "enu" and c.sky.boresight_altaz is not None
-        alt = np.degrees(c.sky.boresight_altaz[:, 0])
+        assert c.details.frame == "enu" and c.details.boresight_altaz is not None
+        alt = np.degrees(c.details.boresight_altaz[:, 0])
         assert (alt > 24.0).all() and (alt < 71.0).all()  # the simulated 25–70°
         # ENU -> sensor, as simulated (a J2000 attitude would differ by a whole rotation); the
         # tilts trade with the principal point (±1 px = 40″), so 1e-3 rad.
-        np.testing.assert_allclose(c.sky.attitudes, s.attitudes, atol=1e-3)
+        np.testing.assert_allclose(c.details.attitudes, s.attitudes, atol=1e-3)
 
 
 @pytest.mark.slow

@@ -49,7 +49,7 @@ def test_lab_and_sky_go_through_the_same_runner_and_return_the_same_type(lab, sk
         assert set(r.stderr) == set(r.free_names)
         assert r.flagged.shape == (r.n_points,) and r.outliers == ()
         assert r.rms_arcsec > 0 and np.isfinite(r.bic)
-    assert lab[1].sky is None and sky[1].sky.attitudes.shape == (4, 3, 3)
+    assert lab[1].details is None and sky[1].details.attitudes.shape == (4, 3, 3)
     # The sky's free vector carries the attitudes too: they count in the degrees of freedom.
     assert sky[1].n_free == len(sky[1].free_names) + 12
 

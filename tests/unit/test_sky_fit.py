@@ -79,11 +79,11 @@ def test_reported_units_and_arcsec():
     fit = fit_sky(sim.matches, RES, model_free(["q1"]))
     # Small angles: arcsec RMS ≈ px RMS / f (rad) within 2 % (the field is only 6 deg off axis).
     assert fit.rms_arcsec == pytest.approx(fit.rms_px / fit.params["f"] * 206264.8, rel=0.02)
-    assert fit.sky.image_rms_px.shape == (5,)
-    pooled = math.sqrt(np.sum(fit.sky.image_rms_px ** 2 * sim.matches.stars_per_image()) / 120)
+    assert fit.details.image_rms_px.shape == (5,)
+    pooled = math.sqrt(np.sum(fit.details.image_rms_px ** 2 * sim.matches.stars_per_image()) / 120)
     assert pooled == pytest.approx(fit.rms_px, rel=1e-12)
     assert set(fit.stderr) == {"f", "u0", "v0", "q1"}
-    ra, dec = fit.sky.boresights()
+    ra, dec = fit.details.boresights()
     assert ra.shape == dec.shape == (5,)
 
 

@@ -89,7 +89,7 @@ def test_fits_through_the_runner_agree_with_the_dense_path():
     np.testing.assert_array_equal(blk.flagged, dense.flagged)
     # The covariance from the reduced system (projected Jacobian's SVD) is the dense rule's.
     np.testing.assert_allclose(blk.covariance, dense.covariance, rtol=1e-7)
-    np.testing.assert_allclose(blk.sky.attitude_stderr_arcsec, dense.sky.attitude_stderr_arcsec,
+    np.testing.assert_allclose(blk.details.attitude_stderr_arcsec, dense.details.attitude_stderr_arcsec,
                                rtol=1e-7)
 
 
@@ -167,10 +167,10 @@ def test_stderr_coverage_over_200_skies(K, sigma, loss):
         assert f.converged
         z.append([(f.params[n] - sim.truth[n]) / f.stderr[n] for n in free])
         # Attitude errors as the fit parameterises them: R_fit = Exp(e) R_true, e in rad.
-        E = f.sky.attitudes @ np.swapaxes(sim.attitudes, 1, 2)
+        E = f.details.attitudes @ np.swapaxes(sim.attitudes, 1, 2)
         e = 0.5 * np.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0],
                             E[:, 1, 0] - E[:, 0, 1]], -1)
-        za.append((e * 206264.8 / f.sky.attitude_stderr_arcsec).ravel())
+        za.append((e * 206264.8 / f.details.attitude_stderr_arcsec).ravel())
     z = np.array(z)
     # |z| < 1 with probability 0.683 for correct stderr: binomial sd over 200 sets 0.033;
     # bounds at 3.5 sd.  Mean z² is 1 with sd sqrt(2/200) = 0.1 (0.11 with the t tails of
@@ -198,7 +198,7 @@ def test_no_dense_jacobian_on_the_way_to_a_result(monkeypatch):
     f = fit_sky(sim.matches, RES, model_free(["q1"]), start=st, loss="cauchy", seed=1)
     lin = fit_sky(sim.matches, RES, model_free(["q1"]), start=st, loss="linear", seed=1)
     assert f.success and f.jac is None and lin.diagnosis is not None
-    assert np.isfinite(f.covariance).all() and np.isfinite(f.sky.attitude_stderr_arcsec).all()
+    assert np.isfinite(f.covariance).all() and np.isfinite(f.details.attitude_stderr_arcsec).all()
     cv = cross_validate_images(sim.matches, RES, model_free(["q1"]), st, loss="cauchy", seed=1)
     assert cv.scheme == "k-fold by images" and cv.converged
 

@@ -318,7 +318,7 @@ def _run(args, out) -> int:
     if selection is None:
         # Held-out errors over the stars a robust fit does not flag (all, for least squares).
         inl = ~fit.flagged if fit.loss != "linear" else None
-        ref = None if fit.sky.refraction is None else fit.sky.refraction.as_start()
+        ref = None if fit.details.refraction is None else fit.details.refraction.as_start()
         cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
                                     refraction=ref, **opts)
               if matches.n_images >= 2 or splits_stars(1, opts["camera_model"]) else None)
@@ -508,7 +508,7 @@ def image_table(fit, cv) -> str:
     """One line per image: stars, flagged, RMS, held-out RMS, boresight (above
     :data:`TABLE_MAX_IMAGES` images only the :data:`TABLE_WORST` of largest RMS; the JSON
     lists every image)."""
-    sky, m = fit.sky, fit.data
+    sky, m = fit.details, fit.data
     ra, dec = sky.boresights()
     loio = cv.rms_by(m.image, m.n_images) if cv is not None else None
     held = "LOIO px" if cv is None or cv.scheme == "leave-one-image-out" else "CV px"

@@ -14,6 +14,7 @@ on unit-norm columns) get infinite stderr and a line in :attr:`CalibrationResult
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Mapping
 
@@ -139,8 +140,10 @@ class CalibrationResult:
         reproduces the result.
     diagnosis : Diagnosis or None
         The checks of :mod:`starcal.core.diagnosis` (None where the caller skipped them).
-    sky : SkyDetails or None
-        The night sky's own part (attitudes, per-image figures); None for the lab.
+    details : Details or None
+        The kind's own part (:class:`starcal.core.details.Details`: the night sky's
+        :class:`~starcal.sky.details.SkyDetails`, with the attitudes and per-image figures);
+        None where the kind has none (the lab).  ``sky`` is its former name.
     """
 
     method: str
@@ -184,7 +187,14 @@ class CalibrationResult:
     weight_source: str | None
     seed: int | None
     diagnosis: Any = field(default=None, repr=False)
-    sky: Any = field(default=None, repr=False)
+    details: Any = field(default=None, repr=False)
+
+    @property
+    def sky(self) -> Any:
+        """The former name of :attr:`details` (deprecated)."""
+        warnings.warn("CalibrationResult.sky is deprecated; use .details", DeprecationWarning,
+                      stacklevel=2)
+        return self.details
 
     def __post_init__(self) -> None:
         # Frozen all the way down: the mappings become read-only views and the arrays
@@ -280,15 +290,11 @@ class CalibrationResult:
             state = "converged, but NOT BELIEVABLE"
         noun = self.data.point_noun
         where = f"{self.n_points} {noun}s"
-        if self.sky is not None:
-            k = len(self.sky.image_names)
-            n_cam = self.parameters.n_free
-            extra = len(self.free_names) - n_cam
-            where += (f" in {k} images, {self.n_free} free parameters ({n_cam} intrinsic + "
-                      + (f"{extra} refraction + " if extra else "")
-                      + f"{self.n_free - len(self.free_names)} attitude)")
-        else:
-            where += f", {self.n_free} free parameters"
+        d = self.details
+        breakdown = d.parameter_breakdown(self) if d is not None else ""
+        if d is not None and d.where():
+            where += f" {d.where()}"
+        where += f", {self.n_free} free parameters" + (f" ({breakdown})" if breakdown else "")
         fl = np.asarray(self.flagged, dtype=bool)
         if fl.any() and not fl.all():  # a robust fit's outliers would dominate the headline
             where += (f"; RMS {rms(np.asarray(self.residuals)[~fl]):.5f} px over the "
@@ -395,7 +401,7 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
         loss=loss, loss_scale=None if loss == "linear" else loss_scale,
         flagged=flags.flagged, outlier_threshold=flags.threshold, robust_sigma_px=flags.sigma_px, outliers=assessment.outliers,
         weights=np.asarray(problem.weights, dtype=float), weight_source=weight_source, seed=seed,
-        sky=problem.details(x, nuisance_sd, resid, angles))
+        details=problem.details(x, nuisance_sd, resid, angles))
 
 
 def bic_of(weighted: Array, n_free: int, keep=None) -> float:

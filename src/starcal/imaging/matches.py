@@ -544,7 +544,7 @@ def _catalogue(solver: PS.Solver, fit: CalibrationResult, j: int, resolution: tu
                rec: ImageRecord) -> tuple[Array, Array, Array]:
     # The densest index's stars around image j's fitted boresight, out to the corners.
     # Row 2 of the attitude (sky to camera) is the boresight in the sky frame.
-    ra, dec = np.degrees(vector_to_radec(fit.sky.attitudes[j][2]))
+    ra, dec = np.degrees(vector_to_radec(fit.details.attitudes[j][2]))
     radius = MS.field_radius_deg(fit.params["f"], resolution, params=fit.parameters)
     return PS.query_catalogue(solver, float(ra), float(dec), radius,
                               Path(rec.solve.folder) / f"{PS.FIELD}-catalogue.fits")
@@ -572,7 +572,7 @@ def _new_stars(image: Image, have: _Stars, fit: CalibrationResult, j: int, cat, 
                resolution: tuple[int, int], method: str, number: int, xyls, sub) -> tuple[_Stars, dict]:
     """The catalogue stars of image ``j`` newly matched, measured and checked; and counts."""
     ra, dec, mag = cat
-    px, py = MS.project(fit.parameters, fit.sky.attitudes[j], ra, dec)
+    px, py = MS.project(fit.parameters, fit.details.attitudes[j], ra, dec)
     on = np.isfinite(px) & (px >= 0) & (px <= resolution[0] - 1) & (py >= 0) & (py <= resolution[1] - 1)
     cand = MS.match_catalogue(px, py, mag, det, resolution)
     # Not a star already matched: by catalogue position and by detection position.

@@ -30,7 +30,9 @@ and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS); ``poi
 (the 1σ angle between the true and the calibrated direction of a star on a grid over the
 detector, :mod:`starcal.core.pointing`: ``x_px``, ``y_px``, ``absolute_arcsec`` and
 ``relative_arcsec``, rows following ``y_px``, and the ``alignment`` the relative map uses).
-Night-sky files also hold ``attitudes`` (one rotation per image, with the image's
+A kind of problem adds its own blocks (its result's ``details``,
+:meth:`starcal.core.details.Details.json_entries`; this writer names no kind).  Night-sky files
+(:class:`starcal.sky.details.SkyDetails`) also hold ``attitudes`` (one rotation per image, with the image's
 ``time_utc`` where the matches gave times), ``attitude_convention`` and, after a model
 selection, ``model_selection``.  A night-sky file's parameters are f, u0, v0, q1, q2, p1, p2 in
 pixel units, with ``pixel_size_mm`` [1, 1]; its ``apparent_place`` block says what was
@@ -121,41 +123,15 @@ def fields_from_result(result, *, cv=None, selection=None) -> dict[str, Any]:
             "scheme": cv.scheme, "k": cv.k, "rms_px": cv.rms_px,
             "rms_inliers_px": cv.rms_inliers_px, "expected_rms_px": cv.expected_rms_px,
             "fold_rms_px": [float(v) for v in cv.fold_rms_px], "converged": bool(cv.converged)}
-    sky = result.sky
-    if sky is not None:
-        fit["model"] = list(result.free_names)
-        fit["n_images"] = len(sky.image_names)
-        extra["units"]["note"] = ("pixel units: the pixel size is unknown, so pixel_size_mm is "
-                                  "[1, 1] and f is in px")
-        from ..sky.apparent import apparent_place_json
-        from ..sky.problem import FRAMES, attitude_key
-
-        ra, dec = sky.boresights()
-        # Every scheme by images holds each image out once: its held-out RMS is per image.
-        loio = cv.rms_by(result.data.image, len(sky.image_names)) if cv is not None else None
-        key = attitude_key(sky.frame)
-        times = result.data.time_utc
-        extra["attitudes"] = [
-            {"image": name, **({} if times is None else {"time_utc": times[k]}),
-             "n_stars": int(sky.stars_per_image[k]),
-             key: sky.attitudes[k].tolist(),
-             "boresight_ra_deg": math.degrees(ra[k]), "boresight_dec_deg": math.degrees(dec[k]),
-             "stderr_arcsec": jsonable(sky.attitude_stderr_arcsec[k]),
-             "rms_px": float(sky.image_rms_px[k]), "rms_arcsec": float(sky.image_rms_arcsec[k]),
-             "held_out_rms_px": None if loio is None else jsonable(float(loio[k]))}
-            for k, name in enumerate(sky.image_names)]
-
-        s_of = "s_J2000" if sky.frame == "icrs" else "s"
-        if "refraction" in result.params:
-            # The fitted refraction acts on the star directions before the attitude.
-            s_of = (f"refract({s_of}), refract moving each star towards apparent_place.zenith "
-                    "by atan(R tan z) (apparent_place.model; R = "
-                    "apparent_place.refraction_constant_arcsec)")
-        extra["attitude_convention"] = (
-            f"V_sensor = R_sky_to_sensor @ {s_of}" if sky.frame == "icrs" else
-            f"V_sensor = R_frame_to_sensor @ {s_of}, s in {FRAMES[sky.frame]}") + (
-            "; sensor x along columns, y along rows, z the optical axis")
-        extra["apparent_place"] = apparent_place_json(result)
+    details = result.details
+    if details is not None:  # the kind's own blocks (starcal.core.details.Details)
+        fit_entries, top = details.json_entries(result, cv)
+        fit.update(jsonable(dict(fit_entries)))
+        top = dict(top)
+        note = top.pop("units_note", None)
+        if note:
+            extra["units"]["note"] = note
+        extra.update(jsonable(top))
     if selection is not None:
         extra["model_selection"] = {
             "chosen": selection.chosen, "by_bic": selection.by_bic,

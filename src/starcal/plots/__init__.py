@@ -4,4 +4,9 @@ atomically, in the format its file name's suffix names (PNG without one; see
 
 from .residuals import image_format, image_formats, residual_map, residual_maps, save_figure
 
-__all__ = ["image_format", "image_formats", "residual_map", "residual_maps", "save_figure"]
+#: The figures a kind's report sections name (:class:`starcal.core.details.Figure`): each is
+#: called as ``plot(path, **arguments)``.
+FIGURES = {"residual_map": residual_map, "residual_maps": residual_maps}
+
+__all__ = ["FIGURES", "image_format", "image_formats", "residual_map", "residual_maps",
+           "save_figure"]

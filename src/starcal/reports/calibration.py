@@ -3,8 +3,9 @@ self-contained HTML page for lab and night-sky calibrations alike.
 
 The page holds the parameter table with uncertainties, the correlation matrix (with a warning
 for pairs the data barely separate), the flagged outliers, the cross-validation, the residual
-map of all points (and, on the sky, of each image), the distortion field and, on the sky, the
-per-image table and the model-selection table, and the pointing-uncertainty map (the relative
+map of all points, the distortion field, the model-selection table, the kind's own sections
+(its result's ``details``, :meth:`starcal.core.details.Details.report_sections`: on the sky the
+per-image table and residual maps), and the pointing-uncertainty map (the relative
 1σ direction error as a heat map, the absolute figure beside it).  Images are embedded as base64 PNG, the style
 sheet is inline: the file needs nothing else, works offline and can be mailed around.  It is
 written atomically.
@@ -28,10 +29,6 @@ from ..model.parameters import DESCRIPTIONS
 
 #: |correlation| above which a pair is reported as nearly inseparable.
 CORRELATION_WARNING = 0.95
-
-#: Above this many images the report's image table lists the :data:`REPORT_WORST` of largest RMS.
-REPORT_MAX_IMAGES = 200
-REPORT_WORST = 50
 
 _CSS = """
 body { font-family: system-ui, sans-serif; max-width: 980px; margin: 2em auto; color: #222; }
@@ -93,21 +90,26 @@ def _table(rows: list[list[str]], head: list[str], *, table_id: str | None = Non
 
 def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
                 selection: Any = None, source: str | None = None,
-                solving: dict | None = None) -> str:
+                solving: dict | None = None, sections: list | None = None) -> str:
     """The HTML text of the report.
 
     Parameters
     ----------
     result : CalibrationResult
     images : dict
-        Data URIs of ``"residuals"``, ``"distortion"``, ``"pointing"`` (the heat map) and, on
-        the sky, ``"images"`` (the per-image residual maps); ``"pointing_map"``: the
-        :class:`~starcal.core.pointing.PointingMap` beside the heat map (optional).
+        Data URIs of ``"residuals"``, ``"distortion"``, ``"pointing"`` (the heat map) and of
+        the kind's figures under their element ids (:class:`starcal.core.details.Figure`);
+        ``"pointing_map"``: the :class:`~starcal.core.pointing.PointingMap` beside the heat
+        map (optional).
     title : str
     cv : CrossValidation, optional
     selection : starcal.sky.select.Selection, optional
     source : str, optional
         What the data were (a file name); default ``result.data.source``.
+    solving : dict, optional
+        ``ImagesResult.as_json()``: the "Plate solving" section.
+    sections : list of Section, optional
+        The kind's sections; default ``result.details.report_sections(result, cv)``.
     """
     e = html.escape
     data = result.data
@@ -126,8 +128,9 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         why = "; ".join(causes) if causes else result.message
         out.append(f"<p class=\"error\" id=\"not-believable\">The solver converged, but the "
                    f"calibration is not believable: {e(why)}. Do not use these parameters.</p>")
-    where = (f"{result.n_points} {noun}s in {len(result.sky.image_names)} images"
-             if result.sky is not None else f"{result.n_points} {noun}s")
+    details = result.details
+    where = f"{result.n_points} {noun}s" + (
+        f" {details.where()}" if details is not None and details.where() else "")
     out.append(f"<p id=\"summary\">Data: {e(source or data.source)} ({result.kind}). Method "
                f"<b>{e(result.method)}</b>, {state}; loss {e(result.loss)}"
                + (f" (scale {result.loss_scale:.4g} px)" if result.loss_scale else "")
@@ -222,38 +225,16 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
                         f"{p['rms_px']:.4f}"] for p in solving.get("passes", [])],
                       ["pass", "stars", "added", "flagged", "RMS px"], table_id="passes")
 
-    if result.sky is not None:
-        out.append("<h2>Images</h2>")
-        sky = result.sky
-        ra, dec = sky.boresights()
-        # Every scheme by images holds each image out once: its held-out RMS is per image.
-        loio = cv.rms_by(data.image, len(sky.image_names)) if cv is not None else None
-        flags = np.bincount(data.image[result.flagged], minlength=len(sky.image_names))
-        shown = np.arange(len(sky.image_names))
-        if len(shown) > REPORT_MAX_IMAGES:
-            # Thousands of rows help nobody: the images most worth a look, the rest in the JSON.
-            shown = np.argsort(-np.nan_to_num(sky.image_rms_px, nan=np.inf),
-                               kind="stable")[:REPORT_WORST]
-            out.append(f"<p>{len(sky.image_names)} images; the {REPORT_WORST} of largest RMS "
-                       f"are listed (median RMS {np.nanmedian(sky.image_rms_px):.4f} px; the "
-                       "calibration JSON lists every image).</p>")
-        rows = [[e(sky.image_names[k]), str(int(sky.stars_per_image[k])), str(int(flags[k])),
-                 f"{sky.image_rms_px[k]:.4f}", f"{sky.image_rms_arcsec[k]:.2f}",
-                 "—" if loio is None else _fmt(float(loio[k]), ".4f"),
-                 f"{math.degrees(ra[k]):.4f}", f"{math.degrees(dec[k]):.4f}"]
-                for k in shown]
-        out += _table(rows, ["image", "stars", "flagged", "RMS px", "RMS arcsec", "held-out px",
-                             "boresight RA deg", "Dec deg"], table_id="images")
-
     pm = images.get("pointing_map")
     if pm is not None:
         out += _pointing_section(pm, images.get("pointing"))
 
     out.append("<h2>Residual map</h2>")
     out.append(f"<img id=\"residual-map\" alt=\"residual map\" src=\"{images['residuals']}\">")
-    if "images" in images:
-        out.append(f"<img id=\"image-residual-maps\" alt=\"residual map of each image\" "
-                   f"src=\"{images['images']}\">")
+    if sections is None:  # the kind's own sections (starcal.core.details.Details)
+        sections = details.report_sections(result, cv) if details is not None else []
+    for section in sections:
+        out += _section(section, images)
     out.append("<h2>Distortion field</h2>")
     out.append("<p>Where the fitted lens distortion moves a star (arrows exaggerated; colour: "
                "magnitude).</p>")
@@ -261,6 +242,22 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
                f"src=\"{images['distortion']}\">")
     out.append("</body></html>")
     return "\n".join(out) + "\n"
+
+
+def _section(section, images: dict[str, Any]) -> list[str]:
+    # One kind's section (starcal.core.details.Section): its text, its table, its figures (the
+    # data URIs in ``images`` under each figure's element id; a figure not drawn is left out).
+    e = html.escape
+    out = [f"<h2>{e(section.title)}</h2>"]
+    out += [f"<p>{e(p)}</p>" for p in section.paragraphs]
+    if section.header:
+        out += _table([[e(c) for c in row] for row in section.rows], list(section.header),
+                      table_id=section.table_id or None)
+    for fig in section.figures:
+        uri = images.get(fig.element_id)
+        if uri is not None:
+            out.append(f"<img id=\"{e(fig.element_id)}\" alt=\"{e(fig.alt)}\" src=\"{uri}\">")
+    return out
 
 
 def _pointing_section(pmap, uri: str | None) -> list[str]:
@@ -311,7 +308,8 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
     from ..core.pointing import result_map
     from ..plots.distortion import distortion_field
     from ..plots.pointing import pointing_heat_map
-    from ..plots.residuals import residual_map, residual_maps
+    from ..plots import FIGURES
+    from ..plots.residuals import residual_map
 
     from ..core.checks import require_type
     from ..core.result import CalibrationResult
@@ -325,15 +323,15 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
         residual_map(pngs["residuals"], data.xy, result.residuals,
                      result.sensor.resolution_px,
                      title=f"Residuals, {result.method}" + (
-                         ", all images" if result.sky is not None else ""),
+                         result.details.residual_title() if result.details is not None else ""),
                      rms=result.rms_px, flagged=result.flagged)
         distortion_field(pngs["distortion"], result.parameters.as_dict(),
                          result.sensor.resolution_px)
-        if result.sky is not None:
-            pngs["images"] = Path(tmp) / "images.png"
-            residual_maps(pngs["images"], data.xy, result.residuals, data.image,
-                          list(result.sky.image_names), result.sensor.resolution_px,
-                          flagged=result.flagged)
+        sections = (result.details.report_sections(result, cv)
+                    if result.details is not None else [])
+        for fig in (f for sec in sections for f in sec.figures):
+            pngs[fig.element_id] = Path(tmp) / f"{fig.element_id}.png"
+            FIGURES[fig.plot](pngs[fig.element_id], **fig.arguments)
         try:
             pmap = result_map(result)
         except (ValueError, np.linalg.LinAlgError):  # a model not invertible over its detector
@@ -345,7 +343,7 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
         pictures: dict[str, Any] = {k: _png_data_uri(p) for k, p in pngs.items()}
         pictures["pointing_map"] = pmap
     write_text(path, render_html(result, pictures, title=title, cv=cv, selection=selection,
-                                 source=source, solving=images))
+                                 source=source, solving=images, sections=sections))
 
 
-__all__ = ["CORRELATION_WARNING", "REPORT_MAX_IMAGES", "REPORT_WORST", "render_html", "write_report"]
+__all__ = ["CORRELATION_WARNING", "render_html", "write_report"]

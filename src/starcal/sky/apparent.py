@@ -464,7 +464,7 @@ def apparent_place_json(result) -> dict:
     (RA and Dec with their stderr, deg, in the axes of the star directions: about the local
     sidereal time and the site's latitude), ``notes`` (warnings of the transforms).
     """
-    sky = result.sky
+    sky = result.details
     app = sky.apparent
     fitted = "refraction" in result.params
     if app is None:

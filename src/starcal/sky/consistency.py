@@ -105,7 +105,7 @@ def judge_images(result: CalibrationResult, resolution: tuple[int, int]) -> Cali
     success: status 7, as the runner marks a failed diagnosis); unchanged where none fails or the
     fit did not converge (its residuals are not judged)."""
     d = result.diagnosis
-    if result.sky is None or d is None or not d.judged or result.data.n_images < 2:
+    if result.details is None or d is None or not d.judged or result.data.n_images < 2:
         return result
     m = result.data
     names = m.names
@@ -113,7 +113,7 @@ def judge_images(result: CalibrationResult, resolution: tuple[int, int]) -> Cali
     n, f, p = flag_test(m.image, result.flagged, m.n_images)
     bad = inconsistent_images(result)
     mirrored, factor = mirrored_images(result, resolution)
-    med = float(np.median(result.sky.image_rms_px[np.setdiff1d(np.arange(m.n_images), bad)])) \
+    med = float(np.median(result.details.image_rms_px[np.setdiff1d(np.arange(m.n_images), bad)])) \
         if len(bad) < m.n_images else math.nan
     for k in bad:
         mirror = (f"; it looks mirrored: with its rows flipped its stars fit a pinhole "
@@ -123,7 +123,7 @@ def judge_images(result: CalibrationResult, resolution: tuple[int, int]) -> Cali
             f"image {names[k]!r}: {f[k]} of its {n[k]} stars are flagged (the other images "
             f"{int(f.sum() - f[k])} of {int(n.sum() - n[k])}; chance {p[k]:.1g}, Fisher's "
             f"exact test at a false-alarm rate of {IMAGE_FALSE_ALARM:g} per calibration), its "
-            f"RMS {result.sky.image_rms_px[k]:.4g} px against the others' median {med:.4g} px: "
+            f"RMS {result.details.image_rms_px[k]:.4g} px against the others' median {med:.4g} px: "
             "its stars do not fit the camera the other images agree on, so its attitude means "
             f"nothing{mirror}; remove the image (or fix it) and calibrate again")
     for k in np.setdiff1d(mirrored, bad):

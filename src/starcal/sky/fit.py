@@ -3,7 +3,7 @@
 :func:`fit_sky` is the front door (validate, initialise, solve through the runner);
 :func:`fit_from_start` runs one solve from given starting values (model selection and
 cross-validation reuse it); :func:`leave_one_image_out` is the cross-validated error of a model.
-Every fit is a :class:`~starcal.core.result.CalibrationResult` (``result.sky`` holds the
+Every fit is a :class:`~starcal.core.result.CalibrationResult` (``result.details`` holds the
 attitudes and per-image figures), made by the same runner as the lab's.
 
 Units: pixel units throughout (``Dx = Dy = 1``): f, u0, v0 in px, q1 in px⁻², q2 in px⁻⁴,
@@ -266,7 +266,7 @@ def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iter
     plain = fit_from_start(matches, resolution, free, start.f, start.R0, method=method,
                            seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
                            check=False, uncertainties=False, camera_model=camera_model)
-    R_fit = plain.sky.attitudes
+    R_fit = plain.details.attitudes
     cand = fibonacci_sphere(ZENITH_CANDIDATES)
     near = np.all(cand @ R_fit[:, 2, :].T > math.cos(math.radians(ZENITH_MAX_DEG)), axis=1)
     cand = cand[near] if near.any() else cand
@@ -402,7 +402,7 @@ def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed,
                              uncertainties=False, camera_model=camera_model)
         ok &= fit.converged
         test = np.flatnonzero(~sel_train)
-        trained = fit.sky.refraction
+        trained = fit.details.refraction
         resid[test] = predict_held_out(
             matches.images(held), fit.parameters, loss=fit.loss, loss_scale=fit.loss_scale,
             weights=None if w_all is None else w_all[test],
@@ -442,9 +442,9 @@ def _by_stars(matches, resolution, free, start, k, *, method, seed, loss, loss_s
                              check=False, uncertainties=False, camera_model=camera_model)
         ok &= fit.converged
         test = matches.subset(~train)
-        prob = SkyProblem(test, fit.parameters.with_free(()), fit.sky.attitudes,
-                          refraction=None if fit.sky.refraction is None
-                          else fit.sky.refraction.held())
+        prob = SkyProblem(test, fit.parameters.with_free(()), fit.details.attitudes,
+                          refraction=None if fit.details.refraction is None
+                          else fit.details.refraction.held())
         resid[held] = prob.pixel_residuals(prob.x0())
     inl = np.ones(n, dtype=bool) if inliers is None else np.asarray(inliers, bool)
     n_free = len(free) + (refraction.n_free if refraction is not None else 0) + 3

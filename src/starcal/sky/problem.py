@@ -48,6 +48,7 @@ from ..model.sensor import Sensor
 from ..solvers.schur import block_covariance
 from ._kernels import attitudes, sensor_directions, sky_rows, unit_rows
 from .data import SkyMatches, vector_to_radec
+from .details import FRAMES, SkyDetails, attitude_key  # noqa: F401 (FRAMES, attitude_key: public here too)
 from .pinhole import focal_from_pairs, pinhole_directions
 from .refraction import Refraction
 
@@ -67,72 +68,6 @@ UNITS_PX = dict(get_camera_model("brown").units)
 SKY_FREE = PINHOLE + DISTORTION
 #: The initial LM damping of a joint sky fit (:attr:`SkyProblem.lm_damping`).
 LM_DAMPING = 1e-6
-#: How results name each reference frame of the attitudes.
-FRAMES = {
-    "icrs": "ICRS (catalogue J2000 directions; no aberration or refraction applied)",
-    "gcrs": "GCRS (geocentric apparent directions: annual aberration and light deflection "
-            "applied, J2000 axes)",
-    "enu": "observed East-North-Up at each image's time and site (precession-nutation, "
-           "annual and diurnal aberration, refraction applied)",
-}
-
-
-
-def attitude_key(frame: str) -> str:
-    """The calibration file's key of an attitude mapping ``frame`` to the sensor."""
-    return "R_sky_to_sensor" if frame == "icrs" else "R_frame_to_sensor"
-
-
-@dataclass(frozen=True)
-class SkyDetails:
-    """The night sky's own part of a :class:`~starcal.core.result.CalibrationResult`.
-
-    Attributes
-    ----------
-    image_names : tuple of str, shape (K,)
-    stars_per_image : ndarray of int, shape (K,)
-    attitudes : ndarray, shape (K, 3, 3)
-        Rotations reference frame -> sensor of each image: ``V_sensor = R @ s``, sensor x
-        along columns, y along rows, z the optical axis; ``s`` in :attr:`frame`.
-    attitude_stderr_arcsec : ndarray, shape (K, 3)
-        Standard errors of the three small rotations about the sensor axes, arcsec.
-    image_rms_px, image_rms_arcsec : ndarray, shape (K,)
-        Reprojection RMS of each image, px, and the RMS angle of its stars, arcsec.
-    frame : str
-        The attitudes' reference frame: a key of :data:`FRAMES` (``"icrs"``, ``"gcrs"``,
-        ``"enu"``).
-    boresight_radec : ndarray, shape (K, 2), or None
-        ICRS right ascension and declination (rad) of each optical axis where the frame is not
-        ICRS (computed back through the apparent places) or a fitted refraction displaced the
-        stars (taken back through it); None: from the attitudes.
-    boresight_altaz : ndarray, shape (K, 2), or None
-        Observed altitude and azimuth (rad, azimuth from North through East) of each optical
-        axis, in the ``"enu"`` frame.
-    apparent : ApparentPlaces or None
-        What was applied to the catalogue positions (:mod:`.apparent`); None: nothing.
-    refraction : Refraction or None
-        The fitted refraction (``--refraction fit``), held: what predicts other images.
-    """
-
-    image_names: tuple[str, ...]
-    stars_per_image: np.ndarray
-    attitudes: Array
-    attitude_stderr_arcsec: Array
-    image_rms_px: Array
-    image_rms_arcsec: Array
-    frame: str = "icrs"
-    boresight_radec: Array | None = None
-    boresight_altaz: Array | None = None
-    apparent: Any = None
-    refraction: Refraction | None = None
-
-    def boresights(self) -> tuple[Array, Array]:
-        """ICRS RA and Dec (rad) of each image's optical axis (the sensor's +z), shape (K,) each."""
-        if self.boresight_radec is not None:
-            return self.boresight_radec[:, 0], self.boresight_radec[:, 1]
-        return vector_to_radec(self.attitudes[:, 2, :])
-
-
 class SkyProblem:
     """Star matches, intrinsics and one attitude per image: weighted residuals ``(x̂ − x) w``, px.
 
