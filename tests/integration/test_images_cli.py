@@ -155,6 +155,38 @@ def test_second_run_reads_the_cache_and_auto_says_what_it_chose(e2e, tmp_path):
 
 @needs_solver
 @needs_images
+def test_images_choose_among_camera_models(e2e, tmp_path):
+    # --camera-model auto on images: the passes run with Brown (a narrow field), then every
+    # registered model is fitted to the last pass's stars and the held-out error chooses.
+    from starcal.model.cameras import CAMERA_MODELS
+
+    out_json = tmp_path / "auto.json"
+    code, out, err = _cli(["calibrate-sky", "--images", IMAGES, "--fov-deg", "11.4",
+                           "--cache", e2e["cache"], "--camera-model", "auto", "--seed", "0",
+                           "-o", out_json])
+    assert code == 0, err
+    table = out.split("camera model selection")[1].split("chosen:")[0]
+    held = {ln.split()[0]: float(ln.split()[4]) for ln in table.splitlines()[2:] if ln.strip()}
+    assert set(held) == set(CAMERA_MODELS)
+    chosen = json.loads(out_json.read_text())["camera_model"]
+    # Measured: brown q1 0.1157 px (the one-model run's), kannala-brandt k1 0.1156, chosen.
+    assert held[chosen] <= min(held.values()) + 1e-4 and held[chosen] < 0.1160
+
+
+def test_the_passes_of_auto_use_a_model_that_holds_the_field():
+    from starcal.cli.sky import WIDE_FOV_DEG, passes_camera_model
+    from starcal.model.cameras import CAMERA_MODELS
+
+    widest = max(CAMERA_MODELS.values(), key=lambda m: m.max_field_rad).name
+    assert passes_camera_model("brown3", 150.0, 800) == "brown3"  # asked for: kept
+    assert passes_camera_model("auto", 11.4, None) == "brown"
+    assert passes_camera_model("auto", None, None) == "brown"
+    assert passes_camera_model("auto", None, 800) == widest == "kannala-brandt"
+    assert passes_camera_model("auto", WIDE_FOV_DEG + 1, None) == widest
+
+
+@needs_solver
+@needs_images
 def test_image_of_empty_sky_is_listed_and_skipped(e2e, tmp_path):
     from astropy.io import fits
 

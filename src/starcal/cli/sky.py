@@ -33,7 +33,7 @@ from ..model.sensor import parse_resolution
 from ..sky.fit import (LOIO_MAX_IMAGES, STAR_FOLDS, check_sky_data, cross_validate_images,
                        cross_validation_scheme, fit_sky, model_free, splits_stars)
 from ..sky.init import initialise
-from ..model.cameras import CAMERA_MODELS, describe_models
+from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, describe_models
 from ..sky.select import CANDIDATES, select_camera_model, select_model
 from ..sky.views import check_distinct_views
 from ..solvers import describe, get_method, sky_methods
@@ -99,8 +99,8 @@ def add_parser(sub) -> None:
     p.add_argument("--camera-model", default="brown", metavar="NAME",
                    choices=["auto", "list", *CAMERA_MODELS],
                    help="lens model: " + ", ".join(CAMERA_MODELS) + " (default brown); auto "
-                   "chooses among them and their distortion terms by the held-out error; "
-                   "list prints each model's parameters")
+                   "chooses among them and their distortion terms by the held-out error (with "
+                   "--images on the last pass's stars); list prints each model's parameters")
     p.add_argument("--model", default="auto", metavar="TERMS",
                    choices=["auto", *dict.fromkeys(c for m in CAMERA_MODELS.values()
                                                    for c in m.candidates)],
@@ -220,10 +220,6 @@ def _run(args, out) -> int:
             raise InputError(f"--model {args.model} is not a choice of the {lacking[0]} camera "
                              "model; its choices are "
                              + ", ".join(CAMERA_MODELS[lacking[0]].candidates))
-    if args.images and len(models) > 1:
-        raise InputError("--images takes one --camera-model (the passes between solving and "
-                         "the fit need one); choose it, or write the matches (--write-matches) "
-                         "and give them with --camera-model auto")
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     # Option mistakes now, not after every image is solved.
@@ -432,7 +428,7 @@ def _from_images(args, paths, cache, resolution):
     args.seed = seed  # the same seed for the fits that follow
     bar = ProgressBar(noun="images solved")
     # The fits between passes: the model asked for, else the richest (the choice comes after).
-    model = CAMERA_MODELS[args.camera_model]
+    model = CAMERA_MODELS[passes_camera_model(args.camera_model, args.fov_deg, args.solve_crop)]
     working = model_free(model.candidates["full" if args.model == "auto" else args.model],
                          camera_model=model.name)
     res = matches_from_images(paths, fov_deg=args.fov_deg, cache_dir=cache,
@@ -469,6 +465,27 @@ def _from_images(args, paths, cache, resolution):
         warn(f"image {r.name} skipped: {r.note}")
     print()
     return res
+
+
+#: ``--fov-deg`` beyond which ``--images --camera-model auto`` runs its passes with the widest
+#: registered model (a fisheye's field; a pinhole's distortion runs away there).
+WIDE_FOV_DEG = 100.0
+
+
+def passes_camera_model(camera_model: str, fov_deg: float | None,
+                        solve_crop: int | None) -> str:
+    """The camera model of the fits between the passes of ``--images``.
+
+    The one asked for; with ``auto``, the default (Brown) for a narrow field and the
+    registered model of the widest valid field for a fisheye's (``--solve-crop``, or
+    ``--fov-deg`` beyond :data:`WIDE_FOV_DEG`).  The choice among every model comes after, on
+    the last pass's stars.
+    """
+    if camera_model != "auto":
+        return camera_model
+    if solve_crop is not None or (fov_deg is not None and fov_deg > WIDE_FOV_DEG):
+        return max(CAMERA_MODELS.values(), key=lambda m: m.max_field_rad).name
+    return DEFAULT_CAMERA_MODEL
 
 
 def solve_table(res) -> str:
