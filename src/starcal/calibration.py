@@ -310,7 +310,7 @@ class Calibration:
         return str(self.fit.get("kind") or ("lab" if self.has_installation else "sky"))
 
     @classmethod
-    def from_result(cls, result, *, cv=None, selection=None) -> Calibration:
+    def from_result(cls, result, *, cv=None, selection=None, pointing=None) -> Calibration:
         """The calibration a :class:`~starcal.core.result.CalibrationResult` found (lab or sky).
 
         See :func:`starcal.io.calibration_json.fields_from_result`.
@@ -319,7 +319,8 @@ class Calibration:
         from .core.result import CalibrationResult
 
         require_type(result, CalibrationResult, "Calibration.from_result(result)")
-        return cls(**calibration_json.fields_from_result(result, cv=cv, selection=selection))
+        return cls(**calibration_json.fields_from_result(result, cv=cv, selection=selection,
+                                                         pointing=pointing))
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of the file."""

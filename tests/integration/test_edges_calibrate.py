@@ -19,7 +19,7 @@ def _no_fit(monkeypatch):
     def fit(*a, **k):
         raise AssertionError("the fit ran before the bad input was reported")
 
-    monkeypatch.setattr(calibrate_cli, "calibrate", fit)
+    monkeypatch.setattr(calibrate_cli, "calibrate_lab", fit)
 
 
 @pytest.mark.parametrize("free", ["", " ", ",", " , ,"])

@@ -25,10 +25,11 @@ LAYERS = {
     "io": 5,
     "calibration": 6,
     "compare": 7, "imaging": 7, "experiments": 7,
-    "plots": 8,
-    "reports": 9,
-    "cli": 10,
-    "__main__": 11, "__init__": 11,
+    "workflows": 8,
+    "plots": 9,
+    "reports": 10,
+    "cli": 11,
+    "__main__": 12, "__init__": 12,
 }
 #: Siblings that may import each other's modules (none today).
 ALLOWED_SIDEWAYS: set[tuple[str, str]] = set()

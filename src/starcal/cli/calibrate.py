@@ -18,12 +18,11 @@ from ..core.diagnosis import NOISE_FALSE_ALARM
 from ..core.robust import FALSE_ALARM_RATE, LOSSES
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
-from ..lab.fit import calibrate, stated_noise
-from ..metrics import statistical_floor
 from ..model.cameras import CAMERA_MODELS, get_camera_model
 from ..model.parameters import DEFAULT_FREE, EXTRINSIC, INSTALLATION, PARAMETER_NAMES, Parameters
-from ..solvers import METHODS, describe, get_method
+from ..solvers import METHODS, describe
 from ..solvers.lm import LOOSE_FTOL as LM_LOOSE_FTOL
+from ..workflows.lab import calibrate_lab
 from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
                       check_sensor_options, data_to_stdout, is_stdout, noise_option, nonneg_int,
                       positive_float, sensor_and_parameters, warn, write_output)
@@ -92,9 +91,6 @@ def _run(args, out) -> int:
     params = camera_parameters(args, sensor, params)
     truth = load_truth(args.truth, sensor, params.camera_model) if args.truth else None
     data = read_lab_csv(args.data)
-    if args.cv is not None and not 2 <= args.cv <= len(data):
-        raise InputError(f"--cv {args.cv}: K must be from 2 to {len(data)} (the number of "
-                         "positions)")
     free = None if args.free is None else [s.strip() for s in args.free.split(",")]
     if free is not None and not any(free):
         free = []  # nothing named: refused below as "no parameter is free"
@@ -105,33 +101,20 @@ def _run(args, out) -> int:
         twice = sorted({n for n in free if free.count(n) > 1})
         if twice:
             raise InputError(f"--free {args.free!r}: names {twice[0]!r} twice")
-    # --ftol is LM's stopping rule: the method's record says where its LM takes it.
-    options = get_method(args.method).with_lm_options(
-        {}, {"ftol": args.ftol} if args.ftol is not None else {})
-    res = calibrate(data, args.method, sensor=sensor, parameters=params, free=free,
-                    seed=args.seed, options=options, loss=args.loss, loss_scale=args.loss_scale,
-                    noise_px=args.noise)
-    cv = None
-    if args.cv is not None:
-        from ..lab.validation import cross_validate
-
-        cv = cross_validate(data, args.cv, args.method, seed=res.seed, full=res,
-                            sensor=sensor, parameters=params, free=free, options=options,
-                            loss=args.loss, loss_scale=res.loss_scale)
+    outcome = calibrate_lab(data, args.method, sensor=sensor, parameters=params, free=free,
+                            seed=args.seed, ftol=args.ftol, loss=args.loss,
+                            loss_scale=args.loss_scale, noise_px=args.noise, cv_folds=args.cv)
+    res, cv = outcome.result, outcome.cv
     print(res.table(truth))
     print()
     print(res.summary())
-    if args.noise is not None:
-        # The same σ per position as the diagnosis's χ² test: σ/√n_frames where frames are
-        # counted (a mean of 30 frames is √30 less noisy than --noise).
-        noise = stated_noise(data, args.noise)
-        fl = statistical_floor(noise.rms_sigma_px, res.n_points, res.n_free)
-        print(f"statistical floor at σ = {noise.label}: {fl:.5f} px; RMS / floor = "
-              f"{res.rms_px / fl:.4f}")
-        test = res.diagnosis.noise_test if res.diagnosis is not None else None
-        if test is not None:
-            print(f"noise test: {test.describe()}")
-    print_pointing(res)
+    if outcome.floor is not None:
+        fl = outcome.floor
+        print(f"statistical floor at σ = {fl.label}: {fl.floor_px:.5f} px; RMS / floor = "
+              f"{fl.ratio:.4f}")
+        if fl.test is not None:
+            print(f"noise test: {fl.test.describe()}")
+    print(outcome.pointing.summary())
     if res.loss != "linear":
         print(f"loss {res.loss}, scale {res.loss_scale:.4g} px")
     print_outliers(res)
@@ -139,13 +122,10 @@ def _run(args, out) -> int:
         print(cv.summary())
     for a, b, c in res.strongly_correlated():
         print(f"note: {a} and {b} are strongly correlated ({c:+.3f}); the data barely separate them")
-    for w in res.warnings:
+    # After the fit, not before: an input error must stay the only line on stderr.
+    for w in (*res.warnings, *outcome.warnings):
         warn(w)
-    if args.ftol is not None and args.ftol > LOOSE_FTOL:
-        # After the fit, not before: an input error must stay the only line on stderr.
-        warn(f"--ftol {args.ftol:g} is loose: the fit may stop short of the least-squares "
-             f"optimum (use <= {LOOSE_FTOL:g}; MODEL.md §7)")
-    write_outputs(res, args, out, cv=cv)
+    write_outputs(outcome, args, out)
     return exit_code(res, cv)
 
 
@@ -198,17 +178,6 @@ def load_truth(path, sensor, camera_model: str = "brown") -> dict[str, float]:
     return cal.parameters
 
 
-def print_pointing(res) -> None:
-    """The pointing-uncertainty line of a fit (lab or sky): median and worst relative value,
-    absolute range (:mod:`starcal.core.pointing`)."""
-    from ..core.pointing import result_map
-
-    try:
-        print(result_map(res).summary())
-    except (ValueError, np.linalg.LinAlgError) as e:
-        print(f"pointing uncertainty: not computed ({e})")
-
-
 def print_outliers(res) -> None:
     """List the flagged points of a fit (lab or sky) on stdout."""
     noun = res.data.point_noun
@@ -230,15 +199,14 @@ def check_plot(args) -> None:
         image_format(args.plot, "--plot")
 
 
-def write_outputs(res, args, out, *, cv=None, selection=None, images=None) -> None:
-    """The files a calibration command writes: ``-o`` JSON (``-``: the data stream ``out``),
-    ``--plot`` figure, ``--report`` HTML; ``images`` (``ImagesResult.as_json()``, from
-    ``calibrate-sky --images``) goes into both as the record of how the stars were found."""
+def write_outputs(outcome, args, out) -> None:
+    """The files a calibration command writes from its
+    :class:`~starcal.workflows.CalibrationOutcome`: ``-o`` JSON (``-``: the data stream
+    ``out``), ``--plot`` figure, ``--report`` HTML; from ``calibrate-sky --images`` both hold
+    the record of how the stars were found."""
+    res = outcome.result
     if args.output:
-        cal = Calibration.from_result(res, cv=cv, selection=selection)
-        if images is not None:
-            cal.extra["images"] = images
-        write_output(args.output, cal.to_json(), out)
+        write_output(args.output, outcome.calibration.to_json(), out)
         if not is_stdout(args.output):
             print(f"wrote {args.output}")
     if args.plot:
@@ -250,5 +218,7 @@ def write_outputs(res, args, out, *, cv=None, selection=None, images=None) -> No
     if args.report:
         from ..reports.calibration import write_report
 
-        write_report(args.report, res, cv=cv, selection=selection, images=images)
+        write_report(args.report, res, cv=outcome.cv, selection=outcome.selection,
+                     images=None if outcome.images is None else outcome.images.as_json(),
+                     pointing=outcome.pointing)
         print(f"wrote {args.report}")

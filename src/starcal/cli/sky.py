@@ -40,7 +40,8 @@ from ..solvers import describe, get_method, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
                       finite_float, make_folder, nonneg_int, positive_float, positive_int, warn,
                       write_output)
-from .calibrate import check_plot, exit_code, print_outliers, print_pointing, write_outputs
+from ..workflows.outcome import CalibrationOutcome
+from .calibrate import check_plot, exit_code, print_outliers, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
 DEFAULT_LOSS = "cauchy"
@@ -339,14 +340,14 @@ def _run(args, out) -> int:
                  f"{LOIO_MAX_IMAGES} images)"))
     if args.refraction == "fit":
         print(refraction_comparison(matches, resolution, fit, cv, start, opts))
-    print_pointing(fit)
+    outcome = CalibrationOutcome(fit, cv, selection, images=images)
+    print(outcome.pointing.summary())
     print()
     print(image_table(fit, cv))
     print_outliers(fit)
     for w in fit.warnings:
         warn(w)
-    write_outputs(fit, args, out, cv=cv, selection=selection,
-                  images=None if images is None else images.as_json())
+    write_outputs(outcome, args, out)
     if args.write_matches:
         write_output(args.write_matches, matches_text(fit, images), out)
         if not is_stdout(args.write_matches):

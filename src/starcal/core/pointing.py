@@ -480,6 +480,37 @@ def result_map(result, n_long: int = GRID_NODES) -> PointingMap:
                         result.sensor.resolution_px, n_long=n_long)
 
 
+@dataclass(frozen=True)
+class PointingOutcome:
+    """The pointing map of a result, computed once for every face that shows it, or why not.
+
+    Attributes
+    ----------
+    map : PointingMap or None
+        None where the model cannot be inverted over its detector (a wrecked fit: the
+        diagnosis says why) or the covariance is singular.
+    reason : str
+        Why there is no map; empty where there is one.
+    """
+
+    map: PointingMap | None
+    reason: str = ""
+
+    def summary(self) -> str:
+        """The console line: the map's :meth:`PointingMap.summary`, or why there is none."""
+        if self.map is None:
+            return f"pointing uncertainty: not computed ({self.reason})"
+        return self.map.summary()
+
+
+def result_pointing(result, n_long: int = GRID_NODES) -> PointingOutcome:
+    """:func:`result_map`, with the reason instead of the exception where there is no map."""
+    try:
+        return PointingOutcome(result_map(result, n_long))
+    except (ValueError, np.linalg.LinAlgError) as e:
+        return PointingOutcome(None, str(e))
+
+
 def covariance_from_file(correlation: ArrayLike, stderr: Sequence[float | None]) -> Array:
     """The covariance a calibration file implies: ``ρ_ij σ_i σ_j``.
 
@@ -544,4 +575,4 @@ __all__ = ["ALIGNMENT_CELLS", "ALIGNMENT_TEXT", "GRID_NODES", "PointingMap", "al
            "angle_sigma", "angles_between", "covariance_from_file", "direction_jacobian",
            "intrinsic_columns", "map_grid", "marginal_covariance", "operators",
            "pointing_errors", "pointing_map", "pointing_sigma", "remove_rotation",
-           "result_map"]
+           "PointingOutcome", "result_map", "result_pointing"]

@@ -75,7 +75,7 @@ def _noise_test(test) -> dict[str, Any] | None:
             "lower": test.lower, "upper": test.upper, "false_alarm_rate": NOISE_FALSE_ALARM}
 
 
-def fields_from_result(result, *, cv=None, selection=None) -> dict[str, Any]:
+def fields_from_result(result, *, cv=None, selection=None, pointing=None) -> dict[str, Any]:
     """The fields of the :class:`~starcal.calibration.Calibration` a
     :class:`~starcal.core.result.CalibrationResult` found, lab or sky, with its cross-validation
     and model selection where given: the keyword arguments of its constructor (this format
@@ -84,7 +84,9 @@ def fields_from_result(result, *, cv=None, selection=None) -> dict[str, Any]:
     ``fit`` records the seed of the method's random numbers (``seed``), so that the fit can be
     repeated, and the residual scale: ``sigma_px`` (px; per frame when positions are weighted by
     their frame counts) or ``residual_scale`` (dimensionless, about 1 when the given σ are
-    right) for a fit weighted by σ; ``weights`` says which.
+    right) for a fit weighted by σ; ``weights`` says which.  ``pointing``: the result's
+    :class:`~starcal.core.pointing.PointingOutcome` where the caller has it (computed here
+    otherwise).
     """
     from ..core.robust import FALSE_ALARM_RATE
 
@@ -115,7 +117,8 @@ def fields_from_result(result, *, cv=None, selection=None) -> dict[str, Any]:
         "outliers": {"threshold_robust_sigma": result.outlier_threshold,
                      "false_alarm_rate": FALSE_ALARM_RATE,
                      "flagged": [jsonable(dataclasses.asdict(o)) for o in result.outliers]}}
-    pointing = _pointing_of(result)
+    pointing = _pointing_of(result) if pointing is None else (
+        None if pointing.map is None else pointing.map.to_json())
     if pointing is not None:
         extra["pointing_uncertainty"] = pointing
     if cv is not None:

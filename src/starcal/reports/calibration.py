@@ -290,7 +290,7 @@ def _pointing_section(pmap, uri: str | None) -> list[str]:
 
 def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: Any = None,
                  title: str | None = None, source: str | None = None,
-                 images: dict | None = None) -> None:
+                 images: dict | None = None, pointing: Any = None) -> None:
     """Write the self-contained HTML report of a calibration (lab or sky), atomically.
 
     Parameters
@@ -304,8 +304,10 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
         ``ImagesResult.as_json()`` of ``calibrate-sky --images``: a "Plate solving" section
         (every image given, solved or why not, its stars at each step; the centroid method;
         each pass).
+    pointing : PointingOutcome, optional
+        The result's pointing map where the caller has it (computed here otherwise).
     """
-    from ..core.pointing import result_map
+    from ..core.pointing import result_pointing
     from ..plots.distortion import distortion_field
     from ..plots.pointing import pointing_heat_map
     from ..plots import FIGURES
@@ -332,10 +334,8 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
         for fig in (f for sec in sections for f in sec.figures):
             pngs[fig.element_id] = Path(tmp) / f"{fig.element_id}.png"
             FIGURES[fig.plot](pngs[fig.element_id], **fig.arguments)
-        try:
-            pmap = result_map(result)
-        except (ValueError, np.linalg.LinAlgError):  # a model not invertible over its detector
-            pmap = None
+        # None: a model not invertible over its detector.
+        pmap = (pointing if pointing is not None else result_pointing(result)).map
         if pmap is not None and pmap.finite:
             pngs["pointing"] = Path(tmp) / "pointing.png"
             pointing_heat_map(pngs["pointing"], pmap, result.sensor.resolution_px,

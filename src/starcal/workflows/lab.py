@@ -1,0 +1,82 @@
+"""The ``calibrate`` command's work: a turntable calibration with its checks, held-out error,
+statistical floor and pointing map, computed once."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from ..core.checks import require_type
+from ..errors import InputError
+from ..lab.data import LabData
+from ..lab.fit import calibrate, stated_noise
+from ..metrics import statistical_floor
+from ..model.parameters import Parameters
+from ..model.sensor import Sensor
+from ..solvers import get_method
+from ..solvers.lm import LOOSE_FTOL
+from .outcome import CalibrationOutcome, NoiseFloor
+
+
+def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = None,
+                  parameters: Parameters | None = None, free: Sequence[str] | None = None,
+                  seed: int | None = None, ftol: float | None = None, loss: str = "linear",
+                  loss_scale: float | None = None, noise_px: float | None = None,
+                  cv_folds: int | None = None) -> CalibrationOutcome:
+    """Calibrate from turntable data, with everything the faces show.
+
+    Parameters
+    ----------
+    data : LabData
+    method : str
+        A key of :data:`starcal.solvers.METHODS`.
+    sensor, parameters, free, seed, loss, loss_scale, noise_px
+        As for :func:`starcal.lab.fit.calibrate`.
+    ftol : float, optional
+        LM's stopping rule, given where the method's record says its LM takes it; looser than
+        :data:`~starcal.solvers.lm.LOOSE_FTOL` adds a warning.
+    cv_folds : int, optional
+        K of a K-fold cross-validation (2 to the number of positions).
+
+    Returns
+    -------
+    CalibrationOutcome
+        With ``floor`` where ``noise_px`` is given.
+
+    Raises
+    ------
+    InputError
+        A robust ``loss_scale`` with the linear loss; ``cv_folds`` out of range; what
+        :func:`~starcal.lab.fit.calibrate` refuses.
+    """
+    require_type(data, LabData, "calibrate_lab(data)")
+    if loss_scale is not None and loss == "linear":
+        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    if cv_folds is not None and not 2 <= cv_folds <= len(data):
+        raise InputError(f"--cv {cv_folds}: K must be from 2 to {len(data)} (the number of "
+                         "positions)")
+    options = get_method(method).with_lm_options({}, {"ftol": ftol} if ftol is not None else {})
+    res = calibrate(data, method, sensor=sensor, parameters=parameters, free=free, seed=seed,
+                    options=options, loss=loss, loss_scale=loss_scale, noise_px=noise_px)
+    cv = None
+    if cv_folds is not None:
+        from ..lab.validation import cross_validate
+
+        cv = cross_validate(data, cv_folds, method, seed=res.seed, full=res, sensor=sensor,
+                            parameters=parameters, free=free, options=options, loss=loss,
+                            loss_scale=res.loss_scale)
+    floor = None
+    if noise_px is not None:
+        # The same σ per position as the diagnosis's χ² test: σ/√n_frames where frames are
+        # counted (a mean of 30 frames is √30 less noisy than the stated noise).
+        noise = stated_noise(data, noise_px)
+        fl = statistical_floor(noise.rms_sigma_px, res.n_points, res.n_free)
+        floor = NoiseFloor(noise.label, fl, res.rms_px / fl,
+                           res.diagnosis.noise_test if res.diagnosis is not None else None)
+    warnings = ()
+    if ftol is not None and ftol > LOOSE_FTOL:
+        warnings = (f"--ftol {ftol:g} is loose: the fit may stop short of the least-squares "
+                    f"optimum (use <= {LOOSE_FTOL:g}; MODEL.md §7)",)
+    return CalibrationOutcome(res, cv, floor=floor, warnings=warnings)
+
+
+__all__ = ["calibrate_lab"]
