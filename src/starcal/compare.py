@@ -18,6 +18,7 @@ from .errors import InputError
 from .lab.data import LabData
 from .lab.fit import calibrate, stated_noise
 from .metrics import statistical_floor
+from .model.cameras import get_camera_model
 from .model.parameters import Parameters
 from .model.sensor import Sensor
 from .solvers import METHODS as _RECORDS
@@ -103,7 +104,8 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
     methods : iterable of str
         Keys of :data:`starcal.solvers.METHODS`; default all of them, in its order.
     sensor, parameters, free, weights
-        As for :func:`starcal.lab.fit.calibrate`; the same for every method.
+        As for :func:`starcal.lab.fit.calibrate`; the same for every method.  ``parameters``
+        name the camera model (:meth:`Parameters.for_lab_camera`); every method must take it.
     seed : int or None
         The same seed for every randomised method.
     noise_px : float, optional
@@ -125,6 +127,11 @@ def compare(data: LabData, methods: Iterable[str] = METHODS, *, sensor: Sensor |
                          f"{', '.join(_RECORDS)}")
     if not methods:
         raise InputError("no method to compare")
+    model = get_camera_model(getattr(parameters, "camera_model", None))
+    refused = [m for m in methods if not model.accepts_method(m)]
+    if refused:
+        raise InputError(f"method {refused[0]!r} does not take the {model.name} camera model; "
+                         f"it takes {', '.join(model.methods)}")
     if noise_px is not None and not (math.isfinite(noise_px) and noise_px > 0):
         raise InputError(f"noise must be a positive number of px, got {noise_px!r}")
     options = dict(options or {})

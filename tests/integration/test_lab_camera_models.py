@@ -232,3 +232,19 @@ def test_plan_refuses_a_brown3_calibration(brown3_fit, tmp_path, capsys):
                               tmp_path / "pl.csv"], capsys)
     assert code == 2 and "plan takes the brown model's" in err
     assert err.strip().count("\n") == 0
+
+
+def test_compare_takes_a_camera_model(brown3_session, capsys):
+    # Every method that takes brown3 (li and two-step do not), on the same data; the LM-ending
+    # ones reach the floor the stated noise sets (woa without LM does not claim convergence).
+    code, out, err = run_cli(["compare", brown3_session / "b3.csv", "--camera-model", "brown3",
+                              "--methods", "lm,woa-lm", "--noise", str(SIGMA)], capsys)
+    assert code == 0, err
+    rows = {ln.split()[0]: ln.split() for ln in out.splitlines()[2:4]}
+    assert set(rows) == {"lm", "woa-lm"}
+    for r in rows.values():  # RMS / floor within 4 standard deviations of 1
+        assert abs(float(r[2]) - 1) < RMS_RATIO_TOL and r[-1] == "yes"
+    code, _, err = run_cli(["compare", brown3_session / "b3.csv", "--camera-model", "brown3",
+                            "--methods", "lm,li"], capsys)
+    assert code == 2 and err.strip().count("\n") == 0
+    assert "li does not take the brown3 camera model" in err
