@@ -84,3 +84,47 @@ def test_calibrate_sky_computes_the_pointing_map_once(tmp_path, monkeypatch):
     code = main(["calibrate-sky", str(m), "--model", "q1", "-o", str(tmp_path / "c.json"),
                  "--report", str(tmp_path / "r.html")])
     assert code == 0 and calls[0] == 1
+
+
+def test_calibrate_sky_checks_the_data_once(tmp_path, monkeypatch):
+    # --camera-model auto fits every term set of every model, with CV: one check of the data
+    # (the richest candidate's), where each fit checked again before.
+    import starcal.sky.fit as sky_fit
+    import starcal.sky.select as sky_select
+    import starcal.workflows.sky as wf_sky
+    from starcal.sky.simulate import simulate_sky
+    from starcal.workflows import calibrate_sky
+
+    calls = []
+    real = sky_fit.check_sky_data
+
+    def counted(m, res, n):
+        calls.append(n)
+        return real(m, res, n)
+
+    for mod in (sky_fit, sky_select, wf_sky):
+        monkeypatch.setattr(mod, "check_sky_data", counted)
+    sim = simulate_sky(3, 20, 0.1, seed=5)
+    out = calibrate_sky(sim.matches, (1024, 768), camera_model="auto", seed=2)
+    assert out.camera_model_table is not None and out.selection is not None
+    from starcal.model.cameras import CAMERA_MODELS
+    from starcal.sky.fit import model_free
+
+    richest = max(len(model_free(d, camera_model=m)) for m in CAMERA_MODELS
+                  for d in CAMERA_MODELS[m].candidates.values())
+    assert calls == [richest] == [8]  # brown3's full set: f, u0, v0, q1, q2, q3, p1, p2
+    assert out.pointing.map is not None
+
+
+def test_the_sky_workflow_refuses_bad_options_before_any_work():
+    from starcal.sky.simulate import simulate_sky
+    from starcal.workflows import calibrate_sky
+
+    sim = simulate_sky(3, 20, 0.1, seed=5)
+    for kwargs, words in (({"camera_model": "pinhole"}, "expected auto or one of"),
+                          ({"terms": "k1", "camera_model": "brown"}, "not a choice of the brown"),
+                          ({"loss_scale": 0.2}, "--loss-scale needs a robust --loss"),
+                          ({"loss": "cauchy", "method": "woa"}, "cannot take the cauchy loss"),
+                          ({"refraction": "yes"}, "expected 'fit' or none")):
+        with pytest.raises(InputError, match=words):
+            calibrate_sky(sim.matches, (1024, 768), **kwargs)

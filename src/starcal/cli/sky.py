@@ -30,17 +30,15 @@ from ..io.corr import SUFFIX, read_corr_files
 from ..io.matches_csv import format_matches_csv, read_matches_csv
 from ..metrics import ARCSEC_PER_RAD
 from ..model.sensor import parse_resolution
-from ..sky.fit import (LOIO_MAX_IMAGES, STAR_FOLDS, check_sky_data, cross_validate_images,
-                       cross_validation_scheme, fit_sky, model_free, splits_stars)
-from ..sky.init import initialise
 from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, describe_models
-from ..sky.select import CANDIDATES, select_camera_model, select_model
-from ..sky.views import check_distinct_views
-from ..solvers import describe, get_method, sky_methods
+from ..sky.fit import (LOIO_MAX_IMAGES, STAR_FOLDS, cross_validation_scheme, model_free,
+                       splits_stars)
+from ..sky.select import CANDIDATES
+from ..solvers import describe, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
                       finite_float, make_folder, nonneg_int, positive_float, positive_int, warn,
                       write_output)
-from ..workflows.outcome import CalibrationOutcome
+from ..workflows.sky import calibrate_sky, check_options
 from .calibrate import check_plot, exit_code, print_outliers, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
@@ -214,25 +212,12 @@ def _run(args, out) -> int:
     if args.camera_model == "list":
         print(describe_models())
         return 0
-    models = list(CAMERA_MODELS) if args.camera_model == "auto" else [args.camera_model]
-    if args.model != "auto":
-        lacking = [m for m in models if args.model not in CAMERA_MODELS[m].candidates]
-        if lacking:
-            raise InputError(f"--model {args.model} is not a choice of the {lacking[0]} camera "
-                             "model; its choices are "
-                             + ", ".join(CAMERA_MODELS[lacking[0]].candidates))
-    if args.loss_scale is not None and args.loss == "linear":
-        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     # Option mistakes now, not after every image is solved.
-    if args.loss != "linear" and not get_method(args.method).takes_robust_loss:
-        raise InputError(f"--method {args.method} cannot take the {args.loss} loss (only methods "
-                         "that end in LM do); add --loss linear")
     if args.fov_deg is not None and not args.fov_deg < 179:
         raise InputError(f"--fov-deg {args.fov_deg:g}: expected a field of view in (0, 179) deg")
     site, weather = site_and_weather(args)
-    if site is not None and args.refraction == "fit":
-        raise InputError("--refraction fit is for data without times or site; with --site "
-                         "(and the images' times) refraction comes from the weather")
+    check_options(args.camera_model, args.model, method=args.method, loss=args.loss,
+                  loss_scale=args.loss_scale, refraction=args.refraction, site=site)
     if args.images and args.data:
         raise InputError(f"{args.data[0]}: give either matches (a CSV or .corr files) or "
                          "--images, not both")
@@ -263,62 +248,28 @@ def _run(args, out) -> int:
         check_outputs(input_files(args.data), outputs, stdout=("-o", "--write-matches"))
         check_plot(args)
         matches = read_matches(args.data, resolution)
-    if resolution is None:
-        if matches.resolution_px is None:
+        if resolution is None and matches.resolution_px is None:
             raise InputError(f"{args.data[0]}: the file gives no image size; pass "
                              "--resolution WxH")
-        resolution = matches.resolution_px
-    n_intr = max(len(model_free(d, camera_model=m)) for m in models
-                 for d in CAMERA_MODELS[m].candidates.values()) if args.model == "auto" \
-        else max(len(model_free(CAMERA_MODELS[m].candidates[args.model], camera_model=m))
-                 for m in models)
-    check_sky_data(matches, resolution, n_intr)
-    check_distinct_views(matches, resolution)  # in the catalogue's frame, before apparent places
-    matches = _apparent(matches, site, weather, args.refraction)
-    seed = resolve_seed(args.seed)
-    for m in models:
-        if not CAMERA_MODELS[m].accepts_method(args.method):
-            raise InputError(f"--method {args.method} does not take the {m} camera model; it "
-                             f"takes {', '.join(CAMERA_MODELS[m].methods)}")
-    opts = dict(method=args.method, seed=seed, loss=args.loss, loss_scale=args.loss_scale)
-    selection = None
-    if len(models) > 1:
-        starts = {m: initialise(matches, resolution, args.fov_deg, seed=seed, camera_model=m)
-                  for m in models}
-        cands = None if args.model == "auto" else {args.model: None}
-        selection, table = select_camera_model(matches, resolution, starts, cands,
-                                               refraction=args.refraction, **opts)
-        fit, cv = selection.best.fit, selection.best.cv
-        start = starts[fit.parameters.camera_model]
-        print(f"camera model selection ({_cv_words(matches.n_images)}; each model's own "
-              "choice of terms):")
-        print(table)
+    outcome = calibrate_sky(matches, resolution, camera_model=args.camera_model,
+                            terms=args.model, fov_deg=args.fov_deg, site=site, weather=weather,
+                            refraction=args.refraction, method=args.method,
+                            seed=resolve_seed(args.seed), loss=args.loss,
+                            loss_scale=args.loss_scale, images=images)
+    fit, cv, selection = outcome.result, outcome.cv, outcome.selection
+    print_apparent(outcome)
+    if outcome.camera_model_table is not None:
+        print(f"camera model selection ({_cv_words(outcome.matches.n_images)}; each model's "
+              "own choice of terms):")
+        print(outcome.camera_model_table)
         print(f"chosen: {fit.parameters.camera_model} {selection.chosen} ({selection.rule})")
         print()
-    elif args.model == "auto":
-        start = initialise(matches, resolution, args.fov_deg, seed=seed, camera_model=models[0])
-        selection = select_model(matches, resolution, start=start, refraction=args.refraction,
-                                 camera_model=models[0], **opts)
-        fit, cv = selection.best.fit, selection.best.cv
-        print(f"model selection ({_cv_words(matches.n_images, models[0])}; dBIC: BIC minus "
-              "the least):")
+    elif selection is not None:
+        words = _cv_words(outcome.matches.n_images, fit.parameters.camera_model)
+        print(f"model selection ({words}; dBIC: BIC minus the least):")
         print(selection.table())
         print(f"chosen: {selection.chosen} ({selection.rule}); BIC prefers {selection.by_bic}")
         print()
-    else:
-        start = initialise(matches, resolution, args.fov_deg, seed=seed, camera_model=models[0])
-        opts["camera_model"] = models[0]
-        free = model_free(CAMERA_MODELS[models[0]].candidates[args.model],
-                          camera_model=models[0])
-        fit = fit_sky(matches, resolution, free, start=start, refraction=args.refraction, **opts)
-    opts["camera_model"] = fit.parameters.camera_model
-    if selection is None:
-        # Held-out errors over the stars a robust fit does not flag (all, for least squares).
-        inl = ~fit.flagged if fit.loss != "linear" else None
-        ref = None if fit.details.refraction is None else fit.details.refraction.as_start()
-        cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
-                                    refraction=ref, **opts)
-              if matches.n_images >= 2 or splits_stars(1, opts["camera_model"]) else None)
     print(fit.table())
     print()
     print(fit.summary())
@@ -338,9 +289,8 @@ def _run(args, out) -> int:
                  if cv.scheme == "k-fold by stars" else
                  f" (cross-validation: {cv.k}-fold by images, since there are more than "
                  f"{LOIO_MAX_IMAGES} images)"))
-    if args.refraction == "fit":
-        print(refraction_comparison(matches, resolution, fit, cv, start, opts))
-    outcome = CalibrationOutcome(fit, cv, selection, images=images)
+    if outcome.refraction_check is not None:
+        print(refraction_comparison(outcome))
     print(outcome.pointing.summary())
     print()
     print(image_table(fit, cv))
@@ -355,39 +305,32 @@ def _run(args, out) -> int:
     return exit_code(fit, cv)
 
 
-def _apparent(matches, site, weather, refraction):
-    """The matches with the apparent places their times and the site allow; prints what was
-    applied (or that nothing was) and warns of the transforms' notes."""
-    from ..sky.apparent import apparent_places
-
-    m = apparent_places(matches, site, weather)
-    app = m.apparent
+def print_apparent(outcome) -> None:
+    """What was applied to the catalogue places (or that nothing was), and the transforms'
+    notes as warnings."""
+    app = outcome.apparent
     if app is not None:
         print(app.describe())
         for n in app.notes:
             warn(n)
-    elif refraction == "fit":
+    elif outcome.refraction == "fit":
         print("apparent places: refraction fitted (--refraction fit); aberration not corrected "
               "(give a time_utc column for the annual aberration)")
     else:
         print("apparent places: refraction and aberration were not corrected (no time_utc "
               "column); give the images' times and --site LAT,LON for apparent places, or "
               "--refraction fit")
-    if app is not None and refraction == "fit":
+    if app is not None and outcome.refraction == "fit":
         print("refraction: fitted (--refraction fit), with the zenith")
-    return m
 
 
-def refraction_comparison(matches, resolution, fit, cv, start, opts) -> str:
+def refraction_comparison(outcome) -> str:
     """The fitted refraction beside the same model fitted without it: R, the zenith, the change
     in f (in the plain fit's stderr) and both held-out errors."""
     from ..sky.apparent import Weather
 
-    free = tuple(n for n in fit.free_names if n in model_free(("q1", "q2", "p1", "p2")))
-    plain = fit_sky(matches, resolution, free, start=start, **opts)
-    inl = cv.inliers if cv is not None else None
-    cvp = (cross_validate_images(matches, resolution, free, start, inliers=inl, **opts)
-           if cv is not None else None)
+    fit, cv = outcome.result, outcome.cv
+    plain, cvp = outcome.refraction_check.plain, outcome.refraction_check.plain_cv
     p, se = fit.params, fit.stderr
     std = Weather().refraction_constants_arcsec()[0]
     lines = [f"refraction constant {p['refraction']:.1f} ± {se['refraction']:.1f} arcsec (the "

@@ -166,7 +166,7 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
             options: Mapping[str, Any] | None = None, start: SkyStart | None = None,
             loss: str = "linear", loss_scale: float | None = None,
             weights=None, refraction: Refraction | str | None = None,
-            camera_model: str | None = None) -> CalibrationResult:
+            camera_model: str | None = None, check_data: bool = True) -> CalibrationResult:
     """Calibrate from night-sky matches: validate, initialise (see :mod:`.init`), solve.
 
     Parameters
@@ -199,6 +199,9 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
     camera_model : str, optional
         A :data:`starcal.model.cameras.CAMERA_MODELS` name (default ``"brown"``); ``free``
         then names its parameters.
+    check_data : bool
+        False where the caller has run :func:`check_sky_data` on these matches for at least
+        as many free intrinsics (a model selection, a workflow: the data are checked once).
 
     Raises
     ------
@@ -215,7 +218,8 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
     if not model.accepts_method(method):
         raise InputError(f"method {method!r} does not take the {model.name} camera model; "
                          f"it takes {', '.join(model.methods)}")
-    check_sky_data(matches, resolution, len(free))
+    if check_data:
+        check_sky_data(matches, resolution, len(free))
     seed = resolve_seed(seed)
     start = start or initialise(matches, resolution, fov_deg, seed=seed,
                                 camera_model=model.name)

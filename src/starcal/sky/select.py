@@ -135,7 +135,7 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
                  method: str = "lm", seed: int | None = None, loss: str = "linear",
                  loss_scale: float | None = None, weights=None,
                  refraction: Refraction | str | None = None,
-                 camera_model: str | None = None) -> Selection:
+                 camera_model: str | None = None, check_data: bool = True) -> Selection:
     """Fit every candidate model, cross-validate it by images, and choose.
 
     Parameters
@@ -160,6 +160,10 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
         :func:`~starcal.sky.fit.find_refraction` with the richest candidate).
     camera_model : str, optional
         The camera model every candidate is of (default ``"brown"``).
+    check_data : bool
+        False where the caller has checked the matches (:func:`~starcal.sky.fit.
+        check_sky_data`) for the richest candidate; else they are checked here, once for
+        every candidate.
 
     Returns
     -------
@@ -169,7 +173,8 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     model = get_camera_model(camera_model)
     candidates = model.candidates if candidates is None else candidates
     frees = {name: model_free(d, camera_model=model.name) for name, d in candidates.items()}
-    check_sky_data(matches, resolution, max(len(f) for f in frees.values()))
+    if check_data:
+        check_sky_data(matches, resolution, max(len(f) for f in frees.values()))
     seed = resolve_seed(seed)
     start = start or initialise(matches, resolution, fov_deg, seed=seed,
                                 camera_model=model.name)
@@ -178,7 +183,8 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     richest = max(frees, key=lambda n: len(frees[n]))
     if isinstance(refraction, str):
         refraction = find_refraction(matches, resolution, frees[richest], start, **opts)
-    fits = {name: fit_sky(matches, resolution, free, start=start, refraction=refraction, **opts)
+    fits = {name: fit_sky(matches, resolution, free, start=start, refraction=refraction,
+                          check_data=False, **opts)
             for name, free in frees.items()}
     if loss == "linear":
         inliers = np.ones(len(matches), dtype=bool)

@@ -9,9 +9,12 @@ the image pipeline; the faces (:mod:`starcal.cli`, :mod:`starcal.reports`,
 
 - :mod:`.outcome`: :class:`CalibrationOutcome`, what every calibration command returns.
 - :mod:`.lab`: :func:`calibrate_lab`, the ``calibrate`` command's work.
+- :mod:`.sky`: :func:`calibrate_sky`, the ``calibrate-sky`` command's (from matches of files or
+  of images), returning a :class:`SkyOutcome`.
 """
 
 from .lab import calibrate_lab
 from .outcome import CalibrationOutcome, NoiseFloor
+from .sky import SkyOutcome, calibrate_sky
 
-__all__ = ["CalibrationOutcome", "NoiseFloor", "calibrate_lab"]
+__all__ = ["CalibrationOutcome", "NoiseFloor", "SkyOutcome", "calibrate_lab", "calibrate_sky"]

@@ -1,0 +1,226 @@
+"""The ``calibrate-sky`` command's work: from star matches (of files or of images) to one
+calibration, with the data checked once, one start per camera model, the model selection, the
+held-out error, the refraction comparison and the pointing map, computed once."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+
+from ..core.checks import require_type, resolve_seed
+from ..errors import InputError
+from ..model.cameras import CAMERA_MODELS
+from ..sky.data import SkyMatches
+from ..sky.fit import (check_sky_data, cross_validate_images, fit_sky, model_free,
+                       splits_stars)
+from ..sky.init import initialise
+from ..sky.select import select_camera_model, select_model
+from ..sky.views import check_distinct_views
+from ..solvers import get_method
+from .outcome import CalibrationOutcome
+
+
+@dataclass(frozen=True)
+class RefractionCheck:
+    """A fitted refraction beside the same camera model fitted without it.
+
+    Attributes
+    ----------
+    plain : CalibrationResult
+        The fit without refraction.
+    plain_cv : CrossValidation or None
+        Its held-out error over the same stars.
+    """
+
+    plain: Any
+    plain_cv: Any = None
+
+
+@dataclass(frozen=True)
+class SkyOutcome(CalibrationOutcome):
+    """:class:`CalibrationOutcome` of the night sky, with what its console shows besides.
+
+    Attributes
+    ----------
+    matches : SkyMatches
+        The matches fitted: apparent places applied where the times and the site allow.
+    start : SkyStart
+        The chosen camera model's start.
+    apparent : ApparentPlaces or None
+        What was applied to the catalogue places (``matches.apparent``).
+    refraction : str or None
+        ``"fit"`` where the refraction was fitted with the intrinsics.
+    camera_model_table : str or None
+        One line per camera model (``camera_model="auto"``).
+    refraction_check : RefractionCheck or None
+        With ``refraction="fit"``.
+    """
+
+    matches: Any = None
+    start: Any = None
+    apparent: Any = None
+    refraction: str | None = None
+    camera_model_table: str | None = None
+    refraction_check: RefractionCheck | None = None
+
+
+def check_options(camera_model: str | None = "brown", terms: str = "auto", *,
+                  method: str = "lm", loss: str = "linear", loss_scale: float | None = None,
+                  refraction: str | None = None, site: Any = None) -> list[str]:
+    """Refuse options no sky fit can take, before any work (a command calls it before it
+    solves images); return the camera models to compare.
+
+    Returns
+    -------
+    list of str
+        Every registered model for ``camera_model="auto"``, else the one named.
+
+    Raises
+    ------
+    InputError
+        An unknown camera model; ``terms`` not a choice of each model; a ``loss_scale``
+        without a robust loss; a robust loss with a method that does not end in LM; a
+        method that does not take a model; ``refraction`` other than "fit"; a fitted
+        refraction with a site (the weather gives it).
+    """
+    models = list(CAMERA_MODELS) if camera_model == "auto" else [camera_model or "brown"]
+    unknown = [m for m in models if m not in CAMERA_MODELS]
+    if unknown:
+        raise InputError(f"--camera-model {unknown[0]}: expected auto or one of "
+                         + ", ".join(CAMERA_MODELS))
+    if terms != "auto":
+        lacking = [m for m in models if terms not in CAMERA_MODELS[m].candidates]
+        if lacking:
+            raise InputError(f"--model {terms} is not a choice of the {lacking[0]} camera "
+                             "model; its choices are "
+                             + ", ".join(CAMERA_MODELS[lacking[0]].candidates))
+    if loss_scale is not None and loss == "linear":
+        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    if loss != "linear" and not get_method(method).takes_robust_loss:
+        raise InputError(f"--method {method} cannot take the {loss} loss (only methods that "
+                         "end in LM do); add --loss linear")
+    for m in models:
+        if not CAMERA_MODELS[m].accepts_method(method):
+            raise InputError(f"--method {method} does not take the {m} camera model; it "
+                             f"takes {', '.join(CAMERA_MODELS[m].methods)}")
+    if refraction is not None and refraction != "fit":
+        raise InputError(f"refraction {refraction!r}: expected 'fit' or none")
+    if site is not None and refraction == "fit":
+        raise InputError("--refraction fit is for data without times or site; with --site "
+                         "(and the images' times) refraction comes from the weather")
+    return models
+
+
+def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None, *,
+                  camera_model: str | None = "brown", terms: str = "auto",
+                  fov_deg: float | None = None, site: Any = None, weather: Any = None,
+                  refraction: str | None = None, method: str = "lm", seed: int | None = None,
+                  loss: str = "linear", loss_scale: float | None = None,
+                  images: Any = None) -> SkyOutcome:
+    """Calibrate from night-sky matches, with everything the faces show.
+
+    Parameters
+    ----------
+    matches : SkyMatches
+        In the catalogue's frame (ICRS); the apparent places are applied here.
+    resolution : (int, int), optional
+        Detector (width, height), px; default the matches' own.
+    camera_model : str
+        A registered camera model, or ``"auto"``: each model's own selection, then the model
+        of the least held-out error.
+    terms : str
+        The distortion terms (a candidate name of the model: ``"q1"``, ``"k1k2"``), or
+        ``"auto"``: chosen by the held-out error.
+    fov_deg : float, optional
+        Rough horizontal field of view, deg, for the start.
+    site, weather : Site, Weather, optional
+        Apparent places where the matches have times (:func:`starcal.sky.apparent.
+        apparent_places`).
+    refraction : "fit", optional
+        Fit the refraction constant and zenith with the intrinsics.
+    method, seed, loss, loss_scale
+        As for :func:`starcal.sky.fit.fit_sky`; the seed is drawn once where None.
+    images : ImagesResult, optional
+        How the matches were found (``calibrate-sky --images``), kept in the outcome.
+
+    Returns
+    -------
+    SkyOutcome
+
+    Raises
+    ------
+    InputError
+        What :func:`check_options` refuses; matches no fit can use
+        (:func:`~starcal.sky.fit.check_sky_data`, checked once for the richest candidate);
+        one view under two names; no image size.
+    """
+    from ..sky.apparent import apparent_places
+
+    require_type(matches, SkyMatches, "calibrate_sky(matches)")
+    models = check_options(camera_model, terms, method=method, loss=loss,
+                           loss_scale=loss_scale, refraction=refraction, site=site)
+    if resolution is None:
+        if matches.resolution_px is None:
+            raise InputError(f"{matches.source}: the file gives no image size; pass "
+                             "--resolution WxH")
+        resolution = matches.resolution_px
+    # Checked once, for the richest candidate of every model compared.
+    n_intr = max(len(model_free(d, camera_model=m)) for m in models
+                 for name, d in CAMERA_MODELS[m].candidates.items()
+                 if terms in ("auto", name))
+    check_sky_data(matches, resolution, n_intr)
+    check_distinct_views(matches, resolution)  # in the catalogue's frame, before apparent places
+    matches = apparent_places(matches, site, weather)
+    seed = resolve_seed(seed)
+    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, check_data=False)
+    selection = table = None
+    if len(models) > 1:
+        starts = {m: initialise(matches, resolution, fov_deg, seed=seed, camera_model=m)
+                  for m in models}
+        cands = None if terms == "auto" else {terms: None}
+        selection, table = select_camera_model(matches, resolution, starts, cands,
+                                               refraction=refraction, **opts)
+        fit, cv = selection.best.fit, selection.best.cv
+        start = starts[fit.parameters.camera_model]
+    else:
+        model = models[0]
+        start = initialise(matches, resolution, fov_deg, seed=seed, camera_model=model)
+        if terms == "auto":
+            selection = select_model(matches, resolution, start=start, refraction=refraction,
+                                     camera_model=model, **opts)
+            fit, cv = selection.best.fit, selection.best.cv
+        else:
+            free = model_free(CAMERA_MODELS[model].candidates[terms], camera_model=model)
+            fit = fit_sky(matches, resolution, free, start=start, refraction=refraction,
+                          camera_model=model, **opts)
+            # Held-out errors over the stars a robust fit does not flag (all, for least
+            # squares).
+            inl = ~fit.flagged if fit.loss != "linear" else None
+            ref = None if fit.details.refraction is None else fit.details.refraction.as_start()
+            cv_opts = {k: v for k, v in opts.items() if k != "check_data"}
+            cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
+                                        refraction=ref, camera_model=model, **cv_opts)
+                  if matches.n_images >= 2 or splits_stars(1, model) else None)
+    check = None
+    if refraction == "fit":
+        check = _without_refraction(matches, resolution, fit, cv, start, opts)
+    return SkyOutcome(fit, cv, selection, images=images, matches=matches, start=start,
+                      apparent=matches.apparent, refraction=refraction,
+                      camera_model_table=table, refraction_check=check)
+
+
+def _without_refraction(matches, resolution, fit, cv, start, opts) -> RefractionCheck:
+    # The same camera model and terms, no refraction, held out over the same stars.
+    model = fit.parameters.camera_model
+    terms = CAMERA_MODELS[model].names
+    free = tuple(n for n in fit.free_names if n in terms)
+    plain = fit_sky(matches, resolution, free, start=start, camera_model=model, **opts)
+    cv_opts = {k: v for k, v in opts.items() if k != "check_data"}
+    plain_cv = (cross_validate_images(matches, resolution, free, start,
+                                      inliers=cv.inliers, camera_model=model, **cv_opts)
+                if cv is not None else None)
+    return RefractionCheck(plain, plain_cv)
+
+
+__all__ = ["RefractionCheck", "SkyOutcome", "calibrate_sky", "check_options"]
