@@ -1,5 +1,6 @@
 """Image readers: every format keeps its bit depth exactly, colour becomes Rec. 709 luminance,
-saturated pixels are marked, and a bad file is one InputError naming it."""
+saturated pixels are marked, and a bad file is one InputError naming it; image times from FITS
+headers and EXIF tags (mid-exposure, time scales, zones), junk naming the file and keyword."""
 
 from __future__ import annotations
 
@@ -7,7 +8,8 @@ import numpy as np
 import pytest
 
 from starcal.errors import InputError
-from starcal.io.images import LUMINANCE_WEIGHTS, image_stem, read_image, write_solver_fits
+from starcal.io.images import (LUMINANCE_WEIGHTS, check_utc_offset, fits_time, image_stem,
+                               read_image, write_solver_fits)
 
 
 @pytest.fixture
@@ -107,3 +109,181 @@ def test_too_small_and_missing(tmp_path):
 def test_image_stem():
     assert image_stem("/a/b/x.fits.gz") == "x"
     assert image_stem("IMG_1.TIFF") == "IMG_1"
+
+
+# -- image times ------------------------------------------------------------------------------
+def _fits_with(tmp_path, name="t.fits", **keys):
+    """A small FITS image whose primary header holds ``keys`` (DATE_OBS -> DATE-OBS)."""
+    from astropy.io import fits
+
+    hdu = fits.PrimaryHDU(np.full((20, 20), 100, np.uint16))
+    for k, v in keys.items():
+        hdu.header[k.replace("_", "-")] = v
+    hdu.writeto(tmp_path / name)
+    return tmp_path / name
+
+
+def test_fits_date_obs_is_the_start_so_half_the_exposure_is_added(tmp_path):
+    im = read_image(_fits_with(tmp_path, DATE_OBS="2015-11-08T05:14:54.25", EXPTIME=25.0))
+    assert im.time_utc == "2015-11-08T05:15:06.750000"
+    assert im.time_note == "DATE-OBS + EXPTIME/2 (mid-exposure)"
+    # EXPOSURE is the other common name; no exposure time: the start as it is.
+    assert fits_time({"DATE-OBS": "2015-11-08T05:14:54", "EXPOSURE": 4}, "f")[0] == \
+        "2015-11-08T05:14:56.000000"
+    assert fits_time({"DATE-OBS": "2015-11-08T05:14:54"}, "f") == \
+        ("2015-11-08T05:14:54.000000", "DATE-OBS")
+
+
+def test_fits_date_alone_takes_its_time_of_day_from_time_obs(tmp_path):
+    # The UMD all-sky camera's form: DATE-OBS '2015-11-08', TIME-OBS '05:14:54', EXPTIME 25.
+    im = read_image(_fits_with(tmp_path, DATE_OBS="2015-11-08", TIME_OBS="05:14:54",
+                               EXPTIME=25.0))
+    assert im.time_utc == "2015-11-08T05:15:06.500000"
+    assert im.time_note == "DATE-OBS + TIME-OBS + EXPTIME/2 (mid-exposure)"
+    assert fits_time({"DATE-OBS": "2015-11-08", "UTC-OBS": "05:14:54"}, "f") == \
+        ("2015-11-08T05:14:54.000000", "DATE-OBS + UTC-OBS")
+    # A date without a time of day is no time: not used, and the note says why.
+    t, note = fits_time({"DATE-OBS": "2015-11-08", "EXPTIME": 25.0}, "f")
+    assert t is None and "without a time of day" in note
+    assert fits_time({"OBJECT": "allsky"}, "f") == (None, "")
+
+
+def test_fits_date_avg_wins_and_is_mid_exposure(tmp_path):
+    im = read_image(_fits_with(tmp_path, DATE_AVG="2015-11-08T05:15:00", EXPTIME=25.0,
+                               DATE_OBS="2015-11-08T05:14:00"))
+    assert im.time_utc == "2015-11-08T05:15:00.000000" and im.time_note == "DATE-AVG"
+    assert fits_time({"MJD-AVG": 57334.25, "EXPTIME": 25.0, "DATE-OBS": "2015-11-08T01:00:00"},
+                     "f") == ("2015-11-08T06:00:00.000000", "MJD-AVG")
+
+
+def test_fits_mjd_obs(tmp_path):
+    im = read_image(_fits_with(tmp_path, MJD_OBS=57334.25, EXPTIME=10.0))
+    assert im.time_utc == "2015-11-08T06:00:05.000000"  # MJD 57334 is 2015-11-08
+    assert im.time_note == "MJD-OBS + EXPTIME/2 (mid-exposure)"
+
+
+def test_fits_timesys_tt_is_converted_to_utc(tmp_path):
+    # TT - UTC = 32.184 s + 36 leap seconds (TAI - UTC from 2015-07-01 to 2016-12-31).
+    im = read_image(_fits_with(tmp_path, DATE_OBS="2015-11-08T05:15:00", TIMESYS="TT"))
+    assert im.time_utc == "2015-11-08T05:13:51.816000"
+    assert im.time_note == "DATE-OBS + TIMESYS TT"
+    assert fits_time({"DATE-OBS": "2015-11-08T05:15:00", "TIMESYS": "tai "}, "f")[0] == \
+        "2015-11-08T05:14:24.000000"
+    assert fits_time({"DATE-OBS": "2015-11-08T05:15:00", "TIMESYS": "UTC"}, "f")[0] == \
+        "2015-11-08T05:15:00.000000"
+
+
+def test_utc_offset_applies_to_fits_clock_times_without_timesys_only():
+    h = {"DATE-OBS": "2015-11-08", "TIME-OBS": "05:14:54", "EXPTIME": 25.0}
+    t, note = fits_time(h, "f", -5.0)  # a clock on EST (UTC-5)
+    assert t == "2015-11-08T10:15:06.500000"
+    assert note == "DATE-OBS + TIME-OBS + clock UTC-5 h (--utc-offset) + EXPTIME/2 (mid-exposure)"
+    t, note = fits_time({**h, "TIMESYS": "UTC"}, "f", -5.0)  # the header says its scale
+    assert t == "2015-11-08T05:15:06.500000" and "not applied (TIMESYS UTC" in note
+    t, note = fits_time({"MJD-OBS": 57334.25}, "f", 2.0)  # an MJD is no clock reading
+    assert t == "2015-11-08T06:00:00.000000" and "not applied to an MJD" in note
+
+
+@pytest.mark.parametrize("keys, words", [
+    ({"DATE-OBS": "08/11/15"}, ["DATE-OBS", "'08/11/15'", "ISO 8601"]),
+    ({"DATE-OBS": "2015-13-08T05:14:54"}, ["DATE-OBS", "2015-13-08"]),
+    ({"DATE-OBS": "2015-11-08", "TIME-OBS": "25:61:00"}, ["TIME-OBS", "25:61:00"]),
+    ({"DATE-OBS": "2015-11-08", "TIME-OBS": 5.25}, ["TIME-OBS", "time of day"]),
+    ({"DATE-AVG": "soon"}, ["DATE-AVG", "'soon'"]),
+    ({"MJD-OBS": "57334"}, ["MJD-OBS", "modified Julian date"]),
+    ({"MJD-OBS": True}, ["MJD-OBS"]),
+    ({"DATE-OBS": "2015-11-08T05:14:54", "EXPTIME": "25 s"}, ["EXPTIME", "exposure time"]),
+    ({"DATE-OBS": "2015-11-08T05:14:54", "EXPTIME": -1.0}, ["EXPTIME", ">= 0"]),
+    ({"DATE-OBS": "2015-11-08T05:14:54", "TIMESYS": "LOCAL"}, ["TIMESYS", "'LOCAL'"]),
+])
+def test_fits_junk_times_are_one_input_error_naming_file_and_keyword(keys, words, tmp_path):
+    p = _fits_with(tmp_path, **{k.replace("-", "_"): v for k, v in keys.items()})
+    with pytest.raises(InputError) as e:
+        read_image(p)
+    assert str(e.value).startswith(f"{p}: ")
+    for w in words:
+        assert w in str(e.value)
+
+
+def _with_exif(path, **tags):
+    """Write a small 8-bit image with EXIF ``tags`` (by Pillow's names) in its Exif IFD."""
+    from PIL import ExifTags, Image as PILImage
+
+    exif = PILImage.Exif()
+    ifd = exif.get_ifd(ExifTags.IFD.Exif)
+    for name, value in tags.items():
+        ifd[getattr(ExifTags.Base, name)] = value
+    # Pillow writes an Exif object into a JPEG, its bytes into a PNG or TIFF.
+    PILImage.fromarray(np.full((20, 20), 90, np.uint8)).save(
+        path, exif=exif if path.suffix == ".jpg" else exif.tobytes())
+    return path
+
+
+@pytest.mark.parametrize("suffix", [".jpg", ".png", ".tiff"])
+def test_exif_time_with_its_offset(suffix, tmp_path):
+    p = _with_exif(tmp_path / f"e{suffix}", DateTimeOriginal="2019:07:29 22:47:26",
+                   SubsecTimeOriginal="25", OffsetTimeOriginal="+02:00")
+    im = read_image(p)
+    assert im.time_utc == "2019-07-29T20:47:26.250000"
+    assert im.time_note == ("EXIF DateTimeOriginal + SubSecTimeOriginal + OffsetTimeOriginal "
+                            "+02:00")
+    # OffsetTimeOriginal says the zone: a stated offset does not override it.
+    assert read_image(p, utc_offset_h=5.0).time_utc == "2019-07-29T20:47:26.250000"
+
+
+def test_exif_time_without_a_zone_needs_a_stated_offset(tmp_path):
+    p = _with_exif(tmp_path / "e.jpg", DateTimeOriginal="2019:07:29 22:47:26")
+    im = read_image(p)
+    assert im.time_utc is None  # a camera clock's reading in an unknown zone
+    assert "no zone" in im.time_note and "--utc-offset" in im.time_note
+    im = read_image(p, utc_offset_h=2.0)
+    assert im.time_utc == "2019-07-29T20:47:26.000000"
+    assert im.time_note == "EXIF DateTimeOriginal + clock UTC+2 h (--utc-offset)"
+    assert read_image(p, utc_offset_h=-3.5).time_utc == "2019-07-30T02:17:26.000000"
+    # An image without EXIF, and a zeroed (unknown) time: no time, nothing to say.
+    from PIL import Image as PILImage
+
+    PILImage.fromarray(np.full((20, 20), 90, np.uint8)).save(tmp_path / "plain.png")
+    assert (read_image(tmp_path / "plain.png").time_utc, read_image(tmp_path / "plain.png")
+            .time_note) == (None, "")
+    z = _with_exif(tmp_path / "z.jpg", DateTimeOriginal="0000:00:00 00:00:00")
+    assert read_image(z, utc_offset_h=2.0).time_utc is None
+
+
+@pytest.mark.parametrize("tags, words", [
+    (dict(DateTimeOriginal="29.07.2019 22:47"), ["DateTimeOriginal", "YYYY:MM:DD HH:MM:SS"]),
+    (dict(DateTimeOriginal="2019:02:30 22:47:26", OffsetTimeOriginal="+02:00"),
+     ["DateTimeOriginal", "not a real date"]),
+    (dict(DateTimeOriginal="2019:07:29 22:47:26", OffsetTimeOriginal="CEST"),
+     ["OffsetTimeOriginal", "'CEST'"]),
+    (dict(DateTimeOriginal="2019:07:29 22:47:26", OffsetTimeOriginal="+25:00"),
+     ["OffsetTimeOriginal", "'+25:00'"]),
+    (dict(DateTimeOriginal="2019:07:29 22:47:26", SubsecTimeOriginal="2.5",
+          OffsetTimeOriginal="+02:00"), ["SubSecTimeOriginal", "'2.5'"]),
+])
+def test_exif_junk_times_are_one_input_error_naming_file_and_tag(tags, words, tmp_path):
+    p = _with_exif(tmp_path / "e.jpg", **tags)
+    with pytest.raises(InputError) as e:
+        read_image(p)
+    assert str(e.value).startswith(f"{p}: EXIF ")
+    for w in words:
+        assert w in str(e.value)
+
+
+@pytest.mark.parametrize("hours", [14.5, -15.0, float("nan"), float("inf"), True, "2"])
+def test_a_utc_offset_beyond_the_zones_is_refused(hours, tmp_path):
+    p = _with_exif(tmp_path / "e.jpg", DateTimeOriginal="2019:07:29 22:47:26")
+    with pytest.raises(InputError, match="offset from UTC in hours, -14 to 14"):
+        read_image(p, utc_offset_h=hours)
+    assert check_utc_offset(14) == 14.0 and check_utc_offset(None) is None
+
+
+def test_the_tetra3_tiffs_carry_no_time():
+    # Their time is in the file names only (2019-07-29T204726...), which is not read.
+    from pathlib import Path
+
+    images = Path(__file__).parents[2].parent / "shared" / "data" / "nightsky" / "images"
+    if not images.is_dir():
+        pytest.skip(f"{images} not found")
+    im = read_image(sorted(images.glob("*.tiff"))[0])
+    assert (im.time_utc, im.time_note) == (None, "")

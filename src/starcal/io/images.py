@@ -18,12 +18,30 @@ Pixel convention: row 0 is the first row stored in the file (the top row of a TI
 JPEG; FITS's first row, which solve-field also calls y = 1), so positions agree with
 solve-field's, less one, for every format.
 
+Time (:attr:`Image.time_utc`, for apparent places): FITS ``DATE-AVG`` or ``MJD-AVG`` (the
+mid-exposure time), else ``DATE-OBS`` (ISO 8601; a date alone takes its time of day from
+``TIME-OBS`` or ``UTC-OBS``), else ``MJD-OBS``, in the header's ``TIMESYS`` (default UTC, as
+the standard says).  The FITS standard (4.0) defines ``DATE-OBS`` as the time the
+observation started, so half the ``EXPTIME`` (or ``EXPOSURE``) is added to reach mid-exposure:
+the sky turns 3.1′ in half a 25 s exposure, a rotation each attitude absorbs, but not the
+change of refraction with it near the horizon.  JPEG, TIFF, PNG: EXIF ``DateTimeOriginal``
+(with ``SubSecTimeOriginal``), in the zone of ``OffsetTimeOriginal``; EXIF does not say whether
+that is the exposure's start, so it is taken as it is.  A camera clock that keeps local time
+(no ``OffsetTimeOriginal``, or a FITS header without ``TIMESYS`` whose clock was not UTC after
+all) needs its stated offset from UTC (``utc_offset_h``); an EXIF time without either zone is
+not used, and :attr:`Image.time_note` says why.  Time scales and zones are astropy's
+(:mod:`astropy.time`; no downloads: the bundled leap-second and IERS tables).
+
 Every problem is one :class:`~starcal.errors.InputError` naming the file.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
+import math
 import os
+import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -41,6 +59,19 @@ PIL_SUFFIXES = (".png", ".jpg", ".jpeg")
 IMAGE_SUFFIXES = FITS_SUFFIXES + TIFF_SUFFIXES + PIL_SUFFIXES
 #: Fewest pixels on a side: a smaller "image" holds no star field.
 MIN_SIDE_PX = 16
+#: FITS keywords of the exposure time, s, in the order they are looked for.
+EXPOSURE_KEYWORDS = ("EXPTIME", "EXPOSURE")
+#: FITS keywords the time is read from (:func:`fits_time`).
+TIME_KEYWORDS = ("DATE-AVG", "MJD-AVG", "DATE-OBS", "TIME-OBS", "UTC-OBS", "MJD-OBS",
+                 "TIMESYS", *EXPOSURE_KEYWORDS)
+#: Largest offset of a clock from UTC, h (the world's zones span UTC-12 to UTC+14).
+MAX_UTC_OFFSET_H = 14.0
+#: FITS ``TIMESYS`` values and astropy's time scale of each.
+FITS_TIME_SCALES = {"UTC": "utc", "TAI": "tai", "TT": "tt", "TDB": "tdb", "TCG": "tcg",
+                    "TCB": "tcb", "UT1": "ut1"}
+_DATE_ONLY = re.compile(r"\d{4}-\d{2}-\d{2}")
+_EXIF_TIME = re.compile(r"(\d{4}):(\d{2}):(\d{2})[ T](\d{2}):(\d{2}):(\d{2})")
+_EXIF_OFFSET = re.compile(r"([+-])(\d{2}):(\d{2})")
 
 
 @dataclass(frozen=True)
@@ -60,6 +91,15 @@ class Image:
     channels : int
         1 for grey; 3 or 4 for colour before the luminance conversion.
     path : str
+    time_utc : str or None
+        The exposure's time (mid-exposure where the file gives the start and the exposure
+        time), UTC, ``YYYY-MM-DDTHH:MM:SS.ffffff`` (the form of
+        :attr:`starcal.sky.data.SkyMatches.time_utc`); None where the file gives none that
+        can be used.
+    time_note : str
+        Where :attr:`time_utc` came from (``"DATE-OBS + TIME-OBS + EXPTIME/2"``), or why an
+        image time is not used (an EXIF time without a zone); empty where the file holds no
+        time at all.
     """
 
     data: NDArray[np.float64]
@@ -68,6 +108,8 @@ class Image:
     bits: int
     channels: int
     path: str
+    time_utc: str | None = None
+    time_note: str = ""
 
     @property
     def resolution(self) -> tuple[int, int]:
@@ -90,12 +132,15 @@ def image_stem(path: str | os.PathLike) -> str:
     return Path(path).stem
 
 
-def read_image(path: str | os.PathLike) -> Image:
-    """Read a FITS, TIFF, PNG or JPEG image into luminance (see the module docstring).
+def read_image(path: str | os.PathLike, utc_offset_h: float | None = None) -> Image:
+    """Read a FITS, TIFF, PNG or JPEG image into luminance, and its time (module docstring).
 
     Parameters
     ----------
     path : str or path-like
+    utc_offset_h : float, optional
+        The camera clock's offset from UTC, h (2: it kept UTC+2), for times whose file does not
+        say their zone: EXIF without ``OffsetTimeOriginal``, FITS without ``TIMESYS``.
 
     Returns
     -------
@@ -105,17 +150,22 @@ def read_image(path: str | os.PathLike) -> Image:
     ------
     InputError
         Naming the file: missing, unknown suffix, not an image (or corrupt), not 2-D, fewer
-        than :data:`MIN_SIDE_PX` px on a side, more than 4 channels, or no finite pixel.
+        than :data:`MIN_SIDE_PX` px on a side, more than 4 channels, or no finite pixel; naming
+        the file and the keyword or tag: a time that cannot be read (:func:`fits_time`,
+        :func:`exif_time`); a ``utc_offset_h`` that is no offset (:func:`check_utc_offset`).
     """
+    check_utc_offset(utc_offset_h)
     p = Path(path)
     low = p.name.lower()
     if not p.exists():
         raise InputError(f"{p}: no such file")
     if p.is_dir():
         raise InputError(f"{p}: is a folder, not an image")
+    header = None
     try:
         if low.endswith(FITS_SUFFIXES):
-            a, channels_last = _read_fits(p), False
+            a, header = _read_fits(p)
+            channels_last = False
         elif low.endswith(TIFF_SUFFIXES):
             a, channels_last = _read_tiff(p), True
         elif low.endswith(".png") and _png_is_colour16(p):
@@ -135,7 +185,303 @@ def read_image(path: str | os.PathLike) -> Image:
                          "a star field")
     if not np.isfinite(lum).any():
         raise InputError(f"{p}: no pixel has a finite value")
-    return Image(lum, sat_mask, sat, _bits(np.asarray(a)), channels, str(p))
+    if header is not None:
+        time_utc, note = fits_time(header, str(p), utc_offset_h)
+    else:
+        tags, problem = _exif(p)
+        time_utc, note = exif_time(tags, str(p), utc_offset_h)
+        note = note or problem
+    return Image(lum, sat_mask, sat, _bits(np.asarray(a)), channels, str(p), time_utc, note)
+
+
+def check_utc_offset(hours: float | None, option: str = "utc_offset_h") -> float | None:
+    """``hours`` if it is a clock's offset from UTC (finite, at most
+    :data:`MAX_UTC_OFFSET_H` h either way) or None.
+
+    Raises
+    ------
+    InputError
+        Naming ``option``: not a number, not finite, or beyond the range.
+    """
+    if hours is None:
+        return None
+    if isinstance(hours, bool) or not isinstance(hours, (int, float)) or not (
+            math.isfinite(hours) and abs(hours) <= MAX_UTC_OFFSET_H):
+        raise InputError(f"{option} {hours!r}: expected the camera clock's offset from UTC in "
+                         f"hours, -{MAX_UTC_OFFSET_H:g} to {MAX_UTC_OFFSET_H:g} (2 for a clock "
+                         "on UTC+2)")
+    return float(hours)
+
+
+def fits_time(header: Mapping, where: str, utc_offset_h: float | None = None
+              ) -> tuple[str | None, str]:
+    """The UTC mid-exposure time a FITS header gives, and where it came from.
+
+    ``DATE-AVG`` (ISO 8601) or ``MJD-AVG`` is the mid-exposure time itself.  Else the start:
+    ``DATE-OBS`` (ISO 8601, ``2015-11-08T05:14:54[.sss]``; a date alone, ``2015-11-08``, takes
+    its time of day from ``TIME-OBS`` or ``UTC-OBS``), else ``MJD-OBS``; the FITS standard (4.0)
+    defines ``DATE-OBS`` as the time the observation started, so half of ``EXPTIME`` (or
+    ``EXPOSURE``), s, is added where given.  The scale is ``TIMESYS`` (default UTC, the
+    standard's; ``UTC-OBS`` is UTC by its name).
+
+    Parameters
+    ----------
+    header : mapping
+        The keywords (an :class:`astropy.io.fits.Header` or a dict).
+    where : str
+        What messages name (the file).
+    utc_offset_h : float, optional
+        The clock's offset from UTC, h, for a header without ``TIMESYS`` whose date and time
+        strings are local (not applied where ``TIMESYS`` or ``UTC-OBS`` says the scale, nor to
+        an MJD, which is no clock reading; the note says so).
+
+    Returns
+    -------
+    time_utc : str or None
+        ``YYYY-MM-DDTHH:MM:SS.ffffff`` UTC; None without a time (a date alone is no time).
+    note : str
+        The keywords used, or why there is no time (empty where the header has no time
+        keyword).
+
+    Raises
+    ------
+    InputError
+        Naming the file and the keyword: a value that is not a date and time (or MJD, or
+        exposure time in s), or a ``TIMESYS`` that is not a time scale astropy knows.
+    """
+    from astropy.time import Time, TimeDelta
+
+    def value(k):
+        v = header.get(k)
+        return None if v is None or (isinstance(v, str) and not v.strip()) else v
+
+    scale_key = value("TIMESYS")
+    scale = "utc"
+    if scale_key is not None:
+        from astropy.time.formats import FITS_DEPRECATED_SCALES
+
+        name = str(scale_key).strip().upper()
+        scale = FITS_TIME_SCALES.get(name) or FITS_DEPRECATED_SCALES.get(name)
+        if scale is None:
+            raise InputError(f"{where}: TIMESYS {scale_key!r} is not a time scale this reads "
+                             f"(expected one of {', '.join(FITS_TIME_SCALES)})")
+
+    def parse(key, text, scale, what=None):
+        # ``what``: how the message names the value (default ``key`` and ``text``).
+        what = what or f"{key} {text!r}"
+        if not isinstance(text, str):
+            raise InputError(f"{where}: {what} is not a date and time string")
+        # ISO 8601 with T (the standard's), with a trailing Z, or with a space.
+        for fmt in ("fits", "isot", "iso"):
+            try:
+                return Time(text.strip(), format=fmt, scale=scale)
+            except ValueError:
+                pass
+        raise InputError(f"{where}: {what} is not a valid ISO 8601 date and time (expected "
+                         "e.g. 2015-11-08T05:14:54.5)")
+
+    date = value("DATE-OBS")
+    date_only = isinstance(date, str) and _DATE_ONLY.fullmatch(date.strip()) is not None
+    clock = next((k for k in ("TIME-OBS", "UTC-OBS") if value(k) is not None), None)
+    start = True  # the time is the exposure's start (all but DATE-AVG, MJD-AVG)
+    clock_time = True  # a clock's reading (a date and time string), not a day count
+    if value("DATE-AVG") is not None:
+        t, used, start = parse("DATE-AVG", value("DATE-AVG"), scale), ["DATE-AVG"], False
+    elif value("MJD-AVG") is not None:
+        t, used, start = _mjd(value("MJD-AVG"), "MJD-AVG", scale, where), ["MJD-AVG"], False
+        clock_time = False
+    elif date is not None and not date_only:
+        t, used = parse("DATE-OBS", date, scale), ["DATE-OBS"]
+    elif date_only and clock is not None:
+        if clock == "UTC-OBS":
+            scale, scale_key = "utc", "UTC-OBS"
+        if not isinstance(value(clock), str):
+            raise InputError(f"{where}: {clock} {value(clock)!r} is not a time of day "
+                             "(hh:mm:ss)")
+        t = parse(clock, f"{date.strip()}T{value(clock).strip()}", scale,
+                  f"{clock} {value(clock)!r} (with DATE-OBS {date.strip()!r})")
+        used = ["DATE-OBS", clock]
+    elif value("MJD-OBS") is not None:
+        t, used = _mjd(value("MJD-OBS"), "MJD-OBS", scale, where), ["MJD-OBS"]
+        clock_time = False
+    elif date_only:
+        return None, (f"DATE-OBS {date.strip()!r} is a date without a time of day (no "
+                      "TIME-OBS, UTC-OBS or MJD-OBS)")
+    else:
+        return None, ""
+    aside = ""
+    if scale_key is None and utc_offset_h is not None and clock_time:
+        t = _local_to_utc(t, utc_offset_h, where, used[-1])
+        used.append(f"clock UTC{utc_offset_h:+g} h (--utc-offset)")
+    else:
+        if scale != "utc":
+            used.append(f"TIMESYS {scale.upper()}")
+        if utc_offset_h is not None:  # stated, but the header says its scale
+            by = (scale_key if scale_key == "UTC-OBS" else
+                  f"TIMESYS {str(scale_key).strip()}")
+            aside = ("; the UTC offset is not applied " + (
+                "to an MJD (no clock reading)" if not clock_time else f"({by} says the scale)"))
+    if start:
+        for key in EXPOSURE_KEYWORDS:
+            exp = value(key)
+            if exp is None:
+                continue
+            if isinstance(exp, bool) or not isinstance(exp, (int, float)) or not (
+                    math.isfinite(exp) and exp >= 0):
+                raise InputError(f"{where}: {key} {exp!r} is not an exposure time in s (a "
+                                 "number >= 0)")
+            t = t + TimeDelta(float(exp) / 2.0, format="sec")
+            used.append(f"{key}/2 (mid-exposure)")
+            break
+    return _isot(t, where, used[0]), " + ".join(used) + aside
+
+
+def exif_time(exif: Mapping | None, where: str, utc_offset_h: float | None = None
+              ) -> tuple[str | None, str]:
+    """The UTC time of a JPEG's, TIFF's or PNG's EXIF tags, and where it came from.
+
+    ``DateTimeOriginal`` (``2019:07:29 22:47:26``, with the fraction ``SubSecTimeOriginal``)
+    is the camera clock's; ``OffsetTimeOriginal`` (``+02:00``) says its zone, else
+    ``utc_offset_h`` must.  Without either the time is not used (returned None, with the
+    reason).  Taken as it is: EXIF does not say whether it is the exposure's start.
+
+    Parameters
+    ----------
+    exif : mapping or None
+        Pillow's ``Image.getexif()`` (its Exif IFD is read), or a mapping of the tags by name
+        (``{"DateTimeOriginal": ...}``); None: no EXIF.
+    where : str
+        What messages name (the file).
+    utc_offset_h : float, optional
+        The camera clock's offset from UTC, h, where ``OffsetTimeOriginal`` is absent.
+
+    Returns
+    -------
+    time_utc : str or None
+    note : str
+
+    Raises
+    ------
+    InputError
+        Naming the file and the tag: a ``DateTimeOriginal``, ``SubSecTimeOriginal`` or
+        ``OffsetTimeOriginal`` that is not of the EXIF form, or not a real date and time.
+    """
+    from astropy.time import Time
+
+    tags = _exif_tags(exif)
+    raw = tags.get("DateTimeOriginal")
+    if raw is None or not raw.strip(" :0\x00"):  # absent, blank or zeros: unknown
+        return None, ""
+    m = _EXIF_TIME.fullmatch(raw.strip().rstrip("\x00"))
+    if m is None:
+        raise InputError(f"{where}: EXIF DateTimeOriginal {raw!r} is not an EXIF date and time "
+                         "(expected YYYY:MM:DD HH:MM:SS)")
+    sub = (tags.get("SubsecTimeOriginal") or "").strip().rstrip("\x00")
+    if sub and not sub.isdigit():
+        raise InputError(f"{where}: EXIF SubSecTimeOriginal {sub!r} is not digits")
+    off = (tags.get("OffsetTimeOriginal") or "").strip().rstrip("\x00")
+    used = ["EXIF DateTimeOriginal"] + (["SubSecTimeOriginal"] if sub else [])
+    if off and off.strip(" :"):
+        o = _EXIF_OFFSET.fullmatch(off)
+        if o is None:
+            raise InputError(f"{where}: EXIF OffsetTimeOriginal {off!r} is not an offset "
+                             "from UTC (expected +HH:MM or -HH:MM)")
+        hours = (1 if o[1] == "+" else -1) * (int(o[2]) + int(o[3]) / 60.0)
+        if abs(hours) > MAX_UTC_OFFSET_H or int(o[3]) >= 60:
+            raise InputError(f"{where}: EXIF OffsetTimeOriginal {off!r} is not an offset from "
+                             f"UTC (at most {MAX_UTC_OFFSET_H:g} h either way)")
+        used.append(f"OffsetTimeOriginal {off}")
+    elif utc_offset_h is not None:
+        hours = utc_offset_h
+        used.append(f"clock UTC{utc_offset_h:+g} h (--utc-offset)")
+    else:
+        return None, (f"EXIF DateTimeOriginal {raw.strip()} has no zone (no "
+                      "OffsetTimeOriginal): not used without the camera clock's offset from "
+                      "UTC (--utc-offset HOURS)")
+    try:
+        local = _dt.datetime(*map(int, m.groups()), int(f"{sub:0<6}"[:6]) if sub else 0,
+                             tzinfo=_dt.timezone(_dt.timedelta(hours=hours)))
+    except ValueError as e:
+        raise InputError(f"{where}: EXIF DateTimeOriginal {raw.strip()!r} is not a real date "
+                         f"and time ({e})") from None
+    return _isot(Time(local, scale="utc"), where, used[0]), " + ".join(used)
+
+
+def _mjd(v, key: str, scale: str, where: str):
+    # A modified Julian date keyword as an astropy Time.
+    from astropy.time import Time
+
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise InputError(f"{where}: {key} {v!r} is not a modified Julian date (a number)")
+    return Time(float(v), format="mjd", scale=scale)
+
+
+def _local_to_utc(t, hours: float, where: str, key: str):
+    # A clock's reading at UTC+hours (astropy Time read as if UTC) as UTC: astropy converts
+    # the zone-aware datetime (civil time, as datetime's tzinfo).
+    from astropy.time import Time
+
+    try:
+        local = t.to_datetime().replace(tzinfo=_dt.timezone(_dt.timedelta(hours=hours)))
+    except ValueError as e:  # 23:59:60 in local time, an offset of a day or more
+        raise InputError(f"{where}: {key} at UTC{hours:+g} h is not a time ({e})") from None
+    return Time(local, scale="utc")
+
+
+def _isot(t, where: str, key: str) -> str:
+    # astropy Time -> "YYYY-MM-DDTHH:MM:SS.ffffff" UTC (the scale converted by astropy; the
+    # bundled IERS table only, no downloads, for UT1).
+    from astropy.utils import iers
+
+    try:
+        with iers.conf.set_temp("auto_download", False):
+            u = t.utc
+    except Exception as e:  # e.g. ERFA's "dubious year" past the leap-second table
+        raise InputError(f"{where}: {key}: cannot convert the time to UTC ({e})") from None
+    u.precision = 6
+    return str(u.isot)
+
+
+def _exif_tags(exif) -> dict[str, str]:
+    # The Exif IFD's time tags by name, as text.
+    if exif is None:
+        return {}
+    if hasattr(exif, "get_ifd"):
+        from PIL import ExifTags
+
+        ifd = exif.get_ifd(ExifTags.IFD.Exif)
+        named = {ExifTags.TAGS.get(k, str(k)): v for k, v in ifd.items()}
+    else:
+        named = dict(exif)
+    if "SubSecTimeOriginal" in named:
+        named["SubsecTimeOriginal"] = named.pop("SubSecTimeOriginal")
+    out = {}
+    for k in ("DateTimeOriginal", "SubsecTimeOriginal", "OffsetTimeOriginal"):
+        v = named.get(k)
+        if isinstance(v, bytes):
+            v = v.decode("ascii", "replace")
+        if v is not None:
+            out[k] = str(v)
+    return out
+
+
+def _exif(p: Path) -> tuple[dict[str, str] | None, str]:
+    # The Exif IFD's time tags of a JPEG, TIFF or PNG, read while the file is open (Pillow
+    # reads a TIFF's IFDs lazily), and why they could not be read ("" where they could).
+    try:
+        if p.name.lower().endswith(TIFF_SUFFIXES):  # tifffile: it reads every TIFF this does
+            import tifffile
+
+            with tifffile.TiffFile(p) as tif:
+                tag = tif.pages[0].tags.get("ExifTag")
+                return (_exif_tags(tag.value) if tag is not None and
+                        isinstance(tag.value, Mapping) else None), ""
+        from PIL import Image as PILImage
+
+        with PILImage.open(p) as im:
+            return _exif_tags(im.getexif()), ""
+    except Exception as e:  # the pixels were read: a broken tag block costs the time only
+        return None, f"its EXIF tags cannot be read ({type(e).__name__}: {e})"
 
 
 def _to_luminance(a: NDArray, channels_last: bool, p: Path):
@@ -163,7 +509,8 @@ def _bits(a: NDArray) -> int:
     return -size if np.issubdtype(a.dtype, np.floating) else size
 
 
-def _read_fits(p: Path) -> NDArray:
+def _read_fits(p: Path) -> tuple[NDArray, dict]:
+    # The first image HDU's data, and the time keywords of its header (else the primary's).
     from astropy.io import fits
 
     with fits.open(p, memmap=False) as hdul:
@@ -172,7 +519,8 @@ def _read_fits(p: Path) -> NDArray:
                 data = np.array(hdu.data)
                 if data.ndim == 3 and data.shape[0] not in (1, 3, 4):
                     raise InputError(f"{p}: a FITS cube of shape {data.shape}, not an image")
-                return data
+                keys = {k: hdu.header.get(k, hdul[0].header.get(k)) for k in TIME_KEYWORDS}
+                return data, {k: v for k, v in keys.items() if v is not None}
     raise InputError(f"{p}: the FITS file holds no 2-D image")
 
 
@@ -242,5 +590,7 @@ def write_solver_fits(image: Image, path: str | os.PathLike) -> Path:
     return Path(path)
 
 
-__all__ = ["IMAGE_SUFFIXES", "Image", "LUMINANCE_WEIGHTS", "image_stem", "is_image_file",
-           "read_image", "write_solver_fits"]
+__all__ = ["EXPOSURE_KEYWORDS", "FITS_TIME_SCALES", "IMAGE_SUFFIXES", "Image",
+           "LUMINANCE_WEIGHTS", "MAX_UTC_OFFSET_H", "TIME_KEYWORDS", "check_utc_offset",
+           "exif_time", "fits_time", "image_stem",
+           "is_image_file", "read_image", "write_solver_fits"]
