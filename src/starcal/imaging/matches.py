@@ -28,7 +28,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -135,6 +135,10 @@ class ImageRecord:
         The image's stars go into the calibration.
     note : str
         Why not, where it is not used.
+    time_utc : str or None
+        The image's time, UTC (:attr:`starcal.io.images.Image.time_utc`).
+    time_note : str
+        Where it came from, or why there is none (:attr:`starcal.io.images.Image.time_note`).
     """
 
     name: str
@@ -146,6 +150,8 @@ class ImageRecord:
     note: str = ""
     #: The full image's pixel of the solved crop's (0, 0) (``--solve-crop``), else (0, 0).
     origin: tuple[int, int] = (0, 0)
+    time_utc: str | None = None
+    time_note: str = ""
 
 
 @dataclass(frozen=True)
@@ -209,7 +215,7 @@ class ImagesResult:
     ----------
     matches : SkyMatches
         Every star of the last pass (images named by their stems; ``sigma`` per star where the
-        method gives one).
+        method gives one; ``time_utc`` where every image used has a time).
     origin : ndarray of int, shape (N,)
         The pass that added each star (0: solve-field's match).
     images : list of ImageRecord
@@ -259,7 +265,8 @@ class ImagesResult:
                         "cached": bool(s is not None and s.cached),
                         "matched": int(r.corr_stars), "measured": int(r.measured),
                         "added": int((mine & (origin > 0)).sum()), "stars": int(mine.sum()),
-                        "used": bool(r.used), "note": r.note})
+                        "used": bool(r.used), "note": r.note, "time_utc": r.time_utc,
+                        "time_note": r.time_note})
         return out
 
     def as_json(self) -> dict[str, Any]:
@@ -305,7 +312,8 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
                         progress: Callable[[int, int], None] | None = None,
                         resolution: tuple[int, int] | None = None,
                         camera_model: str | None = None,
-                        solve_crop_px: int | None = None) -> ImagesResult:
+                        solve_crop_px: int | None = None, utc_offset_h: float | None = None,
+                        require_times: bool = False) -> ImagesResult:
     """Plate-solve images, re-measure the matched stars, find more; see the module docstring.
 
     Parameters
@@ -337,6 +345,14 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
     solve_crop_px : int, optional
         Plate-solve the central square of this size only (a fisheye's centre); the more-stars
         passes then grow the matches outward through the fitted model.
+    utc_offset_h : float, optional
+        The camera clock's offset from UTC, h, for image times that do not say their zone
+        (:func:`~starcal.io.images.read_image`).
+    require_times : bool
+        Refuse, before solving, an image without a time (apparent places from a site need
+        every image's).  Otherwise the matches get the images' times only where every image
+        used has one.  The passes between solving and the returned matches fit catalogue
+        places either way (the caller applies apparent places to the matches).
 
     Returns
     -------
@@ -346,9 +362,10 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
     ------
     InputError
         Fewer than two images; a file that is not a readable image; two images of the same
-        decoded pixels; images of different sizes
-        (all checked before anything is solved); astrometry.net or its index files missing; fewer than two images solved (each listed
-        with its reason); an unknown centroid method.
+        decoded pixels; images of different sizes; a time that cannot be read, or none with
+        ``require_times`` (all checked before anything is solved); astrometry.net or its index
+        files missing; fewer than two images solved (each listed with its reason); an unknown
+        centroid method.
     """
     if centroids != "auto" and centroids not in C.METHODS:
         raise InputError(f"unknown centroid method {centroids!r}; expected auto or one of "
@@ -377,7 +394,12 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
             PS.scale_hint(fov_deg * solve_crop_px / max(read_image(paths[0]).resolution))
     by_pixels: dict[bytes, Path] = {}
     for p in paths:  # every image read and checked before any is solved
-        im = read_image(p)
+        im = read_image(p, utc_offset_h)
+        if require_times and im.time_utc is None:
+            raise InputError(f"{p}: no usable time of the exposure ("
+                             + (im.time_note or "no DATE-OBS, MJD-OBS or EXIF "
+                                "DateTimeOriginal") + "); apparent places from --site need "
+                             "every image's time: " + _time_fix(im, utc_offset_h))
         if images and im.resolution != images[0].resolution:
             w, h = im.resolution
             w0, h0 = images[0].resolution
@@ -401,7 +423,8 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
         origin = (0, 0) if solve_crop_px is None else PS.crop_origin(im.resolution,
                                                                      solve_crop_px)
         records.append(ImageRecord(image_stem(p), str(p), s, used=s.solved,
-                                   note="" if s.solved else s.reason, origin=origin))
+                                   note="" if s.solved else s.reason, origin=origin,
+                                   time_utc=im.time_utc, time_note=im.time_note))
         if progress is not None:
             progress(k + 1, len(paths))
     resolution = images[0].resolution
@@ -484,8 +507,20 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
         passes.append(PassRecord(p, len(m), added, int(fit.flagged.sum()), _rms_unflagged(fit),
                                  counts))
     origin = np.concatenate([stars[k].origin for k in used])
+    times = [records[k].time_utc for k in used]
+    if all(t is not None for t in times):  # per image, as a matches CSV's time_utc column
+        m = replace(m, time_utc=tuple(times))
     return ImagesResult(m, origin, records, resolution, centroids, choice, passes, fit,
                         sigma_extra, timings)
+
+
+def _time_fix(im: Image, utc_offset_h: float | None) -> str:
+    # What to do about an image without a usable time, where a site needs one.
+    if "OffsetTimeOriginal" in im.time_note and utc_offset_h is None:
+        return "give the camera clock's offset from UTC (--utc-offset HOURS, 2 for UTC+2)"
+    return ("give only images that carry their time (FITS DATE-OBS or MJD-OBS, EXIF "
+            "DateTimeOriginal), or leave out --site (--refraction fit fits the refraction "
+            "without times)")
 
 
 def _rms_unflagged(fit: CalibrationResult) -> float:
