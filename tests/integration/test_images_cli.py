@@ -317,3 +317,81 @@ def test_renamed_copies_hit_the_cache_and_a_copy_beside_its_original_is_refused(
                          tmp_path / "c2", "-o", tmp_path / "c.json"])
     assert code == 2 and "hold the same bytes" in err and len(_error_lines(err)) == 1
     assert not (tmp_path / "c.json").exists() and not (tmp_path / "c2").exists()
+
+
+def _timed_jpegs(tmp_path, *exif_times, offset="+02:00") -> list[Path]:
+    """Small JPEGs, one per EXIF DateTimeOriginal (None: no EXIF), each with ``offset``."""
+    from PIL import ExifTags, Image as PILImage
+
+    out = []
+    for k, t in enumerate(exif_times):
+        exif = PILImage.Exif()
+        if t is not None:
+            ifd = exif.get_ifd(ExifTags.IFD.Exif)
+            ifd[ExifTags.Base.DateTimeOriginal] = t
+            if offset is not None:
+                ifd[ExifTags.Base.OffsetTimeOriginal] = offset
+        p = tmp_path / f"night{k}.jpg"
+        PILImage.fromarray(np.full((48, 64), 40 + 30 * k, np.uint8)).save(p, exif=exif)
+        out.append(p)
+    return out
+
+
+@pytest.mark.parametrize("times, offset, extra, words", [
+    # No time at all in the second image: named, and what to do.
+    (("2019:07:29 22:47:26", None), "+02:00", [],
+     ["night1.jpg: no usable time of the exposure", "--site need every image's time",
+      "leave out --site"]),
+    # A camera clock without its zone: the offset is asked for.
+    (("2019:07:29 22:47:26", "2019:07:29 22:48:26"), None, [],
+     ["night0.jpg: no usable time", "has no zone (no OffsetTimeOriginal)",
+      "--utc-offset HOURS"]),
+])
+def test_site_needs_every_image_time_before_anything_is_solved(times, offset, extra, words,
+                                                               tmp_path, monkeypatch):
+    import starcal.imaging.platesolve as PS
+
+    def never(*a, **k):
+        raise AssertionError("solve-field ran before the missing time was refused")
+
+    monkeypatch.setattr(PS, "solve_image", never)
+    monkeypatch.setattr(PS, "find_solver", never)
+    imgs = _timed_jpegs(tmp_path, *times, offset=offset)
+    code, stdout, err = _cli(["calibrate-sky", "--images", *imgs, "--site", "52,4.4",
+                              "--cache", tmp_path / "cache", "-o", tmp_path / "c.json", *extra])
+    assert code == 2 and stdout == "" and "Traceback" not in err
+    lines = _error_lines(err)
+    assert len(lines) == 1, err
+    for w in words:
+        assert w in lines[0], lines[0]
+    assert not (tmp_path / "c.json").exists()
+    # With the offset stated, the zone-less times pass this check and go on to be solved.
+    if offset is None:
+        monkeypatch.setattr(PS, "find_solver", lambda: (_ for _ in ()).throw(
+            AssertionError("reached the solver")))
+        with pytest.raises(AssertionError, match="reached the solver"):
+            _cli(["calibrate-sky", "--images", *imgs, "--site", "52,4.4", "--utc-offset",
+                  "2", "--cache", tmp_path / "cache"])
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--images", "a.jpg", "b.jpg", "--utc-offset", "15"],
+     ["--utc-offset must be an offset from UTC in hours, -14 to 14, got '15'"]),
+    (["--images", "a.jpg", "b.jpg", "--utc-offset", "two"],
+     ["--utc-offset 'two' is not a number of hours"]),
+    (["--images", "a.jpg", "b.jpg", "--utc-offset", "nan"], ["-14 to 14"]),
+    (["m.csv", "--utc-offset", "2"], ["--utc-offset applies to --images only"]),
+])
+def test_utc_offset_mistakes(argv, words, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = _cli(["calibrate-sky", *argv])
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    for w in words:
+        assert w in err
+
+
+def test_a_junk_image_time_is_refused_naming_file_and_tag(tmp_path):
+    imgs = _timed_jpegs(tmp_path, "2019:07:29 22:47:26", "yesterday evening")
+    code, _, err = _cli(["calibrate-sky", "--images", *imgs, "--cache", tmp_path / "cache"])
+    assert code == 2 and len(_error_lines(err)) == 1
+    assert "night1.jpg: EXIF DateTimeOriginal 'yesterday evening'" in err

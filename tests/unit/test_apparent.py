@@ -116,6 +116,9 @@ def test_site_without_times_and_stars_below_the_horizon():
     with pytest.raises(InputError, match="below the horizon at its image's time "
                                          "2019-07-29T20:47:26 UTC.*wrong --site"):
         apparent_places(m, Site(-80.0, 4.4))
+    # Images' times come from their files: the message suggests what fits (a local clock).
+    with pytest.raises(InputError, match="wrong --site .* or image times not in UTC"):
+        apparent_places(m, Site(-80.0, 4.4), times_hint="image times not in UTC?")
 
 
 def test_a_date_beyond_the_iers_table_warns_and_does_not_crash():

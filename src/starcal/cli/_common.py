@@ -72,6 +72,14 @@ def positive_float(name: str) -> Callable[[str], float]:
                         "a positive finite number")
 
 
+def utc_offset_type(name: str, max_h: float) -> Callable[[str], float]:
+    """An argparse ``type`` for a clock's offset from UTC, h: finite, at most ``max_h``
+    either way."""
+    return _option_type(name, float, "a number of hours",
+                        lambda v: math.isfinite(v) and abs(v) <= max_h,
+                        f"an offset from UTC in hours, -{max_h:g} to {max_h:g}")
+
+
 def noise_option(name: str = "--noise") -> Callable[[str], float]:
     """An argparse ``type`` for a stated centroid σ, px: from 1e-9 (no centroid is known
     better; below it the floor and χ² underflow) to 1e6 (larger than any detector)."""

@@ -8,8 +8,10 @@ image, more catalogue stars found through the fitted model).  Shared intrinsics 
 image.  By default every candidate distortion model is fitted and the one with the least
 held-out error is kept (leave-one-image-out up to 20 images, 10-fold by images above), with a
 robust (Cauchy) loss because plate solvers mismatch stars.  With a time_utc column (ISO 8601
-UTC) and --site, the stars' apparent places (precession-nutation, aberration, refraction from
-the weather) come from astropy and each attitude maps the observed local frame to the sensor;
+UTC), or the images' own times (FITS DATE-OBS, EXIF DateTimeOriginal; --utc-offset for a camera
+clock on local time), and --site, the stars' apparent places (precession-nutation,
+aberration, refraction from the weather) come from astropy and each attitude maps the
+observed local frame to the sensor;
 --refraction fit fits the refraction and the zenith instead, for data without times or site.
 Exit code 2 for bad input, 3 when the calibration did not converge or is not believable
 (systematic residuals: units, a mirrored image; parameters on their bounds: the JSON is still
@@ -38,8 +40,8 @@ from ..sky.select import CANDIDATES, select_camera_model, select_model
 from ..sky.views import check_distinct_views
 from ..solvers import describe, get_method, sky_methods
 from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
-                      finite_float, make_folder, nonneg_int, positive_float, positive_int, warn,
-                      write_output)
+                      finite_float, make_folder, nonneg_int, positive_float, positive_int,
+                      utc_offset_type, warn, write_output)
 from .calibrate import check_plot, exit_code, print_outliers, print_pointing, write_outputs
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
@@ -50,6 +52,7 @@ def add_parser(sub) -> None:
     from ..imaging.centroids import METHODS as CENTROID_METHODS
     from ..imaging.matches import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS
     from ..imaging.platesolve import TIMEOUT_S
+    from ..io.images import MAX_UTC_OFFSET_H
 
     p = add_command(sub, "calibrate-sky", __doc__)
     p.add_argument("data", nargs="*", metavar="MATCHES",
@@ -86,6 +89,13 @@ def add_parser(sub) -> None:
                    "fisheye's centre: astrometry.net cannot solve a whole 180 deg frame; "
                    "about a third of the image height), then grow the matches outward through "
                    "the fitted --camera-model")
+    p.add_argument("--utc-offset", type=utc_offset_type("--utc-offset", MAX_UTC_OFFSET_H),
+                   default=None, metavar="HOURS",
+                   help="with --images: the camera clock's offset from UTC, h (2 for a clock "
+                   "on UTC+2, -5 for UTC-5), for image times that do not say their zone: EXIF "
+                   "DateTimeOriginal without OffsetTimeOriginal (not used without it), FITS "
+                   "DATE-OBS without TIMESYS (else UTC, as the FITS standard says).  With "
+                   "--site each image's time gives its apparent places")
     p.add_argument("--write-matches", default=None, metavar="CSV",
                    help="write the stars the fit used (its unflagged stars) and their centroids "
                    "as a matches CSV")
@@ -244,7 +254,8 @@ def _run(args, out) -> int:
     if not args.images:
         for opt, given in (("--centroids", args.centroids), ("--more-stars", args.more_stars),
                            ("--cache", args.cache), ("--solve-timeout", args.solve_timeout),
-                           ("--solve-crop", args.solve_crop)):
+                           ("--solve-crop", args.solve_crop),
+                           ("--utc-offset", args.utc_offset)):
             if given is not None:
                 raise InputError(f"{opt} applies to --images only")
     outputs = {"-o": args.output, "--plot": args.plot, "--report": args.report,
@@ -277,7 +288,7 @@ def _run(args, out) -> int:
                  for m in models)
     check_sky_data(matches, resolution, n_intr)
     check_distinct_views(matches, resolution)  # in the catalogue's frame, before apparent places
-    matches = _apparent(matches, site, weather, args.refraction)
+    matches = _apparent(matches, site, weather, args.refraction, images is not None)
     seed = resolve_seed(args.seed)
     for m in models:
         if not CAMERA_MODELS[m].accepts_method(args.method):
@@ -358,12 +369,16 @@ def _run(args, out) -> int:
     return exit_code(fit, cv)
 
 
-def _apparent(matches, site, weather, refraction):
+def _apparent(matches, site, weather, refraction, from_images=False):
     """The matches with the apparent places their times and the site allow; prints what was
     applied (or that nothing was) and warns of the transforms' notes."""
     from ..sky.apparent import apparent_places
 
-    m = apparent_places(matches, site, weather)
+    # The images' times are read from their files: a clock on local time is the usual slip.
+    hint = ("image times not in UTC? (a camera clock on local time: --utc-offset HOURS; "
+            "the times and their sources are listed above)" if from_images else
+            "times not in UTC?")
+    m = apparent_places(matches, site, weather, times_hint=hint)
     app = m.apparent
     if app is not None:
         print(app.describe())
@@ -444,9 +459,12 @@ def _from_images(args, paths, cache, resolution):
                               seed=seed, progress=bar,
                               timeout_s=TIMEOUT_S if args.solve_timeout is None
                               else args.solve_timeout, resolution=resolution,
-                              camera_model=model.name, solve_crop_px=args.solve_crop)
+                              camera_model=model.name, solve_crop_px=args.solve_crop,
+                              utc_offset_h=args.utc_offset,
+                              require_times=args.site is not None)
     print(f"solve-field work files in {cache}")
     print(solve_table(res))
+    print(times_text(res))
     print()
     if res.choice is not None:
         print(f"centroids: auto; leave-one-image-out RMS of each method over the "
@@ -483,6 +501,29 @@ def solve_table(res) -> str:
                      f"{r['matched']:7d} {r['measured']:8d} {r['added']:5d} {r['stars']:5d}  "
                      f"{note}")
     return "\n".join(lines)
+
+
+def times_text(res) -> str:
+    """The images' times: their span and where they came from (each image's is in the JSON);
+    warns where only some of the images used have one (the matches then get none)."""
+    used = [r for r in res.images if r.used]
+    timed = [r for r in used if r.time_utc is not None]
+    if not timed:
+        why = sorted({r.time_note for r in used if r.time_note})
+        return ("image times: none" + (f" ({'; '.join(why)})" if why else
+                                       " (no DATE-OBS, MJD-OBS or EXIF DateTimeOriginal)"))
+    if len(timed) < len(used):
+        r = next(r for r in used if r.time_utc is None)
+        warn(f"only {len(timed)} of the {len(used)} images used have a time (image {r.name}: "
+             f"{r.time_note or 'no DATE-OBS, MJD-OBS or EXIF DateTimeOriginal'}); the matches "
+             "get none, so no apparent places are applied")
+    times = sorted(r.time_utc.replace(".000000", "") for r in timed)
+    sources: dict[str, int] = {}
+    for r in timed:
+        sources[r.time_note] = sources.get(r.time_note, 0) + 1
+    return (f"image times (UTC): {times[0]}" + (f" to {times[-1]}" if len(times) > 1 else "")
+            + f", {len(timed)} of {len(used)} images; from "
+            + "; ".join(f"{n} ({k})" for n, k in sources.items()))
 
 
 def matches_text(fit, images=None) -> str:
@@ -534,4 +575,4 @@ def image_table(fit, cv) -> str:
 
 
 __all__ = ["DEFAULT_LOSS", "TABLE_MAX_IMAGES", "add_parser", "image_table", "matches_text",
-           "read_matches", "run", "solve_table"]
+           "read_matches", "run", "solve_table", "times_text"]

@@ -214,10 +214,13 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         rows = [[e(r["image"]), "yes" if r["solved"] else "no",
                  _fmt(r["solve_s"], ".2f"), str(r["matched"]), str(r["measured"]),
                  str(r["added"]), str(r["stars"]),
+                 e((r.get("time_utc") or "-").replace(".000000", "")),
+                 e(r.get("time_note") or ""),
                  e(r["note"] or ("cached" if r["cached"] else ""))]
                 for r in solving.get("images", [])]
         out += _table(rows, ["image", "solved", "solve s", "matched", "measured", "added",
-                             "stars", "note"], table_id="plate-solving")
+                             "stars", "time UTC", "time from", "note"],
+                      table_id="plate-solving")
         out += _table([[str(p["pass"]), str(p["stars"]), str(p["added"]), str(p["flagged"]),
                         f"{p['rms_px']:.4f}"] for p in solving.get("passes", [])],
                       ["pass", "stars", "added", "flagged", "RMS px"], table_id="passes")

@@ -285,7 +285,8 @@ def _to_icrs(v: Array, frame: str, t, site, weather):
     return c.transform_to(ICRS()), altaz
 
 
-def apparent_places(matches, site: Site | None = None, weather: Weather | None = None):
+def apparent_places(matches, site: Site | None = None, weather: Weather | None = None, *,
+                    times_hint: str = "times not in UTC?"):
     """``matches`` with the apparent places its times and ``site`` allow (module docstring).
 
     Parameters
@@ -295,6 +296,9 @@ def apparent_places(matches, site: Site | None = None, weather: Weather | None =
     site : Site, optional
     weather : Weather, optional
         Default :meth:`Weather.at` the site.
+    times_hint : str
+        What the message of stars below the horizon suggests about the times (images: a
+        camera clock on local time).
 
     Returns
     -------
@@ -327,7 +331,7 @@ def apparent_places(matches, site: Site | None = None, weather: Weather | None =
                          f"below the horizon at its image's time "
                          f"{times[matches.image[i]].replace('.000000', '')} UTC "
                          f"from the site {site.lat_deg:g}, {site.lon_deg:g} ({low.size} such "
-                         "star(s)); wrong --site (longitude east positive) or times not in UTC?")
+                         f"star(s)); wrong --site (longitude east positive) or {times_hint}")
     dirs = enu_from_altaz(alt, az)
     refr = weather.pressure_hpa > 0
     app = ApparentPlaces("enu", dirs, *effects("enu", weather), site, weather,
