@@ -171,7 +171,11 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
                  if terms in ("auto", name))
     check_sky_data(matches, resolution, n_intr)
     check_distinct_views(matches, resolution)  # in the catalogue's frame, before apparent places
-    matches = apparent_places(matches, site, weather)
+    # The images' times are read from their files: a clock on local time is the usual slip.
+    hint = ("image times not in UTC? (a camera clock on local time: --utc-offset HOURS; the "
+            "times and their sources are listed above)" if images is not None else
+            "times not in UTC?")
+    matches = apparent_places(matches, site, weather, times_hint=hint)
     seed = resolve_seed(seed)
     opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, check_data=False)
     selection = table = None
