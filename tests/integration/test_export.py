@@ -247,6 +247,32 @@ def test_cli_tetra3_prints_the_worst_error(tmp_path, capsys):
     assert f"worst approximation error over the detector {d['max_error_px']:.3g} px" in out
 
 
+def test_cli_tetra3_refuses_a_lab_calibration_it_cannot_hold(tmp_path, capsys):
+    """Issue 21, item 5: the paper's lab sensor (principal point near a corner) used to export
+    with a worst error of 10.6 px and exit 0; the error now exceeds the calibration's own noise
+    (noise_px, 0.036 px), so it is exit 2, one line naming why, and nothing written."""
+    data, calib, t3 = tmp_path / "lab.csv", tmp_path / "lab.json", tmp_path / "t3.json"
+    assert main(["simulate", "--preset", "paper", "--noise", "0.04", "--points", "197",
+                 "--seed", "1", "-o", str(data)]) == 0
+    assert main(["calibrate", str(data), "--method", "lm", "--seed", "0",
+                 "-o", str(calib)]) == 0
+    code, out, err = _run(["export", calib, "--to", "tetra3", "-o", t3], capsys)
+    assert code == 2 and err.count("\n") == 1 and not t3.exists(), err
+    assert "misplaces stars by up to 10.6 px" in err
+    assert "above the calibration's own noise (noise_px 0.036" in err
+    assert "principal point (988.0, 996.4) px lies 680 px from the centre" in err
+    assert "--to opencv is exact" in err
+
+
+def test_tetra3_tolerance_is_the_files_noise_else_its_rms():
+    stub = type("Cal", (), {"fit": {"noise_px": 0.05, "rms_px": 0.07}})
+    assert ex.tetra3_tolerance(stub) == (0.05, "noise_px")
+    stub.fit = {"rms_px": 0.07, "noise_px": None}
+    assert ex.tetra3_tolerance(stub) == (0.07, "rms_px")
+    stub.fit = {"rms_px": 0.0}
+    assert ex.tetra3_tolerance(stub) is None  # no bound to check against: as before
+
+
 # -- bad input ----------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def calibrations(tmp_path_factory):

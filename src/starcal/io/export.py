@@ -59,6 +59,10 @@ SIP_MAX_ORDER = 9
 #: the fit's points are every 4th of the check's in both directions.
 SIP_FIT_GRID = (65, 49)
 SIP_CHECK_GRID = (257, 193)
+#: Which of the calibration file's ``fit`` entries bounds tetra3's worst error, first found
+#: first: the implied noise of one point, else (older files) the RMS.  An export that errs more
+#: than one centroid's noise somewhere on the detector loses what the calibration measured.
+TETRA3_TOLERANCE_KEYS = ("noise_px", "rms_px")
 
 
 def _named(intrinsics: Sequence[float]) -> dict[str, float]:
@@ -813,6 +817,7 @@ def export_text(cal: "Calibration", target: str) -> tuple[str, str]:
             t = tetra3_equivalent(intr, res)
         except ValueError as e:
             raise InputError(f"{cal.source}: {e}") from None
+        check_tetra3_error(cal, intr, res, t)
         d = {"fov_deg": t["fov_deg"], "distortion": t["k"], "image_size": list(res),
              "max_error_px": t["max_error_px"], "rms_error_px": t["rms_error_px"],
              "rotation_arcsec": t["rotation_arcsec"],
@@ -830,6 +835,47 @@ def export_text(cal: "Calibration", target: str) -> tuple[str, str]:
         raise InputError(f"unknown export target {target!r}; expected one of "
                          f"{', '.join(TARGETS)}")
     return json.dumps(d, indent=2, allow_nan=False) + "\n", note
+
+
+def tetra3_tolerance(cal: "Calibration") -> tuple[float, str] | None:
+    """The largest worst error (px) a tetra3 export of ``cal`` may make, and the ``fit`` key it
+    comes from (:data:`TETRA3_TOLERANCE_KEYS`); None where the file gives neither."""
+    for key in TETRA3_TOLERANCE_KEYS:
+        v = cal.fit.get(key)
+        if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) \
+                and v > 0:
+            return float(v), key
+    return None
+
+
+def check_tetra3_error(cal: "Calibration", intrinsics: Sequence[float],
+                       resolution: tuple[int, int], t: Mapping[str, Any]) -> None:
+    """An :class:`InputError` where tetra3's nearest camera ``t`` (:func:`tetra3_equivalent`)
+    errs somewhere on the detector by more than :func:`tetra3_tolerance`: the export would
+    pass as the calibration while it misplaces stars by more than their noise.
+
+    tetra3 centres its pinhole and its one radial term on the image, so the message gives the
+    principal point's distance from the centre and the worst error the same lens would have
+    with its principal point there (the paper's lab sensor: 10.6 px at (988, 996), 680 px from
+    the centre; 0.40 px centred, still beyond its 0.036 px noise: its tangential terms).
+    """
+    tol = tetra3_tolerance(cal)
+    if tol is None or t["max_error_px"] <= tol[0]:
+        return
+    p = _named(intrinsics)
+    w, h = resolution
+    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    centred = tetra3_equivalent(
+        [cx if n == "u0" else cy if n == "v0" else p[n] for n in INTRINSIC], resolution)
+    raise InputError(
+        f"{cal.source}: tetra3's camera cannot hold this calibration: its nearest tetra3 model "
+        f"misplaces stars by up to {t['max_error_px']:.3g} px (RMS {t['rms_error_px']:.3g} px) "
+        f"over the detector, above the calibration's own noise ({tol[1]} {tol[0]:.3g} px); "
+        "tetra3 centres its pinhole and one radial distortion term on the image, while this "
+        f"principal point ({p['u0']:.1f}, {p['v0']:.1f}) px lies "
+        f"{math.hypot(p['u0'] - cx, p['v0'] - cy):.0f} px from the centre (centred, the worst "
+        f"error would be {centred['max_error_px']:.3g} px); --to opencv is exact (for a night-sky "
+        "camera, a calibration with --model q1 is tetra3's own lens)")
 
 
 def check_exportable(cal: "Calibration", target: str) -> None:
@@ -939,6 +985,6 @@ def fits_sip_bytes(cal: "Calibration", image: str | None = None, *,
 
 
 __all__ = ["SIP_CHECK_GRID", "SIP_FIT_GRID", "SIP_MAX_ERROR_PX", "SIP_MAX_ORDER", "SkyImage",
-           "TARGETS", "eval_sip", "export_text", "fits_sip_bytes", "forward_sip",
+           "TARGETS", "TETRA3_TOLERANCE_KEYS", "check_tetra3_error", "eval_sip", "export_text", "fits_sip_bytes", "forward_sip",
            "opencv_camera", "reverse_sip", "sky_image", "tan_sip_header", "tetra3_equivalent",
-           "tetra3_project", "tetra3_undistort"]
+           "tetra3_project", "tetra3_tolerance", "tetra3_undistort"]
