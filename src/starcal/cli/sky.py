@@ -18,6 +18,7 @@ written, marked "converged": false).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -32,6 +33,7 @@ from ..metrics import ARCSEC_PER_RAD
 from ..model.sensor import parse_resolution
 from ..sky.fit import (LOIO_MAX_IMAGES, STAR_FOLDS, check_sky_data, cross_validate_images,
                        cross_validation_scheme, fit_sky, model_free, splits_stars)
+from ..sky.clock import judge_clock
 from ..sky.init import initialise
 from ..model.cameras import CAMERA_MODELS, describe_models
 from ..sky.select import CANDIDATES, select_camera_model, select_model
@@ -314,6 +316,8 @@ def _run(args, out) -> int:
         free = model_free(CAMERA_MODELS[models[0]].candidates[args.model],
                           camera_model=models[0])
         fit = fit_sky(matches, resolution, free, start=start, refraction=args.refraction, **opts)
+    # Times not in UTC (with --site) show as refraction the clock moved: name that cause.
+    fit = judge_clock(fit)
     opts["camera_model"] = fit.parameters.camera_model
     if selection is None:
         # Held-out errors over the stars a robust fit does not flag (all, for least squares).
@@ -358,6 +362,15 @@ def _run(args, out) -> int:
     return exit_code(fit, cv)
 
 
+#: The hint where the matches have times but no --site was given (and no --refraction fit).
+TIMES_WITHOUT_SITE = (
+    "refraction not corrected: the images have times (time_utc) but no --site was given, so "
+    "only the geocentric apparent places (annual aberration, light deflection) were applied; "
+    "images taken from the ground then give a biased f (30 simulated ground images at 25-70 "
+    "deg altitude: f 2.3 px = 13 stderr short); give --site LAT,LON[,HEIGHT_M] for refraction from the "
+    "weather, or --refraction fit")
+
+
 def _apparent(matches, site, weather, refraction):
     """The matches with the apparent places their times and the site allow; prints what was
     applied (or that nothing was) and warns of the transforms' notes."""
@@ -365,6 +378,11 @@ def _apparent(matches, site, weather, refraction):
 
     m = apparent_places(matches, site, weather)
     app = m.apparent
+    if app is not None and app.frame == "gcrs" and refraction != "fit":
+        # Times without a site: the annual aberration is applied but refraction is not, and from
+        # the ground it biases f as much as no correction at all; say so (and in the JSON).
+        m = m.with_apparent(dataclasses.replace(app, notes=app.notes + (TIMES_WITHOUT_SITE,)))
+        app = m.apparent
     if app is not None:
         print(app.describe())
         for n in app.notes:

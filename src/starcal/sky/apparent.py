@@ -442,6 +442,47 @@ def _observed(ra, dec, times, image, site: Site, weather: Weather):
     return aa.alt.to_value(u.rad), np.mod(aa.az.to_value(u.rad), 2 * math.pi), notes
 
 
+def observed_shifted(ra: ArrayLike, dec: ArrayLike, times: Sequence[str], image: ArrayLike,
+                     site: Site, weather: Weather, shifts_s: ArrayLike) -> tuple[Array, Array]:
+    """The stars' observed places with every image's time shifted by each of ``shifts_s``.
+
+    One astropy transform for all shifts (the astrometry context interpolated, as for many
+    times); what :mod:`.clock` compares to find a clock off by whole hours.
+
+    Parameters
+    ----------
+    ra, dec : array_like, shape (N,)
+        ICRS catalogue places, rad.
+    times : sequence of str, length K
+        Each image's time, ISO 8601 UTC.
+    image : array_like of int, shape (N,)
+    site, weather : Site, Weather
+    shifts_s : array_like, shape (H,)
+        Added to every time, s.
+
+    Returns
+    -------
+    enu : ndarray, shape (H, N, 3)
+        East-North-Up unit vectors.
+    alt : ndarray, shape (H, N)
+        Observed altitudes, rad.
+    """
+    import astropy.units as u
+    from astropy.time import TimeDelta
+
+    shifts = np.asarray(shifts_s, dtype=float).reshape(-1)
+    ra, dec = np.asarray(ra, dtype=float), np.asarray(dec, dtype=float)
+    H, N = shifts.size, ra.size
+    with _offline():
+        t = _times(times)[np.asarray(image)]
+        tt = t[None, :] + TimeDelta(np.repeat(shifts[:, None], N, axis=1), format="sec")
+        aa = _transform(np.tile(ra, H), np.tile(dec, H), _altaz(tt.ravel(), site, weather),
+                        H * len(set(times)))
+    alt = aa.alt.to_value(u.rad).reshape(H, N)
+    az = np.mod(aa.az.to_value(u.rad), 2 * math.pi).reshape(H, N)
+    return enu_from_altaz(alt, az), alt
+
+
 def _gcrs(ra, dec, times, image):
     from astropy.coordinates import GCRS
 
@@ -521,5 +562,5 @@ def enu_from_altaz(alt: ArrayLike, az: ArrayLike) -> Array:
 
 __all__ = ["ApparentPlaces", "DEFAULT_HUMIDITY", "DEFAULT_TEMPERATURE_C",
            "DEFAULT_WAVELENGTH_UM", "EFFECTS", "Site", "Weather", "apparent_place_json",
-           "apparent_places", "effects", "place_json", "frame_to_icrs",
+           "apparent_places", "effects", "place_json", "frame_to_icrs", "observed_shifted",
            "enu_from_altaz", "standard_pressure_hpa"]
