@@ -1,5 +1,6 @@
 """calibrate-sky's hints for apparent places that bias the answer (issue 21, item 3): times
-without --site, and times in local time given as UTC.  Each names the cause and the option."""
+without --site, times in local time given as UTC, a wrong height.  Each names the cause and the
+option."""
 
 from __future__ import annotations
 
@@ -59,6 +60,7 @@ def test_with_site_the_hint_is_gone(ground, tmp_path, capsys):
                         capsys)
     assert rc == 0, err
     assert "refraction not corrected" not in err and "local time" not in err
+    assert "refraction than the weather applied" not in err
     assert json.loads(j.read_text())["apparent_place"]["notes"] == []
 
 
@@ -76,3 +78,14 @@ def test_local_time_given_as_utc_is_named_and_exits_3(ground, tmp_path, capsys):
     d = json.loads(j.read_text())
     assert d["fit"]["converged"] is False
     assert d["fit"]["diagnosis"]["causes"][0] == first.split("WARNING: ", 1)[1]
+
+
+def test_a_wrong_height_is_named(ground, tmp_path, capsys):
+    csv, _ = ground
+    rc, out, err = _run(["calibrate-sky", csv, "--model", "q1", "--site", "52,4.4,3000",
+                         "-o", tmp_path / "h.json"], capsys)
+    # A warning (the night's weather may differ from the standard atmosphere): exit 0.
+    assert rc == 0
+    assert ("WARNING: the stars show more refraction than the weather applied: a refraction "
+            "constant of 58.2 ± 5.0 arcsec against 40.3 (701.1 hPa") in err
+    assert "is the site's height 3000 m right (--site LAT,LON,HEIGHT_M" in err

@@ -35,6 +35,7 @@ from ..sky.fit import (LOIO_MAX_IMAGES, STAR_FOLDS, check_sky_data, cross_valida
                        cross_validation_scheme, fit_sky, model_free, splits_stars)
 from ..sky.clock import judge_clock
 from ..sky.init import initialise
+from ..sky.weather import judge_weather
 from ..model.cameras import CAMERA_MODELS, describe_models
 from ..sky.select import CANDIDATES, select_camera_model, select_model
 from ..sky.views import check_distinct_views
@@ -318,6 +319,8 @@ def _run(args, out) -> int:
         fit = fit_sky(matches, resolution, free, start=start, refraction=args.refraction, **opts)
     # Times not in UTC (with --site) show as refraction the clock moved: name that cause.
     fit = judge_clock(fit)
+    # A wrong height (the default pressure is its standard atmosphere's) or weather: warn.
+    fit = judge_weather(fit, resolution)
     opts["camera_model"] = fit.parameters.camera_model
     if selection is None:
         # Held-out errors over the stars a robust fit does not flag (all, for least squares).
