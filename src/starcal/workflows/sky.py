@@ -4,6 +4,7 @@ held-out error, the refraction comparison and the pointing map, computed once.""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,9 +15,11 @@ from ..model.cameras import CAMERA_MODELS
 from ..sky.data import SkyMatches
 from ..sky.fit import (check_sky_data, cross_validate_images, fit_sky, model_free,
                        splits_stars)
+from ..sky.clock import judge_clock
 from ..sky.init import initialise
 from ..sky.select import select_camera_model, select_model
 from ..sky.views import check_distinct_views
+from ..sky.weather import judge_weather
 from ..solvers import get_method
 from .outcome import CalibrationOutcome
 
@@ -63,6 +66,15 @@ class SkyOutcome(CalibrationOutcome):
     refraction: str | None = None
     camera_model_table: str | None = None
     refraction_check: RefractionCheck | None = None
+
+
+#: The note where the matches have times but no site was given (and no fitted refraction).
+TIMES_WITHOUT_SITE = (
+    "refraction not corrected: the images have times (time_utc) but no --site was given, so "
+    "only the geocentric apparent places (annual aberration, light deflection) were applied; "
+    "images taken from the ground then give a biased f (30 simulated ground images at 25-70 "
+    "deg altitude: f 2.3 px = 13 stderr short); give --site LAT,LON[,HEIGHT_M] for refraction "
+    "from the weather, or --refraction fit")
 
 
 def check_options(camera_model: str | None = "brown", terms: str = "auto", *,
@@ -176,6 +188,12 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
             "times and their sources are listed above)" if images is not None else
             "times not in UTC?")
     matches = apparent_places(matches, site, weather, times_hint=hint)
+    app = matches.apparent
+    if app is not None and app.frame == "gcrs" and refraction != "fit":
+        # Times without a site: the annual aberration is applied but refraction is not, and from
+        # the ground it biases f as much as no correction at all; say so (and in the JSON).
+        matches = matches.with_apparent(dataclasses.replace(
+            app, notes=app.notes + (TIMES_WITHOUT_SITE,)))
     seed = resolve_seed(seed)
     opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, check_data=False)
     selection = table = None
@@ -198,14 +216,19 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
             free = model_free(CAMERA_MODELS[model].candidates[terms], camera_model=model)
             fit = fit_sky(matches, resolution, free, start=start, refraction=refraction,
                           camera_model=model, **opts)
-            # Held-out errors over the stars a robust fit does not flag (all, for least
-            # squares).
-            inl = ~fit.flagged if fit.loss != "linear" else None
-            ref = None if fit.details.refraction is None else fit.details.refraction.as_start()
-            cv_opts = {k: v for k, v in opts.items() if k != "check_data"}
-            cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
-                                        refraction=ref, camera_model=model, **cv_opts)
-                  if matches.n_images >= 2 or splits_stars(1, model) else None)
+    # Times not in UTC (with a site) show as refraction the clock moved: name that cause.
+    fit = judge_clock(fit)
+    # A wrong height (the default pressure is its standard atmosphere's) or weather: warn.
+    fit = judge_weather(fit, resolution)
+    if selection is None:
+        # Held-out errors over the stars a robust fit does not flag (all, for least squares).
+        model = fit.parameters.camera_model
+        inl = ~fit.flagged if fit.loss != "linear" else None
+        ref = None if fit.details.refraction is None else fit.details.refraction.as_start()
+        cv_opts = {k: v for k, v in opts.items() if k != "check_data"}
+        cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
+                                    refraction=ref, camera_model=model, **cv_opts)
+              if matches.n_images >= 2 or splits_stars(1, model) else None)
     check = None
     if refraction == "fit":
         check = _without_refraction(matches, resolution, fit, cv, start, opts)
@@ -227,4 +250,5 @@ def _without_refraction(matches, resolution, fit, cv, start, opts) -> Refraction
     return RefractionCheck(plain, plain_cv)
 
 
-__all__ = ["RefractionCheck", "SkyOutcome", "calibrate_sky", "check_options"]
+__all__ = ["RefractionCheck", "SkyOutcome", "TIMES_WITHOUT_SITE", "calibrate_sky",
+           "check_options"]
