@@ -22,14 +22,15 @@ LAYERS = {
     "solvers": 2,
     "core": 3,
     "lab": 4, "sky": 4,
-    "io": 5,
-    "calibration": 6,
-    "compare": 7, "imaging": 7, "experiments": 7,
-    "workflows": 8,
-    "plots": 9,
-    "reports": 10,
-    "cli": 11,
-    "__main__": 12, "__init__": 12,
+    "sessions": 5,
+    "io": 6,
+    "calibration": 7,
+    "compare": 8, "imaging": 8, "experiments": 8,
+    "workflows": 9,
+    "plots": 10,
+    "reports": 11,
+    "cli": 12,
+    "__main__": 13, "__init__": 13,
 }
 #: Siblings that may import each other's modules (none today).
 ALLOWED_SIDEWAYS: set[tuple[str, str]] = set()

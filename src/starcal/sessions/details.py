@@ -1,0 +1,134 @@
+"""The sessions' own part of a calibration result, and how it shows itself.
+
+:class:`SessionsDetails` implements :class:`starcal.core.details.Details`: the calibration
+JSON's ``sessions`` and ``thermal`` blocks, the summary's "in 5 sessions", and the report's
+sessions table; the writers above never name sessions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..core.details import Section
+from .data import thermal_name
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SessionsDetails:
+    """What a sessions fit found beyond the shared camera.
+
+    Attributes
+    ----------
+    names : tuple of str, shape (S,)
+    temperatures_c : tuple of float or None, shape (S,)
+    points : ndarray of int, shape (S,)
+    rms_px : ndarray, shape (S,)
+        Each session's reprojection RMS, px.
+    block_names : tuple of str, shape (m,)
+        The parameters fitted per session (the installation angles, and ``per_session``).
+    blocks : ndarray, shape (S, m)
+        Their values in each session (rad for the angles; the camera's units otherwise).
+    block_stderr : ndarray, shape (S, m)
+    reference_temperature_c : float or None
+        ``T0`` of the thermal polynomials.
+    thermal : mapping of str -> int
+        The degree of each thermal parameter.
+    per_session : tuple of str
+        The camera parameters fitted per session.
+    held_out_rms_px : ndarray, shape (S,), or None
+        Each session predicted from the others (:func:`starcal.sessions.fit.
+        leave_one_session_out`), where computed.
+    """
+
+    names: tuple[str, ...]
+    temperatures_c: tuple[float | None, ...]
+    points: np.ndarray
+    rms_px: Array
+    block_names: tuple[str, ...]
+    blocks: Array
+    block_stderr: Array
+    reference_temperature_c: float | None = None
+    thermal: Mapping[str, int] = field(default_factory=dict)
+    per_session: tuple[str, ...] = ()
+    held_out_rms_px: Array | None = None
+
+    # -- starcal.core.details.Details -------------------------------------------------------
+    def where(self) -> str:
+        return f"in {len(self.names)} sessions"
+
+    def parameter_breakdown(self, result) -> str:
+        n_cam = result.parameters.n_free
+        n_th = len(result.free_names) - n_cam
+        return (f"{n_cam} shared + " + (f"{n_th} thermal + " if n_th else "")
+                + f"{result.n_free - len(result.free_names)} per session")
+
+    def residual_title(self) -> str:
+        return ", all sessions"
+
+    def thermal_json(self, result) -> dict[str, Any] | None:
+        """``{"reference_temperature_c", "coefficients": {name: [c1, ...]}, "stderr": ...,
+        "units"}``; None without thermal parameters."""
+        if not self.thermal:
+            return None
+        coef, sd, units = {}, {}, {}
+        for n, deg in self.thermal.items():
+            keys = [thermal_name(n, d) for d in range(1, deg + 1)]
+            coef[n] = [result.params[k] for k in keys]
+            sd[n] = [result.stderr.get(k, math.nan) for k in keys]
+            units[n] = [result.units[k] for k in keys]
+        return {"reference_temperature_c": self.reference_temperature_c,
+                "model": "p(T) = p(T0) + c1 (T - T0) + c2 (T - T0)^2 + ...; parameters give "
+                         "p(T0)",
+                "coefficients": coef, "stderr": sd, "units": units}
+
+    def session_rows(self) -> list[dict[str, Any]]:
+        """One entry per session: name, temperature, points, RMS, held-out RMS, mounting."""
+        out = []
+        for k, name in enumerate(self.names):
+            out.append({"name": name, "temperature_c": self.temperatures_c[k],
+                        "n_points": int(self.points[k]), "rms_px": float(self.rms_px[k]),
+                        "held_out_rms_px": (None if self.held_out_rms_px is None
+                                            else float(self.held_out_rms_px[k])),
+                        "parameters": dict(zip(self.block_names, map(float, self.blocks[k]))),
+                        "stderr": dict(zip(self.block_names, map(float, self.block_stderr[k])))})
+        return out
+
+    def json_entries(self, result, cv) -> tuple[dict[str, Any], dict[str, Any]]:
+        top: dict[str, Any] = {"sessions": self.session_rows()}
+        thermal = self.thermal_json(result)
+        if thermal is not None:
+            top["thermal"] = thermal
+        return {"n_sessions": len(self.names), "per_session": list(self.per_session)}, top
+
+    def report_sections(self, result, cv) -> list[Section]:
+        def fmt(v, spec=".4f"):
+            return "—" if v is None or not math.isfinite(v) else format(v, spec)
+
+        head = ("session", "T deg C", "positions", "RMS px", "held-out px",
+                *(f"{n}" for n in self.block_names))
+        rows = tuple(
+            (name, fmt(self.temperatures_c[k], ".2f"), str(int(self.points[k])),
+             fmt(float(self.rms_px[k])),
+             fmt(None if self.held_out_rms_px is None else float(self.held_out_rms_px[k])),
+             *(f"{self.blocks[k, j]:.6g} ± {self.block_stderr[k, j]:.2g}"
+               for j in range(len(self.block_names))))
+            for k, name in enumerate(self.names))
+        paras = ()
+        if self.thermal:
+            bits = [f"{thermal_name(n, d)} = {result.params[thermal_name(n, d)]:.6g} ± "
+                    f"{result.stderr.get(thermal_name(n, d), math.nan):.2g} "
+                    f"{result.units[thermal_name(n, d)]}"
+                    for n, deg in self.thermal.items() for d in range(1, deg + 1)]
+            paras = (f"Thermal model p(T) = p(T0) + c1 (T − T0) + ... at T0 = "
+                     f"{self.reference_temperature_c:.2f} deg C: " + "; ".join(bits) + ".",)
+        return [Section("Sessions", paras, head, rows, table_id="sessions")]
+
+
+__all__ = ["SessionsDetails"]
