@@ -205,8 +205,10 @@ class Calibration:
         if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
             raise InputError(f"{self.source}: correlation.names must be a list of parameter "
                              "names")
-        # A fitted refraction's unknowns (their stderr are in apparent_place) may be left out.
-        extra = [n for n in names if n == "refraction" or n.startswith(("zenith_ra", "zenith_dec"))]
+        # A fitted refraction's unknowns (their stderr are in apparent_place) and thermal
+        # coefficients (theirs are in thermal: see at()) may be left out.
+        extra = [n for n in names if n == "refraction" or n.startswith(("zenith_ra", "zenith_dec"))
+                 or n in self._thermal_names()]
         missing = [n for n in names if n not in self.stderr and n not in extra]
         if missing:
             raise InputError(f"{self.source}: correlation.names: {missing[0]} has no stderr")
@@ -274,6 +276,89 @@ class Calibration:
                                   for row in v[k]], dtype=float)
         return PointingMap(np.asarray(v["x_px"], dtype=float), np.asarray(v["y_px"], dtype=float),
                            arr("absolute_arcsec"), arr("relative_arcsec"))
+
+    # -- temperature (starcal.sessions) ------------------------------------------------------
+    @property
+    def thermal(self) -> dict[str, Any] | None:
+        """The file's thermal model (``"thermal"``: the reference temperature, each thermal
+        parameter's coefficients and their stderr), or None."""
+        th = self.extra.get("thermal")
+        return th if isinstance(th, dict) else None
+
+    def _thermal_names(self) -> list[str]:
+        th = self.thermal
+        if th is None:
+            return []
+        return [f"{n}_dT{k + 1}" for n, cs in th.get("coefficients", {}).items()
+                for k in range(len(cs))]
+
+    def at(self, temperature_c: float) -> Calibration:
+        """The calibration at ``temperature_c`` (deg C): each thermal parameter
+        ``p(T) = p(T0) + c1 (T − T0) + ...``, its stderr and correlations carried through the
+        file's covariance (``p(T0)`` and its coefficients are correlated); the thermal block
+        replaced by ``fit.temperature_c``.  A calibration without a thermal model is refused.
+
+        Raises
+        ------
+        InputError
+            No thermal model; a temperature that is not a number above -273.15; a malformed
+            thermal block.
+        """
+        th = self.thermal
+        if th is None:
+            raise InputError(f"{self.source}: no thermal model (\"thermal\"): the calibration "
+                             "holds at one temperature only; give no temperature")
+        t = temperature_c
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not (
+                np.isfinite(t) and t > -273.15):
+            raise InputError(f"temperature {t!r} deg C is not a temperature (a number above "
+                             "-273.15)")
+        try:
+            T0 = float(th["reference_temperature_c"])
+            coef = {n: [float(c) for c in cs] for n, cs in th["coefficients"].items()}
+            sd = {n: [float("inf") if c is None else float(c) for c in cs]
+                  for n, cs in th["stderr"].items()}
+        except (KeyError, TypeError, ValueError, AttributeError):
+            raise InputError(f"{self.source}: the thermal block needs "
+                             "reference_temperature_c, coefficients and stderr (lists of "
+                             "numbers per parameter)") from None
+        unknown = [n for n in coef if n not in self.parameters]
+        if unknown:
+            raise InputError(f"{self.source}: thermal coefficients of {unknown[0]!r}, which "
+                             "is not a parameter of the file")
+        dT = float(t) - T0
+        params = dict(self.parameters)
+        for n, cs in coef.items():
+            params[n] += sum(c * dT ** (k + 1) for k, c in enumerate(cs))
+        extra = {k: v for k, v in self.extra.items()
+                 if k not in ("thermal", "pointing_uncertainty")}
+        stderr = dict(self.stderr)
+        c = self.extra.get("correlation")
+        if isinstance(c, dict) and isinstance(c.get("names"), list):
+            # Carry the covariance through p(T) = p(T0) + Σ c_k dT^k (a linear map).
+            names = list(c["names"])
+            th_sd = {f"{n}_dT{k + 1}": s for n, ss in sd.items() for k, s in enumerate(ss)}
+            sig = [th_sd[n] if n in th_sd else stderr.get(n) for n in names]
+            C = covariance_from_file(c["matrix"], sig)
+            keep = [n for n in names if n not in th_sd]
+            A = np.zeros((len(keep), len(names)))
+            for i, n in enumerate(keep):
+                A[i, names.index(n)] = 1.0
+                for k in range(len(coef.get(n, []))):
+                    A[i, names.index(f"{n}_dT{k + 1}")] = dT ** (k + 1)
+            with np.errstate(invalid="ignore"):
+                Cn = A @ np.where(np.isfinite(C), C, 0.0) @ A.T
+                bad = ~np.isfinite(C).all(axis=1)
+                Cn[np.ix_(A[:, bad].any(axis=1), A[:, bad].any(axis=1))] = np.inf
+                s_new = np.sqrt(np.diag(Cn))
+                R = Cn / np.outer(s_new, s_new)
+            for i, n in enumerate(keep):
+                stderr[n] = float(s_new[i]) if np.isfinite(s_new[i]) else None
+            extra["correlation"] = {"names": keep, "matrix": [
+                [float(v) if np.isfinite(v) else None for v in row] for row in R]}
+        fit = {**self.fit, "temperature_c": float(t), "reference_temperature_c": T0}
+        return Calibration(self.sensor, params, stderr, fit, extra, self.source,
+                           self.camera_model)
 
     # -- files (starcal.io.calibration_json) -------------------------------------------
     @property

@@ -403,15 +403,35 @@ def add_force_option(p: argparse.ArgumentParser, verb: str = "use") -> None:
                    help=f"{verb} a calibration marked \"converged\": false (with a warning)")
 
 
-def load_calibration(path: PathLike, force: bool):
+def add_temperature_option(p) -> None:
+    """``--temperature-c``: the temperature a thermal calibration is used at."""
+    p.add_argument("--temperature-c", type=finite_float("--temperature-c"), default=None,
+                   metavar="C", help="the sensor's temperature, deg C: required for a "
+                   "calibration with a thermal model (calibrate --thermal), refused for one "
+                   "without")
+
+
+def load_calibration(path: PathLike, force: bool, temperature_c: float | None = None):
     """The calibration file ``path``, refused where it is marked ``"converged": false`` unless
-    ``force`` (then with a warning): :meth:`starcal.calibration.Calibration.check_usable`."""
+    ``force`` (then with a warning): :meth:`starcal.calibration.Calibration.check_usable`; a
+    thermal calibration at ``temperature_c`` (:meth:`~starcal.calibration.Calibration.at`),
+    which it must be given."""
     from ..calibration import Calibration
 
     cal = Calibration.load(path)
     note = cal.check_usable(force)
     if note:
         warn(note)
+    if cal.thermal is not None:
+        if temperature_c is None:
+            t0 = cal.thermal.get("reference_temperature_c")
+            raise InputError(f"{path}: a thermal calibration (reference temperature "
+                             f"{t0} deg C): give the sensor's temperature with "
+                             "--temperature-c")
+        return cal.at(temperature_c)
+    if temperature_c is not None:
+        raise InputError(f"--temperature-c {temperature_c:g}: {path} has no thermal model (it "
+                         "holds at one temperature); leave the option out")
     return cal
 
 

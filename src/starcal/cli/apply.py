@@ -20,7 +20,7 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import InputError
 from ..io.table import parse_table, read_text_file
-from ._common import (add_command, add_force_option, check_outputs, is_stdout, load_calibration,
+from ._common import (add_temperature_option, add_command, add_force_option, check_outputs, is_stdout, load_calibration,
                       warn, write_output)
 
 
@@ -37,13 +37,14 @@ def add_parser(sub) -> None:
     p.add_argument("-o", "--output", metavar="CSV",
                    help="CSV to write (default, or -: standard output)")
     add_force_option(p, "use")
+    add_temperature_option(p)
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
     check_outputs({"CALIB.json": args.calibration, "--to-vectors": args.to_vectors,
                    "--to-pixels": args.to_pixels}, {"-o": args.output}, stdout=("-o",))
-    cal = load_calibration(args.calibration, args.force)
+    cal = load_calibration(args.calibration, args.force, args.temperature_c)
     if args.to_vectors:
         text = to_vectors_csv(cal, read_text_file(args.to_vectors), args.to_vectors)
     else:

@@ -11,6 +11,8 @@ JSON), t chosen so that pure noise has any position flagged with probability 0.0
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..calibration import Calibration
@@ -22,7 +24,7 @@ from ..model.cameras import CAMERA_MODELS, get_camera_model
 from ..model.parameters import DEFAULT_FREE, EXTRINSIC, INSTALLATION, PARAMETER_NAMES, Parameters
 from ..solvers import METHODS, describe
 from ..solvers.lm import LOOSE_FTOL as LM_LOOSE_FTOL
-from ..workflows.lab import calibrate_lab
+from ..workflows.lab import calibrate_lab, calibrate_lab_sessions
 from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
                       check_sensor_options, data_to_stdout, is_stdout, noise_option, nonneg_int,
                       positive_float, sensor_and_parameters, warn, write_output)
@@ -33,7 +35,20 @@ LOOSE_FTOL = LM_LOOSE_FTOL
 
 def add_parser(sub) -> None:
     p = add_command(sub, "calibrate", __doc__)
-    p.add_argument("data", metavar="DATA.csv", help="lab CSV: theta1_deg,theta2_deg,x_px,y_px")
+    p.add_argument("data", metavar="DATA.csv", nargs="+",
+                   help="lab CSV: theta1_deg,theta2_deg,x_px,y_px; several files are sessions "
+                   "of one camera, each its own mounting (its installation angles fitted on "
+                   "their own), its temperature a '# temperature_c: 20.5' line or a "
+                   "temperature_c column")
+    p.add_argument("--thermal", default=None, metavar="NAMES",
+                   help="sessions: parameters polynomial in temperature, comma-separated, "
+                   "NAME or NAME:DEGREE (f,u0 linear; f:2 quadratic); each session needs a "
+                   "temperature")
+    p.add_argument("--per-session", default=None, metavar="NAMES",
+                   help="sessions: camera parameters fitted in every session on its own")
+    p.add_argument("--temperatures", default=None, metavar="T1,T2,...",
+                   help="sessions: each file's temperature, deg C, in the files' order (over "
+                   "what the files say)")
     p.add_argument("--method", choices=list(METHODS), default="woa-lm",
                    help=f"calibration method ({describe(METHODS)})")
     add_sensor_options(p)
@@ -82,32 +97,40 @@ def _run(args, out) -> int:
     check_sensor_options(args)
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    sessions = (len(args.data) > 1 or args.thermal is not None or args.per_session is not None
+                or args.temperatures is not None)
+    if sessions and args.cv is not None:
+        raise InputError("--cv with sessions: each session is held out in turn instead "
+                         "(leave-one-session-out, always computed)")
     # Before any work, so that a bad path never leaves some files written or an input lost.
-    check_outputs({"DATA.csv": args.data, "--sensor": args.sensor, "--truth": args.truth},
+    inputs = ({"DATA.csv": args.data[0]} if len(args.data) == 1 else
+              {f"DATA.csv ({d})": d for d in args.data})
+    check_outputs({**inputs, "--sensor": args.sensor, "--truth": args.truth},
                   {"-o": args.output, "--plot": args.plot, "--report": args.report},
                   stdout=("-o",))
     check_plot(args)
     sensor, params = sensor_and_parameters(args)
     params = camera_parameters(args, sensor, params)
     truth = load_truth(args.truth, sensor, params.camera_model) if args.truth else None
-    data = read_lab_csv(args.data)
-    free = None if args.free is None else [s.strip() for s in args.free.split(",")]
-    if free is not None and not any(free):
-        free = []  # nothing named: refused below as "no parameter is free"
-    if free:
-        if "" in free:
-            raise InputError(f"--free {args.free!r}: an empty name (two commas, or one at an "
-                             "end); give names separated by single commas")
-        twice = sorted({n for n in free if free.count(n) > 1})
-        if twice:
-            raise InputError(f"--free {args.free!r}: names {twice[0]!r} twice")
-    outcome = calibrate_lab(data, args.method, sensor=sensor, parameters=params, free=free,
-                            seed=args.seed, ftol=args.ftol, loss=args.loss,
-                            loss_scale=args.loss_scale, noise_px=args.noise, cv_folds=args.cv)
+    free = names_option("--free", args.free)
+    if sessions:
+        outcome = calibrate_lab_sessions(
+            read_sessions(args.data, args.temperatures), args.method, sensor=sensor,
+            parameters=params, free=free, thermal=thermal_option(args.thermal),
+            per_session=names_option("--per-session", args.per_session) or (),
+            seed=args.seed, ftol=args.ftol, loss=args.loss, loss_scale=args.loss_scale,
+            noise_px=args.noise)
+    else:
+        outcome = calibrate_lab(read_lab_csv(args.data[0]), args.method, sensor=sensor,
+                                parameters=params, free=free, seed=args.seed, ftol=args.ftol,
+                                loss=args.loss, loss_scale=args.loss_scale,
+                                noise_px=args.noise, cv_folds=args.cv)
     res, cv = outcome.result, outcome.cv
     print(res.table(truth))
     print()
     print(res.summary())
+    if sessions:
+        print(sessions_text(res))
     if outcome.floor is not None:
         fl = outcome.floor
         print(f"statistical floor at σ = {fl.label}: {fl.floor_px:.5f} px; RMS / floor = "
@@ -127,6 +150,97 @@ def _run(args, out) -> int:
         warn(w)
     write_outputs(outcome, args, out)
     return exit_code(res, cv)
+
+
+def names_option(opt: str, text: str | None) -> list[str] | None:
+    """A comma-separated list of parameter names (``--free``, ``--per-session``); None where
+    not given, [] where it names nothing (refused later as "no parameter is free")."""
+    if text is None:
+        return None
+    names = [s.strip() for s in text.split(",")]
+    if not any(names):
+        return []
+    if "" in names:
+        raise InputError(f"{opt} {text!r}: an empty name (two commas, or one at an end); "
+                         "give names separated by single commas")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"{opt} {text!r}: names {twice[0]!r} twice")
+    return names
+
+
+def thermal_option(text: str | None) -> dict[str, int]:
+    """``--thermal f,u0:2``: each name and its degree (1 unless given)."""
+    out: dict[str, int] = {}
+    for item in names_option("--thermal", text) or []:
+        name, _, deg = item.partition(":")
+        try:
+            d = int(deg) if deg else 1
+        except ValueError:
+            d = 0
+        if d < 1:
+            raise InputError(f"--thermal {item!r}: the degree after ':' must be a whole "
+                             "number >= 1 (f:2 for quadratic)")
+        out[name.strip()] = d
+    return out
+
+
+def read_sessions(paths: list[str], temperatures: str | None):
+    """The sessions of the files (each its stem's name), their temperatures from the files or
+    ``--temperatures``."""
+    from pathlib import Path
+
+    from ..io.labcsv import read_lab_session
+    from ..sessions.data import Session, SessionsData
+
+    temps: list[float | None] = [None] * len(paths)
+    if temperatures is not None:
+        try:
+            temps = [float(t) for t in temperatures.split(",")]
+        except ValueError:
+            temps = []
+        if len(temps) != len(paths) or not all(math.isfinite(t) and t > -273.15
+                                                  for t in temps):
+            raise InputError(f"--temperatures {temperatures!r}: expected {len(paths)} "
+                             "temperatures in deg C, one per file, separated by commas")
+    out = []
+    stems = [Path(p).stem for p in paths]
+    for k, p in enumerate(paths):
+        data, t = read_lab_session(p)
+        name = stems[k] if stems.count(stems[k]) == 1 else str(p)
+        out.append(Session(name, data, temps[k] if temperatures is not None else t))
+    return SessionsData(tuple(out))
+
+
+def sessions_text(res) -> str:
+    """The sessions table (temperature, positions, RMS, held-out RMS) and each thermal
+    coefficient with its stderr, f also in ppm per deg C, and its largest pixel shift."""
+    from ..sessions.details import thermal_shift_px
+    from ..sessions.data import thermal_name
+
+    d = res.details
+    held = d.held_out_rms_px
+    lines = [f"{'session':<24} {'T deg C':>8} {'points':>6} {'RMS px':>8} {'held-out':>8}"]
+    for k, name in enumerate(d.names):
+        t = d.temperatures_c[k]
+        lines.append(f"{name[:24]:<24} {'-' if t is None else f'{t:.2f}':>8} "
+                     f"{int(d.points[k]):6d} {d.rms_px[k]:8.4f} "
+                     f"{'-' if held is None or not math.isfinite(held[k]) else f'{held[k]:.4f}':>8}")
+    for n, deg in d.thermal.items():
+        for j in range(1, deg + 1):
+            key = thermal_name(n, j)
+            c, se = res.params[key], res.stderr.get(key, math.nan)
+            text = f"thermal {key} = {c:.6g} ± {se:.2g} {res.units[key]}"
+            if j == 1 and n == "f":
+                text += (f" = {c / res.params['f'] * 1e6:.3g} ± "
+                         f"{se / res.params['f'] * 1e6:.2g} ppm/degC")
+            if j == 1:
+                text += f"; moves a star by up to {thermal_shift_px(res, n):.3g} px per degC"
+            lines.append(text)
+    if d.thermal:
+        lines.append(f"(reference temperature T0 = {d.reference_temperature_c:.2f} deg C: "
+                     "the parameters above are at T0)")
+    return "\n".join(lines)
 
 
 def exit_code(res, cv=None) -> int:

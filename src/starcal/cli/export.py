@@ -21,7 +21,7 @@ from __future__ import annotations
 from ..errors import InputError
 from ..io.atomic import atomic_path
 from ..io.export import TARGETS, export_text, fits_sip_bytes
-from ._common import (add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
+from ._common import (add_temperature_option, add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
                       load_calibration, write_output)
 
 
@@ -38,6 +38,7 @@ def add_parser(sub) -> None:
                    help="file to write (- for standard output, except for the binary FITS of "
                    "fits-sip)")
     add_force_option(p, "export")
+    add_temperature_option(p)
     p.set_defaults(run=run)
 
 
@@ -49,7 +50,7 @@ def run(args) -> int:
         raise InputError("-o -: a FITS file is binary, not text for standard output; give a "
                          "file name such as NAME.wcs (./- names a file called '-')")
     check_outputs({"CALIB.json": args.calibration}, {"-o": args.output}, stdout=("-o",))
-    cal = load_calibration(args.calibration, args.force)
+    cal = load_calibration(args.calibration, args.force, args.temperature_c)
     with data_to_stdout(is_stdout(args.output)) as out:
         if args.to == "fits-sip":
             data, what = fits_sip_bytes(cal, args.image)

@@ -22,7 +22,7 @@ from ..io.labcsv import format_positions_csv
 from ..lab.plan import DEFAULT_MARGIN, DESIGNS, OPTIMAL_MAX_POINTS, Plan, Planner
 from ..lab.simulate import check_memory
 from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
-from ._common import (add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
+from ._common import (add_temperature_option, add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
                       load_calibration, positive_float, positive_int, warn, write_output)
 
 #: Memory of one position of the even design (targets, angles, Jacobian, CSV line; measured
@@ -56,6 +56,7 @@ def add_parser(sub) -> None:
     add_force_option(p, "plan with")
     p.add_argument("-o", "--output", required=True, metavar="CSV",
                    help="positions CSV to write (- for standard output)")
+    add_temperature_option(p)
     p.set_defaults(run=run)
 
 
@@ -69,7 +70,7 @@ def nominal(args) -> tuple[Parameters, object, str]:
                          "that aim the stars)")
     desc = read_sensor_toml(args.sensor) if args.sensor else None
     if args.calibration:
-        cal = load_calibration(args.calibration, args.force)
+        cal = load_calibration(args.calibration, args.force, args.temperature_c)
         if cal.kind != "lab" or not cal.has_installation:
             raise InputError(f"--calibration {args.calibration}: a {cal.kind} calibration; "
                              "plan needs a lab (turntable) calibration, with the installation "

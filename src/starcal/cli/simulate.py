@@ -8,6 +8,7 @@ none was given).
 
 from __future__ import annotations
 
+import math
 import shlex
 
 import numpy as np
@@ -19,7 +20,7 @@ from ..model.parameters import EXTRINSIC
 from ..lab.simulate import BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memory, simulate
 from ..io.labcsv import format_frames_csv, format_lab_csv
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
-                      nonneg_float, nonneg_int, positive_int, write_all)
+                      make_folder, nonneg_float, nonneg_int, positive_int, write_all)
 
 
 def add_parser(sub) -> None:
@@ -52,8 +53,21 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="random seed (default: one drawn from fresh entropy, written in the "
                    "CSV and the truth)")
+    p.add_argument("--temperatures", default=None, metavar="T1,T2,...",
+                   help="one session per temperature (deg C), the sensor remounted each time: "
+                   "-o is then a folder of session1.csv, session2.csv, ..., each with its "
+                   "'# temperature_c: T' line")
+    p.add_argument("--thermal-slope", default=None, metavar="NAME=VALUE,...",
+                   help="with --temperatures: true slopes in the parameter's unit per deg C "
+                   "(f in mm; a trailing ppm for parts per million of the value), e.g. "
+                   "f=18.5ppm,u0=0.01 (default none)")
+    p.add_argument("--remount-deg", type=nonneg_float("--remount-deg"), default=None,
+                   metavar="DEG", help="with --temperatures: standard deviation of each "
+                   "session's installation angles, deg (default 0.29, a sensor put back by "
+                   "hand)")
     p.add_argument("-o", "--output", required=True, metavar="CSV",
-                   help="lab CSV to write (- for standard output)")
+                   help="lab CSV to write (- for standard output; a folder with "
+                   "--temperatures)")
     p.add_argument("--truth", metavar="JSON", help="also write the true parameters "
                    "(calibration JSON format; - for standard output)")
     p.set_defaults(run=run)
@@ -99,7 +113,75 @@ def check_size(points: int, frames: int, frame_level: bool) -> None:
                  f"{per_frame} per frame", fits)
 
 
+def parse_slopes(text: str | None, values: dict[str, float]) -> dict[str, float]:
+    """``--thermal-slope f=18.5ppm,u0=0.01``: slopes per deg C by name (ppm of the value)."""
+    out: dict[str, float] = {}
+    for item in filter(None, (t.strip() for t in (text or "").split(","))):
+        name, eq, value = item.partition("=")
+        name, value = name.strip(), value.strip()
+        ppm = value.lower().endswith("ppm")
+        try:
+            v = float(value[:-3] if ppm else value)
+        except ValueError:
+            v = math.nan
+        if not eq or name not in values or not math.isfinite(v):
+            raise InputError(f"--thermal-slope {item!r}: expected NAME=VALUE with NAME a "
+                             f"camera parameter ({', '.join(values)}) and VALUE a number per "
+                             "deg C (or NUMBERppm)")
+        out[name] = v * 1e-6 * values[name] if ppm else v
+    return out
+
+
+def _run_sessions(args) -> int:
+    # --temperatures: one session file per temperature in the folder -o.
+    from ..sessions.simulate import REMOUNT_SD_RAD, simulate_sessions
+
+    for opt, bad in (("--positions", args.positions), ("--frame-level", args.frame_level),
+                     ("--truth", args.truth)):
+        if bad:
+            raise InputError(f"{opt} does not go with --temperatures (one file per session)")
+    if args.camera_model != "brown" or given_distortion(args):
+        raise InputError("--temperatures simulates the brown model of the preset")
+    try:
+        temps = [float(t) for t in args.temperatures.split(",")]
+    except ValueError:
+        temps = []
+    if not temps or not all(math.isfinite(t) and t > -273.15 for t in temps):
+        raise InputError(f"--temperatures {args.temperatures!r}: expected deg C separated by "
+                         "commas, e.g. -20,0,20,40,60")
+    if is_stdout(args.output):
+        raise InputError("-o -: --temperatures writes one file per session; name a folder")
+    values = {n: v for n, v in PRESETS[args.preset][1].items() if not n.startswith("phi")}
+    slopes = parse_slopes(args.thermal_slope, values)
+    seed = (args.seed if args.seed is not None
+            else int(np.random.SeedSequence().generate_state(1)[0]))
+    remount = REMOUNT_SD_RAD if args.remount_deg is None else math.radians(args.remount_deg)
+    check_outputs({}, {}, folders={"-o": args.output})
+    sim = simulate_sessions(temps, slopes=slopes, preset=args.preset,
+                            n_points=args.points or 197, noise_px=args.noise,
+                            n_frames=args.frames, remount_sd_rad=remount, seed=seed)
+    out = make_folder("-o", args.output)
+    command = (f"starcal simulate --preset {args.preset} --noise {args.noise:g} --points "
+               f"{args.points or 197} --frames {args.frames} --temperatures {args.temperatures}"
+               + (f" --thermal-slope {args.thermal_slope}" if args.thermal_slope else "")
+               + f" --remount-deg {math.degrees(remount):g} --seed {seed}")
+    texts = {}
+    for s in sim.data.sessions:
+        texts[str(out / f"{s.name}.csv")] = format_lab_csv(
+            s.data, [command, f"temperature_c: {s.temperature_c:g}",
+                     f"reference temperature {sim.reference_temperature_c:g} C; true slopes "
+                     + (", ".join(f"{n} {v:.6g}/C" for n, v in slopes.items()) or "none")])
+    write_all(texts, None)
+    print(f"wrote {len(texts)} sessions of {len(sim.data.sessions[0].data)} positions to "
+          f"{out}" + ("" if args.seed is not None else f" (seed {seed})"))
+    return 0
+
+
 def run(args) -> int:
+    if args.temperatures is not None:
+        return _run_sessions(args)
+    if args.thermal_slope is not None or args.remount_deg is not None:
+        raise InputError("--thermal-slope and --remount-deg go with --temperatures")
     if args.positions and args.points is not None:
         raise InputError("--points and --positions both say where to measure; give one")
     check_outputs({"--positions": args.positions}, {"-o": args.output, "--truth": args.truth},

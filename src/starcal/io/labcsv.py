@@ -21,7 +21,9 @@ naming the file and line.
 
 from __future__ import annotations
 
+import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +34,9 @@ from .atomic import write_text
 from .table import parse_table, read_text_file  # re-exported: they used to live here
 
 REQUIRED = ("theta1_deg", "theta2_deg", "x_px", "y_px")
-OPTIONAL = ("sigma_px", "n_frames", "position")
+OPTIONAL = ("sigma_px", "n_frames", "position", "temperature_c")
+#: The comment line that gives a session's temperature: ``# temperature_c: 20.5``.
+TEMPERATURE_COMMENT = re.compile(r"#\s*temperature_c\s*[:=]\s*(?P<value>\S*)\s*$")
 #: A positions file (``starcal plan``'s output, ``starcal simulate --positions``' input): the
 #: turntable angles to measure at, and where the star lands at the nominal values.
 POSITIONS = ("theta1_deg", "theta2_deg")
@@ -122,6 +126,58 @@ def read_lab_csv(path: str | os.PathLike) -> LabData:
         non-positive ``sigma_px``, bad ``n_frames``, frames of one position at different angles.
     """
     return parse_lab_csv(read_text_file(path), str(Path(path)))
+
+
+def read_lab_session(path: str | os.PathLike) -> tuple[LabData, float | None]:
+    """A laboratory CSV file and the temperature of its session.
+
+    The temperature (deg C) is a ``# temperature_c: 20.5`` comment line, or a
+    ``temperature_c`` column with one value in every row; None where the file gives none.
+
+    Raises
+    ------
+    InputError
+        What :func:`read_lab_csv` refuses; naming the file and line: a temperature that is
+        not a number above -273.15, two comment lines or rows that disagree, a comment and a
+        column that disagree.
+    """
+    text = read_text_file(path)
+    source = str(Path(path))
+    return parse_lab_csv(text, source), lab_csv_temperature(text, source)
+
+
+def lab_csv_temperature(text: str, source: str = "<text>") -> float | None:
+    """The session temperature of a laboratory CSV's text (:func:`read_lab_session`)."""
+    found: list[tuple[int, float]] = []
+    for k, line in enumerate(text.splitlines(), start=1):
+        m = TEMPERATURE_COMMENT.match(line.strip())
+        if m is None:
+            continue
+        try:
+            t = float(m["value"])
+        except ValueError:
+            t = math.nan
+        if not (math.isfinite(t) and t > -273.15):
+            raise InputError(f"{source}, line {k}: temperature_c {m['value']!r} is not a "
+                             "temperature in deg C (a number above -273.15)")
+        found.append((k, t))
+    _, values, lines, _ = parse_table(text, source, REQUIRED, OPTIONAL)
+    if "temperature_c" in values:
+        col = values["temperature_c"]
+        bad = np.flatnonzero(col != col[0])
+        if bad.size:
+            raise InputError(f"{source}, line {lines[bad[0]]}: temperature_c {col[bad[0]]:g} "
+                             f"differs from the first row's {col[0]:g}; a file is one "
+                             "session at one temperature (split it)")
+        if not col[0] > -273.15:
+            raise InputError(f"{source}, line {lines[0]}: temperature_c {col[0]:g} is below "
+                             "absolute zero")
+        found.append((int(lines[0]), float(col[0])))
+    if len({t for _, t in found}) > 1:
+        (k1, t1), (k2, t2) = found[0], next(f for f in found if f[1] != found[0][1])
+        raise InputError(f"{source}, line {k2}: temperature_c {t2:g} disagrees with line "
+                         f"{k1}'s {t1:g}")
+    return found[0][1] if found else None
 
 
 def parse_lab_csv(text: str, source: str = "<text>") -> LabData:

@@ -20,6 +20,22 @@ from .data import thermal_name
 Array = NDArray[np.float64]
 
 
+def thermal_shift_px(result, name: str, n: int = 17) -> float:
+    """The largest pixel shift over the detector when the thermal parameter ``name`` moves by
+    its first-order coefficient (one deg C from ``T0``), the rest held: px per deg C.
+
+    The same directions (of an ``n × n`` grid of pixels at ``T0``) projected again with
+    ``name`` moved.
+    """
+    p0 = result.parameters
+    p1 = p0.replace(**{name: p0[name] + result.params[thermal_name(name, 1)]})
+    w, h = result.sensor.resolution_px
+    gx, gy = np.meshgrid(np.linspace(0, w - 1, n), np.linspace(0, h - 1, n))
+    V, ok = p0.unproject(gx.ravel(), gy.ravel())
+    x1, y1 = p1.project(V[ok])
+    return float(np.max(np.hypot(x1 - gx.ravel()[ok], y1 - gy.ravel()[ok])))
+
+
 @dataclass(frozen=True)
 class SessionsDetails:
     """What a sessions fit found beyond the shared camera.
@@ -77,16 +93,18 @@ class SessionsDetails:
         "units"}``; None without thermal parameters."""
         if not self.thermal:
             return None
-        coef, sd, units = {}, {}, {}
+        coef, sd, units, shift = {}, {}, {}, {}
         for n, deg in self.thermal.items():
             keys = [thermal_name(n, d) for d in range(1, deg + 1)]
             coef[n] = [result.params[k] for k in keys]
             sd[n] = [result.stderr.get(k, math.nan) for k in keys]
             units[n] = [result.units[k] for k in keys]
+            shift[n] = thermal_shift_px(result, n)
         return {"reference_temperature_c": self.reference_temperature_c,
                 "model": "p(T) = p(T0) + c1 (T - T0) + c2 (T - T0)^2 + ...; parameters give "
                          "p(T0)",
-                "coefficients": coef, "stderr": sd, "units": units}
+                "coefficients": coef, "stderr": sd, "units": units,
+                "max_shift_px_per_degC": shift}
 
     def session_rows(self) -> list[dict[str, Any]]:
         """One entry per session: name, temperature, points, RMS, held-out RMS, mounting."""
@@ -131,4 +149,4 @@ class SessionsDetails:
         return [Section("Sessions", paras, head, rows, table_id="sessions")]
 
 
-__all__ = ["SessionsDetails"]
+__all__ = ["SessionsDetails", "thermal_shift_px"]

@@ -18,6 +18,7 @@ from ..model.parameters import INSTALLATION, Parameters
 from ..model.sensor import Sensor
 from ..solvers import get_method
 from .data import SessionsData, thermal_name
+from .details import thermal_shift_px
 from .problem import SessionsProblem
 
 
@@ -187,4 +188,5 @@ def leave_one_session_out(data: SessionsData, result: CalibrationResult, method:
     return out
 
 
-__all__ = ["calibrate_sessions", "camera_at", "check_declarations", "leave_one_session_out"]
+__all__ = ["calibrate_sessions", "camera_at", "check_declarations", "leave_one_session_out",
+           "thermal_shift_px"]

@@ -64,19 +64,75 @@ def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = 
         cv = cross_validate(data, cv_folds, method, seed=res.seed, full=res, sensor=sensor,
                             parameters=parameters, free=free, options=options, loss=loss,
                             loss_scale=res.loss_scale)
-    floor = None
-    if noise_px is not None:
-        # The same σ per position as the diagnosis's χ² test: σ/√n_frames where frames are
-        # counted (a mean of 30 frames is √30 less noisy than the stated noise).
-        noise = stated_noise(data, noise_px)
-        fl = statistical_floor(noise.rms_sigma_px, res.n_points, res.n_free)
-        floor = NoiseFloor(noise.label, fl, res.rms_px / fl,
-                           res.diagnosis.noise_test if res.diagnosis is not None else None)
-    warnings = ()
+    return CalibrationOutcome(res, cv, floor=noise_floor(data, res, noise_px),
+                              warnings=ftol_warnings(ftol))
+
+
+def noise_floor(data, res, noise_px: float | None) -> NoiseFloor | None:
+    """The statistical floor at a stated noise (None without one): the same σ per position
+    as the diagnosis's χ² test, σ/√n_frames where frames are counted (a mean of 30 frames is
+    √30 less noisy than the stated noise)."""
+    if noise_px is None:
+        return None
+    noise = stated_noise(data, noise_px)
+    fl = statistical_floor(noise.rms_sigma_px, res.n_points, res.n_free)
+    return NoiseFloor(noise.label, fl, res.rms_px / fl,
+                      res.diagnosis.noise_test if res.diagnosis is not None else None)
+
+
+def ftol_warnings(ftol: float | None) -> tuple[str, ...]:
+    """The warning of an LM stopping rule looser than :data:`~starcal.solvers.lm.LOOSE_FTOL`."""
     if ftol is not None and ftol > LOOSE_FTOL:
-        warnings = (f"--ftol {ftol:g} is loose: the fit may stop short of the least-squares "
-                    f"optimum (use <= {LOOSE_FTOL:g}; MODEL.md §7)",)
-    return CalibrationOutcome(res, cv, floor=floor, warnings=warnings)
+        return (f"--ftol {ftol:g} is loose: the fit may stop short of the least-squares "
+                f"optimum (use <= {LOOSE_FTOL:g}; MODEL.md §7)",)
+    return ()
 
 
-__all__ = ["calibrate_lab"]
+def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = None,
+                           parameters: Parameters | None = None,
+                           free: Sequence[str] | None = None, thermal=None,
+                           per_session: Sequence[str] = (), seed: int | None = None,
+                           ftol: float | None = None, loss: str = "linear",
+                           loss_scale: float | None = None,
+                           noise_px: float | None = None) -> CalibrationOutcome:
+    """Calibrate one camera from several turntable sessions, with each session predicted
+    from the others.
+
+    Parameters
+    ----------
+    data : SessionsData
+    thermal, per_session
+        As for :func:`starcal.sessions.fit.calibrate_sessions`.
+    method, sensor, parameters, free, seed, ftol, loss, loss_scale, noise_px
+        As for :func:`calibrate_lab`.
+
+    Returns
+    -------
+    CalibrationOutcome
+        ``result.details`` holds each session's held-out RMS (two sessions or more; NaN where
+        the others cannot carry the thermal model).
+    """
+    import dataclasses
+
+    from ..sessions.data import SessionsData
+    from ..sessions.fit import calibrate_sessions, leave_one_session_out
+
+    require_type(data, SessionsData, "calibrate_lab_sessions(data)")
+    if loss_scale is not None and loss == "linear":
+        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    options = get_method(method).with_lm_options({}, {"ftol": ftol} if ftol is not None else {})
+    res = calibrate_sessions(data, method, sensor=sensor, parameters=parameters, free=free,
+                             thermal=thermal, per_session=per_session, seed=seed,
+                             options=options, loss=loss, loss_scale=loss_scale,
+                             noise_px=noise_px)
+    if data.n_sessions >= 2 and res.converged:
+        held = leave_one_session_out(data, res, method, sensor=res.sensor,
+                                     parameters=parameters, free=free, seed=res.seed,
+                                     options=options)
+        res = dataclasses.replace(res, details=dataclasses.replace(res.details,
+                                                                   held_out_rms_px=held))
+    return CalibrationOutcome(res, None, floor=noise_floor(data, res, noise_px),
+                              warnings=ftol_warnings(ftol))
+
+
+__all__ = ["calibrate_lab", "calibrate_lab_sessions"]

@@ -1,0 +1,132 @@
+"""``starcal calibrate S1.csv S2.csv ...``: sessions end to end, from ``simulate
+--temperatures`` to a thermal calibration used at a temperature (``apply``/``export``
+``--temperature-c``)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from starcal.calibration import Calibration
+from starcal.lab.simulate import PRESETS
+from tests.cli import run_cli
+
+F0 = PRESETS["paper"][1]["f"]
+SLOPES = {"f": F0 * 18.5e-6, "u0": 0.01}
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory):
+    from starcal.cli import main
+
+    d = tmp_path_factory.mktemp("sessions")
+    assert main(["simulate", "--temperatures", "-20,0,20,40,60", "--thermal-slope",
+                 "f=18.5ppm,u0=0.01", "--points", "120", "--seed", "4", "-o",
+                 str(d / "s")]) == 0
+    files = sorted((d / "s").glob("session*.csv"))
+    assert main(["calibrate", *map(str, files), "--method", "lm", "--thermal", "f,u0",
+                 "--noise", "0.04", "--seed", "1", "-o", str(d / "cal.json"), "--report",
+                 str(d / "r.html")]) == 0
+    return d, files
+
+
+def test_simulated_files_say_their_temperature(sessions):
+    d, files = sessions
+    assert len(files) == 5
+    assert "# temperature_c: -20" in files[0].read_text().splitlines()[1]
+
+
+def test_the_slopes_come_back_within_3_stderr(sessions):
+    d, _ = sessions
+    cal = json.loads((d / "cal.json").read_text())
+    th = cal["thermal"]
+    assert th["reference_temperature_c"] == 20.0
+    for n in ("f", "u0"):
+        z = (th["coefficients"][n][0] - SLOPES[n]) / th["stderr"][n][0]
+        assert abs(z) < 3, (n, z)
+    # 18.5 ppm/°C moves the far corner (1400 px from the principal point) by 0.026 px/°C.
+    assert th["max_shift_px_per_degC"]["f"] == pytest.approx(18.5e-6 * 1397, rel=0.05)
+    assert all(s["held_out_rms_px"] is not None for s in cal["sessions"])
+    assert 'id="sessions"' in (d / "r.html").read_text()
+
+
+def test_the_console_says_ppm_and_the_shift(sessions, capsys):
+    d, files = sessions
+    code, out, err = run_cli(["calibrate", *files, "--method", "lm", "--thermal", "f",
+                              "--seed", "1"], capsys)
+    assert code == 0, err
+    assert "ppm/degC" in out and "px per degC" in out and "in 5 sessions" in out
+    assert "session5" in out and "held-out" in out
+
+
+def test_a_thermal_calibration_needs_a_temperature(sessions, tmp_path, capsys):
+    d, _ = sessions
+    px = tmp_path / "px.csv"
+    px.write_text("x_px,y_px\n512,512\n0,0\n")
+    code, _, err = run_cli(["apply", d / "cal.json", "--to-vectors", px], capsys)
+    assert code == 2 and "reference temperature 20.0 deg C" in err
+    assert "--temperature-c" in err and err.strip().count("\n") == 0
+    code, out, _ = run_cli(["apply", d / "cal.json", "--to-vectors", px, "--temperature-c",
+                            "60"], capsys)
+    assert code == 0
+    # At 60 °C f is 40 °C of slope longer than at T0: the corner's direction moves inward.
+    cal = Calibration.load(d / "cal.json")
+    hot, ref = cal.at(60.0), cal.at(20.0)
+    assert hot.parameters["f"] == pytest.approx(
+        cal.parameters["f"] + 40 * cal.thermal["coefficients"]["f"][0])
+    assert ref.parameters == pytest.approx(cal.parameters)
+    # The stderr at T0 is the file's; away from T0 the slope's uncertainty adds to it.
+    assert ref.stderr["f"] == pytest.approx(cal.stderr["f"], rel=1e-9)
+    assert hot.stderr["f"] > cal.stderr["f"]
+    # The corner's direction at 60 °C lies nearer the axis than at 20 °C (f is longer).
+    angles = []
+    for t in ("20", "60"):
+        code, _, _ = run_cli(["apply", d / "cal.json", "--to-vectors", px, "--temperature-c",
+                              t, "-o", tmp_path / f"v{t}.csv"], capsys)
+        v = np.loadtxt(str(tmp_path / f"v{t}.csv"), delimiter=",", skiprows=1)
+        angles.append(np.degrees(np.arccos(v[1, 2])))
+    assert code == 0 and angles[1] < angles[0]
+    code, _, err = run_cli(["export", d / "cal.json", "--to", "opencv", "-o",
+                            tmp_path / "cv.json"], capsys)
+    assert code == 2 and "--temperature-c" in err
+
+
+def test_a_temperature_for_a_calibration_without_a_thermal_model_is_refused(tmp_path, capsys):
+    code, _, _ = run_cli(["simulate", "--points", "60", "--seed", "3", "-o",
+                          tmp_path / "d.csv"], capsys)
+    code, _, _ = run_cli(["calibrate", tmp_path / "d.csv", "--method", "lm", "-o",
+                          tmp_path / "c.json"], capsys)
+    px = tmp_path / "px.csv"
+    px.write_text("x_px,y_px\n512,512\n")
+    code, _, err = run_cli(["apply", tmp_path / "c.json", "--to-vectors", px,
+                            "--temperature-c", "20"], capsys)
+    assert code == 2 and "has no thermal model" in err
+
+
+@pytest.mark.parametrize("extra, words", [
+    (["--thermal", "f:0"], "the degree after ':' must be a whole number >= 1"),
+    (["--thermal", "phi1"], "the installation angles are per session already"),
+    (["--temperatures", "1,2"], "expected 5 temperatures"),
+    (["--cv", "3"], "--cv with sessions"),
+    (["--per-session", "f,f"], "names 'f' twice"),
+])
+def test_session_option_mistakes_are_one_line(sessions, extra, words, capsys):
+    _, files = sessions
+    code, out, err = run_cli(["calibrate", *files, "--method", "lm", *extra], capsys)
+    assert code == 2 and words in err and err.strip().count("\n") == 0
+
+
+def test_a_file_without_temperature_is_named(sessions, tmp_path, capsys):
+    _, files = sessions
+    bare = tmp_path / "bare.csv"
+    bare.write_text("\n".join(ln for ln in files[2].read_text().splitlines()
+                              if "temperature_c" not in ln) + "\n")
+    code, _, err = run_cli(["calibrate", files[0], files[1], bare, "--method", "lm",
+                            "--thermal", "f"], capsys)
+    assert code == 2 and "session bare: no temperature" in err
+    clash = tmp_path / "clash.csv"
+    clash.write_text("# temperature_c: 10\n" + files[2].read_text())
+    code, _, err = run_cli(["calibrate", files[0], clash, "--method", "lm"], capsys)
+    assert code == 2 and "disagrees with line 1's 10" in err
