@@ -130,3 +130,17 @@ def test_a_file_without_temperature_is_named(sessions, tmp_path, capsys):
     clash.write_text("# temperature_c: 10\n" + files[2].read_text())
     code, _, err = run_cli(["calibrate", files[0], clash, "--method", "lm"], capsys)
     assert code == 2 and "disagrees with line 1's 10" in err
+
+
+def test_choose_prints_the_table_and_writes_it(sessions, tmp_path, capsys):
+    _, files = sessions
+    out_json = tmp_path / "c.json"
+    code, out, err = run_cli(["calibrate", *files, "--method", "lm", "--choose", "f,q1",
+                              "--seed", "1", "-o", out_json], capsys)
+    assert code == 0, err
+    assert "how each parameter varies" in out
+    d = json.loads(out_json.read_text())
+    chosen = {c["parameter"]: c["option"] for c in d["declaration_selection"]["candidates"]
+              if c["chosen"]}
+    assert chosen == {"f": "linear", "q1": "shared"}
+    assert list(d["thermal"]["coefficients"]) == ["f"]

@@ -164,3 +164,23 @@ def test_a_thermal_fit_needs_every_temperature_and_li_is_one_session(five):
         calibrate_sessions(sim.data, "li", sensor=sim.sessions[0].sensor)
     with pytest.raises(InputError, match="two sessions are named"):
         SessionsData((s[0], s[0]))
+
+
+def test_the_held_out_sessions_choose_how_each_parameter_varies(five):
+    # f moves 18.5 ppm/°C (0.026 px/°C at the corner): linear; q1 does not move: shared; u0's
+    # 0.01 px/°C is below what five sessions resolve (its slope's stderr is 0.0095 px/°C), so
+    # shared predicts as well.  A per-session option predicts a held-out session by the
+    # others' mean, so it never beats the line a temperature explains.
+    from starcal.sessions.select import select_declarations
+
+    sim, _ = five
+    sel = select_declarations(sim.data, ["f", "u0", "q1"], sensor=sim.sessions[0].sensor,
+                              seed=1)
+    assert dict(sel.chosen) == {"f": "linear", "u0": "shared", "q1": "shared"}
+    assert dict(sel.thermal) == {"f": 1} and sel.per_session == ()
+    rows = {(r["parameter"], r["option"]): r for r in sel.rows()}
+    # Shared f misses the held-out sessions by the slope times 40 °C: about 5 times the floor.
+    assert rows["f", "shared"]["held_out_rms_px"] > 4 * rows["f", "linear"]["held_out_rms_px"]
+    assert "<- chosen" in sel.table()
+    with pytest.raises(InputError, match="declared .* and to be chosen"):
+        select_declarations(sim.data, ["f"], thermal={"f": 1}, sensor=sim.sessions[0].sensor)

@@ -46,6 +46,10 @@ def add_parser(sub) -> None:
                    "temperature")
     p.add_argument("--per-session", default=None, metavar="NAMES",
                    help="sessions: camera parameters fitted in every session on its own")
+    p.add_argument("--choose", default=None, metavar="NAMES",
+                   help="sessions: for each of NAMES choose shared, linear in temperature or "
+                   "per session by how well the other sessions predict one held out; prints "
+                   "the table")
     p.add_argument("--temperatures", default=None, metavar="T1,T2,...",
                    help="sessions: each file's temperature, deg C, in the files' order (over "
                    "what the files say)")
@@ -98,7 +102,7 @@ def _run(args, out) -> int:
     if args.loss_scale is not None and args.loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     sessions = (len(args.data) > 1 or args.thermal is not None or args.per_session is not None
-                or args.temperatures is not None)
+                or args.temperatures is not None or args.choose is not None)
     if sessions and args.cv is not None:
         raise InputError("--cv with sessions: each session is held out in turn instead "
                          "(leave-one-session-out, always computed)")
@@ -118,7 +122,7 @@ def _run(args, out) -> int:
             read_sessions(args.data, args.temperatures), args.method, sensor=sensor,
             parameters=params, free=free, thermal=thermal_option(args.thermal),
             per_session=names_option("--per-session", args.per_session) or (),
-            seed=args.seed, ftol=args.ftol, loss=args.loss, loss_scale=args.loss_scale,
+            choose=names_option("--choose", args.choose) or (), seed=args.seed, ftol=args.ftol, loss=args.loss, loss_scale=args.loss_scale,
             noise_px=args.noise)
     else:
         outcome = calibrate_lab(read_lab_csv(args.data[0]), args.method, sensor=sensor,
@@ -131,6 +135,8 @@ def _run(args, out) -> int:
     print(res.summary())
     if sessions:
         print(sessions_text(res))
+        if res.details.declarations:
+            print(declarations_text(res.details.declarations))
     if outcome.floor is not None:
         fl = outcome.floor
         print(f"statistical floor at σ = {fl.label}: {fl.floor_px:.5f} px; RMS / floor = "
@@ -210,6 +216,24 @@ def read_sessions(paths: list[str], temperatures: str | None):
         name = stems[k] if stems.count(stems[k]) == 1 else str(p)
         out.append(Session(name, data, temps[k] if temperatures is not None else t))
     return SessionsData(tuple(out))
+
+
+def declarations_text(rows) -> str:
+    """The table of :func:`starcal.sessions.select.select_declarations`."""
+    head = (f"{'parameter':<10} {'option':<12} {'free':>5} {'RMS px':>8} {'held-out':>8} "
+            f"{'dBIC':>8}")
+    lines = ["how each parameter varies (held-out: leave-one-session-out; a richer option "
+             "only where it predicts better by 2 standard errors):", head, "-" * len(head)]
+    for name in dict.fromkeys(r["parameter"] for r in rows):
+        mine = [r for r in rows if r["parameter"] == name]
+        bmin = min(r["bic"] for r in mine)
+        for r in mine:
+            held = r["held_out_rms_px"]
+            held = "-" if not math.isfinite(held) else f"{held:.5f}"
+            lines.append(f"{name:<10} {r['option']:<12} {r['n_free']:5d} {r['rms_px']:8.5f} "
+                         f"{held:>8} {r['bic'] - bmin:8.1f}" + ("  <- chosen" if r["chosen"]
+                                                                else ""))
+    return "\n".join(lines)
 
 
 def sessions_text(res) -> str:

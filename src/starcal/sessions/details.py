@@ -61,6 +61,10 @@ class SessionsDetails:
     held_out_rms_px : ndarray, shape (S,), or None
         Each session predicted from the others (:func:`starcal.sessions.fit.
         leave_one_session_out`), where computed.
+    declarations : tuple of dict
+        Where the declarations were chosen (:func:`starcal.sessions.select.
+        select_declarations`): one entry per candidate (``parameter``, ``option``, ``n_free``,
+        ``rms_px``, ``held_out_rms_px``, ``bic``, ``chosen``).
     """
 
     names: tuple[str, ...]
@@ -74,6 +78,7 @@ class SessionsDetails:
     thermal: Mapping[str, int] = field(default_factory=dict)
     per_session: tuple[str, ...] = ()
     held_out_rms_px: Array | None = None
+    declarations: tuple[dict, ...] = ()
 
     # -- starcal.core.details.Details -------------------------------------------------------
     def where(self) -> str:
@@ -123,6 +128,11 @@ class SessionsDetails:
         thermal = self.thermal_json(result)
         if thermal is not None:
             top["thermal"] = thermal
+        if self.declarations:
+            top["declaration_selection"] = {
+                "rule": "leave-one-session-out: a richer option is kept where the paired "
+                        "difference of the held-out squared errors is below -2 standard errors",
+                "candidates": [dict(c) for c in self.declarations]}
         return {"n_sessions": len(self.names), "per_session": list(self.per_session)}, top
 
     def report_sections(self, result, cv) -> list[Section]:
@@ -146,7 +156,18 @@ class SessionsDetails:
                     for n, deg in self.thermal.items() for d in range(1, deg + 1)]
             paras = (f"Thermal model p(T) = p(T0) + c1 (T − T0) + ... at T0 = "
                      f"{self.reference_temperature_c:.2f} deg C: " + "; ".join(bits) + ".",)
-        return [Section("Sessions", paras, head, rows, table_id="sessions")]
+        out = [Section("Sessions", paras, head, rows, table_id="sessions")]
+        if self.declarations:
+            out.append(Section(
+                "How each parameter varies",
+                ("Each parameter shared, linear in temperature or per session, chosen by how "
+                 "well the other sessions predict a session held out.",),
+                ("parameter", "option", "free", "RMS px", "held-out px", "BIC", "chosen"),
+                tuple((c["parameter"], c["option"], str(c["n_free"]), fmt(c["rms_px"], ".5f"),
+                       fmt(c["held_out_rms_px"], ".5f"), fmt(c["bic"], ".1f"),
+                       "yes" if c["chosen"] else "") for c in self.declarations),
+                table_id="declarations"))
+        return out
 
 
 __all__ = ["SessionsDetails", "thermal_shift_px"]

@@ -3,6 +3,7 @@ temperatures), and each session predicted from the others."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -149,15 +150,30 @@ def leave_one_session_out(data: SessionsData, result: CalibrationResult, method:
                           free: Iterable[str] | None = None, seed: int | None = None,
                           options: Mapping[str, Any] | None = None,
                           camera_model: str | None = None) -> np.ndarray:
+    """Each session's held-out RMS, px, shape (S,) (:func:`held_out_errors`; NaN where the
+    session cannot be held out)."""
+    e2 = held_out_errors(data, result, method, sensor=sensor, parameters=parameters,
+                         free=free, seed=seed, options=options, camera_model=camera_model)
+    return np.array([math.sqrt(np.mean(e2[data.session == k])) for k in range(data.n_sessions)])
+
+
+def held_out_errors(data: SessionsData, result: CalibrationResult, method: str = "lm", *,
+                    sensor: Sensor | None = None, parameters: Parameters | None = None,
+                    free: Iterable[str] | None = None, seed: int | None = None,
+                    options: Mapping[str, Any] | None = None,
+                    camera_model: str | None = None) -> np.ndarray:
     """Each session predicted from the others: the camera fitted without it (its thermal and
-    per-session declarations those of ``result``), evaluated at the session's temperature,
-    and only the session's own mounting (its installation angles, and its per-session
-    parameters) fitted to its positions.
+    per-session declarations those of ``result``), evaluated at the session's temperature, a
+    per-session parameter at the mean of the other sessions' values (all the others say of a
+    new session), and only the session's mounting (its installation angles) fitted to its
+    positions.
 
     Returns
     -------
-    ndarray, shape (S,)
-        Each session's held-out RMS, px (NaN where the training fit did not converge).
+    ndarray, shape (N,)
+        Each position's squared held-out residual (x² + y²), px²; NaN for the positions of a
+        session the others cannot predict (a thermal degree their temperatures do not carry,
+        a training fit that did not converge).
     """
     from ..lab.fit import calibrate
 
@@ -166,12 +182,12 @@ def leave_one_session_out(data: SessionsData, result: CalibrationResult, method:
     base = lab_parameters(sensor, parameters, camera_model)
     if free is not None:
         base = base.with_free(free)
-    own = [n for n in base.free_names if n in INSTALLATION or n in d.per_session]
-    # Thermal parameters need as many temperatures as their degree + 1 among the others.
-    out = np.full(data.n_sessions, np.nan)
+    own = [n for n in base.free_names if n in INSTALLATION]
+    out = np.full(len(data), np.nan)
     for k, s in enumerate(data.sessions):
         train = data.without(k)
         thermal = dict(d.thermal)
+        # A thermal degree needs as many temperatures as the degree + 1 among the others.
         if thermal and len(set(train.temperatures)) < max(thermal.values()) + 1:
             continue
         fit = calibrate_sessions(train, method, sensor=sensor, parameters=base,
@@ -181,12 +197,15 @@ def leave_one_session_out(data: SessionsData, result: CalibrationResult, method:
         if not fit.converged:
             continue
         cam = camera_at(fit, s.temperature_c)
+        fd = fit.details
+        for n in d.per_session:
+            cam[n] = float(np.mean(fd.blocks[:, fd.block_names.index(n)]))
         held = base.replace(**{n: v for n, v in cam.items() if n in base.names})
         test = calibrate(s.data, "lm", sensor=sensor, parameters=held.with_free(own),
                          seed=seed)
-        out[k] = test.rms_px
+        out[data.offsets[k]:data.offsets[k + 1]] = np.sum(test.residuals ** 2, axis=1)
     return out
 
 
-__all__ = ["calibrate_sessions", "camera_at", "check_declarations", "leave_one_session_out",
-           "thermal_shift_px"]
+__all__ = ["calibrate_sessions", "camera_at", "check_declarations", "held_out_errors",
+           "leave_one_session_out", "thermal_shift_px"]

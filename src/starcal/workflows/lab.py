@@ -91,9 +91,9 @@ def ftol_warnings(ftol: float | None) -> tuple[str, ...]:
 def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = None,
                            parameters: Parameters | None = None,
                            free: Sequence[str] | None = None, thermal=None,
-                           per_session: Sequence[str] = (), seed: int | None = None,
-                           ftol: float | None = None, loss: str = "linear",
-                           loss_scale: float | None = None,
+                           per_session: Sequence[str] = (), choose: Sequence[str] = (),
+                           seed: int | None = None, ftol: float | None = None,
+                           loss: str = "linear", loss_scale: float | None = None,
                            noise_px: float | None = None) -> CalibrationOutcome:
     """Calibrate one camera from several turntable sessions, with each session predicted
     from the others.
@@ -103,6 +103,10 @@ def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = 
     data : SessionsData
     thermal, per_session
         As for :func:`starcal.sessions.fit.calibrate_sessions`.
+    choose : sequence of str, optional
+        Parameters whose declaration (shared, linear in temperature, per session) the
+        held-out sessions choose (:func:`starcal.sessions.select.select_declarations`); the
+        table goes into ``result.details.declarations``.
     method, sensor, parameters, free, seed, ftol, loss, loss_scale, noise_px
         As for :func:`calibrate_lab`.
 
@@ -121,10 +125,21 @@ def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = 
     if loss_scale is not None and loss == "linear":
         raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
     options = get_method(method).with_lm_options({}, {"ftol": ftol} if ftol is not None else {})
+    declarations = ()
+    if choose:
+        from ..sessions.select import select_declarations
+
+        sel = select_declarations(data, choose, method, sensor=sensor, parameters=parameters,
+                                  free=free, thermal=thermal, per_session=per_session,
+                                  seed=seed, options=options)
+        thermal, per_session, declarations = sel.thermal, sel.per_session, sel.rows()
     res = calibrate_sessions(data, method, sensor=sensor, parameters=parameters, free=free,
                              thermal=thermal, per_session=per_session, seed=seed,
                              options=options, loss=loss, loss_scale=loss_scale,
                              noise_px=noise_px)
+    if declarations:
+        res = dataclasses.replace(res, details=dataclasses.replace(
+            res.details, declarations=declarations))
     if data.n_sessions >= 2 and res.converged:
         held = leave_one_session_out(data, res, method, sensor=res.sensor,
                                      parameters=parameters, free=free, seed=res.seed,

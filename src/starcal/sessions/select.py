@@ -1,0 +1,164 @@
+"""Which model the sessions support: for each declared camera parameter, one value for every
+session, a line in temperature, or one value per session, chosen by how well each predicts a
+session held out (leave-one-session-out), with the BIC beside it."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..core.result import CalibrationResult
+from ..errors import InputError
+from ..model.parameters import Parameters
+from ..model.sensor import Sensor
+from .data import SessionsData
+from .fit import calibrate_sessions, held_out_errors
+
+#: The declarations of a parameter, fewest parameters first (ties go to the earlier).
+OPTIONS = ("shared", "linear", "per-session")
+#: A richer declaration is kept only where it lowers the held-out squared error by more than
+#: this many standard errors of the paired difference (over the held-out positions): a one-
+#: sided test at a false-alarm rate of 2.3 % per parameter and option.
+SIGNIFICANCE = 2.0
+
+
+@dataclass(frozen=True)
+class Declaration:
+    """One candidate: the declarations of every chosen parameter, its fit and its figures.
+
+    Attributes
+    ----------
+    name : str
+        The parameter this candidate varies.
+    option : str
+        One of :data:`OPTIONS`, for ``name``.
+    thermal : mapping of str -> int
+    per_session : tuple of str
+        The whole declaration fitted (the parameters decided before ``name`` as chosen).
+    fit : CalibrationResult
+    held_out_rms_px : float
+        Every held-out session's positions pooled, px (NaN where a session cannot be held
+        out: a line through one temperature).
+    bic : float
+    """
+
+    name: str
+    option: str
+    thermal: Mapping[str, int]
+    per_session: tuple[str, ...]
+    fit: CalibrationResult
+    held_out_rms_px: float
+    bic: float
+
+
+@dataclass(frozen=True)
+class DeclarationSelection:
+    """The chosen declaration of each parameter and every candidate tried.
+
+    Attributes
+    ----------
+    candidates : tuple of Declaration
+    chosen : mapping of str -> str
+        Each parameter's option.
+    thermal : mapping of str -> int
+    per_session : tuple of str
+        The chosen declaration, for :func:`~starcal.sessions.fit.calibrate_sessions`.
+    best : Declaration
+        The candidate of the chosen declaration (the last parameter's chosen one).
+    """
+
+    candidates: tuple[Declaration, ...]
+    chosen: Mapping[str, str]
+    thermal: Mapping[str, int]
+    per_session: tuple[str, ...]
+    best: Declaration
+
+    def rows(self) -> tuple[dict, ...]:
+        """Every candidate as the JSON and the report list it
+        (:attr:`starcal.sessions.details.SessionsDetails.declarations`)."""
+        return tuple({"parameter": c.name, "option": c.option, "n_free": c.fit.n_free,
+                      "rms_px": c.fit.rms_px, "held_out_rms_px": c.held_out_rms_px,
+                      "bic": c.bic, "chosen": self.chosen[c.name] == c.option}
+                     for c in self.candidates)
+
+    def table(self) -> str:
+        """One line per candidate: parameter, option, free parameters, RMS, held-out RMS,
+        BIC minus the least of that parameter's, and which was chosen."""
+        head = (f"{'parameter':<10} {'option':<12} {'free':>5} {'RMS px':>8} {'held-out':>8} "
+                f"{'dBIC':>8}")
+        lines = [head, "-" * len(head)]
+        for name in self.chosen:
+            rows = [c for c in self.candidates if c.name == name]
+            bmin = min(c.bic for c in rows)
+            for c in rows:
+                held = "-" if not math.isfinite(c.held_out_rms_px) else f"{c.held_out_rms_px:.5f}"
+                lines.append(f"{name:<10} {c.option:<12} {c.fit.n_free:5d} {c.fit.rms_px:8.5f} "
+                             f"{held:>8} {c.bic - bmin:8.1f}"
+                             + ("  <- chosen" if self.chosen[name] == c.option else ""))
+        return "\n".join(lines)
+
+
+def select_declarations(data: SessionsData, names: Sequence[str], method: str = "lm", *,
+                        sensor: Sensor | None = None, parameters: Parameters | None = None,
+                        free: Iterable[str] | None = None, thermal: Mapping[str, int] | None = None,
+                        per_session: Sequence[str] = (), seed: int | None = None,
+                        options: Mapping[str, Any] | None = None) -> DeclarationSelection:
+    """For each of ``names`` in turn, fit it shared, linear in temperature and per session
+    (the names before it as chosen, the others as ``thermal`` and ``per_session`` declare).
+    Starting from shared, an option with more parameters is kept where it predicts the
+    held-out sessions better: the mean of each position's paired difference in squared held-
+    out error below −:data:`SIGNIFICANCE` standard errors (the positions' errors are
+    correlated between candidates, so the difference, not the two RMS, is tested).
+
+    Raises
+    ------
+    InputError
+        Fewer than two sessions (none to hold out); a name also in ``thermal`` or
+        ``per_session``; what :func:`~starcal.sessions.fit.calibrate_sessions` refuses.
+    """
+    if data.n_sessions < 2:
+        raise InputError("choosing how parameters vary needs two sessions or more (one to "
+                         "hold out)")
+    fixed_th, fixed_ps = dict(thermal or {}), tuple(per_session)
+    both = [n for n in names if n in fixed_th or n in fixed_ps]
+    if both:
+        raise InputError(f"{both[0]} is declared (--thermal or --per-session) and to be "
+                         "chosen; give it one of the two")
+    timed = all(t is not None for t in data.temperatures) and len(set(data.temperatures)) >= 3
+    chosen: dict[str, str] = {}
+    cands: list[Declaration] = []
+    best = None
+    for name in names:
+        rows = []
+        for option in OPTIONS:
+            if option == "linear" and not timed:
+                continue  # a line needs every temperature, and three to be held out
+            decl = {**chosen, name: option}
+            th = {**fixed_th, **{k: 1 for k, v in decl.items() if v == "linear"}}
+            ps = fixed_ps + tuple(k for k, v in decl.items() if v == "per-session")
+            fit = calibrate_sessions(data, method, sensor=sensor, parameters=parameters,
+                                     free=free, thermal=th, per_session=ps, seed=seed,
+                                     options=options)
+            e2 = held_out_errors(data, fit, method, sensor=fit.sensor, parameters=parameters,
+                                 free=free, seed=fit.seed, options=options)
+            pooled = float(np.sqrt(np.mean(e2))) if np.isfinite(e2).all() else math.nan
+            rows.append((Declaration(name, option, th, ps, fit, pooled, float(fit.bic)), e2))
+        pick, pick_e2 = rows[0]
+        for c, e2 in rows[1:]:
+            if not (c.fit.success and np.isfinite(e2).all() and np.isfinite(pick_e2).all()):
+                continue
+            d = e2 - pick_e2
+            if d.mean() < -SIGNIFICANCE * d.std(ddof=1) / math.sqrt(len(d)):
+                pick, pick_e2 = c, e2
+        chosen[name] = pick.option
+        best = pick
+        cands += [c for c, _ in rows]
+    return DeclarationSelection(tuple(cands), chosen, dict(best.thermal), best.per_session, best)
+
+
+__all__ = ["Declaration", "DeclarationSelection", "OPTIONS", "SIGNIFICANCE",
+           "select_declarations"]
