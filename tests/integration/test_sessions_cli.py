@@ -49,7 +49,11 @@ def test_the_slopes_come_back_within_3_stderr(sessions):
     # 18.5 ppm/°C moves the far corner (1400 px from the principal point) by 0.026 px/°C.
     assert th["max_shift_px_per_degC"]["f"] == pytest.approx(18.5e-6 * 1397, rel=0.05)
     assert all(s["held_out_rms_px"] is not None for s in cal["sessions"])
-    assert 'id="sessions"' in (d / "r.html").read_text()
+    html = (d / "r.html").read_text()
+    assert 'id="sessions"' in html
+    # Each thermal parameter against temperature: the sessions alone beside the joint fit.
+    assert 'id="thermal-curves"' in html and html.count("data:image/png;base64,") >= 4
+    assert len(cal["sessions"]) == 5
 
 
 def test_the_console_says_ppm_and_the_shift(sessions, capsys):

@@ -184,3 +184,16 @@ def test_the_held_out_sessions_choose_how_each_parameter_varies(five):
     assert "<- chosen" in sel.table()
     with pytest.raises(InputError, match="declared .* and to be chosen"):
         select_declarations(sim.data, ["f"], thermal={"f": 1}, sensor=sim.sessions[0].sensor)
+
+
+def test_the_thermal_curve_is_the_polynomial_with_its_stderr(five):
+    from starcal.sessions.details import thermal_curve
+
+    _, fit = five
+    tg, pg, sg = thermal_curve(fit, "f")
+    assert tg[0] == -20 and tg[-1] == 60
+    np.testing.assert_allclose(pg, fit.params["f"] + (tg - 20) * fit.params["f_dT1"])
+    # At T0 the band is p(T0)'s stderr; it widens away from T0.
+    i0 = np.argmin(abs(tg - 20))
+    assert sg[i0] == pytest.approx(fit.stderr["f"], rel=0.02)
+    assert sg[0] > sg[i0] and sg[-1] > sg[i0]

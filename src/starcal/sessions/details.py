@@ -14,7 +14,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from ..core.details import Section
+from ..core.details import Figure, Section
 from .data import thermal_name
 
 Array = NDArray[np.float64]
@@ -34,6 +34,26 @@ def thermal_shift_px(result, name: str, n: int = 17) -> float:
     V, ok = p0.unproject(gx.ravel(), gy.ravel())
     x1, y1 = p1.project(V[ok])
     return float(np.max(np.hypot(x1 - gx.ravel()[ok], y1 - gy.ravel()[ok])))
+
+
+def thermal_curve(result, name: str, n: int = 50) -> tuple[Array, Array, Array]:
+    """The joint fit's ``p(T)`` of thermal parameter ``name`` on ``n`` temperatures over the
+    sessions' span and its standard error there (from the covariance of ``p(T0)`` and its
+    coefficients), each shape (n,)."""
+    d = result.details
+    T = np.array([t for t in d.temperatures_c if t is not None], dtype=float)
+    tg = np.linspace(T.min(), T.max(), n) if T.size else np.zeros(0)
+    dT = tg - d.reference_temperature_c
+    deg = d.thermal[name]
+    keys = [name] + [thermal_name(name, k) for k in range(1, deg + 1)]
+    names = list(result.free_names)
+    idx = [names.index(k) for k in keys]
+    A = np.stack([dT ** k for k in range(deg + 1)], axis=1)  # (n, deg + 1)
+    coef = np.array([result.params[k] for k in keys])
+    C = np.asarray(result.covariance)[np.ix_(idx, idx)]
+    with np.errstate(invalid="ignore"):
+        sd = np.sqrt(np.einsum("ij,jk,ik->i", A, C, A))
+    return tg, A @ coef, sd
 
 
 @dataclass(frozen=True)
@@ -61,6 +81,9 @@ class SessionsDetails:
     held_out_rms_px : ndarray, shape (S,), or None
         Each session predicted from the others (:func:`starcal.sessions.fit.
         leave_one_session_out`), where computed.
+    session_values : mapping of str -> (tuple, tuple)
+        Each thermal parameter of every session calibrated alone (values and stderr, shape
+        (S,) each), for the report's figure; empty where not computed.
     declarations : tuple of dict
         Where the declarations were chosen (:func:`starcal.sessions.select.
         select_declarations`): one entry per candidate (``parameter``, ``option``, ``n_free``,
@@ -79,6 +102,7 @@ class SessionsDetails:
     per_session: tuple[str, ...] = ()
     held_out_rms_px: Array | None = None
     declarations: tuple[dict, ...] = ()
+    session_values: Mapping[str, tuple[tuple, tuple]] = field(default_factory=dict)
 
     # -- starcal.core.details.Details -------------------------------------------------------
     def where(self) -> str:
@@ -156,7 +180,17 @@ class SessionsDetails:
                     for n, deg in self.thermal.items() for d in range(1, deg + 1)]
             paras = (f"Thermal model p(T) = p(T0) + c1 (T − T0) + ... at T0 = "
                      f"{self.reference_temperature_c:.2f} deg C: " + "; ".join(bits) + ".",)
-        out = [Section("Sessions", paras, head, rows, table_id="sessions")]
+        figs = ()
+        if self.thermal and self.session_values and all(
+                t is not None for t in self.temperatures_c):
+            figs = (Figure("thermal_curves", {
+                "temperatures_c": list(self.temperatures_c),
+                "session_values": dict(self.session_values),
+                "curves": {n: thermal_curve(result, n) for n in self.thermal},
+                "units": {n: result.units[n] for n in self.thermal}},
+                element_id="thermal-curves",
+                alt="each thermal parameter against temperature"),)
+        out = [Section("Sessions", paras, head, rows, table_id="sessions", figures=figs)]
         if self.declarations:
             out.append(Section(
                 "How each parameter varies",
@@ -170,4 +204,4 @@ class SessionsDetails:
         return out
 
 
-__all__ = ["SessionsDetails", "thermal_shift_px"]
+__all__ = ["SessionsDetails", "thermal_curve", "thermal_shift_px"]

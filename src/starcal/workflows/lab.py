@@ -140,6 +140,15 @@ def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = 
     if declarations:
         res = dataclasses.replace(res, details=dataclasses.replace(
             res.details, declarations=declarations))
+    if thermal:
+        # Each session alone, for the report's figure of each thermal parameter against T.
+        solo = [calibrate(s.data, "lm", sensor=res.sensor, parameters=parameters, free=free,
+                          seed=res.seed) for s in data.sessions]
+        values = {n: (tuple(float(r.params[n]) for r in solo),
+                      tuple(float(r.stderr.get(n, float("nan"))) for r in solo))
+                  for n in thermal}
+        res = dataclasses.replace(res, details=dataclasses.replace(res.details,
+                                                                   session_values=values))
     if data.n_sessions >= 2 and res.converged:
         held = leave_one_session_out(data, res, method, sensor=res.sensor,
                                      parameters=parameters, free=free, seed=res.seed,
