@@ -148,3 +148,28 @@ def test_choose_prints_the_table_and_writes_it(sessions, tmp_path, capsys):
               if c["chosen"]}
     assert chosen == {"f": "linear", "q1": "shared"}
     assert list(d["thermal"]["coefficients"]) == ["f"]
+
+
+def test_nights_of_one_camera_on_the_sky(tmp_path, capsys):
+    # simulate-sky --temperatures writes one matches file per night; calibrate-sky takes the
+    # files as sessions and finds f's slope (185 ppm/°C: 0.95 px/°C at f = 5114 px).
+    code, _, err = run_cli(["simulate-sky", "--temperatures", "-10,0,10,20,30",
+                            "--thermal-slope", "f=185ppm", "--images", "8", "--stars", "25",
+                            "--seed", "3", "-o", tmp_path / "n"], capsys)
+    assert code == 0, err
+    files = sorted((tmp_path / "n").glob("night*.csv"))
+    assert len(files) == 5 and "# temperature_c: -10" in files[0].read_text()
+    code, out, err = run_cli(["calibrate-sky", *files, "--resolution", "1024x768",
+                              "--thermal", "f", "--loss", "linear", "-o", tmp_path / "c.json",
+                              "--report", tmp_path / "r.html"], capsys)
+    assert code == 0, err
+    assert "in 40 images of 5 sessions" in out and "ppm/degC" in out
+    d = json.loads((tmp_path / "c.json").read_text())
+    truth = float(files[0].read_text().split("true slopes f ")[1].split("/C")[0])
+    z = (d["thermal"]["coefficients"]["f"][0] - truth) / d["thermal"]["stderr"]["f"][0]
+    assert abs(z) < 3, z
+    html = (tmp_path / "r.html").read_text()
+    assert 'id="sessions"' in html and 'id="images"' in html
+    code, _, err = run_cli(["calibrate-sky", *files, "--resolution", "1024x768",
+                            "--camera-model", "auto"], capsys)
+    assert code == 2 and "sessions of the sky take one --camera-model" in err

@@ -197,3 +197,11 @@ def test_the_thermal_curve_is_the_polynomial_with_its_stderr(five):
     i0 = np.argmin(abs(tg - 20))
     assert sg[i0] == pytest.approx(fit.stderr["f"], rel=0.02)
     assert sg[0] > sg[i0] and sg[-1] > sg[i0]
+
+
+def test_each_session_measures_its_angles_through_its_own_camera(five):
+    # At 60 °C f is 0.026 mm longer than at T0: through T0's camera every corner star would be
+    # 8 arcsec off; through its own session's the angle is the pixel residual's.
+    _, fit = five
+    px_arcsec = fit.sensor.pixel_size_mm[0] / fit.params["f"] * 206264.8
+    assert fit.rms_arcsec == pytest.approx(fit.rms_px * px_arcsec, rel=0.05)

@@ -199,22 +199,13 @@ def read_sessions(paths: list[str], temperatures: str | None):
     from ..io.labcsv import read_lab_session
     from ..sessions.data import Session, SessionsData
 
-    temps: list[float | None] = [None] * len(paths)
-    if temperatures is not None:
-        try:
-            temps = [float(t) for t in temperatures.split(",")]
-        except ValueError:
-            temps = []
-        if len(temps) != len(paths) or not all(math.isfinite(t) and t > -273.15
-                                                  for t in temps):
-            raise InputError(f"--temperatures {temperatures!r}: expected {len(paths)} "
-                             "temperatures in deg C, one per file, separated by commas")
+    temps = read_temperatures(temperatures, len(paths))
     out = []
     stems = [Path(p).stem for p in paths]
     for k, p in enumerate(paths):
         data, t = read_lab_session(p)
         name = stems[k] if stems.count(stems[k]) == 1 else str(p)
-        out.append(Session(name, data, temps[k] if temperatures is not None else t))
+        out.append(Session(name, data, temps[k] if temps is not None else t))
     return SessionsData(tuple(out))
 
 
@@ -236,13 +227,27 @@ def declarations_text(rows) -> str:
     return "\n".join(lines)
 
 
+def read_temperatures(text: str | None, n: int) -> list[float] | None:
+    """``--temperatures T1,T2,...``: one per file, deg C; None where not given."""
+    if text is None:
+        return None
+    try:
+        temps = [float(t) for t in text.split(",")]
+    except ValueError:
+        temps = []
+    if len(temps) != n or not all(math.isfinite(t) and t > -273.15 for t in temps):
+        raise InputError(f"--temperatures {text!r}: expected {n} temperatures in deg C, one "
+                         "per file, separated by commas")
+    return temps
+
+
 def sessions_text(res) -> str:
     """The sessions table (temperature, positions, RMS, held-out RMS) and each thermal
     coefficient with its stderr, f also in ppm per deg C, and its largest pixel shift."""
     from ..sessions.details import thermal_shift_px
     from ..sessions.data import thermal_name
 
-    d = res.details
+    d = getattr(res.details, "sessions", res.details)  # the sky's keeps them beside its images
     held = d.held_out_rms_px
     lines = [f"{'session':<24} {'T deg C':>8} {'points':>6} {'RMS px':>8} {'held-out':>8}"]
     for k, name in enumerate(d.names):

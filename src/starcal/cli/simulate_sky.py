@@ -28,6 +28,7 @@ from ..model.cameras import CAMERA_MODELS
 from ..sky.problem import UNITS_PX, attitude_key
 from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
+                      make_folder,
                       nonneg_float, nonneg_int, positive_float, positive_int, write_all)
 from .sky import add_apparent_options, site_and_weather
 
@@ -73,6 +74,13 @@ def add_parser(sub) -> None:
     add_apparent_options(p)
     p.add_argument("--seed", type=nonneg_int("--seed"), default=None,
                    help="random seed (default: one drawn from fresh entropy, written in the CSV)")
+    p.add_argument("--temperatures", default=None, metavar="T1,T2,...",
+                   help="one night (session) per temperature (deg C), the camera's intrinsics "
+                   "moved by --thermal-slope: -o is then a folder of night1.csv, night2.csv, "
+                   "..., each with its '# temperature_c: T' line")
+    p.add_argument("--thermal-slope", default=None, metavar="NAME=VALUE,...",
+                   help="with --temperatures: true slopes in the parameter's unit (px) per "
+                   "deg C, or NUMBERppm of its value, e.g. f=185ppm")
     p.add_argument("-o", "--output", required=True, metavar="CSV",
                    help="matches CSV to write (- for standard output)")
     p.add_argument("--truth", metavar="JSON", help="also write the true intrinsics (calibration "
@@ -90,7 +98,64 @@ def _alt_range(text: str) -> tuple[float, float]:
     return lo, hi
 
 
+def _run_sessions(args) -> int:
+    # --temperatures: one matches file per night in the folder -o (catalogue places).
+    import math
+
+    from .simulate import parse_slopes
+
+    for opt, bad in (("--site", args.site), ("--time-utc", args.time_utc),
+                     ("--truth", args.truth)):
+        if bad:
+            raise InputError(f"{opt} does not go with --temperatures (one file per night, "
+                             "catalogue places)")
+    try:
+        temps = [float(t) for t in args.temperatures.split(",")]
+    except ValueError:
+        temps = []
+    if not temps or not all(math.isfinite(t) and t > -273.15 for t in temps):
+        raise InputError(f"--temperatures {args.temperatures!r}: expected deg C separated by "
+                         "commas, e.g. -10,0,10,20,30")
+    if is_stdout(args.output):
+        raise InputError("-o -: --temperatures writes one file per night; name a folder")
+    model = CAMERA_MODELS[args.camera_model]
+    given = {k: getattr(args, k) for k in model.names if getattr(args, k, None) is not None}
+    resolution = parse_resolution(args.resolution)
+    seed = (args.seed if args.seed is not None
+            else int(np.random.SeedSequence().generate_state(1)[0]))
+    base = simulate_sky(1, 8, 0.0, resolution=resolution, truth=given, seed=seed,
+                        camera_model=model.name, fov_deg=args.fov_deg).truth.as_dict()
+    slopes = parse_slopes(args.thermal_slope, base)
+    T0 = float(np.mean(temps))
+    check_outputs({}, {}, folders={"-o": args.output})
+    rng = np.random.default_rng(seed)
+    texts = {}
+    folder = make_folder("-o", args.output)
+    command = (f"starcal simulate-sky --images {args.images} --stars {args.stars} --noise "
+               f"{args.noise:g} --resolution {resolution[0]}x{resolution[1]} --temperatures "
+               f"{args.temperatures}" + (f" --thermal-slope {args.thermal_slope}"
+                                         if args.thermal_slope else "") + f" --seed {seed}")
+    for k, T in enumerate(temps):
+        truth = {n: v + slopes.get(n, 0.0) * (T - T0) for n, v in base.items()}
+        sim = simulate_sky(args.images, args.stars, args.noise, resolution=resolution,
+                           truth=truth, seed=int(rng.integers(2**31)),
+                           mismatch_fraction=args.mismatch_fraction, camera_model=model.name)
+        m = replace(sim.matches, resolution_px=tuple(resolution))
+        texts[str(folder / f"night{k + 1}.csv")] = format_matches_csv(
+            m, [command, f"temperature_c: {T:g}",
+                f"reference temperature {T0:g} C; true slopes "
+                + (", ".join(f"{n} {v:.6g}/C" for n, v in slopes.items()) or "none")])
+    write_all(texts, None)
+    print(f"wrote {len(texts)} nights of {args.images} images to {folder}"
+          + ("" if args.seed is not None else f" (seed {seed})"))
+    return 0
+
+
 def run(args) -> int:
+    if args.temperatures is not None:
+        return _run_sessions(args)
+    if args.thermal_slope is not None:
+        raise InputError("--thermal-slope goes with --temperatures")
     check_outputs({}, {"-o": args.output, "--truth": args.truth}, stdout=("-o", "--truth"))
     site, weather = site_and_weather(args)
     if site is not None and args.time_utc is None:

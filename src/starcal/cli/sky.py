@@ -95,6 +95,12 @@ def add_parser(sub) -> None:
                    "DateTimeOriginal without OffsetTimeOriginal (not used without it), FITS "
                    "DATE-OBS without TIMESYS (else UTC, as the FITS standard says).  With "
                    "--site each image's time gives its apparent places")
+    p.add_argument("--thermal", default=None, metavar="NAMES",
+                   help="sessions (several matches CSVs, one per night): intrinsics polynomial "
+                   "in temperature, NAME or NAME:DEGREE; each file needs a '# temperature_c:' "
+                   "line, or --temperatures")
+    p.add_argument("--temperatures", default=None, metavar="T1,T2,...",
+                   help="sessions: each file's temperature, deg C, in the files' order")
     p.add_argument("--write-matches", default=None, metavar="CSV",
                    help="write the stars the fit used (its unflagged stars) and their centroids "
                    "as a matches CSV")
@@ -228,6 +234,8 @@ def _run(args, out) -> int:
     site, weather = site_and_weather(args)
     check_options(args.camera_model, args.model, method=args.method, loss=args.loss,
                   loss_scale=args.loss_scale, refraction=args.refraction, site=site)
+    if _is_sessions(args):
+        return _run_sessions(args, out, site, weather)
     if args.images and args.data:
         raise InputError(f"{args.data[0]}: give either matches (a CSV or .corr files) or "
                          "--images, not both")
@@ -314,6 +322,64 @@ def _run(args, out) -> int:
         if not is_stdout(args.write_matches):
             print(f"wrote {args.write_matches} ({int((~fit.flagged).sum())} stars)")
     return exit_code(fit, cv)
+
+
+def _is_sessions(args) -> bool:
+    """Several matches CSVs (not .corr files), or a session option: one camera, many nights."""
+    csvs = [d for d in (args.data or []) if not (d.endswith(SUFFIX) or Path(d).is_dir())]
+    return len(csvs) > 1 or args.thermal is not None or args.temperatures is not None
+
+
+def _run_sessions(args, out, site, weather) -> int:
+    # Several nights of one camera (starcal.sessions.sky_fit), each file one session.
+    from ..io.matches_csv import read_matches_session
+    from ..sessions.sky_problem import SkySession
+    from ..workflows.sky import calibrate_sky_sessions
+    from .calibrate import read_temperatures, sessions_text, thermal_option
+
+    if args.images:
+        raise InputError("--images with sessions: write each night's matches "
+                         "(--write-matches) and give the files")
+    for opt, given in (("--refraction", args.refraction), ("--write-matches",
+                                                           args.write_matches)):
+        if given:
+            raise InputError(f"{opt} does not go with sessions yet")
+    outputs = {"-o": args.output, "--plot": args.plot, "--report": args.report}
+    check_outputs({f"MATCHES ({d})": d for d in args.data}, outputs, stdout=("-o",))
+    check_plot(args)
+    temps = read_temperatures(args.temperatures, len(args.data))
+    stems = [Path(d).stem for d in args.data]
+    sessions = []
+    for k, d in enumerate(args.data):
+        m, t = read_matches_session(d)
+        name = stems[k] if stems.count(stems[k]) == 1 else str(d)
+        sessions.append(SkySession(name, m, temps[k] if temps is not None else t))
+    resolution = parse_resolution(args.resolution) if args.resolution else None
+    outcome = calibrate_sky_sessions(
+        sessions, resolution, camera_model=args.camera_model,
+        terms="full" if args.model == "auto" else args.model,
+        thermal=thermal_option(args.thermal), fov_deg=args.fov_deg, site=site,
+        weather=weather, method=args.method, seed=resolve_seed(args.seed), loss=args.loss,
+        loss_scale=args.loss_scale)
+    fit = outcome.result
+    print_apparent(outcome)
+    if args.model == "auto":
+        print(f"sessions: the {fit.parameters.camera_model} model's full terms "
+              f"({','.join(fit.parameters.free_names)}); name others with --model")
+    print(fit.table())
+    print()
+    print(fit.summary())
+    print(sessions_text(fit))
+    if fit.loss != "linear":
+        print(f"loss {fit.loss}, scale {fit.loss_scale:.4g} px")
+    print(outcome.pointing.summary())
+    print()
+    print(image_table(fit, None))
+    print_outliers(fit)
+    for w in fit.warnings:
+        warn(w)
+    write_outputs(outcome, args, out)
+    return exit_code(fit, None)
 
 
 def print_apparent(outcome) -> None:

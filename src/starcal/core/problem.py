@@ -119,6 +119,10 @@ class CalibrationProblem(LeastSquaresProblem, Protocol):
         """The kind's own part of the result (:class:`~starcal.sky.problem.SkyDetails`), or None."""
         ...
 
+    # Optional: ``angular_errors(x) -> (N,)`` arcsec, for a problem whose points are not all
+    # seen through ``parameters`` (sessions at several temperatures); the runner otherwise
+    # unprojects the centroids through the result's parameters.
+
     def likely_causes(self, result: Any) -> tuple[str, ...]:
         """What the data say about why a fit is not believable (units, axes), one sentence
         each; asked by :func:`starcal.core.diagnosis.diagnose` only when a check failed."""

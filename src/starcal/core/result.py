@@ -378,7 +378,11 @@ def build_result(method: str, problem, solved, res: "SolverResult", time_s: floa
     extra = problem.extra_values(x)
     free_names = tuple(problem.parameters.free_names) + tuple(problem.extra_names)
     resid = assessment.residuals
-    angles = angular_errors(problem.data.x, problem.data.y, params, problem.directions(x))
+    # A problem whose points are seen through more than one camera (sessions at several
+    # temperatures) measures its own angles; the rest through the result's parameters.
+    own = getattr(problem, "angular_errors", None)
+    angles = (own(x) if own is not None else
+              angular_errors(problem.data.x, problem.data.y, params, problem.directions(x)))
     warnings += assessment.warnings
     flags = assessment.flags
     # Over the points that count (the inliers of a robust fit).

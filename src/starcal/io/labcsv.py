@@ -21,9 +21,7 @@ naming the file and line.
 
 from __future__ import annotations
 
-import math
 import os
-import re
 from pathlib import Path
 
 import numpy as np
@@ -31,12 +29,12 @@ import numpy as np
 from ..lab.data import LabData
 from ..errors import InputError
 from .atomic import write_text
-from .table import parse_table, read_text_file  # re-exported: they used to live here
+from .table import (comment_temperatures, one_temperature, parse_table,  # noqa: F401
+                    read_text_file)  # parse_table, read_text_file re-exported: they lived here
 
 REQUIRED = ("theta1_deg", "theta2_deg", "x_px", "y_px")
 OPTIONAL = ("sigma_px", "n_frames", "position", "temperature_c")
-#: The comment line that gives a session's temperature: ``# temperature_c: 20.5``.
-TEMPERATURE_COMMENT = re.compile(r"#\s*temperature_c\s*[:=]\s*(?P<value>\S*)\s*$")
+
 #: A positions file (``starcal plan``'s output, ``starcal simulate --positions``' input): the
 #: turntable angles to measure at, and where the star lands at the nominal values.
 POSITIONS = ("theta1_deg", "theta2_deg")
@@ -148,19 +146,7 @@ def read_lab_session(path: str | os.PathLike) -> tuple[LabData, float | None]:
 
 def lab_csv_temperature(text: str, source: str = "<text>") -> float | None:
     """The session temperature of a laboratory CSV's text (:func:`read_lab_session`)."""
-    found: list[tuple[int, float]] = []
-    for k, line in enumerate(text.splitlines(), start=1):
-        m = TEMPERATURE_COMMENT.match(line.strip())
-        if m is None:
-            continue
-        try:
-            t = float(m["value"])
-        except ValueError:
-            t = math.nan
-        if not (math.isfinite(t) and t > -273.15):
-            raise InputError(f"{source}, line {k}: temperature_c {m['value']!r} is not a "
-                             "temperature in deg C (a number above -273.15)")
-        found.append((k, t))
+    found = comment_temperatures(text, source)
     _, values, lines, _ = parse_table(text, source, REQUIRED, OPTIONAL)
     if "temperature_c" in values:
         col = values["temperature_c"]
@@ -173,11 +159,7 @@ def lab_csv_temperature(text: str, source: str = "<text>") -> float | None:
             raise InputError(f"{source}, line {lines[0]}: temperature_c {col[0]:g} is below "
                              "absolute zero")
         found.append((int(lines[0]), float(col[0])))
-    if len({t for _, t in found}) > 1:
-        (k1, t1), (k2, t2) = found[0], next(f for f in found if f[1] != found[0][1])
-        raise InputError(f"{source}, line {k2}: temperature_c {t2:g} disagrees with line "
-                         f"{k1}'s {t1:g}")
-    return found[0][1] if found else None
+    return one_temperature(found, source)
 
 
 def parse_lab_csv(text: str, source: str = "<text>") -> LabData:

@@ -34,6 +34,16 @@ TEXT_COLUMNS = ("image", "time_utc")
 Array = NDArray[np.float64]
 
 
+def read_matches_session(path: str | os.PathLike) -> tuple[SkyMatches, float | None]:
+    """A matches CSV and the temperature of its session (a ``# temperature_c: T`` line; None
+    without one)."""
+    from .table import comment_temperatures, one_temperature, read_text_file
+
+    source = str(path)
+    return read_matches_csv(path), one_temperature(
+        comment_temperatures(read_text_file(path), source), source)
+
+
 def read_matches_csv(path: str | os.PathLike) -> SkyMatches:
     """Read a night-sky matches CSV file (see the module docstring).
 

@@ -19,6 +19,7 @@ import csv
 import difflib
 import math
 import os
+import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -383,5 +384,49 @@ def parse_table(text: str, source: str, required: tuple[str, ...],
     return t.header, values, lines, [c for _, c in t.rows]
 
 
-__all__ = ["Table", "check_header", "closest_name", "parse_number", "parse_table",
+__all__ = ["TEMPERATURE_COMMENT", "Table", "check_header", "closest_name", "comment_temperatures",
+           "one_temperature", "parse_number", "parse_table",
            "read_table", "read_text_file"]
+
+
+#: The comment line that gives a session's temperature: ``# temperature_c: 20.5``.
+TEMPERATURE_COMMENT = re.compile(r"#\s*temperature_c\s*[:=]\s*(?P<value>\S*)\s*$")
+
+
+def comment_temperatures(text: str, source: str = "<text>") -> list[tuple[int, float]]:
+    """Every ``# temperature_c: T`` line of a file's text: (line number, deg C).
+
+    Raises
+    ------
+    InputError
+        Naming the file and line: a value that is not a number above -273.15.
+    """
+    found: list[tuple[int, float]] = []
+    for k, line in enumerate(text.splitlines(), start=1):
+        m = TEMPERATURE_COMMENT.match(line.strip())
+        if m is None:
+            continue
+        try:
+            t = float(m["value"])
+        except ValueError:
+            t = math.nan
+        if not (math.isfinite(t) and t > -273.15):
+            raise InputError(f"{source}, line {k}: temperature_c {m['value']!r} is not a "
+                             "temperature in deg C (a number above -273.15)")
+        found.append((k, t))
+    return found
+
+
+def one_temperature(found: list[tuple[int, float]], source: str) -> float | None:
+    """The one temperature of a file's mentions (line, deg C), None without any.
+
+    Raises
+    ------
+    InputError
+        Two that disagree, naming the line of the second.
+    """
+    if len({t for _, t in found}) > 1:
+        (k1, t1), (k2, t2) = found[0], next(f for f in found if f[1] != found[0][1])
+        raise InputError(f"{source}, line {k2}: temperature_c {t2:g} disagrees with line "
+                         f"{k1}'s {t1:g}")
+    return found[0][1] if found else None

@@ -36,11 +36,12 @@ def thermal_shift_px(result, name: str, n: int = 17) -> float:
     return float(np.max(np.hypot(x1 - gx.ravel()[ok], y1 - gy.ravel()[ok])))
 
 
-def thermal_curve(result, name: str, n: int = 50) -> tuple[Array, Array, Array]:
+def thermal_curve(result, name: str, n: int = 50, details: Any = None
+                  ) -> tuple[Array, Array, Array]:
     """The joint fit's ``p(T)`` of thermal parameter ``name`` on ``n`` temperatures over the
     sessions' span and its standard error there (from the covariance of ``p(T0)`` and its
-    coefficients), each shape (n,)."""
-    d = result.details
+    coefficients), each shape (n,); ``details`` the SessionsDetails (default the result's)."""
+    d = result.details if details is None else details
     T = np.array([t for t in d.temperatures_c if t is not None], dtype=float)
     tg = np.linspace(T.min(), T.max(), n) if T.size else np.zeros(0)
     dT = tg - d.reference_temperature_c
@@ -186,7 +187,7 @@ class SessionsDetails:
             figs = (Figure("thermal_curves", {
                 "temperatures_c": list(self.temperatures_c),
                 "session_values": dict(self.session_values),
-                "curves": {n: thermal_curve(result, n) for n in self.thermal},
+                "curves": {n: thermal_curve(result, n, details=self) for n in self.thermal},
                 "units": {n: result.units[n] for n in self.thermal}},
                 element_id="thermal-curves",
                 alt="each thermal parameter against temperature"),)
@@ -204,4 +205,52 @@ class SessionsDetails:
         return out
 
 
-__all__ = ["SessionsDetails", "thermal_curve", "thermal_shift_px"]
+@dataclass(frozen=True)
+class SkySessionsDetails:
+    """Night-sky sessions' part of a result: every image's (:attr:`sky`, a
+    :class:`~starcal.sky.details.SkyDetails` over all sessions, whose attributes this one
+    also answers) and each session's (:attr:`sessions`).
+
+    Attributes
+    ----------
+    sky : SkyDetails
+    sessions : SessionsDetails
+    images_per_session : tuple of int
+    """
+
+    sky: Any
+    sessions: SessionsDetails
+    images_per_session: tuple[int, ...] = ()
+
+    def __getattr__(self, name: str):
+        # Code that reads a sky result's attitudes, image names, ... reads them here too.
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return getattr(self.sky, name)
+
+    def where(self) -> str:
+        return f"in {len(self.sky.image_names)} images of {len(self.sessions.names)} sessions"
+
+    def parameter_breakdown(self, result) -> str:
+        n_cam = result.parameters.n_free
+        n_th = len(result.free_names) - n_cam
+        return (f"{n_cam} intrinsic + " + (f"{n_th} thermal + " if n_th else "")
+                + f"{result.n_free - len(result.free_names)} attitude")
+
+    def residual_title(self) -> str:
+        return ", all images"
+
+    def json_entries(self, result, cv) -> tuple[dict[str, Any], dict[str, Any]]:
+        fit, top = self.sky.json_entries(result, cv)
+        f2, t2 = self.sessions.json_entries(result, cv)
+        rows = t2["sessions"]
+        for r, k in zip(rows, self.images_per_session):
+            r["n_images"] = int(k)
+            del r["parameters"], r["stderr"]
+        return {**fit, **{k: v for k, v in f2.items() if k != "per_session"}}, {**top, **t2}
+
+    def report_sections(self, result, cv) -> list[Section]:
+        return self.sky.report_sections(result, cv) + self.sessions.report_sections(result, cv)
+
+
+__all__ = ["SessionsDetails", "SkySessionsDetails", "thermal_curve", "thermal_shift_px"]

@@ -40,6 +40,27 @@ from .details import SessionsDetails
 Array = NDArray[np.float64]
 
 
+def thermal_matrix(order: Sequence[str], shared: Sequence[str], extra_names: Sequence[str],
+                   thermal: Mapping[str, int], dT: float) -> Array:
+    """The rows of a session's camera parameters ``order`` in the shared vector
+    ``[shared, extra_names (thermal coefficients)]`` at ``dT = T − T0``: 1 at the parameter,
+    ``dT^d`` at its degree-d coefficient; zero rows for names not shared (a session's own).
+
+    Returns
+    -------
+    ndarray, shape (len(order), len(shared) + len(extra_names))
+    """
+    p_c = len(shared)
+    A = np.zeros((len(order), p_c + len(extra_names)))
+    for i, n in enumerate(order):
+        if n not in shared:
+            continue
+        A[i, list(shared).index(n)] = 1.0
+        for d in range(1, thermal.get(n, 0) + 1):
+            A[i, p_c + list(extra_names).index(thermal_name(n, d))] = dT ** d
+    return A
+
+
 class SessionsProblem:
     """Sessions of turntable data and one camera: weighted residuals ``(x̂ − x) w``, px.
 
@@ -114,17 +135,12 @@ class SessionsProblem:
         order = member_params.free_names
         self._A, self._B = [], []
         for k in range(S):
-            A = np.zeros((len(order), self.n_shared))
-            B = np.zeros((len(order), m))
             dT = 0.0 if T0 is None or temps[k] is None else temps[k] - T0
+            self._A.append(thermal_matrix(order, shared, self.extra_names, thermal, dT))
+            B = np.zeros((len(order), m))
             for i, n in enumerate(order):
                 if n in self.block_names:
                     B[i, self.block_names.index(n)] = 1.0
-                    continue
-                A[i, shared.index(n)] = 1.0
-                for d in range(1, thermal.get(n, 0) + 1):
-                    A[i, p_c + self.extra_names.index(thermal_name(n, d))] = dT ** d
-            self._A.append(A)
             self._B.append(B)
         # Bounds: the camera's; a thermal coefficient may move its parameter across its box
         # over the sessions' temperature span; the blocks' from the member parameters.
@@ -217,6 +233,18 @@ class SessionsProblem:
         return np.concatenate([mem.directions(self.member_x(x, k))
                                for k, mem in enumerate(self.members)])
 
+    def angular_errors(self, x: ArrayLike) -> Array:
+        """Each position's angle (arcsec) between its beam and its centroid unprojected through
+        its own session's camera (at its temperature), shape (N,)."""
+        from ..core.result import angular_errors
+
+        out = []
+        for k, mem in enumerate(self.members):
+            xk = self.member_x(x, k)
+            out.append(angular_errors(mem.data.x, mem.data.y,
+                                      mem.parameters.with_free_values(xk), mem.directions(xk)))
+        return np.concatenate(out)
+
     def covariance(self, x, s2: float, warnings: list[str], *, keep=None,
                    jac=None) -> tuple[Array, Array]:
         """``s² (JᵀJ)⁻¹`` from the reduced system: the shared parameters' block (camera,
@@ -252,4 +280,4 @@ class SessionsProblem:
         return ()
 
 
-__all__ = ["SessionsProblem", "thermal_name"]
+__all__ = ["SessionsProblem", "thermal_matrix", "thermal_name"]

@@ -250,5 +250,59 @@ def _without_refraction(matches, resolution, fit, cv, start, opts) -> Refraction
     return RefractionCheck(plain, plain_cv)
 
 
+
+
+def calibrate_sky_sessions(sessions, resolution: tuple[int, int] | None = None, *,
+                           camera_model: str | None = "brown", terms: str = "full",
+                           thermal=None, fov_deg: float | None = None, site: Any = None,
+                           weather: Any = None, method: str = "lm", seed: int | None = None,
+                           loss: str = "linear",
+                           loss_scale: float | None = None) -> SkyOutcome:
+    """Calibrate one camera from several nights (:mod:`starcal.sessions.sky_fit`), each
+    night's apparent places from its own times where a site is given.
+
+    Parameters
+    ----------
+    sessions : sequence of SkySession
+        In the catalogue's frame.
+    terms : str
+        The camera model's distortion terms (a candidate name; ``"auto"`` is not taken:
+        sessions fit the terms named, default the model's full set).
+    thermal : mapping of str -> int, optional
+        Intrinsics polynomial in temperature.
+    camera_model, fov_deg, site, weather, method, seed, loss, loss_scale
+        As for :func:`calibrate_sky`.
+
+    Returns
+    -------
+    SkyOutcome
+        Without a held-out check (sessions of the sky are not cross-validated yet).
+    """
+    from ..sessions.sky_fit import calibrate_sky_sessions as fit_sessions
+    from ..sessions.sky_problem import SkySession
+    from ..sky.apparent import apparent_places
+
+    if camera_model == "auto" or terms == "auto":
+        raise InputError("sessions of the sky take one --camera-model and --model terms (auto "
+                         "is not chosen across sessions yet); name them, e.g. --model full")
+    models = check_options(camera_model, terms, method=method, loss=loss,
+                           loss_scale=loss_scale, site=site)
+    sessions = tuple(sessions)
+    if resolution is None:
+        sizes = {s.matches.resolution_px for s in sessions}
+        if None in sizes or len(sizes) != 1:
+            raise InputError("the sessions' files give no one image size; pass --resolution WxH")
+        resolution = sizes.pop()
+    free = model_free(CAMERA_MODELS[models[0]].candidates[terms], camera_model=models[0])
+    for s in sessions:
+        check_distinct_views(s.matches, resolution)
+    placed = tuple(SkySession(s.name, apparent_places(s.matches, site, weather), s.temperature_c)
+                   for s in sessions)
+    fit = fit_sessions(placed, resolution, free, thermal=thermal, fov_deg=fov_deg,
+                       method=method, seed=resolve_seed(seed), loss=loss,
+                       loss_scale=loss_scale, camera_model=models[0])
+    return SkyOutcome(fit, None, None, matches=fit.data, apparent=placed[0].matches.apparent)
+
+
 __all__ = ["RefractionCheck", "SkyOutcome", "TIMES_WITHOUT_SITE", "calibrate_sky",
-           "check_options"]
+           "calibrate_sky_sessions", "check_options"]

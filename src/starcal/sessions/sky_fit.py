@@ -1,0 +1,101 @@
+"""The night-sky sessions front door: one camera from several nights of matches."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..core.checks import default_weights, resolve_seed
+from ..core.result import CalibrationResult
+from ..core.runner import run
+from ..errors import InputError
+from ..model.cameras import get_camera_model
+from ..sky.fit import check_sky_data, model_free, sky_sensor
+from ..sky.init import initialise, sky_parameters
+from ..solvers import sky_methods
+from .sky_problem import SkySession, SkySessionsProblem, combined_matches
+
+
+def calibrate_sky_sessions(sessions: Sequence[SkySession], resolution: tuple[int, int],
+                           free: Iterable[str] | None = None, *,
+                           thermal: Mapping[str, int] | None = None,
+                           reference_temperature_c: float | None = None,
+                           fov_deg: float | None = None, method: str = "lm",
+                           seed: int | None = None, options: Mapping[str, Any] | None = None,
+                           loss: str = "linear", loss_scale: float | None = None,
+                           camera_model: str | None = None) -> CalibrationResult:
+    """Calibrate one camera from several nights, its intrinsics shared or polynomial in the
+    sessions' temperatures.
+
+    Parameters
+    ----------
+    sessions : sequence of SkySession
+        At least one; apparent places applied to each where known (all in one frame).
+    resolution : (int, int)
+    free : iterable of str, optional
+        Free intrinsics (default f, u0, v0).
+    thermal : mapping of str -> int, optional
+        Intrinsics polynomial in temperature and their degree; every session then needs a
+        temperature, and sessions at degree + 1 temperatures or more.
+    reference_temperature_c : float, optional
+    fov_deg, method, seed, options, loss, loss_scale, camera_model
+        As for :func:`starcal.sky.fit.fit_sky`.
+
+    Returns
+    -------
+    CalibrationResult
+        ``details``: :class:`~starcal.sessions.details.SkySessionsDetails`.
+
+    Raises
+    ------
+    InputError
+        No session, two of one name; what :func:`~starcal.sky.fit.check_sky_data` refuses in
+        a session; a thermal name that is not a free intrinsic, a degree below 1, missing
+        temperatures or too few; a method that cannot fit the sky.
+    """
+    sessions = tuple(sessions)
+    if not sessions:
+        raise InputError("no session to calibrate")
+    names = [s.name for s in sessions]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InputError(f"two sessions are named {twice[0]!r}: give each its own name")
+    model = get_camera_model(camera_model)
+    free = model_free(camera_model=model.name) if free is None else tuple(free)
+    thermal = dict(thermal or {})
+    bad = [n for n in thermal if n not in free]
+    if bad:
+        raise InputError(f"--thermal {bad[0]}: not a free intrinsic; choose among "
+                         f"{', '.join(free)}")
+    for n, d in thermal.items():
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 1:
+            raise InputError(f"--thermal {n}:{d!r}: the degree must be a whole number >= 1")
+    if thermal:
+        missing = [s.name for s in sessions if s.temperature_c is None]
+        if missing:
+            raise InputError(f"session {missing[0]}: no temperature, and --thermal needs every "
+                             "session's (a '# temperature_c: 20.5' line in its file, or "
+                             "--temperatures)")
+        need = max(thermal.values()) + 1
+        if len({s.temperature_c for s in sessions}) < need:
+            raise InputError(f"--thermal needs sessions at {need} or more temperatures")
+    if method not in sky_methods():
+        raise InputError(f"method {method!r} cannot fit the sky; choose among "
+                         f"{', '.join(sky_methods())}")
+    for s in sessions:
+        check_sky_data(s.matches, resolution, len(free))
+    seed = resolve_seed(seed)
+    both = combined_matches(sessions)
+    start = initialise(both, resolution, fov_deg, seed=seed, camera_model=model.name)
+    params = sky_parameters(resolution, start.f, free=free, camera_model=model.name)
+    weights, source = default_weights(both, None)
+    problem = SkySessionsProblem(sessions, params, start.R0, weights,
+                                 sensor=sky_sensor(resolution, start.f), thermal=thermal,
+                                 reference_temperature_c=reference_temperature_c)
+    return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
+               weight_source=source, notes=tuple(start.notes))
+
+
+__all__ = ["calibrate_sky_sessions"]
