@@ -27,6 +27,12 @@ Every target is turned into turntable angles through the nominal model
 (:func:`starcal.lab.simulate.angles_for_pixels`): where the installation differs from the
 nominal values by δφ the stars land ``f δφ / D`` px from their targets (6.4 px per mrad on
 the paper's sensor), which the margin must absorb; a prior calibration is the best nominal.
+
+Every registered camera model plans alike: the lab's Brown model in mm, or another model's
+:meth:`~starcal.model.parameters.Parameters.for_lab_camera` parameters (pixel units and the
+angles).  The Jacobian is that model's lab problem's
+(:func:`~starcal.lab.camera_problem.lab_problem`), the pointing operators go through its
+record (:func:`starcal.core.pointing.operators`) and the angles through its own unprojection.
 """
 
 from __future__ import annotations
@@ -43,8 +49,8 @@ from ..core import pointing as pt
 from ..errors import InputError
 from ..model.parameters import Parameters
 from ..model.sensor import Sensor
+from .camera_problem import lab_problem
 from .data import LabData
-from .problem import LabProblem
 from .simulate import angles_for_pixels, grid_targets
 
 Array = NDArray[np.float64]
@@ -65,6 +71,14 @@ OPTIMAL_MAX_POINTS = 400
 #: Exchange passes at most, and the relative gain of a pass below which the search stops.
 MAX_PASSES = 4
 PASS_TOLERANCE = 1e-3
+#: A design whose Jacobian (unit-norm columns) has a singular value below this fraction of its
+#: largest does not determine the parameters: its prediction is infinite.  Designs that do have
+#: 1e-4 or more; one that does not (an even grid whose few distinct radii cannot separate the
+#: radial terms) has rounding, 1e-15, where an inverse gives finite nonsense.
+RANK_RTOL = 1e-8
+#: The exchange's ridge (on unit-norm columns) where its start does not determine the
+#: parameters: the undetermined combinations then cost ~1/RIDGE, and the exchange removes them.
+RIDGE = 1e-6
 
 
 def position_jacobian(parameters: Parameters, theta1: ArrayLike, theta2: ArrayLike,
@@ -74,7 +88,9 @@ def position_jacobian(parameters: Parameters, theta1: ArrayLike, theta2: ArrayLi
     Parameters
     ----------
     parameters : Parameters
-        Nominal values and the free flags.
+        Nominal values and the free flags: the lab's Brown model in mm, or any camera model's
+        :meth:`~starcal.model.parameters.Parameters.for_lab_camera` (pixel units); the lab
+        problem is that of the calibration (:func:`~starcal.lab.camera_problem.lab_problem`).
     theta1, theta2 : array_like, shape (N,)
         Turntable angles, rad.
     sensor : Sensor, optional
@@ -82,12 +98,13 @@ def position_jacobian(parameters: Parameters, theta1: ArrayLike, theta2: ArrayLi
     Returns
     -------
     ndarray, shape (N, 2, P)
-        Rows (x, y) of each position; columns in ``parameters.free_names`` order.
+        Rows (x, y) of each position, px per unit of each parameter; columns in
+        ``parameters.free_names`` order.
     """
     t1 = np.asarray(theta1, dtype=float)
     zeros = np.zeros_like(t1)
-    prob = LabProblem(LabData(t1, np.asarray(theta2, dtype=float), zeros, zeros), parameters,
-                      sensor=sensor)
+    prob = lab_problem(LabData(t1, np.asarray(theta2, dtype=float), zeros, zeros), parameters,
+                       sensor=sensor)
     _, J = prob.predict_with_jacobian(parameters.values)  # (2, P, N)
     return np.transpose(J, (2, 0, 1))
 
@@ -99,7 +116,10 @@ def relative_operator(parameters: Parameters, resolution: tuple[int, int],
     Parameters
     ----------
     parameters : Parameters
+        Of any camera model (the pointing operators take it through its own record, as the
+        calibration's pointing map does).
     resolution : (int, int)
+        Detector (width, height), px.
     n_long : int
         Grid nodes along the longer side (:func:`starcal.core.pointing.map_grid`).
 
@@ -108,12 +128,20 @@ def relative_operator(parameters: Parameters, resolution: tuple[int, int],
     ndarray, shape (M, 3, P)
         ``G'_i`` (rad per unit), zero in the columns of free parameters that are not
         intrinsics (the installation: marginalised, not held).
+
+    Raises
+    ------
+    InputError
+        The nominal distortion cannot be inverted at every node of the grid.
     """
     xs, ys = pt.map_grid(resolution, n_long)
     X, Y = (g.ravel() for g in np.meshgrid(xs, ys))
     free = parameters.free_names
     idx, intr = pt.intrinsic_columns(free)
-    _, Gr, ok = pt.operators(X, Y, parameters.intrinsics(), intr, resolution)
+    try:
+        _, Gr, ok = pt.operators(X, Y, parameters, intr, resolution)
+    except ValueError:  # an alignment point without a direction
+        ok = np.zeros(1, dtype=bool)
     if not ok.all():
         raise InputError("the nominal distortion cannot be inverted over the detector")
     out = np.zeros(Gr.shape[:2] + (len(free),))
@@ -125,6 +153,14 @@ def _scales(J: Array) -> Array:
     # Unit-norm columns: parameters span 1e-7 (q2, mm⁻⁴) to 1e3 (u0, px).
     n = np.sqrt(np.einsum("ij,ij->j", J, J))
     return 1.0 / np.where(n > 0, n, 1.0)
+
+
+def _determined(Js: Array) -> bool:
+    """Whether a Jacobian ``Js`` (2N, P) of unit-norm columns determines all P parameters."""
+    if Js.shape[0] < Js.shape[1]:
+        return False
+    sv = np.linalg.svd(Js, compute_uv=False)
+    return bool(sv.size == 0 or sv[-1] > RANK_RTOL * sv[0])
 
 
 def predicted_relative(J: ArrayLike, Grel: ArrayLike, sigma_px: float) -> Array:
@@ -147,6 +183,8 @@ def predicted_relative(J: ArrayLike, Grel: ArrayLike, sigma_px: float) -> Array:
     J = np.asarray(J, dtype=float).reshape(-1, np.shape(J)[-1])
     s = _scales(J)
     Js = J * s
+    if not _determined(Js):
+        return np.full(np.shape(Grel)[0], np.inf)
     try:
         C = np.linalg.inv(Js.T @ Js)
     except np.linalg.LinAlgError:
@@ -232,7 +270,8 @@ def exchange(Jc: ArrayLike, Grel: ArrayLike, start: ArrayLike, *, max_passes: in
     Grel : array_like, shape (M, 3, P)
         :func:`relative_operator` of the grid to score on.
     start : array_like of int, shape (N,)
-        Distinct candidate indices of the starting design (``JᵀJ`` not singular).
+        Distinct candidate indices of the starting design (where it does not determine the
+        parameters, the covariance takes the ridge :data:`RIDGE` until the design does).
     max_passes : int
         Passes over the design's positions.
     tol : float
@@ -256,7 +295,10 @@ def exchange(Jc: ArrayLike, Grel: ArrayLike, start: ArrayLike, *, max_passes: in
 
     def cov(d):
         Jd = Jc[d].reshape(-1, Jc.shape[-1])
-        return np.linalg.inv(Jd.T @ Jd)
+        A = Jd.T @ Jd
+        if not _determined(Jd):  # a start that cannot be inverted: the ridge, until it can
+            A = A + RIDGE * np.eye(len(A))
+        return np.linalg.inv(A)
 
     def crit(C):
         return float(pt.angle_sigma(Gs, C).mean())
@@ -352,7 +394,8 @@ class Planner:
     ----------
     parameters : Parameters
         Nominal values (where the stars are aimed and the Jacobian taken) and the free
-        parameters.
+        parameters: Brown's in mm, or any camera model's lab parameters
+        (:meth:`~starcal.model.parameters.Parameters.for_lab_camera`, pixel units).
     sensor : Sensor
     sigma_px : float
         Centroid noise per axis of the prediction, px.
@@ -376,6 +419,9 @@ class Planner:
             raise InputError(f"--noise {sigma_px!r}: expected a centroid σ > 0 px")
         self.parameters = parameters
         self.sensor = sensor
+        # The units of the lab problem's parameters (f in mm for Brown, in px for the others).
+        self.units = dict(lab_problem(LabData(np.zeros(1), np.zeros(1), np.zeros(1),
+                                              np.zeros(1)), parameters, sensor=sensor).units)
         self.sigma_px = float(sigma_px)
         self.margin = float(margin)
         self.candidate_shape = candidates
@@ -401,6 +447,13 @@ class Planner:
         scale = self.sigma_px * pt.ARCSEC_PER_RAD
         return Plan(design, t1, t2, xy, self.xs, self.ys, rel, self.sigma_px,
                     time.perf_counter() - t0, [h * scale for h in history])
+
+    @property
+    def px_per_rad(self) -> float:
+        """How far an installation error moves the stars near the axis, px per rad: the
+        focal length in px (``f / D`` for a focal length in mm)."""
+        f = self.parameters["f"]
+        return f / min(self.sensor.pixel_size_mm) if self.units["f"] == "mm" else f
 
     def minimum_points(self) -> int:
         """The fewest positions with more equations (2N) than free parameters."""
@@ -479,6 +532,6 @@ class Planner:
 
 
 __all__ = ["CANDIDATES", "DEFAULT_MARGIN", "DESIGNS", "MAX_PASSES", "OPTIMAL_MAX_POINTS",
-           "PASS_TOLERANCE", "Plan",
+           "PASS_TOLERANCE", "Plan", "RANK_RTOL", "RIDGE",
            "Planner", "SEARCH_NODES", "exchange", "position_jacobian",
            "predicted_relative", "relative_operator"]
