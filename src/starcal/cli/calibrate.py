@@ -144,23 +144,29 @@ def exit_code(res, cv=None) -> int:
 
 
 def camera_parameters(args, sensor, params: Parameters) -> Parameters:
-    """The start of a ``--camera-model`` fit: the nominal :meth:`Parameters.for_lab_camera`
-    of ``sensor`` (``params``, of Brown, where no other model is named).  A ``--sensor`` file's
-    ``[parameters]`` are Brown's in mm: refused with another model rather than ignored."""
-    model = get_camera_model(args.camera_model)
+    """The start of a ``--camera-model`` fit: :func:`lab_start` of ``args.camera_model``."""
+    return lab_start(args.camera_model, sensor, params, args.sensor)
+
+
+def lab_start(camera_model: str | None, sensor, params: Parameters,
+              sensor_file: str | None = None) -> Parameters:
+    """The nominal lab parameters of a camera model: ``params`` (Brown's in mm, from the
+    sensor options or ``sensor_file``) for brown, else :meth:`Parameters.for_lab_camera` of
+    ``sensor``.  A ``--sensor`` file's ``[parameters]`` are Brown's in mm: refused with
+    another model rather than ignored."""
+    model = get_camera_model(camera_model)
     if model.name == "brown":
         return params
-    if args.sensor:
+    if sensor_file:
         nominal = Parameters.nominal(sensor)
         same = (np.array_equal(params.values, nominal.values)
                 and np.array_equal(params.lower, nominal.lower)
                 and np.array_equal(params.upper, nominal.upper)
                 and np.array_equal(params.free, nominal.free))
         if not same:
-            raise InputError(f"--sensor {args.sensor}: its [parameters] are the brown model's "
-                             f"(in mm) and cannot start a --camera-model {model.name} fit; keep "
-                             "only its [sensor] section and name the free parameters with "
-                             "--free")
+            raise InputError(f"--sensor {sensor_file}: its [parameters] are the brown model's "
+                             f"(in mm), not the {model.name} camera model's; keep only its "
+                             "[sensor] section and name the free parameters with --free")
     return Parameters.for_lab_camera(model, sensor)
 
 

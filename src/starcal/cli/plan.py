@@ -3,7 +3,8 @@
 Plan the turntable angles (theta1_deg, theta2_deg) of a calibration session with a star
 simulator, aimed through the nominal values of a sensor description (--sensor) or of a prior
 lab calibration (--calibration; with --sensor too, its values and the description's free
-parameters).  --design even (default) is the even grid of starcal simulate; --design optimal
+parameters).  Every registered camera model plans: a calibration's own (--camera-model NAME
+with --sensor alone: that model's nominal values).  --design even (default) is the even grid of starcal simulate; --design optimal
 chooses the positions that minimise the mean relative pointing uncertainty over the detector,
 predicted from the Jacobian at the nominal values (Cramér-Rao at --noise).  Prints each
 design's predicted mean and worst relative uncertainty and, for the optimal design, the
@@ -21,9 +22,11 @@ from ..errors import InputError
 from ..io.labcsv import format_positions_csv
 from ..lab.plan import DEFAULT_MARGIN, DESIGNS, OPTIMAL_MAX_POINTS, Plan, Planner
 from ..lab.simulate import check_memory
-from ..model.parameters import DEFAULT_FREE, PARAMETER_NAMES, Parameters
+from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, get_camera_model
+from ..model.parameters import DEFAULT_FREE, Parameters
 from ._common import (add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
                       load_calibration, positive_float, positive_int, warn, write_output)
+from .calibrate import lab_start
 
 #: Memory of one position of the even design (targets, angles, Jacobian, CSV line; measured
 #: about 600 bytes, with a margin).
@@ -50,9 +53,14 @@ def add_parser(sub) -> None:
                    help="fraction of each side of the detector kept clear of targets: stars "
                    "land f·δφ/D px from their targets where the installation differs from the "
                    "nominal by δφ (the command prints how far that is)")
+    p.add_argument("--camera-model", default=None, choices=list(CAMERA_MODELS),
+                   help="the lens model the calibration will fit (default: the --calibration "
+                   "file's, else brown: MODEL.md §3 in mm); another model's parameters are "
+                   "its own in pixel units and phi1, phi2, phi3, alpha, beta, as calibrate's")
     p.add_argument("--free", default=None, metavar="NAMES",
                    help="comma-separated parameters the calibration will estimate (default: "
-                   f"the file's, else {','.join(DEFAULT_FREE)})")
+                   f"the file's, else {','.join(DEFAULT_FREE)}, or with another "
+                   "--camera-model its parameters and phi1, phi2, phi3)")
     add_force_option(p, "plan with")
     p.add_argument("-o", "--output", required=True, metavar="CSV",
                    help="positions CSV to write (- for standard output)")
@@ -61,7 +69,12 @@ def add_parser(sub) -> None:
 
 def nominal(args) -> tuple[Parameters, object, str]:
     """The nominal parameters, the sensor and what they came from, from --sensor and/or
-    --calibration (and --free)."""
+    --calibration (and --camera-model, --free).
+
+    Any registered camera model: a calibration's parameters are its own model's
+    (:meth:`~starcal.calibration.Calibration.lab_parameters`); a sensor file's nominal values
+    are taken to ``--camera-model`` as calibrate takes them (:func:`lab_start`).
+    """
     from ..io.sensor_toml import read_sensor_toml
 
     if not args.sensor and not args.calibration:
@@ -74,11 +87,11 @@ def nominal(args) -> tuple[Parameters, object, str]:
             raise InputError(f"--calibration {args.calibration}: a {cal.kind} calibration; "
                              "plan needs a lab (turntable) calibration, with the installation "
                              "angles and the pixel size in mm")
-        if cal.camera_model != "brown":
-            # The plan's pointing operators are the lab's Brown model in mm.
-            raise InputError(f"--calibration {args.calibration}: a lab calibration of the "
-                             f"{cal.camera_model} camera model; plan takes the brown model's "
-                             "(calibrate without --camera-model)")
+        if (args.camera_model is not None
+                and get_camera_model(args.camera_model).name != cal.camera_model):
+            raise InputError(f"--camera-model {args.camera_model}: --calibration "
+                             f"{args.calibration} is of the {cal.camera_model} camera model "
+                             "(leave --camera-model out to plan with it)")
         sensor = cal.sensor
         if desc is not None:
             if (tuple(desc.sensor.pixel_size_mm) != tuple(sensor.pixel_size_mm)
@@ -89,14 +102,23 @@ def nominal(args) -> tuple[Parameters, object, str]:
                                  f"{args.calibration} {sensor.resolution_px[0]}x"
                                  f"{sensor.resolution_px[1]} px of {sensor.pixel_size_mm[0]:g} "
                                  "mm: not the same sensor")
-            free = desc.parameters.free_names
-        else:
-            free = tuple(n for n in PARAMETER_NAMES if n in cal.stderr) or DEFAULT_FREE
+        # The model's nominal start: its default free parameters (and, for another model than
+        # Brown, the refusal of a sensor file's Brown [parameters]).
+        start = lab_start(cal.camera_model, sensor,
+                          desc.parameters if desc is not None else Parameters.nominal(sensor),
+                          args.sensor)
+        if desc is not None and start is desc.parameters:  # its own names: the file's free
+            free = start.free_names
+        else:  # those the calibration estimated (a truth file has none: the model's default)
+            free = cal.lab_parameters().free_names or start.free_names
         params = cal.lab_parameters(free)
         source = f"--calibration {args.calibration}"
     else:
-        sensor, params = desc.sensor, desc.parameters
+        sensor = desc.sensor
+        params = lab_start(args.camera_model, sensor, desc.parameters, args.sensor)
         source = f"--sensor {args.sensor}"
+    if params.camera_model != DEFAULT_CAMERA_MODEL:  # the default goes unsaid, as before
+        source += f" (camera model {params.camera_model})"
     if args.free is not None:
         names = [s.strip() for s in args.free.split(",") if s.strip()]
         if not names:
@@ -114,11 +136,25 @@ def run(args) -> int:
 
 def _line(name: str, p: Plan, ref: Plan | None = None) -> str:
     gain = ""
-    if ref is not None:
+    if ref is not None and math.isfinite(ref.mean_arcsec):
         gain = (f" ({p.mean_arcsec / ref.mean_arcsec - 1:+.1%} mean, "
                 f"{p.worst_arcsec / ref.worst_arcsec - 1:+.1%} worst against the even grid)")
     return (f"{name}: {p.n_points} positions, predicted relative pointing uncertainty mean "
             f"{p.mean_arcsec:.4f} arcsec, worst {p.worst_arcsec:.4f} arcsec{gain}")
+
+
+def _matching_line(planner: Planner, even: Plan) -> str:
+    """The fewest optimal positions that match the even grid's predicted mean, in words."""
+    n = even.n_points
+    if not math.isfinite(even.mean_arcsec):  # nothing to match
+        return f"the even {n}-position grid does not determine every free parameter"
+    n_match, match = planner.smallest_matching(even.mean_arcsec, n)
+    if match.mean_arcsec > even.mean_arcsec:
+        return (f"the optimal design does not beat the even {n}-position grid with fewer "
+                "positions")
+    return (f"the optimal design matches the even {n}-position grid (mean "
+            f"{even.mean_arcsec:.4f} arcsec) with {n_match} positions (mean "
+            f"{match.mean_arcsec:.4f}, worst {match.worst_arcsec:.4f} arcsec)")
 
 
 def _run(args, out) -> int:
@@ -145,20 +181,13 @@ def _run(args, out) -> int:
     if args.design == "optimal":
         opt = planner.optimal(n)
         print(_line("optimal", opt, even) + f"; {opt.time_s:.1f} s")
-        n_match, match = planner.smallest_matching(even.mean_arcsec, n)
-        if match.mean_arcsec <= even.mean_arcsec:
-            print(f"the optimal design matches the even {n}-position grid (mean "
-                  f"{even.mean_arcsec:.4f} arcsec) with {n_match} positions (mean "
-                  f"{match.mean_arcsec:.4f}, worst {match.worst_arcsec:.4f} arcsec)")
-        else:
-            print(f"the optimal design does not beat the even {n}-position grid with fewer "
-                  "positions")
+        print(_matching_line(planner, even))
         chosen = opt
     else:
         print("(--design optimal finds positions with a lower predicted uncertainty, in a few "
               "seconds)")
     # Where an installation error moves the stars: f δφ / D px per rad.
-    px_per_mrad = 1e-3 * params["f"] / min(sensor.pixel_size_mm)
+    px_per_mrad = 1e-3 * planner.px_per_rad
     clear = args.margin * min(w, h)
     print(f"note: the stars land where the nominal values put them; an installation error of "
           f"1 mrad moves them by {px_per_mrad:.1f} px, and --margin {args.margin:g} keeps "
@@ -166,6 +195,7 @@ def _run(args, out) -> int:
     cmd = ["starcal", "plan"] + [a for k, v in (("--sensor", args.sensor),
                                                 ("--calibration", args.calibration))
                                  if v for a in (k, v)]
+    cmd += ["--camera-model", args.camera_model] if args.camera_model else []
     cmd += ["--points", str(n), "--design", args.design, "--noise", f"{args.noise:g}",
             "--margin", f"{args.margin:g}"] + (["--free", args.free] if args.free else [])
     comments = [shlex.join(cmd),
