@@ -540,8 +540,8 @@ def covariance_from_file(correlation: ArrayLike, stderr: Sequence[float | None])
 
 
 # -- actual errors, where the truth is known (simulations, Monte Carlo) ----------------------
-def pointing_errors(true_intrinsics: Sequence[float], calibrated_intrinsics: Sequence[float],
-                    x: ArrayLike, y: ArrayLike, resolution: tuple[int, int], *,
+def pointing_errors(true_intrinsics, calibrated_intrinsics, x: ArrayLike, y: ArrayLike,
+                    resolution: tuple[int, int], *,
                     n_align: int = ALIGNMENT_CELLS) -> tuple[Array, Array]:
     """The actual angle errors of a calibration at pixels: absolute, and relative.
 
@@ -550,11 +550,16 @@ def pointing_errors(true_intrinsics: Sequence[float], calibrated_intrinsics: Seq
 
     Parameters
     ----------
-    true_intrinsics, calibrated_intrinsics : sequence of float, length 9
+    true_intrinsics, calibrated_intrinsics : sequence of float, length 9, or Parameters
+        Brown's ``f, u0, v0, q1, q2, p1, p2, Dx, Dy`` (as :func:`direction_jacobian`), or
+        any camera model's :class:`~starcal.model.parameters.Parameters` (each unprojects
+        through its own model).
     x, y : array_like, shape (M,)
         Pixels, px.
     resolution : (int, int)
+        Detector (width, height), px.
     n_align : int
+        Alignment cells along the longer side.
 
     Returns
     -------
@@ -563,12 +568,16 @@ def pointing_errors(true_intrinsics: Sequence[float], calibrated_intrinsics: Seq
     """
 
     xa, ya = alignment_points(resolution, n_align)
-    t = [float(v) for v in true_intrinsics]
-    c = [float(v) for v in calibrated_intrinsics]
-    Vt = camera.unproject(x, y, *t).V
-    Vc = camera.unproject(x, y, *c).V
-    R = kabsch(camera.unproject(xa, ya, *c).V, camera.unproject(xa, ya, *t).V)
+    Vt, Vc = _directions(true_intrinsics, x, y), _directions(calibrated_intrinsics, x, y)
+    R = kabsch(_directions(calibrated_intrinsics, xa, ya), _directions(true_intrinsics, xa, ya))
     return angles_between(Vc, Vt), angles_between(Vc @ R.T, Vt)
+
+
+def _directions(intrinsics, x: ArrayLike, y: ArrayLike) -> Array:
+    # Unit directions (M, 3) of pixels through Brown's nine numbers or any Parameters' model.
+    if isinstance(intrinsics, Parameters):
+        return intrinsics.unproject(x, y)[0]
+    return camera.unproject(x, y, *[float(v) for v in intrinsics]).V
 
 
 __all__ = ["ALIGNMENT_CELLS", "ALIGNMENT_TEXT", "GRID_NODES", "PointingMap", "alignment_points",

@@ -13,7 +13,7 @@ RMS that of the actual squared errors.  Their ratio, per grid point, says whethe
 user gets is right.
 
 Lab (:func:`lab_trials`): :func:`starcal.lab.simulate.simulate` of a preset, or of given
-turntable angles (a planned session).  Sky (:func:`sky_trials`):
+turntable angles (a planned session), for any registered camera model.  Sky (:func:`sky_trials`):
 :func:`starcal.sky.simulate.simulate_sky`, the intrinsics and every attitude fitted.
 """
 
@@ -28,9 +28,9 @@ from numpy.typing import NDArray
 
 from ..core import pointing as pt
 from ..core.runner import run
-from ..lab.problem import LabProblem
+from ..lab.camera_problem import lab_problem
 from ..lab.simulate import simulate
-from ..model.parameters import DEFAULT_FREE, Parameters
+from ..model.parameters import Parameters
 
 Array = NDArray[np.float64]
 
@@ -97,8 +97,8 @@ class _Accumulator:
         if not result.converged:
             self.failed += 1
             return
-        ea, er = pt.pointing_errors(truth.intrinsics(), result.parameters.intrinsics(),
-                                    self.X, self.Y, self.resolution)
+        ea, er = pt.pointing_errors(truth, result.parameters, self.X, self.Y,
+                                    self.resolution)
         m = pt.result_map(result)
         self.sums += np.stack([ea * pt.ARCSEC_PER_RAD, er * pt.ARCSEC_PER_RAD,
                                m.absolute_arcsec.ravel(), m.relative_arcsec.ravel()]) ** 2
@@ -113,8 +113,9 @@ class _Accumulator:
 
 def lab_trials(trials: int, *, seed0: int = 0, noise_px: float = 0.04, preset: str = "paper",
                angles: tuple[Array, Array] | None = None,
-               free: Iterable[str] = DEFAULT_FREE,
-               truth: Mapping[str, float] | Parameters | None = None) -> PointingCheck:
+               free: Iterable[str] | None = None,
+               truth: Mapping[str, float] | Parameters | None = None,
+               camera_model: str | None = None) -> PointingCheck:
     """Lab calibrations of simulated sessions against their pointing maps.
 
     Parameters
@@ -128,22 +129,28 @@ def lab_trials(trials: int, *, seed0: int = 0, noise_px: float = 0.04, preset: s
         A key of :data:`starcal.lab.simulate.PRESETS` (sensor and truth).
     angles : (ndarray, ndarray), optional
         Turntable angles (rad) of every session (default: the preset's even grid).
-    free : iterable of str
-        The parameters the calibrations estimate.
+    free : iterable of str, optional
+        The parameters the calibrations estimate (default: the truth's free ones, the
+        simulator's :data:`~starcal.model.parameters.DEFAULT_FREE` for Brown and another model's parameters and
+        installation angles).
     truth : mapping or Parameters, optional
         True values (default the preset's).
+    camera_model : str, optional
+        The lens model of the truth and the calibrations (default Brown; a ``truth`` given
+        as Parameters names its own).
 
     Returns
     -------
     PointingCheck
     """
-    sim0 = simulate(preset, noise_px=noise_px, seed=seed0, angles=angles, truth=truth)
-    start = sim0.truth.with_free(tuple(free))
+    sim0 = simulate(preset, noise_px=noise_px, seed=seed0, angles=angles, truth=truth,
+                    camera_model=camera_model)
+    start = sim0.truth if free is None else sim0.truth.with_free(tuple(free))
 
     def one(t):
         sim = sim0 if t == 0 else simulate(preset, noise_px=noise_px, seed=seed0 + t,
                                            angles=angles, truth=sim0.truth)
-        return sim.truth, run(LabProblem(sim.data, start, sensor=sim.sensor), "lm", seed=0,
+        return sim.truth, run(lab_problem(sim.data, start, sensor=sim.sensor), "lm", seed=0,
                               check=False)
 
     return _trials(sim0.sensor.resolution_px, trials, one)
