@@ -225,13 +225,67 @@ def test_user_mistakes_are_one_line(brown3_session, tmp_path, capsys):
     assert code == 0, err
 
 
-def test_plan_refuses_a_brown3_calibration(brown3_fit, tmp_path, capsys):
-    # plan's pointing operators are Brown's in mm: one line, not a developer's message.
+def test_plan_takes_a_brown3_calibration(brown3_fit, tmp_path, capsys):
+    # Both designs from the calibration's own model, the same table as Brown's, the positions
+    # aimed through its model; simulated back and calibrated.
     _, d = brown3_fit
-    code, out, err = run_cli(["plan", "--calibration", d / "cal.json", "--points", "50", "-o",
-                              tmp_path / "pl.csv"], capsys)
-    assert code == 2 and "plan takes the brown model's" in err
-    assert err.strip().count("\n") == 0
+    pos = tmp_path / "pl.csv"
+    code, out, err = run_cli(["plan", "--calibration", d / "cal.json", "--points", "40",
+                              "--design", "optimal", "-o", pos], capsys)
+    assert code == 0 and err == "", err
+    assert "(camera model brown3); free: f, u0, v0, q1, q2, q3, p1, p2, phi1, phi2, phi3" in out
+    assert "even grid: 40 positions, predicted relative pointing uncertainty mean" in out
+    assert "optimal: 40 positions" in out and "against the even grid" in out
+    assert "the optimal design matches the even 40-position grid" in out
+    assert "6.4 px" in out  # f = 6371 px: 6.4 px per mrad, as Brown's 35.042 mm / 5.5 µm
+    from starcal.io.labcsv import read_positions_csv
+    from starcal.lab.simulate import pixels_at_angles
+
+    cal = Calibration.load(d / "cal.json")
+    t1, t2 = read_positions_csv(pos)
+    targets = np.loadtxt(pos, delimiter=",", comments="#", skiprows=4)[:, 2:]
+    xy = pixels_at_angles(cal.lab_parameters(), cal.sensor, t1, t2)
+    assert len(t1) == 40 and np.abs(xy - targets).max() < 1e-3  # the file's 4 decimals
+    code, _, err = run_cli(["simulate", "--camera-model", "brown3", "--q3", str(Q3),
+                            "--positions", pos, "--seed", "5", "-o", tmp_path / "s.csv"], capsys)
+    assert code == 0, err
+    code, _, err = run_cli(["calibrate", tmp_path / "s.csv", "--camera-model", "brown3",
+                            "--method", "lm", "--noise", str(SIGMA)], capsys)
+    assert code == 0, err
+
+
+def test_plan_takes_a_camera_model_with_a_sensor_file(tmp_path, capsys):
+    (tmp_path / "s.toml").write_text(
+        '[sensor]\npixel_size_mm = 0.0055\nresolution_px = [1024, 1024]\n'
+        'focal_length_mm = 35.042\n')
+    code, out, err = run_cli(["plan", "--sensor", tmp_path / "s.toml", "--camera-model",
+                              "kannala-brandt", "--points", "30", "-o", "-"], capsys)
+    assert code == 0
+    assert out.startswith("# starcal plan --sensor") and "--camera-model kannala-brandt" in out
+    assert out.count("\n") == 3 + 1 + 30
+    assert "(camera model kannala-brandt); free: f, u0, v0, k1, k2, k3, k4, phi1" in err
+
+
+def test_plan_mistakes_of_a_camera_model_are_one_line(brown3_fit, tmp_path, capsys):
+    _, d = brown3_fit
+    (tmp_path / "p.toml").write_text(
+        '[sensor]\npixel_size_mm = 0.0055\nresolution_px = [1024, 1024]\n'
+        'focal_length_mm = 35.042\n[parameters.bounds]\nf = [30.0, 40.0]\n')
+    cases = [
+        (["--calibration", d / "cal.json", "--camera-model", "kannala-brandt"],
+         "is of the brown3 camera model"),
+        (["--sensor", tmp_path / "p.toml", "--camera-model", "brown3"],
+         "[parameters] are the brown model's"),
+        (["--calibration", d / "cal.json", "--sensor", tmp_path / "p.toml"],
+         "[parameters] are the brown model's"),
+        (["--calibration", d / "cal.json", "--free", "f,u0,v0,k1"], "unknown parameter 'k1'"),
+        (["--calibration", d / "cal.json", "--points", "5"], "too few for 11 free parameters"),
+    ]
+    for argv, text in cases:
+        points = [] if "--points" in argv else ["--points", "30"]
+        code, out, err = run_cli(["plan", *argv, *points, "-o", tmp_path / "x.csv"], capsys)
+        assert code == 2 and text in err and err.strip().count("\n") == 0, (argv, err)
+        assert not (tmp_path / "x.csv").exists()
 
 
 def test_compare_takes_a_camera_model(brown3_session, capsys):
