@@ -1,16 +1,16 @@
 """``starcal plan``: turntable positions worth measuring (positions CSV).
 
 Plan the turntable angles (theta1_deg, theta2_deg) of a calibration session with a star
-simulator, aimed through the nominal values of a sensor description (--sensor) or of a prior
-lab calibration (--calibration; with --sensor too, its values and the description's free
-parameters).  Every registered camera model plans: a calibration's own (--camera-model NAME
-with --sensor alone: that model's nominal values).  --design even (default) is the even grid of starcal simulate; --design optimal
-chooses the positions that minimise the mean relative pointing uncertainty over the detector,
-predicted from the Jacobian at the nominal values (Cramér-Rao at --noise).  Prints each
-design's predicted mean and worst relative uncertainty and, for the optimal design, the
-smallest number of its positions that matches the even grid.  The CSV also gives where the
-star should land (target_x_px, target_y_px); starcal simulate --positions simulates it.  Exit
-code 2 for bad input (nothing is written then).
+simulator, aimed through the nominal values of a sensor description (--sensor) or of a prior lab
+calibration (--calibration; with --sensor too, its values and the description's free
+parameters). Every registered camera model plans: a calibration's own (--camera-model NAME with
+--sensor alone: that model's nominal values). --design even (default) is the even grid of
+starcal simulate; --design optimal chooses the positions that minimise the mean relative
+pointing uncertainty over the detector, predicted from the Jacobian at the nominal values
+(Cramér-Rao at --noise). Prints each design's predicted mean and worst relative uncertainty and,
+for the optimal design, the smallest number of its positions that matches the even grid. The CSV
+also gives where the star should land (target_x_px, target_y_px); starcal simulate --positions
+simulates it. Exit code 2 for bad input (nothing is written then).
 """
 
 from __future__ import annotations
