@@ -403,6 +403,21 @@ def add_force_option(p: argparse.ArgumentParser, verb: str = "use") -> None:
                    help=f"{verb} a calibration marked \"converged\": false (with a warning)")
 
 
+def parse_temperatures(opt: str, text: str, n: int | None = None) -> list[float]:
+    """``--temperatures T1,T2,...``: deg C, each above absolute zero; ``n`` of them where
+    given (one per file)."""
+    try:
+        temps = [float(t) for t in text.split(",")]
+    except ValueError:
+        temps = []
+    if (not temps or (n is not None and len(temps) != n)
+            or not all(math.isfinite(t) and t > -273.15 for t in temps)):
+        raise InputError(f"{opt} {text!r}: expected " + (f"{n} temperatures in deg C, one per "
+                         "file," if n is not None else "temperatures in deg C")
+                         + " separated by commas, e.g. -20,0,20,40,60")
+    return temps
+
+
 def add_temperature_option(p) -> None:
     """``--temperature-c``: the temperature a thermal calibration is used at."""
     p.add_argument("--temperature-c", type=finite_float("--temperature-c"), default=None,

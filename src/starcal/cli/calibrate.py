@@ -27,7 +27,8 @@ from ..solvers.lm import LOOSE_FTOL as LM_LOOSE_FTOL
 from ..workflows.lab import calibrate_lab, calibrate_lab_sessions
 from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
                       check_sensor_options, data_to_stdout, is_stdout, noise_option, nonneg_int,
-                      positive_float, sensor_and_parameters, warn, write_output)
+                      parse_temperatures, positive_float, sensor_and_parameters, warn,
+                      write_output)
 
 #: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7).
 LOOSE_FTOL = LM_LOOSE_FTOL
@@ -229,16 +230,7 @@ def declarations_text(rows) -> str:
 
 def read_temperatures(text: str | None, n: int) -> list[float] | None:
     """``--temperatures T1,T2,...``: one per file, deg C; None where not given."""
-    if text is None:
-        return None
-    try:
-        temps = [float(t) for t in text.split(",")]
-    except ValueError:
-        temps = []
-    if len(temps) != n or not all(math.isfinite(t) and t > -273.15 for t in temps):
-        raise InputError(f"--temperatures {text!r}: expected {n} temperatures in deg C, one "
-                         "per file, separated by commas")
-    return temps
+    return None if text is None else parse_temperatures("--temperatures", text, n)
 
 
 def sessions_text(res) -> str:

@@ -25,8 +25,8 @@ from ..lab.simulate import check_memory
 from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, get_camera_model
 from ..model.parameters import DEFAULT_FREE, Parameters
 from ._common import (add_command, add_force_option, add_temperature_option, check_outputs,
-                      data_to_stdout, is_stdout,
-                      load_calibration, positive_float, positive_int, warn, write_output)
+                      data_to_stdout, is_stdout, load_calibration, positive_float, positive_int,
+                      warn, write_output)
 from .calibrate import lab_start
 
 #: Memory of one position of the even design (targets, angles, Jacobian, CSV line; measured

@@ -20,7 +20,8 @@ from ..model.parameters import EXTRINSIC
 from ..lab.simulate import BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memory, simulate
 from ..io.labcsv import format_frames_csv, format_lab_csv
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
-                      make_folder, nonneg_float, nonneg_int, positive_int, write_all)
+                      make_folder, nonneg_float, nonneg_int, parse_temperatures, positive_int,
+                      write_all)
 
 
 def add_parser(sub) -> None:
@@ -142,13 +143,7 @@ def _run_sessions(args) -> int:
             raise InputError(f"{opt} does not go with --temperatures (one file per session)")
     if args.camera_model != "brown" or given_distortion(args):
         raise InputError("--temperatures simulates the brown model of the preset")
-    try:
-        temps = [float(t) for t in args.temperatures.split(",")]
-    except ValueError:
-        temps = []
-    if not temps or not all(math.isfinite(t) and t > -273.15 for t in temps):
-        raise InputError(f"--temperatures {args.temperatures!r}: expected deg C separated by "
-                         "commas, e.g. -20,0,20,40,60")
+    temps = parse_temperatures("--temperatures", args.temperatures)
     if is_stdout(args.output):
         raise InputError("-o -: --temperatures writes one file per session; name a folder")
     values = {n: v for n, v in PRESETS[args.preset][1].items() if not n.startswith("phi")}

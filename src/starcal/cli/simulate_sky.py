@@ -28,8 +28,8 @@ from ..model.cameras import CAMERA_MODELS
 from ..sky.problem import UNITS_PX, attitude_key
 from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
-                      make_folder,
-                      nonneg_float, nonneg_int, positive_float, positive_int, write_all)
+                      make_folder, nonneg_float, nonneg_int, parse_temperatures, positive_float,
+                      positive_int, write_all)
 from .sky import add_apparent_options, site_and_weather
 
 #: Memory per simulated star (arrays, astropy's transform of ground images, the CSV text):
@@ -109,13 +109,7 @@ def _run_sessions(args) -> int:
         if bad:
             raise InputError(f"{opt} does not go with --temperatures (one file per night, "
                              "catalogue places)")
-    try:
-        temps = [float(t) for t in args.temperatures.split(",")]
-    except ValueError:
-        temps = []
-    if not temps or not all(math.isfinite(t) and t > -273.15 for t in temps):
-        raise InputError(f"--temperatures {args.temperatures!r}: expected deg C separated by "
-                         "commas, e.g. -10,0,10,20,30")
+    temps = parse_temperatures("--temperatures", args.temperatures)
     if is_stdout(args.output):
         raise InputError("-o -: --temperatures writes one file per night; name a folder")
     model = CAMERA_MODELS[args.camera_model]

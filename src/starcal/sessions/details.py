@@ -36,6 +36,15 @@ def thermal_shift_px(result, name: str, n: int = 17) -> float:
     return float(np.max(np.hypot(x1 - gx.ravel()[ok], y1 - gy.ravel()[ok])))
 
 
+def breakdown(result, camera: str, nuisance: str) -> str:
+    """``"7 shared + 2 thermal + 15 per session"``: how a sessions fit's free parameters split
+    (``camera`` and ``nuisance`` name the first and last parts)."""
+    n_cam = result.parameters.n_free
+    n_th = len(result.free_names) - n_cam
+    return (f"{n_cam} {camera} + " + (f"{n_th} thermal + " if n_th else "")
+            + f"{result.n_free - len(result.free_names)} {nuisance}")
+
+
 def thermal_curve(result, name: str, n: int = 50, details: Any = None
                   ) -> tuple[Array, Array, Array]:
     """The joint fit's ``p(T)`` of thermal parameter ``name`` on ``n`` temperatures over the
@@ -110,10 +119,7 @@ class SessionsDetails:
         return f"in {len(self.names)} sessions"
 
     def parameter_breakdown(self, result) -> str:
-        n_cam = result.parameters.n_free
-        n_th = len(result.free_names) - n_cam
-        return (f"{n_cam} shared + " + (f"{n_th} thermal + " if n_th else "")
-                + f"{result.n_free - len(result.free_names)} per session")
+        return breakdown(result, "shared", "per session")
 
     def residual_title(self) -> str:
         return ", all sessions"
@@ -232,10 +238,7 @@ class SkySessionsDetails:
         return f"in {len(self.sky.image_names)} images of {len(self.sessions.names)} sessions"
 
     def parameter_breakdown(self, result) -> str:
-        n_cam = result.parameters.n_free
-        n_th = len(result.free_names) - n_cam
-        return (f"{n_cam} intrinsic + " + (f"{n_th} thermal + " if n_th else "")
-                + f"{result.n_free - len(result.free_names)} attitude")
+        return breakdown(result, "intrinsic", "attitude")
 
     def residual_title(self) -> str:
         return ", all images"
