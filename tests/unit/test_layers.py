@@ -24,7 +24,7 @@ LAYERS = {
     "lab": 4, "sky": 4,
     "io": 5,
     "calibration": 6,
-    "compare": 7, "imaging": 7, "experiments": 7,
+    "calibration_diff": 7, "compare": 7, "imaging": 7, "experiments": 7,
     "workflows": 8,
     "plots": 9,
     "reports": 10,

@@ -72,11 +72,11 @@ class _Guarded:
 def _commands():
     # Imported inside main(), after the signal handlers are in place: Ctrl-C during these
     # (slow) imports then ends quietly like Ctrl-C anywhere else.
-    from . import (apply, calibrate, compare, demo, export, plan, reproduce, simulate,
+    from . import (apply, calibrate, compare, demo, diff, export, plan, reproduce, simulate,
                    simulate_sky, sky, validate)
 
-    return [simulate, calibrate, compare, apply, validate, reproduce, sky, simulate_sky, export,
-            plan, demo]
+    return [simulate, calibrate, compare, apply, validate, diff, reproduce, sky, simulate_sky,
+            export, plan, demo]
 
 
 def __getattr__(name: str):

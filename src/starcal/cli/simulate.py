@@ -41,6 +41,9 @@ def add_parser(sub) -> None:
                    help="the true lens model (default brown, the preset's as MODEL.md gives "
                    "it); another model takes the preset's f in px, principal point, angles "
                    "and the distortion terms it shares with brown in pixel units")
+    p.add_argument("--f", type=float, default=None, metavar="VALUE",
+                   help="true focal length (brown: mm; another camera model: px; default the "
+                   "preset's): a second session of a camera whose f moved (temperature)")
     for name in distortion_options():
         units = ", ".join(f"{m.name}: {m.units[name]}" for m in CAMERA_MODELS.values()
                           if name in m.distortion and m.name != "brown")
@@ -113,6 +116,10 @@ def run(args) -> int:
     elif args.points is None:
         args.points = 197
     truth = given_distortion(args)
+    if args.f is not None:
+        if not (np.isfinite(args.f) and args.f > 0):
+            raise InputError(f"--f must be a positive focal length, got {args.f!r}")
+        truth = {"f": args.f, **truth}
     check_size(args.points, args.frames, args.frame_level)
     # Draw the seed here rather than leave it to numpy, so that the files can say which.
     seed = (args.seed if args.seed is not None

@@ -1,0 +1,87 @@
+"""``starcal diff``: whether two calibrations of one camera differ beyond their uncertainty.
+
+Unproject a grid over the detector through A and through B, align the two sets of directions
+by the one rotation that fits them best (a remount or boresight change is no difference of
+the camera), and hold the remaining difference against both calibrations' pointing
+uncertainties together: a chi-square over the grid with its correlations (the delta method of
+both covariances, the aligning rotation taken out; degrees of freedom the rank of the
+covariance). Prints the largest difference (arcsec and px) and where, the RMS, chi-square,
+degrees of freedom, p-value and the verdict. Any camera models; the two calibrations must be
+of one detector resolution and from independent data. Exit 0 when they agree within their
+uncertainty, 4 when they differ (p below --false-alarm), 2 for bad input (a missing file,
+different detectors, a calibration without a covariance), 3 for a calibration marked
+"converged": false (unless --force).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from ._common import (add_command, add_force_option, check_outputs, load_calibration,
+                      positive_int, warn)
+
+#: Exit code of two calibrations that differ beyond their uncertainty.
+EXIT_DIFFER = 4
+
+
+def _probability(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--false-alarm {text!r} is not a number") from None
+    if not 0.0 < v < 1.0:
+        raise argparse.ArgumentTypeError(f"--false-alarm must lie between 0 and 1 (a "
+                                         f"probability), got {text!r}")
+    return v
+
+
+def _grid(text: str) -> int:
+    n = positive_int("--grid")(text)
+    if not 3 <= n <= 201:
+        raise argparse.ArgumentTypeError(f"--grid must be from 3 to 201 nodes, got {text!r}")
+    return n
+
+
+def add_parser(sub) -> None:
+    from ..calibration_diff import FALSE_ALARM
+    from ..core.pointing import GRID_NODES
+
+    p = add_command(sub, "diff", __doc__)
+    p.add_argument("a", metavar="A.json", help="a calibration file")
+    p.add_argument("b", metavar="B.json", help="the calibration to compare it with")
+    p.add_argument("--plot", metavar="PNG", default=None,
+                   help="map of the difference over the detector to write")
+    p.add_argument("--false-alarm", type=_probability, default=FALSE_ALARM, metavar="P",
+                   help="the rate at which two calibrations of one camera are called "
+                   f"different (default {FALSE_ALARM:g})")
+    p.add_argument("--grid", type=_grid, default=GRID_NODES, metavar="N",
+                   help=f"grid nodes along the detector's longer side (default {GRID_NODES})")
+    add_force_option(p, "compare")
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from ..calibration_diff import calibration_diff
+
+    check_outputs({"A.json": args.a, "B.json": args.b}, {"--plot": args.plot})
+    if args.plot:
+        from ..plots import image_format
+        image_format(args.plot, "--plot")
+    a = load_calibration(args.a, args.force)
+    b = load_calibration(args.b, args.force)
+    d = calibration_diff(a, b, n_long=args.grid, false_alarm=args.false_alarm)
+    print(d.summary())
+    if args.plot:
+        from ..plots.diff import diff_map
+        diff_map(args.plot, d, a.sensor.resolution_px)
+        print(f"wrote {args.plot}")
+    if d.differ:
+        big, px, x, y = d.largest()
+        warn(f"{args.a} and {args.b} DIFFER: chi-square {d.chi2:.4g} on {d.dof} degrees of "
+             f"freedom, p = {d.p_value:.2g} < {d.false_alarm:g}; largest difference "
+             f"{big:.3g} arcsec ({px:.3g} px) at pixel ({x:.0f}, {y:.0f})")
+        return EXIT_DIFFER
+    return 0
+
+
+__all__ = ["add_parser", "run"]
