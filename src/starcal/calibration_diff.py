@@ -26,17 +26,25 @@ correlation; the installation angles marginalised):
 
 - one camera model (the usual case): both are linearised at the mean of their parameters
   (in common units), ``Σ = G' (C_A + C_B) G'ᵀ``;
-- two camera models: ``Σ = G'_A C_A G'_Aᵀ + G'_B C_B G'_Bᵀ``, each at its own parameters.
+- two camera models: each in turn is the reference, the other's uncertainty carried into
+  the reference's free parameters by the least-squares map ``T`` with ``G'_other ≈ G'_ref T``
+  over the grid, ``Σ = G'_ref (C_ref + T C_other Tᵀ) G'_refᵀ``; the verdict takes the smaller
+  p-value of the two, doubled (Bonferroni: the false-alarm rate stays at most the stated
+  one).  Summing ``G'_A C_A G'_Aᵀ + G'_B C_B G'_Bᵀ`` instead gives directions of tiny
+  variance in which the two models' shapes differ (both rigid there) and a χ² of 10³-10⁶ for
+  two fits of the same data.
 
 ``Σ`` (2M x 2M over the M nodes' two components) has rank at most the number of parameters,
 so ``χ² = dᵀ Σ⁺ d`` uses the pseudo-inverse: the singular values of ``Σ``'s square-root factor
 below :data:`RCOND` times the largest are dropped, and the degrees of freedom are the rank
-kept.  Under the hypothesis that both calibrate the same camera, χ² follows the chi-square
-law of that rank; the calibrations differ where χ² exceeds its ``1 − false_alarm`` quantile
-(:data:`FALSE_ALARM` by default).  The part of ``d`` outside the span of ``Σ`` (no change of
-either calibration's parameters can make it) is reported (``unexplained_rms_arcsec``) and not
-tested: across camera models it is the models' difference in shape, within one model second
-order.
+kept.  Each covariance is scaled by its fit's residual variance, estimated on ``ν = 2N − P``
+degrees of freedom, so ``χ²/dof`` is compared with ``F(dof, ν_eff)``, ``ν_eff`` the
+Welch-Satterthwaite combination of the two ``ν`` (each weighted by its calibration's share of
+``Σ``); where the files do not give N and P, with chi-square on ``dof``.  The calibrations
+differ where the p-value is below ``false_alarm`` (:data:`FALSE_ALARM` by default).  The part
+of ``d`` outside the span of ``Σ`` (no change of the parameters makes it) is reported
+(``unexplained_rms_arcsec``) and not tested: across camera models it is the models'
+difference in shape, within one model second order.
 
 Why one linearisation point for one model: ``G'_A`` and ``G'_B`` evaluated at each
 calibration's own parameters span slightly different spaces (they differ by the estimation
@@ -427,7 +435,8 @@ def calibration_diff(a: Calibration, b: Calibration, *, n_long: int = GRID_NODES
         raise InputError(f"{a.source} and {b.source} give directions at fewer than 3 common "
                          "points of the detector: nothing to compare")
     R = kabsch(WA[wok], WB[wok])  # R v_A ≈ v_B
-    rot = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    axis = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    rot = float(np.arctan2(np.linalg.norm(axis), 0.5 * (np.trace(R) - 1.0)))  # exact near 0
 
     # The difference at the nodes, in the plane perpendicular to v_B (rad).
     VAr = np.where(ok[:, None], VA, np.nan) @ R.T
