@@ -173,3 +173,37 @@ def test_nights_of_one_camera_on_the_sky(tmp_path, capsys):
     code, _, err = run_cli(["calibrate-sky", *files, "--resolution", "1024x768",
                             "--camera-model", "auto"], capsys)
     assert code == 2 and "sessions of the sky take one --camera-model" in err
+
+
+def test_diff_takes_each_files_temperature(sessions, tmp_path, capsys):
+    # Two thermal calibrations of one camera from independent sessions (-20 and 0 °C; 40 and
+    # 60 °C), compared at 20 °C where both extrapolate: they agree (false alarm 1e-3); a
+    # thermal file without a temperature is refused naming --temperatures.
+    from starcal.cli import main
+
+    d, files = sessions
+    assert main(["calibrate", *map(str, files[:2]), "--method", "lm", "--thermal", "f",
+                 "--seed", "2", "-o", str(tmp_path / "a.json")]) == 0
+    assert main(["calibrate", *map(str, files[3:]), "--method", "lm", "--thermal", "f",
+                 "--seed", "2", "-o", str(tmp_path / "b.json")]) == 0
+    code, _, err = run_cli(["diff", tmp_path / "a.json", tmp_path / "b.json"], capsys)
+    assert code == 2 and "--temperatures" in err
+    code, out, err = run_cli(["diff", tmp_path / "a.json", tmp_path / "b.json",
+                              "--temperatures", "20,20"], capsys)
+    assert code == 0 and "agree within their uncertainty" in out
+    code, _, err = run_cli(["diff", tmp_path / "a.json", tmp_path / "b.json",
+                            "--temperatures", "20"], capsys)
+    assert code == 2 and "expected TA,TB" in err
+
+
+def test_diff_sees_40_degrees_of_the_slope(sessions, tmp_path, capsys):
+    # The sessions at 0 and 40 °C calibrated alone: f 740 ppm apart (18.5 ppm/°C × 40 °C):
+    # 0.52 px at the far corner, against a pointing uncertainty of about 0.05 px: exit 4.
+    from starcal.cli import main
+
+    d, files = sessions
+    for k, name in ((1, "cold"), (3, "warm")):
+        assert main(["calibrate", str(files[k]), "--method", "lm", "--seed", "2", "-o",
+                     str(tmp_path / f"{name}.json")]) == 0
+    code, out, err = run_cli(["diff", tmp_path / "cold.json", tmp_path / "warm.json"], capsys)
+    assert code == 4 and "DIFFER" in err

@@ -25,7 +25,7 @@ LAYERS = {
     "sessions": 5,
     "io": 6,
     "calibration": 7,
-    "compare": 8, "imaging": 8, "experiments": 8,
+    "calibration_diff": 8, "compare": 8, "imaging": 8, "experiments": 8,
     "workflows": 9,
     "plots": 10,
     "reports": 11,

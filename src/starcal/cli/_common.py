@@ -426,11 +426,12 @@ def add_temperature_option(p) -> None:
                    "without")
 
 
-def load_calibration(path: PathLike, force: bool, temperature_c: float | None = None):
+def load_calibration(path: PathLike, force: bool, temperature_c: float | None = None,
+                     option: str = "--temperature-c"):
     """The calibration file ``path``, refused where it is marked ``"converged": false`` unless
     ``force`` (then with a warning): :meth:`starcal.calibration.Calibration.check_usable`; a
     thermal calibration at ``temperature_c`` (:meth:`~starcal.calibration.Calibration.at`),
-    which it must be given."""
+    which it must be given (``option`` names where, in the messages)."""
     from ..calibration import Calibration
 
     cal = Calibration.load(path)
@@ -442,11 +443,11 @@ def load_calibration(path: PathLike, force: bool, temperature_c: float | None = 
             t0 = cal.thermal.get("reference_temperature_c")
             raise InputError(f"{path}: a thermal calibration (reference temperature "
                              f"{t0} deg C): give the sensor's temperature with "
-                             "--temperature-c")
+                             f"{option}")
         return cal.at(temperature_c)
     if temperature_c is not None:
-        raise InputError(f"--temperature-c {temperature_c:g}: {path} has no thermal model (it "
-                         "holds at one temperature); leave the option out")
+        raise InputError(f"{option} {temperature_c:g}: {path} has no thermal model (it "
+                         "holds at one temperature); leave the temperature out")
     return cal
 
 
