@@ -69,14 +69,21 @@ class _Guarded:
         return getattr(self._stream, name)
 
 
+#: Each command and the module of this package that holds it, in the order ``starcal --help``
+#: lists them.
+COMMAND_MODULES = {"simulate": "simulate", "calibrate": "calibrate", "compare": "compare",
+                   "apply": "apply", "validate": "validate", "diff": "diff",
+                   "reproduce": "reproduce", "calibrate-sky": "sky",
+                   "simulate-sky": "simulate_sky", "export": "export", "plan": "plan",
+                   "demo": "demo"}
+
+
 def _commands():
     # Imported inside main(), after the signal handlers are in place: Ctrl-C during these
     # (slow) imports then ends quietly like Ctrl-C anywhere else.
-    from . import (apply, calibrate, compare, demo, diff, export, plan, reproduce, simulate,
-                   simulate_sky, sky, validate)
+    import importlib
 
-    return [simulate, calibrate, compare, apply, validate, diff, reproduce, sky, simulate_sky,
-            export, plan, demo]
+    return [importlib.import_module(f".{m}", __name__) for m in COMMAND_MODULES.values()]
 
 
 def __getattr__(name: str):
@@ -90,7 +97,29 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def command_summary(module: str) -> str:
+    """The one-line help of a command, read from its module's source without importing it
+    (:func:`~starcal.cli._common.add_command` reads the same line of the docstring)."""
+    import ast
+    from pathlib import Path
+
+    text = (Path(__file__).parent / f"{module}.py").read_text(encoding="utf-8")
+    doc = ast.get_docstring(ast.parse(text)) or ""
+    first = doc.strip().partition("\n")[0]
+    return first.split(": ", 1)[-1].rstrip(".")
+
+
+def requested_command(argv: Sequence[str]) -> str | None:
+    """The command ``argv`` names (its first word that is not an option), or None."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``starcal`` parser.  With ``argv``, only the command it names is imported (its
+    options built); the others are listed by name and summary, so that ``starcal --help`` and
+    a mistyped command never import the science stack.  Without, every command is built."""
+    import importlib
+
     from .._version import __version__
 
     parser = _Parser(prog="starcal", description="Calibrate star sensors: turntable lab data, "
@@ -98,8 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"starcal {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for mod in _commands():
-        mod.add_parser(sub)
+    wanted = None if argv is None else requested_command(argv)
+    for name, module in COMMAND_MODULES.items():
+        if argv is None or name == wanted:
+            importlib.import_module(f".{module}", __name__).add_parser(sub)
+        else:
+            sub.add_parser(name, help=command_summary(module))
     return parser
 
 
@@ -222,18 +255,19 @@ def _main(argv: Sequence[str] | None) -> int:
     from ..io.atomic import pause_point
 
     pause_point("imports")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version, or argparse's own one-line error (exit 2)
+        sys.stdout.flush()
+        return int(e.code or 0)
     import warnings
 
     import numpy as np
 
     from ..errors import ConvergenceError, InputError, StarcalError
 
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # --help, --version, or argparse's own one-line error (exit 2)
-        sys.stdout.flush()
-        return int(e.code or 0)
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # numpy's "Mean of empty slice" & co.
         try:

@@ -1,0 +1,44 @@
+"""``starcal --help`` and a mistyped command start at once: the parser lists the commands
+from their modules' sources and imports only the command asked for (issue 20, item 1).
+Speed is a benchmark's business; here, what must not be imported."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from starcal.cli import COMMAND_MODULES, build_parser, command_summary
+
+
+def _imports_after(argv) -> set[str]:
+    code = ("import sys\nfrom starcal.cli import main\n"
+            f"try:\n    main({argv!r})\nexcept SystemExit:\n    pass\n"
+            "print(' '.join(sorted(m for m in sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    return set(out.stdout.split())
+
+
+@pytest.mark.parametrize("argv", [["--help"], [], ["calibrat"], ["--version"]])
+def test_the_command_list_imports_no_science(argv):
+    mods = _imports_after(argv)
+    for heavy in ("numpy", "scipy", "astropy", "numba", "starcal.cli.calibrate"):
+        assert heavy not in mods, (argv, heavy)
+
+
+def test_a_command_imports_itself_only():
+    mods = _imports_after(["diff", "--help"])
+    assert "starcal.cli.diff" in mods
+    assert "starcal.cli.sky" not in mods and "starcal.cli.reproduce" not in mods
+
+
+def test_the_list_says_what_each_command_says_of_itself():
+    # The summaries read from the sources are the ones each command's parser gives.
+    full = build_parser()
+    sub = next(a for a in full._actions if a.dest == "command")
+    helps = {c.dest: c.help for c in sub._choices_actions}
+    assert set(helps) == set(COMMAND_MODULES)
+    for name, module in COMMAND_MODULES.items():
+        assert command_summary(module) == helps[name], name
