@@ -13,8 +13,19 @@ the image pipeline; the faces (:mod:`starcal.cli`, :mod:`starcal.reports`,
   of images), returning a :class:`SkyOutcome`.
 """
 
-from .lab import calibrate_lab
-from .outcome import CalibrationOutcome, NoiseFloor
-from .sky import SkyOutcome, calibrate_sky
+import importlib
 
-__all__ = ["CalibrationOutcome", "NoiseFloor", "SkyOutcome", "calibrate_lab", "calibrate_sky"]
+#: Where each name lives: imported on first use, so that the lab's workflow does not import
+#: the sky's (and its science stack) for ``calibrate``.
+_WHERE = {"CalibrationOutcome": ".outcome", "NoiseFloor": ".outcome", "SkyOutcome": ".sky",
+          "calibrate_lab": ".lab", "calibrate_lab_sessions": ".lab", "calibrate_sky": ".sky",
+          "calibrate_sky_sessions": ".sky"}
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(_WHERE[name], __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = sorted(_WHERE)
