@@ -97,3 +97,19 @@ def test_sky_sessions_refuse_what_they_cannot_carry():
         calibrate_sky_sessions([nights[0], nights[0]], RES, FREE)
     with pytest.raises(InputError, match="cannot fit the sky"):
         calibrate_sky_sessions(nights, RES, FREE, method="li")
+
+
+def test_the_held_out_nights_choose_how_each_intrinsic_varies():
+    # f moves 185 ppm/°C: linear; q1 does not: shared.  A shared f that the nights contradict
+    # is not believable, so the line wins whatever its held-out error.
+    from starcal.sessions.sky_fit import select_sky_declarations, sky_held_out_errors
+
+    nights, _, _ = _nights(5, images=8, stars=25)
+    sel = select_sky_declarations(nights, RES, ["f", "q1"], FREE, seed=1)
+    assert dict(sel.chosen) == {"f": "linear", "q1": "shared"}
+    rows = {(r["parameter"], r["option"]): r for r in sel.rows()}
+    assert rows["f", "linear"]["held_out_rms_px"] < 0.15  # σ √2 = 0.141 px
+    # A held-out night is predicted near its own noise: only its attitudes are fitted.
+    fit = sel.best.fit
+    e2 = sky_held_out_errors(nights, fit, RES, FREE, seed=1)
+    assert np.isfinite(e2).all() and math.sqrt(np.mean(e2)) < 1.05 * fit.rms_px

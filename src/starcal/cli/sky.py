@@ -100,7 +100,11 @@ def add_parser(sub) -> None:
                    "in temperature, NAME or NAME:DEGREE; each file needs a '# temperature_c:' "
                    "line, or --temperatures")
     p.add_argument("--temperatures", default=None, metavar="T1,T2,...",
-                   help="sessions: each file's temperature, deg C, in the files' order")
+                   help="sessions: each file's temperature (the camera's), deg C, in the "
+                   "files' order")
+    p.add_argument("--choose", default=None, metavar="NAMES",
+                   help="sessions: for each of NAMES choose shared or linear in temperature by "
+                   "how well the other nights predict one held out; prints the table")
     p.add_argument("--write-matches", default=None, metavar="CSV",
                    help="write the stars the fit used (its unflagged stars) and their centroids "
                    "as a matches CSV")
@@ -327,7 +331,8 @@ def _run(args, out) -> int:
 def _is_sessions(args) -> bool:
     """Several matches CSVs (not .corr files), or a session option: one camera, many nights."""
     csvs = [d for d in (args.data or []) if not (d.endswith(SUFFIX) or Path(d).is_dir())]
-    return len(csvs) > 1 or args.thermal is not None or args.temperatures is not None
+    return (len(csvs) > 1 or args.thermal is not None or args.temperatures is not None
+            or args.choose is not None)
 
 
 def _run_sessions(args, out, site, weather) -> int:
@@ -335,7 +340,8 @@ def _run_sessions(args, out, site, weather) -> int:
     from ..io.matches_csv import read_matches_session
     from ..sessions.sky_problem import SkySession
     from ..workflows.sky import calibrate_sky_sessions
-    from .calibrate import read_temperatures, sessions_text, thermal_option
+    from .calibrate import (declarations_text, names_option, read_temperatures,
+                            sessions_text, thermal_option)
 
     if args.images:
         raise InputError("--images with sessions: write each night's matches "
@@ -358,7 +364,8 @@ def _run_sessions(args, out, site, weather) -> int:
     outcome = calibrate_sky_sessions(
         sessions, resolution, camera_model=args.camera_model,
         terms="full" if args.model == "auto" else args.model,
-        thermal=thermal_option(args.thermal), fov_deg=args.fov_deg, site=site,
+        thermal=thermal_option(args.thermal),
+        choose=names_option("--choose", args.choose) or (), fov_deg=args.fov_deg, site=site,
         weather=weather, method=args.method, seed=resolve_seed(args.seed), loss=args.loss,
         loss_scale=args.loss_scale)
     fit = outcome.result
@@ -370,6 +377,8 @@ def _run_sessions(args, out, site, weather) -> int:
     print()
     print(fit.summary())
     print(sessions_text(fit))
+    if fit.details.sessions.declarations:
+        print(declarations_text(fit.details.sessions.declarations))
     if fit.loss != "linear":
         print(f"loss {fit.loss}, scale {fit.loss_scale:.4g} px")
     print(outcome.pointing.summary())

@@ -131,7 +131,7 @@ def calibrate_sessions(data: SessionsData, method: str = "lm", *, sensor: Sensor
 def camera_at(result: CalibrationResult, temperature_c: float | None) -> dict[str, float]:
     """The camera parameters of a sessions result at ``temperature_c`` (deg C): ``p(T0)`` plus
     the thermal terms; the shared values where nothing is thermal."""
-    d = result.details
+    d = getattr(result.details, "sessions", result.details)  # the sky's beside its images
     out = {n: v for n, v in result.params.items() if "_dT" not in n}
     if not d.thermal:
         return out

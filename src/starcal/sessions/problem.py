@@ -115,6 +115,11 @@ class SessionsProblem:
         self.weights = w
         # One member problem per session, its free vector the shared and block names.
         member_params = parameters.with_free(shared + self.block_names)
+        # A member's camera is A_s θ: a thermal slope may carry it past the camera's box at a
+        # far temperature; the box is the shared vector's (self.lower/upper), not theirs.
+        box = member_params
+        member_params = member_params.with_bounds(
+            **{n: (-np.inf, np.inf) for n in member_params.names if n not in self.block_names})
         self.members = [lab_problem(s.data, member_params, w[offs[k]:offs[k + 1]],
                                     sensor=sensor)
                         for k, s in enumerate(data.sessions)]
@@ -150,7 +155,7 @@ class SessionsProblem:
         width = dict(zip(shared, hi - lo))
         tlo = np.array([-width[n.rsplit("_dT", 1)[0]] / span ** int(n.rsplit("_dT", 1)[1])
                         for n in self.extra_names])
-        blo, bhi = member_params.free_bounds
+        blo, bhi = box.free_bounds
         bi = [order.index(n) for n in self.block_names]
         self.lower = np.concatenate([lo, tlo, np.tile(blo[bi], S)])
         self.upper = np.concatenate([hi, -tlo, np.tile(bhi[bi], S)])

@@ -5,7 +5,7 @@ session held out (leave-one-session-out), with the BIC beside it."""
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -102,25 +102,37 @@ class DeclarationSelection:
         return "\n".join(lines)
 
 
-def select_declarations(data: SessionsData, names: Sequence[str], method: str = "lm", *,
-                        sensor: Sensor | None = None, parameters: Parameters | None = None,
-                        free: Iterable[str] | None = None, thermal: Mapping[str, int] | None = None,
-                        per_session: Sequence[str] = (), seed: int | None = None,
-                        options: Mapping[str, Any] | None = None) -> DeclarationSelection:
-    """For each of ``names`` in turn, fit it shared, linear in temperature and per session
-    (the names before it as chosen, the others as ``thermal`` and ``per_session`` declare).
-    Starting from shared, an option with more parameters is kept where it predicts the
-    held-out sessions better: the mean of each position's paired difference in squared held-
-    out error below −:data:`SIGNIFICANCE` standard errors (the positions' errors are
-    correlated between candidates, so the difference, not the two RMS, is tested).
+def choose_declarations(names: Sequence[str], fit_and_hold_out: Callable,
+                        temperatures: Sequence[float | None], *,
+                        thermal: Mapping[str, int] | None = None,
+                        per_session: Sequence[str] = (),
+                        options_of: Sequence[str] = OPTIONS) -> DeclarationSelection:
+    """For each of ``names`` in turn, fit it under each of ``options_of`` (the names before it
+    as chosen, the others as ``thermal`` and ``per_session`` declare).  Starting from the
+    first (shared), an option with more parameters is kept where it predicts the held-out
+    sessions better: the mean of each point's paired difference in squared held-out error
+    below −:data:`SIGNIFICANCE` standard errors (the points' errors are correlated between
+    candidates, so the difference, not the two RMS, is tested).
+
+    Parameters
+    ----------
+    names : sequence of str
+    fit_and_hold_out : callable
+        ``(thermal, per_session) -> (CalibrationResult, e2)``: the fit of that declaration
+        and each point's squared held-out error (NaN where a session cannot be held out).
+    temperatures : sequence of float or None
+        The sessions' (a line needs every one, and three distinct to hold one out).
+    thermal, per_session
+        The declarations of the parameters not chosen.
+    options_of : sequence of str
+        The options tried, fewest parameters first (a subset of :data:`OPTIONS`).
 
     Raises
     ------
     InputError
-        Fewer than two sessions (none to hold out); a name also in ``thermal`` or
-        ``per_session``; what :func:`~starcal.sessions.fit.calibrate_sessions` refuses.
+        Fewer than two sessions; a name also in ``thermal`` or ``per_session``.
     """
-    if data.n_sessions < 2:
+    if len(temperatures) < 2:
         raise InputError("choosing how parameters vary needs two sessions or more (one to "
                          "hold out)")
     fixed_th, fixed_ps = dict(thermal or {}), tuple(per_session)
@@ -128,28 +140,28 @@ def select_declarations(data: SessionsData, names: Sequence[str], method: str = 
     if both:
         raise InputError(f"{both[0]} is declared (--thermal or --per-session) and to be "
                          "chosen; give it one of the two")
-    timed = all(t is not None for t in data.temperatures) and len(set(data.temperatures)) >= 3
+    timed = all(t is not None for t in temperatures) and len(set(temperatures)) >= 3
     chosen: dict[str, str] = {}
     cands: list[Declaration] = []
     best = None
     for name in names:
         rows = []
-        for option in OPTIONS:
+        for option in options_of:
             if option == "linear" and not timed:
                 continue  # a line needs every temperature, and three to be held out
             decl = {**chosen, name: option}
             th = {**fixed_th, **{k: 1 for k, v in decl.items() if v == "linear"}}
             ps = fixed_ps + tuple(k for k, v in decl.items() if v == "per-session")
-            fit = calibrate_sessions(data, method, sensor=sensor, parameters=parameters,
-                                     free=free, thermal=th, per_session=ps, seed=seed,
-                                     options=options)
-            e2 = held_out_errors(data, fit, method, sensor=fit.sensor, parameters=parameters,
-                                 free=free, seed=fit.seed, options=options)
+            fit, e2 = fit_and_hold_out(th, ps)
             pooled = float(np.sqrt(np.mean(e2))) if np.isfinite(e2).all() else math.nan
             rows.append((Declaration(name, option, th, ps, fit, pooled, float(fit.bic)), e2))
         pick, pick_e2 = rows[0]
         for c, e2 in rows[1:]:
-            if not (c.fit.success and np.isfinite(e2).all() and np.isfinite(pick_e2).all()):
+            if not (c.fit.success and np.isfinite(e2).all()):
+                continue
+            if not (pick.fit.success and np.isfinite(pick_e2).all()):
+                # The simpler one is not believable, or cannot predict every session.
+                pick, pick_e2 = c, e2
                 continue
             d = e2 - pick_e2
             if d.mean() < -SIGNIFICANCE * d.std(ddof=1) / math.sqrt(len(d)):
@@ -160,5 +172,25 @@ def select_declarations(data: SessionsData, names: Sequence[str], method: str = 
     return DeclarationSelection(tuple(cands), chosen, dict(best.thermal), best.per_session, best)
 
 
+def select_declarations(data: SessionsData, names: Sequence[str], method: str = "lm", *,
+                        sensor: Sensor | None = None, parameters: Parameters | None = None,
+                        free: Iterable[str] | None = None, thermal: Mapping[str, int] | None = None,
+                        per_session: Sequence[str] = (), seed: int | None = None,
+                        options: Mapping[str, Any] | None = None) -> DeclarationSelection:
+    """:func:`choose_declarations` of turntable sessions: each candidate by
+    :func:`~starcal.sessions.fit.calibrate_sessions`, held out by
+    :func:`~starcal.sessions.fit.held_out_errors` (shared, linear, per session)."""
+    def fit_and_hold_out(th, ps):
+        fit = calibrate_sessions(data, method, sensor=sensor, parameters=parameters,
+                                 free=free, thermal=th, per_session=ps, seed=seed,
+                                 options=options)
+        return fit, held_out_errors(data, fit, method, sensor=fit.sensor,
+                                    parameters=parameters, free=free, seed=fit.seed,
+                                    options=options)
+
+    return choose_declarations(names, fit_and_hold_out, data.temperatures, thermal=thermal,
+                               per_session=per_session)
+
+
 __all__ = ["Declaration", "DeclarationSelection", "OPTIONS", "SIGNIFICANCE",
-           "select_declarations"]
+           "choose_declarations", "select_declarations"]

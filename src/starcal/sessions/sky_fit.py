@@ -13,6 +13,7 @@ from ..core.runner import run
 from ..errors import InputError
 from ..model.cameras import get_camera_model
 from ..sky.fit import check_sky_data, model_free, sky_sensor
+from ..sky.problem import SkyProblem
 from ..sky.init import initialise, sky_parameters
 from ..solvers import sky_methods
 from .sky_problem import SkySession, SkySessionsProblem, combined_matches
@@ -98,4 +99,78 @@ def calibrate_sky_sessions(sessions: Sequence[SkySession], resolution: tuple[int
                weight_source=source, notes=tuple(start.notes))
 
 
-__all__ = ["calibrate_sky_sessions"]
+def sky_held_out_errors(sessions: Sequence[SkySession], result: CalibrationResult,
+                        resolution: tuple[int, int], free: Iterable[str], *,
+                        fov_deg: float | None = None, method: str = "lm",
+                        seed: int | None = None, camera_model: str | None = None
+                        ) -> np.ndarray:
+    """Each night predicted from the others: the camera fitted without it (``result``'s
+    thermal declaration and reference temperature), evaluated at the night's temperature,
+    and only its images' attitudes fitted to its stars.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Each star's squared held-out residual (x² + y²), px², in the sessions' order; NaN for
+        a night the others cannot predict (their temperatures too few for the thermal degree,
+        a training fit that did not converge).
+    """
+    from .fit import camera_at
+
+    d = result.details.sessions
+    free = tuple(free)
+    out = []
+    for j, s in enumerate(sessions):
+        n = len(s.matches)
+        train = tuple(x for k, x in enumerate(sessions) if k != j)
+        thermal = dict(d.thermal)
+        if thermal and len({x.temperature_c for x in train}) < max(thermal.values()) + 1:
+            out.append(np.full(n, np.nan))
+            continue
+        fit = calibrate_sky_sessions(train, resolution, free, thermal=thermal,
+                                     reference_temperature_c=d.reference_temperature_c,
+                                     fov_deg=fov_deg, method=method, seed=seed,
+                                     camera_model=camera_model)
+        if not fit.converged:
+            out.append(np.full(n, np.nan))
+            continue
+        cam = camera_at(fit, s.temperature_c)
+        start = initialise(s.matches, resolution, fov_deg, seed=seed,
+                           camera_model=fit.parameters.camera_model)
+        # The camera the others predict, however far a poor candidate carries it: no box.
+        model = fit.parameters.camera_model
+        held = sky_parameters(resolution, start.f, free=(), camera_model=model)
+        held = held.with_bounds(**{n: (-np.inf, np.inf) for n in held.names}).replace(
+            **{n: v for n, v in cam.items() if n in held.names})
+        w, _ = default_weights(s.matches, None)
+        problem = SkyProblem(s.matches, held, start.R0, w, sensor=sky_sensor(resolution,
+                                                                             cam["f"]))
+        test = run(problem, "lm", seed=seed, check=False, uncertainties=False)
+        out.append(np.sum(test.residuals ** 2, axis=1))
+    return np.concatenate(out)
+
+
+def select_sky_declarations(sessions: Sequence[SkySession], resolution: tuple[int, int],
+                            names: Sequence[str], free: Iterable[str], *,
+                            thermal: Mapping[str, int] | None = None,
+                            fov_deg: float | None = None, method: str = "lm",
+                            seed: int | None = None, camera_model: str | None = None):
+    """How each intrinsic of ``names`` varies over the nights: shared or linear in
+    temperature (:func:`starcal.sessions.select.choose_declarations`, each candidate held
+    out night by night by :func:`sky_held_out_errors`)."""
+    from .select import choose_declarations
+
+    free = tuple(free)
+
+    def fit_and_hold_out(th, ps):
+        fit = calibrate_sky_sessions(sessions, resolution, free, thermal=th, fov_deg=fov_deg,
+                                     method=method, seed=seed, camera_model=camera_model)
+        return fit, sky_held_out_errors(sessions, fit, resolution, free, fov_deg=fov_deg,
+                                        method=method, seed=fit.seed,
+                                        camera_model=camera_model)
+
+    return choose_declarations(names, fit_and_hold_out, [s.temperature_c for s in sessions],
+                               thermal=thermal, options_of=("shared", "linear"))
+
+
+__all__ = ["calibrate_sky_sessions", "select_sky_declarations", "sky_held_out_errors"]

@@ -111,7 +111,10 @@ class SkySessionsProblem:
         ks = np.cumsum([0] + [s.matches.n_images for s in sessions])
         ns = np.cumsum([0] + [len(s.matches) for s in sessions])
         self._k, self._n = ks, ns
-        self.members = [SkyProblem(s.matches, parameters, R0[ks[j]:ks[j + 1]],
+        # A member's intrinsics are A_s θ: a thermal slope may carry one past the camera's box
+        # at a far temperature; the box is the shared vector's (self.lower/upper), not theirs.
+        free_box = parameters.with_bounds(**{n: (-np.inf, np.inf) for n in parameters.names})
+        self.members = [SkyProblem(s.matches, free_box, R0[ks[j]:ks[j + 1]],
                                    w[ns[j]:ns[j + 1]], sensor=sensor)
                         for j, s in enumerate(sessions)]
         self.sensor = sensor

@@ -8,6 +8,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 
 from ..core.checks import require_type, resolve_seed
 from ..errors import InputError
@@ -254,9 +256,9 @@ def _without_refraction(matches, resolution, fit, cv, start, opts) -> Refraction
 
 def calibrate_sky_sessions(sessions, resolution: tuple[int, int] | None = None, *,
                            camera_model: str | None = "brown", terms: str = "full",
-                           thermal=None, fov_deg: float | None = None, site: Any = None,
-                           weather: Any = None, method: str = "lm", seed: int | None = None,
-                           loss: str = "linear",
+                           thermal=None, choose=(), fov_deg: float | None = None,
+                           site: Any = None, weather: Any = None, method: str = "lm",
+                           seed: int | None = None, loss: str = "linear",
                            loss_scale: float | None = None) -> SkyOutcome:
     """Calibrate one camera from several nights (:mod:`starcal.sessions.sky_fit`), each
     night's apparent places from its own times where a site is given.
@@ -270,13 +272,18 @@ def calibrate_sky_sessions(sessions, resolution: tuple[int, int] | None = None, 
         sessions fit the terms named, default the model's full set).
     thermal : mapping of str -> int, optional
         Intrinsics polynomial in temperature.
+    choose : sequence of str, optional
+        Intrinsics whose declaration (shared or linear in temperature) the held-out nights
+        choose (:func:`starcal.sessions.sky_fit.select_sky_declarations`); the table goes
+        into ``result.details.sessions.declarations``.
     camera_model, fov_deg, site, weather, method, seed, loss, loss_scale
         As for :func:`calibrate_sky`.
 
     Returns
     -------
     SkyOutcome
-        Without a held-out check (sessions of the sky are not cross-validated yet).
+        Each night's held-out RMS (predicted from the others: only its attitudes fitted) in
+        ``result.details.sessions.held_out_rms_px``, from two nights on.
     """
     from ..sessions.sky_fit import calibrate_sky_sessions as fit_sessions
     from ..sessions.sky_problem import SkySession
@@ -298,9 +305,30 @@ def calibrate_sky_sessions(sessions, resolution: tuple[int, int] | None = None, 
         check_distinct_views(s.matches, resolution)
     placed = tuple(SkySession(s.name, apparent_places(s.matches, site, weather), s.temperature_c)
                    for s in sessions)
+    seed = resolve_seed(seed)
+    declarations = ()
+    if choose:
+        from ..sessions.sky_fit import select_sky_declarations
+
+        sel = select_sky_declarations(placed, resolution, choose, free, thermal=thermal,
+                                      fov_deg=fov_deg, method=method, seed=seed,
+                                      camera_model=models[0])
+        thermal, declarations = sel.thermal, sel.rows()
     fit = fit_sessions(placed, resolution, free, thermal=thermal, fov_deg=fov_deg,
-                       method=method, seed=resolve_seed(seed), loss=loss,
-                       loss_scale=loss_scale, camera_model=models[0])
+                       method=method, seed=seed, loss=loss, loss_scale=loss_scale,
+                       camera_model=models[0])
+    held = None
+    if len(placed) >= 2 and fit.converged:
+        from ..sessions.sky_fit import sky_held_out_errors
+
+        e2 = sky_held_out_errors(placed, fit, resolution, free, fov_deg=fov_deg,
+                                 method=method, seed=fit.seed, camera_model=models[0])
+        n = np.cumsum([0] + [len(s.matches) for s in placed])
+        held = np.array([np.sqrt(np.mean(e2[n[j]:n[j + 1]])) for j in range(len(placed))])
+    d = fit.details
+    fit = dataclasses.replace(fit, details=dataclasses.replace(
+        d, sessions=dataclasses.replace(d.sessions, declarations=declarations,
+                                        held_out_rms_px=held)))
     return SkyOutcome(fit, None, None, matches=fit.data, apparent=placed[0].matches.apparent)
 
 
