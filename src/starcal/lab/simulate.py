@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Callable, Mapping
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
 from ..model import camera, turntable
@@ -164,7 +164,8 @@ class Simulation:
     noise_px : float
         Per-frame, per-axis centroid noise σ in px.
     true_xy : ndarray, shape (N, 2)
-        Noise-free centroids in px.
+        Noise-free centroids in px (with the extra distortion and the S-curve, where
+        simulated).
     frames : ndarray, shape (N, n_frames, 2)
         Every simulated frame's centroid in px.
     """
@@ -285,12 +286,88 @@ def preset_truth(preset: str, sensor: Sensor, camera_model: str,
     return Parameters.for_lab_camera(model, sensor, v)
 
 
+#: The smooth extra distortion field (:func:`extra_distortion`): its two components before
+#: scaling, on the detector's normalised coordinates u, v in [-1, 1].  Low order (one to one
+#: and a half periods across the detector), and none of its terms is a Brown term (odd radial
+#: powers, the tangential quadratics, a shift, a scale or a rotation): a fit of Brown plus the
+#: mounting on noise-free data absorbs part of it all the same (a projection onto those
+#: functions); what it leaves is the truth a low-frequency measurement is held against.
+EXTRA_FIELD_TEXT = ("dx = sin(1.5 pi u) cos(pi v), dy = cos(pi u) sin(1.5 pi v + 0.7), "
+                    "scaled to the stated RMS")
+
+
+def _extra_field_raw(u: Array, v: Array) -> tuple[Array, Array]:
+    return (np.sin(1.5 * np.pi * u) * np.cos(np.pi * v),
+            np.cos(np.pi * u) * np.sin(1.5 * np.pi * v + 0.7))
+
+
+def _normalised(xy: Array, resolution: tuple[int, int]) -> tuple[Array, Array]:
+    w, h = resolution
+    return 2.0 * xy[..., 0] / (w - 1.0) - 1.0, 2.0 * xy[..., 1] / (h - 1.0) - 1.0
+
+
+def extra_distortion(xy: ArrayLike, resolution: tuple[int, int], rms_px: float) -> Array:
+    """A smooth distortion field the lens model cannot express, of a given RMS.
+
+    The field is :data:`EXTRA_FIELD_TEXT` in the normalised coordinates ``u = 2x/(W−1) − 1``,
+    ``v = 2y/(H−1) − 1`` (−1 and 1 at the first and last pixel centres), scaled so that
+    ``sqrt(mean(dx² + dy²))`` over the detector (a 201 x 201 grid of pixel positions) is
+    ``rms_px`` (the RMS of MODEL.md §5: both axes together).  Deterministic: no seed needed.
+
+    Parameters
+    ----------
+    xy : array_like, shape (N, 2)
+        Pixels (column, row), px.
+    resolution : (int, int)
+        Detector (width, height), px.
+    rms_px : float
+        RMS of the field over the detector, px.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        The displacement (dx, dy) to add at each pixel, px.
+    """
+    xy = np.asarray(xy, dtype=float)
+    g = np.linspace(-1.0, 1.0, 201)
+    U, V = np.meshgrid(g, g)
+    gx, gy = _extra_field_raw(U, V)
+    scale = rms_px / math.sqrt(float(np.mean(gx * gx + gy * gy)))
+    dx, dy = _extra_field_raw(*_normalised(xy, resolution))
+    return scale * np.stack([dx, dy], axis=-1)
+
+
+def s_curve(xy: ArrayLike, amplitude_px: float) -> Array:
+    """The centroid's S-curve: ``δ = A sin(2π φ)`` per axis, φ the sub-pixel phase.
+
+    φ = x mod 1 (and y mod 1), 0 at a pixel's centre ((0, 0) is the centre of the top-left
+    pixel, MODEL.md §8), so the error vanishes at the centre and at the edge between pixels
+    and peaks a quarter of a pixel from the centre, as the centroid of a star image sampled
+    by pixels does (Liebe 2002; Wei et al. 2013).
+
+    Parameters
+    ----------
+    xy : array_like, shape (N, 2)
+        The star's true position on the detector, px.
+    amplitude_px : float
+        A, px.
+
+    Returns
+    -------
+    ndarray, shape (N, 2)
+        The centroid error (δx, δy) to add, px.
+    """
+    xy = np.asarray(xy, dtype=float)
+    return amplitude_px * np.sin(2.0 * np.pi * np.mod(xy, 1.0))
+
+
 def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.0,
              n_frames: int = 1, seed: int | None = None, sensor: Sensor | None = None,
              truth: Mapping[str, float] | Parameters | None = None,
              targets: Array | None = None,
              angles: tuple[Array, Array] | None = None,
-             camera_model: str | None = None) -> Simulation:
+             camera_model: str | None = None, s_curve_px: float = 0.0,
+             extra_distortion_rms_px: float = 0.0) -> Simulation:
     """Simulate a turntable session.
 
     Parameters
@@ -320,6 +397,12 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
         :func:`preset_truth`: the preset's f in px, principal point and angles, and the
         distortion terms it shares with Brown converted to pixel units (brown3's q1, q2, p1,
         p2; q3 and a fisheye's terms 0 unless ``truth`` gives them).
+    s_curve_px : float
+        Amplitude A (px) of the centroid's S-curve (:func:`s_curve`) added to every frame's
+        centroid: ``A sin(2π φ)`` per axis at the star's true position.  0: none.
+    extra_distortion_rms_px : float
+        RMS (px, both axes together) of a smooth distortion field the lens model cannot
+        express (:func:`extra_distortion`), moving where the star lands.  0: none.
 
     Returns
     -------
@@ -333,6 +416,11 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
         raise InputError(f"frames per position must be at least 1, got {n_frames}")
     if targets is not None and angles is not None:
         raise InputError("give the targets or the turntable angles of a simulation, not both")
+    for name, v in (("S-curve amplitude", s_curve_px),
+                    ("extra distortion RMS", extra_distortion_rms_px)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                math.isfinite(v) and v >= 0):
+            raise InputError(f"{name} must be a finite value >= 0 px, got {v!r}")
     n = n_points if targets is None and angles is None else len(
         targets if targets is not None else angles[0])
     per = BYTES_PER_POINT + n_frames * BYTES_PER_FRAME
@@ -356,6 +444,12 @@ def simulate(preset: str = "paper", *, n_points: int = 197, noise_px: float = 0.
         xy_true = (grid_targets(sensor, n_points) if targets is None
                    else np.asarray(targets, float))
         theta1, theta2 = angles_for_pixels(true_params, xy_true)
+    if extra_distortion_rms_px:
+        # The optics put the star elsewhere than the lens model says: the turntable angles stay.
+        xy_true = xy_true + extra_distortion(xy_true, sensor.resolution_px,
+                                             extra_distortion_rms_px)
+    if s_curve_px:
+        xy_true = xy_true + s_curve(xy_true, s_curve_px)  # the centroid's error at that spot
     rng = np.random.default_rng(seed)
     frames = xy_true[:, None, :] + noise_px * rng.standard_normal((len(xy_true), n_frames, 2))
     mean = frames.mean(axis=1)
