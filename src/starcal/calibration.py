@@ -277,6 +277,24 @@ class Calibration:
         return PointingMap(np.asarray(v["x_px"], dtype=float), np.asarray(v["y_px"], dtype=float),
                            arr("absolute_arcsec"), arr("relative_arcsec"))
 
+    # -- the error budget (starcal.budget) ---------------------------------------------------
+    def budget(self, data=None, **options):
+        """The error budget of this calibration: the attitude error per axis (X, Y
+        cross-boresight, Z roll) of each ECSS class, arcsec 1σ.
+
+        Delegates to :func:`starcal.budget.error_budget` (``data``: the LabData or SkyMatches
+        the calibration came from, for the spatial classes; ``options``: ``magnitude_limit``,
+        ``n_pointings``, ``seed``, ``min_stars``, ``centroid_noise_px``,
+        ``temperature_range_c``, ``catalogue``, ``bins``).
+
+        Returns
+        -------
+        starcal.budget.ErrorBudget
+        """
+        from .budget import error_budget
+
+        return error_budget(self, data, **options)
+
     # -- temperature (starcal.sessions) ------------------------------------------------------
     @property
     def thermal(self) -> dict[str, Any] | None:

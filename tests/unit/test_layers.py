@@ -24,6 +24,9 @@ LAYERS = {
     "lab": 4, "sky": 4,
     "sessions": 5,
     "io": 6,
+    # The error budget: on the calibration's interface (duck-typed), below the Calibration
+    # class so that Calibration.budget() delegates to it downwards.
+    "budget": 6.5,
     "calibration": 7,
     "compare": 8, "imaging": 8, "experiments": 8,
     "workflows": 9,
