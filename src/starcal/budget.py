@@ -44,7 +44,8 @@ it came from), each as the 1σ angle in arcsec over random sky pointings:
 - **pixel_spatial** (high spatial frequency): the S-curve, δ = A sin(2π φ) per axis, φ = x mod
   1 (0 at a pixel's centre), fitted by least squares to the residuals within the same bins
   (each bin's mean a nuisance parameter, so the low-frequency field does not leak in), A with
-  its stderr; its effect on attitude is that of an error of RMS A/√2 per axis per star (φ is
+  its stderr, corrected for the noise of the measured phase (:func:`s_curve_attenuation`:
+  0.91 at σ = 0.04 px); its effect on attitude is that of an error of RMS A/√2 per axis per star (φ is
   uniform over a pointing's stars), A debiased (``sqrt(max(0, A² − se²))``).
 - **bias**: the installation (mounting) angles' stderr of a lab calibration (φ1, φ2, φ3 about
   X, Y, Z; the sensor frame's alignment on the turntable); a sky calibration has none.
@@ -167,11 +168,20 @@ class SCurve:
     y_px: float
     y_stderr_px: float
     n_points: int
+    raw_amplitude_px: float = math.nan
+    attenuation: float = 1.0
+
+    @property
+    def reliable(self) -> bool:
+        """Whether the phase still says enough (κ >= 0.5: σ below about 0.09 px)."""
+        return bool(self.attenuation >= 0.5)
 
     def to_json(self) -> dict[str, Any]:
         return {"amplitude_px": _num(self.amplitude_px), "stderr_px": _num(self.stderr_px),
                 "x": {"amplitude_px": _num(self.x_px), "stderr_px": _num(self.x_stderr_px)},
                 "y": {"amplitude_px": _num(self.y_px), "stderr_px": _num(self.y_stderr_px)},
+                "raw_amplitude_px": _num(self.raw_amplitude_px),
+                "attenuation": _num(self.attenuation), "reliable": self.reliable,
                 "n_points": self.n_points, "model": "delta = A sin(2 pi phi), phi = x mod 1"}
 
 
@@ -699,7 +709,8 @@ def residual_map(xy: Array, r: Array, resolution: tuple[int, int],
 def fit_s_curve(xy: Array, r: Array, resolution: tuple[int, int],
                 bins: tuple[int, int]) -> SCurve:
     """Least-squares ``δ = A sin(2π φ)`` (φ = position mod 1) with each bin's mean as a nuisance
-    parameter (the within-bin regression), per axis and with one A for both axes.
+    parameter (the within-bin regression), per axis and with one A for both axes; the slope
+    and its stderr divided by :func:`s_curve_attenuation` of the residuals' own σ.
 
     Parameters
     ----------
@@ -728,11 +739,40 @@ def fit_s_curve(xy: Array, r: Array, resolution: tuple[int, int],
         ss = float(S @ S)
         A = float(S @ Rr) / ss if ss > 0 else math.nan
         dof = len(S) - len(cols) * n_bins_used - 1
-        rss = float(np.sum((Rr - A * S) ** 2))
-        se = math.sqrt(rss / dof / ss) if dof > 0 and ss > 0 else math.nan
-        out.append((A, se))
-    (ax, sx), (ay, sy), (aj, sj) = out
-    return SCurve(aj, sj, ax, sx, ay, sy, len(r))
+        s2 = float(np.sum((Rr - A * S) ** 2)) / dof if dof > 0 else math.nan
+        se = math.sqrt(s2 / ss) if dof > 0 and ss > 0 else math.nan
+        k = s_curve_attenuation(math.sqrt(s2)) if s2 == s2 else math.nan
+        out.append((A / k, se / k, A, k))
+    (ax, sx, _, _), (ay, sy, _, _), (aj, sj, raw, k) = out
+    return SCurve(aj, sj, ax, sx, ay, sy, len(r), raw, k)
+
+
+def s_curve_attenuation(sigma_px: float) -> float:
+    """How much of an S-curve a fit against the *measured* phase sees: κ(σ).
+
+    The phase is that of the measured centroid, ``φ_m = φ + A sin 2πφ + n`` (n ~ N(0, σ²)),
+    so the regressor ``sin 2πφ_m`` is blurred by the noise (a factor ``exp(−2π²σ²)``) and
+    correlated with the noise in the residual: ``Cov(n, sin 2πφ_m) = 2πσ² exp(−2π²σ²)
+    E[cos θ]`` (Stein's lemma), ``E[cos θ] ≈ −πA`` for a small S-curve.  To first order in A the
+    slope is ``κ A`` with
+
+        κ = exp(−2π²σ²) (1 − 4π²σ²),
+
+    0.908 at σ = 0.04 px (measured on 200 000 simulated centroids: 0.908), 0.33 at 0.12 px,
+    and 0 at σ = 1/(2π) = 0.16 px, where the phase no longer tells anything.  The fitted
+    amplitude is divided by κ.
+
+    Parameters
+    ----------
+    sigma_px : float
+        Centroid noise per axis, px.
+
+    Returns
+    -------
+    float
+    """
+    a = 2.0 * math.pi ** 2 * sigma_px ** 2
+    return math.exp(-a) * (1.0 - 2.0 * a)
 
 
 def _map_effect(cal, p: Pointings, L: Array, D: Array, rmap: ResidualMap, boot_rng

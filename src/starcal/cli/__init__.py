@@ -72,11 +72,11 @@ class _Guarded:
 def _commands():
     # Imported inside main(), after the signal handlers are in place: Ctrl-C during these
     # (slow) imports then ends quietly like Ctrl-C anywhere else.
-    from . import (apply, calibrate, compare, demo, export, plan, reproduce, simulate,
-                   simulate_sky, sky, validate)
+    from . import (apply, budget, calibrate, compare, demo, export, plan, reproduce,
+                   simulate, simulate_sky, sky, validate)
 
     return [simulate, calibrate, compare, apply, validate, reproduce, sky, simulate_sky, export,
-            plan, demo]
+            plan, budget, demo]
 
 
 def __getattr__(name: str):

@@ -65,6 +65,13 @@ def add_parser(sub) -> None:
                    metavar="DEG", help="with --temperatures: standard deviation of each "
                    "session's installation angles, deg (default 0.29, a sensor put back by "
                    "hand)")
+    p.add_argument("--s-curve-px", type=nonneg_float("--s-curve-px"), default=0.0,
+                   metavar="A", help="add the centroid's S-curve A sin(2 pi phi) per axis, phi "
+                   "the sub-pixel phase (position mod 1, 0 at a pixel's centre), px (default 0)")
+    p.add_argument("--extra-distortion-rms-px", type=nonneg_float("--extra-distortion-rms-px"),
+                   default=0.0, metavar="PX", help="add a smooth distortion field the lens "
+                   "model cannot express, of this RMS over the detector (both axes), px "
+                   "(default 0)")
     p.add_argument("-o", "--output", required=True, metavar="CSV",
                    help="lab CSV to write (- for standard output; a folder with "
                    "--temperatures)")
@@ -179,9 +186,14 @@ def _run_sessions(args) -> int:
 
 def run(args) -> int:
     if args.temperatures is not None:
+        if args.s_curve_px or args.extra_distortion_rms_px:
+            raise InputError("--s-curve-px and --extra-distortion-rms-px simulate one session; "
+                             "leave them out with --temperatures")
         return _run_sessions(args)
     if args.thermal_slope is not None or args.remount_deg is not None:
         raise InputError("--thermal-slope and --remount-deg go with --temperatures")
+    effects = {"s_curve_px": args.s_curve_px,
+               "extra_distortion_rms_px": args.extra_distortion_rms_px}
     if args.positions and args.points is not None:
         raise InputError("--points and --positions both say where to measure; give one")
     check_outputs({"--positions": args.positions}, {"-o": args.output, "--truth": args.truth},
@@ -202,7 +214,7 @@ def run(args) -> int:
     try:
         sim = simulate(args.preset, n_points=args.points, noise_px=args.noise,
                        n_frames=args.frames, seed=seed, angles=angles, truth=truth,
-                       camera_model=args.camera_model)
+                       camera_model=args.camera_model, **effects)
     except InputError as e:
         if angles is None:
             raise
@@ -217,7 +229,8 @@ def run(args) -> int:
     comments = [f"starcal simulate --preset {args.preset} --noise {args.noise:g} "
                 f"{where} --frames {args.frames}{model}"
                 + "".join(f" --{k} {v!r}" for k, v in truth.items()) + f" --seed {seed}"
-                + (" --frame-level" if args.frame_level else "")]
+                + (" --frame-level" if args.frame_level else "")
+                + "".join(f" --{k.replace('_', '-')} {v:g}" for k, v in effects.items() if v)]
     texts = {args.output: (format_frames_csv(sim.data.theta1, sim.data.theta2, sim.frames,
                                              comments)
                            if args.frame_level else format_lab_csv(sim.data, comments))}
