@@ -75,7 +75,7 @@ COMMAND_MODULES = {"simulate": "simulate", "calibrate": "calibrate", "compare": 
                    "apply": "apply", "validate": "validate", "diff": "diff",
                    "reproduce": "reproduce", "calibrate-sky": "sky",
                    "simulate-sky": "simulate_sky", "export": "export", "plan": "plan",
-                   "demo": "demo"}
+                   "budget": "budget", "demo": "demo"}
 
 
 def _commands():
