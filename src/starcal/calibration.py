@@ -76,6 +76,7 @@ class Calibration:
         non-positive Jacobian determinant, or mirrors the point) is a root of the polynomial but
         not the star's direction: it counts as not converged.
         """
+        self._at_one_temperature("unproject")
         if self.camera_model != "brown":
             model, theta = self.camera()
             return model.unproject(np.stack(np.broadcast_arrays(
@@ -132,6 +133,14 @@ class Calibration:
             free = [n for n in PARAMETER_NAMES if n in self.stderr]
         return Parameters.from_dict(self.sensor, values, free)
 
+    def _at_one_temperature(self, what: str) -> None:
+        # A thermal calibration's parameters hold at T0 only: using them is a silent error.
+        th = self.thermal
+        if th is not None:
+            raise InputError(f"{self.source}: a thermal calibration (reference temperature "
+                             f"{th.get('reference_temperature_c')} deg C): {what} needs the "
+                             "sensor's temperature; use .at(temperature_c) first")
+
     def pixel_to_vector(self, x: ArrayLike, y: ArrayLike) -> Array:
         """Unit directions in the sensor frame of pixels (x column, y row), shape ``(..., 3)``.
 
@@ -141,6 +150,7 @@ class Calibration:
             Where the iterative undistortion did not converge (a pixel far outside the
             region where the distortion model is invertible).
         """
+        self._at_one_temperature("pixel_to_vector")
         V, ok = self.unproject(x, y)
         if not np.all(ok):
             bad = int(np.size(ok) - np.count_nonzero(ok))
@@ -158,6 +168,7 @@ class Calibration:
         InputError
             A direction with V3 <= 0 (behind the sensor).
         """
+        self._at_one_temperature("vector_to_pixel")
         V = np.asarray(V, dtype=float)
         if V.shape[-1:] != (3,):
             raise InputError(f"directions must have 3 components, got shape {V.shape}")
@@ -252,6 +263,7 @@ class Calibration:
             No or a malformed covariance in the file (see :meth:`covariance`); a model that
             cannot be inverted over its own detector.
         """
+        self._at_one_temperature("pointing_uncertainty")
         cov, names = self.covariance()
         if self.camera_model == "brown":
             intrinsics = self._intrinsics()
@@ -340,6 +352,9 @@ class Calibration:
             raise InputError(f"{self.source}: the thermal block needs "
                              "reference_temperature_c, coefficients and stderr (lists of "
                              "numbers per parameter)") from None
+        if set(sd) != set(coef) or any(len(sd[n]) != len(coef[n]) for n in coef):
+            raise InputError(f"{self.source}: the thermal block's stderr must give one number "
+                             "(or null) per coefficient of each parameter")
         unknown = [n for n in coef if n not in self.parameters]
         if unknown:
             raise InputError(f"{self.source}: thermal coefficients of {unknown[0]!r}, which "
@@ -348,14 +363,21 @@ class Calibration:
         params = dict(self.parameters)
         for n, cs in coef.items():
             params[n] += sum(c * dT ** (k + 1) for k, c in enumerate(cs))
+        thermal_names = self._thermal_names()
         extra = {k: v for k, v in self.extra.items()
                  if k not in ("thermal", "pointing_uncertainty")}
+        if isinstance(extra.get("units"), dict):
+            extra["units"] = {k: v for k, v in extra["units"].items() if k not in thermal_names}
         stderr = dict(self.stderr)
+        th_sd = {f"{n}_dT{k + 1}": s for n, ss in sd.items() for k, s in enumerate(ss)}
         c = self.extra.get("correlation")
-        if isinstance(c, dict) and isinstance(c.get("names"), list):
-            # Carry the covariance through p(T) = p(T0) + Σ c_k dT^k (a linear map).
-            names = list(c["names"])
-            th_sd = {f"{n}_dT{k + 1}": s for n, ss in sd.items() for k, s in enumerate(ss)}
+        names = list(c["names"]) if isinstance(c, dict) and isinstance(c.get("names"), list) \
+            else []
+        note = None
+        if names and all(f"{n}_dT{k + 1}" in names for n, cs in coef.items()
+                         for k in range(len(cs))):
+            # Carry the covariance through p(T) = p(T0) + Σ c_k dT^k (a linear map); a
+            # direction of infinite variance only reaches the parameters that depend on it.
             sig = [th_sd[n] if n in th_sd else stderr.get(n) for n in names]
             C = covariance_from_file(c["matrix"], sig)
             keep = [n for n in names if n not in th_sd]
@@ -364,17 +386,34 @@ class Calibration:
                 A[i, names.index(n)] = 1.0
                 for k in range(len(coef.get(n, []))):
                     A[i, names.index(f"{n}_dT{k + 1}")] = dT ** (k + 1)
+            inf = ~np.isfinite(np.diag(C))
+            Cf = np.where(np.isfinite(C), C, 0.0)
             with np.errstate(invalid="ignore"):
-                Cn = A @ np.where(np.isfinite(C), C, 0.0) @ A.T
-                bad = ~np.isfinite(C).all(axis=1)
-                Cn[np.ix_(A[:, bad].any(axis=1), A[:, bad].any(axis=1))] = np.inf
+                Cn = A @ Cf @ A.T
+                touched = (A[:, inf] != 0).any(axis=1)
+                Cn[touched, :] = Cn[:, touched] = np.nan
+                Cn[touched, touched] = np.inf
                 s_new = np.sqrt(np.diag(Cn))
                 R = Cn / np.outer(s_new, s_new)
             for i, n in enumerate(keep):
                 stderr[n] = float(s_new[i]) if np.isfinite(s_new[i]) else None
             extra["correlation"] = {"names": keep, "matrix": [
                 [float(v) if np.isfinite(v) else None for v in row] for row in R]}
+        else:
+            # No correlation of p(T0) with its coefficients in the file: add their variances
+            # as if independent (the stderr at T is then approximate, and says so).
+            for n, cs in coef.items():
+                s0 = stderr.get(n)
+                if s0 is None:
+                    continue
+                var = s0 ** 2 + sum((sd[n][k] * dT ** (k + 1)) ** 2 for k in range(len(cs)))
+                stderr[n] = float(np.sqrt(var)) if np.isfinite(var) else None
+            extra.pop("correlation", None)
+            note = ("the file has no correlation of the thermal coefficients: the stderr at "
+                    "this temperature treats p(T0) and its slope as independent")
         fit = {**self.fit, "temperature_c": float(t), "reference_temperature_c": T0}
+        if note:
+            fit["temperature_note"] = note
         return Calibration(self.sensor, params, stderr, fit, extra, self.source,
                            self.camera_model)
 

@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -209,3 +210,83 @@ def test_diff_sees_40_degrees_of_the_slope(sessions, tmp_path, capsys):
                      str(tmp_path / f"{name}.json")]) == 0
     code, out, err = run_cli(["diff", tmp_path / "cold.json", tmp_path / "warm.json"], capsys)
     assert code == 4 and "DIFFER" in err
+
+
+def test_a_file_given_twice_is_one_session(sessions, tmp_path, capsys):
+    _, files = sessions
+    copy = tmp_path / "copy.csv"
+    copy.write_bytes(files[0].read_bytes())
+    code, _, err = run_cli(["calibrate", files[0], copy, "--method", "lm"], capsys)
+    assert code == 2 and "hold the same bytes" in err and err.strip().count("\n") == 0
+
+
+def test_sessions_weighted_unlike_each_other_are_refused(sessions, tmp_path, capsys):
+    _, files = sessions
+    lines = files[0].read_text().splitlines()
+    head = next(k for k, ln in enumerate(lines) if ln.startswith("theta1_deg"))
+    sig = tmp_path / "sig.csv"
+    sig.write_text("\n".join(lines[:head] + [lines[head].replace(",n_frames", ",n_frames,sigma_px")]
+                             + [ln + ",0.04" for ln in lines[head + 1:]]) + "\n")
+    code, _, err = run_cli(["calibrate", sig, files[1], "--method", "lm"], capsys)
+    assert code == 2 and "no sigma_px column" in err
+
+
+def test_validate_and_plan_refuse_a_sessions_calibration(sessions, capsys):
+    d, files = sessions
+    for argv in (["validate", d / "cal.json", files[0]],
+                 ["plan", "--calibration", d / "cal.json", "--points", "30", "-o", "-"]):
+        code, _, err = run_cli(argv, capsys)
+        assert code == 2 and "a calibration of several sessions" in err, argv
+
+
+def test_beyond_the_sessions_temperatures_apply_warns(sessions, tmp_path, capsys):
+    d, _ = sessions
+    px = tmp_path / "px.csv"
+    px.write_text("x_px,y_px\n512,512\n")
+    code, _, err = run_cli(["apply", d / "cal.json", "--to-vectors", px, "--temperature-c",
+                            "90"], capsys)
+    assert code == 0 and "beyond the sessions' temperatures (-20 to 60 deg C)" in err
+    code, _, err = run_cli(["apply", d / "cal.json", "--to-vectors", px, "--temperature-c",
+                            "40"], capsys)
+    assert code == 0 and "beyond" not in err
+
+
+def test_a_thermal_calibration_in_python_asks_for_its_temperature(sessions):
+    from starcal.errors import InputError
+
+    d, _ = sessions
+    cal = Calibration.load(d / "cal.json")
+    with pytest.raises(InputError, match=r"reference temperature 20.0 deg C.*\.at\("):
+        cal.pixel_to_vector(512.0, 512.0)
+    assert cal.at(30.0).pixel_to_vector(512.0, 512.0).shape == (3,)
+
+
+def test_at_without_the_correlations_is_approximate_and_says_so(sessions, tmp_path):
+    d, _ = sessions
+    raw = json.loads((d / "cal.json").read_text())
+    bare = dict(raw)
+    del bare["correlation"]
+    cal = Calibration.from_dict(bare)
+    hot = cal.at(60.0)
+    sd0, c_sd = raw["stderr"]["f"], raw["thermal"]["stderr"]["f"][0]
+    assert hot.stderr["f"] == pytest.approx(math.hypot(sd0, 40 * c_sd))
+    assert "independent" in hot.fit["temperature_note"]
+    # One undetermined coefficient (null) loses only the parameters that depend on it.
+    nul = json.loads((d / "cal.json").read_text())
+    nul["thermal"]["stderr"]["f"] = [None]
+    hot = Calibration.from_dict(nul).at(30.0)
+    assert hot.stderr["f"] is None and hot.stderr["q1"] == pytest.approx(raw["stderr"]["q1"])
+    bad = json.loads((d / "cal.json").read_text())
+    bad["thermal"]["stderr"] = {"f": [1e-6]}
+    from starcal.errors import InputError
+
+    with pytest.raises(InputError, match="one number .* per coefficient"):
+        Calibration.from_dict(bad).at(30.0)
+
+
+def test_a_temperature_comment_with_a_unit_is_named(sessions, tmp_path, capsys):
+    _, files = sessions
+    unit = tmp_path / "unit.csv"
+    unit.write_text(files[0].read_text().replace("# temperature_c: -20", "# temperature_c: -20 C"))
+    code, _, err = run_cli(["calibrate", unit, files[1], "--method", "lm"], capsys)
+    assert code == 2 and "line 2: temperature_c '-20 C' is not a temperature" in err

@@ -188,7 +188,7 @@ def test_thermo_elastic_of_a_principal_point_drift_is_its_boresight_turn(catalog
                      temperature_range_c=(0.0, 40.0))
     th = b.classes["thermo_elastic"]
     du = 0.01 * math.sqrt(np.mean(np.linspace(-20, 20, 21) ** 2))
-    expect = du * pixel_angle(cal) * ARCSEC_PER_RAD
+    expect = du * pixel_angle(cal.at(20.0)) * ARCSEC_PER_RAD
     assert th.y_arcsec == pytest.approx(expect, rel=0.03)
     assert th.x_arcsec < 0.05 * expect
     nothermal = error_budget(_centred(0.04), n_pointings=50, seed=3, catalogue=catalogue)

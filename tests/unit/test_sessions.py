@@ -205,3 +205,20 @@ def test_each_session_measures_its_angles_through_its_own_camera(five):
     _, fit = five
     px_arcsec = fit.sensor.pixel_size_mm[0] / fit.params["f"] * 206264.8
     assert fit.rms_arcsec == pytest.approx(fit.rms_px * px_arcsec, rel=0.05)
+
+
+def test_sessions_with_the_mounting_fixed_share_everything(five):
+    # --free without the installation angles: nothing per session, no blocks; the fit is the
+    # dense one and each session keeps its start mounting.
+    sim, _ = five
+    r = calibrate_sessions(sim.data, "lm", sensor=sim.sessions[0].sensor,
+                           free=("f", "u0", "v0"), seed=1)
+    assert r.converged and r.details.block_names == ()
+    assert set(r.free_names) == {"f", "u0", "v0"} and np.isfinite(r.stderr["f"])
+
+
+def test_held_out_sessions_take_the_fits_loss(five):
+    sim, fit = five
+    held = leave_one_session_out(sim.data, fit, sensor=sim.sessions[0].sensor, seed=1,
+                                 loss="huber")
+    assert np.all(np.isfinite(held)) and np.all(held < 0.07)

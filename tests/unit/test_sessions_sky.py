@@ -113,3 +113,19 @@ def test_the_held_out_nights_choose_how_each_intrinsic_varies():
     fit = sel.best.fit
     e2 = sky_held_out_errors(nights, fit, RES, FREE, seed=1)
     assert np.isfinite(e2).all() and math.sqrt(np.mean(e2)) < 1.05 * fit.rms_px
+
+
+def test_nights_with_times_and_a_site_start_in_their_own_frames():
+    # Each night's apparent places (ENU at its times): the start is each night's own, so the
+    # joint fit converges as one night's does.
+    from starcal.sky.apparent import Site
+    from starcal.workflows.sky import calibrate_sky_sessions as workflow
+
+    site = Site(40.0, -3.0, 0.0)
+    nights = []
+    for k, t in enumerate(["2023-03-01T22:00:00", "2023-03-02T22:00:00"]):
+        sim = simulate_sky(6, 25, 0.1, seed=40 + k, times_utc=t, site=site)
+        nights.append(SkySession(f"night{k + 1}", sim.matches, None))
+    out = workflow(nights, RES, terms="full", site=site, seed=1)
+    assert out.result.converged and out.result.details.sky.frame == "enu"
+    assert out.result.rms_px < 0.16

@@ -9,7 +9,7 @@ import os
 import re
 import sys
 import time
-from collections.abc import Callable, Collection, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -418,6 +418,20 @@ def parse_temperatures(opt: str, text: str, n: int | None = None) -> list[float]
     return temps
 
 
+def check_distinct_files(paths: Sequence[PathLike], what: str = "session") -> None:
+    """Refuse a file given twice (under two names, or two copies of the same bytes): one
+    session counted twice would halve its variance and predict itself when held out."""
+    import hashlib
+
+    seen: dict[bytes, str] = {}
+    for p in paths:
+        h = hashlib.sha256(Path(p).read_bytes()).digest()
+        if h in seen:
+            raise InputError(f"{p} and {seen[h]} hold the same bytes: one {what} given twice "
+                             "would count twice; give each once")
+        seen[h] = str(p)
+
+
 def add_temperature_option(p) -> None:
     """``--temperature-c``: the temperature a thermal calibration is used at."""
     p.add_argument("--temperature-c", type=finite_float("--temperature-c"), default=None,
@@ -427,14 +441,19 @@ def add_temperature_option(p) -> None:
 
 
 def load_calibration(path: PathLike, force: bool, temperature_c: float | None = None,
-                     option: str = "--temperature-c"):
+                     option: str = "--temperature-c", mounting_for: str | None = None):
     """The calibration file ``path``, refused where it is marked ``"converged": false`` unless
     ``force`` (then with a warning): :meth:`starcal.calibration.Calibration.check_usable`; a
     thermal calibration at ``temperature_c`` (:meth:`~starcal.calibration.Calibration.at`),
-    which it must be given (``option`` names where, in the messages)."""
+    which it must be given (``option`` names where, in the messages).  ``mounting_for``: the
+    command that needs one mounting (validate, plan), which refuses a sessions calibration."""
     from ..calibration import Calibration
 
     cal = Calibration.load(path)
+    if mounting_for is not None and cal.kind == "sessions":
+        raise InputError(f"{path}: a calibration of several sessions, each its own mounting "
+                         f"(its \"sessions\" block): {mounting_for} needs a one-session lab "
+                         "calibration, with its installation angles")
     note = cal.check_usable(force)
     if note:
         warn(note)
@@ -444,6 +463,11 @@ def load_calibration(path: PathLike, force: bool, temperature_c: float | None = 
             raise InputError(f"{path}: a thermal calibration (reference temperature "
                              f"{t0} deg C): give the sensor's temperature with "
                              f"{option}")
+        span = cal.thermal.get("temperature_range_c")
+        if (isinstance(span, list) and len(span) == 2
+                and not span[0] <= temperature_c <= span[1]):
+            warn(f"{option} {temperature_c:g}: beyond the sessions' temperatures "
+                 f"({span[0]:g} to {span[1]:g} deg C): the thermal model is extrapolated")
         return cal.at(temperature_c)
     if temperature_c is not None:
         raise InputError(f"{option} {temperature_c:g}: {path} has no thermal model (it "

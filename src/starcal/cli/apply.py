@@ -20,8 +20,8 @@ import numpy as np
 from ..calibration import Calibration
 from ..errors import InputError
 from ..io.table import parse_table, read_text_file
-from ._common import (add_temperature_option, add_command, add_force_option, check_outputs, is_stdout, load_calibration,
-                      warn, write_output)
+from ._common import (add_command, add_force_option, add_temperature_option, check_outputs,
+                      is_stdout, load_calibration, warn, write_output)
 
 
 PIXEL_COLUMNS = ("x_px", "y_px")

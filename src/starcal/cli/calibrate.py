@@ -25,10 +25,10 @@ from ..model.parameters import DEFAULT_FREE, EXTRINSIC, INSTALLATION, PARAMETER_
 from ..solvers import METHODS, describe
 from ..solvers.lm import LOOSE_FTOL as LM_LOOSE_FTOL
 from ..workflows.lab import calibrate_lab, calibrate_lab_sessions
-from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
-                      check_sensor_options, data_to_stdout, is_stdout, noise_option, nonneg_int,
-                      parse_temperatures, positive_float, sensor_and_parameters, warn,
-                      write_output)
+from ._common import (add_command, add_sensor_file_option, add_sensor_options,
+                      check_distinct_files, check_outputs, check_sensor_options, data_to_stdout,
+                      is_stdout, noise_option, nonneg_int, parse_temperatures, positive_float,
+                      sensor_and_parameters, warn, write_output)
 
 #: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7).
 LOOSE_FTOL = LM_LOOSE_FTOL
@@ -123,7 +123,8 @@ def _run(args, out) -> int:
             read_sessions(args.data, args.temperatures), args.method, sensor=sensor,
             parameters=params, free=free, thermal=thermal_option(args.thermal),
             per_session=names_option("--per-session", args.per_session) or (),
-            choose=names_option("--choose", args.choose) or (), seed=args.seed, ftol=args.ftol, loss=args.loss, loss_scale=args.loss_scale,
+            choose=names_option("--choose", args.choose) or (), seed=args.seed,
+            ftol=args.ftol, loss=args.loss, loss_scale=args.loss_scale,
             noise_px=args.noise)
     else:
         outcome = calibrate_lab(read_lab_csv(args.data[0]), args.method, sensor=sensor,
@@ -200,6 +201,7 @@ def read_sessions(paths: list[str], temperatures: str | None):
     from ..io.labcsv import read_lab_session
     from ..sessions.data import Session, SessionsData
 
+    check_distinct_files(paths)
     temps = read_temperatures(temperatures, len(paths))
     out = []
     stems = [Path(p).stem for p in paths]
@@ -244,9 +246,9 @@ def sessions_text(res) -> str:
     lines = [f"{'session':<24} {'T deg C':>8} {'points':>6} {'RMS px':>8} {'held-out':>8}"]
     for k, name in enumerate(d.names):
         t = d.temperatures_c[k]
+        h = "-" if held is None or not math.isfinite(held[k]) else f"{held[k]:.4f}"
         lines.append(f"{name[:24]:<24} {'-' if t is None else f'{t:.2f}':>8} "
-                     f"{int(d.points[k]):6d} {d.rms_px[k]:8.4f} "
-                     f"{'-' if held is None or not math.isfinite(held[k]) else f'{held[k]:.4f}':>8}")
+                     f"{int(d.points[k]):6d} {d.rms_px[k]:8.4f} {h:>8}")
     for n, deg in d.thermal.items():
         for j in range(1, deg + 1):
             key = thermal_name(n, j)

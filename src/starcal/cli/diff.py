@@ -80,6 +80,12 @@ def run(args) -> int:
             raise InputError(f"--temperatures {args.temperatures!r}: expected TA,TB (deg C; "
                              "an entry may be empty for a file without a thermal model)")
         ta, tb = (None if not t else parse_temperatures("--temperatures", t)[0] for t in parts)
+        from pathlib import Path
+
+        if Path(args.a).resolve() == Path(args.b).resolve() and ta != tb:
+            raise InputError(f"{args.a} at two temperatures: its two ends share their errors "
+                             "(the same fit), so the test of two independent calibrations "
+                             "does not apply; compare calibrations of separate sessions")
     a = load_calibration(args.a, args.force, ta, "--temperatures")
     b = load_calibration(args.b, args.force, tb, "--temperatures")
     d = calibration_diff(a, b, n_long=args.grid, false_alarm=args.false_alarm)

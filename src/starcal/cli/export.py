@@ -21,8 +21,8 @@ from __future__ import annotations
 from ..errors import InputError
 from ..io.atomic import atomic_path
 from ..io.export import TARGETS, export_text, fits_sip_bytes
-from ._common import (add_temperature_option, add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
-                      load_calibration, write_output)
+from ._common import (add_command, add_force_option, add_temperature_option, check_outputs,
+                      data_to_stdout, is_stdout, load_calibration, write_output)
 
 
 def add_parser(sub) -> None:

@@ -24,9 +24,8 @@ from ..lab.plan import DEFAULT_MARGIN, DESIGNS, OPTIMAL_MAX_POINTS, Plan, Planne
 from ..lab.simulate import check_memory
 from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, get_camera_model
 from ..model.parameters import DEFAULT_FREE, Parameters
-from ._common import (add_command, add_force_option, add_temperature_option, check_outputs,
-                      data_to_stdout, is_stdout, load_calibration, positive_float, positive_int,
-                      warn, write_output)
+from ._common import (add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
+                      load_calibration, positive_float, positive_int, warn, write_output)
 from .calibrate import lab_start
 
 #: Memory of one position of the even design (targets, angles, Jacobian, CSV line; measured
@@ -65,7 +64,6 @@ def add_parser(sub) -> None:
     add_force_option(p, "plan with")
     p.add_argument("-o", "--output", required=True, metavar="CSV",
                    help="positions CSV to write (- for standard output)")
-    add_temperature_option(p)
     p.set_defaults(run=run)
 
 
@@ -84,7 +82,7 @@ def nominal(args) -> tuple[Parameters, object, str]:
                          "that aim the stars)")
     desc = read_sensor_toml(args.sensor) if args.sensor else None
     if args.calibration:
-        cal = load_calibration(args.calibration, args.force, args.temperature_c)
+        cal = load_calibration(args.calibration, args.force, mounting_for="plan")
         if cal.kind != "lab" or not cal.has_installation:
             raise InputError(f"--calibration {args.calibration}: a {cal.kind} calibration; "
                              "plan needs a lab (turntable) calibration, with the installation "

@@ -113,7 +113,15 @@ def _run_sessions(args) -> int:
     if is_stdout(args.output):
         raise InputError("-o -: --temperatures writes one file per night; name a folder")
     model = CAMERA_MODELS[args.camera_model]
-    given = {k: getattr(args, k) for k in model.names if getattr(args, k, None) is not None}
+    given = {k: getattr(args, k) for m in CAMERA_MODELS.values() for k in m.names
+             if getattr(args, k, None) is not None}
+    wrong = [k for k in given if k not in model.names]
+    if wrong:
+        raise InputError(f"--{wrong[0]} is not a parameter of the {model.name} camera model "
+                         f"({', '.join(model.names)})")
+    if (model.max_field_rad > CAMERA_MODELS["brown"].max_field_rad and args.fov_deg is None
+            and "f" not in given):
+        raise InputError(f"--camera-model {model.name} needs --fov-deg (or --f)")
     resolution = parse_resolution(args.resolution)
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))
@@ -124,22 +132,33 @@ def _run_sessions(args) -> int:
     check_outputs({}, {}, folders={"-o": args.output})
     rng = np.random.default_rng(seed)
     texts = {}
-    folder = make_folder("-o", args.output)
     command = (f"starcal simulate-sky --images {args.images} --stars {args.stars} --noise "
-               f"{args.noise:g} --resolution {resolution[0]}x{resolution[1]} --temperatures "
-               f"{args.temperatures}" + (f" --thermal-slope {args.thermal_slope}"
-                                         if args.thermal_slope else "") + f" --seed {seed}")
+               f"{args.noise:g} --resolution {resolution[0]}x{resolution[1]}"
+               + ("" if model.name == "brown" else f" --camera-model {model.name}")
+               + ("" if args.fov_deg is None else f" --fov-deg {args.fov_deg:g}")
+               + "".join(f" --{k} {v!r}" for k, v in given.items())
+               + (f" --mismatch-fraction {args.mismatch_fraction:g}"
+                  if args.mismatch_fraction else "")
+               + f" --temperatures {args.temperatures}"
+               + (f" --thermal-slope {args.thermal_slope}" if args.thermal_slope else "")
+               + f" --seed {seed}")
     for k, T in enumerate(temps):
         truth = {n: v + slopes.get(n, 0.0) * (T - T0) for n, v in base.items()}
-        sim = simulate_sky(args.images, args.stars, args.noise, resolution=resolution,
-                           truth=truth, seed=int(rng.integers(2**31)),
-                           mismatch_fraction=args.mismatch_fraction, camera_model=model.name)
+        try:
+            sim = simulate_sky(args.images, args.stars, args.noise, resolution=resolution,
+                               truth=truth, seed=int(rng.integers(2**31)),
+                               mismatch_fraction=args.mismatch_fraction,
+                               camera_model=model.name, fov_deg=args.fov_deg)
+        except InputError as e:
+            raise InputError(f"--thermal-slope {args.thermal_slope}: at {T:g} deg C the "
+                             f"camera is not one ({e})") from None
         m = replace(sim.matches, resolution_px=tuple(resolution))
-        texts[str(folder / f"night{k + 1}.csv")] = format_matches_csv(
+        texts[f"night{k + 1}.csv"] = format_matches_csv(
             m, [command, f"temperature_c: {T:g}",
                 f"reference temperature {T0:g} C; true slopes "
                 + (", ".join(f"{n} {v:.6g}/C" for n, v in slopes.items()) or "none")])
-    write_all(texts, None)
+    folder = make_folder("-o", args.output)  # after every night is simulated
+    write_all({str(folder / name): text for name, text in texts.items()}, None)
     print(f"wrote {len(texts)} nights of {args.images} images to {folder}"
           + ("" if args.seed is not None else f" (seed {seed})"))
     return 0

@@ -37,9 +37,9 @@ from ..sky.fit import (LOIO_MAX_IMAGES, STAR_FOLDS, cross_validation_scheme, mod
                        splits_stars)
 from ..sky.select import CANDIDATES
 from ..solvers import describe, sky_methods
-from ._common import (ProgressBar, add_command, check_outputs, data_to_stdout, is_stdout,
-                      finite_float, make_folder, nonneg_int, positive_float, positive_int,
-                      utc_offset_type, warn, write_output)
+from ._common import (add_command, check_distinct_files, check_outputs, data_to_stdout,
+                      finite_float, is_stdout, make_folder, nonneg_int, positive_float,
+                      positive_int, ProgressBar, utc_offset_type, warn, write_output)
 from ..workflows.sky import calibrate_sky, check_options
 from .calibrate import check_plot, exit_code, print_outliers, write_outputs
 
@@ -353,6 +353,7 @@ def _run_sessions(args, out, site, weather) -> int:
     outputs = {"-o": args.output, "--plot": args.plot, "--report": args.report}
     check_outputs({f"MATCHES ({d})": d for d in args.data}, outputs, stdout=("-o",))
     check_plot(args)
+    check_distinct_files(args.data, "night")
     temps = read_temperatures(args.temperatures, len(args.data))
     stems = [Path(d).stem for d in args.data]
     sessions = []

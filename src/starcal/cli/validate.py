@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from ..io.labcsv import read_lab_csv
 from ..lab.validation import FALSE_ALARM, validate
-from ._common import add_temperature_option, add_command, add_force_option, load_calibration, noise_option, warn
+from ._common import (add_command, add_force_option, load_calibration, noise_option, warn)
 
 
 #: Exit code of a validation whose data do not fit the calibration.
@@ -29,12 +29,11 @@ def add_parser(sub) -> None:
                    "position of n frames: σ/√n; default: its sigma column, else the "
                    "calibration's own noise)")
     add_force_option(p, "use")
-    add_temperature_option(p)
     p.set_defaults(run=run)
 
 
 def run(args) -> int:
-    cal = load_calibration(args.calibration, args.force, args.temperature_c)
+    cal = load_calibration(args.calibration, args.force, mounting_for="validate")
     data = read_lab_csv(args.data)
     v = validate(cal, data, sigma_px=args.noise)
     print(f"validation of {args.calibration} on {args.data}: RMS {v.rms:.5f} px over "

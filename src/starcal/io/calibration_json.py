@@ -267,6 +267,12 @@ def fields_from_dict(d: Any, source: str = "<calibration>") -> dict[str, Any]:
                          f"({', '.join(CAMERA_MODELS)})")
     model = CAMERA_MODELS[cm]
     missing = [k for k in (_REQUIRED if cm == "brown" else model.names) if k not in params]
+    per = d.get("fit", {}).get("per_session") if isinstance(d.get("fit"), dict) else None
+    if missing and isinstance(per, list) and set(missing) <= set(per):
+        raise InputError(f"{source}: {', '.join(missing)} differ(s) from session to session "
+                         "(calibrate --per-session): the file holds no one camera; calibrate "
+                         "without --per-session for one, or take a session's values from "
+                         "its \"sessions\" block")
     if missing:
         raise InputError(f"{source}: parameters lack {', '.join(missing)}")
     pixel = _pair(s, "pixel_size_mm", source, lambda v, w: _number(v, w, source,

@@ -390,7 +390,7 @@ __all__ = ["TEMPERATURE_COMMENT", "Table", "check_header", "closest_name", "comm
 
 
 #: The comment line that gives a session's temperature: ``# temperature_c: 20.5``.
-TEMPERATURE_COMMENT = re.compile(r"#\s*temperature_c\s*[:=]\s*(?P<value>\S*)\s*$")
+TEMPERATURE_COMMENT = re.compile(r"#\s*temperature_c\s*[:=]\s*(?P<value>.*?)\s*$")
 
 
 def comment_temperatures(text: str, source: str = "<text>") -> list[tuple[int, float]]:

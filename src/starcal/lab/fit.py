@@ -131,16 +131,21 @@ def stated_noise(data: LabData, noise_px: float | None) -> StatedNoise | None:
     return StatedNoise.per_frame(noise_px, len(data), data.n_frames)
 
 
-def check_lab_data(data: LabData, sensor: Sensor, params: Parameters) -> None:
+def check_lab_data(data: LabData, sensor: Sensor, params: Parameters, *,
+                   n_free: int | None = None) -> None:
     """Raise :class:`InputError` for data no calibration can use.
 
     Checks, in order: enough points for the free parameters; finite values; angles within
     ±360°; σ and frame counts; each centroid on the detector (within
     :data:`~starcal.core.checks.OFF_DETECTOR_MARGIN_PX`); no position behind the sensor (the
     beam more than 89° from the boresight at the nominal installation); no duplicate turntable
-    positions; a layout that is not a single line.
+    positions; a layout that is not a single line.  ``n_free`` overrides the parameters'
+    count for the first check (0: skip it; a session of a joint fit, whose equations are
+    counted over all sessions).
     """
-    check_equations(data, params.n_free, f" (need more than {params.n_free // 2} positions)")
+    n = params.n_free if n_free is None else n_free
+    if n:
+        check_equations(data, n, f" (need more than {n // 2} positions)")
     check_finite(data, ("theta1", "theta2", "x", "y"))
     for name in ("theta1", "theta2"):
         bad = np.flatnonzero(np.abs(getattr(data, name)) > 2 * math.pi)

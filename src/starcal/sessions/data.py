@@ -9,7 +9,7 @@ calibration, seen by the runner as one set of points (``x``, ``y``, ``row_label`
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -48,8 +48,8 @@ class Session:
         t = self.temperature_c
         if t is not None and not (isinstance(t, (int, float)) and math.isfinite(t)
                                   and -273.15 < t < 1000):
-            raise InputError(f"session {self.name}: temperature {t!r} deg C is not a "
-                             "temperature (a number above -273.15)")
+            raise InputError(f"session {self.name} ({self.data.source}): temperature {t!r} "
+                             "deg C is not a sensor's temperature (-273.15 to 1000)")
 
 
 @dataclass(frozen=True)
@@ -85,6 +85,14 @@ class SessionsData:
         if twice:
             raise InputError(f"two sessions are named {twice[0]!r}: give each file its own "
                              "name")
+        for col, what in (("sigma", "sigma_px"), ("n_frames", "n_frames")):
+            have = [getattr(s.data, col) is not None for s in self.sessions]
+            if any(have) and not all(have):
+                given = self.sessions[have.index(True)]
+                lacking = self.sessions[have.index(False)]
+                raise InputError(f"{lacking.data.source}: no {what} column, but "
+                                 f"{given.data.source} has one: the sessions would be weighted "
+                                 f"unlike each other; give {what} in every file or in none")
 
     @cached_property
     def combined(self) -> LabData:

@@ -136,7 +136,9 @@ class SessionsDetails:
             sd[n] = [result.stderr.get(k, math.nan) for k in keys]
             units[n] = [result.units[k] for k in keys]
             shift[n] = thermal_shift_px(result, n)
+        temps = [t for t in self.temperatures_c if t is not None]
         return {"reference_temperature_c": self.reference_temperature_c,
+                "temperature_range_c": [min(temps), max(temps)],
                 "model": "p(T) = p(T0) + c1 (T - T0) + c2 (T - T0)^2 + ...; parameters give "
                          "p(T0)",
                 "coefficients": coef, "stderr": sd, "units": units,

@@ -115,9 +115,9 @@ def calibrate_sessions(data: SessionsData, method: str = "lm", *, sensor: Sensor
     if free is not None:
         params = params.with_free(free)
     check_declarations(data, params, thermal, per_session)
-    for s in data.sessions:  # each session's own checks, for its own block
-        own = [n for n in params.free_names if n in INSTALLATION or n in per_session]
-        check_lab_data(s.data, sensor, params.with_free(own))
+    own = [n for n in params.free_names if n in INSTALLATION or n in per_session]
+    for s in data.sessions:  # each session's own checks; its equations count for its block
+        check_lab_data(s.data, sensor, params, n_free=len(own))
     weights, source = default_weights(data, None)
     problem = SessionsProblem(data, params, weights, sensor=sensor, thermal=thermal,
                               per_session=per_session,
@@ -149,11 +149,13 @@ def leave_one_session_out(data: SessionsData, result: CalibrationResult, method:
                           *, sensor: Sensor | None = None, parameters: Parameters | None = None,
                           free: Iterable[str] | None = None, seed: int | None = None,
                           options: Mapping[str, Any] | None = None,
-                          camera_model: str | None = None) -> np.ndarray:
+                          camera_model: str | None = None, loss: str = "linear",
+                          loss_scale: float | None = None) -> np.ndarray:
     """Each session's held-out RMS, px, shape (S,) (:func:`held_out_errors`; NaN where the
     session cannot be held out)."""
     e2 = held_out_errors(data, result, method, sensor=sensor, parameters=parameters,
-                         free=free, seed=seed, options=options, camera_model=camera_model)
+                         free=free, seed=seed, options=options, camera_model=camera_model,
+                         loss=loss, loss_scale=loss_scale)
     return np.array([math.sqrt(np.mean(e2[data.session == k])) for k in range(data.n_sessions)])
 
 
@@ -161,8 +163,10 @@ def held_out_errors(data: SessionsData, result: CalibrationResult, method: str =
                     sensor: Sensor | None = None, parameters: Parameters | None = None,
                     free: Iterable[str] | None = None, seed: int | None = None,
                     options: Mapping[str, Any] | None = None,
-                    camera_model: str | None = None) -> np.ndarray:
-    """Each session predicted from the others: the camera fitted without it (its thermal and
+                    camera_model: str | None = None, loss: str = "linear",
+                    loss_scale: float | None = None) -> np.ndarray:
+    """Each session predicted from the others (the training fits and the held-out
+    mounting with ``loss``, as the fit judged): the camera fitted without it (its thermal and
     per-session declarations those of ``result``), evaluated at the session's temperature, a
     per-session parameter at the mean of the other sessions' values (all the others say of a
     new session), and only the session's mounting (its installation angles) fitted to its
@@ -193,7 +197,8 @@ def held_out_errors(data: SessionsData, result: CalibrationResult, method: str =
         fit = calibrate_sessions(train, method, sensor=sensor, parameters=base,
                                  thermal=thermal, per_session=d.per_session,
                                  reference_temperature_c=d.reference_temperature_c,
-                                 seed=seed, options=options)
+                                 seed=seed, options=options, loss=loss,
+                                 loss_scale=loss_scale)
         if not fit.converged:
             continue
         cam = camera_at(fit, s.temperature_c)
@@ -202,7 +207,7 @@ def held_out_errors(data: SessionsData, result: CalibrationResult, method: str =
             cam[n] = float(np.mean(fd.blocks[:, fd.block_names.index(n)]))
         held = base.replace(**{n: v for n, v in cam.items() if n in base.names})
         test = calibrate(s.data, "lm", sensor=sensor, parameters=held.with_free(own),
-                         seed=seed)
+                         seed=seed, loss=loss, loss_scale=loss_scale)
         out[data.offsets[k]:data.offsets[k + 1]] = np.sum(test.residuals ** 2, axis=1)
     return out
 

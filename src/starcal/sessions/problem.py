@@ -281,7 +281,7 @@ class SessionsProblem:
                                self.per_session)
 
     def likely_causes(self, result) -> tuple[str, ...]:
-        """The first session's (units, axes): every session is of the one sensor."""
+        """None yet: the sessions' own checks (units, axes) are asked of one session."""
         return ()
 
 

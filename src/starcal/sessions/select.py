@@ -176,17 +176,18 @@ def select_declarations(data: SessionsData, names: Sequence[str], method: str = 
                         sensor: Sensor | None = None, parameters: Parameters | None = None,
                         free: Iterable[str] | None = None, thermal: Mapping[str, int] | None = None,
                         per_session: Sequence[str] = (), seed: int | None = None,
-                        options: Mapping[str, Any] | None = None) -> DeclarationSelection:
+                        options: Mapping[str, Any] | None = None, loss: str = "linear",
+                        loss_scale: float | None = None) -> DeclarationSelection:
     """:func:`choose_declarations` of turntable sessions: each candidate by
     :func:`~starcal.sessions.fit.calibrate_sessions`, held out by
     :func:`~starcal.sessions.fit.held_out_errors` (shared, linear, per session)."""
     def fit_and_hold_out(th, ps):
         fit = calibrate_sessions(data, method, sensor=sensor, parameters=parameters,
                                  free=free, thermal=th, per_session=ps, seed=seed,
-                                 options=options)
+                                 options=options, loss=loss, loss_scale=loss_scale)
         return fit, held_out_errors(data, fit, method, sensor=fit.sensor,
                                     parameters=parameters, free=free, seed=fit.seed,
-                                    options=options)
+                                    options=options, loss=loss, loss_scale=fit.loss_scale)
 
     return choose_declarations(names, fit_and_hold_out, data.temperatures, thermal=thermal,
                                per_session=per_session)

@@ -72,6 +72,8 @@ def simulate_sessions(temperatures_c: Sequence[float], *, slopes: Mapping[str, f
     temps = [float(t) for t in temperatures_c]
     if not temps:
         raise InputError("no temperature: give one per session")
+    if not all(math.isfinite(t) for t in temps):
+        raise InputError("temperatures must be finite numbers, deg C")
     slopes = dict(slopes or {})
     _, values = PRESETS.get(preset, (None, None))
     if values is None:
@@ -84,6 +86,10 @@ def simulate_sessions(temperatures_c: Sequence[float], *, slopes: Mapping[str, f
     sims, sessions = [], []
     for k, T in enumerate(temps):
         truth = {n: values[n] + slopes.get(n, 0.0) * (T - T0) for n in values}
+        if not truth["f"] > 0.5 * values["f"]:
+            raise InputError(f"thermal slope of f {slopes['f']:g} mm/degC: at {T:g} deg C f "
+                             f"would be {truth['f']:.6g} mm, under half its {values['f']:g} "
+                             "(a slope of ppm per degC is 1e-6 f)")
         for n in INSTALLATION:
             truth[n] = values[n] + remount_sd_rad * rng.standard_normal()
         sim = simulate(preset, n_points=n_points, noise_px=noise_px, n_frames=n_frames,
@@ -93,8 +99,6 @@ def simulate_sessions(temperatures_c: Sequence[float], *, slopes: Mapping[str, f
         sims.append(sim)
         sessions.append(Session(name, sim.data, T))
     truth0 = sims[0].truth.replace(**{n: values[n] for n in values if n not in INSTALLATION})
-    if not all(math.isfinite(t) for t in temps):
-        raise InputError("temperatures must be finite numbers, deg C")
     return SessionsSimulation(SessionsData(tuple(sessions)), tuple(sims), truth0, slopes, T0)
 
 

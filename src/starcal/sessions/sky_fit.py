@@ -89,14 +89,18 @@ def calibrate_sky_sessions(sessions: Sequence[SkySession], resolution: tuple[int
         check_sky_data(s.matches, resolution, len(free))
     seed = resolve_seed(seed)
     both = combined_matches(sessions)
-    start = initialise(both, resolution, fov_deg, seed=seed, camera_model=model.name)
-    params = sky_parameters(resolution, start.f, free=free, camera_model=model.name)
+    # Each night started in its own frame (its apparent places), the focal length their median.
+    starts = [initialise(s.matches, resolution, fov_deg, seed=seed, camera_model=model.name)
+              for s in sessions]
+    f = float(np.median([st.f for st in starts]))
+    params = sky_parameters(resolution, f, free=free, camera_model=model.name)
     weights, source = default_weights(both, None)
-    problem = SkySessionsProblem(sessions, params, start.R0, weights,
-                                 sensor=sky_sensor(resolution, start.f), thermal=thermal,
+    problem = SkySessionsProblem(sessions, params, np.concatenate([st.R0 for st in starts]),
+                                 weights, sensor=sky_sensor(resolution, f), thermal=thermal,
                                  reference_temperature_c=reference_temperature_c)
+    notes = tuple(dict.fromkeys(n for st in starts for n in st.notes))
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
-               weight_source=source, notes=tuple(start.notes))
+               weight_source=source, notes=notes)
 
 
 def sky_held_out_errors(sessions: Sequence[SkySession], result: CalibrationResult,

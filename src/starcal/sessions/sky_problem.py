@@ -12,7 +12,7 @@ the sky's (one block of 3 per image) and LM eliminates the attitudes as in one n
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray

@@ -117,7 +117,9 @@ class SkyDetails:
         and the units' note (f in px)."""
         from .apparent import apparent_place_json
 
-        fit = {"model": list(result.free_names), "n_images": len(self.image_names)}
+        fit = {"model": list(result.parameters.free_names) + [
+                   n for n in result.free_names if n not in result.parameters.free_names
+                   and "_dT" not in n], "n_images": len(self.image_names)}
         ra, dec = self.boresights()
         loio = self._held_out(result, cv)
         key = attitude_key(self.frame)

@@ -131,7 +131,8 @@ def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = 
 
         sel = select_declarations(data, choose, method, sensor=sensor, parameters=parameters,
                                   free=free, thermal=thermal, per_session=per_session,
-                                  seed=seed, options=options)
+                                  seed=seed, options=options, loss=loss,
+                                  loss_scale=loss_scale)
         thermal, per_session, declarations = sel.thermal, sel.per_session, sel.rows()
     res = calibrate_sessions(data, method, sensor=sensor, parameters=parameters, free=free,
                              thermal=thermal, per_session=per_session, seed=seed,
@@ -142,17 +143,24 @@ def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = 
             res.details, declarations=declarations))
     if thermal:
         # Each session alone, for the report's figure of each thermal parameter against T.
-        solo = [calibrate(s.data, "lm", sensor=res.sensor, parameters=parameters, free=free,
-                          seed=res.seed) for s in data.sessions]
-        values = {n: (tuple(float(r.params[n]) for r in solo),
-                      tuple(float(r.stderr.get(n, float("nan"))) for r in solo))
+        # (A session too small to calibrate alone only leaves its point off the figure.)
+        solo = []
+        for s in data.sessions:
+            try:
+                solo.append(calibrate(s.data, "lm", sensor=res.sensor, parameters=parameters,
+                                      free=free, seed=res.seed, loss=loss))
+            except InputError:
+                solo.append(None)
+        nan = float("nan")
+        values = {n: (tuple(nan if r is None else float(r.params[n]) for r in solo),
+                      tuple(nan if r is None else float(r.stderr.get(n, nan)) for r in solo))
                   for n in thermal}
         res = dataclasses.replace(res, details=dataclasses.replace(res.details,
                                                                    session_values=values))
     if data.n_sessions >= 2 and res.converged:
         held = leave_one_session_out(data, res, method, sensor=res.sensor,
                                      parameters=parameters, free=free, seed=res.seed,
-                                     options=options)
+                                     options=options, loss=loss, loss_scale=res.loss_scale)
         res = dataclasses.replace(res, details=dataclasses.replace(res.details,
                                                                    held_out_rms_px=held))
     return CalibrationOutcome(res, None, floor=noise_floor(data, res, noise_px),

@@ -79,6 +79,17 @@ TIMES_WITHOUT_SITE = (
     "from the weather, or --refraction fit")
 
 
+def noted_places(matches: SkyMatches, refraction: str | None = None) -> SkyMatches:
+    """``matches`` with :data:`TIMES_WITHOUT_SITE` among their apparent places' notes where
+    they had times but no site (the annual aberration applied, refraction not, which from
+    the ground biases f as much as no correction at all; the JSON says so too)."""
+    app = matches.apparent
+    if app is not None and app.frame == "gcrs" and refraction != "fit":
+        return matches.with_apparent(dataclasses.replace(
+            app, notes=app.notes + (TIMES_WITHOUT_SITE,)))
+    return matches
+
+
 def check_options(camera_model: str | None = "brown", terms: str = "auto", *,
                   method: str = "lm", loss: str = "linear", loss_scale: float | None = None,
                   refraction: str | None = None, site: Any = None) -> list[str]:
@@ -189,13 +200,7 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
     hint = ("image times not in UTC? (a camera clock on local time: --utc-offset HOURS; the "
             "times and their sources are listed above)" if images is not None else
             "times not in UTC?")
-    matches = apparent_places(matches, site, weather, times_hint=hint)
-    app = matches.apparent
-    if app is not None and app.frame == "gcrs" and refraction != "fit":
-        # Times without a site: the annual aberration is applied but refraction is not, and from
-        # the ground it biases f as much as no correction at all; say so (and in the JSON).
-        matches = matches.with_apparent(dataclasses.replace(
-            app, notes=app.notes + (TIMES_WITHOUT_SITE,)))
+    matches = noted_places(apparent_places(matches, site, weather, times_hint=hint), refraction)
     seed = resolve_seed(seed)
     opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, check_data=False)
     selection = table = None
@@ -303,8 +308,8 @@ def calibrate_sky_sessions(sessions, resolution: tuple[int, int] | None = None, 
     free = model_free(CAMERA_MODELS[models[0]].candidates[terms], camera_model=models[0])
     for s in sessions:
         check_distinct_views(s.matches, resolution)
-    placed = tuple(SkySession(s.name, apparent_places(s.matches, site, weather), s.temperature_c)
-                   for s in sessions)
+    placed = tuple(SkySession(s.name, noted_places(apparent_places(s.matches, site, weather)),
+                              s.temperature_c) for s in sessions)
     seed = resolve_seed(seed)
     declarations = ()
     if choose:
