@@ -427,3 +427,25 @@ def test_a_junk_image_time_is_refused_naming_file_and_tag(tmp_path):
     code, _, err = _cli(["calibrate-sky", "--images", *imgs, "--cache", tmp_path / "cache"])
     assert code == 2 and len(_error_lines(err)) == 1
     assert "night1.jpg: EXIF DateTimeOriginal 'yesterday evening'" in err
+
+
+def test_hidden_files_in_an_images_folder_are_skipped(tmp_path, monkeypatch):
+    """Issue 21, item 7: a macOS resource fork ``._one.tiff`` beside the images aborted the run
+    ("not a readable image (TiffFileError ...)"); a folder's hidden files are now skipped."""
+    import starcal.imaging.platesolve as PS
+
+    def reached(*a, **k):
+        raise AssertionError("reached the solver")
+
+    monkeypatch.setattr(PS, "find_solver", reached)
+    d = tmp_path / "night"
+    d.mkdir()
+    _two_images(d)
+    (d / "._one.tiff").write_bytes(b"\x00\x05\x16\x07\x00\x02\x00\x00Mac OS X        ")
+    (d / ".DS_Store").write_bytes(b"\x00\x00\x00\x01Bud1")
+    with pytest.raises(AssertionError, match="reached the solver"):
+        _cli(["calibrate-sky", "--images", d, "--cache", tmp_path / "cache"])
+    # Named on the command line it is refused as what it is.
+    code, _, err = _cli(["calibrate-sky", "--images", d / "one.tiff", d / "two.tiff",
+                         d / "._one.tiff", "--cache", tmp_path / "cache"])
+    assert code == 2 and len(_error_lines(err)) == 1 and "a macOS resource fork" in err

@@ -287,3 +287,90 @@ def test_the_tetra3_tiffs_carry_no_time():
         pytest.skip(f"{images} not found")
     im = read_image(sorted(images.glob("*.tiff"))[0])
     assert (im.time_utc, im.time_note) == (None, "")
+
+
+def _clipped_field(rng, ceiling=65535.0, shape=(64, 80)):
+    """A 16-bit star field: background, two faint stars and one bright star clipped at the
+    camera's ``ceiling`` (a flat top of several pixels)."""
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]].astype(float)
+    a = 3000 + rng.normal(0, 30, shape)
+    for x, y, peak in ((20.3, 20.6, 8000), (60.2, 40.4, 12000), (40.4, 30.2, 400000)):
+        a += peak * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 0.8 ** 2))
+    return np.minimum(np.round(a), ceiling)
+
+
+@pytest.mark.parametrize("dtype", ["int32", "float32", "float64"])
+def test_16_bit_data_in_int32_or_float_fits_keep_their_saturation(dtype, rng, tmp_path):
+    """Issue 21, item 4: the level was the type's maximum only (int32: 2147483647, float: inf),
+    so a star clipped at 65535 kept its saturated pixels and its (worst) centroid."""
+    from astropy.io import fits
+
+    from starcal.imaging import centroids as C
+
+    a = _clipped_field(rng)
+    fits.PrimaryHDU(a.astype(dtype)).writeto(tmp_path / "s.fits")
+    im = read_image(tmp_path / "s.fits")
+    clipped = a >= 65535
+    assert clipped.sum() >= 5
+    assert im.saturation == 65535 and "16-bit ceiling" in im.saturation_source
+    np.testing.assert_array_equal(im.saturated, clipped)
+    g = C.measure("gaussian", im, [20.3, 60.2, 40.4], [20.6, 40.4, 30.2])
+    assert list(g.ok) == [True, True, False] and g.n_saturated[2] == clipped.sum()
+
+
+def test_saturate_and_datamax_keywords_state_the_level(rng, tmp_path):
+    from astropy.io import fits
+
+    a = _clipped_field(rng, ceiling=50000.0).astype(np.float32)
+    for key in ("SATURATE", "DATAMAX"):
+        h = fits.Header()
+        h[key] = 45000.0
+        fits.PrimaryHDU(a, h).writeto(tmp_path / f"{key}.fits")
+        im = read_image(tmp_path / f"{key}.fits")
+        assert im.saturation == 45000 and im.saturation_source == f"{key} keyword"
+        np.testing.assert_array_equal(im.saturated, a >= 45000)
+    h = fits.Header()
+    h["SATURATE"] = "lots"
+    fits.PrimaryHDU(a, h).writeto(tmp_path / "junk.fits")
+    with pytest.raises(InputError, match="junk.fits: SATURATE 'lots' is not a saturation"):
+        read_image(tmp_path / "junk.fits")
+
+
+def test_a_plateau_at_the_maximum_is_saturation_and_a_spread_maximum_is_not(rng, tmp_path):
+    from astropy.io import fits
+
+    # Clipped at 40000 (no converter's ceiling; an image stretched and clipped): a plateau.
+    a = _clipped_field(rng, ceiling=40000.0)
+    fits.PrimaryHDU(a.astype(np.int32)).writeto(tmp_path / "p.fits")
+    im = read_image(tmp_path / "p.fits")
+    assert im.saturation == 40000 and im.saturation_source.startswith("a plateau: ")
+    np.testing.assert_array_equal(im.saturated, a >= 40000)
+    # Not clipped: the brightest pixels are spread over many values; nothing is saturated.
+    b = _clipped_field(rng, ceiling=1e9)
+    fits.PrimaryHDU(b.astype(np.int32)).writeto(tmp_path / "n.fits")
+    im = read_image(tmp_path / "n.fits")
+    assert not im.saturated.any() and im.saturation_source == ""
+    # A blank frame (every pixel 0) is no plateau: its maximum is its background.
+    fits.PrimaryHDU(np.zeros((32, 32), np.float32)).writeto(tmp_path / "z.fits")
+    assert not read_image(tmp_path / "z.fits").saturated.any()
+
+
+def test_fpack_compressed_fits_is_read(grey16, tmp_path):
+    """Issue 21, item 7: ``.fits.fz`` was "not an image file this reads"."""
+    from astropy.io import fits
+
+    from starcal.io.images import is_image_file
+
+    fits.HDUList([fits.PrimaryHDU(), fits.CompImageHDU(grey16)]).writeto(tmp_path / "c.fits.fz")
+    assert is_image_file(tmp_path / "c.fits.fz") and image_stem(tmp_path / "c.fits.fz") == "c"
+    im = read_image(tmp_path / "c.fits.fz")
+    np.testing.assert_array_equal(im.data, grey16)  # lossless for integers (Rice)
+    assert im.saturated[3, 4] and im.saturated.sum() == 1
+
+
+def test_a_macos_resource_fork_is_named_as_one(tmp_path):
+    p = tmp_path / "._IMG.tiff"
+    p.write_bytes(b"\x00\x05\x16\x07\x00\x02\x00\x00Mac OS X        ")
+    with pytest.raises(InputError, match=r"\._IMG.tiff: a macOS resource fork .* beside "
+                       r"IMG.tiff\), not an image; leave it out"):
+        read_image(p)

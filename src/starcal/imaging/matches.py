@@ -65,6 +65,9 @@ SAME_SOURCE_PX = 3.0
 def image_paths(inputs: Sequence[str | os.PathLike]) -> list[Path]:
     """The images named by ``inputs``: files as given, folders by their image files (sorted).
 
+    A folder's hidden files (names starting with ``.``: the ``._IMG.tiff`` resource forks a Mac
+    leaves on a foreign disk, ``.DS_Store``) are not images and are skipped.
+
     Raises
     ------
     InputError
@@ -74,7 +77,8 @@ def image_paths(inputs: Sequence[str | os.PathLike]) -> list[Path]:
     out: list[Path] = []
     for p in map(Path, inputs):
         if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.is_file() and is_image_file(q))
+            found = sorted(q for q in p.iterdir() if q.is_file() and is_image_file(q)
+                           and not q.name.startswith("."))
             if not found:
                 raise InputError(f"{p}: the folder holds no image files (FITS, TIFF, PNG or "
                                  "JPEG)")

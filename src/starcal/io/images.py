@@ -2,9 +2,10 @@
 
 Readers (each keeps the stored bit depth; measured on 16-bit grey and colour test files):
 
-- FITS (``.fits``, ``.fit``, ``.fts``, optionally ``.gz``): :mod:`astropy.io.fits`, the first
-  HDU with a 2-D image (or a 3-plane colour cube); BZERO/BSCALE applied, so unsigned 16-bit
-  comes back as uint16.
+- FITS (``.fits``, ``.fit``, ``.fts``, optionally ``.gz``, or fpack-compressed ``.fits.fz``):
+  :mod:`astropy.io.fits`, the first HDU with a 2-D image (or a 3-plane colour cube; an fpack
+  file's tile-compressed ``CompImageHDU`` after its empty primary); BZERO/BSCALE applied, so
+  unsigned 16-bit comes back as uint16.
 - TIFF (``.tif``, ``.tiff``): :mod:`tifffile` (any bit depth, colour, planar or not; Pillow
   would cut 16-bit colour to 8 bits per channel).
 - PNG and JPEG: Pillow (16-bit grey PNG kept exactly); a 16-bit *colour* PNG, which Pillow cuts
@@ -12,7 +13,30 @@ Readers (each keeps the stored bit depth; measured on 16-bit grey and colour tes
 
 Colour becomes luminance with the Rec. 709 weights (0.2126 R + 0.7152 G + 0.0722 B) of the
 stored values (no gamma decoding: a raw sensor image is linear, and a centroid hardly cares for
-a JPEG's curve).  A pixel is saturated where any channel is at the integer type's maximum.
+a JPEG's curve).
+
+Saturation (:attr:`Image.saturation`, :attr:`Image.saturated`): a pixel is saturated where any
+channel is at or above the level, the first of
+
+1. FITS ``SATURATE``, else ``DATAMAX`` (the header's own word, in the data's physical units;
+   not above an integer type's maximum);
+2. the integer type's maximum, where a pixel reaches it (65535 for uint16);
+3. the observed maximum M where it is a k-bit converter's ceiling, 2^k − 1 (k in
+   :data:`ADC_BITS`: 255, 1023, 4095, 16383, 65535) held by 2 pixels or more (a lone pixel
+   there may be chance), and no pixel exceeds it: 16-bit data in
+   int32 or float (the tetra3 TIFF with 2 pixels at 65535 written as int32), a 12-bit camera in
+   uint16;
+4. a *plateau* at the observed maximum M: at least :data:`PLATEAU_MIN_PX` pixels at exactly M,
+   at least :data:`PLATEAU_RATIO` times as many as at the next value below M, and M above the
+   median (not the background of a blank frame).  A clipped star has a flat top of several
+   pixels at one value; the brightest pixels of an unclipped image are spread over many values,
+   a handful at each (the tetra3 TIFFs: 2 pixels at 65535, the uint16 maximum, found by rule 2).
+   This finds data scaled after clipping (a 12-bit camera's 4095 × 16 = 65520 in uint16) and
+   a stretched image clipped below its type's maximum;
+5. else the integer type's maximum (reached by no pixel), ``inf`` for floating point: nothing is
+   saturated.
+
+:attr:`Image.saturation_source` says which rule gave the level.
 
 Pixel convention: row 0 is the first row stored in the file (the top row of a TIFF, PNG or
 JPEG; FITS's first row, which solve-field also calls y = 1), so positions agree with
@@ -52,7 +76,8 @@ from ..errors import InputError
 
 #: Rec. 709 (sRGB) luminance weights of R, G, B.
 LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)
-FITS_SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz", ".fit.gz", ".fts.gz")
+FITS_SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz", ".fit.gz", ".fts.gz", ".fits.fz",
+                 ".fit.fz", ".fts.fz")
 TIFF_SUFFIXES = (".tif", ".tiff")
 PIL_SUFFIXES = (".png", ".jpg", ".jpeg")
 #: Every suffix :func:`read_image` reads (lower case).
@@ -61,6 +86,14 @@ IMAGE_SUFFIXES = FITS_SUFFIXES + TIFF_SUFFIXES + PIL_SUFFIXES
 MIN_SIDE_PX = 16
 #: FITS keywords of the exposure time, s, in the order they are looked for.
 EXPOSURE_KEYWORDS = ("EXPTIME", "EXPOSURE")
+#: FITS keywords of the saturation level, in the order they are looked for.
+SATURATION_KEYWORDS = ("SATURATE", "DATAMAX")
+#: Bits of the analogue-to-digital converters whose ceiling 2^k − 1 marks saturation.
+ADC_BITS = (8, 10, 12, 14, 16)
+#: A plateau at the maximum (module docstring): at least this many pixels at exactly it ...
+PLATEAU_MIN_PX = 3
+#: ... and at least this many times as many as at the next value below it.
+PLATEAU_RATIO = 4
 #: FITS keywords the time is read from (:func:`fits_time`).
 TIME_KEYWORDS = ("DATE-AVG", "MJD-AVG", "DATE-OBS", "TIME-OBS", "UTC-OBS", "MJD-OBS",
                  "TIMESYS", *EXPOSURE_KEYWORDS)
@@ -85,7 +118,9 @@ class Image:
     saturated : ndarray of bool, shape (H, W)
         Pixels at the saturation level (any channel, for colour).
     saturation : float
-        That level (the integer type's maximum, e.g. 65535; ``inf`` for float data).
+        That level (the module docstring's rules: FITS ``SATURATE`` or ``DATAMAX``, the integer
+        type's maximum, e.g. 65535, or a plateau at the observed maximum; ``inf`` for float
+        data that show none).
     bits : int
         Bits per sample as stored (8, 16, 32; -32 or -64 for floating point).
     channels : int
@@ -100,6 +135,10 @@ class Image:
         Where :attr:`time_utc` came from (``"DATE-OBS + TIME-OBS + EXPTIME/2"``), or why an
         image time is not used (an EXIF time without a zone); empty where the file holds no
         time at all.
+    saturation_source : str
+        Which rule gave :attr:`saturation` (``"SATURATE keyword"``, ``"the uint16 maximum"``,
+        ``"a plateau: 12 px at the maximum 65535, 0 at the next value"``; ``""`` where nothing
+        is saturated and the level is only the type's maximum or ``inf``).
     """
 
     data: NDArray[np.float64]
@@ -110,6 +149,7 @@ class Image:
     path: str
     time_utc: str | None = None
     time_note: str = ""
+    saturation_source: str = ""
 
     @property
     def resolution(self) -> tuple[int, int]:
@@ -120,6 +160,23 @@ class Image:
 def is_image_file(path: str | os.PathLike) -> bool:
     """Whether ``path``'s name ends in one of :data:`IMAGE_SUFFIXES` (any case)."""
     return str(path).lower().endswith(IMAGE_SUFFIXES)
+
+
+#: The first bytes of an AppleDouble file (``._NAME``, a macOS resource fork).
+APPLE_DOUBLE_MAGIC = b"\x00\x05\x16\x07"
+
+
+def is_apple_double(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a macOS AppleDouble file: named ``._*`` and starting with its magic
+    number (a Mac writes one beside every file it copies to a foreign file system)."""
+    p = Path(path)
+    if not p.name.startswith("._"):
+        return False
+    try:
+        with open(p, "rb") as f:
+            return f.read(4) == APPLE_DOUBLE_MAGIC
+    except OSError:
+        return False
 
 
 def image_stem(path: str | os.PathLike) -> str:
@@ -161,6 +218,10 @@ def read_image(path: str | os.PathLike, utc_offset_h: float | None = None) -> Im
         raise InputError(f"{p}: no such file")
     if p.is_dir():
         raise InputError(f"{p}: is a folder, not an image")
+    if is_apple_double(p):
+        raise InputError(f"{p}: a macOS resource fork (AppleDouble metadata that a copy from a "
+                         f"Mac leaves beside {p.name[2:]}), not an image; leave it out (a "
+                         "folder's hidden files are skipped)")
     header = None
     try:
         if low.endswith(FITS_SUFFIXES):
@@ -179,7 +240,8 @@ def read_image(path: str | os.PathLike, utc_offset_h: float | None = None) -> Im
         raise
     except Exception as e:  # every reader's own error for a corrupt or foreign file
         raise InputError(f"{p}: not a readable image ({type(e).__name__}: {e})") from None
-    lum, sat_mask, sat, channels = _to_luminance(np.asarray(a), channels_last, p)
+    level = saturation_keyword(header, str(p)) if header is not None else None
+    lum, sat_mask, sat, channels, source = _to_luminance(np.asarray(a), channels_last, p, level)
     if min(lum.shape) < MIN_SIDE_PX:
         raise InputError(f"{p}: the image is {lum.shape[1]}x{lum.shape[0]} px; too small for "
                          "a star field")
@@ -191,7 +253,58 @@ def read_image(path: str | os.PathLike, utc_offset_h: float | None = None) -> Im
         tags, problem = _exif(p)
         time_utc, note = exif_time(tags, str(p), utc_offset_h)
         note = note or problem
-    return Image(lum, sat_mask, sat, _bits(np.asarray(a)), channels, str(p), time_utc, note)
+    return Image(lum, sat_mask, sat, _bits(np.asarray(a)), channels, str(p), time_utc, note,
+                 source)
+
+
+def saturation_keyword(header: Mapping, where: str) -> tuple[float, str] | None:
+    """The saturation level a FITS header states (``SATURATE``, else ``DATAMAX``) and the
+    keyword; None where it states none.
+
+    Raises
+    ------
+    InputError
+        Naming the file and keyword: a value that is not a finite number.
+    """
+    for key in SATURATION_KEYWORDS:
+        v = header.get(key)
+        if v is None or (isinstance(v, str) and not v.strip()):
+            continue
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise InputError(f"{where}: {key} {v!r} is not a saturation level (a finite "
+                             "number, in the data's units)")
+        return float(v), key
+    return None
+
+
+def saturation_level(values: NDArray, stated: tuple[float, str] | None = None
+                     ) -> tuple[float, str]:
+    """The saturation level of raw pixel values (any shape, every channel) and its source, by
+    the module docstring's rules (``stated``: a FITS keyword's level and name)."""
+    a = np.asarray(values)
+    top = float(np.iinfo(a.dtype).max) if np.issubdtype(a.dtype, np.integer) else math.inf
+    kind = f"the {a.dtype.name} maximum"
+    if stated is not None:
+        level, key = stated
+        return (min(level, top), f"{key} keyword" + (f" ({level:g}, above {kind})"
+                                                     if level > top else ""))
+    finite = a[np.isfinite(a)] if a.dtype.kind == "f" else a.ravel()
+    if finite.size == 0:
+        return top, ""
+    m = finite.max()
+    if float(m) >= top:
+        return top, kind
+    n_max = int(np.count_nonzero(finite == m))
+    ceiling = next((k for k in ADC_BITS if float(m) == 2.0 ** k - 1), None)
+    if ceiling is not None and n_max >= 2:
+        return float(m), f"the {ceiling}-bit ceiling {float(m):g} ({n_max} px at it, none above)"
+    below = finite[finite < m]
+    n_next = int(np.count_nonzero(below == below.max())) if below.size else 0
+    if (n_max >= PLATEAU_MIN_PX and n_max >= PLATEAU_RATIO * n_next
+            and m > np.median(finite)):
+        return float(m), (f"a plateau: {n_max} px at the maximum {float(m):g}, {n_next} at the "
+                          "next value")
+    return top, ""
 
 
 def check_utc_offset(hours: float | None, option: str = "utc_offset_h") -> float | None:
@@ -484,11 +597,13 @@ def _exif(p: Path) -> tuple[dict[str, str] | None, str]:
         return None, f"its EXIF tags cannot be read ({type(e).__name__}: {e})"
 
 
-def _to_luminance(a: NDArray, channels_last: bool, p: Path):
-    # (luminance float64, saturated mask, saturation level, channels) of a raw array.
-    sat = float(np.iinfo(a.dtype).max) if np.issubdtype(a.dtype, np.integer) else float("inf")
+def _to_luminance(a: NDArray, channels_last: bool, p: Path,
+                  stated: tuple[float, str] | None = None):
+    # (luminance float64, saturated mask, saturation level, channels, level's source) of a raw
+    # array; ``stated``: the header's saturation level and keyword.
     if a.ndim == 2:
-        return a.astype(np.float64), a >= sat, sat, 1
+        sat, source = saturation_level(a, stated)
+        return a.astype(np.float64), a >= sat, sat, 1, source
     if a.ndim != 3:
         raise InputError(f"{p}: the image array has shape {a.shape}; expected (H, W) or "
                          "(H, W, channels)")
@@ -496,12 +611,14 @@ def _to_luminance(a: NDArray, channels_last: bool, p: Path):
         a = np.moveaxis(a, 0, -1)
     c = a.shape[-1]
     if c == 1:
-        return a[..., 0].astype(np.float64), a[..., 0] >= sat, sat, 1
+        sat, source = saturation_level(a[..., 0], stated)
+        return a[..., 0].astype(np.float64), a[..., 0] >= sat, sat, 1, source
     if c not in (3, 4):
         raise InputError(f"{p}: the image has {c} channels; expected 1, 3 or 4")
     rgb = a[..., :3]  # an alpha channel (c == 4) is ignored
+    sat, source = saturation_level(rgb, stated)
     lum = rgb.astype(np.float64) @ np.asarray(LUMINANCE_WEIGHTS)
-    return lum, np.any(rgb >= sat, axis=-1), sat, c
+    return lum, np.any(rgb >= sat, axis=-1), sat, c, source
 
 
 def _bits(a: NDArray) -> int:
@@ -510,7 +627,8 @@ def _bits(a: NDArray) -> int:
 
 
 def _read_fits(p: Path) -> tuple[NDArray, dict]:
-    # The first image HDU's data, and the time keywords of its header (else the primary's).
+    # The first image HDU's data, and the time and saturation keywords of its header (else the
+    # primary's).
     from astropy.io import fits
 
     with fits.open(p, memmap=False) as hdul:
@@ -519,7 +637,8 @@ def _read_fits(p: Path) -> tuple[NDArray, dict]:
                 data = np.array(hdu.data)
                 if data.ndim == 3 and data.shape[0] not in (1, 3, 4):
                     raise InputError(f"{p}: a FITS cube of shape {data.shape}, not an image")
-                keys = {k: hdu.header.get(k, hdul[0].header.get(k)) for k in TIME_KEYWORDS}
+                keys = {k: hdu.header.get(k, hdul[0].header.get(k))
+                        for k in TIME_KEYWORDS + SATURATION_KEYWORDS}
                 return data, {k: v for k, v in keys.items() if v is not None}
     raise InputError(f"{p}: the FITS file holds no 2-D image")
 
@@ -591,6 +710,8 @@ def write_solver_fits(image: Image, path: str | os.PathLike) -> Path:
 
 
 __all__ = ["EXPOSURE_KEYWORDS", "FITS_TIME_SCALES", "IMAGE_SUFFIXES", "Image",
-           "LUMINANCE_WEIGHTS", "MAX_UTC_OFFSET_H", "TIME_KEYWORDS", "check_utc_offset",
-           "exif_time", "fits_time", "image_stem",
+           "LUMINANCE_WEIGHTS", "MAX_UTC_OFFSET_H", "ADC_BITS", "PLATEAU_MIN_PX", "PLATEAU_RATIO",
+           "SATURATION_KEYWORDS", "TIME_KEYWORDS", "check_utc_offset", "saturation_keyword",
+           "saturation_level",
+           "exif_time", "fits_time", "image_stem", "is_apple_double",
            "is_image_file", "read_image", "write_solver_fits"]
