@@ -304,3 +304,53 @@ def test_ctrl_c_in_the_first_moments_is_one_line(delay, tmp_path):
         pytest.skip("the command finished before the signal")
     assert p.returncode == 130, err
     assert "Traceback" not in err and err.strip().splitlines() == ["starcal: interrupted"]
+
+
+HANGING_SOLVER = """#!/bin/sh
+[ "$1" = "--version" ] && { echo 0.93; exit 0; }
+sleep 60 & echo $! > "$FAKE_PID"; wait
+"""
+
+
+def test_sighup_while_solving_leaves_no_temporary_folder(tmp_path):
+    """Issue 21, item 6: SIGHUP (a closed terminal) killed ``calibrate-sky --images`` without
+    cleanup, leaving ``CACHE/.IMAGE-*`` behind; now it ends as SIGTERM does: solve-field's
+    process group killed, the folder removed, one line, exit 129."""
+    import numpy as np
+    import tifffile
+
+    bin_dir, idx, cache = tmp_path / "bin", tmp_path / "index", tmp_path / "cache"
+    bin_dir.mkdir()
+    idx.mkdir()
+    (idx / "index-tycho2-10.fits").write_bytes(b"")
+    for name in ("solve-field", "query-starkd"):
+        (bin_dir / name).write_text(HANGING_SOLVER)
+        (bin_dir / name).chmod(0o755)
+    for k in range(2):
+        tifffile.imwrite(tmp_path / f"im{k}.tiff", np.full((48, 64), 1000 + k, np.uint16))
+    env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
+               FAKE_PID=str(tmp_path / "pid"))
+    env.pop("STARCAL_TEST_PAUSE", None)
+    code = ("import sys; from pathlib import Path; import starcal.imaging.platesolve as PS; "
+            f"PS.index_dirs = lambda: [Path({str(idx)!r})]; from starcal.cli import entry; "
+            "entry()")
+    proc = subprocess.Popen([sys.executable, "-c", code, "calibrate-sky", "--images",
+                             tmp_path / "im0.tiff", tmp_path / "im1.tiff", "--cache", cache],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
+                            start_new_session=True, cwd=tmp_path)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "pid").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert (tmp_path / "pid").exists(), "the fake solve-field never started"
+    assert [p for p in cache.iterdir() if p.name.startswith(".")]  # solving in its folder
+    proc.send_signal(signal.SIGHUP)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 129, err
+    assert err.decode().strip().splitlines()[-1] == "starcal: hung up"
+    assert b"Traceback" not in err
+    assert not [p for p in cache.iterdir() if p.name.startswith(".")]
+    sleeper = int((tmp_path / "pid").read_text())
+    deadline = time.monotonic() + 5
+    while _alive(sleeper) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(sleeper), "solve-field's child outlived the hang-up"

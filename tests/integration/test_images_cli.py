@@ -449,3 +449,22 @@ def test_hidden_files_in_an_images_folder_are_skipped(tmp_path, monkeypatch):
     code, _, err = _cli(["calibrate-sky", "--images", d / "one.tiff", d / "two.tiff",
                          d / "._one.tiff", "--cache", tmp_path / "cache"])
     assert code == 2 and len(_error_lines(err)) == 1 and "a macOS resource fork" in err
+
+
+def test_a_read_only_cache_is_not_refused_before_its_entries_are_looked_at(tmp_path,
+                                                                          monkeypatch):
+    """Issue 21, item 6: ``--cache`` that cannot be written was refused ("cannot create files
+    under ...") though it held every entry; now only a miss needs to write."""
+    import os
+
+    import starcal.imaging.platesolve as PS
+
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    real = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode, **k: False if (
+        Path(p) == cache and mode & os.W_OK) else real(p, mode, **k))
+    monkeypatch.setattr(PS, "find_solver", lambda: (_ for _ in ()).throw(
+        AssertionError("reached the solver")))
+    with pytest.raises(AssertionError, match="reached the solver"):
+        _cli(["calibrate-sky", "--images", *_two_images(tmp_path), "--cache", cache])

@@ -22,7 +22,8 @@ while [ $# -gt 0 ]; do
   case "$1" in --dir) D="$2"; shift;; --out) N="$2"; shift;; esac; shift
 done
 case "$FAKE_MODE" in
-  solve) touch "$D/$N.solved" "$D/$N.corr" "$D/$N.xyls" "$D/$N.wcs" "$D/junk.tmp";;
+  solve) for x in solved corr xyls wcs; do echo "$x of $N" > "$D/$N.$x"; done
+         touch "$D/junk.tmp";;
   nosolve) echo "Did not solve (or no WCS file was written).";;
   hang) sleep 60 & echo $! > "$FAKE_PID"; wait;;
 esac
@@ -134,3 +135,73 @@ def test_scale_hint_and_densest_index():
     assert lo < 11.4 < hi and abs(lo / 11.4 - 0.85) < 1e-12
     s = PS.Solver("sf", "qs", ("/x/index-tycho2-12.fits", "/x/index-tycho2-10.fits"), "0.93")
     assert s.densest_index() == "/x/index-tycho2-10.fits"
+
+
+def test_a_damaged_entry_is_solved_again(fake_solver, monkeypatch):
+    """Issue 21, item 6: a truncated ``field.corr`` in the cache failed every later run (exit 2,
+    "not an astrometry.net correspondence file"); the entry records its files' sizes and
+    SHA-256, and one that does not match is solved again."""
+    import json
+
+    monkeypatch.setenv("FAKE_MODE", "solve")
+    solver = PS.find_solver()
+    im = _image(fake_solver / "d.tiff")
+    s1 = PS.solve_image(solver, im, fake_solver / "cache", scale_deg=(10, 13))
+    record = json.loads((Path(s1.folder) / "solve.json").read_text())
+    assert set(record["files"]) == {"field.solved", "field.corr", "field.xyls", "field.wcs"}
+    n = _runs(fake_solver)
+    corr = s1.file(".corr")
+    corr.write_bytes(corr.read_bytes()[:3])  # truncated
+    s2 = PS.solve_image(solver, im, fake_solver / "cache", scale_deg=(10, 13))
+    assert s2.solved and not s2.cached and _runs(fake_solver) == n + 1
+    assert s2.folder == s1.folder and corr.read_text() == "corr of field\n"
+    assert PS.solve_image(solver, im, fake_solver / "cache", scale_deg=(10, 13)).cached
+    # An entry written before the record (no "files"): its tables must read as FITS.
+    del record["files"]
+    (Path(s1.folder) / "solve.json").write_text(json.dumps(record))
+    s3 = PS.solve_image(solver, im, fake_solver / "cache", scale_deg=(10, 13))
+    assert not s3.cached and _runs(fake_solver) == n + 2
+
+
+def test_a_read_only_cache_that_holds_every_entry_is_used(fake_solver, monkeypatch):
+    """Issue 21, item 6: only a miss needs to write; it is one error naming the image."""
+    monkeypatch.setenv("FAKE_MODE", "solve")
+    solver = PS.find_solver()
+    im = _image(fake_solver / "e.tiff")
+    PS.solve_image(solver, im, fake_solver / "cache", scale_deg=(10, 13))
+
+    def read_only(*a, **k):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(PS.tempfile, "mkdtemp", read_only)
+    monkeypatch.setattr(PS, "sweep_cache", read_only)
+    assert PS.solve_image(solver, im, fake_solver / "cache", scale_deg=(10, 13)).cached
+    other = _image(fake_solver / "f.tiff")
+    with pytest.raises(InputError, match=r"--cache .*cache: cannot write there \(Read-only file "
+                       r"system\), and image .*f.tiff is not in it"):
+        PS.solve_image(solver, other, fake_solver / "cache", scale_deg=(10, 13))
+
+
+def test_temporary_folders_of_dead_runs_are_swept(fake_solver, monkeypatch):
+    """Issue 21, item 6: a run killed while solving (SIGKILL: no handler runs) left its
+    temporary folder in the cache for good; the next run that solves removes it."""
+    import socket
+    import subprocess
+
+    monkeypatch.setenv("FAKE_MODE", "solve")
+    cache = fake_solver / "cache"
+    p = subprocess.Popen(["true"])  # a process that has exited: its pid is no one's
+    p.wait()
+    host = socket.gethostname()
+    for name, owner in ((".a-dead", f"{host} {p.pid}"), (".b-alive", f"{host} {os.getpid()}"),
+                        (".c-elsewhere", f"another-host {p.pid}"), (".d-old", None),
+                        (".e-new", None)):
+        (cache / name).mkdir(parents=True)
+        (cache / name / "field.axy").write_text("half")
+        if owner is not None:
+            (cache / name / "owner").write_text(owner)
+    old = time.time() - PS.STALE_TEMP_S - 60
+    os.utime(cache / ".d-old", (old, old))
+    PS.solve_image(PS.find_solver(), _image(fake_solver / "g.tiff"), cache, scale_deg=(10, 13))
+    left = sorted(q.name for q in cache.iterdir() if q.name.startswith("."))
+    assert left == [".b-alive", ".c-elsewhere", ".e-new"]

@@ -11,8 +11,9 @@ Each subcommand lives in its own module with ``add_parser(subparsers)`` and ``ru
   failed ``-o`` file;
 - 141 (128 + SIGPIPE): standard output was closed early (``starcal ... | head -1``); no message,
   as a Unix tool killed by SIGPIPE says nothing;
-- 130 (SIGINT, Ctrl-C) and 143 (SIGTERM): one line, ``starcal: interrupted`` or ``starcal:
-  terminated``, after every worker process has been ended and every temporary file removed.
+- 130 (SIGINT, Ctrl-C), 143 (SIGTERM) and 129 (SIGHUP: the terminal closed, an ssh session
+  lost): one line, ``starcal: interrupted``, ``starcal: terminated`` or ``starcal: hung up``,
+  after every worker process has been ended and every temporary file removed.
 
 numpy's floating-point warnings (overflow, invalid value) are silenced here: they name source
 lines, not the user's file, and would come before the one clear message; the commands check
@@ -35,10 +36,21 @@ EXIT_NOT_CONVERGED = 3
 EXIT_BROKEN_PIPE = 128 + 13
 EXIT_INTERRUPTED = 128 + 2
 EXIT_TERMINATED = 128 + 15
+EXIT_HUNG_UP = 128 + 1
 
 
 class Terminated(BaseException):
-    """Raised in the main thread by SIGTERM, so that cleanup runs as for Ctrl-C."""
+    """Raised in the main thread by SIGTERM or SIGHUP, so that cleanup runs as for Ctrl-C."""
+
+    def __init__(self, signum: int = signal.SIGTERM) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+#: The signals that end a command after its cleanup, with their exit codes and words.
+_ENDINGS = {signal.SIGINT: (EXIT_INTERRUPTED, "starcal: interrupted"),
+            signal.SIGTERM: (EXIT_TERMINATED, "starcal: terminated"),
+            signal.SIGHUP: (EXIT_HUNG_UP, "starcal: hung up")}
 
 
 class _StreamError(Exception):
@@ -112,9 +124,9 @@ def _on_signal(signum, frame):
     # Raise once, in the main thread, so that every finally and context manager runs (worker
     # processes ended, temporary files removed); repeats are ignored while that cleanup runs.
     _RECEIVED.append(signum)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    raise KeyboardInterrupt if signum == signal.SIGINT else Terminated()
+    for s in _ENDINGS:
+        signal.signal(s, signal.SIG_IGN)
+    raise KeyboardInterrupt if signum == signal.SIGINT else Terminated(signum)
 
 
 @contextlib.contextmanager
@@ -122,7 +134,7 @@ def _signals() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
         yield  # only the main thread may set handlers; a caller's thread keeps its own
         return
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, _on_signal) for s in _ENDINGS}
     try:
         yield
     finally:
@@ -162,7 +174,7 @@ def entry() -> None:
     at exit, turning exit code 130 into death by signal.
     """
     code = main()
-    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+    if code in (EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_HUNG_UP):
         for stream in (sys.stdout, sys.stderr):
             with contextlib.suppress(Exception):
                 stream.flush()
@@ -193,17 +205,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             except KeyboardInterrupt:
                 _say("starcal: interrupted")
                 return EXIT_INTERRUPTED
-            except Terminated:
-                _say("starcal: terminated")
-                return EXIT_TERMINATED
+            except Terminated as e:
+                code, words = _ENDINGS.get(e.signum, _ENDINGS[signal.SIGTERM])
+                _say(words)
+                return code
             except ImportError:
                 if not _RECEIVED:
                     raise
                 # The signal arrived while a compiled module initialised (scipy's HiGHS
                 # wrapper, measured at 0.9 s into a command): an interrupt, not a fault.
-                interrupted = _RECEIVED[-1] == signal.SIGINT
-                _say("starcal: interrupted" if interrupted else "starcal: terminated")
-                return EXIT_INTERRUPTED if interrupted else EXIT_TERMINATED
+                code, words = _ENDINGS.get(_RECEIVED[-1], _ENDINGS[signal.SIGTERM])
+                _say(words)
+                return code
             except _StreamError as e:
                 broken = isinstance(e.error, BrokenPipeError)
                 if e.name == "standard output":

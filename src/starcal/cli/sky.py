@@ -21,6 +21,7 @@ written, marked "converged": false).
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -251,7 +252,12 @@ def _run(args, out) -> int:
         inputs = {f"--images ({p})": p for p in paths}
         cache = args.cache if args.cache is not None else (
             default_cache_dir() if paths else None)
-        check_outputs(inputs, outputs, folders={"--cache": cache}, stdout=("-o", "--write-matches"))
+        # A cache folder that cannot be written may still hold every entry the run needs
+        # (solve_image says so, naming the image, where one is missing).
+        read_only = cache is not None and Path(cache).is_dir() and not os.access(
+            cache, os.W_OK | os.X_OK)
+        check_outputs(inputs, outputs, folders={"--cache": None if read_only else cache},
+                      stdout=("-o", "--write-matches"))
         check_plot(args)
         images = _from_images(args, paths, cache, resolution)
         matches, resolution = images.matches, images.resolution

@@ -102,7 +102,9 @@ def run_tasks(tasks: Sequence[Task], *, workers: int = 1, dask_address: str | No
 
 def _worker_init() -> None:
     # Forked workers inherit the parent's handlers (which raise in the parent's main thread).
+    # A terminal's SIGINT and SIGHUP reach the whole process group: the parent ends the pool.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 

@@ -10,11 +10,22 @@ solved with :func:`solve_field_command`'s options.  solve-field exits 0 whether 
 field solved: the ``.solved`` file is the test.  Its ``--cpulimit`` is soft (5 CPU s was
 measured to stop after 7.6 and 15 s), so a wall-clock timeout kills the whole process group.
 
-Cache: one folder per image and set of options, ``CACHE/<stem>-<key>``, the key a hash of the
-file's bytes and the options, so that a renamed copy hits and an edited image misses.  An entry
-is solved in a temporary folder and renamed into place when complete, so a killed run leaves
-nothing half-written, and two runs never read each other's partial files.  A field that did not
-solve is cached too (solve-field is deterministic with the same options), a timeout is not.
+Cache: one folder per image and set of options, ``CACHE/<key>``, the key a hash of the file's
+bytes and the options, so that a renamed copy hits and an edited image misses.  An entry is
+solved in a temporary folder (``CACHE/.<stem>-*``, with an ``owner`` file: host and process id)
+and renamed into place when complete, so two runs never read each other's partial files.  A
+field that did not solve is cached too (solve-field is deterministic with the same options), a
+timeout is not.  The cache heals itself:
+
+- ``solve.json`` records the size and SHA-256 of every file kept; an entry whose files do not
+  match (truncated, edited, missing: a full disk, a crash while copying the cache) is solved
+  again, as is an older entry without that record whose ``.corr`` or ``.xyls`` cannot be read;
+- a temporary folder whose owner process is gone (killed by SIGKILL, a crash, a power cut) is
+  removed by the next run that solves into the cache (one without an ``owner`` file after a
+  day);
+- a cache that cannot be written (read-only, or a read-only file system) is used as it is when
+  it holds every entry a run needs; only a miss needs to write, and that is one
+  :class:`InputError` naming the folder and the image.
 
 Every position solve-field writes is FITS-style, (1, 1) the centre of the first pixel; the
 readers here and :mod:`starcal.io.corr` return starcal's 0-based pixels.
@@ -31,6 +42,7 @@ import re
 import resource
 import shutil
 import signal
+import socket
 import subprocess
 import tempfile
 import time
@@ -60,6 +72,10 @@ CACHE_FORMAT = 2
 FIELD = "field"
 #: solve-field outputs kept in the cache (``.new``, plots and the temporary FITS are not).
 OUTPUTS = (".axy", ".corr", ".rdls", ".wcs", ".solved", ".match", "-indx.xyls", ".xyls")
+
+#: A temporary folder without an ``owner`` file is left for this long (s) before a later run
+#: removes it (another host's run may still be solving into a shared cache).
+STALE_TEMP_S = 86400.0
 
 Array = NDArray[np.float64]
 
@@ -247,7 +263,8 @@ def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
     Raises
     ------
     InputError
-        The cache folder cannot be written.
+        The image is not in the cache (or its entry is damaged) and the cache folder cannot be
+        written.
     """
     name = image_stem(image.path)
     opts = f"{solver.version}|{scale_deg[0]:.6g}|{scale_deg[1]:.6g}|{cpulimit_s:g}"
@@ -259,21 +276,18 @@ def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
                                                               x0:x0 + crop_px])
     cache = Path(cache_dir)
     entry = cache / cache_key(image.path, opts)  # the bytes and options: a renamed copy hits
-    record = entry / "solve.json"
-    if record.is_file():
-        try:
-            r = json.loads(record.read_text(encoding="utf-8"))
-            s = Solve(name, image.path, bool(r["solved"]), str(r["reason"]), str(entry),
-                      float(r["wall_s"]), float(r["cpu_s"]), True)
-            if not s.solved or all(s.file(x).is_file() for x in (".corr", ".xyls")):
-                return s
-        except (OSError, ValueError, KeyError):
-            pass  # a damaged entry is solved again
+    cached = read_entry(entry, name, image.path)
+    if cached is not None:
+        return cached
     try:
         cache.mkdir(parents=True, exist_ok=True)
+        sweep_cache(cache)
         work = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=cache))
+        (work / "owner").write_text(f"{socket.gethostname()} {os.getpid()}\n", encoding="utf-8")
     except OSError as e:
-        raise InputError(f"--cache {cache}: cannot write there ({e.strerror or e})") from None
+        raise InputError(f"--cache {cache}: cannot write there ({e.strerror or e}), and image "
+                         f"{image.path} is not in it (not solved with these options before): "
+                         "give a writable --cache, or one that holds every image") from None
     try:
         fits_path = write_solver_fits(image, work / f"{FIELD}-input.fits")
         cmd = solve_field_command(solver, str(fits_path), str(work), FIELD, scale_deg, cpulimit_s)
@@ -286,19 +300,114 @@ def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
         for f in work.iterdir():  # keep the outputs, not solve-field's leftovers
             if not any(f.name == FIELD + s for s in OUTPUTS):
                 _remove(f)
+        files = {f.name: [f.stat().st_size, file_sha256(f).hexdigest()]
+                 for f in sorted(work.iterdir())}
         (work / "solve.json").write_text(json.dumps(
             {"solved": solved, "reason": reason, "wall_s": wall, "cpu_s": cpu, "command": cmd,
-             "image": image.path}, indent=1), encoding="utf-8")
+             "image": image.path, "files": files}, indent=1), encoding="utf-8")
         try:
             if entry.exists():
                 shutil.rmtree(entry, ignore_errors=True)
             os.replace(work, entry)
         except OSError:  # another run put it there first: use ours for this run
+            (work / "owner").write_text(f"{socket.gethostname()} {os.getpid()}\n",
+                                        encoding="utf-8")
             entry = work
         return Solve(name, image.path, solved, reason, str(entry), wall, cpu, False)
     finally:
         if work.exists() and work != entry and not (work / "solve.json").is_file():
             shutil.rmtree(work, ignore_errors=True)
+
+
+def read_entry(entry: str | os.PathLike, name: str, image_path: str) -> Solve | None:
+    """A cache entry's :class:`Solve` where the entry is whole, else None (to be solved again).
+
+    Whole: its ``solve.json`` reads, and every file it records has the recorded size and
+    SHA-256 (an entry written before that record: a solved one's ``.corr`` and ``.xyls`` can be
+    read as FITS tables).
+    """
+    entry = Path(entry)
+    try:
+        r = json.loads((entry / "solve.json").read_text(encoding="utf-8"))
+        s = Solve(name, image_path, bool(r["solved"]), str(r["reason"]), str(entry),
+                  float(r["wall_s"]), float(r["cpu_s"]), True)
+        files = r.get("files")
+        if files is not None:
+            for fname, (size, digest) in dict(files).items():
+                f = entry / fname
+                if f.stat().st_size != int(size) or file_sha256(f).hexdigest() != digest:
+                    return None
+            if s.solved and not all(FIELD + x in files for x in (".corr", ".xyls")):
+                return None
+        elif s.solved and not _tables_read(s.file(".corr"), s.file(".xyls")):
+            return None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None  # missing, unreadable or damaged: solved again
+    return s
+
+
+def _tables_read(*paths: Path) -> bool:
+    # Whether each file is a FITS file with a binary table (its data read to the end).
+    import warnings
+
+    from astropy.io import fits
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # astropy's VerifyWarning of a truncated file
+            for p in paths:
+                with fits.open(p, memmap=False) as h:
+                    if len(h) < 2 or h[1].data is None:
+                        return False
+                    np.asarray(h[1].data)
+    except Exception:  # any reader error is a damaged file
+        return False
+    return True
+
+
+def sweep_cache(cache: str | os.PathLike) -> list[Path]:
+    """Remove the temporary folders (``.*``) that no running solve owns: their ``owner``
+    process is gone on this host, or (without an ``owner`` file) they are older than
+    :data:`STALE_TEMP_S`.  Returns the folders removed; a folder it cannot remove stays."""
+    gone = []
+    host = socket.gethostname()
+    try:
+        candidates = [p for p in Path(cache).iterdir() if p.name.startswith(".") and p.is_dir()]
+    except OSError:
+        return gone
+    for p in candidates:
+        try:
+            owner = (p / "owner").read_text(encoding="utf-8").split()
+            stale = len(owner) == 2 and owner[0] == host and not _alive(int(owner[1]))
+        except FileNotFoundError:
+            try:
+                stale = time.time() - p.stat().st_mtime > STALE_TEMP_S
+            except OSError:
+                continue
+        except (OSError, ValueError):
+            continue
+        if stale:
+            shutil.rmtree(p, ignore_errors=True)
+            if not p.exists():
+                gone.append(p)
+    return gone
+
+
+def _alive(pid: int) -> bool:
+    # Whether process ``pid`` runs on this host (a zombie counts as gone).
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # another user's
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        return state != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def _remove(p: Path) -> None:
@@ -379,7 +488,8 @@ def read_source_list(path: str | os.PathLike) -> tuple[Array, Array, Array]:
 def query_catalogue(solver: Solver, ra_deg: float, dec_deg: float, radius_deg: float,
                     out_path: str | os.PathLike, timeout_s: float = 30.0
                     ) -> tuple[Array, Array, Array]:
-    """Catalogue stars within ``radius_deg`` of (RA, Dec) from the densest index (``query-starkd``).
+    """Catalogue stars within ``radius_deg`` of (RA, Dec) from the densest index (``query-starkd``),
+    its table kept at ``out_path`` (in a temporary folder where that folder cannot be written).
 
     Returns
     -------
@@ -394,8 +504,13 @@ def query_catalogue(solver: Solver, ra_deg: float, dec_deg: float, radius_deg: f
     from astropy.io import fits
 
     index = solver.densest_index()
-    # Written beside its final name and renamed: an interrupted query leaves no half table.
     out_path = Path(out_path)
+    if not os.access(out_path.parent, os.W_OK | os.X_OK):
+        # A read-only cache that holds every entry: the table goes to a temporary folder.
+        with tempfile.TemporaryDirectory(prefix="starcal-catalogue-") as tmp:
+            return query_catalogue(solver, ra_deg, dec_deg, radius_deg,
+                                   Path(tmp) / out_path.name, timeout_s)
+    # Written beside its final name and renamed: an interrupted query leaves no half table.
     part = out_path.with_name(out_path.name + ".partial")
     cmd = [solver.query_starkd, "-o", str(part), "-r", f"{ra_deg:.8f}", "-d",
            f"{dec_deg:.8f}", "-R", f"{radius_deg:.6f}", "-t", "MAG_VT", index]
@@ -415,6 +530,7 @@ def query_catalogue(solver: Solver, ra_deg: float, dec_deg: float, radius_deg: f
     return ra, dec, mag
 
 
-__all__ = ["CPULIMIT_S", "INSTALL_HINT", "PACKAGES", "Solve", "Solver", "TIMEOUT_S",
-           "file_sha256", "find_solver", "query_catalogue", "read_source_list", "scale_hint",
-           "solve_field_command", "solve_image"]
+__all__ = ["CPULIMIT_S", "INSTALL_HINT", "PACKAGES", "STALE_TEMP_S", "Solve", "Solver",
+           "TIMEOUT_S", "file_sha256", "find_solver", "query_catalogue", "read_entry",
+           "read_source_list", "scale_hint", "solve_field_command", "solve_image",
+           "sweep_cache"]
