@@ -468,3 +468,42 @@ def test_a_read_only_cache_is_not_refused_before_its_entries_are_looked_at(tmp_p
         AssertionError("reached the solver")))
     with pytest.raises(AssertionError, match="reached the solver"):
         _cli(["calibrate-sky", "--images", *_two_images(tmp_path), "--cache", cache])
+
+
+def test_stars_lost_to_saturation_are_said_with_the_fix(tmp_path, monkeypatch):
+    """Issue 21, item 8: a stretched 8-bit image said "only 0 of its 11 matched stars measured"
+    where every star was saturated; the note now says how many were saturated (at what level)
+    and what keeps them.  solve-field is stood in for by .corr files of the stars drawn."""
+    from astropy.io import fits
+    from PIL import Image as PILImage
+
+    import starcal.imaging.platesolve as PS
+
+    yy, xx = np.mgrid[0:120, 0:160].astype(float)
+    xs, ys = [30.2, 80.6, 130.1, 50.4, 110.7], [30.3, 90.2, 40.8, 70.5, 60.1]
+    paths = []
+    for k in range(2):
+        a = np.full(xx.shape, 20.0) + k
+        for x, y in zip(xs, ys):
+            a += 2000 * np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 0.8 ** 2))
+        p = tmp_path / f"s{k}.png"
+        PILImage.fromarray(np.clip(a, 0, 255).astype(np.uint8)).save(p)  # stretched: clipped
+        paths.append(p)
+
+    def solve(solver, image, cache_dir, **k):
+        folder = Path(cache_dir) / PS.image_stem(image.path)
+        folder.mkdir(parents=True, exist_ok=True)
+        cols = [fits.Column(name=n, format="D", array=np.asarray(v, float)) for n, v in (
+            ("field_x", np.add(xs, 1)), ("field_y", np.add(ys, 1)),
+            ("index_ra", 10 + np.arange(5) * 0.1), ("index_dec", 20 + np.arange(5) * 0.1))]
+        fits.BinTableHDU.from_columns(cols).writeto(folder / "field.corr")
+        return PS.Solve(PS.image_stem(image.path), image.path, True, "solved", str(folder),
+                        0.1, 0.1, False)
+
+    monkeypatch.setattr(PS, "find_solver", lambda: PS.Solver("sf", "qs", ("i.fits",), "0"))
+    monkeypatch.setattr(PS, "solve_image", solve)
+    code, _, err = _cli(["calibrate-sky", "--images", *paths, "--cache", tmp_path / "cache"])
+    assert code == 2 and len(_error_lines(err)) == 1, err
+    assert ("s0: only 0 of its 5 matched stars measured (at least 4 needed): 5 have saturated "
+            "pixels (at or above 255, the uint8 maximum), which method gaussian refuses") in err
+    assert "--centroids solver" in err and "shorter exposure" in err

@@ -205,3 +205,16 @@ def test_temporary_folders_of_dead_runs_are_swept(fake_solver, monkeypatch):
     PS.solve_image(PS.find_solver(), _image(fake_solver / "g.tiff"), cache, scale_deg=(10, 13))
     left = sorted(q.name for q in cache.iterdir() if q.name.startswith("."))
     assert left == [".b-alive", ".c-elsewhere", ".e-new"]
+
+
+def test_a_blank_frame_is_named_not_solved(fake_solver, monkeypatch):
+    """Issue 21, item 8: an all-black image got "no astrometric solution (too few stars, or a
+    wrong --fov-deg)", which sends one to the wrong option."""
+    monkeypatch.setenv("FAKE_MODE", "nosolve")
+    im = _image(fake_solver / "black.fits")
+    im = Image(np.zeros((32, 32)), np.zeros((32, 32), bool), 65535.0, 16, 1, im.path)
+    solver = PS.find_solver()
+    n = _runs(fake_solver)
+    s = PS.solve_image(solver, im, fake_solver / "cache", scale_deg=(10, 13))
+    assert not s.solved and _runs(fake_solver) == n
+    assert s.reason.startswith("every pixel is 0: a blank frame") and "fov" not in s.reason

@@ -453,12 +453,13 @@ def matches_from_images(inputs: Sequence[str | os.PathLike], *, fov_deg: float |
         centroids = choice.chosen
     stars: dict[int, _Stars] = {}
     for k in solved:
-        stars[k] = _measure_corr(images[k], corr[k], centroids)
+        stars[k], measured = _measure_corr(images[k], corr[k], centroids)
         records[k].measured = len(stars[k])
         if len(stars[k]) < MIN_STARS_PER_IMAGE:
             records[k].used = False
             records[k].note = (f"only {len(stars[k])} of its {records[k].corr_stars} matched "
-                               f"stars measured (at least {MIN_STARS_PER_IMAGE} needed)")
+                               f"stars measured (at least {MIN_STARS_PER_IMAGE} needed)"
+                               + unmeasured_causes(images[k], measured, centroids))
     used = [k for k in solved if records[k].used]
     if len(used) < (1 if one_ok else 2):
         listing = "; ".join(f"{r.name}: {r.note}" for r in records if not r.used)
@@ -548,12 +549,37 @@ def _corr_stars(rec: ImageRecord) -> tuple[Array, Array, Array, Array]:
             np.degrees(t["dec"][keep]))
 
 
-def _measure_corr(image: Image, corr, method: str) -> _Stars:
+def _measure_corr(image: Image, corr, method: str) -> tuple[_Stars, C.Centroids]:
     x, y, ra, dec = corr
     c = C.measure(method, image, x, y)
     ok = c.ok
     return _Stars(c.x[ok], c.y[ok], c.sigma[ok], ra[ok], dec[ok], np.full(int(ok.sum()), np.nan),
-                  np.zeros(int(ok.sum()), dtype=np.int64))
+                  np.zeros(int(ok.sum()), dtype=np.int64)), c
+
+
+def unmeasured_causes(image: Image, c: C.Centroids, method: str) -> str:
+    """Why the stars of ``c`` that are not ``ok`` were not measured, as a clause for the
+    image's note (``": 11 have saturated pixels ..."``), with what would keep them; ``""``
+    where all were measured."""
+    lost = ~c.ok
+    if not lost.any():
+        return ""
+    sat = lost & (c.n_saturated > 0)
+    parts = []
+    if sat.any():
+        source = f", {image.saturation_source}" if image.saturation_source else ""
+        parts.append(f"{int(sat.sum())} have saturated pixels (at or above "
+                     f"{image.saturation:g}{source}), which method {method} refuses")
+    other = int((lost & ~sat).sum())
+    if other:
+        parts.append(f"{other} could not be fitted (too near the edge, too faint, or the fit "
+                     f"moved more than {C.MAX_SHIFT_PX:g} px)")
+    fix = ""
+    if sat.sum() * 2 >= lost.sum():
+        fix = ("; a shorter exposure, or the camera's own frame rather than a stretched "
+               "copy, keeps the stars below saturation, or --centroids solver takes "
+               "solve-field's centroids, saturated or not")
+    return ": " + "; ".join(parts) + fix
 
 
 def _matches(stars: dict[int, _Stars], used: list[int], names: list[str],

@@ -267,6 +267,9 @@ def solve_image(solver: Solver, image: Image, cache_dir: str | os.PathLike, *,
         written.
     """
     name = image_stem(image.path)
+    blank = blank_reason(image)
+    if blank:  # nothing solve-field could find: said as it is, not as a wrong --fov-deg
+        return Solve(name, image.path, False, blank, "", 0.0, 0.0, False)
     opts = f"{solver.version}|{scale_deg[0]:.6g}|{scale_deg[1]:.6g}|{cpulimit_s:g}"
     if crop_px is not None:
         x0, y0 = crop_origin(image.resolution, crop_px)
@@ -410,6 +413,17 @@ def _alive(pid: int) -> bool:
         return True
 
 
+def blank_reason(image: Image) -> str:
+    """Why ``image`` holds nothing to solve, or ``""``: every finite pixel has one value (an
+    all-black frame: a lens cap, a closed shutter, an exposure that failed; or one saturated
+    white)."""
+    d = image.data[np.isfinite(image.data)]
+    if d.size and d.min() == d.max():
+        return (f"every pixel is {float(d[0]):g}: a blank frame (a lens cap, a closed shutter "
+                "or a failed exposure); nothing to solve, leave it out")
+    return ""
+
+
 def _remove(p: Path) -> None:
     if p.is_dir():
         shutil.rmtree(p, ignore_errors=True)
@@ -531,6 +545,6 @@ def query_catalogue(solver: Solver, ra_deg: float, dec_deg: float, radius_deg: f
 
 
 __all__ = ["CPULIMIT_S", "INSTALL_HINT", "PACKAGES", "STALE_TEMP_S", "Solve", "Solver",
-           "TIMEOUT_S", "file_sha256", "find_solver", "query_catalogue", "read_entry",
+           "TIMEOUT_S", "blank_reason", "file_sha256", "find_solver", "query_catalogue", "read_entry",
            "read_source_list", "scale_hint", "solve_field_command", "solve_image",
            "sweep_cache"]
