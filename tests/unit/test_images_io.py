@@ -374,3 +374,19 @@ def test_a_macos_resource_fork_is_named_as_one(tmp_path):
     with pytest.raises(InputError, match=r"\._IMG.tiff: a macOS resource fork .* beside "
                        r"IMG.tiff\), not an image; leave it out"):
         read_image(p)
+
+
+def test_a_fits_year_outside_the_span_of_utc_is_refused(tmp_path, recwarn):
+    """Issue 21, item 8: DATE-OBS in year 3015 (or 1015) passed with ERFA's "dubious year"
+    warnings; now one InputError naming the file, the keyword and the year."""
+    from astropy.io import fits
+
+    for year, words in ((3015, "far past the bundled leap-second table"),
+                        (1015, "before 1960, when UTC began")):
+        h = fits.Header()
+        h["DATE-OBS"] = f"{year}-11-08T05:14:54"
+        fits.PrimaryHDU(np.zeros((32, 32), np.float32), h).writeto(tmp_path / f"{year}.fits")
+        with pytest.raises(InputError, match=f"{year}.fits: DATE-OBS .*the year {year} is "
+                           f"{words}"):
+            read_image(tmp_path / f"{year}.fits")
+    assert not [w for w in recwarn if "dubious" in str(w.message)]

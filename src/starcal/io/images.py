@@ -65,6 +65,7 @@ import datetime as _dt
 import math
 import os
 import re
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -247,12 +248,15 @@ def read_image(path: str | os.PathLike, utc_offset_h: float | None = None) -> Im
                          "a star field")
     if not np.isfinite(lum).any():
         raise InputError(f"{p}: no pixel has a finite value")
-    if header is not None:
-        time_utc, note = fits_time(header, str(p), utc_offset_h)
-    else:
-        tags, problem = _exif(p)
-        time_utc, note = exif_time(tags, str(p), utc_offset_h)
-        note = note or problem
+    with warnings.catch_warnings():
+        # ERFA's "dubious year" (1000, 3000) on the way to the check that names it.
+        warnings.filterwarnings("ignore", message=".*dubious year")
+        if header is not None:
+            time_utc, note = fits_time(header, str(p), utc_offset_h)
+        else:
+            tags, problem = _exif(p)
+            time_utc, note = exif_time(tags, str(p), utc_offset_h)
+            note = note or problem
     return Image(lum, sat_mask, sat, _bits(np.asarray(a)), channels, str(p), time_utc, note,
                  source)
 
@@ -546,6 +550,10 @@ def _isot(t, where: str, key: str) -> str:
     # bundled IERS table only, no downloads, for UT1).
     from astropy.utils import iers
 
+    from ..sky.data import check_utc_year
+
+    # Before converting: ERFA warns of a "dubious year" on the way (1000, 3000: a slip).
+    check_utc_year(int(math.floor(float(t.jyear))), where, f"{key} ({t.isot[:10]})")
     try:
         with iers.conf.set_temp("auto_download", False):
             u = t.utc

@@ -6,7 +6,10 @@ CSV, header required, ``#`` lines are comments, one row per matched star::
 
 ``image`` names the image (any text without commas); ``x_px`` is the column and ``y_px`` the row,
 (0, 0) the centre of the top-left pixel; ``ra_deg``, ``dec_deg`` the catalogue position (J2000);
-``sigma_px`` the centroid's standard deviation per axis (it weights the fit by 1/σ).  Where the
+``sigma_px`` the centroid's standard deviation per axis (it weights the fit by 1/σ; a σ more
+than :data:`SIGMA_SPREAD_MAX` times below the median of the file's, whose weight alone would
+outweigh a million typical stars, is refused naming its line: a unit slip or a placeholder, it
+made every model "NOT CONVERGED" without a word on the cause).  Where the
 file gives ``width_px`` and ``height_px`` (both or neither), every image must have the same size.
 ``time_utc`` is the image's time, ISO 8601 in UTC (``2019-07-29T20:47:26``, ``...26.25Z``; an
 explicit offset such as ``+02:00`` is converted to UTC), the same on every row of an image
@@ -28,6 +31,8 @@ from .table import parse_number, read_table, read_text_file
 
 REQUIRED = ("image", "x_px", "y_px", "ra_deg", "dec_deg")
 OPTIONAL = ("mag", "sigma_px", "width_px", "height_px", "time_utc")
+#: A ``sigma_px`` this many times below the median of the file's is refused (module docstring).
+SIGMA_SPREAD_MAX = 1000.0
 #: Columns that are text, not numbers.
 TEXT_COLUMNS = ("image", "time_utc")
 
@@ -41,7 +46,8 @@ def read_matches_csv(path: str | os.PathLike) -> SkyMatches:
     ------
     InputError
         Unreadable file; missing, misspelt or repeated columns; rows of the wrong length;
-        empty image names; non-numeric or non-finite cells; RA outside [0, 360] deg or Dec
+        empty image names; non-numeric or non-finite cells; a ``sigma_px`` more than
+        :data:`SIGMA_SPREAD_MAX` times below the median; RA outside [0, 360] deg or Dec
         outside [−90, 90] deg; images of different sizes; the same star or centroid twice in
         one image.
     """
@@ -62,6 +68,8 @@ def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
     if values is None or "" in names:
         # Something is wrong: row by row, so that the first bad line of the file is named.
         values = _columns_by_row(records, cols, numeric, source)
+    if "sigma_px" in values:
+        _check_sigma_spread(values["sigma_px"], lines, source)
     resolution = _common_size(values, lines, image, list(names), source)
     times = (_image_times([r[2][cols["time_utc"]] for r in records], lines, image, list(names),
                           source) if "time_utc" in cols else None)
@@ -109,6 +117,21 @@ def _columns_by_row(records, cols, numeric, source) -> dict[str, Array]:
             raise InputError(f"{source}, line {lineno}: sigma_px must be > 0, got "
                              f"{cells[cols['sigma_px']]}")
     return values
+
+
+def _check_sigma_spread(sigma: Array, lines, source: str) -> None:
+    # One star's σ far below the others' gives it a weight that decides the fit alone.
+    med = float(np.median(sigma))
+    low = np.flatnonzero(sigma * SIGMA_SPREAD_MAX < med)
+    if low.size:
+        i = int(low[np.argmin(sigma[low])])
+        share = float(sigma[i] ** -2 / np.sum(sigma ** -2.0))
+        more = f" (and {low.size - 1} more such rows)" if low.size > 1 else ""
+        raise InputError(f"{source}, line {lines[i]}: sigma_px {sigma[i]:g} is "
+                         f"{med / sigma[i]:.3g} times below the median {med:g} of the file's"
+                         f"{more}: its weight 1/σ² would be {100 * share:.4g} % of the whole "
+                         "fit's, so this one star would decide the calibration; give its real "
+                         "σ (in px, as the others'), or remove the row")
 
 
 def _image_times(cells: list[str], lines, image, names: list[str], source: str

@@ -8,6 +8,7 @@ The files they come in are read by :mod:`starcal.io.matches_csv` (the matches CS
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import math
 import re
 from dataclasses import dataclass, field, replace
@@ -26,6 +27,46 @@ DUPLICATE_SKY_DEG = 1e-5
 DUPLICATE_PIXEL_PX = 1e-3
 
 Array = NDArray[np.float64]
+
+
+#: UTC as astropy and ERFA know it begins here (no leap-second or IERS data before).
+UTC_FIRST_YEAR = 1960
+#: A time more than this many years past the bundled leap-second table's expiry is refused:
+#: a slip of the year rather than an observation (within it, the IERS warning stands).
+YEARS_PAST_TABLE = 10
+
+
+@functools.lru_cache(maxsize=1)
+def leap_table_expiry() -> _dt.date:
+    """The expiry date of the leap-second table astropy bundles (no downloads)."""
+    try:
+        from astropy.utils import iers
+
+        return _dt.date.fromisoformat(str(iers.LeapSeconds.from_iers_leap_seconds().expires)[:10])
+    except Exception:  # pragma: no cover - an astropy without the bundled table
+        return _dt.date(2027, 6, 28)
+
+
+def check_utc_year(year: int, where: str, what: str) -> None:
+    """Refuse a UTC time outside the span UTC is known for: before :data:`UTC_FIRST_YEAR`, or
+    more than :data:`YEARS_PAST_TABLE` years past the leap-second table's expiry.
+
+    Raises
+    ------
+    InputError
+        Naming ``where`` and ``what`` (the cell or keyword) and the year.
+    """
+    if year < UTC_FIRST_YEAR:
+        raise InputError(f"{where}: {what}: the year {year} is before {UTC_FIRST_YEAR}, when "
+                         "UTC began (no leap-second or Earth-orientation data before); a slip "
+                         "of the year? give the exposure's time in UTC")
+    expiry = leap_table_expiry()
+    last = expiry.year + YEARS_PAST_TABLE
+    if year > last:
+        raise InputError(f"{where}: {what}: the year {year} is far past the bundled "
+                         f"leap-second table (it runs to {expiry.isoformat()}; times up to "
+                         f"{last} are taken, with a warning where past the IERS table); a slip "
+                         "of the year? give the exposure's time in UTC")
 
 
 #: An ISO 8601 date and time: date, T or a space, hh:mm[:ss[.fff]], optional zone.
@@ -48,7 +89,8 @@ def parse_time_utc(cell: str, where: str) -> str:
     Raises
     ------
     InputError
-        Not that form, or not a real date and time (month 13, 24:00, a leap second).
+        Not that form, or not a real date and time (month 13, 24:00, a leap second); a year
+        outside the span UTC is known for (:func:`check_utc_year`: year 1000 or 3000).
     """
     m = _ISO_TIME.fullmatch(cell.strip())
     if m is None:
@@ -72,6 +114,7 @@ def parse_time_utc(cell: str, where: str) -> str:
         if off >= _dt.timedelta(hours=24):
             raise InputError(f"{where}: time_utc {cell!r} has an offset of 24 h or more")
         t = t - sign * off
+    check_utc_year(t.year, where, f"time_utc {cell!r}")
     return t.strftime("%Y-%m-%dT%H:%M:%S.%f")
 
 
