@@ -158,3 +158,29 @@ def test_the_public_api_resolves():
     assert importlib.import_module("starcal").calibrate is starcal.lab.fit.calibrate
     with pytest.raises(AttributeError):
         starcal.no_such_name
+
+
+def test_woa_lm_accepted_but_the_diagnosis_failed_is_said_without_contradiction():
+    """Issue 21, item 8: "global optimum accepted (whiteness 1.513 >= 0.5 (residuals look like
+    noise)); but the residuals are systematic, not noise (whiteness 0.01 < 0.5)" in one
+    sentence.  Three gross outliers (300 px) carry woa-lm's whiteness over every point; the
+    distortion left out makes the rest systematic.  The message now says which test passed on
+    what and which failed on what."""
+    import dataclasses
+
+    import starcal
+
+    d = starcal.simulate("paper", noise_px=0.04, seed=1).data
+    x = d.x.copy()
+    x[[5, 60, 120]] += 300.0
+    r = starcal.calibrate(dataclasses.replace(d, x=x), method="woa-lm", seed=0,
+                          free=["f", "u0", "v0", "phi1", "phi2", "phi3", "alpha", "beta"])
+    assert not r.success and r.status == 7
+    assert "; global optimum accepted (" not in r.message
+    k = int(r.flagged.sum())
+    assert k >= 3
+    assert (f"woa-lm's own hand-off test accepted it as the global optimum (whiteness "
+            in r.message)
+    assert f"over all {len(r.flagged)} points, the {k} flagged as outliers included" in r.message
+    assert (f"but the diagnosis over the {len(r.flagged) - k} points not flagged fails: the "
+            "residuals are systematic") in r.message

@@ -140,8 +140,34 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
     failed = result.success
     return dataclasses.replace(
         result, diagnosis=diag, success=False, status=7 if failed else result.status,
-        message=(f"{result.message}; but {diag.causes[0]}" if failed else result.message),
+        message=(_but(result, diag.causes[0]) if failed else result.message),
         warnings=warnings)
+
+
+#: How woa-lm's message says its own test accepted the answer (solvers/hybrid.py).
+_ACCEPTED = "; global optimum accepted ("
+
+
+def _but(result, cause: str) -> str:
+    """The message of a converged fit that failed the diagnosis: the solver's, then the cause.
+
+    Where woa-lm's hand-off test had accepted the answer, the two verdicts are said as one
+    that does not contradict itself: which test passed on what, and which failed on what.  Its
+    test reads every point's residual (isolated large residuals, the outliers, look like noise
+    to the whiteness test: each is unlike its neighbour) where the diagnosis reads only the
+    points not flagged.
+    """
+    head, sep, why = result.message.partition(_ACCEPTED)
+    if not sep:
+        return f"{result.message}; but {cause}"
+    why = (why[:-1] if why.endswith(")") else why).replace(" (residuals look like noise)", "")
+    n = len(result.flagged)
+    k = int(np.count_nonzero(result.flagged))
+    over = (f"over all {n} points, the {k} flagged as outliers included (an isolated large "
+            "residual is unlike its neighbours, so it reads as noise there)" if k else
+            f"over all {n} points")
+    return (f"{head}; woa-lm's own hand-off test accepted it as the global optimum ({why}, "
+            f"{over}), but the diagnosis over the {n - k} points not flagged fails: {cause}")
 
 
 def _loose(opts) -> bool:
