@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from starcal.errors import InputError
-from starcal.io.matches_csv import SIGMA_SPREAD_MAX, parse_matches_csv
+from starcal.io.matches_csv import parse_matches_csv
 
 
 def _csv(sigmas=None, time="2019-07-29T20:47:26") -> str:
@@ -33,7 +33,7 @@ def test_one_absurdly_small_sigma_is_refused_naming_its_line():
     # A real spread of σ (faint and bright stars, 100 times apart) is read as it is.
     sig = [0.01, 1.0] * 6
     assert parse_matches_csv(_csv(sig), "m.csv").sigma.min() == 0.01
-    sig = [0.1] * 11 + [0.1 / SIGMA_SPREAD_MAX]  # at the bound: taken
+    sig = [0.1] * 11 + [0.1 / 1000.0]  # at the bound: taken
     assert len(parse_matches_csv(_csv(sig), "m.csv")) == 12
 
 
