@@ -326,8 +326,10 @@ def test_sighup_while_solving_leaves_no_temporary_folder(tmp_path):
     for name in ("solve-field", "query-starkd"):
         (bin_dir / name).write_text(HANGING_SOLVER)
         (bin_dir / name).chmod(0o755)
-    for k in range(2):
-        tifffile.imwrite(tmp_path / f"im{k}.tiff", np.full((48, 64), 1000 + k, np.uint16))
+    rng = np.random.default_rng(0)
+    for k in range(2):  # not blank (a blank frame is not solved), not the same pixels
+        tifffile.imwrite(tmp_path / f"im{k}.tiff",
+                         rng.integers(1000, 1100, (48, 64)).astype(np.uint16))
     env = dict(os.environ, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
                FAKE_PID=str(tmp_path / "pid"))
     env.pop("STARCAL_TEST_PAUSE", None)
@@ -339,9 +341,12 @@ def test_sighup_while_solving_leaves_no_temporary_folder(tmp_path):
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env,
                             start_new_session=True, cwd=tmp_path)
     deadline = time.monotonic() + 60
-    while not (tmp_path / "pid").exists() and time.monotonic() < deadline:
+    while (not (tmp_path / "pid").exists() and proc.poll() is None
+           and time.monotonic() < deadline):
         time.sleep(0.05)
-    assert (tmp_path / "pid").exists(), "the fake solve-field never started"
+    if not (tmp_path / "pid").exists():
+        proc.kill()
+        pytest.fail(f"the fake solve-field never started: {proc.communicate()[1].decode()}")
     assert [p for p in cache.iterdir() if p.name.startswith(".")]  # solving in its folder
     proc.send_signal(signal.SIGHUP)
     _, err = proc.communicate(timeout=30)
