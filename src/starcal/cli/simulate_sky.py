@@ -98,6 +98,21 @@ def _alt_range(text: str) -> tuple[float, float]:
     return lo, hi
 
 
+def given_truth(args, model) -> dict[str, float]:
+    """The true parameters given as options, refused where ``model`` has no such parameter,
+    and a wide-field model's need of --fov-deg (or --f)."""
+    given = {k: getattr(args, k) for m in CAMERA_MODELS.values() for k in m.names
+             if getattr(args, k, None) is not None}
+    wrong = [k for k in given if k not in model.names]
+    if wrong:
+        raise InputError(f"--{wrong[0]} is not a parameter of the {model.name} camera model "
+                         f"({', '.join(model.names)})")
+    if (model.max_field_rad > CAMERA_MODELS["brown"].max_field_rad and args.fov_deg is None
+            and "f" not in given):
+        raise InputError(f"--camera-model {model.name} needs --fov-deg (or --f)")
+    return given
+
+
 def _run_sessions(args) -> int:
     # --temperatures: one matches file per night in the folder -o (catalogue places).
     import math
@@ -113,15 +128,7 @@ def _run_sessions(args) -> int:
     if is_stdout(args.output):
         raise InputError("-o -: --temperatures writes one file per night; name a folder")
     model = CAMERA_MODELS[args.camera_model]
-    given = {k: getattr(args, k) for m in CAMERA_MODELS.values() for k in m.names
-             if getattr(args, k, None) is not None}
-    wrong = [k for k in given if k not in model.names]
-    if wrong:
-        raise InputError(f"--{wrong[0]} is not a parameter of the {model.name} camera model "
-                         f"({', '.join(model.names)})")
-    if (model.max_field_rad > CAMERA_MODELS["brown"].max_field_rad and args.fov_deg is None
-            and "f" not in given):
-        raise InputError(f"--camera-model {model.name} needs --fov-deg (or --f)")
+    given = given_truth(args, model)
     resolution = parse_resolution(args.resolution)
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))
@@ -191,15 +198,7 @@ def run(args) -> int:
     seed = (args.seed if args.seed is not None
             else int(np.random.SeedSequence().generate_state(1)[0]))
     model = CAMERA_MODELS[args.camera_model]
-    given = {k: getattr(args, k) for m in CAMERA_MODELS.values() for k in m.names
-             if getattr(args, k, None) is not None}
-    wrong = [k for k in given if k not in model.names]
-    if wrong:
-        raise InputError(f"--{wrong[0]} is not a parameter of the {model.name} camera model "
-                         f"({', '.join(model.names)})")
-    if (model.max_field_rad > CAMERA_MODELS["brown"].max_field_rad and args.fov_deg is None
-            and "f" not in given):
-        raise InputError(f"--camera-model {model.name} needs --fov-deg (or --f)")
+    given = given_truth(args, model)
     truth = given
     sim = simulate_sky(args.images, args.stars, args.noise, resolution=resolution, truth=truth,
                        seed=seed, mismatch_fraction=args.mismatch_fraction, times_utc=times,
