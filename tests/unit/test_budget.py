@@ -230,9 +230,15 @@ def test_budget_command_writes_the_json_the_issue_describes(lab_files, tmp_path,
     data, calib = lab_files
     out = tmp_path / "budget.json"
     capsys.readouterr()
+    report = tmp_path / "budget.html"
     assert main(["budget", str(calib), "--data", str(data), "--pointings", "100",
-                 "-o", str(out)]) == 0
+                 "-o", str(out), "--report", str(report)]) == 0
     text = capsys.readouterr().out
+    html = report.read_text()
+    # The report: the classes per axis, their bar chart, the low-frequency field.
+    assert 'id="budget"' in html and 'id="budget-bars"' in html
+    assert 'id="fov-field"' in html and html.count("data:image/png;base64,") == 2
+    assert "thermo elastic" in html and "no thermal model" in html
     assert "Liebe (2002)" in text and "total at 3σ" in text and "S-curve" in text
     assert "s-curve-px 0.01" in data.read_text().splitlines()[0]
     b = json.loads(out.read_text())["budget"]

@@ -9,7 +9,8 @@ pixel spatial (the S-curve A sin(2 pi phi) fitted to the residuals against the s
 phase), bias (a lab calibration's mounting stderr), thermo-elastic (a thermal calibration over
 --temperature-range), their total in quadrature at 1σ and 3σ; the stars per pointing and the
 availability (the fraction of pointings with at least --min-stars stars).  A class that
-cannot be computed says why.  -o writes the JSON ({"budget": {...}}).  Exit code 2 for bad
+cannot be computed says why.  --report writes an HTML page with a bar chart of the
+classes and the low-frequency map; -o writes the JSON ({"budget": {...}}).  Exit code 2 for bad
 input, 3 for a calibration marked "converged": false (unless --force).
 """
 
@@ -70,6 +71,9 @@ def add_parser(sub) -> None:
                    "/usr/share/astrometry)")
     p.add_argument("-o", "--output", default=None, metavar="JSON",
                    help="write the budget as JSON (- for standard output)")
+    p.add_argument("--report", default=None, metavar="HTML",
+                   help="self-contained HTML report: the classes per axis, a bar chart of "
+                   "them, the stars per pointing, the S-curve and the low-frequency field")
     add_force_option(p, "use")
     p.set_defaults(run=run)
 
@@ -157,7 +161,7 @@ def run(args) -> int:
 
     inputs = {"CALIB.json": args.calibration, "--catalogue": args.catalogue}
     inputs.update({f"--data {d}": d for d in (args.data or [])})
-    check_outputs(inputs, {"-o": args.output}, stdout=("-o",))
+    check_outputs(inputs, {"-o": args.output, "--report": args.report}, stdout=("-o",))
     if args.bins is not None and min(args.bins) < 1:
         raise InputError(f"--bins {args.bins[0]},{args.bins[1]}: at least one bin each way")
     cal = Calibration.load(args.calibration)
@@ -179,4 +183,10 @@ def run(args) -> int:
                                                  allow_nan=False) + "\n", out)
             if not is_stdout(args.output):
                 print(f"wrote {args.output}")
+        if args.report:
+            from ..reports.budget import write_budget_report
+
+            write_budget_report(args.report, b, cal.sensor.resolution_px,
+                                source=str(args.calibration))
+            print(f"wrote {args.report}")
     return 0

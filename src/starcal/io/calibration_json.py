@@ -31,7 +31,9 @@ and catalogue RA/Dec); ``cross_validation`` (scheme, folds, held-out RMS); ``poi
 detector, :mod:`starcal.core.pointing`: ``x_px``, ``y_px``, ``absolute_arcsec`` and
 ``relative_arcsec``, rows following ``y_px``, and the ``alignment`` the relative map uses).
 A kind of problem adds its own blocks (its result's ``details``,
-:meth:`starcal.core.details.Details.json_entries`; this writer names no kind).  Night-sky files
+:meth:`starcal.core.details.Details.json_entries`; this writer names no kind).  ``correction`` is null (no
+correction surface beyond the camera model; an object naming its ``kind`` otherwise).
+Night-sky files
 (:class:`starcal.sky.details.SkyDetails`) also hold ``attitudes`` (one rotation per image, with the image's
 ``time_utc`` where the matches gave times), ``attitude_convention`` and, after a model
 selection, ``model_selection``.  A night-sky file's parameters are f, u0, v0, q1, q2, p1, p2 in
@@ -111,6 +113,8 @@ def fields_from_result(result, *, cv=None, selection=None, pointing=None) -> dic
     if result.noise_per_frame_px is not None:
         fit["noise_per_frame_px"] = result.noise_per_frame_px
     extra: dict[str, Any] = {
+        # No correction surface on top of the camera model yet (issue 19): null says so.
+        "correction": None,
         "units": dict(result.units),
         "correlation": {"names": list(result.free_names),
                         "matrix": jsonable(result.correlation)},
