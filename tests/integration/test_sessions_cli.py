@@ -171,6 +171,7 @@ def test_nights_of_one_camera_on_the_sky(tmp_path, capsys):
     assert abs(z) < 3, z
     html = (tmp_path / "r.html").read_text()
     assert 'id="sessions"' in html and 'id="images"' in html
+    assert 'id="thermal-curves"' in html  # each night alone beside the joint line
     held = [s["held_out_rms_px"] for s in d["sessions"]]
     assert all(0.1 < h < 0.16 for h in held), held  # σ √2 = 0.141 px: only attitudes fitted
     code, _, err = run_cli(["calibrate-sky", *files, "--resolution", "1024x768",

@@ -330,10 +330,25 @@ def calibrate_sky_sessions(sessions, resolution: tuple[int, int] | None = None, 
                                  method=method, seed=fit.seed, camera_model=models[0])
         n = np.cumsum([0] + [len(s.matches) for s in placed])
         held = np.array([np.sqrt(np.mean(e2[n[j]:n[j + 1]])) for j in range(len(placed))])
+    values = {}
+    if thermal:
+        # Each night alone, for the report's figure of each thermal intrinsic against T (a
+        # night its stars cannot calibrate alone only leaves its point off the figure).
+        solo = []
+        for s in placed:
+            try:
+                solo.append(fit_sky(s.matches, resolution, free, fov_deg=fov_deg, method=method,
+                                    seed=fit.seed, loss=loss, camera_model=models[0]))
+            except InputError:
+                solo.append(None)
+        nan = float("nan")
+        values = {n: (tuple(nan if r is None else float(r.params[n]) for r in solo),
+                      tuple(nan if r is None else float(r.stderr.get(n, nan)) for r in solo))
+                  for n in thermal}
     d = fit.details
     fit = dataclasses.replace(fit, details=dataclasses.replace(
         d, sessions=dataclasses.replace(d.sessions, declarations=declarations,
-                                        held_out_rms_px=held)))
+                                        held_out_rms_px=held, session_values=values)))
     return SkyOutcome(fit, None, None, matches=fit.data, apparent=placed[0].matches.apparent)
 
 
