@@ -17,6 +17,8 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	# with today's; where it cannot be had, that one test skips.
 	$(BIN)/python -m pip install --quiet --no-deps "cedar-solve>=0.5" \
 		|| echo "make: cedar-solve not installed; the tetra3 cross-check will be skipped"
+	# Compile the numba kernels now, not in the first calibration (about 9 s of it).
+	$(BIN)/python -m starcal.warmup
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -29,7 +29,7 @@ LAYERS = {
     "budget": 6.5,
     "calibration": 7,
     "calibration_diff": 8, "compare": 8, "imaging": 8, "experiments": 8,
-    "workflows": 9,
+    "workflows": 9, "warmup": 9,
     "plots": 10,
     "reports": 11,
     "cli": 12,
