@@ -291,3 +291,15 @@ def test_a_temperature_comment_with_a_unit_is_named(sessions, tmp_path, capsys):
     unit.write_text(files[0].read_text().replace("# temperature_c: -20", "# temperature_c: -20 C"))
     code, _, err = run_cli(["calibrate", unit, files[1], "--method", "lm"], capsys)
     assert code == 2 and "line 2: temperature_c '-20 C' is not a temperature" in err
+
+
+def test_an_export_at_a_temperature_says_which(sessions, tmp_path, capsys):
+    d, _ = sessions
+    out = tmp_path / "cv.json"
+    code, _, err = run_cli(["export", d / "cal.json", "--to", "opencv", "-o", out,
+                            "--temperature-c", "40"], capsys)
+    assert code == 0, err
+    e = json.loads(out.read_text())
+    assert e["temperature_c"] == 40.0
+    fx = Calibration.load(d / "cal.json").at(40.0).parameters["f"] / 0.0055
+    assert e["camera_matrix"][0][0] == pytest.approx(fx)

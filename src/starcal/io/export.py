@@ -834,6 +834,8 @@ def export_text(cal: "Calibration", target: str) -> tuple[str, str]:
     else:
         raise InputError(f"unknown export target {target!r}; expected one of "
                          f"{', '.join(TARGETS)}")
+    if cal.fit.get("temperature_c") is not None:  # a thermal calibration used at T
+        d["temperature_c"] = cal.fit["temperature_c"]
     return json.dumps(d, indent=2, allow_nan=False) + "\n", note
 
 
@@ -915,6 +917,8 @@ def _model_export(cal: "Calibration", target: str) -> tuple[str, str]:
                       f"{model.name} model", "source": cal.source}
         note = (f"OpenCV camera (exact): f {f:.6g}, cx {p['u0']:.6g}, cy {p['v0']:.6g} px; "
                 f"dist_coeffs [k1, k2, p1, p2, k3] = [{', '.join(f'{v:.6g}' for v in dist)}]")
+    if cal.fit.get("temperature_c") is not None:  # a thermal calibration used at T
+        d["temperature_c"] = cal.fit["temperature_c"]
     return json.dumps(d, indent=2, allow_nan=False) + "\n", note
 
 
