@@ -157,3 +157,45 @@ def test_sky_report_with_many_images_lists_the_worst(tmp_path):
     names = re.findall(r"<td[^>]*>(sim\d+)</td>", table)
     worst = np.argsort(-fit.details.image_rms_px, kind="stable")[:REPORT_WORST]
     assert names == [fit.details.image_names[k] for k in worst]
+
+
+def test_headline_rms_is_over_the_points_not_flagged(fitted, tmp_path):
+    # Issue 21.9: one 5 px centroid made the headline the all-points RMS (an intact fit
+    # looked bad).  The summary, the report and the JSON lead with the unflagged RMS, every
+    # point's beside it.
+    import json
+
+    from starcal.io.calibration_json import fields_from_result
+    from starcal.metrics import rms
+
+    res, data, cv = fitted
+    fl = np.asarray(res.flagged)
+    assert fl.sum() == 1
+    inliers = rms(np.asarray(res.residuals)[~fl])
+    assert inliers < res.rms_px / 2
+    assert res.rms_unflagged_px == pytest.approx(inliers)
+    head = f"RMS {inliers:.5f} px"
+    assert head in res.summary()
+    assert res.summary().index(head) < res.summary().index(f"{res.rms_px:.5f} px")
+    assert f"over the {res.n_points - 1} positions not flagged" in res.summary()
+    page = render_html(res, {"residuals": "", "distortion": ""}, title="t")
+    summary = page.split('id="summary"')[1].split("</p>")[0]
+    assert f"RMS <b>{inliers:.5f} px</b>" in summary and f"{res.rms_px:.5f} px" in summary
+    fit = json.loads(json.dumps(fields_from_result(res)["fit"], default=float))
+    assert fit["rms_unflagged_px"] == pytest.approx(inliers) and fit["n_flagged"] == 1
+    assert list(fit).index("rms_unflagged_px") < list(fit).index("rms_px")
+
+
+def test_plate_solving_passes_reconciled_with_the_outliers(fitted):
+    # Issue 21.9: the passes' table said 5 flagged beside an outlier table of 4, unexplained
+    # (the passes fit the working model, the calibration its own).  The report says which
+    # fit flagged what.
+    res, data, cv = fitted
+    solving = {"centroids": "moments", "images": [], "working_model": ["f", "u0", "v0", "q1"],
+               "passes": [{"pass": 0, "stars": 197, "added": 0, "flagged": 5,
+                           "rms_px": 0.05, "counts": {}}]}
+    page = render_html(res, {"residuals": "", "distortion": ""}, title="t", solving=solving)
+    note = page.split('id="passes-note"')[1].split("</p>")[0]
+    assert "working model (f,u0,v0,q1)" in note and "last flagged 5 of 197" in note
+    assert f"flags {len(res.outliers)} of {res.n_points}" in note
+    assert "differ in their model" in note

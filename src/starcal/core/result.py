@@ -211,6 +211,46 @@ class CalibrationResult:
 
     # -- derived --------------------------------------------------------------------------
     @property
+    def n_flagged(self) -> int:
+        """How many points the fit flags as outliers."""
+        return int(np.count_nonzero(self.flagged))
+
+    @property
+    def rms_unflagged_px(self) -> float:
+        """Reprojection RMS of the points not flagged, px: a robust fit's headline (the flagged
+        points' residuals would dominate :attr:`rms_px`).  :attr:`rms_px` without flags, and
+        where every point is flagged."""
+        fl = np.asarray(self.flagged, dtype=bool)
+        if not fl.any() or fl.all():
+            return self.rms_px
+        return rms(np.asarray(self.residuals)[~fl])
+
+    @property
+    def rms_unflagged_arcsec(self) -> float:
+        """The RMS angle of the points not flagged, arcsec (see :attr:`rms_unflagged_px`)."""
+        fl = np.asarray(self.flagged, dtype=bool)
+        if not fl.any() or fl.all():
+            return self.rms_arcsec
+        a = np.asarray(self.angles_arcsec, dtype=float)[~fl]
+        return float(math.sqrt(np.nanmean(a ** 2))) if np.isfinite(a).any() else math.nan
+
+    def rms_headline(self) -> str:
+        """The headline RMS as text: over the points not flagged with all points' beside it
+        where the fit flags some (``"RMS 0.14115 px = 5.66 arcsec over the 199 stars not
+        flagged (0.56741 px over all 200)"``), else over every point."""
+        noun = self.data.point_noun
+        where = f" {self.details.where()}" if self.details is not None and \
+            self.details.where() else ""
+        n_fl = self.n_flagged
+        if 0 < n_fl < self.n_points:
+            return (f"RMS {self.rms_unflagged_px:.5f} px = {self.rms_unflagged_arcsec:.3g} "
+                    f"arcsec over the {self.n_points - n_fl} {noun}s not flagged{where} "
+                    f"({self.rms_px:.5f} px = {self.rms_arcsec:.3g} arcsec over all "
+                    f"{self.n_points}, {n_fl} flagged)")
+        return (f"RMS {self.rms_px:.5f} px = {self.rms_arcsec:.3g} arcsec over "
+                f"{self.n_points} {noun}s{where}")
+
+    @property
     def rms(self) -> float:
         """Alias of :attr:`rms_px` (the name of starcal 0.1)."""
         return self.rms_px
@@ -288,19 +328,11 @@ class CalibrationResult:
             noise = f"implied centroid noise {self.sigma_px:.5f} px"
         if not self.success and self.converged:
             state = "converged, but NOT BELIEVABLE"
-        noun = self.data.point_noun
-        where = f"{self.n_points} {noun}s"
         d = self.details
         breakdown = d.parameter_breakdown(self) if d is not None else ""
-        if d is not None and d.where():
-            where += f" {d.where()}"
-        where += f", {self.n_free} free parameters" + (f" ({breakdown})" if breakdown else "")
-        fl = np.asarray(self.flagged, dtype=bool)
-        if fl.any() and not fl.all():  # a robust fit's outliers would dominate the headline
-            where += (f"; RMS {rms(np.asarray(self.residuals)[~fl]):.5f} px over the "
-                      f"{int((~fl).sum())} {noun}s not flagged")
-        return (f"method {self.method}: {state} ({self.message}); RMS {self.rms_px:.5f} px = "
-                f"{self.rms_arcsec:.3g} arcsec over {where}; {noise}; {self.nit} iterations, "
+        free = f"{self.n_free} free parameters" + (f" ({breakdown})" if breakdown else "")
+        return (f"method {self.method}: {state} ({self.message}); {self.rms_headline()}, "
+                f"{free}; {noise}; {self.nit} iterations, "
                 f"{self.nfev} evaluations, {self.njev} Jacobians, {self.time_s * 1e3:.1f} ms")
 
 

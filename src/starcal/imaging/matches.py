@@ -283,6 +283,7 @@ class ImagesResult:
                     "loio_px": dict(self.choice.loio_px), "stars": self.choice.stars,
                     "chosen": self.choice.chosen},
                 "sigma_extra_px": float(extra) if math.isfinite(extra) else None,
+                "working_model": list(self.fit.free_names),
                 "passes": [{"pass": p.number, "stars": p.stars, "added": p.added,
                             "flagged": p.flagged, "rms_px": p.rms_px, "counts": dict(p.counts)}
                            for p in self.passes]}

@@ -93,7 +93,12 @@ def fields_from_result(result, *, cv=None, selection=None, pointing=None) -> dic
     seed = getattr(result, "seed", None)
     scale_key = "residual_scale" if result.sigma_is_scale else "sigma_px"
     diag = result.diagnosis
-    fit = {"method": result.method, "kind": result.kind, "rms_px": result.rms_px,
+    # The headline first: a robust fit's RMS over the points it does not flag (the flagged
+    # ones would dominate), then every point's.
+    fit = {"method": result.method, "kind": result.kind,
+           "rms_unflagged_px": result.rms_unflagged_px,
+           "rms_unflagged_arcsec": result.rms_unflagged_arcsec,
+           "n_flagged": result.n_flagged, "rms_px": result.rms_px,
            "rms_arcsec": result.rms_arcsec, "n_points": result.n_points,
            "converged": bool(result.success), "solver_converged": bool(result.converged),
            "diagnosis": None if diag is None else {
@@ -309,7 +314,7 @@ def fields_from_dict(d: Any, source: str = "<calibration>") -> dict[str, Any]:
 _POSITIVE_PARAMETERS = frozenset({"f", "Dx", "Dy"})
 
 #: Types of the ``fit`` entries that code reads or MODEL.md §8 lists; each may also be null.
-_FIT_TYPES = {"method": "str", "kind": "str", "rms_px": "nonneg", "n_points": "count", "converged": "bool",
+_FIT_TYPES = {"method": "str", "kind": "str", "rms_px": "nonneg", "rms_unflagged_px": "nonneg", "n_flagged": "count", "n_points": "count", "converged": "bool",
               "noise_px": "nonneg", "noise_per_frame_px": "nonneg", "sigma_px": "nonneg", "residual_scale": "nonneg",
               "n_free": "count", "seed": "count"}
 

@@ -126,6 +126,13 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
     xy = np.asarray(xy, float)
     res = np.asarray(residuals, float)
     w, h = resolution
+    headline = "" if rms is None else f" — RMS {rms:.4f} px"
+    fl0 = np.zeros(len(xy), bool) if flagged is None else np.asarray(flagged, bool)
+    if rms is not None and fl0.any() and not fl0.all():
+        # A robust fit's headline: the points not flagged, every point's beside it.
+        inl = res[~fl0]
+        headline = (f" — RMS {float(np.sqrt(np.mean(np.sum(inl * inl, axis=1)))):.4f} px "
+                    f"over the {int((~fl0).sum())} not flagged ({rms:.4f} px over all)")
     if len(xy) > MAX_ARROWS:
         # Thousands of images: one arrow per star is an unreadable (and slow) carpet; the
         # mean residual per cell shows what a map is for, the systematic pattern.
@@ -158,7 +165,7 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
     ax.set_aspect("equal")
     ax.set_xlabel("x (column), px")
     ax.set_ylabel("y (row), px")
-    ax.set_title(title + (f" — RMS {rms:.4f} px" if rms is not None else ""), loc="left",
+    ax.set_title(title + headline, loc="left",
                  fontsize=10, pad=10)
     fig.tight_layout()
     try:

@@ -129,13 +129,15 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         out.append(f"<p class=\"error\" id=\"not-believable\">The solver converged, but the "
                    f"calibration is not believable: {e(why)}. Do not use these parameters.</p>")
     details = result.details
-    where = f"{result.n_points} {noun}s" + (
-        f" {details.where()}" if details is not None and details.where() else "")
+    # The headline (as in the summary and the JSON): a robust fit's RMS over the points it
+    # does not flag, every point's beside it.
+    head = result.rms_headline()
+    head = head.replace(f"RMS {result.rms_unflagged_px:.5f} px",
+                        f"RMS <b>{result.rms_unflagged_px:.5f} px</b>", 1)
     out.append(f"<p id=\"summary\">Data: {e(source or data.source)} ({result.kind}). Method "
                f"<b>{e(result.method)}</b>, {state}; loss {e(result.loss)}"
                + (f" (scale {result.loss_scale:.4g} px)" if result.loss_scale else "")
-               + f". Reprojection RMS <b>{result.rms_px:.5f} px</b> = "
-               f"{result.rms_arcsec:.3g} arcsec over {where} with {result.n_free} free "
+               + f". Reprojection {head} with {result.n_free} free "
                f"parameters; {e(_noise_text(result))}.</p>")
 
     out.append("<h2>Parameters</h2>")
@@ -227,6 +229,23 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
         out += _table([[str(p["pass"]), str(p["stars"]), str(p["added"]), str(p["flagged"]),
                         f"{p['rms_px']:.4f}"] for p in solving.get("passes", [])],
                       ["pass", "stars", "added", "flagged", "RMS px"], table_id="passes")
+        passes = solving.get("passes") or []
+        if passes:
+            # The passes' fits are the working model's, not the calibration's: say so where
+            # the numbers differ from the Outliers section's, so that neither looks wrong.
+            working = solving.get("working_model")
+            last = passes[-1]
+            n_out = len(result.outliers)
+            out.append(f"<p id=\"passes-note\">Each pass is a fit of the working model"
+                       + (f" ({e(','.join(working))})" if working else "")
+                       + f" that finds more stars; its last flagged {last['flagged']} of "
+                       f"{last['stars']} stars. The calibration above "
+                       f"({e(','.join(result.free_names))}) flags {n_out} of "
+                       f"{result.n_points}: the Outliers section lists "
+                       + ("them" if n_out else "none") + (
+                           "; the two fits differ in their model, so a star near the "
+                           "threshold may be flagged by one only" if n_out != last["flagged"]
+                           else "") + ".</p>")
 
     pm = images.get("pointing_map")
     if pm is not None:
