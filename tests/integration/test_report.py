@@ -199,3 +199,28 @@ def test_plate_solving_passes_reconciled_with_the_outliers(fitted):
     assert "working model (f,u0,v0,q1)" in note and "last flagged 5 of 197" in note
     assert f"flags {len(res.outliers)} of {res.n_points}" in note
     assert "differ in their model" in note
+
+
+def test_sky_report_states_the_apparent_places(tmp_path):
+    # Issue 21.10: the report never said whether refraction and aberration were corrected,
+    # nor the site, the weather and the times (the JSON's apparent_place block has them).
+    from starcal.sky.apparent import Site, Weather
+    from starcal.sky.simulate import simulate_sky
+    from starcal.workflows.sky import calibrate_sky
+
+    site = Site(52.0, 13.0, 100.0)
+    sim = simulate_sky(6, 20, 0.1, seed=2, times_utc="2024-01-10T22:00:00", site=site)
+    out = calibrate_sky(sim.matches, (1024, 768), terms="q1", site=site,
+                        weather=Weather(990.0, 5.0, 0.4, 0.6), seed=1)
+    page = render_html(out.result, {"residuals": "", "distortion": ""}, title="t")
+    table = page.split('id="apparent-place"')[1].split("</table>")[0]
+    for text in ("refraction", "annual aberration", "latitude 52°, longitude 13°, height 100 m",
+                 "990 hPa, 5 °C", "6 images, 2024-01-10T22:00:00", "from the weather (ERFA)"):
+        assert text in table, text
+    # Without times nothing is corrected, and the table says so.
+    bare = calibrate_sky(simulate_sky(6, 20, 0.1, seed=2).matches, (1024, 768), terms="q1",
+                         seed=1)
+    page = render_html(bare.result, {"residuals": "", "distortion": ""}, title="t")
+    table = page.split('id="apparent-place"')[1].split("</table>")[0]
+    assert "none given" in table and "not corrected" in table and "aberration" in table
+    assert "colour: magnitude" not in page and "|distortion| in px" in page

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..model import camera
 from ..model.cameras import CAMERA_MODELS
-from .residuals import image_format, pyplot, save_figure
+from .residuals import arrows_within, image_format, pyplot, save_figure
 
 
 def distortion_grid(params: Mapping[str, float], resolution: tuple[int, int],
@@ -84,13 +84,20 @@ def distortion_field(path: str | os.PathLike, params: Mapping[str, float],
     m = np.hypot(d[:, 0], d[:, 1])
     typical = float(np.percentile(m, 90)) if m.size and m.max() > 0 else 1.0
     key = float(f"{typical:.1g}") if typical > 0 else 1.0
-    q = ax.quiver(xy[:, 0], xy[:, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy",
-                  scale=key / (0.06 * w), width=0.003, color="k")
+    # The longest arrow spans at most one grid step, so none reaches its neighbour; the
+    # limits hold every tip (the corners' point outwards).
+    step = w / max(n - 1, 1)
+    longest = float(np.nanmax(m)) if m.size and np.isfinite(m).any() else 0.0
+    scale = max(key / (0.06 * w), longest / step) if longest > 0 else key / (0.06 * w)
+    shown, _, xlim, ylim = arrows_within(xy, d, scale, resolution)
+    q = ax.quiver(xy[:, 0], xy[:, 1], shown[:, 0], shown[:, 1], angles="xy",
+                  scale_units="xy", scale=scale, width=0.003, color="k")
     ax.quiverkey(q, 0.14, 1.03, key, f"{key:g} px", labelpos="E", coordinates="axes")
     ax.plot(params["u0"], params["v0"], "r+", ms=12, label="principal point")
-    ax.legend(loc="upper right")
-    ax.set_xlim(-0.05 * w, 1.05 * w)
-    ax.set_ylim(1.05 * h, -0.05 * h)  # row 0 at the top, as on the detector
+    # Below the axes, never over the arrows.
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False, fontsize=9)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)  # row 0 at the top, as on the detector
     ax.set_aspect("equal")
     ax.set_xlabel("x (column), px")
     ax.set_ylabel("y (row), px")

@@ -71,6 +71,63 @@ def save_figure(fig, path: str | os.PathLike) -> None:
         fig.savefig(tmp, format=fmt)
 
 
+def arrows_within(xy: np.ndarray, vec: np.ndarray, scale: float, resolution: tuple[int, int],
+                  cap: float | None = None) -> tuple[np.ndarray, int, tuple, tuple]:
+    """The arrows as drawn, and axis limits that hold every one of them.
+
+    Parameters
+    ----------
+    xy : (N, 2) tails, px
+    vec : (N, 2) the vectors, in their unit (px of residual or distortion)
+    scale : vector units per px of arrow (quiver's ``scale`` with ``scale_units="xy"``)
+    resolution : (width, height) px
+    cap : longest arrow drawn, in vector units; longer ones are shortened to it (their
+        direction kept).  None: none is shortened.
+
+    Returns
+    -------
+    shown : (N, 2) the vectors drawn
+    n_capped : how many were shortened
+    xlim, ylim : limits holding the detector with a 5 % margin and every arrow's tip (rows
+        downwards: ``ylim`` runs from the bottom to the top)
+    """
+    w, h = resolution
+    vec = np.asarray(vec, float)
+    xy = np.asarray(xy, float)
+    n = np.hypot(vec[:, 0], vec[:, 1]) if vec.size else np.zeros(0)
+    shown = vec.copy()
+    n_capped = 0
+    if cap is not None and cap > 0:
+        over = np.isfinite(n) & (n > cap)
+        n_capped = int(over.sum())
+        shown[over] *= (cap / n[over])[:, None]
+    tips = xy + shown / scale
+    ok = np.isfinite(tips).all(axis=1)
+    x0, x1, y0, y1 = -0.05 * w, 1.05 * w, -0.05 * h, 1.05 * h
+    if ok.any():
+        pad = 0.02 * w
+        x0 = min(x0, float(tips[ok, 0].min()) - pad)
+        x1 = max(x1, float(tips[ok, 0].max()) + pad)
+        y0 = min(y0, float(tips[ok, 1].min()) - pad)
+        y1 = max(y1, float(tips[ok, 1].max()) + pad)
+    return shown, n_capped, (x0, x1), (y1, y0)
+
+
+def panel_title(name: str, width: int = 26, lines: int = 2) -> str:
+    """An image's name for a small panel's title: whole, wrapped at ``width`` characters over
+    at most ``lines`` lines; a longer one keeps its start and its end around an ellipsis (the
+    start names the night, the end the try)."""
+    if len(name) > width * lines:
+        keep = width * lines - 1
+        name = name[:keep - keep // 2] + "…" + name[len(name) - keep // 2:]
+    return "\n".join(name[i:i + width] for i in range(0, len(name), width))
+
+
+#: Arrows of a residual map longer than this many times its key are shortened (a flagged
+#: outlier's arrow would otherwise cross the detector); the title says how many.
+ARROW_CAP = 4.0
+
+
 #: Above this many points :func:`residual_map` draws cell means instead of each residual.
 MAX_ARROWS = 3000
 
@@ -149,23 +206,31 @@ def residual_map(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
     key = float(f"{typical:.1g}")
     # Arrow of length `key` px drawn as 8 % of the detector width.
     scale = key / (0.08 * w)
-    fig, ax = plt.subplots(figsize=(7, 7 * h / w + 0.6), dpi=110)
+    shown, n_capped, xlim, ylim = arrows_within(xy, res, scale, resolution, ARROW_CAP * key)
+    if n_capped:
+        headline += f"; {n_capped} arrow(s) over {ARROW_CAP * key:g} px shortened"
+    fig, ax = plt.subplots(figsize=(7, 7 * h / w + 0.9), dpi=110)
     ax.plot([-0.5, w - 0.5, w - 0.5, -0.5, -0.5], [-0.5, -0.5, h - 0.5, h - 0.5, -0.5],
             color="0.6", lw=0.8)
-    q = ax.quiver(xy[:, 0], xy[:, 1], res[:, 0], res[:, 1], angles="xy", scale_units="xy",
-                  scale=scale, width=0.003, color="tab:blue")
+    q = ax.quiver(xy[:, 0], xy[:, 1], shown[:, 0], shown[:, 1], angles="xy",
+                  scale_units="xy", scale=scale, width=0.003, color="tab:blue")
     if flagged is not None and np.any(flagged):
         f = np.asarray(flagged, bool)
         ax.scatter(xy[f, 0], xy[f, 1], s=40, facecolors="none", edgecolors="tab:red",
                    label="flagged outlier")
-        ax.legend(loc="upper right")
-    ax.quiverkey(q, 0.86, 1.025, key, f"{key:g} px", labelpos="E", coordinates="axes")
-    ax.set_xlim(-0.05 * w, 1.05 * w)
-    ax.set_ylim(1.05 * h, -0.05 * h)  # row 0 at the top, as on the detector
+        # Below the axes, never over the arrows.
+        ax.legend(loc="upper left", bbox_to_anchor=(0.0, -0.1), frameon=False,
+                  fontsize=9)
+    # The key below the axes too, at the right: the title has the width above.
+    ax.quiverkey(q, 0.82, -0.13, key, f"{key:g} px", labelpos="E", coordinates="axes")
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*ylim)  # row 0 at the top, as on the detector
     ax.set_aspect("equal")
     ax.set_xlabel("x (column), px")
     ax.set_ylabel("y (row), px")
-    ax.set_title(title + headline, loc="left",
+    import textwrap
+
+    ax.set_title(textwrap.fill(title + headline, 80), loc="left",
                  fontsize=10, pad=10)
     fig.tight_layout()
     try:
@@ -204,8 +269,11 @@ def residual_maps(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
     typical = float(np.percentile(mag[~f] if (~f).any() else mag, 90)) if mag.size else 1.0
     key = float(f"{typical if typical > 0 else 1.0:.1g}")
     scale = key / (0.12 * w)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows * h / w + 0.8),
-                             dpi=100, squeeze=False)
+    shown, n_capped, _, _ = arrows_within(xy, res, scale, resolution, ARROW_CAP * key)
+    # One scale for every panel: limits that hold every panel's arrows.
+    _, _, xlim, ylim = arrows_within(xy, shown, scale, resolution)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows * h / w + 0.5 * rows
+                                                  + 0.8), dpi=100, squeeze=False)
     for j, ax in enumerate(axes.ravel()):
         if j >= k:
             ax.axis("off")
@@ -213,20 +281,22 @@ def residual_maps(path: str | os.PathLike, xy: ArrayLike, residuals: ArrayLike,
         s = g == j
         ax.plot([-0.5, w - 0.5, w - 0.5, -0.5, -0.5], [-0.5, -0.5, h - 0.5, h - 0.5, -0.5],
                 color="0.6", lw=0.6)
-        ax.quiver(xy[s, 0], xy[s, 1], res[s, 0], res[s, 1], angles="xy", scale_units="xy",
-                  scale=scale, width=0.006, color="tab:blue")
+        ax.quiver(xy[s, 0], xy[s, 1], shown[s, 0], shown[s, 1], angles="xy",
+                  scale_units="xy", scale=scale, width=0.006, color="tab:blue")
         if (s & f).any():
             ax.scatter(xy[s & f, 0], xy[s & f, 1], s=25, facecolors="none",
                        edgecolors="tab:red")
-        ax.set_xlim(-0.05 * w, 1.05 * w)
-        ax.set_ylim(1.05 * h, -0.05 * h)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        ax.set_title(names[j][-28:], fontsize=7)
+        ax.set_title(panel_title(str(names[j])), fontsize=9)
     more = f" (first {k} of {len(names)})" if k < len(names) else ""
     fig.suptitle(f"{title}{more}; arrow of 12 % of the width = {key:g} px"
-                 + ("; red: flagged outliers" if f.any() else ""), fontsize=9)
+                 + ("; red: flagged outliers" if f.any() else "")
+                 + (f"; {n_capped} arrow(s) over {ARROW_CAP * key:g} px shortened"
+                    if n_capped else ""), fontsize=10)
     fig.tight_layout()
     try:
         save_figure(fig, path)

@@ -258,8 +258,10 @@ def render_html(result, images: dict[str, str], *, title: str, cv: Any = None,
     for section in sections:
         out += _section(section, images)
     out.append("<h2>Distortion field</h2>")
-    out.append("<p>Where the fitted lens distortion moves a star (arrows exaggerated; colour: "
-               "magnitude).</p>")
+    out.append("<p id=\"distortion-caption\">Where the fitted lens distortion moves a star: "
+               "the arrows show its direction, exaggerated (the key above the plot gives "
+               "their scale); the colour and the contours its size |distortion| in px (the "
+               "colour bar).</p>")
     out.append(f"<img id=\"distortion-field\" alt=\"distortion field\" "
                f"src=\"{images['distortion']}\">")
     out.append("</body></html>")

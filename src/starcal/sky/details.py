@@ -149,8 +149,50 @@ class SkyDetails:
                "apparent_place": apparent_place_json(result)}
         return fit, top
 
+    def _apparent_section(self, result) -> Section:
+        # "Apparent places": everything the JSON's apparent_place block says about how the
+        # catalogue places were corrected, as a table (the report states what the file does).
+        from .apparent import apparent_place_json
+
+        ap = apparent_place_json(result)
+        applied = ", ".join(ap["applied"]) or "nothing"
+        missing = ", ".join(ap["not_corrected"]) or "nothing"
+        rows: list[tuple[str, str]] = [
+            ("corrected", applied), ("not corrected", missing),
+            ("attitude frame", f"{ap['attitude_frame']}: {FRAMES.get(ap['attitude_frame'], '')}")]
+        t = ap["times"]
+        rows.append(("times (UTC)", "none given" if t is None else
+                     f"{t['n_images']} images, {t['first']}"
+                     + (f" to {t['last']}" if t["last"] != t["first"] else "")))
+        site = ap["site"]
+        rows.append(("site", "none given" if site is None else
+                     f"latitude {site['lat_deg']:g}°, longitude {site['lon_deg']:g}°, "
+                     f"height {site['height_m']:g} m"))
+        wx = ap["weather"]
+        rows.append(("weather", "none used" if wx is None else
+                     f"{wx['pressure_hpa']:g} hPa, {wx['temperature_c']:g} °C, relative "
+                     f"humidity {wx['relative_humidity']:g}, wavelength "
+                     f"{wx['wavelength_um']:g} µm"))
+        r = ap["refraction_constant_arcsec"]
+        refr = {"none": "not corrected", "weather": "from the weather (ERFA)",
+                "fit": "fitted"}[ap["refraction"]]
+        if r is not None:
+            se = ap.get("refraction_constant_stderr_arcsec")
+            refr += f"; constant {r:.4g} arcsec" + (
+                f" ± {se:.2g}" if se is not None and math.isfinite(se) else "")
+        rows.append(("refraction", refr))
+        for z in ap.get("zenith") or ():
+            rows.append((f"fitted zenith {z['group']}",
+                         f"RA {z['ra_deg']:.4f}°, Dec {z['dec_deg']:.4f}°"))
+        paragraphs = ("What was applied to the catalogue places before the fit (the "
+                      "calibration file's apparent_place block).",) + tuple(
+                          f"Note: {n}" for n in ap["notes"])
+        return Section("Apparent places", paragraphs, ("", "value"), tuple(rows),
+                       table_id="apparent-place")
+
     def report_sections(self, result, cv) -> list[Section]:
-        """"Images": a table of each image (the :data:`REPORT_WORST` of largest RMS beyond
+        """"Apparent places": what was corrected (refraction, aberration), the site, the
+        weather and the times, as the JSON's ``apparent_place``; "Images": a table of each image (the :data:`REPORT_WORST` of largest RMS beyond
         :data:`REPORT_MAX_IMAGES` images), and the residual map of each image."""
         data = result.data
         k_all = len(self.image_names)
@@ -181,7 +223,7 @@ class SkyDetails:
                        "names": list(self.image_names),
                        "resolution": result.sensor.resolution_px, "flagged": result.flagged},
                       element_id="image-residual-maps", alt="residual map of each image")
-        return [Section("Images", paragraphs,
+        return [self._apparent_section(result), Section("Images", paragraphs,
                         ("image", "stars", "flagged", "RMS px", "RMS arcsec", "held-out px",
                          "boresight RA deg", "Dec deg"), rows, table_id="images"),
                 Section("Residuals of each image", figures=(maps,))]
