@@ -14,7 +14,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .core.pointing import PointingMap, covariance_from_file, pointing_sigma
-from .errors import ConvergenceError, InputError
+from .core.checks import pixel_arrays
+from .errors import ConvergenceError, InputError, InputTypeError
 from .io import calibration_json
 from .model import camera
 from .model.parameters import INSTALLATION, PARAMETER_NAMES
@@ -77,11 +78,14 @@ class Calibration:
         not the star's direction: it counts as not converged.
         """
         self._at_one_temperature("unproject")
-        if self.camera_model != "brown":
-            model, theta = self.camera()
-            return model.unproject(np.stack(np.broadcast_arrays(
-                np.asarray(x, dtype=float), np.asarray(y, dtype=float)), -1), theta)
-        un = camera.unproject(x, y, *self._intrinsics())  # its mask excludes roots beyond a fold
+        x, y = pixel_arrays(x, y, "unproject(x, y)")
+        # A pixel far off (1e300, inf) overflows on the way: it is reported as not converged,
+        # not as numpy's RuntimeWarning with a path into starcal.
+        with np.errstate(all="ignore"):
+            if self.camera_model != "brown":
+                model, theta = self.camera()
+                return model.unproject(np.stack([x, y], -1), theta)
+            un = camera.unproject(x, y, *self._intrinsics())  # excludes roots beyond a fold
         return un.V, np.asarray(un.converged, dtype=bool)
 
     def camera(self):
@@ -151,6 +155,7 @@ class Calibration:
             region where the distortion model is invertible).
         """
         self._at_one_temperature("pixel_to_vector")
+        x, y = pixel_arrays(x, y, "pixel_to_vector(x, y)")
         V, ok = self.unproject(x, y)
         if not np.all(ok):
             bad = int(np.size(ok) - np.count_nonzero(ok))
@@ -169,9 +174,19 @@ class Calibration:
             A direction with V3 <= 0 (behind the sensor).
         """
         self._at_one_temperature("vector_to_pixel")
-        V = np.asarray(V, dtype=float)
+        try:
+            if isinstance(V, (str, bytes)):
+                raise ValueError
+            V = np.asarray(V, dtype=float)
+        except (TypeError, ValueError):
+            raise InputTypeError(f"vector_to_pixel(V) must be directions of 3 numbers each, "
+                                 f"shape (..., 3), got {type(V).__name__} {V!r:.40}") from None
         if V.shape[-1:] != (3,):
             raise InputError(f"directions must have 3 components, got shape {V.shape}")
+        with np.errstate(all="ignore"):  # an overflow gives NaN pixels, without a warning
+            return self._vector_to_pixel(V)
+
+    def _vector_to_pixel(self, V: Array) -> Array:
         if self.camera_model != "brown":
             model, theta = self.camera()
             xy = model.project(V, theta)

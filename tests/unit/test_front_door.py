@@ -193,3 +193,56 @@ def test_strings_and_numpy_values_where_names_and_sizes_go():
     s = simulate("paper", n_points=80, noise_px=0.04, seed=4)
     assert calibrate(s.data, "lm", sensor=s.sensor, free="f,u0,v0,phi1,phi2,phi3",
                      seed=1).free_names == ("f", "u0", "v0", "phi1", "phi2", "phi3")
+
+
+def test_python_front_doors_raise_starcal_errors_naming_the_argument(sim):
+    """Issue 21.11: raw TypeError / ValueError from deep inside, or silent broadcasting."""
+    import starcal
+    from starcal import Calibration
+    from starcal.errors import InputTypeError
+    from starcal.sky.simulate import simulate_sky
+
+    m = simulate_sky(3, 12, 0.1, seed=2).matches
+    res = calibrate(sim.data, "lm", sensor=sim.sensor, seed=1)
+    cal = Calibration.from_result(res)
+    for call, text in [
+        (lambda: calibrate(sim.data, "lm", noise_px="0.04"), "noise_px must be a number"),
+        (lambda: calibrate(sim.data, "lm", free=5), "calibrate(free) must be a list of"),
+        (lambda: starcal.fit_sky(m, "1024x768"), "write (1024, 768)"),
+        (lambda: starcal.fit_sky(m, None), "fit_sky(resolution) must be the detector's"),
+        (lambda: cal.pixel_to_vector("a", "b"), "pixel_to_vector(x, y): x must be a number"),
+        (lambda: cal.vector_to_pixel("abc"), "vector_to_pixel(V) must be directions"),
+        (lambda: starcal.read_lab_csv(123), "path must be a str or a path-like"),
+    ]:
+        with pytest.raises(InputTypeError) as e:
+            call()
+        assert isinstance(e.value, TypeError) and text in str(e.value), str(e.value)
+    with pytest.raises(InputError, match=r"same shape .* got \(2,\) and \(1,\)"):
+        cal.pixel_to_vector([1, 2], [3])
+
+
+def test_no_numpy_warning_leaks_from_a_front_door(sim):
+    import warnings
+
+    from starcal import Calibration
+    from starcal.errors import ConvergenceError
+
+    cal = Calibration.from_result(calibrate(sim.data, "lm", sensor=sim.sensor, seed=1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(ConvergenceError):
+            cal.pixel_to_vector([1e300, np.inf], [1.0, 2.0])
+        assert np.isnan(cal.vector_to_pixel([[1e308, 1e308, 1.0]])).all()
+
+
+def test_an_unpickled_result_is_read_only_again(sim):
+    import copy
+    import pickle
+
+    res = calibrate(sim.data, "lm", sensor=sim.sensor, seed=1)
+    for back in (pickle.loads(pickle.dumps(res)), copy.deepcopy(res)):
+        for name in ("residuals", "covariance", "correlation", "flagged", "weights", "x"):
+            assert not getattr(back, name).flags.writeable, name
+        with pytest.raises(ValueError):
+            back.residuals[0, 0] = 0.0
+        np.testing.assert_array_equal(back.residuals, res.residuals)

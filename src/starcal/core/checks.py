@@ -82,9 +82,100 @@ def require_type(obj: Any, cls: type, what: str) -> None:
 MIN_NOISE_PX = 1e-9
 
 
+def quiet_numpy(func: Callable) -> Callable:
+    """``func`` with numpy's floating-point warnings off: a front door's overflow or 0/0 is
+    NaN that it judges (and names) itself, never a ``RuntimeWarning`` with a path into
+    starcal."""
+    import functools
+
+    @functools.wraps(func)
+    def wrapper(*args, **kwargs):
+        with np.errstate(all="ignore"):
+            return func(*args, **kwargs)
+
+    return wrapper
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def require_number(value: Any, what: str, expected: str = "a number") -> None:
+    """Raise :class:`InputTypeError` unless ``value`` is a real number (not a bool, not a
+    string: ``"0.04"`` is refused, naming ``what`` and ``expected``)."""
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise InputTypeError(f"{what} must be {expected}, got {type(value).__name__} "
+                             f"{_shown(value)}" + (f" (write {value.strip()} without the "
+                                                   "quotes)" if isinstance(value, str) else ""))
+
+
+def require_names(names: Any, what: str, example: str = "['f', 'u0', 'v0', 'q1']") -> tuple:
+    """The parameter names of ``names`` as a tuple of str (a string is a comma-separated
+    list: ``"f,u0,v0"``); :class:`InputTypeError` unless it is a string or an iterable of
+    strings (a number is refused, naming ``what``)."""
+    if isinstance(names, str):
+        return tuple(n.strip() for n in names.split(",") if n.strip())
+    bad = isinstance(names, bytes) or not isinstance(names, Iterable)
+    if not bad:
+        names = tuple(names)
+        bad = not all(isinstance(n, str) for n in names)
+    if bad:
+        raise InputTypeError(f"{what} must be a list of parameter names such as {example}, "
+                             f"got {type(names).__name__} {_shown(names)}")
+    return names
+
+
+def require_resolution(resolution: Any, what: str) -> Any:
+    """``resolution`` itself; :class:`InputTypeError` unless it is a pair of numbers
+    (``"1024x768"`` and None are refused, naming ``what``; the values are judged by the
+    data's checks)."""
+    import numbers
+
+    ok = (not isinstance(resolution, (str, bytes)) and isinstance(resolution, Iterable))
+    if ok:
+        pair = tuple(resolution)
+        ok = len(pair) == 2 and all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) for v in pair)
+    if not ok:
+        hint = ""
+        if isinstance(resolution, str) and "x" in resolution.lower():
+            w, _, h = resolution.lower().partition("x")
+            hint = f" (write ({w.strip()}, {h.strip()}))"
+        raise InputTypeError(f"{what} must be the detector's (width, height) in px, such as "
+                             f"(1024, 768), got {type(resolution).__name__} "
+                             f"{_shown(resolution)}{hint}")
+    return resolution
+
+
+def pixel_arrays(x: Any, y: Any, what: str) -> tuple[Array, Array]:
+    """``x`` and ``y`` as float arrays of one shape; :class:`InputTypeError` for what is not
+    numbers, :class:`InputError` for shapes that differ (no silent broadcasting)."""
+    arrays = []
+    for name, v in (("x", x), ("y", y)):
+        try:
+            if isinstance(v, (str, bytes)):
+                raise ValueError
+            arrays.append(np.asarray(v, dtype=float))
+        except (TypeError, ValueError):
+            raise InputTypeError(f"{what}: {name} must be a number or an array of numbers "
+                                 f"(the pixel's {'column' if name == 'x' else 'row'}, px), "
+                                 f"got {type(v).__name__} {_shown(v)}") from None
+    X, Y = arrays
+    if X.shape != Y.shape:
+        raise InputError(f"{what}: x and y must have the same shape (one column and one row "
+                         f"per pixel), got {X.shape} and {Y.shape}")
+    return X, Y
+
+
 def check_noise_px(value: Any, what: str = "noise_px") -> None:
     """Raise :class:`InputError` unless a stated centroid σ ``value`` (px) is finite and at
-    least :data:`MIN_NOISE_PX`; ``what`` names it in the message."""
+    least :data:`MIN_NOISE_PX`; ``what`` names it in the message (:class:`InputTypeError`
+    for what is not a number)."""
+    if value is not None:
+        require_number(value, what, f"a number of px >= {MIN_NOISE_PX:g}")
     if value is not None and not (math.isfinite(value) and value >= MIN_NOISE_PX):
         raise InputError(f"{what} must be a finite number of px >= {MIN_NOISE_PX:g} (no "
                          f"centroid is known better), got {value!r}")

@@ -209,6 +209,11 @@ class CalibrationResult:
                 a.flags.writeable = False
                 object.__setattr__(self, name, a)
 
+    def __setstate__(self, state: dict) -> None:
+        # Unpickled (or deep-copied): numpy restores arrays writable; read-only again.
+        self.__dict__.update(state)
+        self.__post_init__()
+
     # -- derived --------------------------------------------------------------------------
     @property
     def n_flagged(self) -> int:

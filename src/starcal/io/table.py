@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, InputTypeError
 
 
 def read_text_file(path: str | os.PathLike, what: str = "CSV file") -> str:
@@ -50,6 +50,10 @@ def read_text_file(path: str | os.PathLike, what: str = "CSV file") -> str:
     InputError
         Naming ``path``: missing, a folder, not UTF-8, or unreadable.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise InputTypeError(f"the {what}'s path must be a str or a path-like object (such "
+                             f"as pathlib.Path('data.csv')), got {type(path).__name__} "
+                             f"{path!r:.40}")
     p = Path(path)
     try:
         return p.read_text(encoding="utf-8-sig")

@@ -13,7 +13,8 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from ..core.checks import (check_equations, check_finite, check_on_detector, check_sigma,
-                           check_noise_px, default_weights, require_type,
+                           check_noise_px, default_weights, quiet_numpy, require_names,
+                           require_type,
                            spread_in_two_dimensions)
 from ..core.diagnosis import StatedNoise
 from ..core.result import CalibrationResult
@@ -28,6 +29,7 @@ from .camera_problem import lab_problem
 from .data import LabData
 
 
+@quiet_numpy
 def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = None,
               parameters: Parameters | None = None, free: Iterable[str] | None = None,
               seed: int | None = None, weights: Any = None,
@@ -90,6 +92,8 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
     """
     require_type(data, LabData, "calibrate(data)")
     check_noise_px(noise_px)
+    if free is not None:
+        free = require_names(free, "calibrate(free)")
     sensor = sensor or Sensor()
     params = lab_parameters(sensor, parameters, camera_model)
     model = get_camera_model(params.camera_model)

@@ -27,7 +27,8 @@ import numpy as np
 
 from ..core import robust
 from ..core.checks import (check_equations, check_finite, check_on_detector, check_sigma,
-                           default_weights, require_type, resolve_seed)
+                           default_weights, quiet_numpy, require_names, require_resolution,
+                           require_type, resolve_seed)
 from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult
 from ..core.runner import run
@@ -161,6 +162,7 @@ def fit_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Itera
                weight_source=source, notes=notes, check=check, uncertainties=uncertainties)
 
 
+@quiet_numpy
 def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str] | None = None,
             *, fov_deg: float | None = None, method: str = "lm", seed: int | None = None,
             options: Mapping[str, Any] | None = None, start: SkyStart | None = None,
@@ -209,8 +211,9 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
         See :func:`check_sky_data`; an unknown method or distortion term.
     """
     require_type(matches, SkyMatches, "fit_sky(matches)")
+    resolution = require_resolution(resolution, "fit_sky(resolution)")
     model = get_camera_model(camera_model)
-    free = model_free() if free is None else as_names(free)
+    free = model_free() if free is None else require_names(free, "fit_sky(free)")
     unknown = [n for n in free if n not in model.names]
     if unknown:
         raise InputError(f"cannot estimate {', '.join(unknown)} from the sky with the "
