@@ -49,3 +49,22 @@ def test_a_year_outside_the_span_of_utc_is_refused_naming_the_line(year, words):
     assert str(e.value).startswith(f"m.csv, line 2: time_utc '{year}-07-29T20:47:26': {words}")
     assert "a slip of the year?" in str(e.value)
     assert parse_matches_csv(_csv(time="2031-07-29T20:47:26"), "m.csv").time_utc is not None
+
+
+def test_an_empty_mag_cell_is_a_star_without_a_magnitude():
+    # Issue 21.12: an empty optional mag cell was "mag '' is not a number".
+    import numpy as np
+
+    from starcal.io.matches_csv import format_matches_csv
+
+    text = ("image,x_px,y_px,ra_deg,dec_deg,mag\n"
+            "a,10,20,30,40,5.5\n"
+            "a,100,200,31,41,\n"
+            "a,300,250,32,42, \n")
+    m = parse_matches_csv(text, "t.csv")
+    assert m.mag[0] == 5.5 and np.isnan(m.mag[1:]).all()
+    again = parse_matches_csv(format_matches_csv(m, []), "again.csv")  # written back empty
+    np.testing.assert_array_equal(np.isnan(again.mag), [False, True, True])
+    for bad, words in (("abc", "mag 'abc' is not a number"), ("inf", "not a finite number")):
+        with pytest.raises(InputError, match=words):
+            parse_matches_csv(text.replace("5.5", bad), "t.csv")

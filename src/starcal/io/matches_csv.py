@@ -4,7 +4,8 @@ CSV, header required, ``#`` lines are comments, one row per matched star::
 
     image,x_px,y_px,ra_deg,dec_deg[,mag][,sigma_px][,width_px,height_px][,time_utc]
 
-``image`` names the image (any text without commas); ``x_px`` is the column and ``y_px`` the row,
+An empty ``mag`` cell is a star whose magnitude is not known (NaN).  ``image`` names the image
+(any text without commas); ``x_px`` is the column and ``y_px`` the row,
 (0, 0) the centre of the top-left pixel; ``ra_deg``, ``dec_deg`` the catalogue position (J2000);
 ``sigma_px`` the centroid's standard deviation per axis (it weights the fit by 1/σ; a σ more
 than :data:`SIGMA_SPREAD_MAX` times below the median of the file's, whose weight alone would
@@ -35,6 +36,8 @@ OPTIONAL = ("mag", "sigma_px", "width_px", "height_px", "time_utc")
 SIGMA_SPREAD_MAX = 1000.0
 #: Columns that are text, not numbers.
 TEXT_COLUMNS = ("image", "time_utc")
+#: Optional columns whose empty cell means "not known for this star" (NaN), not an error.
+BLANK_OK = ("mag",)
 
 Array = NDArray[np.float64]
 
@@ -103,10 +106,20 @@ def _columns_fast(records, cols, numeric) -> dict[str, Array] | None:
     # Every numeric column converted at once (200,000 rows: a tenth of the time of a Python
     # loop over cells); None where any cell is bad, for the row-by-row loop to name it.
     try:
-        values = {c: np.array([r[2][cols[c]] for r in records], dtype=float) for c in numeric}
+        values = {c: np.array([r[2][cols[c]] for r in records], dtype=float)
+                  for c in numeric if c not in BLANK_OK}
+        for c in BLANK_OK:
+            if c in numeric:
+                cells = [r[2][cols[c]] for r in records]
+                blank = np.array([not v.strip() for v in cells], dtype=bool)
+                v = np.array(["nan" if b else x for x, b in zip(cells, blank)], dtype=float)
+                if not np.isfinite(v[~blank]).all():
+                    return None
+                values[c] = v
     except ValueError:
         return None
-    return values if _valid(values) else None
+    checked = {c: v for c, v in values.items() if c not in BLANK_OK}
+    return values if _valid(checked) else None
 
 
 def _columns_by_row(records, cols, numeric, source) -> dict[str, Array]:
@@ -115,6 +128,9 @@ def _columns_by_row(records, cols, numeric, source) -> dict[str, Array]:
         if not cells[cols["image"]]:
             raise InputError(f"{source}, line {lineno}: empty image name")
         for c in numeric:
+            if c in BLANK_OK and not cells[cols[c]].strip():
+                values[c][k] = np.nan  # not known for this star
+                continue
             values[c][k] = parse_number(cells[cols[c]], c, source, lineno)
         ra, dec = values["ra_deg"][k], values["dec_deg"][k]
         if not 0.0 <= ra <= 360.0:
@@ -212,7 +228,7 @@ def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
         cells = [_text_cell(m.names[m.image[i]]), f"{m.x[i]:.10f}", f"{m.y[i]:.10f}",
                  repr(float(ra[i])), repr(float(dec[i]))]
         if m.mag is not None:
-            cells.append(f"{m.mag[i]:.3f}")
+            cells.append(f"{m.mag[i]:.3f}" if np.isfinite(m.mag[i]) else "")
         if m.sigma is not None:
             cells.append(repr(float(m.sigma[i])))
         if m.resolution_px is not None:
