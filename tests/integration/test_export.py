@@ -318,3 +318,16 @@ def test_a_calibration_marked_not_converged_needs_force(calibrations, tmp_path, 
     code, out, err = _run(["export", tmp_path / "bad.json", "--to", "opencv", "--force", "-o",
                            tmp_path / "c.json"], capsys)
     assert code == 0 and "WARNING" in err and (tmp_path / "c.json").exists()
+
+
+def test_pinhole_fits_export_says_plain_tan_not_sip_order_0(tmp_path, capsys):
+    # Issue 21.12: a pinhole's export said "SIP order 0", as if SIP had failed.
+    sim = simulate_sky(3, 20, 0.05, seed=4)
+    fit = fit_sky(sim.matches, RES_SKY, seed=0)  # the pinhole f, u0, v0
+    path = tmp_path / "pin.json"
+    Calibration.from_result(fit).save(path)
+    code, text, err = _run(["export", path, "--to", "fits-sip", "--image", "sim00",
+                            "-o", tmp_path / "p.wcs"], capsys)
+    assert code == 0 and err == "", err
+    assert "no distortion: a plain TAN header" in text and "SIP order 0" not in text
+    assert "FITS TAN WCS of image sim00" in text
