@@ -89,3 +89,28 @@ def test_a_wrong_height_is_named(ground, tmp_path, capsys):
     assert ("WARNING: the stars show more refraction than the weather applied: a refraction "
             "constant of 58.2 ± 5.0 arcsec against 40.3 (701.1 hPa") in err
     assert "is the site's height 3000 m right (--site LAT,LON,HEIGHT_M" in err
+
+
+def test_simulate_sky_refuses_fewer_stars_than_a_fit_takes(tmp_path, capsys):
+    # Issue 21.12: --stars 3 wrote a file that no fit accepts.
+    code, out, err = _run(["simulate-sky", "--stars", "3", "--images", "4",
+                           "-o", tmp_path / "s.csv"], capsys)
+    assert code == 2 and "--stars 3" in err and "at least 4" in err
+    assert not (tmp_path / "s.csv").exists()
+    code, out, err = _run(["simulate-sky", "--stars", "4", "--images", "4", "--seed", "1",
+                           "-o", tmp_path / "s.csv"], capsys)
+    assert code == 0
+    assert _run(["calibrate-sky", tmp_path / "s.csv", "--model", "pinhole"], capsys)[0] == 0
+
+
+def test_simulate_sky_warns_when_the_sun_is_up(tmp_path, capsys):
+    # Issue 21.12: images simulated at noon without a word.
+    code, out, err = _run(["simulate-sky", "--images", "3", "--site", "52,13",
+                           "--time-utc", "2024-06-21T12:00:00", "-o", tmp_path / "d.csv"],
+                          capsys)
+    assert code == 0 and "the Sun is above -12 deg at 3 of the 3 image times" in err
+    assert "+59.9 deg" in err and "--time-utc" in err
+    code, out, err = _run(["simulate-sky", "--images", "3", "--site", "52,13",
+                           "--time-utc", "2024-01-10T22:00:00", "-o", tmp_path / "n.csv"],
+                          capsys)
+    assert code == 0 and "Sun" not in err

@@ -26,10 +26,11 @@ from ..model.sensor import Sensor, parse_resolution
 from ..sky.apparent import effects, place_json
 from ..model.cameras import CAMERA_MODELS
 from ..sky.problem import UNITS_PX, attitude_key
+from ..sky.fit import MIN_STARS_PER_IMAGE
 from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
                       make_folder, nonneg_float, nonneg_int, parse_temperatures, positive_float,
-                      positive_int, write_all)
+                      positive_int, warn, write_all)
 from .sky import add_apparent_options, site_and_weather
 
 #: Memory per simulated star (arrays, astropy's transform of ground images, the CSV text):
@@ -165,6 +166,10 @@ def _run_sessions(args) -> int:
 
 
 def run(args) -> int:
+    if args.stars < MIN_STARS_PER_IMAGE:
+        # Fewer stars than a fit accepts: refused here, not by the fit of the file written.
+        raise InputError(f"--stars {args.stars}: a fit needs at least {MIN_STARS_PER_IMAGE} "
+                         f"matched stars per image; give --stars {MIN_STARS_PER_IMAGE} or more")
     if args.temperatures is not None:
         return _run_sessions(args)
     if args.thermal_slope is not None:
@@ -206,6 +211,8 @@ def run(args) -> int:
                        site=site, weather=weather, alt_range_deg=alt,
                        camera_model=model.name, fov_deg=args.fov_deg)
     m = replace(sim.matches, resolution_px=tuple(resolution))
+    if site is not None and times is not None:
+        _warn_daylight(times, site)
     command = (f"starcal simulate-sky --images {args.images} --stars {args.stars} "
                f"--noise {args.noise:g} --resolution {resolution[0]}x{resolution[1]}"
                + ("" if model.name == "brown" else f" --camera-model {model.name}")
@@ -252,6 +259,19 @@ def run(args) -> int:
               + ("" if args.seed is not None else f" (seed {seed})"))
     return 0
 
+
+def _warn_daylight(times: list[str], site) -> None:
+    # The simulation draws stars whatever the Sun does; a real camera would see a bright sky.
+    from ..sky.apparent import TWILIGHT_SUN_ALT_DEG, sun_altitudes_deg
+
+    sun = sun_altitudes_deg(times, site)
+    up = np.flatnonzero(sun > TWILIGHT_SUN_ALT_DEG)
+    if up.size:
+        k = int(up[np.argmax(sun[up])])
+        warn(f"the Sun is above {TWILIGHT_SUN_ALT_DEG:g} deg at {up.size} of the "
+             f"{len(times)} image times (up to {sun[k]:+.1f} deg at {times[k][:19]} UTC, "
+             f"site {site.lat_deg:g}, {site.lon_deg:g}): no star would show in a real sky "
+             "then; give a --time-utc after dusk at the site (times are UTC)")
 
 
 __all__ = ["BYTES_PER_STAR", "add_parser", "run"]

@@ -383,6 +383,24 @@ class _offline:
         return _notes(self.caught, t)
 
 
+#: The Sun above this altitude (deg) brightens the sky past astronomical twilight's end.
+TWILIGHT_SUN_ALT_DEG = -12.0
+
+
+def sun_altitudes_deg(times: Sequence[str], site: Site) -> Array:
+    """The Sun's altitude (deg, geometric: no refraction) at ``site`` at each UTC time, from
+    astropy's ``get_sun`` (offline: the bundled IERS tables)."""
+    import astropy.units as u
+    from astropy.coordinates import AltAz, EarthLocation, get_sun
+
+    with _offline():
+        t = _times(times)
+        loc = EarthLocation.from_geodetic(site.lon_deg * u.deg, site.lat_deg * u.deg,
+                                          site.height_m * u.m)
+        alt = get_sun(t).transform_to(AltAz(obstime=t, location=loc)).alt.deg
+    return np.atleast_1d(np.asarray(alt, dtype=float))
+
+
 def _times(times: Sequence[str]):
     from astropy.time import Time
 
