@@ -19,6 +19,17 @@ numba until something needs them.
 
 from __future__ import annotations
 
+import sys as _sys
+
+if _sys.argv[:1] == ["-m"] and _sys.orig_argv[1:3] == ["-m", "starcal"] or \
+        _sys.argv[0].rsplit("/", 1)[-1] == "starcal":
+    # The starcal command (python -m starcal, or the console script), first thing: Ctrl-C
+    # while the interpreter still imports is one line and exit 130, not a traceback from
+    # runpy or importlib.  The command's own handlers (starcal.cli) replace this one.
+    from ._early import install_early_sigint
+
+    install_early_sigint()
+
 import importlib
 from typing import TYPE_CHECKING, Any
 

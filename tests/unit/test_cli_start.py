@@ -42,3 +42,31 @@ def test_the_list_says_what_each_command_says_of_itself():
     assert set(helps) == set(COMMAND_MODULES)
     for name, module in COMMAND_MODULES.items():
         assert command_summary(module) == helps[name], name
+
+
+def test_bare_starcal_prints_the_command_list_and_exits_2():
+    # Issue 21.12: bare "starcal" said "the following arguments are required: COMMAND".
+    # The list goes to stderr and the exit is 2: no command ran (a script's "starcal && ..."
+    # must not go on), as for argparse's other usage errors.
+    out = subprocess.run([sys.executable, "-m", "starcal"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.startswith("usage: starcal")
+    assert "required" not in out.stderr
+    for name in COMMAND_MODULES:
+        assert f"    {name}" in out.stderr, name
+
+
+def test_ctrl_c_while_the_package_imports_is_one_line():
+    # Issue 21.12: before the command's handlers, Ctrl-C was a KeyboardInterrupt traceback.
+    # The package, imported as the command (argv[0] "starcal"), installs a one-line handler
+    # first thing; imported as a library it leaves SIGINT alone.
+    code = ("import sys\nsys.argv[0] = '/usr/bin/starcal'\nimport starcal, os, signal, time\n"
+            "os.kill(os.getpid(), signal.SIGINT)\ntime.sleep(10)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 130 and out.stderr == "starcal: interrupted\n", out.stderr
+    lib = subprocess.run([sys.executable, "-c", "import signal, starcal\n"
+                          "print(signal.getsignal(signal.SIGINT) is signal.default_int_handler)"],
+                         capture_output=True, text=True, timeout=60)
+    assert lib.stdout.strip() == "True", lib.stderr

@@ -18,6 +18,7 @@ ROOT = Path(__file__).parents[2] / "src" / "starcal"
 #: Modules of one layer are siblings: neither imports the other.
 LAYERS = {
     "errors": 0, "_version": 0, "metrics": 0,
+    "_early": 0,  # the command's first signal handler: os and signal only
     "model": 1,
     "solvers": 2,
     "core": 3,

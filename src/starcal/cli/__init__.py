@@ -270,6 +270,12 @@ def _main(argv: Sequence[str] | None) -> int:
     pause_point("imports")
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)
+    if not argv:
+        # Bare "starcal": the usage and the command list, not "the following arguments are
+        # required".  Exit 2 all the same: no command ran, so a script's "starcal && next"
+        # must not go on; the help goes to stderr, as argparse's usage errors do.
+        print(parser.format_help(), end="", file=sys.stderr)
+        return EXIT_INPUT
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help, --version, or argparse's own one-line error (exit 2)
