@@ -314,7 +314,8 @@ def fields_from_dict(d: Any, source: str = "<calibration>") -> dict[str, Any]:
 _POSITIVE_PARAMETERS = frozenset({"f", "Dx", "Dy"})
 
 #: Types of the ``fit`` entries that code reads or MODEL.md §8 lists; each may also be null.
-_FIT_TYPES = {"method": "str", "kind": "str", "rms_px": "nonneg", "rms_unflagged_px": "nonneg", "n_flagged": "count", "n_points": "count", "converged": "bool",
+_FIT_TYPES = {"method": "str", "kind": "str", "rms_px": "nonneg", "n_points": "count", "converged": "bool",
+              "rms_unflagged_px": "nonneg", "n_flagged": "count",
               "noise_px": "nonneg", "noise_per_frame_px": "nonneg", "sigma_px": "nonneg", "residual_scale": "nonneg",
               "n_free": "count", "seed": "count"}
 

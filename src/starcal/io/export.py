@@ -971,8 +971,9 @@ def fits_sip_bytes(cal: "Calibration", image: str | None = None, *,
             f"{hdr['CRVAL2']:.6f} deg")
     if not img.corrected and info["sip_order"] == 0:
         # A pinhole: nothing for SIP to hold ("SIP order 0" read as a failure).
-        note = (f"{head.replace('TAN-SIP', 'TAN', 1)}; no distortion: a plain TAN header (the pinhole model, exact over "
-                f"the detector within {info['sip_max_error_px']:.2g} px)")
+        note = (f"{head.replace('TAN-SIP', 'TAN', 1)}; no distortion: a plain TAN header "
+                f"(the pinhole model, exact over the detector within "
+                f"{info['sip_max_error_px']:.2g} px)")
     elif not img.corrected:
         note = (f"{head}; SIP order {info['sip_order']} (forward A/B within "
                 f"{info['sip_max_error_px']:.2g} px over the detector; reverse AP/BP exact, "

@@ -192,7 +192,8 @@ class SkyDetails:
 
     def report_sections(self, result, cv) -> list[Section]:
         """"Apparent places": what was corrected (refraction, aberration), the site, the
-        weather and the times, as the JSON's ``apparent_place``; "Images": a table of each image (the :data:`REPORT_WORST` of largest RMS beyond
+        weather and the times, as the JSON's ``apparent_place``;
+        "Images": a table of each image (the :data:`REPORT_WORST` of largest RMS beyond
         :data:`REPORT_MAX_IMAGES` images), and the residual map of each image."""
         data = result.data
         k_all = len(self.image_names)
