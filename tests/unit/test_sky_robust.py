@@ -191,7 +191,8 @@ def test_the_summary_gives_the_rms_without_the_flagged_stars():
     assert fit.flagged.sum() == 1 and fit.flagged[sim.mismatched].all()
     text = fit.summary()
     assert f"over the {len(sim.matches) - 1} stars not flagged" in text
-    clean = float(text.split("; RMS ")[2].split(" px")[0])  # after the headline's
+    clean = float(text.split("; RMS ")[1].split(" px")[0])  # the headline (issue 21.9)
+    assert f"({fit.rms_px:.5f} px = " in text and "over all" in text  # every star's beside it
     # σ √2 is the RMS over both axes; 1.2 is 3 sd of its sampling error at 119 stars (sd 4.6 %)
     # on top of the fit's 22 parameters (which only lower it).
     assert clean < 1.2 * 0.1 * np.sqrt(2) < fit.rms_px / 10
