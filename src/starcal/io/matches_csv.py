@@ -19,6 +19,7 @@ Every problem is an :class:`~starcal.errors.InputError` naming the file and line
 
 from __future__ import annotations
 
+import itertools
 import os
 from pathlib import Path
 
@@ -27,12 +28,13 @@ from numpy.typing import NDArray
 
 from ..errors import InputError
 from ..sky.data import SkyMatches, check_duplicates, parse_time_utc
-from .table import parse_number, read_table, read_text_file
+from .table import parse_number, read_table, read_text_file, split_columns
 
 REQUIRED = ("image", "x_px", "y_px", "ra_deg", "dec_deg")
 OPTIONAL = ("mag", "sigma_px", "width_px", "height_px", "time_utc")
 #: A ``sigma_px`` this many times below the median of the file's is refused (module docstring).
 SIGMA_SPREAD_MAX = 1000.0
+PAIRED = (("width_px", "height_px"),)
 #: Columns that are text, not numbers.
 TEXT_COLUMNS = ("image", "time_utc")
 
@@ -65,8 +67,36 @@ def read_matches_csv(path: str | os.PathLike) -> SkyMatches:
 
 
 def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
-    """Parse the text of a matches CSV file; see :func:`read_matches_csv`."""
-    t = read_table(text, source, REQUIRED, OPTIONAL, paired=(("width_px", "height_px"),))
+    """Parse the text of a matches CSV file; see :func:`read_matches_csv`.
+
+    A plain file (no quotes, every row of the header's length, every number good) is read by
+    column (:func:`~starcal.io.table.split_columns`); any other is read row by row
+    (:func:`parse_matches_csv_by_row`), which names the first bad line.  Both give the same
+    :class:`~starcal.sky.data.SkyMatches`, to the bit.
+    """
+    split = split_columns(text, source, REQUIRED, OPTIONAL, paired=PAIRED)
+    if split is None:
+        return parse_matches_csv_by_row(text, source)
+    cols, lines, cells = split
+    names: dict[str, int] = {}
+    image = np.fromiter(map(names.setdefault, cells["image"], itertools.count()),
+                        dtype=np.int64, count=len(lines))
+    # setdefault's second argument counts every row: renumber the images 0, 1, 2, ...
+    names = {name: k for k, name in enumerate(names)}
+    image = _first_appearance(image)
+    try:
+        values = {c: np.fromiter(map(float, cells[c]), dtype=float, count=len(lines))
+                  for c in cols if c not in TEXT_COLUMNS}
+    except ValueError:
+        return parse_matches_csv_by_row(text, source)
+    if "" in names or not _valid(values):
+        return parse_matches_csv_by_row(text, source)
+    return _matches(values, lines, image, names, cells.get("time_utc"), source)
+
+
+def parse_matches_csv_by_row(text: str, source: str = "<text>") -> SkyMatches:
+    """:func:`parse_matches_csv` row by row: the reader that names the first bad line."""
+    t = read_table(text, source, REQUIRED, OPTIONAL, paired=PAIRED)
     cols = t.columns
     records = list(t.records())  # (checks every row's number of cells, first bad row first)
     numeric = [c for c in cols if c not in TEXT_COLUMNS]
@@ -78,15 +108,28 @@ def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
     if values is None or "" in names:
         # Something is wrong: row by row, so that the first bad line of the file is named.
         values = _columns_by_row(records, cols, numeric, source)
+    times = [r[2][cols["time_utc"]] for r in records] if "time_utc" in cols else None
+    return _matches(values, lines, image, names, times, source)
+
+
+def _first_appearance(first_row: NDArray[np.int64]) -> NDArray[np.int64]:
+    # Each row's image as the row where it first appears -> as 0, 1, 2, ... in that order.
+    _, index = np.unique(first_row, return_inverse=True)
+    return index.astype(np.int64).reshape(-1)
+
+
+def _matches(values: dict[str, Array], lines: NDArray[np.int64], image: NDArray[np.int64],
+             names: dict[str, int], times: list[str] | None, source: str) -> SkyMatches:
+    # The checks on whole columns and the SkyMatches, for both readers.
     if "sigma_px" in values:
         _check_sigma_spread(values["sigma_px"], lines, source)
     resolution = _common_size(values, lines, image, list(names), source)
-    times = (_image_times([r[2][cols["time_utc"]] for r in records], lines, image, list(names),
-                          source) if "time_utc" in cols else None)
+    image_times = (_image_times(times, lines, image, list(names), source)
+                   if times is not None else None)
     m = SkyMatches(image, tuple(names), values["x_px"], values["y_px"],
                    np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
                    values.get("mag"), resolution, source, lines, sigma=values.get("sigma_px"),
-                   time_utc=times)
+                   time_utc=image_times)
     check_duplicates(m)
     return m
 
@@ -223,5 +266,5 @@ def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
     return "\n".join(out) + "\n"
 
 
-__all__ = ["OPTIONAL", "REQUIRED", "format_matches_csv", "parse_matches_csv", "parse_time_utc",
-           "read_matches_csv"]
+__all__ = ["OPTIONAL", "REQUIRED", "format_matches_csv", "parse_matches_csv",
+           "parse_matches_csv_by_row", "parse_time_utc", "read_matches_csv"]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import difflib
 import math
+import operator
 import os
 import re
 from collections.abc import Iterable, Iterator
@@ -340,6 +341,70 @@ def read_table(text: str, source: str, required: tuple[str, ...],
     return Table(source, header, header_line, cols, rows)
 
 
+#: The ASCII characters that :meth:`str.strip` strips, but for the line breaks already split at.
+_ASCII_SPACE = " \t\x0b\x0c\x1c\x1d\x1e\x1f"
+_count_commas = operator.methodcaller("count", ",")
+
+
+def split_columns(text: str, source: str, required: tuple[str, ...],
+                  optional: tuple[str, ...] = (), *,
+                  paired: tuple[tuple[str, str], ...] = ()
+                  ) -> tuple[dict[str, int], np.ndarray, dict[str, list[str]]] | None:
+    """The fast path of :func:`read_table`: a plain table split into columns at once.
+
+    For a table without quotes whose header passes :func:`check_header` and whose rows all
+    have the header's number of cells, this gives the same cells as :func:`read_table` and
+    :meth:`Table.records` (split at commas, stripped, comments and blank lines skipped), but
+    by column and without a Python loop over cells.  Anything else (quotes, a bad header, a
+    row of the wrong length, no data rows) gives None: the caller then reads the text with
+    :func:`read_table`, which names the problem exactly as it always has.
+
+    Parameters
+    ----------
+    text : str
+    source : str
+        File name (for :func:`check_header`, whose messages are never shown from here).
+    required, optional, paired
+        As for :func:`check_header`.
+
+    Returns
+    -------
+    columns : dict of str -> int
+        As :attr:`Table.columns`.
+    lines : ndarray of int, shape (R,)
+        File line of each data row.
+    cells : dict of str -> list of str
+        The stripped cells of each known column present, one per data row.
+    None
+        Where the text is not such a plain table.
+    """
+    if '"' in text:
+        return None
+    stripped = [line.strip() for line in text.splitlines()]
+    keep = [k for k, line in enumerate(stripped) if line and line[0] != "#"]
+    if len(keep) < 2:
+        return None
+    header = [c.strip() for c in stripped[keep[0]].split(",")]
+    if len(header) == 1:
+        return None  # one column, or the wrong separator: read_table says which
+    try:
+        cols = check_header(header, source, keep[0] + 1, required, optional, paired=paired)
+    except InputError:
+        return None
+    rows = [stripped[k] for k in keep[1:]]
+    n = len(header)
+    if set(map(_count_commas, rows)) != {n - 1}:
+        return None
+    joined = ",".join(rows)
+    flat = joined.split(",")
+    if joined.isascii() and not any(ch in joined for ch in _ASCII_SPACE):
+        cells = {name: flat[j::n] for name, j in cols.items()}  # nothing to strip
+    else:
+        cells = {name: [c.strip() for c in flat[j::n]] for name, j in cols.items()}
+    lines = np.array(keep[1:], dtype=np.int64) + 1
+    return cols, lines, cells
+
+
 def parse_table(text: str, source: str, required: tuple[str, ...],
                 optional: tuple[str, ...] = (), *, other_columns: bool = False,
                 reserved: tuple[str, ...] = ()
@@ -386,7 +451,7 @@ def parse_table(text: str, source: str, required: tuple[str, ...],
 
 __all__ = ["TEMPERATURE_COMMENT", "Table", "check_header", "closest_name", "comment_temperatures",
            "one_temperature", "parse_number", "parse_table",
-           "read_table", "read_text_file"]
+           "read_table", "read_text_file", "split_columns"]
 
 
 #: The comment line that gives a session's temperature: ``# temperature_c: 20.5``.
