@@ -156,8 +156,8 @@ def fields_from_result(result, *, cv=None, selection=None, pointing=None) -> dic
                 extra=extra, camera_model=model.name)
 
 
-def to_dict(cal) -> dict[str, Any]:
-    """The JSON object of a calibration."""
+def _raw_dict(cal) -> dict[str, Any]:
+    # to_dict before jsonable: numpy values and non-finite floats still in it.
     d: dict[str, Any] = {
         "format": FORMAT,
         "camera_model": cal.camera_model,
@@ -165,16 +165,130 @@ def to_dict(cal) -> dict[str, Any]:
                    "resolution_px": list(cal.sensor.resolution_px),
                    "focal_length_nominal_mm": cal.sensor.focal_length_mm},
         "parameters": {k: float(v) for k, v in cal.parameters.items()},
-        "stderr": {k: jsonable(v) for k, v in cal.stderr.items()},
-        "fit": {k: jsonable(v) for k, v in cal.fit.items()},
+        "stderr": dict(cal.stderr),
+        "fit": dict(cal.fit),
     }
+    d.update(cal.extra)
+    return d
+
+
+def to_dict(cal) -> dict[str, Any]:
+    """The JSON object of a calibration."""
+    d = _raw_dict(cal)
+    for key in ("stderr", "fit"):
+        d[key] = {k: jsonable(v) for k, v in d[key].items()}
     d.update(jsonable(cal.extra))
     return d
 
 
+def _written_as_is(d: dict[str, Any]) -> bool:
+    # to_dict leaves "sensor" and "parameters" as they are: json refuses a non-finite float there.
+    vals = [*d["parameters"].values(), d["sensor"]["focal_length_nominal_mm"],
+            *d["sensor"]["pixel_size_mm"], *d["sensor"]["resolution_px"]]
+    return all(v is None or (isinstance(v, (int, float)) and math.isfinite(v)) for v in vals)
+
+
 def dumps(cal) -> str:
-    """The text of the JSON file (no NaN or infinity: those are written as null)."""
-    return json.dumps(to_dict(cal), indent=2, allow_nan=False) + "\n"
+    """The text of the JSON file (no NaN or infinity: those are written as null).
+
+    The text of ``json.dumps(to_dict(cal), indent=2, allow_nan=False)``, to the character, made
+    by :func:`encode_indented` in one walk of the tree.
+    """
+    d = _raw_dict(cal)
+    if not _written_as_is(d):
+        return json.dumps(to_dict(cal), indent=2, allow_nan=False) + "\n"  # json's own error
+    return encode_indented(d) + "\n"
+
+
+class _NotPlain(Exception):
+    """A value :func:`encode_indented` leaves to :mod:`json` (a tuple, a key not a str, ...)."""
+
+
+def encode_indented(v: Any) -> str:
+    """``json.dumps(jsonable(v), indent=2, allow_nan=False)``, character for character, faster.
+
+    :mod:`json` writes indented text with its pure-Python encoder (its C encoder does not
+    indent), one generator per container, after :func:`jsonable` has copied the whole tree
+    once.  This walks the tree once, converting as :func:`jsonable` does and appending to one
+    list.  What it does not know how to write exactly as :mod:`json` does (a tuple, a key that
+    is not a ``str``, a type :func:`jsonable` leaves alone) it hands, whole, to :mod:`json`.
+
+    Parameters
+    ----------
+    v : Any
+        Dicts, lists, numpy arrays and scalars, floats (non-finite written as null), ints,
+        bools, None and str.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    TypeError, ValueError
+        As ``json.dumps`` does, for what JSON cannot hold.
+    """
+    out: list[str] = []
+    try:
+        _encode(v, out, "\n")
+    except _NotPlain:
+        return json.dumps(jsonable(v), indent=2, allow_nan=False)
+    return "".join(out)
+
+
+_ATOMS = {True: "true", False: "false", None: "null"}
+_str = json.encoder.encode_basestring_ascii
+_float_repr = float.__repr__
+_int_repr = int.__repr__
+_isfinite = math.isfinite
+
+
+def _encode(v: Any, out: list[str], nl: str) -> None:
+    # nl: a newline and the indentation of the line v starts on.
+    t = type(v)
+    if t is float:
+        out.append(_float_repr(v) if _isfinite(v) else "null")
+    elif t is str:
+        out.append(_str(v))
+    elif t is int:
+        out.append(_int_repr(v))
+    elif v is None or t is bool:
+        out.append(_ATOMS[v])
+    elif t is dict:
+        if not v:
+            out.append("{}")
+            return
+        inner = nl + "  "
+        sep = "{" + inner
+        for k, x in v.items():
+            if type(k) is not str:
+                raise _NotPlain
+            out.append(sep + _str(k) + ": ")
+            _encode(x, out, inner)
+            sep = "," + inner
+        out.append(nl + "}")
+    elif t is list:
+        if not v:
+            out.append("[]")
+            return
+        inner = nl + "  "
+        sep = "[" + inner
+        for x in v:
+            tx = type(x)
+            if tx is float:  # the common case, inline
+                out.append(sep + (_float_repr(x) if _isfinite(x) else "null"))
+            else:
+                out.append(sep)
+                _encode(x, out, inner)
+            sep = "," + inner
+        out.append(nl + "]")
+    elif t is np.ndarray:
+        _encode(jsonable(v), out, nl)
+    else:
+        j = jsonable(v)
+        if type(j) is t:  # jsonable keeps it (a tuple, a str subclass, ...): json's call
+            raise _NotPlain
+        _encode(j, out, nl)
 
 
 def save(cal, path: str | os.PathLike) -> None:
@@ -443,7 +557,14 @@ def check_pointing(v: Any, source: str) -> dict[str, Any]:
 
 def jsonable(v: Any) -> Any:
     # JSON has no inf/NaN: an undetermined stderr is written as null.
+    t = type(v)
+    if t is float:
+        return v if math.isfinite(v) else None
+    if t is str or t is int or t is bool or v is None:
+        return v
     if isinstance(v, np.ndarray):
+        if v.ndim and v.dtype.kind in "fiub" and (v.dtype.kind != "f" or np.isfinite(v).all()):
+            return v.tolist()  # Python floats, ints and bools already, nested lists
         return [jsonable(x) for x in v.tolist()]
     if isinstance(v, list):
         return [jsonable(x) for x in v]
@@ -458,5 +579,5 @@ def jsonable(v: Any) -> Any:
     return v
 
 
-__all__ = ["FORMAT", "check_pointing", "dumps", "from_dict", "from_result", "jsonable", "load",
+__all__ = ["FORMAT", "check_pointing", "dumps", "encode_indented", "from_dict", "from_result", "jsonable", "load",
            "save", "to_dict"]
