@@ -65,22 +65,24 @@ def check_distinct_views(matches: SkyMatches, resolution: tuple[int, int]) -> No
     K = matches.n_images
     if K < 2:
         return
-    order = np.argsort(matches.image, kind="stable")
-    bounds = np.searchsorted(matches.image[order], np.arange(K + 1))
     # A star's identity: its catalogue position on the grid that already tells one star from
     # another within an image.
     ra = np.round(np.degrees(matches.ra) / DUPLICATE_SKY_DEG).astype(np.int64)
     dec = np.round(np.degrees(matches.dec) / DUPLICATE_SKY_DEG).astype(np.int64)
+    # Every image's stars by (ra, dec) in one sort (ties in file order), then one key per
+    # image: a slice of one array (a sort and two arrays per image took 0.6 s at 10,000).
+    order = np.lexsort((dec, ra, matches.image))
+    bounds = np.searchsorted(matches.image[order], np.arange(K + 1))
+    keys = np.column_stack([ra[order], dec[order]])
+    xys = np.column_stack([matches.x[order], matches.y[order]])
     seen: dict[bytes, list[tuple[int, np.ndarray]]] = {}
     for k in range(K):
-        i = order[bounds[k]:bounds[k + 1]]
-        by_star = np.lexsort((dec[i], ra[i]))
-        i = i[by_star]
-        key = np.column_stack([ra[i], dec[i]]).tobytes()
-        xy = np.column_stack([matches.x[i], matches.y[i]])
+        a, b = bounds[k], bounds[k + 1]
+        key = keys[a:b].tobytes()
+        xy = xys[a:b]
         for j, other in seen.get(key, []):
             if np.max(np.abs(xy - other)) <= SAME_VIEW_PX:
-                raise InputError(f"{_pair(matches, k, j)} hold the same {len(i)} stars at the "
+                raise InputError(f"{_pair(matches, k, j)} hold the same {b - a} stars at the "
                                  f"same pixels (within {SAME_VIEW_PX:g} px): {TWICE}")
         seen.setdefault(key, []).append((k, xy))
     b = _boresights(matches, resolution)
