@@ -144,7 +144,7 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters, *,
     counted over all sessions).
     """
     n = params.n_free if n_free is None else n_free
-    if n:
+    if n or n_free is None:  # (no free parameter at all is refused: nothing to calibrate)
         check_equations(data, n, f" (need more than {n // 2} positions)")
     check_finite(data, ("theta1", "theta2", "x", "y"))
     for name in ("theta1", "theta2"):
