@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..lab.camera_problem import lab_problem
 from ..model.parameters import INSTALLATION, Parameters
 from ..model.sensor import Sensor
-from ..solvers.problem import BlockLayout, inf_where_nan
+from ..solvers.problem import BlockLayout, dense_from_blocks, inf_where_nan
 from ..solvers.schur import block_covariance
 from .data import SessionsData, thermal_name
 from .details import SessionsDetails
@@ -216,12 +216,7 @@ class SessionsProblem:
     def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
         """Weighted residuals (2N,) and the dense Jacobian (2N, P)."""
         r, Js, Jb = self.residuals_and_blocks(x)
-        J = np.zeros((self.n_residuals, self.n_free))
-        J[:, :self.n_shared] = Js
-        m, p = self.block_size, self.n_shared
-        for k in range(self.n_sessions):
-            J[self._rows[k], p + k * m: p + (k + 1) * m] = Jb[self._rows[k]]
-        return r, J
+        return r, dense_from_blocks(Js, Jb, self.data.session, self.n_sessions)
 
     def residuals_batch(self, X: ArrayLike) -> Array:
         """Weighted residuals of a population of free vectors: (M, P) -> (M, 2N)."""

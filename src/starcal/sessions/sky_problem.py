@@ -23,7 +23,7 @@ from ..model.sensor import Sensor
 from ..sky.data import SkyMatches
 from ..sky.details import SkyDetails
 from ..sky.problem import LM_DAMPING, SkyProblem
-from ..solvers.problem import BlockLayout, inf_where_nan
+from ..solvers.problem import BlockLayout, dense_from_blocks, inf_where_nan
 from ..solvers.schur import block_covariance
 from .details import SessionsDetails, SkySessionsDetails
 from .problem import thermal_matrix
@@ -182,13 +182,7 @@ class SkySessionsProblem:
 
     def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
         r, Js, Jb = self.residuals_and_blocks(x)
-        n, p = self.n_points, self.n_shared
-        J = np.zeros((2 * n, self.n_free))
-        J[:, :p] = Js
-        rows = np.arange(2 * n)
-        cols = p + 3 * np.concatenate([self.data.image, self.data.image])[:, None] + np.arange(3)
-        J[rows[:, None], cols] = Jb
-        return r, J
+        return r, dense_from_blocks(Js, Jb, self.data.image, self.n_images)
 
     def residuals_batch(self, X: ArrayLike) -> Array:
         return np.stack([self.residuals(x) for x in np.atleast_2d(np.asarray(X, float))])

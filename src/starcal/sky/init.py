@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..solvers.problem import BlockLayout, inf_where_nan
+from ..solvers.problem import BlockLayout, dense_from_blocks, inf_where_nan
 from ..errors import InputError
 from ..metrics import rms
 from ..model.cameras import get_camera_model
@@ -302,12 +302,8 @@ class PinholeImages:
         return inf_where_nan(r), np.zeros((2 * n, 0)), Jb
 
     def residuals_and_jacobian(self, x):  # (small problems only: tests)
-        r, _, Jb = self.residuals_and_blocks(x)
-        n = self.n_points
-        J = np.zeros((2 * n, self.n_free))
-        cols = 4 * np.concatenate([self._img, self._img])[:, None] + np.arange(4)
-        J[np.arange(2 * n)[:, None], cols] = Jb
-        return r, J
+        r, Js, Jb = self.residuals_and_blocks(x)
+        return r, dense_from_blocks(Js, Jb, self._img, self.n_images)
 
 
 def _pinhole_all(m: SkyMatches, resolution: tuple[int, int], f_guess: float,

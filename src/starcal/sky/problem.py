@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..solvers.covariance import dense_covariance_at
-from ..solvers.problem import BlockLayout, inf_where_nan
+from ..solvers.problem import BlockLayout, dense_from_blocks, inf_where_nan
 from ..metrics import ARCSEC_PER_RAD
 from ..model.cameras import get_camera_model
 from ..model.parameters import DISTORTION, PINHOLE, Parameters
@@ -281,17 +281,12 @@ class SkyProblem:
     def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
         """Weighted residuals (2N,) and their dense Jacobian (2N, P) w.r.t. the free vector
         (assembled from the blocks; refused beyond :data:`MAX_DENSE_JACOBIAN_BYTES`)."""
-        n, P, p = self.n_points, self.n_free, self.n_calibration
+        n, P = self.n_points, self.n_free
         if 16 * n * P > MAX_DENSE_JACOBIAN_BYTES:
             raise MemoryError(f"the dense Jacobian of {self.n_images} images would take "
                               f"{16 * n * P / 1e9:.1f} GB; the block path needs none")
         r, Js, Jb = self.residuals_and_blocks(x)
-        J = np.zeros((2 * n, P))
-        J[:, :p] = Js
-        rows = np.arange(2 * n)
-        cols = p + 3 * np.concatenate([self._img, self._img])[:, None] + np.arange(3)
-        J[rows[:, None], cols] = Jb
-        return r, J
+        return r, dense_from_blocks(Js, Jb, self._img, self.n_images)
 
     def residuals_batch(self, X: ArrayLike) -> Array:
         """Weighted residuals of a population of free vectors: (M, P) -> (M, 2N)."""

@@ -110,6 +110,20 @@ class LeastSquaresProblem(Protocol):
         ...
 
 
+def dense_from_blocks(Js: Array, Jb: Array, block: NDArray[np.int64],
+                      n_blocks: int) -> Array:
+    """The dense Jacobian ``[Js | block 0 | block 1 | ...]`` (2N, p + m K) of a block
+    problem's rows: the shared columns ``Js`` (2N, p) and each point's own block ``Jb``
+    (2N, m), point ``i``'s block ``block[i]`` (its two rows ``i`` and ``N + i``)."""
+    n2, p = Js.shape
+    m = Jb.shape[1]
+    J = np.zeros((n2, p + m * n_blocks))
+    J[:, :p] = Js
+    cols = p + m * np.concatenate([block, block])[:, None] + np.arange(m)
+    J[np.arange(n2)[:, None], cols] = Jb
+    return J
+
+
 def inf_where_nan(r: Array) -> Array:
     """``r`` with NaN replaced by +inf, in place: a point with no pixel (behind the sensor)
     makes the objective infinite, so that no solver accepts it."""
@@ -118,4 +132,5 @@ def inf_where_nan(r: Array) -> Array:
     return r
 
 
-__all__ = ["BlockLayout", "CalibrationProblem", "LeastSquaresProblem", "inf_where_nan"]
+__all__ = ["BlockLayout", "CalibrationProblem", "LeastSquaresProblem", "dense_from_blocks",
+           "inf_where_nan"]
