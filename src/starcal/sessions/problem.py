@@ -61,6 +61,35 @@ def thermal_matrix(order: Sequence[str], shared: Sequence[str], extra_names: Seq
     return A
 
 
+def thermal_terms(shared: Sequence[str], thermal: Mapping[str, int]) -> tuple[tuple[str, int], ...]:
+    """Each thermal coefficient as (parameter, degree), in the shared parameters' order."""
+    return tuple((n, d) for n in shared if n in thermal for d in range(1, thermal[n] + 1))
+
+
+def reference_temperature(temperatures: Sequence[float | None], thermal: Mapping[str, int],
+                          given: float | None = None) -> float | None:
+    """``T0``: ``given``, else the sessions' mean temperature where a parameter is thermal."""
+    if given is not None or not thermal:
+        return None if given is None else float(given)
+    return float(np.mean(temperatures))
+
+
+def thermal_units(units: Mapping[str, str], terms) -> dict[str, str]:
+    """The unit of each coefficient of ``terms``: the parameter's per deg C (per deg C²...)."""
+    return {thermal_name(n, d): f"{units[n]}/degC" + (f"^{d}" if d > 1 else "")
+            for n, d in terms}
+
+
+def thermal_half_widths(terms, shared: Sequence[str], lower: Array, upper: Array,
+                        temperatures: Sequence[float | None], T0: float | None) -> Array:
+    """The box of each coefficient, ± this: enough to move its parameter across the camera's
+    box (``lower``, ``upper`` of ``shared``) over the sessions' temperature span."""
+    span = max((abs(t - T0) for t in temperatures if t is not None and T0 is not None),
+               default=1.0) or 1.0
+    width = dict(zip(shared, np.asarray(upper) - np.asarray(lower)))
+    return np.array([width[n] / span ** d for n, d in terms], dtype=float)
+
+
 class SessionsProblem:
     """Sessions of turntable data and one camera: weighted residuals ``(x̂ − x) w``, px.
 
@@ -98,14 +127,10 @@ class SessionsProblem:
         # The runner reads the shared camera parameters as this Parameters' free ones.
         self.parameters = parameters.with_free(shared)
         temps = data.temperatures
-        if thermal:
-            T0 = (float(np.mean(temps)) if reference_temperature_c is None
-                  else float(reference_temperature_c))
-        else:
-            T0 = reference_temperature_c
+        T0 = reference_temperature(temps, thermal, reference_temperature_c)
         self.reference_temperature_c = T0
-        self.extra_names = tuple(thermal_name(n, d) for n in shared if n in thermal
-                                 for d in range(1, thermal[n] + 1))
+        terms = thermal_terms(shared, thermal)
+        self.extra_names = tuple(thermal_name(n, d) for n, d in terms)
         S = data.n_sessions
         self.n_sessions = S
         offs = data.offsets
@@ -127,8 +152,7 @@ class SessionsProblem:
         units = dict(self.members[0].units)
         self.units = {**{n: u for n, u in units.items()
                          if n not in self.block_names and n not in INSTALLATION},
-                      **{thermal_name(n, d): f"{units[n]}/degC" + (f"^{d}" if d > 1 else "")
-                         for n in shared if n in thermal for d in range(1, thermal[n] + 1)}}
+                      **thermal_units(units, terms)}
         self.camera_model = parameters.camera_model
         p_c, p_t, m = len(shared), len(self.extra_names), len(self.block_names)
         self.n_shared = p_c + p_t
@@ -150,11 +174,7 @@ class SessionsProblem:
         # Bounds: the camera's; a thermal coefficient may move its parameter across its box
         # over the sessions' temperature span; the blocks' from the member parameters.
         lo, hi = self.parameters.free_bounds
-        span = max((abs(t - T0) for t in temps if t is not None and T0 is not None),
-                   default=1.0) or 1.0
-        width = dict(zip(shared, hi - lo))
-        tlo = np.array([-width[n.rsplit("_dT", 1)[0]] / span ** int(n.rsplit("_dT", 1)[1])
-                        for n in self.extra_names])
+        tlo = -thermal_half_widths(terms, shared, lo, hi, temps, T0)
         blo, bhi = box.free_bounds
         bi = [order.index(n) for n in self.block_names]
         self.lower = np.concatenate([lo, tlo, np.tile(blo[bi], S)])
@@ -280,4 +300,5 @@ class SessionsProblem:
         return ()
 
 
-__all__ = ["SessionsProblem", "thermal_matrix", "thermal_name"]
+__all__ = ["SessionsProblem", "reference_temperature", "thermal_half_widths", "thermal_matrix",
+           "thermal_name", "thermal_terms", "thermal_units"]

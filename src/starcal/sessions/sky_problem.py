@@ -26,7 +26,8 @@ from ..sky.problem import LM_DAMPING, SkyProblem
 from ..solvers.problem import BlockLayout, dense_from_blocks, inf_where_nan
 from ..solvers.schur import block_covariance
 from .details import SessionsDetails, SkySessionsDetails
-from .problem import thermal_matrix
+from .problem import (reference_temperature, thermal_half_widths, thermal_matrix,
+                      thermal_terms, thermal_units)
 from .data import thermal_name
 
 Array = NDArray[np.float64]
@@ -93,15 +94,13 @@ class SkySessionsProblem:
         self.sessions = sessions
         self.thermal = dict(thermal or {})
         temps = [s.temperature_c for s in sessions]
-        T0 = reference_temperature_c
-        if self.thermal and T0 is None:
-            T0 = float(np.mean(temps))
+        T0 = reference_temperature(temps, self.thermal, reference_temperature_c)
         self.reference_temperature_c = T0
         self.data = combined_matches(sessions)
         self.parameters = parameters
         shared = parameters.free_names
-        self.extra_names = tuple(thermal_name(n, d) for n in shared if n in self.thermal
-                                 for d in range(1, self.thermal[n] + 1))
+        terms = thermal_terms(shared, self.thermal)
+        self.extra_names = tuple(thermal_name(n, d) for n, d in terms)
         self.n_shared = len(shared) + len(self.extra_names)
         n = len(self.data)
         self.n_points, self.n_residuals = n, 2 * n
@@ -120,10 +119,7 @@ class SkySessionsProblem:
         self.sensor = sensor
         m0 = self.members[0]
         units = dict(m0.units)
-        self.units = {**units, **{thermal_name(nm, d): f"{units[nm]}/degC"
-                                  + (f"^{d}" if d > 1 else "")
-                                  for nm in shared if nm in self.thermal
-                                  for d in range(1, self.thermal[nm] + 1)}}
+        self.units = {**units, **thermal_units(units, terms)}
         self._A = [thermal_matrix(shared, shared, self.extra_names, self.thermal,
                                   0.0 if T0 is None or t is None else t - T0) for t in temps]
         K = int(ks[-1])
@@ -132,11 +128,7 @@ class SkySessionsProblem:
         self.free_names = shared + self.extra_names + tuple(
             f"w{k}_{a}" for k in range(K) for a in "xyz")
         lo, hi = parameters.free_bounds
-        span = max((abs(t - T0) for t in temps if t is not None and T0 is not None),
-                   default=1.0) or 1.0
-        width = dict(zip(shared, hi - lo))
-        tlo = np.array([-width[e.rsplit("_dT", 1)[0]] / span ** int(e.rsplit("_dT", 1)[1])
-                        for e in self.extra_names])
+        tlo = -thermal_half_widths(terms, shared, lo, hi, temps, T0)
         att = np.concatenate([mem.lower[mem.n_calibration:] for mem in self.members])
         self.lower = np.concatenate([lo, tlo, att])
         self.upper = np.concatenate([hi, -tlo, -att])
