@@ -66,6 +66,24 @@ def thermal_curve(result, name: str, n: int = 50, details: Any = None
     return tg, A @ coef, sd
 
 
+def each_alone(fit_one, sessions, names) -> dict[str, tuple[tuple, tuple]]:
+    """:attr:`SessionsDetails.session_values`: each of ``names`` (value, stderr) of every
+    session fitted alone by ``fit_one(session)``; NaN for a session too small to calibrate
+    alone (its :class:`~starcal.errors.InputError`), which leaves its point off the figure."""
+    from ..errors import InputError
+
+    fits = []
+    for s in sessions:
+        try:
+            fits.append(fit_one(s))
+        except InputError:
+            fits.append(None)
+    nan = float("nan")
+    return {n: (tuple(nan if r is None else float(r.params[n]) for r in fits),
+                tuple(nan if r is None else float(r.stderr.get(n, nan)) for r in fits))
+            for n in names}
+
+
 @dataclass(frozen=True)
 class SessionsDetails:
     """What a sessions fit found beyond the shared camera.
@@ -258,4 +276,5 @@ class SkySessionsDetails:
         return self.sky.report_sections(result, cv) + self.sessions.report_sections(result, cv)
 
 
-__all__ = ["SessionsDetails", "SkySessionsDetails", "thermal_curve", "thermal_shift_px"]
+__all__ = ["SessionsDetails", "SkySessionsDetails", "each_alone", "thermal_curve",
+           "thermal_shift_px"]

@@ -143,18 +143,12 @@ def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = 
             res.details, declarations=declarations))
     if thermal:
         # Each session alone, for the report's figure of each thermal parameter against T.
-        # (A session too small to calibrate alone only leaves its point off the figure.)
-        solo = []
-        for s in data.sessions:
-            try:
-                solo.append(calibrate(s.data, "lm", sensor=res.sensor, parameters=parameters,
-                                      free=free, seed=res.seed, loss=loss))
-            except InputError:
-                solo.append(None)
-        nan = float("nan")
-        values = {n: (tuple(nan if r is None else float(r.params[n]) for r in solo),
-                      tuple(nan if r is None else float(r.stderr.get(n, nan)) for r in solo))
-                  for n in thermal}
+        from ..sessions.details import each_alone
+
+        values = each_alone(lambda s: calibrate(s.data, "lm", sensor=res.sensor,
+                                                parameters=parameters, free=free,
+                                                seed=res.seed, loss=loss),
+                            data.sessions, thermal)
         res = dataclasses.replace(res, details=dataclasses.replace(res.details,
                                                                    session_values=values))
     if data.n_sessions >= 2 and res.converged:

@@ -332,19 +332,13 @@ def calibrate_sky_sessions(sessions, resolution: tuple[int, int] | None = None, 
         held = np.array([np.sqrt(np.mean(e2[n[j]:n[j + 1]])) for j in range(len(placed))])
     values = {}
     if thermal:
-        # Each night alone, for the report's figure of each thermal intrinsic against T (a
-        # night its stars cannot calibrate alone only leaves its point off the figure).
-        solo = []
-        for s in placed:
-            try:
-                solo.append(fit_sky(s.matches, resolution, free, fov_deg=fov_deg, method=method,
-                                    seed=fit.seed, loss=loss, camera_model=models[0]))
-            except InputError:
-                solo.append(None)
-        nan = float("nan")
-        values = {n: (tuple(nan if r is None else float(r.params[n]) for r in solo),
-                      tuple(nan if r is None else float(r.stderr.get(n, nan)) for r in solo))
-                  for n in thermal}
+        # Each night alone, for the report's figure of each thermal intrinsic against T.
+        from ..sessions.details import each_alone
+
+        values = each_alone(lambda s: fit_sky(s.matches, resolution, free, fov_deg=fov_deg,
+                                              method=method, seed=fit.seed, loss=loss,
+                                              camera_model=models[0]),
+                            placed, thermal)
     d = fit.details
     fit = dataclasses.replace(fit, details=dataclasses.replace(
         d, sessions=dataclasses.replace(d.sessions, declarations=declarations,
