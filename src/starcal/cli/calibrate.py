@@ -17,7 +17,7 @@ import numpy as np
 
 from ..calibration import Calibration
 from ..core.diagnosis import NOISE_FALSE_ALARM
-from ..core.robust import FALSE_ALARM_RATE, LOSSES
+from ..core.robust import FALSE_ALARM_RATE, LOSSES, check_loss_scale
 from ..errors import InputError
 from ..io.labcsv import read_lab_csv
 from ..model.cameras import CAMERA_MODELS, get_camera_model
@@ -100,8 +100,7 @@ def run(args) -> int:
 
 def _run(args, out) -> int:
     check_sensor_options(args)
-    if args.loss_scale is not None and args.loss == "linear":
-        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    check_loss_scale(args.loss, args.loss_scale)
     sessions = (len(args.data) > 1 or args.thermal is not None or args.per_session is not None
                 or args.temperatures is not None or args.choose is not None)
     if sessions and args.cv is not None:

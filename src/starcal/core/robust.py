@@ -303,6 +303,12 @@ class RobustInfo:
     refinement: Any
 
 
+def check_loss_scale(loss: str, loss_scale: float | None) -> None:
+    """Refuse a loss scale without a robust loss (least squares has none to take)."""
+    if loss_scale is not None and loss == "linear":
+        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+
+
 def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
                  loss_scale: float | None, rng=None,
                  options: Mapping[str, Any] | None = None):

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from ..core.checks import require_type
+from ..core.robust import check_loss_scale
 from ..errors import InputError
 from ..lab.data import LabData
 from ..lab.fit import calibrate, stated_noise
@@ -49,8 +50,7 @@ def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = 
         :func:`~starcal.lab.fit.calibrate` refuses.
     """
     require_type(data, LabData, "calibrate_lab(data)")
-    if loss_scale is not None and loss == "linear":
-        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    check_loss_scale(loss, loss_scale)
     if cv_folds is not None and not 2 <= cv_folds <= len(data):
         raise InputError(f"--cv {cv_folds}: K must be from 2 to {len(data)} (the number of "
                          "positions)")
@@ -122,8 +122,7 @@ def calibrate_lab_sessions(data, method: str = "lm", *, sensor: Sensor | None = 
     from ..sessions.fit import calibrate_sessions, leave_one_session_out
 
     require_type(data, SessionsData, "calibrate_lab_sessions(data)")
-    if loss_scale is not None and loss == "linear":
-        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    check_loss_scale(loss, loss_scale)
     options = get_method(method).with_lm_options({}, {"ftol": ftol} if ftol is not None else {})
     declarations = ()
     if choose:

@@ -12,6 +12,7 @@ import numpy as np
 
 
 from ..core.checks import require_type, resolve_seed
+from ..core.robust import check_loss_scale
 from ..errors import InputError
 from ..model.cameras import CAMERA_MODELS
 from ..sky.data import SkyMatches
@@ -120,8 +121,7 @@ def check_options(camera_model: str | None = "brown", terms: str = "auto", *,
             raise InputError(f"--model {terms} is not a choice of the {lacking[0]} camera "
                              "model; its choices are "
                              + ", ".join(CAMERA_MODELS[lacking[0]].candidates))
-    if loss_scale is not None and loss == "linear":
-        raise InputError("--loss-scale needs a robust --loss (huber or cauchy)")
+    check_loss_scale(loss, loss_scale)
     if loss != "linear" and not get_method(method).takes_robust_loss:
         raise InputError(f"--method {method} cannot take the {loss} loss (only methods that "
                          "end in LM do); add --loss linear")
