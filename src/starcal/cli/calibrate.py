@@ -212,21 +212,11 @@ def read_sessions(paths: list[str], temperatures: str | None):
 
 
 def declarations_text(rows) -> str:
-    """The table of :func:`starcal.sessions.select.select_declarations`."""
-    head = (f"{'parameter':<10} {'option':<12} {'free':>5} {'RMS px':>8} {'held-out':>8} "
-            f"{'dBIC':>8}")
-    lines = ["how each parameter varies (held-out: leave-one-session-out; a richer option "
-             "only where it predicts better by 2 standard errors):", head, "-" * len(head)]
-    for name in dict.fromkeys(r["parameter"] for r in rows):
-        mine = [r for r in rows if r["parameter"] == name]
-        bmin = min(r["bic"] for r in mine)
-        for r in mine:
-            held = r["held_out_rms_px"]
-            held = "-" if not math.isfinite(held) else f"{held:.5f}"
-            lines.append(f"{name:<10} {r['option']:<12} {r['n_free']:5d} {r['rms_px']:8.5f} "
-                         f"{held:>8} {r['bic'] - bmin:8.1f}" + ("  <- chosen" if r["chosen"]
-                                                                else ""))
-    return "\n".join(lines)
+    """The table of :func:`starcal.sessions.select.select_declarations`, titled."""
+    from ..sessions.select import declarations_table
+
+    return ("how each parameter varies (held-out: leave-one-session-out; a richer option only "
+            "where it predicts better by 2 standard errors):\n" + declarations_table(rows))
 
 
 def read_temperatures(text: str | None, n: int) -> list[float] | None:

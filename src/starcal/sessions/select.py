@@ -86,20 +86,27 @@ class DeclarationSelection:
                      for c in self.candidates)
 
     def table(self) -> str:
-        """One line per candidate: parameter, option, free parameters, RMS, held-out RMS,
-        BIC minus the least of that parameter's, and which was chosen."""
-        head = (f"{'parameter':<10} {'option':<12} {'free':>5} {'RMS px':>8} {'held-out':>8} "
-                f"{'dBIC':>8}")
-        lines = [head, "-" * len(head)]
-        for name in self.chosen:
-            rows = [c for c in self.candidates if c.name == name]
-            bmin = min(c.bic for c in rows)
-            for c in rows:
-                held = "-" if not math.isfinite(c.held_out_rms_px) else f"{c.held_out_rms_px:.5f}"
-                lines.append(f"{name:<10} {c.option:<12} {c.fit.n_free:5d} {c.fit.rms_px:8.5f} "
-                             f"{held:>8} {c.bic - bmin:8.1f}"
-                             + ("  <- chosen" if self.chosen[name] == c.option else ""))
-        return "\n".join(lines)
+        """:func:`declarations_table` of :meth:`rows`."""
+        return declarations_table(self.rows())
+
+
+def declarations_table(rows) -> str:
+    """One line per candidate of :meth:`DeclarationSelection.rows` (the JSON's, too):
+    parameter, option, free parameters, RMS, held-out RMS, BIC minus the least of that
+    parameter's, and which was chosen."""
+    head = (f"{'parameter':<10} {'option':<12} {'free':>5} {'RMS px':>8} {'held-out':>8} "
+            f"{'dBIC':>8}")
+    lines = [head, "-" * len(head)]
+    for name in dict.fromkeys(r["parameter"] for r in rows):
+        mine = [r for r in rows if r["parameter"] == name]
+        bmin = min(r["bic"] for r in mine)
+        for r in mine:
+            held = r["held_out_rms_px"]
+            held = "-" if not math.isfinite(held) else f"{held:.5f}"
+            lines.append(f"{name:<10} {r['option']:<12} {r['n_free']:5d} {r['rms_px']:8.5f} "
+                         f"{held:>8} {r['bic'] - bmin:8.1f}"
+                         + ("  <- chosen" if r["chosen"] else ""))
+    return "\n".join(lines)
 
 
 def choose_declarations(names: Sequence[str], fit_and_hold_out: Callable,
@@ -194,4 +201,4 @@ def select_declarations(data: SessionsData, names: Sequence[str], method: str = 
 
 
 __all__ = ["Declaration", "DeclarationSelection", "OPTIONS", "SIGNIFICANCE",
-           "choose_declarations", "select_declarations"]
+           "choose_declarations", "declarations_table", "select_declarations"]
