@@ -14,6 +14,7 @@ import shlex
 import numpy as np
 
 from ..calibration import Calibration
+from ..core.checks import resolve_seed
 from ..errors import InputError
 from ..model.cameras import CAMERA_MODELS
 from ..model.parameters import EXTRINSIC
@@ -158,8 +159,7 @@ def _run_sessions(args) -> int:
         raise InputError("-o -: --temperatures writes one file per session; name a folder")
     values = {n: v for n, v in PRESETS[args.preset][1].items() if not n.startswith("phi")}
     slopes = parse_slopes(args.thermal_slope, values)
-    seed = (args.seed if args.seed is not None
-            else int(np.random.SeedSequence().generate_state(1)[0]))
+    seed = resolve_seed(args.seed)
     remount = REMOUNT_SD_RAD if args.remount_deg is None else math.radians(args.remount_deg)
     check_outputs({}, {}, folders={"-o": args.output})
     sim = simulate_sessions(temps, slopes=slopes, preset=args.preset,
@@ -211,8 +211,7 @@ def run(args) -> int:
         truth = {"f": args.f, **truth}
     check_size(args.points, args.frames, args.frame_level)
     # Draw the seed here rather than leave it to numpy, so that the files can say which.
-    seed = (args.seed if args.seed is not None
-            else int(np.random.SeedSequence().generate_state(1)[0]))
+    seed = resolve_seed(args.seed)
     try:
         sim = simulate(args.preset, n_points=args.points, noise_px=args.noise,
                        n_frames=args.frames, seed=seed, angles=angles, truth=truth,

@@ -19,6 +19,7 @@ from dataclasses import replace
 import numpy as np
 
 from ..calibration import Calibration
+from ..core.checks import resolve_seed
 from ..errors import InputError
 from ..io.matches_csv import format_matches_csv, parse_time_utc
 from ..lab.simulate import check_memory
@@ -114,6 +115,17 @@ def given_truth(args, model) -> dict[str, float]:
     return given
 
 
+def command_head(args, model, truth, resolution) -> str:
+    """The start of the command a simulated file says made it: sizes, noise, model, truth."""
+    return (f"starcal simulate-sky --images {args.images} --stars {args.stars} "
+            f"--noise {args.noise:g} --resolution {resolution[0]}x{resolution[1]}"
+            + ("" if model.name == "brown" else f" --camera-model {model.name}")
+            + ("" if args.fov_deg is None else f" --fov-deg {args.fov_deg:g}")
+            + "".join(f" --{k} {v!r}" for k, v in truth.items())
+            + (f" --mismatch-fraction {args.mismatch_fraction:g}"
+               if args.mismatch_fraction else ""))
+
+
 def _run_sessions(args) -> int:
     # --temperatures: one matches file per night in the folder -o (catalogue places).
     import math
@@ -131,8 +143,7 @@ def _run_sessions(args) -> int:
     model = CAMERA_MODELS[args.camera_model]
     given = given_truth(args, model)
     resolution = parse_resolution(args.resolution)
-    seed = (args.seed if args.seed is not None
-            else int(np.random.SeedSequence().generate_state(1)[0]))
+    seed = resolve_seed(args.seed)
     base = simulate_sky(1, 8, 0.0, resolution=resolution, truth=given, seed=seed,
                         camera_model=model.name, fov_deg=args.fov_deg).truth.as_dict()
     slopes = parse_slopes(args.thermal_slope, base)
@@ -140,13 +151,7 @@ def _run_sessions(args) -> int:
     check_outputs({}, {}, folders={"-o": args.output})
     rng = np.random.default_rng(seed)
     texts = {}
-    command = (f"starcal simulate-sky --images {args.images} --stars {args.stars} --noise "
-               f"{args.noise:g} --resolution {resolution[0]}x{resolution[1]}"
-               + ("" if model.name == "brown" else f" --camera-model {model.name}")
-               + ("" if args.fov_deg is None else f" --fov-deg {args.fov_deg:g}")
-               + "".join(f" --{k} {v!r}" for k, v in given.items())
-               + (f" --mismatch-fraction {args.mismatch_fraction:g}"
-                  if args.mismatch_fraction else "")
+    command = (command_head(args, model, given, resolution)
                + f" --temperatures {args.temperatures}"
                + (f" --thermal-slope {args.thermal_slope}" if args.thermal_slope else "")
                + f" --seed {seed}")
@@ -200,8 +205,7 @@ def run(args) -> int:
         t0 = _dt.datetime.fromisoformat(parse_time_utc(args.time_utc, "--time-utc"))
         times = [(t0 + _dt.timedelta(seconds=k * args.cadence_s)).isoformat(timespec="microseconds")
                  for k in range(args.images)]
-    seed = (args.seed if args.seed is not None
-            else int(np.random.SeedSequence().generate_state(1)[0]))
+    seed = resolve_seed(args.seed)
     model = CAMERA_MODELS[args.camera_model]
     given = given_truth(args, model)
     truth = given
@@ -212,13 +216,7 @@ def run(args) -> int:
     m = replace(sim.matches, resolution_px=tuple(resolution))
     if site is not None and times is not None:
         _warn_daylight(times, site)
-    command = (f"starcal simulate-sky --images {args.images} --stars {args.stars} "
-               f"--noise {args.noise:g} --resolution {resolution[0]}x{resolution[1]}"
-               + ("" if model.name == "brown" else f" --camera-model {model.name}")
-               + ("" if args.fov_deg is None else f" --fov-deg {args.fov_deg:g}")
-               + "".join(f" --{k} {v!r}" for k, v in truth.items())
-               + (f" --mismatch-fraction {args.mismatch_fraction:g}"
-                  if args.mismatch_fraction else "")
+    command = (command_head(args, model, truth, resolution)
                + (f" --time-utc {args.time_utc} --cadence-s {args.cadence_s:g}"
                   if times is not None else "")
                + (f" --site {site.lat_deg:g},{site.lon_deg:g},{site.height_m:g} --alt-deg "
