@@ -202,14 +202,17 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
             "times not in UTC?")
     matches = noted_places(apparent_places(matches, site, weather, times_hint=hint), refraction)
     seed = resolve_seed(seed)
-    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale, check_data=False)
+    # Every fit below takes the data as checked above (check_data=False); the held-out fits
+    # of cross-validation never check.
+    opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale)
     selection = table = None
     if len(models) > 1:
         starts = {m: initialise(matches, resolution, fov_deg, seed=seed, camera_model=m)
                   for m in models}
         cands = None if terms == "auto" else {terms: None}
         selection, table = select_camera_model(matches, resolution, starts, cands,
-                                               refraction=refraction, **opts)
+                                               refraction=refraction, check_data=False,
+                                               **opts)
         fit, cv = selection.best.fit, selection.best.cv
         start = starts[fit.parameters.camera_model]
     else:
@@ -217,12 +220,12 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
         start = initialise(matches, resolution, fov_deg, seed=seed, camera_model=model)
         if terms == "auto":
             selection = select_model(matches, resolution, start=start, refraction=refraction,
-                                     camera_model=model, **opts)
+                                     camera_model=model, check_data=False, **opts)
             fit, cv = selection.best.fit, selection.best.cv
         else:
             free = model_free(CAMERA_MODELS[model].candidates[terms], camera_model=model)
             fit = fit_sky(matches, resolution, free, start=start, refraction=refraction,
-                          camera_model=model, **opts)
+                          camera_model=model, check_data=False, **opts)
     # Times not in UTC (with a site) show as refraction the clock moved: name that cause.
     fit = judge_clock(fit)
     # A wrong height (the default pressure is its standard atmosphere's) or weather: warn.
@@ -232,9 +235,8 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
         model = fit.parameters.camera_model
         inl = ~fit.flagged if fit.loss != "linear" else None
         ref = None if fit.details.refraction is None else fit.details.refraction.as_start()
-        cv_opts = {k: v for k, v in opts.items() if k != "check_data"}
         cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
-                                    refraction=ref, camera_model=model, **cv_opts)
+                                    refraction=ref, camera_model=model, **opts)
               if matches.n_images >= 2 or splits_stars(1, model) else None)
     check = None
     if refraction == "fit":
@@ -249,10 +251,10 @@ def _without_refraction(matches, resolution, fit, cv, start, opts) -> Refraction
     model = fit.parameters.camera_model
     terms = CAMERA_MODELS[model].names
     free = tuple(n for n in fit.free_names if n in terms)
-    plain = fit_sky(matches, resolution, free, start=start, camera_model=model, **opts)
-    cv_opts = {k: v for k, v in opts.items() if k != "check_data"}
+    plain = fit_sky(matches, resolution, free, start=start, camera_model=model,
+                    check_data=False, **opts)
     plain_cv = (cross_validate_images(matches, resolution, free, start,
-                                      inliers=cv.inliers, camera_model=model, **cv_opts)
+                                      inliers=cv.inliers, camera_model=model, **opts)
                 if cv is not None else None)
     return RefractionCheck(plain, plain_cv)
 
