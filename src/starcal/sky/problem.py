@@ -32,7 +32,6 @@ False`` gives the same problem without that declaration (the dense path, for com
 
 from __future__ import annotations
 
-
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
