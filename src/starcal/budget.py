@@ -66,7 +66,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -74,9 +74,6 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import InputError, InputTypeError
 from .metrics import ARCSEC_PER_RAD
 from .model.rotations import batched_kabsch, random_rotations, skew
-
-if TYPE_CHECKING:
-    from .calibration import Calibration
 
 Array = NDArray[np.float64]
 
@@ -838,7 +835,7 @@ def centroid_noise(cal, centroid_noise_px: float | None) -> tuple[float, str]:
                      "(fit.noise_px); give it (--noise PX)")
 
 
-def error_budget(calibration: "Calibration", data=None, *,
+def error_budget(calibration: Any, data=None, *,
                  magnitude_limit: float = MAGNITUDE_LIMIT, n_pointings: int = N_POINTINGS,
                  seed: int | None = 0, min_stars: int = MIN_STARS,
                  centroid_noise_px: float | None = None,
@@ -848,8 +845,9 @@ def error_budget(calibration: "Calibration", data=None, *,
 
     Parameters
     ----------
-    calibration : Calibration
-        Lab or sky, any camera model.  A thermal calibration is used at the middle of
+    calibration : starcal.calibration.Calibration
+        Lab or sky, any camera model (read through its methods: this module sits below the
+        Calibration class, whose ``budget()`` calls it).  A thermal calibration is used at the middle of
         ``temperature_range_c`` (at its reference temperature without one).
     data : LabData or SkyMatches, optional
         The data the calibration came from (or other data of the same sensor), for the
