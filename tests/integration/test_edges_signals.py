@@ -306,6 +306,45 @@ def test_ctrl_c_in_the_first_moments_is_one_line(delay, tmp_path):
     assert "Traceback" not in err and err.strip().splitlines() == ["starcal: interrupted"]
 
 
+def test_a_signal_printed_by_a_compiled_import_says_nothing(capsys, monkeypatch):
+    # What failed once in CI, 0.3 s into ``demo``: the KeyboardInterrupt landed while a compiled
+    # module ran numpy's import_array, whose PyErr_Print wrote it as a traceback.  Here the same
+    # C call, made directly: silent for the signal's exception, a traceback for anything else.
+    import ctypes
+
+    from starcal import cli
+
+    def printed(exc) -> str:
+        # PyRun_SimpleString reports the exception with PyErr_Print, as import_array does.
+        capsys.readouterr()
+        ctypes.pythonapi.PyRun_SimpleString(f"raise {exc}".encode())
+        return capsys.readouterr().err
+
+    monkeypatch.setattr(cli, "_RECEIVED", [])
+    seen = []  # what reached the hook beneath (pytest's own one would only warn)
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: seen.append(u.exc_type))
+    beneath = sys.unraisablehook
+    with cli._signals():
+        assert "ValueError" in printed("ValueError")
+        assert "KeyboardInterrupt" in printed("KeyboardInterrupt")  # no signal: not ours to hide
+        cli._RECEIVED.append(signal.SIGINT)
+        assert printed("KeyboardInterrupt") == ""
+        assert printed("__import__('starcal.cli').cli.Terminated()") == ""
+        assert "ValueError" in printed("ValueError")
+
+        class Finalised:
+            def __init__(self, exc):
+                self.exc = exc
+
+            def __del__(self):
+                raise self.exc
+
+        Finalised(KeyboardInterrupt())
+        Finalised(ValueError("kept"))
+        assert seen == [ValueError]
+    assert sys.excepthook is sys.__excepthook__ and sys.unraisablehook is beneath
+
+
 HANGING_SOLVER = """#!/bin/sh
 [ "$1" = "--version" ] && { echo 0.93; exit 0; }
 sleep 60 & echo $! > "$FAKE_PID"; wait

@@ -168,11 +168,40 @@ def _signals() -> Iterator[None]:
         yield  # only the main thread may set handlers; a caller's thread keeps its own
         return
     old = {s: signal.signal(s, _on_signal) for s in _ENDINGS}
+    old_hooks = sys.excepthook, sys.unraisablehook
+    sys.excepthook = _quiet_after_signal(old_hooks[0])
+    sys.unraisablehook = _quiet_unraisable_after_signal(old_hooks[1])
     try:
         yield
     finally:
+        sys.excepthook, sys.unraisablehook = old_hooks
         for s, h in old.items():
             signal.signal(s, h if h is not None else signal.SIG_DFL)
+
+
+def _quiet_after_signal(previous):
+    """``sys.excepthook`` that says nothing of the exception :func:`_on_signal` raised.
+
+    A compiled module that imports numpy while it initialises reports a failed import with
+    ``PyErr_Print`` (numpy's ``import_array``), which prints through this hook: a signal landing
+    there printed its KeyboardInterrupt as a traceback before the one line (seen once in CI,
+    0.3 s into ``starcal demo``).  The ImportError that follows is handled in :func:`main`.
+    """
+    def hook(kind, value, tb):
+        if _RECEIVED and issubclass(kind, (KeyboardInterrupt, Terminated)):
+            return
+        previous(kind, value, tb)
+    return hook
+
+
+def _quiet_unraisable_after_signal(previous):
+    """``sys.unraisablehook`` likewise: the signal's exception raised in a ``__del__`` or a
+    callback would print "Exception ignored in ..." before the one line."""
+    def hook(unraisable):
+        if _RECEIVED and issubclass(unraisable.exc_type, (KeyboardInterrupt, Terminated)):
+            return
+        previous(unraisable)
+    return hook
 
 
 def _silence(stream) -> None:
