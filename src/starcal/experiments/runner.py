@@ -142,20 +142,34 @@ def stop_pool(ex: ProcessPoolExecutor, timeout_s: float = 2.0) -> None:
             pass
 
 
-def _run_dask(tasks: Sequence[Task], address: str | None, client, progress: Progress | None,
-              timeout_s: float) -> list[TaskResult]:
+def dask_client(address: str, timeout_s: float = 10.0):
+    """A ``distributed.Client`` of the scheduler at ``address`` (``tcp://host:8786``).
+
+    Raises
+    ------
+    InputError
+        Dask is not installed (``starcal[dask]``), or no scheduler answers there within
+        ``timeout_s``.
+    """
     try:
-        from distributed import Client, as_completed as dask_completed
+        from distributed import Client
     except ImportError:
         raise InputError("--dask needs the optional Dask support: pip install 'starcal[dask]'") \
             from None
+    try:
+        return Client(address, timeout=timeout_s)
+    except (OSError, TimeoutError, ValueError) as e:
+        raise InputError(f"--dask {address}: cannot reach a Dask scheduler there ({e})") \
+            from None
+
+
+def _run_dask(tasks: Sequence[Task], address: str | None, client, progress: Progress | None,
+              timeout_s: float) -> list[TaskResult]:
     own = client is None
     if own:
-        try:
-            client = Client(address, timeout=timeout_s)
-        except (OSError, TimeoutError, ValueError) as e:
-            raise InputError(f"--dask {address}: cannot reach a Dask scheduler there ({e})") \
-                from None
+        client = dask_client(address, timeout_s)
+    from distributed import as_completed as dask_completed
+
     try:
         n = max(1, sum(client.nthreads().values()))  # worker threads on the cluster
         batches = _batches(tasks, n)

@@ -122,27 +122,53 @@ def _first_appearance(first_row: NDArray[np.int64]) -> NDArray[np.int64]:
 
 
 def _matches(values: dict[str, Array], lines: NDArray[np.int64], image: NDArray[np.int64],
-             names: dict[str, int], times: list[str] | None, source: str) -> SkyMatches:
-    # The checks on whole columns and the SkyMatches, for both readers.
+             names: dict[str, int], times: list[str] | None, source: str, *,
+             where=None, files: tuple[str, ...] | None = None) -> SkyMatches:
+    # The checks on whole columns and the SkyMatches, for both readers (and the Parquet one,
+    # whose ``where(i)`` names a file's row and ``files`` each image's file).
+    where = where or (lambda i: f"{source}, line {lines[i]}")
     if "sigma_px" in values:
-        _check_sigma_spread(values["sigma_px"], lines, source)
-    resolution = _common_size(values, lines, image, list(names), source)
-    image_times = (_image_times(times, lines, image, list(names), source)
+        _check_sigma_spread(values["sigma_px"], where)
+    resolution = _common_size(values, image, list(names), where)
+    image_times = (_image_times(times, image, list(names), where)
                    if times is not None else None)
     m = SkyMatches(image, tuple(names), values["x_px"], values["y_px"],
                    np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
                    values.get("mag"), resolution, source, lines, sigma=values.get("sigma_px"),
-                   time_utc=image_times)
+                   time_utc=image_times, files=files)
     check_duplicates(m)
     return m
 
 
+def first_bad_value(values: dict[str, Array], blank_ok=BLANK_OK) -> tuple[int, str] | None:
+    """The first row (index) of whole numeric columns that no reader takes, with what is wrong
+    with it (``"x_px is nan"``, ``"ra_deg 400 is outside [0, 360] deg"``), or None.
+
+    The checks of :func:`_columns_by_row` for all rows at once; a ``blank_ok`` column
+    (``mag``) may be NaN (not known) but not infinite.
+    """
+    bad: list[tuple[int, str]] = []
+    for c, v in values.items():
+        wrong = np.isinf(v) if c in blank_ok else ~np.isfinite(v)
+        if wrong.any():
+            i = int(np.argmax(wrong))
+            bad.append((i, f"{c} is {v[i]}"))
+    checks = (("ra_deg", lambda v: (v >= 0) & (v <= 360), "is outside [0, 360] deg"),
+              ("dec_deg", lambda v: (v >= -90) & (v <= 90), "is outside [-90, 90] deg"),
+              ("sigma_px", lambda v: v > 0, "must be > 0"))
+    for c, good, what in checks:
+        if c in values:
+            with np.errstate(invalid="ignore"):
+                wrong = ~good(values[c]) & np.isfinite(values[c])
+            if wrong.any():
+                i = int(np.argmax(wrong))
+                bad.append((i, f"{c} {values[c][i]:g} {what}"))
+    return min(bad) if bad else None
+
+
 def _valid(values: dict[str, Array]) -> bool:
-    # The checks of _columns_by_row, for all rows at once.
-    ok = all(np.isfinite(v).all() for v in values.values())
-    ok = ok and bool(np.all((values["ra_deg"] >= 0) & (values["ra_deg"] <= 360)))
-    ok = ok and bool(np.all((values["dec_deg"] >= -90) & (values["dec_deg"] <= 90)))
-    return ok and ("sigma_px" not in values or bool(np.all(values["sigma_px"] > 0)))
+    # The checks of _columns_by_row, for all rows at once (every column finite).
+    return first_bad_value(values, blank_ok=()) is None
 
 
 def _columns_fast(records, cols, numeric) -> dict[str, Array] | None:
@@ -188,7 +214,7 @@ def _columns_by_row(records, cols, numeric, source) -> dict[str, Array]:
     return values
 
 
-def _check_sigma_spread(sigma: Array, lines, source: str) -> None:
+def _check_sigma_spread(sigma: Array, where) -> None:
     # One star's σ far below the others' gives it a weight that decides the fit alone.
     med = float(np.median(sigma))
     low = np.flatnonzero(sigma * SIGMA_SPREAD_MAX < med)
@@ -196,53 +222,59 @@ def _check_sigma_spread(sigma: Array, lines, source: str) -> None:
         i = int(low[np.argmin(sigma[low])])
         share = float(sigma[i] ** -2 / np.sum(sigma ** -2.0))
         more = f" (and {low.size - 1} more such rows)" if low.size > 1 else ""
-        raise InputError(f"{source}, line {lines[i]}: sigma_px {sigma[i]:g} is "
+        raise InputError(f"{where(i)}: sigma_px {sigma[i]:g} is "
                          f"{med / sigma[i]:.3g} times below the median {med:g} of the file's"
                          f"{more}: its weight 1/σ² would be {100 * share:.4g} % of the whole "
                          "fit's, so this one star would decide the calibration; give its real "
                          "σ (in px, as the others'), or remove the row")
 
 
-def _image_times(cells: list[str], lines, image, names: list[str], source: str
-                 ) -> tuple[str, ...]:
+def _image_times(cells: list[str], image, names: list[str], label) -> tuple[str, ...]:
     # One time per image: every row of an image gives the same one (after normalising).
+    # label(i): "FILE, line L" of row i (the last word and number name another row).
     K = len(names)
     first: list[int | None] = [None] * K
     times: list[str | None] = [None] * K
-    for k, (cell, lineno, img) in enumerate(zip(cells, lines, image)):
-        where = f"{source}, line {lineno}"
+
+    for k, (cell, img) in enumerate(zip(cells, image)):
+        where = label(k)
         if not cell:
             others = [i for i in np.flatnonzero(image == img) if cells[i]]
             if others:
-                raise InputError(f"{where}: no time_utc, but line {lines[others[0]]} of the same "
+                raise InputError(f"{where}: no time_utc, but {_row_only(label, others[0])} of the same "
                                  f"image {names[img]!r} has one; give the image's time on "
                                  "every one of its rows")
             raise InputError(f"{where}: image {names[img]!r} has no time_utc; give every image "
                              "its time (or drop the time_utc column)")
         t = parse_time_utc(cell, where)
         if times[img] is None:
-            times[img], first[img] = t, int(lineno)
+            times[img], first[img] = t, k
         elif times[img] != t:
-            raise InputError(f"{where}: time_utc {cell} differs from line {first[img]}'s "
+            raise InputError(f"{where}: time_utc {cell} differs from {_row_only(label, first[img])}'s "
                              f"{times[img].replace('.000000', '')} for the same image "
                              f"{names[img]!r}; an image has one time")
     return tuple(times)  # type: ignore[arg-type]
 
 
-def _common_size(values: dict[str, Array], lines: NDArray[np.int64], image: NDArray[np.int64],
-                 names: list[str], source: str) -> tuple[int, int] | None:
+def _row_only(where, i: int) -> str:
+    # "line 3" (or "row 3") of where(i) = "FILE, line 3": another row of the same file named.
+    return " ".join(where(i).rsplit(" ", 2)[-2:])
+
+
+def _common_size(values: dict[str, Array], image: NDArray[np.int64], names: list[str],
+                 where) -> tuple[int, int] | None:
     if "width_px" not in values:
         return None
     w, h = values["width_px"], values["height_px"]
     bad = np.flatnonzero((w != np.round(w)) | (h != np.round(h)) | (w < 2) | (h < 2))
     if bad.size:
-        raise InputError(f"{source}, line {lines[bad[0]]}: width_px and height_px must be whole "
+        raise InputError(f"{where(bad[0])}: width_px and height_px must be whole "
                          "numbers of at least 2")
     differ = np.flatnonzero((w != w[0]) | (h != h[0]))
     if differ.size:
         i = int(differ[0])
-        raise InputError(f"{source}, line {lines[i]}: image {names[image[i]]!r} is "
-                         f"{w[i]:g}x{h[i]:g} px but image {names[image[0]]!r} (line {lines[0]}) "
+        raise InputError(f"{where(i)}: image {names[image[i]]!r} is "
+                         f"{w[i]:g}x{h[i]:g} px but image {names[image[0]]!r} ({_row_only(where, 0)}) "
                          f"is {w[0]:g}x{h[0]:g} px; all images must come from one sensor at one "
                          "size")
     return int(w[0]), int(h[0])
@@ -282,5 +314,5 @@ def format_matches_csv(m: SkyMatches, comments: list[str] | None = None) -> str:
     return "\n".join(out) + "\n"
 
 
-__all__ = ["OPTIONAL", "REQUIRED", "format_matches_csv", "parse_matches_csv",
+__all__ = ["OPTIONAL", "REQUIRED", "first_bad_value", "format_matches_csv", "parse_matches_csv",
            "parse_matches_csv_by_row", "parse_time_utc", "read_matches_csv"]

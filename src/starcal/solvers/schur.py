@@ -158,6 +158,25 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
     if keep is not None:
         rows = np.concatenate([keep, keep]).astype(float)[:, None]
         Js, Jb = Js * rows, Jb * rows
+    Jp, Dinv, T, singular = projected_jacobian(Js, Jb, block, K)
+    if singular.any():
+        warnings.append(f"{int(singular.sum())} image(s) have too few usable stars to fix "
+                        "their attitude: its stderr is infinite")
+    cov = covariance_from_jacobian(Jp, s2, list(names), warnings)
+    return cov, block_stderr(Dinv, T, cov, s2, singular)
+
+
+def projected_jacobian(Js: Array, Jb: Array, block: NDArray[np.int64], n_blocks: int
+                       ) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
+    """The projected shared Jacobian ``J̃_s = Js − Jb D_k⁻¹ B_kᵀ`` (2N, p) of
+    :func:`block_covariance`, with ``D_k⁻¹`` (K, m, m; a pseudo-inverse where the block is
+    singular), ``T_k = D_k⁻¹ B_kᵀ`` (K, m, p) and which blocks are singular (K,).
+
+    Each block's rows project on their own, so a subset of the blocks (a partition of a
+    distributed fit) gives its own rows of ``J̃_s``.
+    """
+    p, m = Js.shape[1], Jb.shape[1]
+    K = n_blocks
     A = np.empty((p, p))
     B = np.empty((K, p, m))
     D = np.empty((K, m, m))
@@ -174,15 +193,19 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
     Dinv[ok] = np.linalg.inv(Dn[ok]) / (scale[ok, :, None] * scale[ok, None, :])
     if singular.any():
         Dinv[singular] = np.linalg.pinv(D[singular])
-        warnings.append(f"{int(singular.sum())} image(s) have too few usable stars to fix "
-                        "their attitude: its stderr is infinite")
     T = np.einsum("kab,kub->kau", Dinv, B)  # D_k⁻¹ B_kᵀ, (K, m, p)
     n = len(block)
     Tn = T[block]  # (N, m, p)
     Jp = np.empty_like(Js)
     Jp[:n] = Js[:n] - np.einsum("nb,nbu->nu", Jb[:n], Tn)
     Jp[n:] = Js[n:] - np.einsum("nb,nbu->nu", Jb[n:], Tn)
-    cov = covariance_from_jacobian(Jp, s2, list(names), warnings)
+    return Jp, Dinv, T, singular
+
+
+def block_stderr(Dinv: Array, T: Array, cov: Array, s2: float, singular) -> Array:
+    """Each block parameter's standard error (K, m) from :func:`projected_jacobian`'s pieces and
+    the shared covariance ``cov = s² S⁻¹``: ``s² (D_k⁻¹ + T_k S⁻¹ T_kᵀ)``'s diagonal."""
+    K, m = Dinv.shape[0], Dinv.shape[1]
     with np.errstate(invalid="ignore"):
         Sinv = cov / s2 if s2 > 0 else np.full_like(cov, np.inf)
     if np.isfinite(Sinv).all():
@@ -191,7 +214,7 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
     else:  # an undetermined shared direction leaves every block's marginal undetermined
         sd = np.full((K, m), np.inf)
     sd[singular] = np.inf
-    return cov, sd
+    return sd
 
 
 # -- kernels ----------------------------------------------------------------------------------
@@ -330,11 +353,37 @@ def _schur_step(A, B, D, g, c, inner, h):
                 S[u, v] = A[u, v] + (c if u == v else 0.0)
             else:
                 S[u, v] = 1.0 if u == v else 0.0
+    Y = np.empty((K, m, p + 1))  # M_k⁻¹ [B̃_kᵀ, g̃_k]
+    if not schur_reduce(B, D, g, c, inner, S, rhs, Y):
+        return False
+    hs = np.empty((p, 1))
+    if p:
+        Ls = np.zeros((p, p))
+        if not cholesky(S, Ls):
+            return False
+        cholesky_solve(Ls, rhs, hs)
+    for u in range(p):
+        h[u] = hs[u, 0]
+    schur_back(Y, hs[:, 0], h[p:])
+    return True
+
+
+@njit(cache=True)
+def schur_reduce(B, D, g, c, inner, S, rhs, Y):
+    """The blocks' part of the reduced system, in place: ``S −= Σ_k B̃_k M_k⁻¹ B̃_kᵀ``,
+    ``rhs += Σ_k B̃_k M_k⁻¹ g̃_k`` (``M_k = D̃_k + c I``, held rows masked by ``inner`` as in
+    :func:`_schur_step`); ``Y[k] = M_k⁻¹ [B̃_kᵀ, g̃_k]`` (K, m, p + 1) for :func:`schur_back`.
+
+    ``g`` and ``inner`` are of a problem of these K blocks, ``p + m K`` long, so a subset of
+    the blocks (a partition of a distributed fit) reduces on its own and the parts add up.
+    False where some ``M_k`` is not positive definite.
+    """
+    p = S.shape[0]
+    K, _, m = B.shape
     M = np.empty((m, m))
     L = np.zeros((m, m))
     R = np.empty((m, p + 1))
     X = np.empty((m, p + 1))
-    Y = np.empty((K, m, p + 1))  # M_k⁻¹ [B̃_kᵀ, g̃_k]
     for k in range(K):
         base = p + m * k
         for a in range(m):
@@ -364,23 +413,22 @@ def _schur_step(A, B, D, g, c, inner, h):
                 rhs[u, 0] += bua * X[a, p]
                 for v in range(p):
                     S[u, v] -= bua * X[a, v]
-    hs = np.empty((p, 1))
-    if p:
-        Ls = np.zeros((p, p))
-        if not cholesky(S, Ls):
-            return False
-        cholesky_solve(Ls, rhs, hs)
-    for u in range(p):
-        h[u] = hs[u, 0]
-    for k in range(K):
-        base = p + m * k
-        for a in range(m):
-            s = -Y[k, a, p]
-            for u in range(p):
-                s -= Y[k, a, u] * hs[u, 0]
-            h[base + a] = s
     return True
 
 
-__all__ = ["BlockNormalEquations", "block_covariance", "cholesky", "cholesky_solve",
-           "running_scale"]
+@njit(cache=True)
+def schur_back(Y, hs, hb):
+    """Each block's step from the shared one: ``h_k = −M_k⁻¹ (g̃_k + B̃_kᵀ h_s)``, into
+    ``hb`` (m K,), from :func:`schur_reduce`'s ``Y`` and ``hs`` (p,)."""
+    K, m, q = Y.shape
+    p = q - 1
+    for k in range(K):
+        for a in range(m):
+            s = -Y[k, a, p]
+            for u in range(p):
+                s -= Y[k, a, u] * hs[u]
+            hb[m * k + a] = s
+
+
+__all__ = ["BlockNormalEquations", "block_covariance", "block_stderr", "cholesky",
+           "cholesky_solve", "projected_jacobian", "running_scale", "schur_back", "schur_reduce"]
