@@ -84,7 +84,8 @@ def add_parser(sub) -> None:
                    help="with --temperatures: true slopes in the parameter's unit (px) per "
                    "deg C, or NUMBERppm of its value, e.g. f=185ppm")
     p.add_argument("-o", "--output", required=True, metavar="CSV",
-                   help="matches CSV to write (- for standard output)")
+                   help="matches CSV to write (- for standard output; a name ending in "
+                   ".parquet: Parquet, for calibrate-sky --dask)")
     p.add_argument("--truth", metavar="JSON", help="also write the true intrinsics (calibration "
                    "JSON, pixel units; - for standard output)")
     p.set_defaults(run=run)
@@ -225,7 +226,8 @@ def run(args) -> int:
                   f"{weather.relative_humidity:g} --wavelength-um {weather.wavelength_um:g}"
                   if site is not None else "")
                + f" --seed {seed}")
-    texts = {args.output: format_matches_csv(m, [command])}
+    parquet = str(args.output).endswith(".parquet")
+    texts = {} if parquet else {args.output: format_matches_csv(m, [command])}
     if args.truth:
         values = {k: sim.truth[k] for k in model.names}
         key = attitude_key(sim.frame)
@@ -250,6 +252,10 @@ def run(args) -> int:
                            for k, name in enumerate(m.names)]},
             camera_model=model.name).to_json()
     with data_to_stdout(any(map(is_stdout, texts))) as out:
+        if parquet:  # by suffix: columnar, whole images per row group (the --dask partitions)
+            from ..io.matches_parquet import write_matches_parquet
+
+            write_matches_parquet(m, args.output)
         write_all(texts, out)
         print(f"wrote {len(m)} stars in {args.images} images "
               + destinations(args.output, args.truth)

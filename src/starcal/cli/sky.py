@@ -146,6 +146,11 @@ def add_parser(sub) -> None:
                    "the intrinsics, for data without times or site; the output compares the "
                    "fit without refraction")
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="fit Parquet matches on the Dask cluster whose scheduler is at ADDRESS "
+                   "(tcp://host:8786): the per-image reduction on the workers, only the reduced "
+                   "system gathered; least squares of one --model, no cross-validation (see "
+                   "the README); needs pip install 'starcal[dask,parquet]'")
     p.add_argument("--plot", metavar="PNG", help="residual map of all stars to write")
     p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
     p.set_defaults(run=run)
@@ -196,7 +201,12 @@ def site_and_weather(args):
 
 
 def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
-    """The matches of ``inputs``: one matches CSV, or ``.corr`` files and folders of them."""
+    """The matches of ``inputs``: one matches CSV, Parquet files and folders of them, or
+    ``.corr`` files and folders of them."""
+    from ..io.matches_parquet import is_parquet, read_matches_parquet
+
+    if all(map(is_parquet, inputs)):
+        return read_matches_parquet(inputs)
     paths = [Path(s) for s in inputs]
     corr = [p for p in paths if p.suffix == SUFFIX or p.is_dir()]
     other = [p for p in paths if p not in corr]
@@ -236,6 +246,10 @@ def _run(args, out) -> int:
     # Option mistakes now, not after every image is solved.
     if args.fov_deg is not None and not args.fov_deg < 179:
         raise InputError(f"--fov-deg {args.fov_deg:g}: expected a field of view in (0, 179) deg")
+    if args.dask:
+        from .sky_fleet import run_fleet
+
+        return run_fleet(args, out)
     site, weather = site_and_weather(args)
     check_options(args.camera_model, args.model, method=args.method, loss=args.loss,
                   loss_scale=args.loss_scale, refraction=args.refraction, site=site)
@@ -336,7 +350,8 @@ def _run(args, out) -> int:
 
 def _is_sessions(args) -> bool:
     """Several matches CSVs (not .corr files), or a session option: one camera, many nights."""
-    csvs = [d for d in (args.data or []) if not (d.endswith(SUFFIX) or Path(d).is_dir())]
+    csvs = [d for d in (args.data or []) if not (d.endswith(SUFFIX) or Path(d).is_dir()
+                                                  or d.endswith(".parquet"))]
     return (len(csvs) > 1 or args.thermal is not None or args.temperatures is not None
             or args.choose is not None)
 

@@ -373,7 +373,7 @@ def fit_fleet(paths, free: tuple[str, ...], *, resolution: tuple[int, int] | Non
               client=None, address: str | None = None, fov_deg: float | None = None,
               seed: int | None = None, camera_model: str = "brown", ftol: float = 1e-12,
               xtol: float = 1e-12, gtol: float = 1e-12, max_iter: int = 200,
-              growth: float = 10.0, covariance: bool = True,
+              growth: float = 10.0, covariance: bool = True, timeout_s: float = 10.0,
               progress: Callable[[str], None] | None = None) -> FleetFit:
     """Fit shared intrinsics and every image's attitude to Parquet matches on a Dask cluster.
 
@@ -395,6 +395,8 @@ def fit_fleet(paths, free: tuple[str, ...], *, resolution: tuple[int, int] | Non
         As :func:`starcal.solvers.lm.solve`.
     covariance : bool
         Compute the intrinsics' covariance (one more pass over the data).
+    timeout_s : float
+        How long to try to reach the scheduler at ``address``.
     progress : callable, optional
         Called with a short line after each stage and iteration.
 
@@ -427,7 +429,7 @@ def fit_fleet(paths, free: tuple[str, ...], *, resolution: tuple[int, int] | Non
     if own:
         from ..experiments.runner import dask_client
 
-        client = dask_client(address)
+        client = dask_client(address, timeout_s)
     try:
         return _fit(client, where, tuple(free), resolution, fov_deg, seed, camera_model,
                     ftol, xtol, gtol, max_iter, growth, covariance, say, own,

@@ -1,0 +1,97 @@
+"""The sky fit on Dask (workflows/fleet.py): the one-process answer to 1e-9, the checks."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pyarrow")
+distributed = pytest.importorskip("distributed")
+
+from starcal.errors import InputError  # noqa: E402
+from starcal.io.matches_parquet import read_matches_parquet, write_matches_parquet  # noqa: E402
+from starcal.sky.fit import fit_from_start, model_free  # noqa: E402
+from starcal.sky.simulate import simulate_sky  # noqa: E402
+from starcal.workflows.fleet import fit_fleet  # noqa: E402
+
+RES = (1024, 768)
+FREE = model_free(("q1", "p1", "p2"))
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("fleet")
+    sim = simulate_sky(2000, 10, 0.1, resolution=RES, seed=11)
+    write_matches_parquet(replace(sim.matches, resolution_px=RES), folder / "m.parquet",
+                          images_per_group=450)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def client():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as c:
+            yield c
+
+
+def test_same_answer_as_one_process(data, client):
+    fit = fit_fleet([data], FREE, client=client, seed=1)
+    assert fit.success and fit.n_partitions == 5 and fit.n_images == 2000
+    R0, _ = fit.attitudes(start=True)
+    R, sd = fit.attitudes()
+    one = fit_from_start(read_matches_parquet(data), RES, FREE, fit.f_start, R0, check=False)
+    v = np.array([one.params[n] for n in FREE])
+    s = np.array([one.stderr[n] for n in FREE])
+    np.testing.assert_allclose(fit.x, v, rtol=1e-9, atol=0)
+    np.testing.assert_allclose([fit.stderr[n] for n in FREE], s, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(fit.cost, one.cost, rtol=1e-9)
+    assert np.max(np.abs(R - one.details.attitudes)) < 1e-12
+    # attitude stderr (rad) against the one-process arcsec (its constant to 1e-9)
+    np.testing.assert_allclose(sd * 180 / np.pi * 3600, one.details.attitude_stderr_arcsec,
+                               rtol=1e-8)
+    assert fit.nit == one.nit
+    fit.release()
+
+
+def test_an_image_in_two_row_groups_is_refused(tmp_path, client):
+    sim = simulate_sky(20, 10, 0.1, resolution=RES, seed=2)
+    m = replace(sim.matches, resolution_px=RES)
+    write_matches_parquet(m, tmp_path / "a.parquet")
+    write_matches_parquet(m.images([3]), tmp_path / "b.parquet")
+    with pytest.raises(InputError, match=r"b.parquet \(row group 0\): an image is also in .*"
+                       r"a.parquet"):
+        fit_fleet([tmp_path], FREE, client=client)
+
+
+def test_bad_data_in_a_partition_names_the_file_and_row(tmp_path, client):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sim = simulate_sky(20, 10, 0.1, resolution=RES, seed=2)
+    write_matches_parquet(replace(sim.matches, resolution_px=RES), tmp_path / "a.parquet")
+    t = pq.read_table(tmp_path / "a.parquet")
+    y = t.column("y_px").to_numpy().copy()
+    y[17] = np.inf
+    pq.write_table(t.set_column(2, "y_px", pa.array(y)), tmp_path / "a.parquet")
+    with pytest.raises(InputError, match=r"a.parquet, row 18: y_px is inf"):
+        fit_fleet([tmp_path], FREE, client=client)
+
+
+def test_no_scheduler_is_one_clear_error(data):
+    with pytest.raises(InputError, match=r"--dask tcp://127.0.0.1:9: cannot reach a Dask "
+                       "scheduler there"):
+        fit_fleet([data], FREE, address="tcp://127.0.0.1:9", timeout_s=0.5)
+
+
+def test_cli_refuses_what_dask_does_not_do(data, tmp_path, capsys):
+    from starcal.cli import main
+
+    out = tmp_path / "c.json"
+    assert main(["calibrate-sky", str(data), "--dask", "tcp://127.0.0.1:9", "--model",
+                 "full", "-o", str(out)]) == 2
+    assert "--dask fits least squares only: add --loss linear" in capsys.readouterr().err
+    assert main(["calibrate-sky", str(data), "--dask", "tcp://127.0.0.1:9", "--loss",
+                 "linear", "-o", str(out)]) == 2
+    assert "--dask fits one model" in capsys.readouterr().err
+    assert not out.exists()
