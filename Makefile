@@ -11,7 +11,7 @@ $(BIN)/python:
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
 $(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install --quiet -e ".[test,dask]"
+	$(BIN)/python -m pip install --quiet -e ".[test,dask,parquet]"
 	# cedar-solve (the tetra3 module) is an oracle of one export test only.  Without its
 	# dependencies: it pins numpy < 2 and Pillow < 9, yet the two functions the test calls run
 	# with today's; where it cannot be had, that one test skips.

@@ -30,7 +30,7 @@ def data(tmp_path_factory):
 @pytest.fixture(scope="module")
 def client():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
-                                  dashboard_address=None) as cluster:
+                                  dashboard_address=":0") as cluster:
         with distributed.Client(cluster) as c:
             yield c
 
@@ -95,3 +95,29 @@ def test_cli_refuses_what_dask_does_not_do(data, tmp_path, capsys):
                  "linear", "-o", str(out)]) == 2
     assert "--dask fits one model" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_cluster_that_dies_is_one_clear_error(tmp_path, monkeypatch):
+    import starcal.workflows.fleet as fleet
+
+    sim = simulate_sky(40, 10, 0.1, resolution=RES, seed=4)
+    write_matches_parquet(replace(sim.matches, resolution_px=RES), tmp_path / "m.parquet")
+
+    monkeypatch.setattr(fleet, "NO_WORKERS_S", 1.0)
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                       dashboard_address=":0")
+    c = distributed.Client(cluster)
+
+    def kill(line):  # after the start: every worker gone
+        if line.startswith("start"):
+            for w in list(cluster.workers):
+                cluster.scale(0)
+            cluster.sync(cluster._correct_state)
+
+    try:
+        with pytest.raises(InputError, match=r"^--dask: (no worker left on the cluster|the "
+                           r"cluster failed) while evaluating"):
+            fit_fleet([tmp_path], FREE, client=c, progress=kill)
+    finally:
+        c.close()
+        cluster.close()

@@ -358,9 +358,30 @@ class FleetFit:
         self.parts = []
 
 
+#: How long the fit waits with no worker on the cluster before it gives up, s.
+NO_WORKERS_S = 30.0
+
+
 def _gather(client, futures, what: str):
     # One clear line where the cluster fails (a worker dies, a task raises a non-input error).
+    # Dask recomputes a lost worker's state from its lineage on the others; with none left
+    # the tasks would wait for ever, so that is an error after NO_WORKERS_S.
+    from distributed import wait
+
     try:
+        alone = None
+        while True:
+            try:
+                wait(futures, timeout=2.0)
+                break
+            except TimeoutError:
+                if client.scheduler_info().get("workers"):
+                    alone = None
+                elif alone is None:
+                    alone = time.monotonic()
+                elif time.monotonic() - alone > NO_WORKERS_S:
+                    raise InputError(f"--dask: no worker left on the cluster while {what} "
+                                     f"(for {NO_WORKERS_S:g} s)") from None
         return client.gather(futures)
     except InputError:
         raise
