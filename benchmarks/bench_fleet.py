@@ -26,7 +26,7 @@ RES = (1024, 768)
 CHUNK = 50_000  # images per simulated file (one row group: one partition)
 
 
-def _simulate(folder: Path, images: int, stars: int, seed: int) -> None:
+def _simulate(folder: Path, images: int, stars: int, seed: int, group: int) -> None:
     # In a child process, so that the client's peak memory is the fit's alone.
     code = f"""
 import numpy as np
@@ -41,7 +41,7 @@ for j, a in enumerate(range(0, {images}, {CHUNK})):
     truth = {{n: sim.truth[n] for n in sim.truth.names}} if truth is None else truth
     m = sim.matches
     m = replace(m, names=tuple(f"c{{j:03d}}_{{n}}" for n in m.names), resolution_px={RES})
-    write_matches_parquet(m, f"{folder}/part{{j:03d}}.parquet", images_per_group={CHUNK})
+    write_matches_parquet(m, f"{folder}/part{{j:03d}}.parquet", images_per_group={group})
 """
     subprocess.run([sys.executable, "-c", code], check=True)
 
@@ -64,6 +64,8 @@ def main() -> None:
     ap.add_argument("--images", type=int, default=1_000_000)
     ap.add_argument("--stars", type=int, default=20)
     ap.add_argument("--subset", type=int, default=100_000)
+    ap.add_argument("--group", type=int, default=CHUNK,
+                    help="images per row group: a partition of the distributed fit")
     ap.add_argument("--data", default=None, help="folder to keep the Parquet files in")
     args = ap.parse_args()
     from starcal.io.matches_parquet import read_matches_parquet
@@ -76,9 +78,9 @@ def main() -> None:
     data.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     if not any(data.glob("*.parquet")):
-        _simulate(data, args.images, args.stars, seed=7)
+        _simulate(data, args.images, args.stars, seed=7, group=args.group)
     print(f"data: {args.images} images x {args.stars} stars in {len(list(data.glob('*.parquet')))}"
-          f" Parquet files, {sum(p.stat().st_size for p in data.glob('*.parquet')) / 1e6:.0f} MB"
+          f" Parquet files of {args.group} images per row group, {sum(p.stat().st_size for p in data.glob('*.parquet')) / 1e6:.0f} MB"
           f" ({time.perf_counter() - t:.0f} s to simulate and write)")
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"

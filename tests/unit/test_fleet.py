@@ -121,3 +121,24 @@ def test_a_cluster_that_dies_is_one_clear_error(tmp_path, monkeypatch):
     finally:
         c.close()
         cluster.close()
+
+
+def test_cli_fits_on_the_cluster_and_writes_the_calibration(tmp_path, client, capsys):
+    from starcal.calibration import Calibration
+    from starcal.cli import main
+
+    sim = simulate_sky(60, 12, 0.1, resolution=RES, seed=6)
+    write_matches_parquet(replace(sim.matches, resolution_px=RES), tmp_path / "m.parquet",
+                          images_per_group=25)
+    out = tmp_path / "c.json"
+    address = client.scheduler.address
+    assert main(["calibrate-sky", str(tmp_path / "m.parquet"), "--dask", address, "--loss",
+                 "linear", "--model", "q1", "--seed", "3", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "60 images, 720 stars in 3 partitions" in text and "Not done with --dask" in text
+    cal = Calibration.load(out)
+    fit = fit_fleet([tmp_path], model_free(("q1",)), client=client, seed=3)
+    for n in ("f", "u0", "v0", "q1"):
+        assert cal.parameters[n] == pytest.approx(fit.parameters[n], rel=1e-12)
+        assert cal.stderr[n] == pytest.approx(fit.stderr[n], rel=1e-12)
+    assert cal.fit["n_points"] == 720 and cal.extra["distributed"]["partitions"] == 3

@@ -87,3 +87,7 @@ def test_cli_reads_parquet_and_simulate_sky_writes_it(tmp_path):
                  "-o", str(out)]) == 0
     m = read_matches_parquet(out)
     assert m.n_images == 6 and len(m) == 72
+    cal = tmp_path / "c.json"
+    assert main(["calibrate-sky", str(out), "--model", "q1", "--loss", "linear", "--seed", "1",
+                 "-o", str(cal)]) == 0
+    assert cal.exists()

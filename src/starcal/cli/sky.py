@@ -222,12 +222,13 @@ def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
 
 
 def input_files(inputs: list[str]) -> dict[str, Path]:
-    """Every file the inputs name, by label: the CSV, or each .corr (folders expanded) and the
-    .wcs beside it, so that no output can overwrite any of them."""
+    """Every file the inputs name, by label: the CSV, the Parquet files, or each .corr
+    (folders expanded) and the .wcs beside it, so that no output can overwrite any of them."""
     out: dict[str, Path] = {}
     for s in inputs:
         p = Path(s)
         files = ([q for q in sorted(p.iterdir()) if q.suffix in (SUFFIX, ".wcs")]
+                 + sorted(p.rglob("*.parquet"))
                  if p.is_dir() else [p, p.with_suffix(".wcs")] if p.suffix == SUFFIX else [p])
         for q in files:
             out[f"MATCHES ({q})" if len(inputs) > 1 or p.is_dir() else "MATCHES"] = q

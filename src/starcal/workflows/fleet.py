@@ -90,6 +90,9 @@ class Part:
         The blocks at ``w`` (unscaled).
     Y, inner : ndarray, shapes (K, 3, p + 1), (K, 3)
         Of the last reduction (:func:`~starcal.solvers.schur.schur_reduce`) and its active set.
+    info : dict or None
+        The start's figures (:func:`open_part`), then the covariance's pieces
+        (:func:`covariance_part`).
     """
 
     where: tuple[str, int, int]
@@ -158,16 +161,7 @@ def part_info(part: Part) -> dict:
 
 
 def evaluate_part(part: Part, spec: FleetSpec, x_s: Array):
-    """Task: the part with its blocks at ``x_s`` and its own attitudes."""
-    return _evaluate(part, spec, x_s)[0]
-
-
-def evaluate_sums(part_and_sums) -> tuple:
-    """Task: the small sums of :func:`evaluate_part`'s twin (gathered)."""
-    return part_and_sums[1]
-
-
-def _evaluated(part, spec, x_s):
+    """Task: the part with its blocks at ``x_s`` and its own attitudes, and (Σ r², A, gs)."""
     return _evaluate(part, spec, x_s)
 
 
@@ -204,14 +198,14 @@ def reduce_part(part: Part, d_s: Array, c: float, inner_s: Array, first: bool,
             (S, rhs[:, 0], bool(ok), gmax, int(inner.sum())))
 
 
-def reduced_sums(part_and_sums) -> tuple:
-    """Task: the small sums of :func:`reduce_part` (gathered)."""
-    return part_and_sums[1]
-
-
 def first_of(pair):
-    """Task: the part of a (part, sums) pair."""
+    """Task: the part of a (part, sums) pair (stays on its worker)."""
     return pair[0]
+
+
+def second_of(pair):
+    """Task: the sums of a (part, sums) pair (small: gathered)."""
+    return pair[1]
 
 
 def trial_part(part: Part, spec: FleetSpec, hs: Array, x_s_new: Array, bound: float):
@@ -408,8 +402,8 @@ def fit_fleet(paths, free: tuple[str, ...], *, resolution: tuple[int, int] | Non
     resolution : (int, int), optional
         Detector (width, height), px; default the files' ``width_px``, ``height_px``.
     client : distributed.Client, optional
-        An existing client; else one is made for ``address`` (and closed at the end, when
-        ``covariance`` is done and the per-image state is no longer needed).
+        An existing client; else one is made for ``address`` (closed here where the fit fails;
+        after a fit it is ``result.client``, holding the attitudes: close it when done).
     fov_deg, seed, camera_model
         Of the start (:func:`starcal.sky.init.initialise`); Brown only.
     ftol, xtol, gtol, max_iter, growth
@@ -434,10 +428,6 @@ def fit_fleet(paths, free: tuple[str, ...], *, resolution: tuple[int, int] | Non
     """
     from ..io.matches_parquet import partitions
     from ..model.cameras import get_camera_model
-    from ..sky.problem import ATTITUDE_BOUND_RAD, LM_DAMPING
-    from ..solvers.result import STATUS
-    from ..solvers.schur import cholesky, cholesky_solve, running_scale
-    from ..solvers.covariance import covariance_from_jacobian
 
     if get_camera_model(camera_model).name != "brown":
         raise InputError(f"--dask fits the brown camera model only (its pinhole start); not "
@@ -453,9 +443,7 @@ def fit_fleet(paths, free: tuple[str, ...], *, resolution: tuple[int, int] | Non
         client = dask_client(address, timeout_s)
     try:
         return _fit(client, where, tuple(free), resolution, fov_deg, seed, camera_model,
-                    ftol, xtol, gtol, max_iter, growth, covariance, say, own,
-                    ATTITUDE_BOUND_RAD, LM_DAMPING, STATUS, cholesky, cholesky_solve,
-                    running_scale, covariance_from_jacobian)
+                    ftol, xtol, gtol, max_iter, growth, covariance, say)
     except BaseException:
         if own:
             client.close()
@@ -463,9 +451,13 @@ def fit_fleet(paths, free: tuple[str, ...], *, resolution: tuple[int, int] | Non
 
 
 def _fit(client, where, free, resolution, fov_deg, seed, camera_model, ftol, xtol, gtol,
-         max_iter, growth, want_cov, say, own, bound, c1, STATUS, cholesky, cholesky_solve,
-         running_scale, covariance_from_jacobian) -> FleetFit:
+         max_iter, growth, want_cov, say) -> FleetFit:
+    # lm.solve's iteration over the partitions (module docstring); the names are lm's.
     from ..core.checks import resolve_seed
+    from ..sky.problem import ATTITUDE_BOUND_RAD as bound, LM_DAMPING as c1
+    from ..solvers.covariance import covariance_from_jacobian
+    from ..solvers.result import STATUS
+    from ..solvers.schur import cholesky, cholesky_solve, running_scale
 
     t0 = time.perf_counter()
     seed = resolve_seed(seed)
@@ -508,9 +500,9 @@ def _fit(client, where, free, resolution, fov_deg, seed, camera_model, ftol, xto
     lo, hi = params.free_bounds
     x = np.minimum(np.maximum(params.pack(), lo), hi)
     t1 = time.perf_counter()
-    pairs = client.map(_evaluated, parts, spec=spec, x_s=x, pure=False)
+    pairs = client.map(evaluate_part, parts, spec=spec, x_s=x, pure=False)
     state = client.map(first_of, pairs, pure=False)
-    sums = _gather(client, client.map(evaluate_sums, pairs, pure=False), "evaluating")
+    sums = _gather(client, client.map(second_of, pairs, pure=False), "evaluating")
     del pairs, parts
     nfev = njev = 1
     cost = 0.5 * sum(s[0] for s in sums)
@@ -541,7 +533,7 @@ def _fit(client, where, free, resolution, fov_deg, seed, camera_model, ftol, xto
                 break
             red = client.map(reduce_part, state, d_s=d_s, c=c, inner_s=inner_s, first=first,
                              bound=bound, pure=False)
-            rs = _gather(client, client.map(reduced_sums, red, pure=False), "reducing")
+            rs = _gather(client, client.map(second_of, red, pure=False), "reducing")
             if first:
                 state = client.map(first_of, red, pure=False)
                 gmax = max([float(np.max(np.abs(g_s[inner_s]), initial=0.0))]
@@ -579,7 +571,7 @@ def _fit(client, where, free, resolution, fov_deg, seed, camera_model, ftol, xto
             x_new = np.clip(x + hs / d_s, lo, hi)
             tr = client.map(trial_part, state, spec=spec, hs=hs, x_s_new=x_new, bound=bound,
                             pure=False)
-            ts = _gather(client, client.map(reduced_sums, tr, pure=False), "trying a step")
+            ts = _gather(client, client.map(second_of, tr, pure=False), "trying a step")
             nfev += 1
             cost_new = 0.5 * sum(t[0] for t in ts)
             if cost_new < cost:
@@ -626,7 +618,7 @@ def _fit(client, where, free, resolution, fov_deg, seed, camera_model, ftol, xto
     t2 = time.perf_counter()
     if want_cov:
         cv = client.map(covariance_part, state, spec=spec, x_s=x, pure=False)
-        out = _gather(client, client.map(reduced_sums, cv, pure=False), "the covariance")
+        out = _gather(client, client.map(second_of, cv, pure=False), "the covariance")
         state = client.map(first_of, cv, pure=False)
         del cv
         ssq = sum(o[1] for o in out)
@@ -662,7 +654,7 @@ def _round_off(client, state, d_s, inner_s, A, g_s, ftol, cost, N, bound) -> int
     p = len(g_s)
     red = client.map(reduce_part, state, d_s=d_s, c=0.0, inner_s=inner_s, first=False,
                      bound=bound, pure=False)
-    rs = _gather(client, client.map(reduced_sums, red, pure=False), "reducing")
+    rs = _gather(client, client.map(second_of, red, pure=False), "reducing")
     S = np.where(np.outer(inner_s, inner_s), A, np.eye(p)) + sum(r[0] for r in rs)
     rhs = np.where(inner_s, -g_s, 0.0) + sum(r[1] for r in rs)
     L = np.zeros((p, p))
