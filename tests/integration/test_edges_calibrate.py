@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-import starcal.cli.calibrate as calibrate_cli
+import starcal.workflows.lab as workflows_lab
 from starcal.cli import main
 
 
@@ -19,7 +19,7 @@ def _no_fit(monkeypatch):
     def fit(*a, **k):
         raise AssertionError("the fit ran before the bad input was reported")
 
-    monkeypatch.setattr(calibrate_cli, "calibrate_lab", fit)
+    monkeypatch.setattr(workflows_lab, "calibrate_lab", fit)
 
 
 @pytest.mark.parametrize("free", ["", " ", ",", " , ,"])

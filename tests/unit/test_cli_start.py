@@ -28,6 +28,35 @@ def test_the_command_list_imports_no_science(argv):
         assert heavy not in mods, (argv, heavy)
 
 
+#: What a parser must not import (issue 20, item 1: every ``COMMAND --help`` under 0.3 s).
+SCIENCE = ("numpy", "scipy", "astropy", "numba", "matplotlib")
+
+
+@pytest.mark.parametrize("command", list(COMMAND_MODULES))
+def test_a_command_parser_imports_no_science(command):
+    # Build the command's parser and parse --help, then a bad option (argparse's one-line
+    # error, exit 2), in a fresh process: the science stack stays out of sys.modules.
+    code = ("import contextlib, io, sys\nfrom starcal.cli import build_parser\n"
+            "codes = []\n"
+            f"for argv in ([{command!r}, '--help'], [{command!r}, '--no-such-option']):\n"
+            "    parser = build_parser(argv)\n"
+            "    with contextlib.redirect_stdout(io.StringIO()), "
+            "contextlib.redirect_stderr(io.StringIO()):\n"
+            "        try:\n            parser.parse_args(argv)\n"
+            "        except SystemExit as e:\n            codes.append(e.code)\n"
+            "print(codes)\n"
+            "print(' '.join(sorted(m for m in sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    codes, mods = out.stdout.split("\n", 1)
+    assert codes == "[0, 2]", (command, codes)  # help, then the argument error
+    mods = set(mods.split())
+    assert f"starcal.cli.{COMMAND_MODULES[command]}" in mods
+    for heavy in SCIENCE:
+        assert heavy not in mods, (command, heavy)
+
+
 def test_a_command_imports_itself_only():
     mods = _imports_after(["diff", "--help"])
     assert "starcal.cli.diff" in mods

@@ -13,10 +13,15 @@ from collections.abc import Callable, Collection, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TextIO
 
+from typing import TYPE_CHECKING
+
 from ..errors import InputError
 from ..io.atomic import atomic_path, file_kind, read_only, write_text
-from ..core.checks import MIN_NOISE_PX
-from ..model.sensor import Sensor, parse_resolution
+from ._names import (MIN_NOISE_PX, SENSOR_FOCAL_LENGTH_MM, SENSOR_PIXEL_SIZE_MM,
+                     SENSOR_RESOLUTION_PX)
+
+if TYPE_CHECKING:
+    from ..model.sensor import Sensor
 
 PathLike = str | os.PathLike
 
@@ -345,15 +350,16 @@ def make_folder(opt: str, path: PathLike) -> Path:
 
 
 def add_sensor_options(p: argparse.ArgumentParser) -> None:
-    d = Sensor()
+    # The defaults of Sensor(), from the light copy (the parser imports no numpy).
+    w, h = SENSOR_RESOLUTION_PX
     p.add_argument("--pixel-size", type=positive_float("--pixel-size"), default=None,
                    metavar="MM", help=f"pixel pitch in mm, square pixels "
-                   f"(default {d.pixel_size_mm[0]:g}, the paper's)")
+                   f"(default {SENSOR_PIXEL_SIZE_MM:g}, the paper's)")
     p.add_argument("--resolution", default=None, metavar="WxH",
-                   help=f"detector size in px (default {d.resolution_px[0]}x{d.resolution_px[1]})")
+                   help=f"detector size in px (default {w}x{h})")
     p.add_argument("--focal-length", type=positive_float("--focal-length"), default=None,
                    metavar="MM", help=f"nominal (design) focal length in mm; starts the fit "
-                   f"(default {d.focal_length_mm:g})")
+                   f"(default {SENSOR_FOCAL_LENGTH_MM:g})")
 
 
 def add_sensor_file_option(p: argparse.ArgumentParser) -> None:
@@ -387,6 +393,8 @@ def sensor_and_parameters(args):
 
 
 def sensor_from_args(args) -> Sensor:
+    from ..model.sensor import Sensor, parse_resolution
+
     d = Sensor()
     px = args.pixel_size if args.pixel_size is not None else d.pixel_size_mm[0]
     if px > 1.0:

@@ -14,15 +14,16 @@ from __future__ import annotations
 import csv
 import io
 import sys
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from ..calibration import Calibration
 from ..errors import InputError
-from ..io.table import parse_table, read_text_file
 from ._common import (add_command, add_force_option, add_temperature_option, check_outputs,
                       is_stdout, load_calibration, warn, write_output)
 
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..calibration import Calibration
 
 PIXEL_COLUMNS = ("x_px", "y_px")
 VECTOR_COLUMNS = ("v1", "v2", "v3")
@@ -42,6 +43,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from ..io.table import read_text_file
+
     check_outputs({"CALIB.json": args.calibration, "--to-vectors": args.to_vectors,
                    "--to-pixels": args.to_pixels}, {"-o": args.output}, stdout=("-o",))
     cal = load_calibration(args.calibration, args.force, args.temperature_c)
@@ -72,6 +75,10 @@ def _format(names: list[str], kept: list[list[str]], cols: list[np.ndarray]) -> 
 
 def to_vectors_csv(cal: Calibration, text: str, source: str) -> str:
     """The output CSV of ``--to-vectors`` for the text of a pixel CSV."""
+    import numpy as np
+
+    from ..io.table import parse_table
+
     header, values, lines, cells = parse_table(text, source, PIXEL_COLUMNS, other_columns=True,
                                                reserved=VECTOR_COLUMNS)
     x, y = values["x_px"], values["y_px"]
@@ -92,6 +99,10 @@ def to_vectors_csv(cal: Calibration, text: str, source: str) -> str:
 
 def to_pixels_csv(cal: Calibration, text: str, source: str) -> str:
     """The output CSV of ``--to-pixels`` for the text of a vector CSV."""
+    import numpy as np
+
+    from ..io.table import parse_table
+
     header, values, lines, cells = parse_table(text, source, VECTOR_COLUMNS, other_columns=True,
                                                reserved=PIXEL_COLUMNS)
     V = np.column_stack([values[c] for c in VECTOR_COLUMNS])

@@ -12,23 +12,20 @@ JSON), t chosen so that pure noise has any position flagged with probability 0.0
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from ..calibration import Calibration
-from ..core.diagnosis import NOISE_FALSE_ALARM
-from ..core.robust import FALSE_ALARM_RATE, LOSSES, check_loss_scale
 from ..errors import InputError
-from ..io.labcsv import read_lab_csv
-from ..model.cameras import CAMERA_MODELS, get_camera_model
-from ..model.parameters import DEFAULT_FREE, EXTRINSIC, INSTALLATION, PARAMETER_NAMES, Parameters
-from ..solvers import METHODS, describe
-from ..solvers.lm import LOOSE_FTOL as LM_LOOSE_FTOL
-from ..workflows.lab import calibrate_lab, calibrate_lab_sessions
+# The parser's names without the science stack; run() imports the library (issue 20.1).
+from ._names import (CAMERA_MODELS, DEFAULT_FREE, EXTRINSIC, FALSE_ALARM_RATE, INSTALLATION,
+                     LM_LOOSE_FTOL, LOSSES, METHODS, NOISE_FALSE_ALARM, PARAMETER_NAMES,
+                     describe)
 from ._common import (add_command, add_sensor_file_option, add_sensor_options,
                       check_distinct_files, check_outputs, check_sensor_options, data_to_stdout,
                       is_stdout, noise_option, nonneg_int, parse_temperatures, positive_float,
                       sensor_and_parameters, warn, write_output)
+
+if TYPE_CHECKING:
+    from ..model.parameters import Parameters
 
 #: Above this --ftol the LM fit may stop short of the least-squares optimum (MODEL.md §7).
 LOOSE_FTOL = LM_LOOSE_FTOL
@@ -99,6 +96,10 @@ def run(args) -> int:
 
 
 def _run(args, out) -> int:
+    from ..core.robust import check_loss_scale
+    from ..io.labcsv import read_lab_csv
+    from ..workflows.lab import calibrate_lab, calibrate_lab_sessions
+
     check_sensor_options(args)
     check_loss_scale(args.loss, args.loss_scale)
     sessions = (len(args.data) > 1 or args.thermal is not None or args.per_session is not None
@@ -280,6 +281,11 @@ def lab_start(camera_model: str | None, sensor, params: Parameters,
     sensor options or ``sensor_file``) for brown, else :meth:`Parameters.for_lab_camera` of
     ``sensor``.  A ``--sensor`` file's ``[parameters]`` are Brown's in mm: refused with
     another model rather than ignored."""
+    import numpy as np
+
+    from ..model.cameras import get_camera_model
+    from ..model.parameters import Parameters
+
     model = get_camera_model(camera_model)
     if model.name == "brown":
         return params
@@ -299,6 +305,8 @@ def lab_start(camera_model: str | None, sensor, params: Parameters,
 def load_truth(path, sensor, camera_model: str = "brown") -> dict[str, float]:
     """The true parameters of ``--truth``, refused unless in the units of a lab fit of
     ``camera_model`` on ``sensor``."""
+    from ..calibration import Calibration
+
     cal = Calibration.load(path)
     if cal.kind != "lab" or tuple(cal.sensor.pixel_size_mm) != tuple(sensor.pixel_size_mm):
         raise InputError(f"--truth {path}: a {cal.kind} calibration with pixels of "

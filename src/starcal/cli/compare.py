@@ -6,11 +6,9 @@ evaluations and convergence per method.
 
 from __future__ import annotations
 
-from ..compare import METHODS, compare, format_table
 from ..errors import InputError
-from ..io.labcsv import read_lab_csv
-from ..solvers import METHODS as RECORDS
-from ..model.cameras import CAMERA_MODELS, get_camera_model
+# The parser's names without the science stack; run() imports the library (issue 20.1).
+from ._names import CAMERA_MODELS, COMPARE_METHODS as METHODS
 from ._common import (add_command, add_sensor_file_option, add_sensor_options, check_outputs,
                       check_sensor_options, make_folder, noise_option, nonneg_int,
                       sensor_and_parameters, warn)
@@ -40,6 +38,11 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from ..compare import METHODS, compare, format_table
+    from ..io.labcsv import read_lab_csv
+    from ..model.cameras import get_camera_model
+    from ..solvers import METHODS as RECORDS
+
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:

@@ -7,10 +7,7 @@ plot.
 
 from __future__ import annotations
 
-from ..lab.fit import calibrate
-from ..lab.simulate import check_memory, simulate
-from ..metrics import statistical_floor
-from ..solvers import METHODS
+from ._names import METHODS
 from ._common import (add_command, check_outputs, make_folder, nonneg_float, nonneg_int,
                       positive_int, warn)
 
@@ -36,6 +33,10 @@ BYTES_PER_POINT = 2000
 
 
 def run(args) -> int:
+    from ..lab.fit import calibrate
+    from ..lab.simulate import check_memory, simulate
+    from ..metrics import statistical_floor
+
     check_outputs({}, {}, folders={"--out": args.out})  # checked now, created after the fit
     check_memory(f"--points {args.points}", args.points * BYTES_PER_POINT,
                  f"about {BYTES_PER_POINT} bytes per position",

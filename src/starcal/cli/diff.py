@@ -44,8 +44,7 @@ def _grid(text: str) -> int:
 
 
 def add_parser(sub) -> None:
-    from ..calibration_diff import FALSE_ALARM
-    from ..core.pointing import GRID_NODES
+    from ._names import DIFF_FALSE_ALARM as FALSE_ALARM, GRID_NODES
 
     p = add_command(sub, "diff", __doc__)
     p.add_argument("a", metavar="A.json", help="a calibration file")

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from ..errors import InputError
 from ..io.atomic import atomic_path
-from ..io.export import TARGETS, export_text, fits_sip_bytes
+from ._names import EXPORT_TARGETS as TARGETS
 from ._common import (add_command, add_force_option, add_temperature_option, check_outputs,
                       data_to_stdout, is_stdout, load_calibration, write_output)
 
@@ -43,6 +43,8 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from ..io.export import export_text, fits_sip_bytes
+
     if args.image is not None and args.to != "fits-sip":
         raise InputError(f"--image names a night-sky image for --to fits-sip; --to {args.to} "
                          "does not take it")

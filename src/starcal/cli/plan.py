@@ -17,16 +17,18 @@ from __future__ import annotations
 
 import math
 import shlex
+from typing import TYPE_CHECKING
 
 from ..errors import InputError
-from ..io.labcsv import format_positions_csv
-from ..lab.plan import DEFAULT_MARGIN, DESIGNS, OPTIMAL_MAX_POINTS, Plan, Planner
-from ..lab.simulate import check_memory
-from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, get_camera_model
-from ..model.parameters import DEFAULT_FREE, Parameters
+# The parser's names without the science stack; run() imports the library (issue 20.1).
+from ._names import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, DEFAULT_FREE, DEFAULT_MARGIN, DESIGNS
 from ._common import (add_command, add_force_option, check_outputs, data_to_stdout, is_stdout,
                       load_calibration, positive_float, positive_int, warn, write_output)
 from .calibrate import lab_start
+
+if TYPE_CHECKING:
+    from ..lab.plan import Plan, Planner
+    from ..model.parameters import Parameters
 
 #: Memory of one position of the even design (targets, angles, Jacobian, CSV line; measured
 #: about 600 bytes, with a margin).
@@ -76,6 +78,8 @@ def nominal(args) -> tuple[Parameters, object, str]:
     are taken to ``--camera-model`` as calibrate takes them (:func:`lab_start`).
     """
     from ..io.sensor_toml import read_sensor_toml
+    from ..model.cameras import get_camera_model
+    from ..model.parameters import Parameters
 
     if not args.sensor and not args.calibration:
         raise InputError("give --sensor TOML or --calibration CALIB.json (the nominal values "
@@ -158,6 +162,10 @@ def _matching_line(planner: Planner, even: Plan) -> str:
 
 
 def _run(args, out) -> int:
+    from ..io.labcsv import format_positions_csv
+    from ..lab.plan import OPTIMAL_MAX_POINTS, Planner
+    from ..lab.simulate import check_memory
+
     params, sensor, source = nominal(args)
     n = args.points
     planner = Planner(params, sensor, sigma_px=args.noise, margin=args.margin)

@@ -13,7 +13,7 @@ import sys
 import time
 
 from ..errors import InputError
-from ..experiments.paper import DEFAULT_METHODS
+from ._names import PAPER_METHODS as DEFAULT_METHODS
 from ._common import ProgressBar, add_command, check_outputs, nonneg_int, positive_int, warn
 
 

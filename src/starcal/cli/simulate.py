@@ -11,15 +11,9 @@ from __future__ import annotations
 import math
 import shlex
 
-import numpy as np
-
-from ..calibration import Calibration
-from ..core.checks import resolve_seed
 from ..errors import InputError
-from ..model.cameras import CAMERA_MODELS
-from ..model.parameters import EXTRINSIC
-from ..lab.simulate import BYTES_PER_FRAME, BYTES_PER_POINT, PRESETS, check_memory, simulate
-from ..io.labcsv import format_frames_csv, format_lab_csv
+# The parser's names without the science stack; run() imports the library (issue 20.1).
+from ._names import CAMERA_MODELS, PRESETS
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
                       make_folder, nonneg_float, nonneg_int, parse_temperatures, positive_int,
                       write_all)
@@ -95,6 +89,8 @@ def distortion_options() -> list[str]:
 
 def given_distortion(args) -> dict[str, float]:
     """The distortion options given, refused where the camera model has no such term."""
+    from ..model.cameras import CAMERA_MODELS
+
     model = CAMERA_MODELS[args.camera_model]
     given = {n: getattr(args, n) for n in distortion_options() if getattr(args, n) is not None}
     wrong = [n for n in given if n not in model.distortion]
@@ -110,6 +106,8 @@ FRAME_LINE_BYTES = 320
 
 def check_size(points: int, frames: int, frame_level: bool) -> None:
     """Refuse --points and --frames whose simulation would not fit in memory (exit 2)."""
+    from ..lab.simulate import BYTES_PER_FRAME, BYTES_PER_POINT, check_memory
+
     per_frame = BYTES_PER_FRAME + (FRAME_LINE_BYTES if frame_level else 0)
     per = BYTES_PER_POINT + frames * per_frame
     if frames == 1:
@@ -146,6 +144,9 @@ def parse_slopes(text: str | None, values: dict[str, float]) -> dict[str, float]
 
 def _run_sessions(args) -> int:
     # --temperatures: one session file per temperature in the folder -o.
+    from ..core.checks import resolve_seed
+    from ..io.labcsv import format_lab_csv
+    from ..lab.simulate import PRESETS
     from ..sessions.simulate import REMOUNT_SD_RAD, simulate_sessions
 
     for opt, bad in (("--positions", args.positions), ("--frame-level", args.frame_level),
@@ -183,6 +184,15 @@ def _run_sessions(args) -> int:
 
 
 def run(args) -> int:
+    import numpy as np
+
+    from ..calibration import Calibration
+    from ..core.checks import resolve_seed
+    from ..io.labcsv import format_frames_csv, format_lab_csv
+    from ..lab.simulate import simulate
+    from ..model.cameras import CAMERA_MODELS
+    from ..model.parameters import EXTRINSIC
+
     if args.temperatures is not None:
         if args.s_curve_px or args.extra_distortion_rms_px:
             raise InputError("--s-curve-px and --extra-distortion-rms-px simulate one session; "

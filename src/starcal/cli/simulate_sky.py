@@ -16,19 +16,9 @@ from __future__ import annotations
 import datetime as _dt
 from dataclasses import replace
 
-import numpy as np
-
-from ..calibration import Calibration
-from ..core.checks import resolve_seed
 from ..errors import InputError
-from ..io.matches_csv import format_matches_csv, parse_time_utc
-from ..lab.simulate import check_memory
-from ..model.sensor import Sensor, parse_resolution
-from ..sky.apparent import effects, place_json
-from ..model.cameras import CAMERA_MODELS
-from ..sky.problem import UNITS_PX, attitude_key
-from ..sky.fit import MIN_STARS_PER_IMAGE
-from ..sky.simulate import DEFAULT_TRUTH, simulate_sky
+# The parser's names without the science stack; run() imports the library (issue 20.1).
+from ._names import CAMERA_MODELS, DEFAULT_TRUTH, UNITS_PX
 from ._common import (add_command, check_outputs, data_to_stdout, destinations, is_stdout,
                       make_folder, nonneg_float, nonneg_int, parse_temperatures, positive_float,
                       positive_int, warn, write_all)
@@ -103,6 +93,8 @@ def _alt_range(text: str) -> tuple[float, float]:
 def given_truth(args, model) -> dict[str, float]:
     """The true parameters given as options, refused where ``model`` has no such parameter,
     and a wide-field model's need of --fov-deg (or --f)."""
+    from ..model.cameras import CAMERA_MODELS
+
     given = {k: getattr(args, k) for m in CAMERA_MODELS.values() for k in m.names
              if getattr(args, k, None) is not None}
     wrong = [k for k in given if k not in model.names]
@@ -128,8 +120,13 @@ def command_head(args, model, truth, resolution) -> str:
 
 def _run_sessions(args) -> int:
     # --temperatures: one matches file per night in the folder -o (catalogue places).
-    import math
+    import numpy as np
 
+    from ..core.checks import resolve_seed
+    from ..io.matches_csv import format_matches_csv
+    from ..model.cameras import CAMERA_MODELS
+    from ..model.sensor import parse_resolution
+    from ..sky.simulate import simulate_sky
     from .simulate import parse_slopes
 
     for opt, bad in (("--site", args.site), ("--time-utc", args.time_utc),
@@ -178,6 +175,17 @@ def _run_sessions(args) -> int:
 
 
 def run(args) -> int:
+    from ..calibration import Calibration
+    from ..core.checks import resolve_seed
+    from ..io.matches_csv import format_matches_csv, parse_time_utc
+    from ..lab.simulate import check_memory
+    from ..model.cameras import CAMERA_MODELS
+    from ..model.sensor import Sensor, parse_resolution
+    from ..sky.apparent import effects, place_json
+    from ..sky.fit import MIN_STARS_PER_IMAGE
+    from ..sky.problem import attitude_key
+    from ..sky.simulate import simulate_sky
+
     if args.stars < MIN_STARS_PER_IMAGE:
         # Fewer stars than a fit accepts: refused here, not by the fit of the file written.
         raise InputError(f"--stars {args.stars}: a fit needs at least {MIN_STARS_PER_IMAGE} "
@@ -259,6 +267,8 @@ def run(args) -> int:
 
 def _warn_daylight(times: list[str], site) -> None:
     # The simulation draws stars whatever the Sun does; a real camera would see a bright sky.
+    import numpy as np
+
     from ..sky.apparent import TWILIGHT_SUN_ALT_DEG, sun_altitudes_deg
 
     sun = sun_altitudes_deg(times, site)

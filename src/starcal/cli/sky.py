@@ -24,35 +24,22 @@ import math
 import os
 from pathlib import Path
 
-import numpy as np
-
-from ..core.checks import resolve_seed
-from ..core.robust import LOSSES
 from ..errors import InputError
-from ..io.corr import SUFFIX, read_corr_files
-from ..io.matches_csv import format_matches_csv, read_matches_csv
-from ..metrics import ARCSEC_PER_RAD
-from ..model.sensor import parse_resolution
-from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL, describe_models
-from ..sky.fit import (LOIO_MAX_IMAGES, STAR_FOLDS, cross_validation_scheme, model_free,
-                       splits_stars)
-from ..sky.select import CANDIDATES
-from ..solvers import describe, sky_methods
+# The parser's names without the science stack; run() imports the library (issue 20.1).
+from ._names import CAMERA_MODELS, CANDIDATES, LOSSES, describe, sky_methods
 from ._common import (add_command, check_distinct_files, check_outputs, data_to_stdout,
                       finite_float, is_stdout, make_folder, nonneg_int, positive_float,
                       positive_int, ProgressBar, utc_offset_type, warn, write_output)
-from ..workflows.sky import calibrate_sky, check_options
 from .calibrate import check_plot, exit_code, print_outliers, write_outputs
+
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
 DEFAULT_LOSS = "cauchy"
 
 
 def add_parser(sub) -> None:
-    from ..imaging.centroids import METHODS as CENTROID_METHODS
-    from ..imaging.matches import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS
-    from ..imaging.platesolve import TIMEOUT_S
-    from ..io.images import MAX_UTC_OFFSET_H
+    from ._names import (CENTROID_METHODS, DEFAULT_CENTROIDS, DEFAULT_MORE_STARS,
+                         MAX_UTC_OFFSET_H, TIMEOUT_S)
 
     p = add_command(sub, "calibrate-sky", __doc__)
     p.add_argument("data", nargs="*", metavar="MATCHES",
@@ -153,7 +140,7 @@ def add_parser(sub) -> None:
 
 def add_apparent_options(p) -> None:
     """--site and the weather options (calibrate-sky, simulate-sky)."""
-    from ..sky.apparent import DEFAULT_HUMIDITY, DEFAULT_TEMPERATURE_C, DEFAULT_WAVELENGTH_UM
+    from ._names import DEFAULT_HUMIDITY, DEFAULT_TEMPERATURE_C, DEFAULT_WAVELENGTH_UM
 
     p.add_argument("--site", default=None, metavar="LAT,LON[,HEIGHT_M]",
                    help="observer: geodetic latitude and longitude in deg (longitude east "
@@ -197,6 +184,9 @@ def site_and_weather(args):
 
 def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
     """The matches of ``inputs``: one matches CSV, or ``.corr`` files and folders of them."""
+    from ..io.corr import SUFFIX, read_corr_files
+    from ..io.matches_csv import read_matches_csv
+
     paths = [Path(s) for s in inputs]
     corr = [p for p in paths if p.suffix == SUFFIX or p.is_dir()]
     other = [p for p in paths if p not in corr]
@@ -214,6 +204,8 @@ def read_matches(inputs: list[str], resolution: tuple[int, int] | None):
 def input_files(inputs: list[str]) -> dict[str, Path]:
     """Every file the inputs name, by label: the CSV, or each .corr (folders expanded) and the
     .wcs beside it, so that no output can overwrite any of them."""
+    from ..io.corr import SUFFIX
+
     out: dict[str, Path] = {}
     for s in inputs:
         p = Path(s)
@@ -230,6 +222,15 @@ def run(args) -> int:
 
 
 def _run(args, out) -> int:
+    import numpy as np
+
+    from ..core.checks import resolve_seed
+    from ..metrics import ARCSEC_PER_RAD
+    from ..model.cameras import describe_models
+    from ..model.sensor import parse_resolution
+    from ..sky.fit import LOIO_MAX_IMAGES
+    from ..workflows.sky import calibrate_sky, check_options
+
     if args.camera_model == "list":
         print(describe_models())
         return 0
@@ -336,6 +337,8 @@ def _run(args, out) -> int:
 
 def _is_sessions(args) -> bool:
     """Several matches CSVs (not .corr files), or a session option: one camera, many nights."""
+    from ..io.corr import SUFFIX
+
     csvs = [d for d in (args.data or []) if not (d.endswith(SUFFIX) or Path(d).is_dir())]
     return (len(csvs) > 1 or args.thermal is not None or args.temperatures is not None
             or args.choose is not None)
@@ -343,6 +346,8 @@ def _is_sessions(args) -> bool:
 
 def _run_sessions(args, out, site, weather) -> int:
     # Several nights of one camera (starcal.sessions.sky_fit), each file one session.
+    from ..core.checks import resolve_seed
+    from ..model.sensor import parse_resolution
     from ..io.matches_csv import read_matches_session
     from ..sessions.sky_problem import SkySession
     from ..workflows.sky import calibrate_sky_sessions
@@ -443,6 +448,8 @@ def refraction_comparison(outcome) -> str:
 
 def _cv_words(n_images: int, camera_model: str | None = None) -> str:
     """What the model table's held-out column means for ``n_images`` images."""
+    from ..sky.fit import LOIO_MAX_IMAGES, STAR_FOLDS, cross_validation_scheme, splits_stars
+
     if splits_stars(n_images, camera_model):
         return f"CV: {STAR_FOLDS}-fold-by-stars held-out RMS of the one all-sky image"
     if n_images < 2:
@@ -456,6 +463,9 @@ def _cv_words(n_images: int, camera_model: str | None = None) -> str:
 
 def _from_images(args, paths, cache, resolution):
     """The matches of ``--images``: solve, measure, more stars; prints what each step did."""
+    from ..core.checks import resolve_seed
+    from ..model.cameras import CAMERA_MODELS
+    from ..sky.fit import model_free
     from ..imaging.matches import DEFAULT_CENTROIDS, DEFAULT_MORE_STARS, matches_from_images
     from ..imaging.platesolve import TIMEOUT_S
 
@@ -521,6 +531,8 @@ def passes_camera_model(camera_model: str, fov_deg: float | None,
     ``--fov-deg`` beyond :data:`WIDE_FOV_DEG`).  The choice among every model comes after, on
     the last pass's stars.
     """
+    from ..model.cameras import CAMERA_MODELS, DEFAULT_CAMERA_MODEL
+
     if camera_model != "auto":
         return camera_model
     if solve_crop is not None or (fov_deg is not None and fov_deg > WIDE_FOV_DEG):
@@ -567,6 +579,10 @@ def times_text(res) -> str:
 
 def matches_text(fit, images=None) -> str:
     """The matches CSV of the stars ``fit`` used: every star it did not flag."""
+    import numpy as np
+
+    from ..io.matches_csv import format_matches_csv
+
     m = fit.data
     keep = np.flatnonzero(~fit.flagged)
     comments = [f"stars of a starcal {fit.method} fit ({fit.loss} loss): the {keep.size} of "
@@ -588,6 +604,8 @@ def image_table(fit, cv) -> str:
     """One line per image: stars, flagged, RMS, held-out RMS, boresight (above
     :data:`TABLE_MAX_IMAGES` images only the :data:`TABLE_WORST` of largest RMS; the JSON
     lists every image)."""
+    import numpy as np
+
     sky, m = fit.details, fit.data
     ra, dec = sky.boresights()
     loio = cv.rms_by(m.image, m.n_images) if cv is not None else None

@@ -11,8 +11,6 @@ false (unless --force).
 from __future__ import annotations
 
 
-from ..io.labcsv import read_lab_csv
-from ..lab.validation import FALSE_ALARM, validate
 from ._common import (add_command, add_force_option, load_calibration, noise_option, warn)
 
 
@@ -33,6 +31,9 @@ def add_parser(sub) -> None:
 
 
 def run(args) -> int:
+    from ..io.labcsv import read_lab_csv
+    from ..lab.validation import FALSE_ALARM, validate
+
     cal = load_calibration(args.calibration, args.force, mounting_for="validate")
     data = read_lab_csv(args.data)
     v = validate(cal, data, sigma_px=args.noise)
