@@ -194,3 +194,64 @@ def lab_residuals_and_jacobian(full, wc, dwc, obs, weights, cols, r, J):
         for k in range(cols.size):
             J[i, k] = jx[cols[k]]
             J[n + i, k] = jy[cols[k]]
+
+
+@njit(cache=True, error_model="numpy")
+def undistort(xd, yd, q1, q2, p1, p2, tol, max_iter, X, Y, ok):
+    """:func:`starcal.model.camera.undistort` on flat arrays, the same arithmetic in the same
+    order (every point iterated until all have converged, as the vectorised loop does), so
+    the answers are the same to the bit; ``X``, ``Y``, ``ok`` are filled, the iterations
+    returned.  Division by a zero determinant gives inf/NaN as NumPy's does (error_model)."""
+    n = xd.shape[0]
+    for i in range(n):
+        X[i] = xd[i]
+        Y[i] = yd[i]
+        ok[i] = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        every = True
+        for i in range(n):
+            x, y = X[i], Y[i]
+            r2 = x * x + y * y
+            k = q1 * r2 + q2 * r2 * r2
+            dk = 2.0 * (q1 + 2.0 * q2 * r2)
+            fx = x + x * k + p1 * (r2 + 2 * x * x) + 2 * p2 * x * y - xd[i]
+            fy = y + y * k + p2 * (r2 + 2 * y * y) + 2 * p1 * x * y - yd[i]
+            a11 = 1 + k + dk * x * x + 6 * p1 * x + 2 * p2 * y
+            a12 = dk * x * y + 2 * p1 * y + 2 * p2 * x
+            a21 = dk * x * y + 2 * p2 * x + 2 * p1 * y
+            a22 = 1 + k + dk * y * y + 6 * p2 * y + 2 * p1 * x
+            det = a11 * a22 - a12 * a21
+            sx = (a22 * fx - a12 * fy) / det
+            sy = (a11 * fy - a21 * fx) / det
+            x = x - sx
+            y = y - sy
+            X[i], Y[i] = x, y
+            c = abs(sx) + abs(sy) <= tol * (1.0 + abs(x) + abs(y))
+            ok[i] = c
+            every = every and c
+        if every:
+            break
+    for i in range(n):
+        x, y = X[i], Y[i]
+        r2 = x * x + y * y
+        k = q1 * r2 + q2 * r2 * r2
+        dk = 2.0 * (q1 + 2.0 * q2 * r2)
+        a11 = 1 + k + dk * x * x + 6 * p1 * x + 2 * p2 * y
+        a12 = dk * x * y + 2 * p1 * y + 2 * p2 * x
+        a22 = 1 + k + dk * y * y + 6 * p2 * y + 2 * p1 * x
+        ok[i] = (ok[i] and math.isfinite(x) and math.isfinite(y)
+                 and a11 * a22 - a12 * a12 > 0 and 1 + k > 0)
+    return it
+
+
+@njit(cache=True)
+def unit_directions(X, Y, f, V):
+    """Rows ``(X, Y, f) / |(X, Y, f)|`` into ``V`` (N, 3): :func:`starcal.model.camera.unproject`'s
+    normalisation, summed in NumPy's order ((X² + Y²) + f²) so the answers are the same."""
+    for i in range(X.shape[0]):
+        x, y = X[i], Y[i]
+        n = math.sqrt(x * x + y * y + f * f)
+        V[i, 0] = x / n
+        V[i, 1] = y / n
+        V[i, 2] = f / n

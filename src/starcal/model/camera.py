@@ -257,6 +257,17 @@ def undistort(xd: ArrayLike, yd: ArrayLike, q1, q2, p1, p2, *, tol: float = 1e-1
     """
     xd = np.asarray(xd, dtype=float)
     yd = np.asarray(yd, dtype=float)
+    coefficients = (q1, q2, p1, p2)
+    if xd.shape == yd.shape and all(np.ndim(c) == 0 for c in coefficients):
+        # The compiled loop (same arithmetic): NumPy's per-call overhead over a few Newton
+        # steps was most of a lab calibration's angular errors.
+        from . import _kernels
+
+        X, Y = np.empty(xd.size), np.empty(xd.size)
+        ok = np.empty(xd.size, dtype=bool)
+        it = _kernels.undistort(xd.ravel(), yd.ravel(), *map(float, coefficients), float(tol),
+                                int(max_iter), X, Y, ok)
+        return X.reshape(xd.shape), Y.reshape(xd.shape), ok.reshape(xd.shape), int(it)
     X = xd.copy()
     Y = yd.copy()
     converged = np.zeros(np.broadcast(xd, yd).shape, dtype=bool)
@@ -314,6 +325,12 @@ def unproject(x: ArrayLike, y: ArrayLike, f, u0, v0, q1, q2, p1, p2, Dx, Dy, *,
     xd = (np.asarray(x, dtype=float) - u0) * Dx
     yd = (np.asarray(y, dtype=float) - v0) * Dy
     X, Y, ok, it = undistort(xd, yd, q1, q2, p1, p2, tol=tol, max_iter=max_iter)
+    if np.ndim(f) == 0:
+        from . import _kernels
+
+        V = np.empty(X.shape + (3,))
+        _kernels.unit_directions(np.ravel(X), np.ravel(Y), float(f), V.reshape(-1, 3))
+        return Unprojection(V, ok, it)
     V = np.stack([X, Y, np.broadcast_to(np.asarray(f, dtype=float), X.shape)], axis=-1)
     V /= np.linalg.norm(V, axis=-1, keepdims=True)
     return Unprojection(V, ok, it)
