@@ -1,6 +1,8 @@
 """LM on 197 points (paper preset, σ = 0.04 px) beside scipy.optimize.least_squares.
 
-Prints medians over repeated runs in one process, so the ratios are fair on a noisy machine.
+Prints medians over repeated runs in one process, so the ratios are fair on a noisy machine, on
+the CPU clock of this thread (``time.thread_time``): on a machine shared with other work a call
+longer than the scheduler's slice waits for the CPU, and wall time would measure the load.
 Every solver starts from the nominal values and is checked to reach the same optimum.
 """
 
@@ -22,9 +24,9 @@ def median_time(fn, repeat: int) -> tuple[float, object]:
     out = fn()  # warm-up (loads compiled kernels)
     ts = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         out = fn()
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.thread_time() - t0)
     return statistics.median(ts), out
 
 
@@ -70,6 +72,12 @@ def main() -> None:
         print(f"{name:<52} {t * 1e3:8.3f} ms {t / base:7.2f} {rep:5d}  {cost / best - 1:.1e}")
     print(f"budget: starcal lm <= 3 ms median and faster than scipy with a FD Jacobian: "
           f"{'met' if base <= 3e-3 and base < results[2][1] else 'NOT MET'}")
+    # Issue 20, item 3: at least 2x scipy's trf given the same analytic Jacobian, at the same
+    # optimum (the costs agree to the digits printed above).
+    same_jac = results[4]
+    print(f"starcal lm vs scipy trf with the same analytic Jacobian: "
+          f"{same_jac[1] / base:.2f}x faster (target >= 2); costs differ by "
+          f"{abs(same_jac[2] - results[0][2]) / best:.1e} relative")
 
 
 if __name__ == "__main__":

@@ -139,6 +139,12 @@ _PEAK = textwrap.dedent("""
     import sys
     from starcal.cli import _commands, main
     _commands()  # the imports (and any compiling) are not the simulation's
+    # Nor what the command loads when it runs (the parsers import no science, issue 20.1; the
+    # compiled kernels' runtime): a small run of it first.
+    import contextlib, io, os  # noqa: E401
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        main([*sys.argv[1:sys.argv.index("--points") + 1], "20",
+              *sys.argv[sys.argv.index("--points") + 2:sys.argv.index("-o")], "-o", os.devnull])
 
     def status(key):
         for line in open("/proc/self/status"):

@@ -238,6 +238,13 @@ class Unprojection(NamedTuple):
     iterations: int
 
 
+#: Up to this many points :func:`undistort` and :func:`unproject` run compiled loops (the
+#: same arithmetic in the same order), where NumPy's per-call overhead dominates; above it
+#: NumPy's vectorised passes cost as little per point (and a simulation of 300,000 positions
+#: was measured to peak 50 MB higher in resident memory through the loops).
+SMALL = 4096
+
+
 def undistort(xd: ArrayLike, yd: ArrayLike, q1, q2, p1, p2, *, tol: float = 1e-13,
               max_iter: int = 50) -> tuple[Array, Array, NDArray[np.bool_], int]:
     """Ideal (X, Y) in mm whose distorted image is (xd, yd) in mm, by Newton's method.
@@ -258,9 +265,9 @@ def undistort(xd: ArrayLike, yd: ArrayLike, q1, q2, p1, p2, *, tol: float = 1e-1
     xd = np.asarray(xd, dtype=float)
     yd = np.asarray(yd, dtype=float)
     coefficients = (q1, q2, p1, p2)
-    if xd.shape == yd.shape and all(np.ndim(c) == 0 for c in coefficients):
-        # The compiled loop (same arithmetic): NumPy's per-call overhead over a few Newton
-        # steps was most of a lab calibration's angular errors.
+    if xd.shape == yd.shape and xd.size <= SMALL and all(np.ndim(c) == 0 for c in coefficients):
+        # The compiled loop (same arithmetic, the same answers): NumPy's per-call overhead
+        # over a few Newton steps was most of a lab calibration's angular errors.
         from . import _kernels
 
         X, Y = np.empty(xd.size), np.empty(xd.size)
@@ -325,7 +332,7 @@ def unproject(x: ArrayLike, y: ArrayLike, f, u0, v0, q1, q2, p1, p2, Dx, Dy, *,
     xd = (np.asarray(x, dtype=float) - u0) * Dx
     yd = (np.asarray(y, dtype=float) - v0) * Dy
     X, Y, ok, it = undistort(xd, yd, q1, q2, p1, p2, tol=tol, max_iter=max_iter)
-    if np.ndim(f) == 0:
+    if np.ndim(f) == 0 and X.size <= SMALL:
         from . import _kernels
 
         V = np.empty(X.shape + (3,))

@@ -119,7 +119,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float | 
             status = 4
             break
         # Active set: on a bound, with the descent direction −g pointing out of the box.
-        inner = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+        inner = _active(x, lo, hi, g)
         if not inner.any():  # every parameter held on a bound: nothing left to move
             status = 1
             break
@@ -225,18 +225,24 @@ class DenseNormalEquations:
 @njit(cache=True)
 def _normal_equations(J, r, D, scale, A, g):
     # In place: D <- max(D, column norms) (or 1), A <- D⁻¹ JᵀJ D⁻¹, g <- D⁻¹ Jᵀ r.
+    # Row by row: every sum still runs over i = 0 … m−1 in order (the same round-off as one
+    # sum at a time), but the P(P+1)/2 sums are independent, so they pipeline instead of
+    # waiting on one addition each (measured 3-4x on 394 x 10).
     m, P = J.shape
     for a in range(P):
+        g[a] = 0.0
         for b in range(a, P):
-            s = 0.0
-            for i in range(m):
-                s += J[i, a] * J[i, b]
-            A[a, b] = s
-            A[b, a] = s
-        s = 0.0
-        for i in range(m):
-            s += J[i, a] * r[i]
-        g[a] = s
+            A[a, b] = 0.0
+    for i in range(m):
+        ri = r[i]
+        for a in range(P):
+            ja = J[i, a]
+            for b in range(a, P):
+                A[a, b] += ja * J[i, b]
+            g[a] += ja * ri
+    for a in range(P):
+        for b in range(a + 1, P):
+            A[b, a] = A[a, b]
     for a in range(P):
         running_scale(D, a, A[a, a], scale)
     for a in range(P):
@@ -253,6 +259,15 @@ def _sum_of_squares(r):
     for v in r:
         s += v * v
     return s
+
+
+@njit(cache=True)
+def _active(x, lo, hi, g):
+    # ~((x <= lo & g > 0) | (x >= hi & g < 0)) in one compiled pass (six NumPy calls a step).
+    out = np.empty(x.size, dtype=np.bool_)
+    for a in range(x.size):
+        out[a] = not ((x[a] <= lo[a] and g[a] > 0) or (x[a] >= hi[a] and g[a] < 0))
+    return out
 
 
 @njit(cache=True)
