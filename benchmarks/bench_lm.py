@@ -54,7 +54,11 @@ def main() -> None:
         return least_squares(pb.residuals, x0, jac=lambda x: pb.residuals_and_jacobian(x)[1],
                              method="trf", x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12)
 
+    def ours_built_once():
+        return lm.solve(pb, x0)
+
     rows = [("starcal lm (solver, problem built inside)", ours, 200),
+            ("starcal lm (solver, problem built once)", ours_built_once, 200),
             ("starcal calibrate(method='lm') front door", front_door, 100),
             ("scipy least_squares trf, 2-point FD jac", scipy_fd, 30),
             ("scipy least_squares lm (MINPACK), 2-point FD jac", scipy_lm_fd, 30),
@@ -71,13 +75,15 @@ def main() -> None:
     for name, t, cost, rep in results:
         print(f"{name:<52} {t * 1e3:8.3f} ms {t / base:7.2f} {rep:5d}  {cost / best - 1:.1e}")
     print(f"budget: starcal lm <= 3 ms median and faster than scipy with a FD Jacobian: "
-          f"{'met' if base <= 3e-3 and base < results[2][1] else 'NOT MET'}")
+          f"{'met' if base <= 3e-3 and base < results[3][1] else 'NOT MET'}")
     # Issue 20, item 3: at least 2x scipy's trf given the same analytic Jacobian, at the same
-    # optimum (the costs agree to the digits printed above).
-    same_jac = results[4]
+    # optimum (the costs agree to the digits printed above).  Like scipy's rows, the solver
+    # on the problem built once; the problem built inside it too, beside.
+    same_jac = results[5]
     print(f"starcal lm vs scipy trf with the same analytic Jacobian: "
-          f"{same_jac[1] / base:.2f}x faster (target >= 2); costs differ by "
-          f"{abs(same_jac[2] - results[0][2]) / best:.1e} relative")
+          f"{same_jac[1] / results[1][1]:.2f}x faster (problem built once; target >= 2), "
+          f"{same_jac[1] / base:.2f}x (problem built inside); costs differ by "
+          f"{abs(same_jac[2] - results[1][2]) / best:.1e} relative")
 
 
 if __name__ == "__main__":

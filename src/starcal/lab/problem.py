@@ -146,9 +146,16 @@ class LabProblem:
         return (self.R_rot @ vs).T, np.einsum("nij,kj->kin", self.R_rot, dvs)
 
     # -- free-vector interface for solvers (compiled kernels) -------------------------------
+    def _unpack(self, x: ArrayLike) -> Array:
+        # Parameters.unpack of one free vector by the free indices (a boolean mask costs 4x
+        # as much, and LM unpacks twice a step).
+        full = self.parameters.values.copy()
+        full[self._free] = x
+        return full
+
     def residuals(self, x: ArrayLike) -> Array:
         """Weighted residuals ``(2N,)``; +inf where a point falls behind the sensor."""
-        full = self.parameters.unpack(x)
+        full = self._unpack(x)
         wc = self._wc if self._beam_fixed else self._moving_frame_beam(full[12], full[13])[0]
         out = np.empty(self.n_residuals)
         _kernels.lab_residuals(full, wc, self._obs, self.weights, out)
@@ -156,7 +163,7 @@ class LabProblem:
 
     def residuals_and_jacobian(self, x: ArrayLike) -> tuple[Array, Array]:
         """Weighted residuals ``(2N,)`` and their Jacobian ``(2N, P)`` w.r.t. the free vector."""
-        full = self.parameters.unpack(x)
+        full = self._unpack(x)
         wc, dwc = self._moving_frame_beam(full[12], full[13])
         if dwc is None:
             dwc = self._no_dwc

@@ -225,24 +225,33 @@ class DenseNormalEquations:
 @njit(cache=True)
 def _normal_equations(J, r, D, scale, A, g):
     # In place: D <- max(D, column norms) (or 1), A <- D⁻¹ JᵀJ D⁻¹, g <- D⁻¹ Jᵀ r.
-    # Row by row: every sum still runs over i = 0 … m−1 in order (the same round-off as one
-    # sum at a time), but the P(P+1)/2 sums are independent, so they pipeline instead of
-    # waiting on one addition each (measured 3-4x on 394 x 10).
+    # Four sums at once: each still runs over i = 0 … m−1 in order from 0 (the same round-off
+    # as one at a time), but four independent additions pipeline where one waits on the last.
     m, P = J.shape
     for a in range(P):
-        g[a] = 0.0
-        for b in range(a, P):
-            A[a, b] = 0.0
-    for i in range(m):
-        ri = r[i]
-        for a in range(P):
-            ja = J[i, a]
-            for b in range(a, P):
-                A[a, b] += ja * J[i, b]
-            g[a] += ja * ri
-    for a in range(P):
-        for b in range(a + 1, P):
-            A[b, a] = A[a, b]
+        b = a
+        while b < P:
+            b1, b2, b3 = min(b + 1, P - 1), min(b + 2, P - 1), min(b + 3, P - 1)
+            s0 = s1 = s2 = s3 = 0.0
+            for i in range(m):
+                ja = J[i, a]
+                s0 += ja * J[i, b]
+                s1 += ja * J[i, b1]
+                s2 += ja * J[i, b2]
+                s3 += ja * J[i, b3]
+            # (Past the last column the extra sums repeat it and are dropped.)
+            A[a, b] = A[b, a] = s0
+            if b + 1 < P:
+                A[a, b1] = A[b1, a] = s1
+            if b + 2 < P:
+                A[a, b2] = A[b2, a] = s2
+            if b + 3 < P:
+                A[a, b3] = A[b3, a] = s3
+            b += 4
+        s = 0.0
+        for i in range(m):
+            s += J[i, a] * r[i]
+        g[a] = s
     for a in range(P):
         running_scale(D, a, A[a, a], scale)
     for a in range(P):
