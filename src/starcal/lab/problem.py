@@ -147,10 +147,15 @@ class LabProblem:
 
     # -- free-vector interface for solvers (compiled kernels) -------------------------------
     def _unpack(self, x: ArrayLike) -> Array:
-        # Parameters.unpack of one free vector by the free indices (a boolean mask costs 4x
-        # as much, and LM unpacks twice a step).
-        full = self.parameters.values.copy()
-        full[self._free] = x
+        # Parameters.unpack of one free vector (or a stack, WOA's population) by the free
+        # indices: a boolean mask costs 3-4x as much, and LM unpacks twice a step.
+        v = self.parameters.values
+        if np.ndim(x) == 1:
+            full = v.copy()
+        else:
+            full = np.empty(np.shape(x)[:-1] + v.shape)
+            full[...] = v
+        full[..., self._free] = x
         return full
 
     def residuals(self, x: ArrayLike) -> Array:
@@ -175,7 +180,7 @@ class LabProblem:
 
     def residuals_batch(self, X: ArrayLike) -> Array:
         """Weighted residuals of a population of free vectors: ``(M, P)`` -> ``(M, 2N)``."""
-        full = self.parameters.unpack(np.atleast_2d(X))
+        full = self._unpack(np.atleast_2d(X))
         if not self._beam_fixed:
             r = (self.predict(full) - self._obs) * self.weights
             return inf_where_nan(r.reshape(full.shape[0], -1))

@@ -299,13 +299,27 @@ def solve_plain(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rn
 
 @njit(cache=True)
 def _sum_squares(R):
-    # Row sums of squares; NaN (an undefined model) counts as +inf so it never leads.
-    out = np.empty(R.shape[0])
-    for i in range(R.shape[0]):
+    # Row sums of squares; NaN (an undefined model) counts as +inf so it never leads.  Four
+    # rows at a time: each sum still runs along its row from 0 (the same round-off), but four
+    # independent additions pipeline where one waits on the last.
+    M, n = R.shape
+    out = np.empty(M)
+    for i in range(0, M - 3, 4):
+        s0 = s1 = s2 = s3 = 0.0
+        for j in range(n):
+            s0 += R[i, j] * R[i, j]
+            s1 += R[i + 1, j] * R[i + 1, j]
+            s2 += R[i + 2, j] * R[i + 2, j]
+            s3 += R[i + 3, j] * R[i + 3, j]
+        out[i], out[i + 1], out[i + 2], out[i + 3] = s0, s1, s2, s3
+    for i in range(M - M % 4, M):
         s = 0.0
-        for j in range(R.shape[1]):
+        for j in range(n):
             s += R[i, j] * R[i, j]
-        out[i] = s if s == s else np.inf
+        out[i] = s
+    for i in range(M):
+        if not out[i] == out[i]:
+            out[i] = np.inf
     return out
 
 
