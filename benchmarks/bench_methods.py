@@ -3,7 +3,10 @@
 Prints, per method, the median wall time of a solve (the problem built once; kernels warmed
 up first), and the ratios that matter: vectorised WOA against the same WOA written the plain
 way (one whale at a time), WOA-LM against scipy.optimize.least_squares.  Targets from issue 3:
-WOA-LM <= 50 ms, WOA (30 whales x 500 iterations) <= 150 ms.
+WOA-LM <= 50 ms, WOA (30 whales x 500 iterations) <= 150 ms; issue 20: WOA within 20 ms.
+Times are the CPU time of this thread (``time.thread_time``): on a machine shared with other
+work a call longer than the scheduler's slice waits for the CPU, and wall time would measure
+the load.
 """
 
 from __future__ import annotations
@@ -24,9 +27,9 @@ def median_ms(fn, repeat: int) -> tuple[float, object]:
     out = fn()  # warm-up (compiled kernels, caches)
     ts = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         out = fn()
-        ts.append(time.perf_counter() - t0)
+        ts.append(time.thread_time() - t0)
     return float(np.median(ts) * 1e3), out
 
 
@@ -58,14 +61,15 @@ def main() -> int:
     t_plain = t_plain50 * 10
     rows.append(("woa 30x500 plain (x10 of 50 it)", t_plain, float("nan"), 15001))
     print(f"paper preset, {problem.n_points} positions, σ = 0.04 px, {problem.n_free} free "
-          "parameters; median wall time per calibration")
+          "parameters; median CPU time per calibration")
     print(f"  {'method':<32} {'median ms':>10} {'RMS px':>10} {'evals':>7}")
     for name, t, r_, nf in rows:
         print(f"  {name:<32} {t:10.2f} {r_:10.5f} {nf:7d}")
     print(f"  ratio plain / vectorised WOA: {t_plain / t_woa:.1f}")
     print(f"  ratio woa-lm / scipy least_squares: {t_hyb / t_sp:.2f}")
     print(f"  targets: woa-lm {t_hyb:.1f} ms <= 50 ms: {'met' if t_hyb <= 50 else 'MISSED'}; "
-          f"woa {t_woa:.1f} ms <= 150 ms: {'met' if t_woa <= 150 else 'MISSED'}")
+          f"woa {t_woa:.1f} ms <= 150 ms: {'met' if t_woa <= 150 else 'MISSED'}, "
+          f"<= 20 ms (issue 20): {'met' if t_woa <= 20 else 'MISSED'}")
     return 0
 
 
