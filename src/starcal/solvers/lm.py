@@ -119,7 +119,7 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike, *, rng=None, c1: float | 
             status = 4
             break
         # Active set: on a bound, with the descent direction −g pointing out of the box.
-        inner = ~(((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0)))
+        inner = _active(x, lo, hi, g)
         if not inner.any():  # every parameter held on a bound: nothing left to move
             status = 1
             break
@@ -225,14 +225,29 @@ class DenseNormalEquations:
 @njit(cache=True)
 def _normal_equations(J, r, D, scale, A, g):
     # In place: D <- max(D, column norms) (or 1), A <- D⁻¹ JᵀJ D⁻¹, g <- D⁻¹ Jᵀ r.
+    # Four sums at once: each still runs over i = 0 … m−1 in order from 0 (the same round-off
+    # as one at a time), but four independent additions pipeline where one waits on the last.
     m, P = J.shape
     for a in range(P):
-        for b in range(a, P):
-            s = 0.0
+        b = a
+        while b < P:
+            b1, b2, b3 = min(b + 1, P - 1), min(b + 2, P - 1), min(b + 3, P - 1)
+            s0 = s1 = s2 = s3 = 0.0
             for i in range(m):
-                s += J[i, a] * J[i, b]
-            A[a, b] = s
-            A[b, a] = s
+                ja = J[i, a]
+                s0 += ja * J[i, b]
+                s1 += ja * J[i, b1]
+                s2 += ja * J[i, b2]
+                s3 += ja * J[i, b3]
+            # (Past the last column the extra sums repeat it and are dropped.)
+            A[a, b] = A[b, a] = s0
+            if b + 1 < P:
+                A[a, b1] = A[b1, a] = s1
+            if b + 2 < P:
+                A[a, b2] = A[b2, a] = s2
+            if b + 3 < P:
+                A[a, b3] = A[b3, a] = s3
+            b += 4
         s = 0.0
         for i in range(m):
             s += J[i, a] * r[i]
@@ -253,6 +268,15 @@ def _sum_of_squares(r):
     for v in r:
         s += v * v
     return s
+
+
+@njit(cache=True)
+def _active(x, lo, hi, g):
+    # ~((x <= lo & g > 0) | (x >= hi & g < 0)) in one compiled pass (six NumPy calls a step).
+    out = np.empty(x.size, dtype=np.bool_)
+    for a in range(x.size):
+        out[a] = not ((x[a] <= lo[a] and g[a] > 0) or (x[a] >= hi[a] and g[a] < 0))
+    return out
 
 
 @njit(cache=True)
