@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -44,6 +45,10 @@ class Calibration:
     camera_model : str
         The :mod:`starcal.model.cameras` model of :attr:`parameters` (a file without the key:
         ``"brown"``).
+
+    A file's ``"correction"`` (:attr:`correction`, :mod:`starcal.model.correction`) acts in
+    every mapping: pixel -> direction removes it before the camera model's unproject,
+    direction -> pixel adds it after the camera model's project.
     """
 
     sensor: Sensor
@@ -55,6 +60,24 @@ class Calibration:
     camera_model: str = "brown"
 
     # -- conversions ----------------------------------------------------------------------
+    @cached_property
+    def correction(self):
+        """The :class:`~starcal.model.correction.Correction` on top of the camera model, or
+        None (a file with ``"correction": null`` or without the key)."""
+        from .model.correction import Correction
+
+        return Correction.from_json(self.extra.get("correction"), self.source)
+
+    def ideal_pixels(self, x: ArrayLike, y: ArrayLike) -> tuple[Array, Array]:
+        """The camera model's pixels of measured pixels: the correction removed (unchanged
+        without one)."""
+        c = self.correction
+        if c is None:
+            return x, y
+        p = c.inverse(np.stack(np.broadcast_arrays(np.asarray(x, float),
+                                                   np.asarray(y, float)), -1))
+        return p[..., 0], p[..., 1]
+
     def intrinsics(self) -> list[float]:
         """The camera model's nine arguments ``f, u0, v0, q1, q2, p1, p2, Dx, Dy``
         (:data:`~starcal.model.parameters.INTRINSIC` order; the pixel size from the sensor)."""
@@ -82,6 +105,7 @@ class Calibration:
         # A pixel far off (1e300, inf) overflows on the way: it is reported as not converged,
         # not as numpy's RuntimeWarning with a path into starcal.
         with np.errstate(all="ignore"):
+            x, y = self.ideal_pixels(x, y)
             if self.camera_model != "brown":
                 model, theta = self.camera()
                 return model.unproject(np.stack([x, y], -1), theta)
@@ -187,6 +211,10 @@ class Calibration:
             return self._vector_to_pixel(V)
 
     def _vector_to_pixel(self, V: Array) -> Array:
+        xy = self._camera_pixel(V)
+        return xy if self.correction is None else self.correction.forward(xy)
+
+    def _camera_pixel(self, V: Array) -> Array:
         if self.camera_model != "brown":
             model, theta = self.camera()
             xy = model.project(V, theta)
@@ -287,6 +315,10 @@ class Calibration:
             model, theta = self.camera()
             intrinsics = Parameters.for_camera(model, dict(zip(model.names, theta)),
                                                {n: (-np.inf, np.inf) for n in model.names}, ())
+        # The camera's uncertainty at the star's ideal pixel; the correction's own coefficients'
+        # uncertainty is not in the file's covariance and not included.
+        if self.correction is not None:
+            x, y = self.ideal_pixels(*pixel_arrays(x, y, "pointing_uncertainty(x, y)"))
         try:
             return pointing_sigma(x, y, intrinsics, cov, names,
                                   self.sensor.resolution_px, relative=relative)

@@ -90,7 +90,30 @@ def add_parser(sub) -> None:
                    f"loose: a warning above {LOOSE_FTOL:g}; default 1e-12)")
     p.add_argument("--truth", metavar="JSON", help="true parameters (from simulate --truth), "
                    "printed beside the estimates")
+    add_correction_option(p)
     p.set_defaults(run=run)
+
+
+def add_correction_option(p) -> None:
+    """``--correction``, shared by ``calibrate`` and ``calibrate-sky``."""
+    p.add_argument("--correction", type=correction_option, default=None,
+                   metavar="KIND", help="a correction on top of the camera model: none "
+                   "(default), spline[:NxM] (a smoothed cubic B-spline surface of NxM control "
+                   "points over the detector), s-curve (the centroid's A sin(2 pi phi) per "
+                   "axis), spline[:NxM]+s-curve, or auto (each kept only where a 5-fold "
+                   "held-out test finds it lowers the error significantly)")
+
+
+def correction_option(text: str):
+    """The argparse ``type`` of ``--correction``: a CorrectionSpec, one line if bad."""
+    import argparse
+
+    from ..core.correction import parse_correction
+
+    try:
+        return parse_correction(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def run(args) -> int:
@@ -103,6 +126,9 @@ def _run(args, out) -> int:
     check_loss_scale(args.loss, args.loss_scale)
     sessions = (len(args.data) > 1 or args.thermal is not None or args.per_session is not None
                 or args.temperatures is not None or args.choose is not None)
+    if sessions and args.correction is not None and args.correction.kind != "none":
+        raise InputError("--correction with sessions is not supported yet: calibrate one "
+                         "session (one DATA.csv) with it")
     if sessions and args.cv is not None:
         raise InputError("--cv with sessions: each session is held out in turn instead "
                          "(leave-one-session-out, always computed)")
@@ -129,7 +155,8 @@ def _run(args, out) -> int:
         outcome = calibrate_lab(read_lab_csv(args.data[0]), args.method, sensor=sensor,
                                 parameters=params, free=free, seed=args.seed, ftol=args.ftol,
                                 loss=args.loss, loss_scale=args.loss_scale,
-                                noise_px=args.noise, cv_folds=args.cv)
+                                noise_px=args.noise, cv_folds=args.cv,
+                                correction=args.correction)
     res, cv = outcome.result, outcome.cv
     print(res.table(truth))
     print()
@@ -150,6 +177,8 @@ def _run(args, out) -> int:
     print_outliers(res)
     if cv is not None:
         print(cv.summary())
+    if outcome.correction is not None:
+        print(outcome.correction.summary())
     for a, b, c in res.strongly_correlated():
         print(f"note: {a} and {b} are strongly correlated ({c:+.3f}); the data barely separate them")
     # After the fit, not before: an input error must stay the only line on stderr.

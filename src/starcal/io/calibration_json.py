@@ -32,7 +32,10 @@ detector, :mod:`starcal.core.pointing`: ``x_px``, ``y_px``, ``absolute_arcsec`` 
 ``relative_arcsec``, rows following ``y_px``, and the ``alignment`` the relative map uses).
 A kind of problem adds its own blocks (its result's ``details``,
 :meth:`starcal.core.details.Details.json_entries`; this writer names no kind).  ``correction`` is null (no
-correction surface beyond the camera model; an object naming its ``kind`` otherwise).
+correction surface beyond the camera model) or, after ``--correction``, the object of
+:meth:`starcal.model.correction.Correction.to_json` (``kind``, the spline's grid and
+coefficients, the S-curve's amplitudes, the smoothing and the cross-validation without/with),
+and ``correction_selection`` every candidate's figures and the rule.
 Night-sky files
 (:class:`starcal.sky.details.SkyDetails`) also hold ``attitudes`` (one rotation per image, with the image's
 ``time_utc`` where the matches gave times), ``attitude_convention`` and, after a model
@@ -422,6 +425,13 @@ def fields_from_dict(d: Any, source: str = "<calibration>") -> dict[str, Any]:
              if k not in ("format", "camera_model", "sensor", "parameters", "stderr", "fit")}
     if extra.get("pointing_uncertainty") is not None:
         extra["pointing_uncertainty"] = check_pointing(extra["pointing_uncertainty"], source)
+    if extra.get("correction") is not None:
+        from ..model.correction import Correction
+
+        corr = Correction.from_json(extra["correction"], source)
+        if corr.spline is not None and tuple(corr.spline.resolution) != tuple(res):
+            raise InputError(f"{source}: correction.spline.resolution_px "
+                             f"{list(corr.spline.resolution)} is not the sensor's {list(res)}")
     if unknown:
         extra.setdefault("unknown_parameters", unknown)
     return dict(sensor=sensor, parameters=params, stderr=stderr, fit=dict(fit), extra=extra,

@@ -22,7 +22,7 @@ def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = 
                   parameters: Parameters | None = None, free: Sequence[str] | None = None,
                   seed: int | None = None, ftol: float | None = None, loss: str = "linear",
                   loss_scale: float | None = None, noise_px: float | None = None,
-                  cv_folds: int | None = None) -> CalibrationOutcome:
+                  cv_folds: int | None = None, correction=None) -> CalibrationOutcome:
     """Calibrate from turntable data, with everything the faces show.
 
     Parameters
@@ -36,7 +36,12 @@ def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = 
         LM's stopping rule, given where the method's record says its LM takes it; looser than
         :data:`~starcal.solvers.lm.LOOSE_FTOL` adds a warning.
     cv_folds : int, optional
-        K of a K-fold cross-validation (2 to the number of positions).
+        K of a K-fold cross-validation (2 to the number of positions), of the camera model
+        alone (the correction has its own, ``outcome.correction.selection``).
+    correction : str or CorrectionSpec, optional
+        ``--correction``: none (default), auto, spline[:NxM], s-curve, spline[:NxM]+s-curve
+        (:func:`starcal.lab.correction.correct_lab`); ``result`` is then the camera refitted
+        with the chosen correction on.
 
     Returns
     -------
@@ -57,7 +62,17 @@ def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = 
     options = get_method(method).with_lm_options({}, {"ftol": ftol} if ftol is not None else {})
     res = calibrate(data, method, sensor=sensor, parameters=parameters, free=free, seed=seed,
                     options=options, loss=loss, loss_scale=loss_scale, noise_px=noise_px)
-    cv = None
+    cv = lab_correction = None
+    if correction is not None:
+        from ..core.correction import CorrectionSpec, parse_correction
+
+        spec = correction if isinstance(correction, CorrectionSpec) else parse_correction(
+            correction)
+        if spec.kind != "none":
+            from ..lab.correction import correct_lab
+
+            lab_correction = correct_lab(data, res, spec)
+            res = lab_correction.result
     if cv_folds is not None:
         from ..lab.validation import cross_validate
 
@@ -65,7 +80,7 @@ def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = 
                             parameters=parameters, free=free, options=options, loss=loss,
                             loss_scale=res.loss_scale)
     return CalibrationOutcome(res, cv, floor=noise_floor(data, res, noise_px),
-                              warnings=ftol_warnings(ftol))
+                              warnings=ftol_warnings(ftol), correction=lab_correction)
 
 
 def noise_floor(data, res, noise_px: float | None) -> NoiseFloor | None:

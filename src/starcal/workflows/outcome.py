@@ -53,6 +53,9 @@ class CalibrationOutcome:
         How the stars were found, for ``calibrate-sky --images``.
     warnings : tuple of str
         The workflow's own warnings (the fit's are ``result.warnings``), said after the fit.
+    correction : LabCorrection or None
+        The correction on top of the camera model and how it was chosen (``--correction``;
+        :mod:`starcal.lab.correction`), or None where none was asked for.
     """
 
     result: Any
@@ -62,6 +65,7 @@ class CalibrationOutcome:
     floor: NoiseFloor | None = None
     images: Any = None
     warnings: tuple[str, ...] = ()
+    correction: Any = None
 
     def __post_init__(self) -> None:
         if self.pointing is None:
@@ -80,6 +84,12 @@ class CalibrationOutcome:
                                       pointing=self.pointing)
         if self.images is not None:
             cal.extra["images"] = self.images.as_json()
+        if self.correction is not None:
+            from ..io.calibration_json import jsonable
+
+            c = self.correction.correction
+            cal.extra["correction"] = None if c is None else jsonable(c.to_json())
+            cal.extra["correction_selection"] = jsonable(self.correction.selection)
         return cal
 
 

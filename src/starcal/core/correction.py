@@ -1,0 +1,311 @@
+"""Fitting a correction (:mod:`starcal.model.correction`) to a camera fit's residuals, and the
+rule that decides whether the held-out data support it.
+
+The fit is linear.  With the camera fit's ideal pixels ``p̂`` and residuals ``r = m − p̂``
+(measured minus predicted, px), the correction's value at the data is ``A c``: the surface's
+B-spline basis in the x rows and the y rows, and the S-curve's ``sin(2π q̂)`` per axis at
+``q̂ = p̂ + s(p̂)`` (two passes: the S-curve's phase is that of the star after the field).  The
+coefficients minimise
+
+    ‖W (r − A c)‖² + λ cᵀ R c      subject to   Jᵀ W A c = 0,
+
+W the fit's weights, R the roughness of the surface (squared second differences of the
+control points along x, along y and across, per component; the S-curve is not smoothed), and
+J the camera fit's weighted Jacobian (2N × P: every free parameter, the mounting or the
+images' attitudes included).  The constraint keeps the correction orthogonal, over the data,
+to everything the camera model can express: it cannot absorb a focal length, a principal
+point, a distortion term or a rotation, and a camera refitted with the correction on stays
+where it was (to first order exactly; :mod:`starcal.lab.correction` refits and reports the
+shift in stderr).  λ is chosen by generalised cross-validation on the data fitted,
+``GCV(λ) = n RSS / (n − P − edf(λ))²`` over a grid (edf the trace of the smoother), so inside
+a cross-validation's training folds it never sees the held-out points.
+
+The decision (:func:`improvement_test`).  Over K folds each point is predicted by fits to the
+others, without (e₀) and with (e₁) the correction; ``d_i = |e₀ᵢ|² − |e₁ᵢ|²``.  Conditional on
+the training fits the held-out points' noise is independent, so ``t = mean(d) / (sd(d)/√n)``
+is about standard normal where the correction does not help on average, and below that where
+it only fits noise (a fitted field δ adds ``|δ|²`` to each held-out error: ``E d < 0``).
+A candidate is turned on when ``t > 1.96`` (one-sided α = 0.025); ``auto`` tries two
+candidates (the surface and the S-curve), so on data with neither effect it turns anything on
+with probability at most 2 × 0.025 = 0.05 (union bound): off in at least 95 % of data sets.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..model.correction import Correction, SCurveCorrection, SplineSurface
+
+Array = NDArray[np.float64]
+
+#: One-sided threshold of :func:`improvement_test` per candidate (α = 0.025).
+Z_THRESHOLD = 1.96
+#: The rule, as the file and the console state it.
+RULE = ("on where the K-fold held-out improvement t = mean(|e0|^2 - |e1|^2) / stderr > 1.96 "
+        "(one-sided alpha 0.025 per candidate; auto tries spline and s-curve: false-on rate "
+        "<= 0.05 on data without either effect)")
+#: Folds of the cross-validation.
+FOLDS = 5
+#: Default most control points per axis, and least points per coefficient of a component.
+MAX_GRID = 10
+POINTS_PER_COEFFICIENT = 8
+#: λ grid, relative to tr(AᵀA)/tr(R).
+_LAMBDA_EXPONENTS = np.arange(-7.0, 3.01, 0.5)
+
+_SPEC = re.compile(r"^(?:(none|auto|s-curve)|spline(?::(\d+)x(\d+))?(\+s-curve)?)$")
+
+
+@dataclass(frozen=True)
+class CorrectionSpec:
+    """What ``--correction`` asks for.
+
+    Attributes
+    ----------
+    kind : str
+        ``none``, ``auto``, ``spline``, ``s-curve`` or ``spline+s-curve``.
+    grid : (int, int) or None
+        Control points (nx, ny) where stated (``spline:NxM``); None: :func:`default_grid`.
+    """
+
+    kind: str
+    grid: tuple[int, int] | None = None
+
+    @property
+    def spline(self) -> bool:
+        return "spline" in self.kind
+
+    @property
+    def s_curve(self) -> bool:
+        return "s-curve" in self.kind
+
+    @property
+    def text(self) -> str:
+        if self.grid is None or not self.spline:
+            return self.kind
+        return self.kind.replace("spline", f"spline:{self.grid[0]}x{self.grid[1]}")
+
+
+def parse_correction(text: str | None, option: str = "--correction") -> CorrectionSpec:
+    """``none``, ``auto``, ``spline[:NxM]``, ``s-curve`` or ``spline[:NxM]+s-curve``.
+
+    Raises
+    ------
+    InputError
+        Anything else, or a grid below 4 x 4 control points.
+    """
+    t = "none" if text is None else str(text).strip().lower()
+    m = _SPEC.match(t)
+    if not m:
+        raise InputError(f"{option} {text!r}: expected none, auto, spline[:NxM], s-curve or "
+                         "spline[:NxM]+s-curve (e.g. spline:8x8)")
+    if m.group(1):
+        return CorrectionSpec(m.group(1))
+    grid = None
+    if m.group(2):
+        grid = (int(m.group(2)), int(m.group(3)))
+        if min(grid) < 4 or max(grid) > 64:
+            raise InputError(f"{option} {text!r}: a cubic spline grid needs 4 to 64 control "
+                             "points per axis")
+    return CorrectionSpec("spline+s-curve" if m.group(4) else "spline", grid)
+
+
+def default_grid(n_points: int, resolution: tuple[int, int]) -> tuple[int, int]:
+    """Control points (nx, ny): about :data:`POINTS_PER_COEFFICIENT` points per coefficient
+    of a component, at most :data:`MAX_GRID` and at least 4 per axis, in the detector's
+    aspect."""
+    W, H = resolution
+    total = max(16.0, n_points / POINTS_PER_COEFFICIENT)
+    nx = math.sqrt(total * W / H)
+    ny = total / nx
+    return (int(min(MAX_GRID, max(4, math.floor(nx)))),
+            int(min(MAX_GRID, max(4, math.floor(ny)))))
+
+
+def roughness(grid: tuple[int, int]) -> Array:
+    """``R`` (nx·ny, nx·ny): the sum of squared second differences of a component's control
+    points along x, along y, and across (twice the mixed one), row-major (y, x)."""
+    nx, ny = grid
+    d2 = lambda n: np.diff(np.eye(n), 2, axis=0)  # noqa: E731
+    d1 = lambda n: np.diff(np.eye(n), 1, axis=0)  # noqa: E731
+    Dxx = np.kron(np.eye(ny), d2(nx))
+    Dyy = np.kron(d2(ny), np.eye(nx))
+    Dxy = np.kron(d1(ny), d1(nx))
+    return Dxx.T @ Dxx + Dyy.T @ Dyy + 2.0 * Dxy.T @ Dxy
+
+
+@dataclass(frozen=True)
+class CorrectionFit:
+    """A correction fitted to residuals.
+
+    Attributes
+    ----------
+    correction : Correction
+    smoothing : float
+        λ (None-like NaN without a surface).
+    edf : float
+        Effective number of coefficients (trace of the smoother).
+    sigma_px : float
+        Residual σ after the correction, ``sqrt(RSS / (2N − P − edf))`` (weighted units).
+    s_curve_stderr_px : (float, float) or None
+        Of (A_x, A_y).
+    """
+
+    correction: Correction
+    smoothing: float
+    edf: float
+    sigma_px: float
+    s_curve_stderr_px: tuple[float, float] | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def fit_correction(p_hat: Array, r: Array, J: Array, resolution: tuple[int, int], *,
+                   spline_grid: tuple[int, int] | None, s_curve: bool,
+                   weights: Array | None = None, smoothing: float | None = None
+                   ) -> CorrectionFit:
+    """Fit a correction to a camera fit's residuals (see the module docstring).
+
+    Parameters
+    ----------
+    p_hat : ndarray, shape (N, 2)
+        The camera fit's pixels of the data, px.
+    r : ndarray, shape (N, 2)
+        Measured minus predicted, px.
+    J : ndarray, shape (2N, P)
+        The camera fit's weighted Jacobian, x rows then y rows.
+    resolution : (int, int)
+    spline_grid : (int, int) or None
+        Control points of a surface; None: no surface.
+    s_curve : bool
+        Fit the S-curve.
+    weights : ndarray, shape (N,), optional
+    smoothing : float, optional
+        λ; default by GCV.
+
+    Returns
+    -------
+    CorrectionFit
+    """
+    p_hat = np.asarray(p_hat, dtype=float)
+    r = np.asarray(r, dtype=float)
+    n = len(p_hat)
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+    ww = np.concatenate([w, w])
+    y = ww * np.concatenate([r[:, 0], r[:, 1]])
+    Jc = np.asarray(J, dtype=float)
+    if spline_grid is not None:
+        Bs = SplineSurface.basis_of(p_hat, spline_grid, resolution)
+        k = Bs.shape[1]
+        Ab = np.zeros((2 * n, 2 * k))
+        Ab[:n, :k] = Bs
+        Ab[n:, k:] = Bs
+        Rb = np.kron(np.eye(2), roughness(spline_grid))
+    else:
+        k = 0
+        Ab, Rb = np.zeros((2 * n, 0)), np.zeros((0, 0))
+    q_hat = p_hat
+    lam = math.nan if spline_grid is None else smoothing
+    for _ in range(2 if (s_curve and spline_grid is not None) else 1):
+        cols = [Ab]
+        if s_curve:
+            S = np.zeros((2 * n, 2))
+            S[:n, 0] = np.sin(2 * np.pi * np.mod(q_hat[:, 0], 1.0))
+            S[n:, 1] = np.sin(2 * np.pi * np.mod(q_hat[:, 1], 1.0))
+            cols.append(S)
+        A = ww[:, None] * np.hstack(cols)
+        K = A.shape[1]
+        R = np.zeros((K, K))
+        R[:2 * k, :2 * k] = Rb
+        coef, lam, edf, rss, cov_unit = _constrained_ridge(A, y, Jc, R, lam if spline_grid
+                                                           is not None else 0.0)
+        spline = (SplineSurface(resolution, np.stack([coef[:k], coef[k:2 * k]], -1)
+                                .reshape(spline_grid[1], spline_grid[0], 2))
+                  if spline_grid is not None else None)
+        if spline is not None:
+            q_hat = p_hat + spline.value(p_hat)
+    dof = 2 * n - Jc.shape[1] - edf
+    s2 = rss / dof if dof > 0 else math.nan
+    sc, sc_se = None, None
+    if s_curve:
+        sc = SCurveCorrection((float(coef[2 * k]), float(coef[2 * k + 1])))
+        d = np.diag(cov_unit)[2 * k:2 * k + 2] * s2
+        sc_se = (float(math.sqrt(max(d[0], 0.0))), float(math.sqrt(max(d[1], 0.0))))
+    kind = "+".join(x for x, on in (("spline", spline is not None), ("s-curve", s_curve)) if on)
+    corr = Correction(kind, spline, sc)
+    return CorrectionFit(corr, float(lam), float(edf), float(math.sqrt(s2)) if s2 == s2
+                         else math.nan, sc_se)
+
+
+def _constrained_ridge(A: Array, y: Array, J: Array, R: Array, lam: float | None):
+    """min ‖y − A c‖² + λ cᵀRc subject to Jᵀ A c = 0; λ by GCV where None.
+
+    Returns the coefficients (K,), λ, edf, RSS and the unit covariance ``(M+λQ)⁻¹ M
+    (M+λQ)⁻¹`` mapped back to c (K, K)."""
+    C = J.T @ A  # (P, K)
+    _, s, Vt = np.linalg.svd(C, full_matrices=True)
+    rank = int(np.sum(s > s[0] * 1e-10)) if s.size and s[0] > 0 else 0
+    N = Vt[rank:].T  # (K, K - rank): the coefficients that move nothing the camera can
+    AN = A @ N
+    M = AN.T @ AN
+    Q = N.T @ R @ N
+    b = AN.T @ y
+    n = len(y)
+    P = J.shape[1]
+
+    def solve(lm: float):
+        H = M + lm * Q
+        Hi = np.linalg.pinv(H, hermitian=True)
+        z = Hi @ b
+        edf = float(np.trace(Hi @ M))
+        res = y - AN @ z
+        return z, edf, float(res @ res), Hi
+
+    if lam is None:
+        scale = float(np.trace(M) / np.trace(Q)) if np.trace(Q) > 0 else 1.0
+        best = None
+        for e in _LAMBDA_EXPONENTS:
+            lm = scale * 10.0 ** e
+            z, edf, rss, Hi = solve(lm)
+            dof = n - P - edf
+            g = n * rss / dof ** 2 if dof > 0 else math.inf
+            if best is None or g < best[0]:
+                best = (g, lm, z, edf, rss, Hi)
+        _, lam, z, edf, rss, Hi = best
+    else:
+        z, edf, rss, Hi = solve(lam)
+    cov_z = Hi @ M @ Hi
+    return N @ z, float(lam), edf, rss, N @ cov_z @ N.T
+
+
+def improvement_test(e0: Array, e1: Array) -> dict[str, float]:
+    """The held-out figures of a correction: ``e0``, ``e1`` (N, 2) held-out residuals without
+    and with it, px.
+
+    Returns
+    -------
+    dict
+        ``held_out_rms_without_px``, ``held_out_rms_with_px``, ``improvement_px2`` (mean of
+        d), its ``stderr_px2``, ``t`` and ``significant`` (t > :data:`Z_THRESHOLD`).
+    """
+    a = np.sum(np.asarray(e0) ** 2, axis=1)
+    b = np.sum(np.asarray(e1) ** 2, axis=1)
+    ok = np.isfinite(a) & np.isfinite(b)
+    d = a[ok] - b[ok]
+    m = float(np.mean(d))
+    se = float(np.std(d, ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.nan
+    t = m / se if se > 0 else (0.0 if m == 0 else math.copysign(math.inf, m))
+    return {"held_out_rms_without_px": float(math.sqrt(np.mean(a[ok]))),
+            "held_out_rms_with_px": float(math.sqrt(np.mean(b[ok]))),
+            "improvement_px2": m, "stderr_px2": se, "t": float(t),
+            "threshold_t": Z_THRESHOLD, "significant": bool(t > Z_THRESHOLD),
+            "n_points": int(ok.sum())}
+
+
+__all__ = ["CorrectionFit", "CorrectionSpec", "FOLDS", "RULE", "Z_THRESHOLD", "default_grid",
+           "fit_correction", "improvement_test", "parse_correction", "roughness"]
