@@ -7,16 +7,18 @@ B-spline basis in the x rows and the y rows, and the S-curve's ``sin(2π q̂)`` 
 ``q̂ = p̂ + s(p̂)`` (two passes: the S-curve's phase is that of the star after the field).  The
 coefficients minimise
 
-    ‖W (r − A c)‖² + λ cᵀ R c      subject to   Jᵀ W A c = 0,
+    ‖W r − J δ − W A c‖² + λ cᵀ R c      subject to   Jᵀ W A_s c_s = 0,
 
 W the fit's weights, R the roughness of the surface (squared second differences of the
 control points along x, along y and across, per component; the S-curve is not smoothed), and
 J the camera fit's weighted Jacobian (2N × P: every free parameter, the mounting or the
-images' attitudes included).  The constraint keeps the correction orthogonal, over the data,
-to everything the camera model can express: it cannot absorb a focal length, a principal
+images' attitudes included), δ its step (a nuisance).  The constraint keeps the surface
+(``A_s c_s``) orthogonal, over the data, to everything the camera model can express: it cannot absorb a focal length, a principal
 point, a distortion term or a rotation, and a camera refitted with the correction on stays
 where it was (to first order exactly; :mod:`starcal.lab.correction` refits and reports the
-shift in stderr).  λ is chosen by generalised cross-validation on the data fitted,
+shift in stderr).  The S-curve's two columns are left unconstrained (two coefficients could
+not meet P constraints) and estimated jointly with δ: ``sin 2πx`` over many pixels is nearly
+orthogonal to the camera's smooth columns, so the camera hardly moves for it either.  λ is chosen by generalised cross-validation on the data fitted,
 ``GCV(λ) = n RSS / (n − P − edf(λ))²`` over a grid (edf the trace of the smoother), so inside
 a cross-validation's training folds it never sees the held-out points.
 
@@ -130,7 +132,8 @@ def default_grid(n_points: int, resolution: tuple[int, int]) -> tuple[int, int]:
 
 def roughness(grid: tuple[int, int]) -> Array:
     """``R`` (nx·ny, nx·ny): the sum of squared second differences of a component's control
-    points along x, along y, and across (twice the mixed one), row-major (y, x)."""
+    points along x, along y, and across (twice the mixed one), row-major (y, x): a discrete
+    thin-plate energy, zero on affine fields only."""
     nx, ny = grid
     d2 = lambda n: np.diff(np.eye(n), 2, axis=0)  # noqa: E731
     d1 = lambda n: np.diff(np.eye(n), 1, axis=0)  # noqa: E731
@@ -222,8 +225,8 @@ def fit_correction(p_hat: Array, r: Array, J: Array, resolution: tuple[int, int]
         K = A.shape[1]
         R = np.zeros((K, K))
         R[:2 * k, :2 * k] = Rb
-        coef, lam, edf, rss, cov_unit = _constrained_ridge(A, y, Jc, R, lam if spline_grid
-                                                           is not None else 0.0)
+        coef, lam, edf, rss, cov_unit = _constrained_ridge(
+            A, y, Jc, R, lam if spline_grid is not None else 0.0, 2 * k)
         spline = (SplineSurface(resolution, np.stack([coef[:k], coef[k:2 * k]], -1)
                                 .reshape(spline_grid[1], spline_grid[0], 2))
                   if spline_grid is not None else None)
@@ -242,45 +245,67 @@ def fit_correction(p_hat: Array, r: Array, J: Array, resolution: tuple[int, int]
                          else math.nan, sc_se)
 
 
-def _constrained_ridge(A: Array, y: Array, J: Array, R: Array, lam: float | None):
-    """min ‖y − A c‖² + λ cᵀRc subject to Jᵀ A c = 0; λ by GCV where None.
+def _constrained_ridge(A: Array, y: Array, J: Array, R: Array, lam: float | None,
+                       n_constrained: int):
+    """min ‖y − J δ − A c‖² + λ cᵀRc subject to Jᵀ A₁ c₁ = 0 on the first ``n_constrained``
+    columns (the surface); the camera's δ is a nuisance (``y`` is orthogonal to J at the
+    camera's optimum, so δ only takes from A what J expresses: a few unconstrained columns,
+    the S-curve, are estimated as the camera fit would jointly).  λ by GCV where None.
 
     Returns the coefficients (K,), λ, edf, RSS and the unit covariance ``(M+λQ)⁻¹ M
     (M+λQ)⁻¹`` mapped back to c (K, K)."""
-    C = J.T @ A  # (P, K)
-    _, s, Vt = np.linalg.svd(C, full_matrices=True)
-    rank = int(np.sum(s > s[0] * 1e-10)) if s.size and s[0] > 0 else 0
-    N = Vt[rank:].T  # (K, K - rank): the coefficients that move nothing the camera can
+    K = A.shape[1]
+    N = np.eye(K)
+    if n_constrained:
+        C = J.T @ A[:, :n_constrained]  # (P, Kc)
+        _, s, Vt = np.linalg.svd(C, full_matrices=True)
+        rank = int(np.sum(s > s[0] * 1e-10)) if s.size and s[0] > 0 else 0
+        N = np.zeros((K, K - rank))
+        N[:n_constrained, :n_constrained - rank] = Vt[rank:].T  # moves nothing J can
+        N[n_constrained:, n_constrained - rank:] = np.eye(K - n_constrained)
+    U, sj, _ = np.linalg.svd(J, full_matrices=False)
+    Uj = U[:, sj > (sj[0] * 1e-12 if sj.size else 0.0)]
     AN = A @ N
+    AN = AN - Uj @ (Uj.T @ AN)  # what is left of each column beside the camera's
     M = AN.T @ AN
     Q = N.T @ R @ N
     b = AN.T @ y
     n = len(y)
     P = J.shape[1]
 
-    def solve(lm: float):
-        H = M + lm * Q
-        Hi = np.linalg.pinv(H, hermitian=True)
-        z = Hi @ b
-        edf = float(np.trace(Hi @ M))
-        res = y - AN @ z
-        return z, edf, float(res @ res), Hi
+    # Both quadratic forms diagonal at once (M + εI = L Lᵀ, L⁻¹ Q L⁻ᵀ = V D Vᵀ, T = L⁻ᵀ V:
+    # Tᵀ M T = I, Tᵀ Q T = D), so every λ of the grid costs O(K); ε keeps a basis function
+    # without data (a corner) determined by the penalty alone.
+    Kz = M.shape[0]
+    eps = 1e-12 * float(np.trace(M)) / max(Kz, 1) + 1e-300
+    L = np.linalg.cholesky(M + eps * np.eye(Kz))
+    Li = np.linalg.solve(L, np.eye(Kz))
+    d, V = np.linalg.eigh(Li @ Q @ Li.T)
+    d = np.maximum(d, 0.0)
+    T = Li.T @ V
+    beta = T.T @ b
+    yy = float(y @ y)
+
+    def shrink(lm: float):
+        g = 1.0 / (1.0 + lm * d)
+        return g, float(np.sum(g)), yy - float(np.sum(beta ** 2 * g * (2.0 - g)))
 
     if lam is None:
         scale = float(np.trace(M) / np.trace(Q)) if np.trace(Q) > 0 else 1.0
         best = None
         for e in _LAMBDA_EXPONENTS:
             lm = scale * 10.0 ** e
-            z, edf, rss, Hi = solve(lm)
+            _, edf, rss = shrink(lm)
             dof = n - P - edf
-            g = n * rss / dof ** 2 if dof > 0 else math.inf
-            if best is None or g < best[0]:
-                best = (g, lm, z, edf, rss, Hi)
-        _, lam, z, edf, rss, Hi = best
-    else:
-        z, edf, rss, Hi = solve(lam)
-    cov_z = Hi @ M @ Hi
-    return N @ z, float(lam), edf, rss, N @ cov_z @ N.T
+            crit = n * rss / dof ** 2 if dof > 0 else math.inf
+            if best is None or crit < best[0]:
+                best = (crit, lm)
+        lam = best[1]
+    g, edf, _ = shrink(lam)
+    z = T @ (g * beta)
+    res = y - AN @ z
+    cov_z = (T * g ** 2) @ T.T
+    return N @ z, float(lam), edf, float(res @ res), N @ cov_z @ N.T
 
 
 def improvement_test(e0: Array, e1: Array) -> dict[str, float]:

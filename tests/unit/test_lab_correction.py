@@ -1,0 +1,160 @@
+"""A correction on top of a turntable calibration (starcal.lab.correction), end to end:
+--correction on calibrate, the JSON, Calibration's mappings."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from starcal.calibration import Calibration
+from starcal.cli import main
+from starcal.core.correction import parse_correction
+from starcal.errors import InputError
+from starcal.lab.correction import correct_lab
+from starcal.lab.fit import calibrate
+from starcal.lab.simulate import simulate
+from starcal.lab.validation import expected_cv_rms
+from starcal.workflows.lab import calibrate_lab
+
+SIGMA = 0.05
+
+
+@pytest.fixture(scope="module")
+def field_data():
+    """2000 positions, σ 0.05 px, a smooth extra distortion of 0.2 px RMS Brown cannot express."""
+    sim = simulate("paper", n_points=2000, noise_px=SIGMA, seed=1, extra_distortion_rms_px=0.2)
+    base = calibrate(sim.data, "lm", seed=0)
+    return sim, base, correct_lab(sim.data, base, parse_correction("auto"))
+
+
+def _floor_bound(n: int, n_free: float) -> float:
+    # The held-out RMS of an optimal fit with P_eff = camera + correction's effective
+    # parameters (MODEL.md §5 for held-out points: σ √(2 (1 + P/(2 N_train))), as
+    # lab.validation.expected_cv_rms), plus 3 standard deviations of an RMS over 2N squared
+    # normal errors (relative sd 1/(2√N)).
+    return expected_cv_rms(SIGMA, 0.8 * n, n_free) * (1 + 3 / (2 * math.sqrt(n)))
+
+
+def test_auto_turns_the_surface_on_and_the_held_out_error_reaches_the_floor(field_data):
+    sim, base, lc = field_data
+    assert lc.correction is not None and lc.correction.spline is not None
+    cv = lc.correction.info["cross_validation"]
+    assert cv["significant"] and lc.selection["candidates"]["spline:10x10"]["significant"]
+    bound = _floor_bound(2000, base.n_free + lc.correction.info["effective_parameters"])
+    assert cv["held_out_rms_with_px"] < bound, (cv, bound)
+    assert cv["held_out_rms_without_px"] > 2 * bound
+    # The surface holds what Brown left of the field (noise-free refit: 0.19 of its 0.2 px).
+    assert 0.15 < lc.correction.spline.rms_px() < 0.25
+    # The camera keeps what it expressed: refitted with the correction on, it has not moved.
+    assert lc.correction.info["camera_shift_max_stderr"] < 0.1
+    assert "correction: spline (auto" in lc.summary()
+
+
+def test_the_correction_is_used_by_calibration_and_survives_the_file(field_data, tmp_path):
+    sim, base, lc = field_data
+    from starcal.workflows.outcome import CalibrationOutcome
+
+    cal = CalibrationOutcome(lc.result, correction=lc).calibration
+    path = tmp_path / "c.json"
+    cal.save(path)
+    back = Calibration.load(path)
+    assert back.correction.kind == "spline"
+    xy = np.random.default_rng(0).uniform(0, 1023, (300, 2))
+    V = cal.pixel_to_vector(xy[:, 0], xy[:, 1])
+    assert np.abs(back.pixel_to_vector(xy[:, 0], xy[:, 1]) - V).max() < 1e-12
+    assert np.abs(back.vector_to_pixel(V) - xy).max() < 1e-9
+    # The correction matters: without it the same pixel is another direction.
+    plain = Calibration(cal.sensor, cal.parameters, cal.stderr, cal.fit,
+                        {**cal.extra, "correction": None})
+    ang = np.arccos(np.clip(np.sum(plain.pixel_to_vector(xy[:, 0], xy[:, 1]) * V, 1), -1, 1))
+    assert np.median(ang) > 1e-6
+    # The data's own positions: predicted through the correction to the noise.
+    d = json.loads(path.read_text())
+    assert d["correction"]["kind"] == "spline" and d["correction_selection"]["chosen"] == "spline:10x10"
+    assert np.isfinite(back.pointing_uncertainty(xy[:5, 0], xy[:5, 1])).all()
+
+
+def test_without_the_effect_a_forced_correction_leaves_the_camera_where_it_was():
+    sim = simulate("paper", n_points=1000, noise_px=SIGMA, seed=2)
+    base = calibrate(sim.data, "lm", seed=0)
+    lc = correct_lab(sim.data, base, parse_correction("spline+s-curve"))
+    for n in base.free_names:
+        assert abs(lc.result.params[n] - base.params[n]) < base.stderr[n], n
+    assert lc.correction.info["camera_shift_max_stderr"] < 1.0
+    assert lc.correction.spline.rms_px() < 3 * SIGMA / math.sqrt(1000 / 100)
+
+
+def test_without_the_effect_auto_stays_off_in_at_least_95_percent_of_sets():
+    # The rule's false-on rate is at most 0.05 (two candidates at one-sided 0.025): with 12
+    # sets, 4 or more turned on has probability 0.002 at rate 0.05 (binomial), so the test
+    # fails a rule that is off far less often.  benchmarks/correction_auto.py counts 100 sets.
+    on = 0
+    for s in range(12):
+        sim = simulate("paper", n_points=200, noise_px=SIGMA, seed=100 + s)
+        base = calibrate(sim.data, "lm", seed=0)
+        on += correct_lab(sim.data, base, parse_correction("auto")).correction is not None
+    assert on <= 3
+
+
+def test_an_s_curve_of_0_03_px_is_recovered_within_3_stderr_and_corrected():
+    sim = simulate("paper", n_points=2000, noise_px=0.02, seed=3, s_curve_px=0.03)
+    base = calibrate(sim.data, "lm", seed=0)
+    lc = correct_lab(sim.data, base, parse_correction("s-curve"))
+    a = lc.correction.s_curve.amplitude_px
+    se = lc.correction.info["s_curve_stderr_px"]
+    for k in (0, 1):
+        assert abs(a[k] - 0.03) < 3 * se[k], (a, se)
+        assert se[k] < 0.001
+    cv = lc.correction.info["cross_validation"]
+    assert cv["significant"]
+    assert cv["held_out_rms_with_px"] < cv["held_out_rms_without_px"] - 0.005
+    assert lc.result.rms_px < base.rms_px
+
+
+def test_calibrate_lab_default_is_unchanged():
+    sim = simulate("paper", n_points=100, noise_px=SIGMA, seed=4)
+    a = calibrate_lab(sim.data, "lm", seed=0)
+    b = calibrate_lab(sim.data, "lm", seed=0, correction="none")
+    assert a.correction is None and b.correction is None
+    assert a.calibration.extra["correction"] is None
+    assert a.result.params == b.result.params
+
+
+def test_a_file_with_a_bad_correction_is_one_clear_error(field_data, tmp_path):
+    sim, base, lc = field_data
+    from starcal.workflows.outcome import CalibrationOutcome
+
+    d = CalibrationOutcome(lc.result, correction=lc).calibration.to_dict()
+    d["correction"]["spline"]["resolution_px"] = [10, 10]
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(InputError, match="bad.json: correction.spline.resolution_px"):
+        Calibration.load(p)
+    d["correction"] = {"kind": "magic"}
+    p.write_text(json.dumps(d))
+    with pytest.raises(InputError, match="bad.json: correction.kind"):
+        Calibration.load(p)
+
+
+def test_calibrate_command_correction(tmp_path, capsys):
+    data, out = tmp_path / "lab.csv", tmp_path / "cal.json"
+    assert main(["simulate", "--points", "300", "--noise", "0.05", "--seed", "5",
+                 "--extra-distortion-rms-px", "0.2", "-o", str(data)]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", str(data), "--method", "lm", "--seed", "1", "--correction",
+                 "spline:6x6", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "correction: spline (requested)" in text and "held-out RMS" in text
+    cal = Calibration.load(out)
+    assert cal.correction.spline.grid == (6, 6)
+    assert cal.correction.info["cross_validation"]["folds"] == 5
+
+
+@pytest.mark.parametrize("value", ["bogus", "spline:2x2", "spline:axb"])
+def test_calibrate_command_bad_correction_is_one_line_exit_2(tmp_path, capsys, value):
+    assert main(["calibrate", str(tmp_path / "none.csv"), "--correction", value]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--correction" in err[0], err
