@@ -34,6 +34,7 @@ with probability at most 2 × 0.025 = 0.05 (union bound): off in at least 95 % o
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from dataclasses import dataclass, field
@@ -332,5 +333,159 @@ def improvement_test(e0: Array, e1: Array) -> dict[str, float]:
             "n_points": int(ok.sum())}
 
 
-__all__ = ["CorrectionFit", "CorrectionSpec", "FOLDS", "RULE", "Z_THRESHOLD", "default_grid",
-           "fit_correction", "improvement_test", "parse_correction", "roughness"]
+@dataclass(frozen=True)
+class Chosen:
+    """What :func:`choose` found.
+
+    Attributes
+    ----------
+    result : CalibrationResult
+        The camera refitted with the correction on (the base fit where none was chosen).
+    correction : Correction or None
+        With its ``info``: smoothing, cross-validation figures, how it was chosen.
+    selection : dict
+        Every candidate's cross-validation figures, the rule and the choice (JSON-ready).
+    """
+
+    result: Any
+    correction: Correction | None
+    selection: dict[str, Any]
+
+    def summary(self) -> str:
+        """Lines for the console: each candidate's held-out figures, the choice and why."""
+        lines = []
+        for name, c in self.selection["candidates"].items():
+            lines.append(f"correction {name}: held-out RMS {c['held_out_rms_without_px']:.5f} "
+                         f"-> {c['held_out_rms_with_px']:.5f} px (t = {c['t']:.2f}, "
+                         f"{'significant' if c['significant'] else 'not significant'} at "
+                         f"t > {c['threshold_t']:.2f}; {self.selection['scheme']})")
+        if self.correction is None:
+            lines.append(f"correction: none ({self.selection['why']})")
+            return "\n".join(lines)
+        info = self.correction.info or {}
+        parts = []
+        if self.correction.spline is not None:
+            nx, ny = self.correction.spline.grid
+            parts.append(f"spline {nx}x{ny}, RMS {self.correction.spline.rms_px():.4f} px, "
+                         f"lambda {info.get('smoothing') or math.nan:.3g}, "
+                         f"{info.get('effective_parameters', math.nan):.1f} effective "
+                         "coefficients")
+        if self.correction.s_curve is not None:
+            ax, ay = self.correction.s_curve.amplitude_px
+            se = info.get("s_curve_stderr_px") or [math.nan, math.nan]
+            parts.append(f"S-curve A = ({ax:.4f} ± {se[0]:.4f}, {ay:.4f} ± {se[1]:.4f}) px")
+        lines.append(f"correction: {self.correction.kind} ({self.selection['why']}): "
+                     + "; ".join(parts) + "; camera parameters moved by at most "
+                     f"{info.get('camera_shift_max_stderr', math.nan):.3f} stderr")
+        return "\n".join(lines)
+
+
+def choose(spec: CorrectionSpec, base, grid: tuple[int, int], fold: NDArray[np.int64],
+           scheme: str, seed: int | None, *, train, fit_on, predict) -> Chosen:
+    """Cross-validate the candidates of ``spec`` and fit the chosen one to all the data.
+
+    Parameters
+    ----------
+    spec : CorrectionSpec
+        Not ``none``; ``auto`` tries the surface and the S-curve each on its own and keeps
+        those that pass :func:`improvement_test`; a stated kind is applied whatever it says.
+    base : CalibrationResult
+        The camera fit to all the data.
+    grid : (int, int)
+        The surface's control points.
+    fold : ndarray of int, shape (N,)
+        Each point's fold (0 .. K−1).
+    scheme, seed
+        Recorded.
+    train : callable
+        ``train(mask) -> CalibrationResult``: the camera fitted to the points of ``mask``.
+    fit_on : callable
+        ``fit_on(mask or None, fit, spec) -> (refit, CorrectionFit)``: the correction fitted
+        on those points (None: all) from the camera fit ``fit``, and the camera refitted with
+        it on.
+    predict : callable
+        ``predict(mask, fit, correction or None) -> (M, 2)``: held-out residuals, px.
+
+    Returns
+    -------
+    Chosen
+    """
+    cands = ([CorrectionSpec("spline", grid), CorrectionSpec("s-curve")] if spec.kind == "auto"
+             else [CorrectionSpec(spec.kind, grid)])
+    n = len(fold)
+    k = int(fold.max()) + 1
+    e0 = np.full((n, 2), np.nan)
+    e1 = {c.kind: np.full((n, 2), np.nan) for c in cands}
+
+    def one_fold(j, specs):
+        test = fold == j
+        b = train(~test)
+        out = {}
+        for c in specs:
+            refit, cf = fit_on(~test, b, c)
+            out[c.kind] = predict(test, refit, cf.correction)
+        return test, predict(test, b, None), out
+
+    for j in range(k):
+        test, r0, r1 = one_fold(j, cands)
+        e0[test] = r0
+        for kind, r in r1.items():
+            e1[kind][test] = r
+    figures = {c.text: improvement_test(e0, e1[c.kind]) for c in cands}
+    common = {"rule": RULE, "folds": k, "seed": seed, "scheme": scheme}
+    if spec.kind == "auto":
+        on = [c for c in cands if figures[c.text]["significant"]]
+        if not on:
+            sel = {"requested": "auto", "chosen": None, "candidates": figures,
+                   "why": "auto: no candidate lowers the held-out error significantly",
+                   **common}
+            return Chosen(base, None, sel)
+        chosen = CorrectionSpec("spline+s-curve", grid) if len(on) == 2 else on[0]
+        why = ("auto: " + " and ".join(c.text for c in on)
+               + (" lower" if len(on) > 1 else " lowers") + " the held-out error significantly")
+    else:
+        chosen, why = cands[0], "requested"
+    if chosen.text not in figures:  # auto chose both: the combination's own figures
+        e = np.full((n, 2), np.nan)
+        for j in range(k):
+            test, _, r1 = one_fold(j, [chosen])
+            e[test] = r1[chosen.kind]
+        figures[chosen.text] = improvement_test(e0, e)
+    refit, cf = fit_on(None, base, chosen)
+    info = {"requested": spec.text, "chosen_because": why,
+            "smoothing": cf.smoothing if chosen.spline else None,
+            "smoothing_rule": "generalised cross-validation on the data fitted (in each "
+                              "training fold for the held-out figures)",
+            "effective_parameters": cf.edf,
+            "constraint": "the surface orthogonal over the data to the camera fit's Jacobian "
+                          "(every free parameter): the camera model keeps what it can express",
+            "camera_shift_max_stderr": shift_in_stderr(base, refit),
+            "cross_validation": {**figures[chosen.text], **common}}
+    if cf.s_curve_stderr_px is not None:
+        info["s_curve_stderr_px"] = list(cf.s_curve_stderr_px)
+    sel = {"requested": spec.text, "chosen": chosen.text, "why": why, "candidates": figures,
+           **common}
+    return Chosen(refit, dataclasses.replace(cf.correction, info=info), sel)
+
+
+def shift_in_stderr(a, b) -> float:
+    """The largest |Δθ| / stderr of the camera's free parameters between two fits."""
+    out = 0.0
+    for name in a.parameters.free_names:
+        s = a.stderr.get(name)
+        if s and math.isfinite(s) and s > 0 and name in b.params:
+            out = max(out, abs(b.params[name] - a.params[name]) / s)
+    return float(out)
+
+
+def deal_folds(n: int, k: int, seed: int | None) -> NDArray[np.int64]:
+    """Fold (0 .. k−1) of each of ``n`` units, dealt by a permutation of
+    ``numpy.random.default_rng(seed)`` (sizes differing by at most one)."""
+    fold = np.empty(n, dtype=np.int64)
+    fold[np.random.default_rng(seed).permutation(n)] = np.arange(n) % k
+    return fold
+
+
+__all__ = ["Chosen", "CorrectionFit", "CorrectionSpec", "FOLDS", "RULE", "Z_THRESHOLD", "choose",
+           "deal_folds", "default_grid", "fit_correction", "improvement_test",
+           "parse_correction", "roughness", "shift_in_stderr"]
