@@ -42,7 +42,8 @@ from ._common import (add_command, check_distinct_files, check_outputs, data_to_
                       finite_float, is_stdout, make_folder, nonneg_int, positive_float,
                       positive_int, ProgressBar, utc_offset_type, warn, write_output)
 from ..workflows.sky import calibrate_sky, check_options
-from .calibrate import check_plot, exit_code, print_outliers, write_outputs
+from .calibrate import (add_correction_option, check_plot, exit_code, print_outliers,
+                        write_outputs)
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
 DEFAULT_LOSS = "cauchy"
@@ -148,6 +149,7 @@ def add_parser(sub) -> None:
     p.add_argument("-o", "--output", metavar="JSON", help="calibration JSON to write")
     p.add_argument("--plot", metavar="PNG", help="residual map of all stars to write")
     p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
+    add_correction_option(p)
     p.set_defaults(run=run)
 
 
@@ -240,6 +242,9 @@ def _run(args, out) -> int:
     check_options(args.camera_model, args.model, method=args.method, loss=args.loss,
                   loss_scale=args.loss_scale, refraction=args.refraction, site=site)
     if _is_sessions(args):
+        if args.correction is not None and args.correction.kind != "none":
+            raise InputError("--correction with sessions is not supported yet: calibrate one "
+                             "night (one matches file) with it")
         return _run_sessions(args, out, site, weather)
     if args.images and args.data:
         raise InputError(f"{args.data[0]}: give either matches (a CSV or .corr files) or "
@@ -284,7 +289,8 @@ def _run(args, out) -> int:
                             terms=args.model, fov_deg=args.fov_deg, site=site, weather=weather,
                             refraction=args.refraction, method=args.method,
                             seed=resolve_seed(args.seed), loss=args.loss,
-                            loss_scale=args.loss_scale, images=images)
+                            loss_scale=args.loss_scale, images=images,
+                            correction=args.correction)
     fit, cv, selection = outcome.result, outcome.cv, outcome.selection
     print_apparent(outcome)
     if outcome.camera_model_table is not None:
@@ -320,6 +326,8 @@ def _run(args, out) -> int:
                  f"{LOIO_MAX_IMAGES} images)"))
     if outcome.refraction_check is not None:
         print(refraction_comparison(outcome))
+    if outcome.correction is not None:
+        print(outcome.correction.summary())
     print(outcome.pointing.summary())
     print()
     print(image_table(fit, cv))

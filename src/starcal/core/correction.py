@@ -13,7 +13,8 @@ W the fit's weights, R the roughness of the surface (squared second differences 
 control points along x, along y and across, per component; the S-curve is not smoothed), and
 J the camera fit's weighted Jacobian (2N × P: every free parameter, the mounting or the
 images' attitudes included), δ its step (a nuisance).  The constraint keeps the surface
-(``A_s c_s``) orthogonal, over the data, to everything the camera model can express: it cannot absorb a focal length, a principal
+(``A_s c_s``) orthogonal, over the data, to everything the camera model can express (on the
+sky: the intrinsics' columns beside the images' attitudes, which may follow the field): it cannot absorb a focal length, a principal
 point, a distortion term or a rotation, and a camera refitted with the correction on stays
 where it was (to first order exactly; :mod:`starcal.lab.correction` refits and reports the
 shift in stderr).  The S-curve's two columns are left unconstrained (two coefficients could
@@ -171,8 +172,8 @@ class CorrectionFit:
 
 def fit_correction(p_hat: Array, r: Array, J: Array, resolution: tuple[int, int], *,
                    spline_grid: tuple[int, int] | None, s_curve: bool,
-                   weights: Array | None = None, smoothing: float | None = None
-                   ) -> CorrectionFit:
+                   weights: Array | None = None, smoothing: float | None = None,
+                   constrain: Array | None = None) -> CorrectionFit:
     """Fit a correction to a camera fit's residuals (see the module docstring).
 
     Parameters
@@ -191,6 +192,12 @@ def fit_correction(p_hat: Array, r: Array, J: Array, resolution: tuple[int, int]
     weights : ndarray, shape (N,), optional
     smoothing : float, optional
         λ; default by GCV.
+    constrain : ndarray, shape (2N, C), optional
+        The columns the surface is kept orthogonal to (default J: everything the fit
+        expresses).  On the sky: the intrinsics' columns beside the images' attitudes and
+        one rotation common to all images; each image's own attitude is a nuisance that may
+        follow the field (a field's mean shift over one image's stars is that image's to
+        take, and a held-out image's attitude takes it the same way).
 
     Returns
     -------
@@ -227,7 +234,8 @@ def fit_correction(p_hat: Array, r: Array, J: Array, resolution: tuple[int, int]
         R = np.zeros((K, K))
         R[:2 * k, :2 * k] = Rb
         coef, lam, edf, rss, cov_unit = _constrained_ridge(
-            A, y, Jc, R, lam if spline_grid is not None else 0.0, 2 * k)
+            A, y, Jc, R, lam if spline_grid is not None else 0.0, 2 * k,
+            None if constrain is None else np.asarray(constrain, dtype=float))
         spline = (SplineSurface(resolution, np.stack([coef[:k], coef[k:2 * k]], -1)
                                 .reshape(spline_grid[1], spline_grid[0], 2))
                   if spline_grid is not None else None)
@@ -246,8 +254,17 @@ def fit_correction(p_hat: Array, r: Array, J: Array, resolution: tuple[int, int]
                          else math.nan, sc_se)
 
 
+def _orthonormal(J: Array) -> Array:
+    """An orthonormal basis (2N, r) of the columns of ``J`` (singular values above 1e-12 of
+    the largest)."""
+    if J.shape[1] == 0:
+        return np.zeros((J.shape[0], 0))
+    U, s, _ = np.linalg.svd(J, full_matrices=False)
+    return U[:, s > s[0] * 1e-12] if s[0] > 0 else U[:, :0]
+
+
 def _constrained_ridge(A: Array, y: Array, J: Array, R: Array, lam: float | None,
-                       n_constrained: int):
+                       n_constrained: int, constrain: Array | None):
     """min ‖y − J δ − A c‖² + λ cᵀRc subject to Jᵀ A₁ c₁ = 0 on the first ``n_constrained``
     columns (the surface); the camera's δ is a nuisance (``y`` is orthogonal to J at the
     camera's optimum, so δ only takes from A what J expresses: a few unconstrained columns,
@@ -257,15 +274,17 @@ def _constrained_ridge(A: Array, y: Array, J: Array, R: Array, lam: float | None
     (M+λQ)⁻¹`` mapped back to c (K, K)."""
     K = A.shape[1]
     N = np.eye(K)
+    # An orthonormal basis of what the camera expresses: constraining against it (not J
+    # itself) keeps a nearly degenerate pair (a principal point and the attitudes) from
+    # leaving a component the camera would follow a long way.
+    Uj = _orthonormal(J)
     if n_constrained:
-        C = J.T @ A[:, :n_constrained]  # (P, Kc)
+        C = (Uj if constrain is None else _orthonormal(constrain)).T @ A[:, :n_constrained]
         _, s, Vt = np.linalg.svd(C, full_matrices=True)
         rank = int(np.sum(s > s[0] * 1e-10)) if s.size and s[0] > 0 else 0
         N = np.zeros((K, K - rank))
         N[:n_constrained, :n_constrained - rank] = Vt[rank:].T  # moves nothing J can
         N[n_constrained:, n_constrained - rank:] = np.eye(K - n_constrained)
-    U, sj, _ = np.linalg.svd(J, full_matrices=False)
-    Uj = U[:, sj > (sj[0] * 1e-12 if sj.size else 0.0)]
     AN = A @ N
     AN = AN - Uj @ (Uj.T @ AN)  # what is left of each column beside the camera's
     M = AN.T @ AN

@@ -142,7 +142,7 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
                   fov_deg: float | None = None, site: Any = None, weather: Any = None,
                   refraction: str | None = None, method: str = "lm", seed: int | None = None,
                   loss: str = "linear", loss_scale: float | None = None,
-                  images: Any = None) -> SkyOutcome:
+                  images: Any = None, correction: Any = None) -> SkyOutcome:
     """Calibrate from night-sky matches, with everything the faces show.
 
     Parameters
@@ -168,6 +168,9 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
         As for :func:`starcal.sky.fit.fit_sky`; the seed is drawn once where None.
     images : ImagesResult, optional
         How the matches were found (``calibrate-sky --images``), kept in the outcome.
+    correction : CorrectionSpec, optional
+        ``--correction`` (:func:`starcal.sky.correction.correct_sky`); the fit is then the
+        camera refitted with the chosen correction on (``cv`` stays the camera's own).
 
     Returns
     -------
@@ -241,9 +244,15 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
     check = None
     if refraction == "fit":
         check = _without_refraction(matches, resolution, fit, cv, start, opts)
+    chosen = None
+    if correction is not None and correction.kind != "none":
+        from ..sky.correction import correct_sky
+
+        chosen = correct_sky(matches, fit, correction, resolution)
+        fit = chosen.result
     return SkyOutcome(fit, cv, selection, images=images, matches=matches, start=start,
                       apparent=matches.apparent, refraction=refraction,
-                      camera_model_table=table, refraction_check=check)
+                      camera_model_table=table, refraction_check=check, correction=chosen)
 
 
 def _without_refraction(matches, resolution, fit, cv, start, opts) -> RefractionCheck:
