@@ -271,6 +271,7 @@ class ErrorBudget:
     residual_map: ResidualMap | None
     catalogue: str
     temperature_range_c: tuple[float, float] | None
+    correction: str | None = None
 
     @property
     def total_3sigma(self) -> Array:
@@ -297,7 +298,10 @@ class ErrorBudget:
                 "catalogue": self.catalogue,
                 "temperature_range_c": (None if self.temperature_range_c is None
                                         else list(self.temperature_range_c)),
-                "correction": None,
+                "correction": None if self.correction is None else {
+                    "kind": self.correction,
+                    "note": "the calibration's correction is applied: the spatial classes "
+                            "are what it leaves"},
                 "axes": "x, y cross-boresight, z roll about the boresight (sensor frame)",
                 "units": "arcsec, 1 sigma over random sky pointings"}
 
@@ -600,6 +604,8 @@ def residuals(cal, data) -> tuple[Array, Array]:
             if np.max(np.abs(step)) < 1e-13:
                 break
         pred = prob.predict(params.unpack(x)).T
+        if getattr(cal, "correction", None) is not None:  # the surface, the S-curve on top
+            pred = cal.correction.forward(pred)
         return data.xy, data.xy - pred
     if isinstance(data, SkyMatches):
         V, ok = cal.unproject(data.x, data.y)
@@ -972,7 +978,9 @@ def error_budget(calibration: Any, data=None, *,
                        MappingProxyType(stats), availability, min_stars, float(magnitude_limit),
                        n_pointings, seed, sigma, source, scurve, smap,
                        f"{catalogue.source} ({len(catalogue)} stars to V_T "
-                       f"{catalogue.magnitude_limit:g}{note})", trange)
+                       f"{catalogue.magnitude_limit:g}{note})", trange,
+                       None if getattr(cal, "correction", None) is None
+                       else cal.correction.kind)
 
 
 # -- JSON helpers -----------------------------------------------------------------------------

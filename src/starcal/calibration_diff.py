@@ -1,5 +1,10 @@
 """Whether two calibrations of one camera differ beyond their uncertainty (``starcal diff``).
 
+A calibration's correction (``"correction"``: a surface, an S-curve; :mod:`starcal.model.
+correction`) is part of its directions (``Calibration.unproject`` removes it), so the
+difference below includes it; its coefficients' own uncertainty is not in the file's
+covariance and is not in the χ² (a difference the correction makes counts as a difference).
+
 Two calibrations ``A`` and ``B`` of one detector are compared where it matters, in the
 directions they give to the pixels, not parameter by parameter (a principal point and a tilt
 trade against each other; two camera models share no parameters):

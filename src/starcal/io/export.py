@@ -211,7 +211,8 @@ def forward_sip(intrinsics: Sequence[float], resolution: tuple[int, int], order:
 def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
                    resolution: tuple[int, int], *, max_error_px: float = SIP_MAX_ERROR_PX,
                    max_order: int = SIP_MAX_ORDER,
-                   to_icrs: Callable[[Array], Array] | None = None
+                   to_icrs: Callable[[Array], Array] | None = None,
+                   unproject: Callable | None = None
                    ) -> tuple[dict[str, Any], dict[str, Any]]:
     """FITS TAN-SIP WCS keywords of one image of a calibrated sensor.
 
@@ -266,7 +267,8 @@ def tan_sip_header(intrinsics: Sequence[float], R_sky_to_sensor: ArrayLike,
     p = _named(intrinsics)
     R = np.asarray(R_sky_to_sensor, dtype=float)
     if to_icrs is not None:
-        return _sampled_tan_sip(intrinsics, R, resolution, to_icrs, max_error_px, max_order)
+        return _sampled_tan_sip(intrinsics, R, resolution, to_icrs, max_error_px, max_order,
+                                unproject)
     ra0, dec0 = (float(t) for t in vector_to_radec(R[2]))
     _, e, n = _tangent_basis(ra0, dec0)
     M = np.array([[R[0] @ e, R[1] @ e], [R[0] @ n, R[1] @ n]])
@@ -336,7 +338,8 @@ def _tangent_basis(ra0: float, dec0: float) -> tuple[Array, Array, Array]:
 
 
 def _sampled_tan_sip(intrinsics: Sequence[float], R: Array, resolution: tuple[int, int],
-                     to_icrs: Callable[[Array], Array], max_error_px: float, max_order: int
+                     to_icrs: Callable[[Array], Array], max_error_px: float, max_order: int,
+                     unproject: Callable | None = None
                      ) -> tuple[dict[str, Any], dict[str, Any]]:
     """TAN-SIP keywords fitted to pixel -> ICRS samples (see :func:`tan_sip_header`).
 
@@ -352,7 +355,9 @@ def _sampled_tan_sip(intrinsics: Sequence[float], R: Array, resolution: tuple[in
     ``|(u, v) + (A, B) − CD⁻¹ (ξ, η)|`` (px of the CD scale) over the check grid, and the order
     the lowest from 2 within ``max_error_px``.  The reverse ``(u, v) = (U, V) + (AP, BP)(U, V)``,
     ``(U, V) = CD⁻¹ (ξ, η)``, is fitted to the same samples, its order chosen the same way and
-    its error ``|(u, v)_AP − (u, v)|`` over the check grid reported.
+    its error ``|(u, v)_AP − (u, v)|`` over the check grid reported.  ``unproject(x, y) ->
+    (V, ok)`` replaces the intrinsics' (a calibration with a correction surface:
+    ``Calibration.unproject``).
     """
     from ..sky.data import vector_to_radec
 
@@ -363,10 +368,14 @@ def _sampled_tan_sip(intrinsics: Sequence[float], R: Array, resolution: tuple[in
     fit = np.zeros((ny, nx), dtype=bool)
     fit[::(ny - 1) // (SIP_FIT_GRID[1] - 1), ::(nx - 1) // (SIP_FIT_GRID[0] - 1)] = True
     fit = fit.ravel()
-    un = camera.unproject(x, y, *(p[n] for n in INTRINSIC))
-    if not np.all(un.converged):
+    if unproject is None:
+        un = camera.unproject(x, y, *(p[n] for n in INTRINSIC))
+        V, ok = un.V, un.converged
+    else:
+        V, ok = unproject(x, y)
+    if not np.all(ok):
         raise ValueError("the distortion model cannot be inverted over the whole detector")
-    d = np.asarray(to_icrs(np.vstack([R[2], un.V @ R])), dtype=float)
+    d = np.asarray(to_icrs(np.vstack([R[2], V @ R])), dtype=float)
     ra0, dec0 = (float(t) for t in vector_to_radec(d[0]))
     c0, e, n = _tangent_basis(ra0, dec0)
     d = d[1:]
@@ -886,6 +895,16 @@ def check_exportable(cal: "Calibration", target: str) -> None:
     from ..model.cameras import get_camera_model
 
     model = get_camera_model(cal.camera_model)
+    c = cal.correction
+    if c is not None and c.s_curve is not None:
+        raise InputError(f"{cal.source}: its correction has an S-curve of the centroids "
+                         f"(A sin(2 pi phi) per axis), which no {target} form holds (a "
+                         "sub-pixel error of the centroids, not of the optics); calibrate with "
+                         "--correction spline or none to export")
+    if c is not None and target != "fits-sip":
+        raise InputError(f"{cal.source}: {target}'s camera has no correction surface for its "
+                         "spline correction; --to fits-sip holds it as a sampled fit (its error "
+                         "stated), or calibrate with --correction none")
     if target in TARGETS and target not in model.exports:
         why = (" (a TAN projection cannot hold its field)" if target == "fits-sip" else "")
         raise InputError(f"{cal.source}: a {model.name} calibration has no {target} form"
@@ -955,11 +974,25 @@ def fits_sip_bytes(cal: "Calibration", image: str | None = None, *,
     check_exportable(cal, "fits-sip")
     img = sky_image(cal, image)
     name = img.name
+    surface = cal.correction is not None
+    if surface:
+        # A correction surface: pixel -> ICRS sampled through the calibration (the surface
+        # included) and fitted, to within the calibration's own noise where 0.005 px is out
+        # of reach of SIP's polynomials (the error is stated).
+        tol = tetra3_tolerance(cal)
+        max_error_px = max(max_error_px, tol[0] if tol else max_error_px)
     try:
         hdr, info = tan_sip_header(cal.intrinsics(), img.R, cal.sensor.resolution_px,
                                    max_error_px=max_error_px,
-                                   to_icrs=img.to_icrs if img.corrected else None)
+                                   to_icrs=(img.to_icrs if img.corrected else
+                                            (lambda s: s) if surface else None),
+                                   unproject=cal.unproject if surface else None)
     except ValueError as e:
+        if surface and "no SIP order" in str(e):
+            raise InputError(f"{cal.source}: image {name}: the correction surface is beyond "
+                             f"SIP's polynomials: {str(e).split(': pixel')[0]}; calibrate with "
+                             "--correction none to export, or use starcal's own "
+                             "Calibration") from None
         raise InputError(f"{cal.source}: image {name}: {e}") from None
     header = fits.Header()
     for k, v in hdr.items():
@@ -969,11 +1002,21 @@ def fits_sip_bytes(cal: "Calibration", image: str | None = None, *,
     if img.corrected:
         header.add_comment(f"pixel -> ICRS, {img.undone()}; CD and SIP fitted to "
                            f"{info['n_samples']} pixels over the detector")
+    if surface:
+        header.add_comment(f"with starcal's correction surface: CD and SIP fitted to "
+                           f"{info['n_samples']} pixels, forward error "
+                           f"{info['sip_max_error_px']:.3g} px")
     buf = io.BytesIO()
     fits.PrimaryHDU(header=header).writeto(buf)
     head = (f"FITS TAN-SIP WCS of image {name}: boresight RA {hdr['CRVAL1']:.6f}, Dec "
             f"{hdr['CRVAL2']:.6f} deg")
-    if not img.corrected and info["sip_order"] == 0:
+    if surface:
+        note = (f"{head}; the correction surface included: CD and SIP fitted to "
+                f"{info['n_samples']} pixels over the detector: forward A/B order "
+                f"{info['sip_order']} within {info['sip_max_error_px']:.2g} px, reverse AP/BP "
+                f"order {info['ap_order']} within {info['ap_max_error_px']:.2g} px (a sampled "
+                "fit, not exact)")
+    elif not img.corrected and info["sip_order"] == 0:
         # A pinhole: nothing for SIP to hold ("SIP order 0" read as a failure).
         note = (f"{head.replace('TAN-SIP', 'TAN', 1)}; no distortion: a plain TAN header "
                 f"(the pinhole model, exact over the detector within "
