@@ -158,3 +158,43 @@ def test_calibrate_command_bad_correction_is_one_line_exit_2(tmp_path, capsys, v
     assert main(["calibrate", str(tmp_path / "none.csv"), "--correction", value]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--correction" in err[0], err
+
+
+def _with_correction(field_data):
+    from starcal.workflows.outcome import CalibrationOutcome
+
+    sim, base, lc = field_data
+    return CalibrationOutcome(lc.result, correction=lc).calibration
+
+
+def test_exports_refuse_what_they_cannot_hold_in_one_line(field_data):
+    from starcal.io.export import export_text
+
+    cal = _with_correction(field_data)
+    for target in ("opencv", "tetra3"):
+        with pytest.raises(InputError, match="no correction surface"):
+            export_text(cal, target)
+
+
+def test_diff_sees_the_correction(field_data):
+    from starcal.calibration_diff import calibration_diff
+
+    cal = _with_correction(field_data)
+    plain = Calibration(cal.sensor, cal.parameters, cal.stderr, cal.fit,
+                        {**cal.extra, "correction": None}, "plain.json")
+    d = calibration_diff(cal, plain)
+    # The surface (0.2 px RMS) against none, beyond the camera's own uncertainty.
+    assert d.differ and 0.1 < d.rms_px < 0.3, d.summary()
+
+
+def test_apply_command_uses_the_correction(field_data, tmp_path, capsys):
+    cal = _with_correction(field_data)
+    path = tmp_path / "c.json"
+    cal.save(path)
+    pix, out = tmp_path / "p.csv", tmp_path / "v.csv"
+    pix.write_text("x_px,y_px\n100.3,200.7\n900.1,50.2\n")
+    assert main(["apply", str(path), "--to-vectors", str(pix), "-o", str(out)]) == 0
+    rows = [r.split(",") for r in out.read_text().strip().splitlines()[1:]]
+    got = np.array([[float(v) for v in r[-3:]] for r in rows])
+    V = cal.pixel_to_vector([100.3, 900.1], [200.7, 50.2])
+    assert np.abs(got - V).max() < 1e-12
