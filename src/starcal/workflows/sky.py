@@ -168,7 +168,7 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
         As for :func:`starcal.sky.fit.fit_sky`; the seed is drawn once where None.
     images : ImagesResult, optional
         How the matches were found (``calibrate-sky --images``), kept in the outcome.
-    correction : CorrectionSpec, optional
+    correction : str or CorrectionSpec, optional
         ``--correction`` (:func:`starcal.sky.correction.correct_sky`); the fit is then the
         camera refitted with the chosen correction on (``cv`` stays the camera's own).
 
@@ -245,6 +245,10 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
     if refraction == "fit":
         check = _without_refraction(matches, resolution, fit, cv, start, opts)
     chosen = None
+    if isinstance(correction, str):
+        from ..core.correction import parse_correction
+
+        correction = parse_correction(correction)
     if correction is not None and correction.kind != "none":
         from ..sky.correction import correct_sky
 
