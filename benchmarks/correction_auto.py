@@ -7,8 +7,12 @@
 2. With a smooth extra distortion of 0.2 px RMS and with an S-curve of 0.03 px: the fraction
    in which ``auto`` turns the right one on.
 
-Usage: ``python benchmarks/correction_auto.py [SETS] [POSITIONS]`` (default 100 sets of 500
-positions, σ 0.05 px; a few minutes on one core).
+Usage: ``python benchmarks/correction_auto.py [SETS] [POSITIONS] [effects]`` (default 100 sets
+of 500 positions, σ 0.05 px, and SETS/5 (at least 10) with each effect; a few minutes on one
+core; ``effects``: only part 2).
+
+Measured (2 shared cores): no effect, 100 sets of 500 positions: on in 0 (off in 100 %); t of
+the spline mean −1.02, sd 1.04, of the S-curve mean −1.11, sd 1.18.
 """
 
 from __future__ import annotations
@@ -40,11 +44,14 @@ def main() -> None:
     n_sets = int(sys.argv[1]) if len(sys.argv) > 1 else 100
     n_points = int(sys.argv[2]) if len(sys.argv) > 2 else 500
     t0 = time.perf_counter()
-    chosen, ts = run(n_sets, n_points)
+    only_effects = len(sys.argv) > 3 and sys.argv[3] == "effects"
+    chosen, ts = run(0 if only_effects else n_sets, n_points)
+    if only_effects:
+        chosen, ts = [None], [[math.nan, math.nan], [math.nan, math.nan]]
     on = sum(c is not None for c in chosen)
-    p = on / n_sets
-    print(f"no effect, {n_sets} sets of {n_points} positions: auto turned a correction on in "
-          f"{on} ({p:.3f} ± {math.sqrt(max(p * (1 - p), 1e-9) / n_sets):.3f}); "
+    p = on / len(chosen)
+    print(f"no effect, {len(chosen)} sets of {n_points} positions: auto turned a correction on in "
+          f"{on} ({p:.3f} ± {math.sqrt(max(p * (1 - p), 1e-9) / len(chosen)):.3f}); "
           f"off in {1 - p:.1%}")
     t = np.array(ts)
     print(f"  t of spline: mean {t[:, 0].mean():+.2f}, sd {t[:, 0].std(ddof=1):.2f}; "

@@ -63,6 +63,12 @@ def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = 
     res = calibrate(data, method, sensor=sensor, parameters=parameters, free=free, seed=seed,
                     options=options, loss=loss, loss_scale=loss_scale, noise_px=noise_px)
     cv = lab_correction = None
+    if cv_folds is not None:
+        from ..lab.validation import cross_validate
+
+        cv = cross_validate(data, cv_folds, method, seed=res.seed, full=res, sensor=sensor,
+                            parameters=parameters, free=free, options=options, loss=loss,
+                            loss_scale=res.loss_scale)
     if correction is not None:
         from ..core.correction import CorrectionSpec, parse_correction
 
@@ -73,12 +79,6 @@ def calibrate_lab(data: LabData, method: str = "lm", *, sensor: Sensor | None = 
 
             lab_correction = correct_lab(data, res, spec)
             res = lab_correction.result
-    if cv_folds is not None:
-        from ..lab.validation import cross_validate
-
-        cv = cross_validate(data, cv_folds, method, seed=res.seed, full=res, sensor=sensor,
-                            parameters=parameters, free=free, options=options, loss=loss,
-                            loss_scale=res.loss_scale)
     return CalibrationOutcome(res, cv, floor=noise_floor(data, res, noise_px),
                               warnings=ftol_warnings(ftol), correction=lab_correction)
 
