@@ -65,7 +65,7 @@ def test_the_correction_is_used_by_calibration_and_survives_the_file(field_data,
     xy = np.random.default_rng(0).uniform(0, 1023, (300, 2))
     V = cal.pixel_to_vector(xy[:, 0], xy[:, 1])
     assert np.abs(back.pixel_to_vector(xy[:, 0], xy[:, 1]) - V).max() < 1e-12
-    assert np.abs(back.vector_to_pixel(V) - xy).max() < 1e-9
+    assert np.abs(back.vector_to_pixel(V) - xy).max() < 1e-10
     # The correction matters: without it the same pixel is another direction.
     plain = Calibration(cal.sensor, cal.parameters, cal.stderr, cal.fit,
                         {**cal.extra, "correction": None})
@@ -198,3 +198,23 @@ def test_apply_command_uses_the_correction(field_data, tmp_path, capsys):
     got = np.array([[float(v) for v in r[-3:]] for r in rows])
     V = cal.pixel_to_vector([100.3, 900.1], [200.7, 50.2])
     assert np.abs(got - V).max() < 1e-12
+
+
+def test_on_top_of_another_camera_model(tmp_path):
+    # brown3 (pixel units, a third radial term): the same surface on top, through the file.
+    sim = simulate("paper", n_points=800, noise_px=SIGMA, seed=6, camera_model="brown3",
+                   extra_distortion_rms_px=0.2)
+    base = calibrate(sim.data, "lm", seed=0, camera_model="brown3")
+    lc = correct_lab(sim.data, base, parse_correction("spline:6x6"))
+    cv = lc.correction.info["cross_validation"]
+    assert cv["significant"] and cv["held_out_rms_with_px"] < 0.5 * cv["held_out_rms_without_px"]
+    from starcal.workflows.outcome import CalibrationOutcome
+
+    cal = CalibrationOutcome(lc.result, correction=lc).calibration
+    assert cal.camera_model == "brown3"
+    cal.save(tmp_path / "b3.json")
+    back = Calibration.load(tmp_path / "b3.json")
+    xy = np.random.default_rng(1).uniform(0, 1023, (200, 2))
+    V = back.pixel_to_vector(xy[:, 0], xy[:, 1])
+    assert np.abs(V - cal.pixel_to_vector(xy[:, 0], xy[:, 1])).max() < 1e-12
+    assert np.abs(back.vector_to_pixel(V) - xy).max() < 1e-10
