@@ -12,7 +12,8 @@ of 500 positions, σ 0.05 px, and SETS/5 (at least 10) with each effect; a few m
 core; ``effects``: only part 2).
 
 Measured (2 shared cores): no effect, 100 sets of 500 positions: on in 0 (off in 100 %); t of
-the spline mean −1.02, sd 1.04, of the S-curve mean −1.11, sd 1.18.
+the spline mean −1.02, sd 1.04, of the S-curve mean −1.11, sd 1.18.  With a 0.2 px field:
+spline chosen in 10 of 10 sets; with a 0.03 px S-curve: s-curve in 10 of 10 (500 positions).
 """
 
 from __future__ import annotations
@@ -46,16 +47,15 @@ def main() -> None:
     t0 = time.perf_counter()
     only_effects = len(sys.argv) > 3 and sys.argv[3] == "effects"
     chosen, ts = run(0 if only_effects else n_sets, n_points)
-    if only_effects:
-        chosen, ts = [None], [[math.nan, math.nan], [math.nan, math.nan]]
-    on = sum(c is not None for c in chosen)
-    p = on / len(chosen)
-    print(f"no effect, {len(chosen)} sets of {n_points} positions: auto turned a correction on in "
-          f"{on} ({p:.3f} ± {math.sqrt(max(p * (1 - p), 1e-9) / len(chosen)):.3f}); "
-          f"off in {1 - p:.1%}")
-    t = np.array(ts)
-    print(f"  t of spline: mean {t[:, 0].mean():+.2f}, sd {t[:, 0].std(ddof=1):.2f}; "
-          f"t of s-curve: mean {t[:, 1].mean():+.2f}, sd {t[:, 1].std(ddof=1):.2f}")
+    if not only_effects:
+        on = sum(c is not None for c in chosen)
+        p = on / n_sets
+        print(f"no effect, {n_sets} sets of {n_points} positions: auto turned a correction "
+              f"on in {on} ({p:.3f} ± {math.sqrt(max(p * (1 - p), 1e-9) / n_sets):.3f}); "
+              f"off in {1 - p:.1%}")
+        t = np.array(ts)
+        print(f"  t of spline: mean {t[:, 0].mean():+.2f}, sd {t[:, 0].std(ddof=1):.2f}; "
+              f"t of s-curve: mean {t[:, 1].mean():+.2f}, sd {t[:, 1].std(ddof=1):.2f}")
     n_eff = max(10, n_sets // 5)
     for name, eff in (("extra distortion 0.2 px", {"extra_distortion_rms_px": 0.2}),
                       ("S-curve 0.03 px", {"s_curve_px": 0.03})):
