@@ -71,3 +71,19 @@ def test_calibrate_sky_command_correction(tmp_path, capsys):
     assert main(["calibrate-sky", str(f), "--correction", "splines"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--correction" in err[0]
+
+
+def test_an_s_curve_on_the_sky_is_recovered_within_3_stderr():
+    from starcal.lab.simulate import s_curve
+
+    sim = simulate_sky(n_images=12, stars_per_image=50, noise_px=0.02, seed=5)
+    m = sim.matches
+    d = s_curve(sim.true_xy, 0.03)  # at the star's true position, as the centroid errs
+    m = dataclasses.replace(m, x=m.x + d[:, 0], y=m.y + d[:, 1])
+    o = calibrate_sky(m, RES, terms="q1", seed=1, correction="s-curve")
+    c = o.correction.correction
+    se = c.info["s_curve_stderr_px"]
+    for k in (0, 1):
+        assert abs(c.s_curve.amplitude_px[k] - 0.03) < 3 * se[k], (c.s_curve, se)
+    cv = c.info["cross_validation"]
+    assert cv["significant"] and cv["held_out_rms_with_px"] < cv["held_out_rms_without_px"]
