@@ -144,10 +144,13 @@ def test_calibrate_command_correction(tmp_path, capsys):
     assert main(["simulate", "--points", "300", "--noise", "0.05", "--seed", "5",
                  "--extra-distortion-rms-px", "0.2", "-o", str(data)]) == 0
     capsys.readouterr()
+    report = tmp_path / "r.html"
     assert main(["calibrate", str(data), "--method", "lm", "--seed", "1", "--correction",
-                 "spline:6x6", "-o", str(out)]) == 0
+                 "spline:6x6", "-o", str(out), "--report", str(report)]) == 0
     text = capsys.readouterr().out
     assert "correction: spline (requested)" in text and "held-out RMS" in text
+    html = report.read_text()
+    assert "Correction on top of the camera model" in html and "spline:6x6" in html
     cal = Calibration.load(out)
     assert cal.correction.spline.grid == (6, 6)
     assert cal.correction.info["cross_validation"]["folds"] == 5

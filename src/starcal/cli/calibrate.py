@@ -381,5 +381,5 @@ def write_outputs(outcome, args, out) -> None:
 
         write_report(args.report, res, cv=outcome.cv, selection=outcome.selection,
                      images=None if outcome.images is None else outcome.images.as_json(),
-                     pointing=outcome.pointing)
+                     pointing=outcome.pointing, correction=outcome.correction)
         print(f"wrote {args.report}")

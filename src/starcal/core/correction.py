@@ -399,6 +399,21 @@ class Chosen:
         return "\n".join(lines)
 
 
+def report_section(chosen: Chosen):
+    """The HTML report's section of a correction (:class:`starcal.core.details.Section`):
+    each candidate's held-out figures, the choice and why."""
+    from .details import Section
+
+    rows = tuple((name, f"{c['held_out_rms_without_px']:.5f}",
+                  f"{c['held_out_rms_with_px']:.5f}", f"{c['t']:.2f}",
+                  "yes" if c["significant"] else "no")
+                 for name, c in chosen.selection["candidates"].items())
+    return Section("Correction on top of the camera model",
+                   tuple(chosen.summary().splitlines()[len(rows):]) + (chosen.selection["rule"],),
+                   ("candidate", "held-out RMS without (px)", "with (px)", "t", "significant"),
+                   rows, "correction")
+
+
 def choose(spec: CorrectionSpec, base, grid: tuple[int, int], fold: NDArray[np.int64],
            scheme: str, seed: int | None, *, train, fit_on, predict) -> Chosen:
     """Cross-validate the candidates of ``spec`` and fit the chosen one to all the data.
@@ -507,4 +522,4 @@ def deal_folds(n: int, k: int, seed: int | None) -> NDArray[np.int64]:
 
 __all__ = ["Chosen", "CorrectionFit", "CorrectionSpec", "FOLDS", "RULE", "Z_THRESHOLD", "choose",
            "deal_folds", "default_grid", "fit_correction", "improvement_test",
-           "parse_correction", "roughness", "shift_in_stderr"]
+           "parse_correction", "report_section", "roughness", "shift_in_stderr"]

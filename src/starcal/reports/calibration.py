@@ -314,7 +314,8 @@ def _pointing_section(pmap, uri: str | None) -> list[str]:
 
 def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: Any = None,
                  title: str | None = None, source: str | None = None,
-                 images: dict | None = None, pointing: Any = None) -> None:
+                 images: dict | None = None, pointing: Any = None,
+                 correction: Any = None) -> None:
     """Write the self-contained HTML report of a calibration (lab or sky), atomically.
 
     Parameters
@@ -330,6 +331,8 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
         each pass).
     pointing : PointingOutcome, optional
         The result's pointing map where the caller has it (computed here otherwise).
+    correction : starcal.core.correction.Chosen, optional
+        ``--correction``: a section with each candidate's held-out figures and the choice.
     """
     from ..core.pointing import result_pointing
     from ..plots.distortion import distortion_field
@@ -355,6 +358,10 @@ def write_report(path: str | os.PathLike, result, *, cv: Any = None, selection: 
                          result.sensor.resolution_px)
         sections = (result.details.report_sections(result, cv)
                     if result.details is not None else [])
+        if correction is not None:
+            from ..core.correction import report_section
+
+            sections = [*sections, report_section(correction)]
         for fig in (f for sec in sections for f in sec.figures):
             pngs[fig.element_id] = Path(tmp) / f"{fig.element_id}.png"
             FIGURES[fig.plot](pngs[fig.element_id], **fig.arguments)
