@@ -221,3 +221,23 @@ def test_on_top_of_another_camera_model(tmp_path):
     V = back.pixel_to_vector(xy[:, 0], xy[:, 1])
     assert np.abs(V - cal.pixel_to_vector(xy[:, 0], xy[:, 1])).max() < 1e-12
     assert np.abs(back.vector_to_pixel(V) - xy).max() < 1e-10
+
+
+@pytest.mark.skipif(not __import__("glob").glob("/usr/share/astrometry/index-tycho2-10*.fits"),
+                    reason="needs the Tycho-2 index of astrometry-data-tycho2-10-19-littleendian")
+def test_the_budget_of_a_corrected_calibration_measures_what_the_correction_leaves(field_data):
+    from starcal.io.catalogue import read_index_catalogue
+
+    sim, base, lc = field_data
+    cat = read_index_catalogue(None, 6.5)
+    plain = Calibration.from_result(base).budget(sim.data, n_pointings=50, seed=1,
+                                                 catalogue=cat)
+    corrected = _with_correction(field_data).budget(sim.data, n_pointings=50, seed=1,
+                                                    catalogue=cat)
+    # Brown leaves 0.19 px of the field; with the surface the map holds noise only (its RMS
+    # with the noise's share removed: a few stderr of zero).
+    assert plain.residual_map.rms_px > 0.15
+    m = corrected.residual_map
+    assert m.rms_px < 0.03 and m.rms_px < plain.residual_map.rms_px / 5
+    assert corrected.to_json()["correction"]["kind"] == "spline"
+    assert plain.to_json()["correction"] is None
