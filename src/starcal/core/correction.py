@@ -7,21 +7,25 @@ B-spline basis in the x rows and the y rows, and the S-curve's ``sin(2π q̂)`` 
 ``q̂ = p̂ + s(p̂)`` (two passes: the S-curve's phase is that of the star after the field).  The
 coefficients minimise
 
-    ‖W r − J δ − W A c‖² + λ cᵀ R c      subject to   Jᵀ W A_s c_s = 0,
+    ‖W r − J δ − W A c‖² + λ cᵀ R c      subject to   Kᵀ W A_s c_s = 0,
 
 W the fit's weights, R the roughness of the surface (squared second differences of the
-control points along x, along y and across, per component; the S-curve is not smoothed), and
-J the camera fit's weighted Jacobian (2N × P: every free parameter, the mounting or the
-images' attitudes included), δ its step (a nuisance).  The constraint keeps the surface
-(``A_s c_s``) orthogonal, over the data, to everything the camera model can express (on the
-sky: the intrinsics' columns beside the images' attitudes, which may follow the field): it cannot absorb a focal length, a principal
-point, a distortion term or a rotation, and a camera refitted with the correction on stays
-where it was (to first order exactly; :mod:`starcal.lab.correction` refits and reports the
-shift in stderr).  The S-curve's two columns are left unconstrained (two coefficients could
-not meet P constraints) and estimated jointly with δ: ``sin 2πx`` over many pixels is nearly
-orthogonal to the camera's smooth columns, so the camera hardly moves for it either.  λ is chosen by generalised cross-validation on the data fitted,
-``GCV(λ) = n RSS / (n − P − edf(λ))²`` over a grid (edf the trace of the smoother), so inside
-a cross-validation's training folds it never sees the held-out points.
+control points along x, along y and across, per component: a thin-plate energy, zero on
+affine fields; the S-curve is not smoothed), J the camera fit's weighted Jacobian (2N × P:
+every free parameter, the mounting or the images' attitudes included) and δ its step (a
+nuisance: the estimate uses what is left of each column of A beside J's), and K an
+orthonormal basis of what the camera expresses: J itself in the lab; on the sky the
+intrinsics' columns beside the images' attitudes and one rotation common to all images
+(``constrain``; each image's own attitude may follow the field).  The constraint keeps the
+surface (``A_s c_s``) orthogonal, over the data, to that: it cannot absorb a focal length, a
+principal point, a distortion term or a rotation, and a camera refitted with the correction
+on stays where it was (to first order exactly; :func:`choose` refits and reports the shift in
+stderr).  The S-curve's two columns are left unconstrained (two coefficients could not meet
+P constraints) and estimated jointly with δ: ``sin 2πx`` over many pixels is nearly
+orthogonal to the camera's smooth columns, so the camera hardly moves for it either.  λ is
+chosen by generalised cross-validation on the data fitted, ``GCV(λ) = n RSS / (n − P −
+edf(λ))²`` over a grid (edf the trace of the smoother), so inside a cross-validation's
+training folds it never sees the held-out points.
 
 The decision (:func:`improvement_test`).  Over K folds each point is predicted by fits to the
 others, without (e₀) and with (e₁) the correction; ``d_i = |e₀ᵢ|² − |e₁ᵢ|²``.  Conditional on

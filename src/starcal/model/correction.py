@@ -205,7 +205,7 @@ class Correction:
     kind : str
         One of :data:`KINDS`.
     spline : SplineSurface or None
-    s_curve : SCurceCorrection or None
+    s_curve : SCurveCorrection or None
     info : dict
         What the file records beside the numbers (smoothing, effective degrees of freedom,
         the cross-validation without/with, why it was chosen), JSON-ready.
