@@ -30,7 +30,8 @@ from ._names import CAMERA_MODELS, CANDIDATES, LOSSES, describe, sky_methods
 from ._common import (add_command, check_distinct_files, check_outputs, data_to_stdout,
                       finite_float, is_stdout, make_folder, nonneg_int, positive_float,
                       positive_int, ProgressBar, utc_offset_type, warn, write_output)
-from .calibrate import check_plot, exit_code, print_outliers, write_outputs
+from .calibrate import (add_correction_option, check_plot, exit_code, print_outliers,
+                        write_outputs)
 
 
 #: The loss calibrate-sky uses unless told otherwise (see the README: plate solvers mismatch).
@@ -140,6 +141,7 @@ def add_parser(sub) -> None:
                    "the README); needs pip install 'starcal[dask,parquet]'")
     p.add_argument("--plot", metavar="PNG", help="residual map of all stars to write")
     p.add_argument("--report", metavar="HTML", help="self-contained HTML report to write")
+    add_correction_option(p)
     p.set_defaults(run=run)
 
 
@@ -255,6 +257,9 @@ def _run(args, out) -> int:
     check_options(args.camera_model, args.model, method=args.method, loss=args.loss,
                   loss_scale=args.loss_scale, refraction=args.refraction, site=site)
     if _is_sessions(args):
+        if args.correction is not None and args.correction.kind != "none":
+            raise InputError("--correction with sessions is not supported yet: calibrate one "
+                             "night (one matches file) with it")
         return _run_sessions(args, out, site, weather)
     if args.images and args.data:
         raise InputError(f"{args.data[0]}: give either matches (a CSV or .corr files) or "
@@ -299,7 +304,8 @@ def _run(args, out) -> int:
                             terms=args.model, fov_deg=args.fov_deg, site=site, weather=weather,
                             refraction=args.refraction, method=args.method,
                             seed=resolve_seed(args.seed), loss=args.loss,
-                            loss_scale=args.loss_scale, images=images)
+                            loss_scale=args.loss_scale, images=images,
+                            correction=args.correction)
     fit, cv, selection = outcome.result, outcome.cv, outcome.selection
     print_apparent(outcome)
     if outcome.camera_model_table is not None:
@@ -335,6 +341,8 @@ def _run(args, out) -> int:
                  f"{LOIO_MAX_IMAGES} images)"))
     if outcome.refraction_check is not None:
         print(refraction_comparison(outcome))
+    if outcome.correction is not None:
+        print(outcome.correction.summary())
     print(outcome.pointing.summary())
     print()
     print(image_table(fit, cv))
