@@ -57,6 +57,25 @@ def test_a_command_parser_imports_no_science(command):
         assert heavy not in mods, (command, heavy)
 
 
+@pytest.mark.parametrize("argv", [["calibrate", "x.csv", "--correction", "splines"],
+                                  ["calibrate-sky", "x.csv", "--correction", "spline:2x2"]])
+def test_a_bad_option_value_imports_no_science(argv):
+    # A value the option's own type refuses (here --correction's) is an argument error too.
+    code = ("import contextlib, io, sys\nfrom starcal.cli import main\n"
+            "err = io.StringIO()\n"
+            "with contextlib.redirect_stderr(err):\n"
+            f"    code = main({argv!r})\n"
+            "print(code, err.getvalue().count('\\n'))\n"
+            "print(' '.join(sorted(m for m in sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    first, mods = out.stdout.split("\n", 1)
+    assert first == "2 1", (argv, first)  # exit 2, one line
+    for heavy in SCIENCE:
+        assert heavy not in set(mods.split()), (argv, heavy)
+
+
 def test_a_command_imports_itself_only():
     mods = _imports_after(["diff", "--help"])
     assert "starcal.cli.diff" in mods

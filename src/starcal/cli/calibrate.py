@@ -105,7 +105,7 @@ def correction_option(text: str):
     """The argparse ``type`` of ``--correction``: a CorrectionSpec, one line if bad."""
     import argparse
 
-    from ..core.correction import parse_correction
+    from ..core.correction_spec import parse_correction
 
     try:
         return parse_correction(text)

@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -50,6 +49,8 @@ from numpy.typing import NDArray
 
 from ..errors import InputError
 from ..model.correction import Correction, SCurveCorrection, SplineSurface
+# What --correction asks for, parsed without numpy (a bad value is an argument error, issue 20.1).
+from .correction_spec import CorrectionSpec, parse_correction  # noqa: F401 (re-exported)
 
 Array = NDArray[np.float64]
 
@@ -66,63 +67,6 @@ MAX_GRID = 10
 POINTS_PER_COEFFICIENT = 8
 #: λ grid, relative to tr(AᵀA)/tr(R).
 _LAMBDA_EXPONENTS = np.arange(-7.0, 3.01, 0.5)
-
-_SPEC = re.compile(r"^(?:(none|auto|s-curve)|spline(?::(\d+)x(\d+))?(\+s-curve)?)$")
-
-
-@dataclass(frozen=True)
-class CorrectionSpec:
-    """What ``--correction`` asks for.
-
-    Attributes
-    ----------
-    kind : str
-        ``none``, ``auto``, ``spline``, ``s-curve`` or ``spline+s-curve``.
-    grid : (int, int) or None
-        Control points (nx, ny) where stated (``spline:NxM``); None: :func:`default_grid`.
-    """
-
-    kind: str
-    grid: tuple[int, int] | None = None
-
-    @property
-    def spline(self) -> bool:
-        return "spline" in self.kind
-
-    @property
-    def s_curve(self) -> bool:
-        return "s-curve" in self.kind
-
-    @property
-    def text(self) -> str:
-        if self.grid is None or not self.spline:
-            return self.kind
-        return self.kind.replace("spline", f"spline:{self.grid[0]}x{self.grid[1]}")
-
-
-def parse_correction(text: str | None, option: str = "--correction") -> CorrectionSpec:
-    """``none``, ``auto``, ``spline[:NxM]``, ``s-curve`` or ``spline[:NxM]+s-curve``.
-
-    Raises
-    ------
-    InputError
-        Anything else, or a grid below 4 x 4 control points.
-    """
-    t = "none" if text is None else str(text).strip().lower()
-    m = _SPEC.match(t)
-    if not m:
-        raise InputError(f"{option} {text!r}: expected none, auto, spline[:NxM], s-curve or "
-                         "spline[:NxM]+s-curve (e.g. spline:8x8)")
-    if m.group(1):
-        return CorrectionSpec(m.group(1))
-    grid = None
-    if m.group(2):
-        grid = (int(m.group(2)), int(m.group(3)))
-        if min(grid) < 4 or max(grid) > 64:
-            raise InputError(f"{option} {text!r}: a cubic spline grid needs 4 to 64 control "
-                             "points per axis")
-    return CorrectionSpec("spline+s-curve" if m.group(4) else "spline", grid)
-
 
 def default_grid(n_points: int, resolution: tuple[int, int]) -> tuple[int, int]:
     """Control points (nx, ny): about :data:`POINTS_PER_COEFFICIENT` points per coefficient
