@@ -10,8 +10,8 @@ import pytest
 from starcal.errors import InputError
 from starcal.metrics import statistical_floor
 from starcal.sky.data import SkyMatches
-from starcal.sky.fit import (MIN_STARS_PER_IMAGE, check_sky_data, fit_sky, leave_one_image_out,
-                             model_free)
+from starcal.sky.fit import (MIN_STARS_PER_IMAGE, check_sky_data, cross_validate_images,
+                             fit_sky, leave_one_image_out, model_free)
 from starcal.sky.init import initialise
 from starcal.sky.select import select_model
 from starcal.sky.simulate import simulate_sky
@@ -152,3 +152,30 @@ def test_unknown_terms_and_methods_are_input_errors():
         fit_sky(m, RES, ("f", "phi1"))
     with pytest.raises(InputError, match="unknown method 'nope'"):
         fit_sky(m, RES, method="nope")
+
+
+@pytest.mark.parametrize("n_images, stars, loss, terms", [
+    (30, 12, "cauchy", ["q1"]),  # 10-fold by images, robust, with mismatches
+    (6, 24, "huber", ["q1", "q2", "p1", "p2"]),  # leave-one-image-out
+    # Where least squares has more than one minimum (train_from_start): robust, the same.
+    (5, 24, "cauchy", ["q1", "q2", "p1", "p2"]),
+])
+def test_warm_started_cross_validation_equals_the_cold_refits(n_images, stars, loss, terms):
+    # The training fits' robust refinements start from the full fit (``warm``): only the start
+    # moves, not the optimum, so the held-out residuals agree with the cold starts' to the LM
+    # tolerance (ftol 1e-12 on the objective; measured at most 1.1e-6 px on a held-out star,
+    # with the full Brown model whose principal point trades with the tilts, and the RMS
+    # within 1e-9 relative).
+    sim = simulate_sky(n_images, stars, SIGMA, seed=5, mismatch_fraction=0.03)
+    free = model_free(terms)
+    st = initialise(sim.matches, RES, seed=1)
+    fit = fit_sky(sim.matches, RES, free, start=st, loss=loss, seed=1)
+    inl = None if loss == "linear" else ~fit.flagged
+    cold = cross_validate_images(sim.matches, RES, free, st, loss=loss, seed=1, inliers=inl)
+    warm = cross_validate_images(sim.matches, RES, free, st, loss=loss, seed=1, inliers=inl,
+                                 warm=fit)
+    assert cold.converged and warm.converged and warm.scheme == cold.scheme
+    assert np.array_equal(warm.fold, cold.fold)
+    assert np.abs(warm.residuals - cold.residuals).max() < 1e-5
+    assert warm.rms_px == pytest.approx(cold.rms_px, rel=1e-7)
+    assert warm.rms_inliers_px == pytest.approx(cold.rms_inliers_px, rel=1e-7)

@@ -311,7 +311,7 @@ def check_loss_scale(loss: str, loss_scale: float | None) -> None:
 
 def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
                  loss_scale: float | None, rng=None,
-                 options: Mapping[str, Any] | None = None):
+                 options: Mapping[str, Any] | None = None, refine_x0: Array | None = None):
     """Minimise the robust objective of ``problem`` with ``solver``.
 
     A preliminary least-squares fit with ``solver`` (converged or not; plain LM's answer where
@@ -327,6 +327,11 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     four refinements): the least-squares start is pulled by the very outliers the loss is for,
     and its residuals' σ can be several times the noise.  A given ``loss_scale`` is in px for
     a point of median weight.
+
+    ``refine_x0`` starts the first refinement there instead of at the least-squares answer (the
+    scale still comes from that answer): a start already near the robust optimum, such as the
+    full fit's answer for a training fit of cross-validation, which then needs fewer LM
+    iterations to the same optimum.
 
     Returns
     -------
@@ -364,6 +369,8 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     # method: global methods ignore x0 and would restart from random whales.
     lm_opts = opts if solver is lm.solve else {}
     stages = [first] + ([pre] if pre is not first else [])
+    if refine_x0 is not None:
+        x0 = np.asarray(refine_x0, dtype=float)
     for _ in range(4):
         rp = RobustProblem(problem, loss, scale)
         ref = lm.solve(rp, x0, **lm_opts)

@@ -74,34 +74,8 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         An unknown method, loss or option; a lab-only method on other data; a robust loss with
         a method that does not end in LM; a bad seed.
     """
-    record = get_method(method)
-    if loss not in robust.LOSSES:
-        raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(robust.LOSSES)}")
-    if record.lab_only and problem.kind != "lab":
-        raise InputError(f"method {record.name} works on turntable lab data only, not on "
-                         f"{problem.kind} data (use one of "
-                         f"{', '.join(m.name for m in METHODS.values() if not m.lab_only)})")
-    if loss != "linear" and not record.takes_robust_loss:
-        # The robust stage is an LM refinement; it would turn WOA, Li or two-step into LM
-        # under their own names.
-        raise InputError(f"loss {loss!r} needs a method that ends in LM "
-                         f"({' or '.join(m.name for m in METHODS.values() if m.takes_robust_loss)}"
-                         f"), not {record.name!r}; with {record.name} use --loss linear")
-    opts = record.check_options(options)
-    seed = resolve_seed(seed)
-    rng = np.random.default_rng(seed)
-    x0 = problem.x0() if x0 is None else np.asarray(x0, dtype=float)
-    # Loads the compiled kernels before the clock starts (the Jacobian in blocks where the
-    # problem has a block structure: 10,000 images' dense Jacobian would take 96 GB).
-    lm.warm_up(problem, x0)
-    t0 = time.perf_counter()
-    if loss == "linear":
-        res, solved = record.solve(problem, x0, rng=rng, **opts), problem
-    else:
-        res, solved, loss_scale = robust.solve_robust(problem, record.solve, x0, loss=loss,
-                                                      loss_scale=loss_scale, rng=rng,
-                                                      options=opts)
-    elapsed = time.perf_counter() - t0
+    record, opts, seed, res, solved, loss_scale, elapsed = _solve(
+        problem, method, x0, seed, options, loss, loss_scale, None, timed=True)
     assessment = robust.assess(problem, res.x, loss)
     result = build_result(record.name, problem, solved, res, elapsed, assessment=assessment,
                           loss=loss, loss_scale=loss_scale, seed=seed,
@@ -144,6 +118,66 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         warnings=warnings)
 
 
+def solve_only(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None = None,
+          seed: int | None = None, options: Mapping[str, Any] | None = None,
+          loss: str = "linear", loss_scale: float | None = None,
+          refine_x0: ArrayLike | None = None):
+    """The solve of :func:`run` alone, for fits whose answer alone is used (the training fits
+    of cross-validation): the same checks, method and robust loss, but no result (no
+    residual figures, angles, outliers, covariance or diagnosis, which cost as much as the
+    solve at 10,000 images).
+
+    Parameters are those of :func:`run`, and
+
+    refine_x0 : array_like, shape (P,), optional
+        With a robust loss, the start of its LM refinement in place of the least-squares
+        answer (whose residuals still set the loss scale): a start near the robust optimum
+        (the full fit's answer for a training fit), which needs fewer iterations.
+
+    Returns
+    -------
+    (SolverResult, float or None)
+        The solver's answer and the loss scale used, px (None for least squares, or as given).
+    """
+    _, _, _, res, _, loss_scale, _ = _solve(problem, method, x0, seed, options, loss,
+                                            loss_scale, refine_x0, timed=False)
+    return res, loss_scale
+
+
+def _solve(problem, method, x0, seed, options, loss, loss_scale, refine_x0, *, timed):
+    # run's checks and solve; ``timed``: the compiled kernels loaded before the clock starts.
+    record = get_method(method)
+    if loss not in robust.LOSSES:
+        raise InputError(f"unknown loss {loss!r}; expected one of {', '.join(robust.LOSSES)}")
+    if record.lab_only and problem.kind != "lab":
+        raise InputError(f"method {record.name} works on turntable lab data only, not on "
+                         f"{problem.kind} data (use one of "
+                         f"{', '.join(m.name for m in METHODS.values() if not m.lab_only)})")
+    if loss != "linear" and not record.takes_robust_loss:
+        # The robust stage is an LM refinement; it would turn WOA, Li or two-step into LM
+        # under their own names.
+        raise InputError(f"loss {loss!r} needs a method that ends in LM "
+                         f"({' or '.join(m.name for m in METHODS.values() if m.takes_robust_loss)}"
+                         f"), not {record.name!r}; with {record.name} use --loss linear")
+    opts = record.check_options(options)
+    seed = resolve_seed(seed)
+    rng = np.random.default_rng(seed)
+    x0 = problem.x0() if x0 is None else np.asarray(x0, dtype=float)
+    if timed:
+        # Loads the compiled kernels before the clock starts (the Jacobian in blocks where the
+        # problem has a block structure: 10,000 images' dense Jacobian would take 96 GB).
+        lm.warm_up(problem, x0)
+    t0 = time.perf_counter()
+    if loss == "linear":
+        res, solved = record.solve(problem, x0, rng=rng, **opts), problem
+    else:
+        res, solved, loss_scale = robust.solve_robust(problem, record.solve, x0, loss=loss,
+                                                      loss_scale=loss_scale, rng=rng,
+                                                      options=opts, refine_x0=refine_x0)
+    elapsed = time.perf_counter() - t0
+    return record, opts, seed, res, solved, loss_scale, elapsed
+
+
 #: How woa-lm's message says its own test accepted the answer (solvers/hybrid.py).
 _ACCEPTED = "; global optimum accepted ("
 
@@ -183,4 +217,4 @@ def _loose(opts) -> bool:
     return False
 
 
-__all__ = ["run"]
+__all__ = ["run", "solve_only"]

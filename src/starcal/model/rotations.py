@@ -80,6 +80,22 @@ def rotation_from_vector(w: ArrayLike) -> NDArray[np.float64]:
     return _series(w, 0)
 
 
+def vector_from_rotation(R: ArrayLike) -> NDArray[np.float64]:
+    """The rotation vectors ``w`` (..., 3), rad, of rotations ``R`` (..., 3, 3): the inverse of
+    :func:`rotation_from_vector` for angles below π (``|w| = arccos((tr R − 1) / 2)`` along the
+    antisymmetric part; a series where the angle is tiny).  Near π the axis is ill-determined
+    from the antisymmetric part: meant for small offsets (an attitude against its start)."""
+    R = np.asarray(R, dtype=float)
+    a = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0],
+                        R[..., 1, 0] - R[..., 0, 1]], axis=-1)  # sin t · axis
+    c = np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)  # cos t
+    s = np.linalg.norm(a, axis=-1)
+    t = np.arctan2(s, c)
+    small = s < 1e-4
+    k = np.where(small, 1.0 + t * t / 6.0, t / np.where(small, 1.0, s))  # t / sin t
+    return a * k[..., None]
+
+
 def left_jacobian(w: ArrayLike) -> NDArray[np.float64]:
     """``J_l(w) = I + ((1 − cos t) / t²) K + ((t − sin t) / t³) K²``, shape (..., 3, 3), with
     ``Exp(w + δ) ≈ Exp(J_l δ) Exp(w)``, so ``d(Exp(w) u)/dw = −[Exp(w) u]× J_l``."""

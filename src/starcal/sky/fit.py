@@ -19,6 +19,7 @@ they are right to a few %.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 import math
@@ -31,7 +32,7 @@ from ..core.checks import (check_equations, check_finite, check_on_detector, che
                            require_type, resolve_seed)
 from ..core.crossval import CrossValidation
 from ..core.result import CalibrationResult
-from ..core.runner import run
+from ..core.runner import run, solve_only
 from ..errors import InputError
 from ..model.cameras import get_camera_model
 from ..model.parameters import Parameters, as_names
@@ -39,7 +40,7 @@ from ..model.sensor import Sensor
 from ..solvers import lm
 from .consistency import judge_images
 from .data import SkyMatches, vector_to_radec
-from ..model.rotations import batched_kabsch
+from ..model.rotations import batched_kabsch, vector_from_rotation
 from .init import SkyStart, initialise, sky_parameters
 from .problem import SKY_FREE, SkyProblem
 from .refraction import START_CONSTANT_RAD, Refraction, fibonacci_sphere
@@ -146,20 +147,92 @@ def fit_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Itera
                    check: bool = True, uncertainties: bool = True,
                    camera_model: str | None = None) -> CalibrationResult:
     """One joint solve from a focal length ``f`` (px), rotations ``R0`` (K, 3, 3) and optional
-    further intrinsic start ``values``; distortion starts at zero unless given.
+    further intrinsic start ``values``; distortion starts at zero unless given.  The bounds
+    are those of ``f`` (:func:`~starcal.sky.init.sky_parameters`) even where ``values`` gives
+    another start for f.
 
     ``weights`` default to 1/σ where the matches give σ; ``refraction`` (its values the start)
     adds the refraction constant and zenith to the fit; ``check`` (the runner's diagnosis) and
     ``uncertainties`` (the covariance) may be skipped where only the answer is used (the
     training fits of cross-validation); the rest goes to :func:`starcal.core.runner.run`.
     """
-    params = sky_parameters(resolution, f, free=as_names(free), camera_model=camera_model,
-                            **dict(values or {}))
-    w, source = default_weights(matches, weights)
-    problem = SkyProblem(matches, params, R0, w, sensor=sky_sensor(resolution, f),
-                         refraction=refraction)
+    problem, source = _problem_from_start(matches, resolution, free, f, R0, values, weights,
+                                          refraction, camera_model)
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
                weight_source=source, notes=notes, check=check, uncertainties=uncertainties)
+
+
+def _problem_from_start(matches, resolution, free, f, R0, values, weights, refraction,
+                        camera_model):
+    # The problem of fit_from_start, and where its weights came from.
+    params = sky_parameters(resolution, f, free=as_names(free), camera_model=camera_model)
+    if values:  # (f among them too: the bounds stay those of the f above)
+        params = params.replace(**dict(values))
+    w, source = default_weights(matches, weights)
+    return SkyProblem(matches, params, R0, w, sensor=sky_sensor(resolution, f),
+                      refraction=refraction), source
+
+
+@dataclass(frozen=True)
+class Trained:
+    """A training fit's answer, all that cross-validation reads of it.
+
+    Attributes
+    ----------
+    parameters : Parameters
+        The fitted intrinsics.
+    attitudes : ndarray, shape (K, 3, 3)
+        The fitted rotations, reference frame -> sensor.
+    refraction : Refraction or None
+        The fitted refraction (held), where fitted.
+    loss : str
+    loss_scale : float or None
+        px (None for least squares).
+    converged : bool
+        The solver met its convergence criterion.
+    """
+
+    parameters: Parameters
+    attitudes: np.ndarray
+    refraction: Refraction | None
+    loss: str
+    loss_scale: float | None
+    converged: bool
+
+
+def train_from_start(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
+                     f: float, R0, *, method: str = "lm", seed: int | None = None,
+                     weights=None, loss: str = "linear", loss_scale: float | None = None,
+                     refraction: Refraction | None = None, camera_model: str | None = None,
+                     warm: tuple[Mapping[str, float], Any] | None = None) -> Trained:
+    """:func:`fit_from_start` without the result around the answer (the runner's
+    :func:`~starcal.core.runner.solve_only`): the same solve, for a training fit of
+    cross-validation, whose parameters alone are used.
+
+    ``warm``, the full fit's intrinsics (name -> value) and these images' attitudes (K, 3, 3),
+    starts a robust loss's LM refinement (:func:`starcal.core.robust.solve_robust`'s
+    ``refine_x0``); the least-squares stage still runs from ``f`` and ``R0``, so the loss scale
+    is the refit's own.  Least squares ignores it: with gross mismatches and many distortion
+    terms its optimum need not be unique (measured: a warm start of 5 images with the full
+    Brown model reached another minimum, 1.6 px away on a held-out star), so it keeps the
+    refit's start.
+    """
+    problem, _ = _problem_from_start(matches, resolution, free, f, R0, None, weights,
+                                     refraction, camera_model)
+    x_ref = None
+    if warm is not None and loss != "linear":
+        values, R = warm
+        x_ref = problem.x0()
+        x_ref[:problem.n_intrinsic] = problem.parameters.replace(**dict(values)).pack()
+        x_ref[problem.n_calibration:] = vector_from_rotation(
+            np.asarray(R) @ np.swapaxes(problem.R0, 1, 2)).reshape(-1)
+    res, scale = solve_only(problem, method, seed=seed, loss=loss, loss_scale=loss_scale,
+                            refine_x0=x_ref)
+    x = np.asarray(res.x, dtype=float)
+    ref = problem.refraction_of(x)
+    return Trained(problem.parameters.with_free_values(x[:problem.n_intrinsic]),
+                   problem.attitudes(x), None if ref is None else ref.held(), loss,
+                   None if loss == "linear" else scale, bool(res.success))
 
 
 @quiet_numpy
@@ -324,18 +397,19 @@ def cross_validate_images(matches: SkyMatches, resolution: tuple[int, int],
                           seed: int | None = None, loss: str = "linear",
                           loss_scale: float | None = None, weights=None, inliers=None,
                           refraction: Refraction | None = None,
-                          camera_model: str | None = None) -> CrossValidation:
+                          camera_model: str | None = None,
+                          warm: CalibrationResult | None = None) -> CrossValidation:
     """Cross-validated reprojection error by images, with the scheme
     :func:`cross_validation_scheme` chooses (its name is ``result.scheme``).
 
     K-fold deals the images into folds by a random permutation drawn with ``seed``.  See
-    :func:`leave_one_image_out` for the rest.
+    :func:`leave_one_image_out` for the rest, and for ``warm``.
     """
     scheme, k = cross_validation_scheme(matches.n_images, camera_model)
     if scheme == "k-fold by stars":
         return _by_stars(matches, resolution, free, start, k, method=method, seed=seed,
                          loss=loss, loss_scale=loss_scale, weights=weights, inliers=inliers,
-                         refraction=refraction, camera_model=camera_model)
+                         refraction=refraction, camera_model=camera_model, warm=warm)
     if scheme == "leave-one-image-out":
         folds = [np.array([j]) for j in range(matches.n_images)]
     else:
@@ -343,7 +417,8 @@ def cross_validate_images(matches: SkyMatches, resolution: tuple[int, int],
         folds = [np.sort(f) for f in np.array_split(perm, k)]
     return _by_images(matches, resolution, free, start, folds, scheme, method=method,
                       seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
-                      inliers=inliers, refraction=refraction, camera_model=camera_model)
+                      inliers=inliers, refraction=refraction, camera_model=camera_model,
+                      warm=warm)
 
 
 def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
@@ -351,7 +426,8 @@ def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: 
                         loss: str = "linear", loss_scale: float | None = None,
                         weights=None, inliers=None,
                         refraction: Refraction | None = None,
-                        camera_model: str | None = None) -> CrossValidation:
+                        camera_model: str | None = None,
+                        warm: CalibrationResult | None = None) -> CrossValidation:
     """Cross-validated reprojection error: hold out each image in turn.
 
     The training start is the median of the training images' own pinhole focal lengths, so
@@ -372,6 +448,13 @@ def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: 
         The stars the ``*_inliers_px`` figures count (e.g. those a full robust fit did not flag).
     refraction : Refraction, optional
         Fit the refraction too (``--refraction fit``).
+    warm : CalibrationResult, optional
+        The full fit of these matches with these free intrinsics, loss and weights: with a
+        robust loss, every training fit's robust refinement then starts from its intrinsics
+        and its attitudes of the training images rather than from the training data's least-
+        squares answer (which still sets the loss scale; :func:`train_from_start`).  Only the
+        start moves, not the optimum: the held-out residuals agree with the cold starts' to
+        the LM tolerance (tests: 1e-6 px), in fewer iterations.
     """
     if matches.n_images < 2:
         raise InputError(f"{matches.source}: leave-one-image-out needs at least 2 images")
@@ -379,14 +462,24 @@ def leave_one_image_out(matches: SkyMatches, resolution: tuple[int, int], free: 
     return _by_images(matches, resolution, free, start, folds, "leave-one-image-out",
                       method=method, seed=seed, loss=loss, loss_scale=loss_scale,
                       weights=weights, inliers=inliers, refraction=refraction,
-                      camera_model=camera_model)
+                      camera_model=camera_model, warm=warm)
+
+
+def _warm_start(warm: CalibrationResult | None, free: tuple[str, ...]):
+    # The full fit's intrinsics and attitudes as the training fits' start (leave_one_image_out,
+    # ``warm``), or None for the cold start (no usable full fit).
+    if warm is None or not warm.converged or not np.isfinite(warm.cost):
+        return None
+    return {n: float(warm.parameters[n]) for n in free}, warm.details.attitudes
 
 
 def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed, loss,
-               loss_scale, weights, inliers, refraction, camera_model=None) -> CrossValidation:
+               loss_scale, weights, inliers, refraction, camera_model=None,
+               warm=None) -> CrossValidation:
     # Each fold's images held out together: trained on the others, predicted with the trained
     # intrinsics (and refraction) and only their own attitudes fitted.
     free = as_names(free)
+    hot = _warm_start(warm, free)
     K = matches.n_images
     if K < 2:
         raise InputError(f"{matches.source}: cross-validation by images needs at least 2 "
@@ -400,16 +493,16 @@ def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed,
         train = np.setdiff1d(np.arange(K), held)
         sel_train = ~np.isin(matches.image, held)
         mt = matches.images(train)
-        fit = fit_from_start(mt, resolution, free, float(np.median(start.f_images[train])),
-                             start.R0[train], method=method, seed=seed, loss=loss,
-                             loss_scale=loss_scale,
-                             weights=None if w_all is None else w_all[sel_train],
-                             refraction=None if refraction is None
-                             else refraction.for_images(train), check=False,
-                             uncertainties=False, camera_model=camera_model)
+        fit = train_from_start(mt, resolution, free, float(np.median(start.f_images[train])),
+                               start.R0[train], method=method, seed=seed, loss=loss,
+                               loss_scale=loss_scale,
+                               weights=None if w_all is None else w_all[sel_train],
+                               refraction=None if refraction is None
+                               else refraction.for_images(train), camera_model=camera_model,
+                               warm=None if hot is None else (hot[0], hot[1][train]))
         ok &= fit.converged
         test = np.flatnonzero(~sel_train)
-        trained = fit.details.refraction
+        trained = fit.refraction
         resid[test] = predict_held_out(
             matches.images(held), fit.parameters, loss=fit.loss, loss_scale=fit.loss_scale,
             weights=None if w_all is None else w_all[test],
@@ -423,11 +516,12 @@ def _by_images(matches, resolution, free, start, folds, scheme, *, method, seed,
 
 
 def _by_stars(matches, resolution, free, start, k, *, method, seed, loss, loss_scale, weights,
-              inliers, refraction, camera_model=None) -> CrossValidation:
+              inliers, refraction, camera_model=None, warm=None) -> CrossValidation:
     # One image (an all-sky frame): its stars dealt into k folds by a permutation drawn with
     # the seed; each fold predicted by the intrinsics and the attitude trained on the others
     # (the held-out stars fit nothing, not even the attitude).
     free = as_names(free)
+    hot = _warm_start(warm, free)
     n = len(matches)
     if n < 2 * k:
         raise InputError(f"{matches.source}: one image of {n} stars: cross-validation by "
@@ -442,16 +536,14 @@ def _by_stars(matches, resolution, free, start, k, *, method, seed, loss, loss_s
         fold_of[held] = j
         train = np.ones(n, dtype=bool)
         train[held] = False
-        fit = fit_from_start(matches.subset(train), resolution, free, start.f, start.R0,
-                             method=method, seed=seed, loss=loss, loss_scale=loss_scale,
-                             weights=None if w_all is None else w_all[train],
-                             refraction=None if refraction is None else refraction,
-                             check=False, uncertainties=False, camera_model=camera_model)
+        fit = train_from_start(matches.subset(train), resolution, free, start.f, start.R0,
+                               method=method, seed=seed, loss=loss, loss_scale=loss_scale,
+                               weights=None if w_all is None else w_all[train],
+                               refraction=refraction, camera_model=camera_model, warm=hot)
         ok &= fit.converged
         test = matches.subset(~train)
-        prob = SkyProblem(test, fit.parameters.with_free(()), fit.details.attitudes,
-                          refraction=None if fit.details.refraction is None
-                          else fit.details.refraction.held())
+        prob = SkyProblem(test, fit.parameters.with_free(()), fit.attitudes,
+                          refraction=fit.refraction)
         resid[held] = prob.pixel_residuals(prob.x0())
     inl = np.ones(n, dtype=bool) if inliers is None else np.asarray(inliers, bool)
     n_free = len(free) + (refraction.n_free if refraction is not None else 0) + 3
@@ -488,7 +580,7 @@ def predict_held_out(m: SkyMatches, params: Parameters, *, loss: str = "linear",
     return prob.pixel_residuals(res.x)
 
 
-__all__ = ["IMAGE_FOLDS", "LOIO_MAX_IMAGES", "MIN_STARS_PER_IMAGE", "check_sky_data",
+__all__ = ["IMAGE_FOLDS", "LOIO_MAX_IMAGES", "MIN_STARS_PER_IMAGE", "Trained", "check_sky_data",
            "cross_validate_images", "cross_validation_scheme", "find_refraction",
            "fit_from_start", "fit_sky", "leave_one_image_out", "model_free", "predict_held_out",
-           "sky_sensor", "spread_per_image"]
+           "sky_sensor", "spread_per_image", "train_from_start"]

@@ -193,7 +193,7 @@ def select_model(matches: SkyMatches, resolution: tuple[int, int], *,
     out = []
     for name, free in frees.items():
         cv = (cross_validate_images(matches, resolution, free, start, inliers=inliers,
-                                    refraction=refraction, **opts)
+                                    refraction=refraction, warm=fits[name], **opts)
               if matches.n_images >= 2 or splits_stars(1, model.name) else None)
         f = fits[name]
         out.append(Candidate(name, f, cv, bic_of(f.residuals * f.weights[:, None], f.n_free, inliers)))

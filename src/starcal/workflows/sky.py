@@ -236,7 +236,7 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
         inl = ~fit.flagged if fit.loss != "linear" else None
         ref = None if fit.details.refraction is None else fit.details.refraction.as_start()
         cv = (cross_validate_images(matches, resolution, free, start, inliers=inl,
-                                    refraction=ref, camera_model=model, **opts)
+                                    refraction=ref, camera_model=model, warm=fit, **opts)
               if matches.n_images >= 2 or splits_stars(1, model) else None)
     check = None
     if refraction == "fit":
@@ -254,7 +254,8 @@ def _without_refraction(matches, resolution, fit, cv, start, opts) -> Refraction
     plain = fit_sky(matches, resolution, free, start=start, camera_model=model,
                     check_data=False, **opts)
     plain_cv = (cross_validate_images(matches, resolution, free, start,
-                                      inliers=cv.inliers, camera_model=model, **opts)
+                                      inliers=cv.inliers, camera_model=model, warm=plain,
+                                      **opts)
                 if cv is not None else None)
     return RefractionCheck(plain, plain_cv)
 
