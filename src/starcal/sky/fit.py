@@ -314,7 +314,8 @@ def fit_sky(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str
 def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iterable[str],
                     start: SkyStart, *, method: str = "lm", seed: int | None = None,
                     loss: str = "linear", loss_scale: float | None = None, weights=None,
-                    group=None, camera_model: str | None = None) -> Refraction:
+                    group=None, camera_model: str | None = None,
+                    plain: CalibrationResult | None = None) -> Refraction:
     """The start of ``--refraction fit``: the zenith and refraction constant nearest the data.
 
     A fit without refraction gives the intrinsics and attitudes; then every candidate zenith
@@ -333,6 +334,9 @@ def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iter
     group : array_like of int, shape (K,), optional
         Each image's zenith group (images taken together share a zenith); default one group.
         The search places every group's zenith at the same candidate.
+    plain : CalibrationResult, optional
+        The fit without refraction where the caller has it (:func:`fit_sky` of these
+        matches, ``free``, ``start``, loss and weights): the same solve, not run twice.
 
     Returns
     -------
@@ -343,9 +347,10 @@ def find_refraction(matches: SkyMatches, resolution: tuple[int, int], free: Iter
     K = matches.n_images
     group = np.zeros(K, dtype=np.int64) if group is None else np.asarray(group, np.int64)
     G = int(group.max()) + 1
-    plain = fit_from_start(matches, resolution, free, start.f, start.R0, method=method,
-                           seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
-                           check=False, uncertainties=False, camera_model=camera_model)
+    if plain is None:
+        plain = fit_from_start(matches, resolution, free, start.f, start.R0, method=method,
+                               seed=seed, loss=loss, loss_scale=loss_scale, weights=weights,
+                               check=False, uncertainties=False, camera_model=camera_model)
     R_fit = plain.details.attitudes
     cand = fibonacci_sphere(ZENITH_CANDIDATES)
     near = np.all(cand @ R_fit[:, 2, :].T > math.cos(math.radians(ZENITH_MAX_DEG)), axis=1)

@@ -16,8 +16,8 @@ from ..core.robust import check_loss_scale
 from ..errors import InputError
 from ..model.cameras import CAMERA_MODELS
 from ..sky.data import SkyMatches
-from ..sky.fit import (check_sky_data, cross_validate_images, fit_sky, model_free,
-                       splits_stars)
+from ..sky.fit import (check_sky_data, cross_validate_images, find_refraction, fit_sky,
+                       model_free, splits_stars)
 from ..sky.clock import judge_clock
 from ..sky.init import initialise
 from ..sky.select import select_camera_model, select_model
@@ -205,7 +205,7 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
     # Every fit below takes the data as checked above (check_data=False); the held-out fits
     # of cross-validation never check.
     opts = dict(method=method, seed=seed, loss=loss, loss_scale=loss_scale)
-    selection = table = None
+    selection = table = plain = None
     if len(models) > 1:
         starts = {m: initialise(matches, resolution, fov_deg, seed=seed, camera_model=m)
                   for m in models}
@@ -224,7 +224,15 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
             fit, cv = selection.best.fit, selection.best.cv
         else:
             free = model_free(CAMERA_MODELS[model].candidates[terms], camera_model=model)
-            fit = fit_sky(matches, resolution, free, start=start, refraction=refraction,
+            zenith = refraction
+            if refraction == "fit":
+                # The fit without refraction starts the zenith search and is the comparison
+                # below: one solve for both.
+                plain = fit_sky(matches, resolution, free, start=start, camera_model=model,
+                                check_data=False, **opts)
+                zenith = find_refraction(matches, resolution, free, start, plain=plain,
+                                         camera_model=model, **opts)
+            fit = fit_sky(matches, resolution, free, start=start, refraction=zenith,
                           camera_model=model, check_data=False, **opts)
     # Times not in UTC (with a site) show as refraction the clock moved: name that cause.
     fit = judge_clock(fit)
@@ -240,19 +248,22 @@ def calibrate_sky(matches: SkyMatches, resolution: tuple[int, int] | None = None
               if matches.n_images >= 2 or splits_stars(1, model) else None)
     check = None
     if refraction == "fit":
-        check = _without_refraction(matches, resolution, fit, cv, start, opts)
+        check = _without_refraction(matches, resolution, fit, cv, start, opts, plain)
     return SkyOutcome(fit, cv, selection, images=images, matches=matches, start=start,
                       apparent=matches.apparent, refraction=refraction,
                       camera_model_table=table, refraction_check=check)
 
 
-def _without_refraction(matches, resolution, fit, cv, start, opts) -> RefractionCheck:
-    # The same camera model and terms, no refraction, held out over the same stars.
+def _without_refraction(matches, resolution, fit, cv, start, opts, plain=None
+                        ) -> RefractionCheck:
+    # The same camera model and terms, no refraction, held out over the same stars (``plain``:
+    # that fit where it was made already).
     model = fit.parameters.camera_model
     terms = CAMERA_MODELS[model].names
     free = tuple(n for n in fit.free_names if n in terms)
-    plain = fit_sky(matches, resolution, free, start=start, camera_model=model,
-                    check_data=False, **opts)
+    if plain is None or tuple(plain.free_names) != free:
+        plain = fit_sky(matches, resolution, free, start=start, camera_model=model,
+                        check_data=False, **opts)
     plain_cv = (cross_validate_images(matches, resolution, free, start,
                                       inliers=cv.inliers, camera_model=model, warm=plain,
                                       **opts)
