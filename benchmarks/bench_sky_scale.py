@@ -1,5 +1,5 @@
-"""The night sky at scale: ``calibrate-sky --model q1`` on 200, 2,000 and 10,000 images x 20
-stars, beside scipy's sparse least squares on the same data in the same run.
+"""The night sky at scale: ``calibrate-sky --model q1`` on 200, 2,000, 10,000 and 100,000 images
+x 20 stars, beside scipy's sparse least squares on the same data in the same run.
 
 Every measurement is a fresh process: its wall time (the command's, measured by this parent
 around the child) and its peak memory (the child's ``ru_maxrss`` from ``os.wait4``).  Medians of
@@ -20,16 +20,23 @@ Rows:
   analytic variant runs again with ``lsmr``'s tolerances at 1e-12, which reaches our optimum:
   the like-for-like comparison.
 
-Targets (issue 10): 10,000 images within 20 s and 2 GB; 2,000 images at least 10x faster than
-scipy; time per image within 2x from 200 to 10,000 images.  Timings on a shared machine: compare
-ratios within one run; the load average is printed.
+Targets: issue 10, 10,000 images within 20 s and 2 GB; 2,000 images at least 10x faster than
+scipy; time per image within 2x from 200 to 10,000 images.  Issue 20: 10,000 images end to end
+within 3 s, 100,000 within 30 s and 2 GB.  At :data:`ONCE_FROM` images and above every row runs
+once (a command of 100,000 images takes tens of seconds) and scipy's finite-difference variant
+not at all (:data:`SCIPY_FD_MAX`: its Jacobian of 6 million columns' groups is the slow part, as
+at 10,000 images).  Timings on a shared machine: compare ratios within one run; the load average
+is printed.
 
-Usage: ``python benchmarks/bench_sky_scale.py [K ...]`` (default 200 2000 10000).
+Usage: ``python benchmarks/bench_sky_scale.py [--no-scipy] [K ...]`` (default 200 2000 10000
+100000; ``--no-scipy``: the command and our fit alone).  ``PYTHONPATH=OLD/src`` times an older
+tree with the same script (the "before" figures).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -39,11 +46,15 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve()
 REPEAT = 3
-SIZES = (200, 2000, 10000)
+SIZES = (200, 2000, 10000, 100000)
 STARS = 20
 RES = (1024, 768)
 #: scipy's finite-difference variant at this many images and above runs once (it takes long).
 SCIPY_ONCE_ABOVE = 5000
+#: From this many images every row runs once.
+ONCE_FROM = 50000
+#: scipy's finite-difference variant runs up to this many images.
+SCIPY_FD_MAX = 10000
 
 
 def _spawn(args: list[str]) -> dict:
@@ -132,12 +143,15 @@ def main(argv: list[str]) -> int:
     if argv[:1] == ["--worker"]:
         worker(argv[1], argv[2])
         return 0
-    sizes = [int(a) for a in argv] or list(SIZES)
+    scipy_rows = "--no-scipy" not in argv
+    sizes = [int(a) for a in argv if a != "--no-scipy"] or list(SIZES)
     starcal = str(Path(sys.executable).with_name("starcal"))
     py = sys.executable
     print(f"calibrate-sky --model q1 at scale; {STARS} stars per image, sigma 0.1 px; medians of "
-          f"{REPEAT} fresh processes; peak memory = the child's ru_maxrss")
+          f"{REPEAT} fresh processes (one from {ONCE_FROM} images); peak memory = the child's "
+          "ru_maxrss")
     rows = []
+    none = {"t_fit": math.nan, "cost": math.nan, "all": []}
     with tempfile.TemporaryDirectory(prefix="starcal-bench-sky-") as tmp:
         warm = Path(tmp) / "warm.csv"
         subprocess.run([starcal, "simulate-sky", "--images", "30", "--stars", "10", "--seed",
@@ -149,39 +163,48 @@ def main(argv: list[str]) -> int:
             subprocess.run([starcal, "simulate-sky", "--images", str(K), "--stars", str(STARS),
                             "--noise", "0.1", "--q2", "0", "--p1", "0", "--p2", "0", "--seed",
                             "11", "-o", str(csv)], check=True, capture_output=True)
+            n = 1 if K >= ONCE_FROM else REPEAT
             cmd = _median([_spawn([starcal, "calibrate-sky", str(csv), "--model", "q1", "-o",
-                                   str(Path(tmp) / f"out{K}.json")]) for _ in range(REPEAT)],
+                                   str(Path(tmp) / f"out{K}.json")]) for _ in range(n)],
                           "wall_s")
             ours = _median([_spawn([py, str(HERE), "--worker", "lm", str(csv)])
-                            for _ in range(REPEAT)], "t_fit")
-            n_fd = 1 if K >= SCIPY_ONCE_ABOVE else REPEAT
-            fd = _median([_spawn([py, str(HERE), "--worker", "scipy-fd", str(csv)])
-                          for _ in range(n_fd)], "t_fit")
-            an = _median([_spawn([py, str(HERE), "--worker", "scipy-jac", str(csv)])
-                          for _ in range(REPEAT)], "t_fit")
-            ti = _median([_spawn([py, str(HERE), "--worker", "scipy-tight", str(csv)])
-                          for _ in range(REPEAT)], "t_fit")
+                            for _ in range(n)], "t_fit")
+            fd = an = ti = none
+            if scipy_rows:
+                if K <= SCIPY_FD_MAX:
+                    n_fd = 1 if K >= SCIPY_ONCE_ABOVE else REPEAT
+                    fd = _median([_spawn([py, str(HERE), "--worker", "scipy-fd", str(csv)])
+                                  for _ in range(n_fd)], "t_fit")
+                an = _median([_spawn([py, str(HERE), "--worker", "scipy-jac", str(csv)])
+                              for _ in range(n)], "t_fit")
+                ti = _median([_spawn([py, str(HERE), "--worker", "scipy-tight", str(csv)])
+                              for _ in range(n)], "t_fit")
             r = dict(K=K, cmd=cmd, ours=ours, fd=fd, an=an, ti=ti, load=os.getloadavg()[0])
             rows.append(r)
             print(f"K={K}: command {cmd['wall_s']:.2f} s (runs {cmd['all']}), peak "
                   f"{cmd['peak_mb']:.0f} MB; our LM fit {ours['t_fit']:.3f} s ({ours['nit']} "
-                  f"iterations), scipy FD+jac_sparsity {fd['t_fit']:.2f} s (runs {fd['all']}), "
-                  f"scipy analytic {an['t_fit']:.2f} s, converged {ti['t_fit']:.2f} s; load "
-                  f"{r['load']:.1f}", flush=True)
+                  f"iterations, peak {ours['peak_mb']:.0f} MB), scipy FD+jac_sparsity "
+                  f"{fd['t_fit']:.2f} s (runs {fd['all']}), scipy analytic {an['t_fit']:.2f} s, "
+                  f"converged {ti['t_fit']:.2f} s; load {r['load']:.1f}", flush=True)
     print()
     print("| images | stars | command wall s | ms per image | peak MB | our LM fit s | "
           "scipy FD+jac_sparsity s | ratio | cost excess | scipy analytic jac s | ratio | "
           "cost excess | scipy converged s | ratio | cost excess | load |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+
+    def cell(d, o, fmt):
+        # time, ratio to our fit, cost excess over ours ("-" where not run)
+        if not math.isfinite(d["t_fit"]):
+            return "- | - | -"
+        return (f"{d['t_fit']:{fmt}} | {d['t_fit'] / o['t_fit']:.0f}x | "
+                f"{(d['cost'] - o['cost']) / o['cost']:.1e}")
+
     for r in rows:
-        c, o, fd, an, ti = r["cmd"], r["ours"], r["fd"], r["an"], r["ti"]
+        c, o = r["cmd"], r["ours"]
         print(f"| {r['K']} | {r['K'] * STARS} | {c['wall_s']:.2f} | "
               f"{1e3 * c['wall_s'] / r['K']:.2f} | {c['peak_mb']:.0f} | {o['t_fit']:.3f} | "
-              f"{fd['t_fit']:.2f} | {fd['t_fit'] / o['t_fit']:.0f}x | "
-              f"{(fd['cost'] - o['cost']) / o['cost']:.1e} | {an['t_fit']:.2f} | "
-              f"{an['t_fit'] / o['t_fit']:.0f}x | {(an['cost'] - o['cost']) / o['cost']:.1e} | "
-              f"{ti['t_fit']:.2f} | {ti['t_fit'] / o['t_fit']:.0f}x | "
-              f"{(ti['cost'] - o['cost']) / o['cost']:.1e} | {r['load']:.1f} |")
+              f"{cell(r['fd'], o, '.2f')} | {cell(r['an'], o, '.2f')} | "
+              f"{cell(r['ti'], o, '.2f')} | {r['load']:.1f} |")
     by = {r["K"]: r for r in rows}
     if 200 in by and 10000 in by:
         a, b = by[200], by[10000]
@@ -189,11 +212,13 @@ def main(argv: list[str]) -> int:
         fit_ratio = (b["ours"]["t_fit"] / 10000) / (a["ours"]["t_fit"] / 200)
         print(f"time per image, 10,000 / 200 images: command {cmd_ratio:.2f}, fit alone "
               f"{fit_ratio:.2f} (target: within 2)")
-    if 10000 in by:
-        b = by[10000]
-        print(f"10,000 images: {b['cmd']['wall_s']:.1f} s, {b['cmd']['peak_mb']:.0f} MB (target: "
-              "20 s, 2 GB)")
-    if 2000 in by:
+    for K, target in ((10000, "3 s"), (100000, "30 s, 2 GB")):
+        if K in by:
+            b = by[K]
+            print(f"{K:,} images: {b['cmd']['wall_s']:.1f} s, {b['cmd']['peak_mb']:.0f} MB, "
+                  f"{b['cmd']['wall_s'] / b['ours']['t_fit']:.0f}x the fit alone "
+                  f"(target: {target})")
+    if 2000 in by and scipy_rows:
         b = by[2000]
         t = b["ours"]["t_fit"]
         print(f"2,000 images: our fit {b['fd']['t_fit'] / t:.0f}x faster than scipy "

@@ -53,6 +53,19 @@ def test_simulated_skies_read_identically(images):
     _assert_identical(*_both(text))
 
 
+def test_chunks_of_rows_read_identically(monkeypatch):
+    # The columns are converted CHUNK_ROWS rows at a time (memory); chunks of 7 rows, the
+    # last one short, a chunk with spaces to strip among plain ones: the same, to the bit.
+    import starcal.io.table as table
+
+    monkeypatch.setattr(table, "CHUNK_ROWS", 7)
+    sim = simulate_sky(6, 8, 0.1, seed=2)
+    text = format_matches_csv(sim.matches, ["a comment"])
+    lines = text.splitlines()
+    lines[-20] = lines[-20].replace(",", " , ")
+    _assert_identical(*_both("\n".join(lines) + "\n"))
+
+
 def test_spaces_comments_and_blank_lines_read_identically():
     text = ("# made by hand\n\n image , x_px,y_px ,ra_deg,dec_deg\n"
             "a, 10.5 ,20,30.25, 40\n   # a comment\n\n"

@@ -77,21 +77,30 @@ def parse_matches_csv(text: str, source: str = "<text>") -> SkyMatches:
     (:func:`parse_matches_csv_by_row`), which names the first bad line.  Both give the same
     :class:`~starcal.sky.data.SkyMatches`, to the bit.
     """
-    split = split_columns(text, source, REQUIRED, OPTIONAL, paired=PAIRED)
+    names: dict[str, int] = {}
+    row = itertools.count()
+
+    def image_of(cells):  # each row's image as the row where its name first appears
+        return np.fromiter(map(names.setdefault, cells, row), dtype=np.int64, count=len(cells))
+
+    def numbers(cells):
+        return np.fromiter(map(float, cells), dtype=float, count=len(cells))
+
+    # Converted chunk by chunk as the text is split (split_columns' convert): the cells of
+    # 2 million rows as strings took 1 GB.
+    convert = {c: numbers for c in REQUIRED + OPTIONAL if c not in TEXT_COLUMNS}
+    try:
+        split = split_columns(text, source, REQUIRED, OPTIONAL, paired=PAIRED,
+                              convert={**convert, "image": image_of})
+    except ValueError:  # a cell that is not a number: the row reader names it
+        return parse_matches_csv_by_row(text, source)
     if split is None:
         return parse_matches_csv_by_row(text, source)
     cols, lines, cells = split
-    names: dict[str, int] = {}
-    image = np.fromiter(map(names.setdefault, cells["image"], itertools.count()),
-                        dtype=np.int64, count=len(lines))
     # setdefault's second argument counts every row: renumber the images 0, 1, 2, ...
     names = {name: k for k, name in enumerate(names)}
-    image = _first_appearance(image)
-    try:
-        values = {c: np.fromiter(map(float, cells[c]), dtype=float, count=len(lines))
-                  for c in cols if c not in TEXT_COLUMNS}
-    except ValueError:
-        return parse_matches_csv_by_row(text, source)
+    image = _first_appearance(cells["image"])
+    values = {c: cells[c] for c in cols if c not in TEXT_COLUMNS}
     if "" in names or not _valid(values):
         return parse_matches_csv_by_row(text, source)
     return _matches(values, lines, image, names, cells.get("time_utc"), source)

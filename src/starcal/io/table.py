@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import csv
 import difflib
+import itertools
 import math
 import operator
 import os
 import re
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -350,9 +351,14 @@ _ASCII_SPACE = " \t\x0b\x0c\x1c\x1d\x1e\x1f"
 _count_commas = operator.methodcaller("count", ",")
 
 
+#: Rows split into cells at a time by :func:`split_columns` (its ``convert``).
+CHUNK_ROWS = 1 << 16
+
+
 def split_columns(text: str, source: str, required: tuple[str, ...],
                   optional: tuple[str, ...] = (), *,
-                  paired: tuple[tuple[str, str], ...] = ()
+                  paired: tuple[tuple[str, str], ...] = (),
+                  convert: Mapping[str, Callable[[list[str]], np.ndarray]] | None = None
                   ) -> tuple[dict[str, int], np.ndarray, dict[str, list[str]]] | None:
     """The fast path of :func:`read_table`: a plain table split into columns at once.
 
@@ -370,6 +376,11 @@ def split_columns(text: str, source: str, required: tuple[str, ...],
         File name (for :func:`check_header`, whose messages are never shown from here).
     required, optional, paired
         As for :func:`check_header`.
+    convert : mapping of str -> callable, optional
+        Columns given as arrays rather than cells: ``convert[name](cells)`` of each
+        :data:`CHUNK_ROWS` rows' stripped cells, concatenated, so that only a chunk's cells
+        are Python strings at once (every cell of 2 million rows as a string took 1 GB).
+        What it raises propagates.
 
     Returns
     -------
@@ -377,8 +388,9 @@ def split_columns(text: str, source: str, required: tuple[str, ...],
         As :attr:`Table.columns`.
     lines : ndarray of int, shape (R,)
         File line of each data row.
-    cells : dict of str -> list of str
-        The stripped cells of each known column present, one per data row.
+    cells : dict of str -> list of str (or ndarray)
+        The stripped cells of each known column present, one per data row (those in
+        ``convert`` converted).
     None
         Where the text is not such a plain table.
     """
@@ -399,12 +411,20 @@ def split_columns(text: str, source: str, required: tuple[str, ...],
     n = len(header)
     if set(map(_count_commas, rows)) != {n - 1}:
         return None
-    joined = ",".join(rows)
-    flat = joined.split(",")
-    if joined.isascii() and not any(ch in joined for ch in _ASCII_SPACE):
-        cells = {name: flat[j::n] for name, j in cols.items()}  # nothing to strip
-    else:
-        cells = {name: [c.strip() for c in flat[j::n]] for name, j in cols.items()}
+    convert = dict(convert or {})
+    parts: dict[str, list] = {name: [] for name in cols}
+    for a in range(0, len(rows), CHUNK_ROWS):
+        joined = ",".join(rows[a:a + CHUNK_ROWS])
+        flat = joined.split(",")
+        plain = joined.isascii() and not any(ch in joined for ch in _ASCII_SPACE)
+        for name, j in cols.items():
+            c = flat[j::n] if plain else [v.strip() for v in flat[j::n]]  # (plain: no strip)
+            f = convert.get(name)
+            parts[name].append(c if f is None else f(c))
+        del joined, flat
+    cells = {name: (np.concatenate(p) if name in convert else
+                    p[0] if len(p) == 1 else list(itertools.chain.from_iterable(p)))
+             for name, p in parts.items()}
     lines = np.array(keep[1:], dtype=np.int64) + 1
     return cols, lines, cells
 
