@@ -182,9 +182,12 @@ class RobustProblem:
         images needs no dense Jacobian either.
         """
         r, Js, Jb = self.problem.residuals_and_blocks(x)
-        return self._transform_rows(r, Js, Jb)
+        # A problem whose blocks are new arrays at every call (``fresh_blocks``) has them
+        # mapped in place: a second copy took 224 MB at 100,000 images x 20 stars.
+        return self._transform_rows(r, Js, Jb,
+                                    in_place=getattr(self.problem, "fresh_blocks", False))
 
-    def _transform_rows(self, r: Array, *Js: Array):
+    def _transform_rows(self, r: Array, *Js: Array, in_place: bool = False):
         # r̃ and each Jacobian column block ``J`` (2N, q) mapped point by point.
         n = self._n
         rx, ry = r[:n], r[n:]
@@ -196,8 +199,9 @@ class RobustProblem:
         h = 2 * dg / s2
         out = [np.concatenate([g * rx, g * ry])]
         for J in Js:
-            Jt = np.empty_like(J)
-            _transform_jacobian(np.ascontiguousarray(J), r, g, h, Jt)
+            J = np.ascontiguousarray(J)
+            Jt = J if in_place else np.empty_like(J)
+            _transform_jacobian(J, r, g, h, Jt)  # (reads a point's rows before writing them)
             out.append(Jt)
         return tuple(out)
 

@@ -105,6 +105,8 @@ class SkyProblem:
     """
 
     kind = "sky"
+    #: ``residuals_and_blocks`` gives new arrays at every call (a robust loss may overwrite them).
+    fresh_blocks = True
 
     def __init__(self, matches: SkyMatches, parameters: Parameters, R0: ArrayLike,
                  weights: ArrayLike | None = None, *, sensor: Sensor | None = None,
@@ -305,9 +307,14 @@ class SkyProblem:
         """
         if self.structured:
             r, Js, Jb = self.residuals_and_blocks(x)
+            if keep is not None:
+                # block_covariance's masking, in place on these new arrays (its copies took
+                # 224 MB at 100,000 images): the same numbers.
+                rows = np.concatenate([keep, keep]).astype(float)[:, None]
+                Js *= rows
+                Jb *= rows
             cov, sd = block_covariance(r, Js, Jb, self._img, self.n_images, s2,
-                                       self.free_names[:self.n_calibration], warnings,
-                                       keep=keep)
+                                       self.free_names[:self.n_calibration], warnings)
             nuisance = sd.reshape(-1)
         else:
             cov, nuisance = dense_covariance_at(self, x, s2, self.n_calibration, warnings,

@@ -47,6 +47,11 @@ from .covariance import covariance_from_jacobian
 Array = NDArray[np.float64]
 
 
+#: Points of the projected Jacobian formed at a time by :func:`block_covariance` (each point's
+#: ``D_k⁻¹ B_kᵀ`` of all 2 million stars at once took 190 MB).
+COVARIANCE_CHUNK = 1 << 16
+
+
 class BlockNormalEquations:
     """``JᵀJ`` and ``Jᵀr`` of a block problem, Marquardt-scaled, and the damped step.
 
@@ -77,6 +82,8 @@ class BlockNormalEquations:
 
     def evaluate(self, x: Array) -> Array:
         """Residuals (2N,) at ``x``, keeping the Jacobian blocks for :meth:`scaled`."""
+        # The previous blocks let go first: two sets at once were 0.5 GB at 100,000 images.
+        self.Js = self.Jb = None
         self.r, self.Js, self.Jb = self.problem.residuals_and_blocks(x)
         return self.r
 
@@ -178,10 +185,12 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
                         "their attitude: its stderr is infinite")
     T = np.einsum("kab,kub->kau", Dinv, B)  # D_k⁻¹ B_kᵀ, (K, m, p)
     n = len(block)
-    Tn = T[block]  # (N, m, p)
     Jp = np.empty_like(Js)
-    Jp[:n] = Js[:n] - np.einsum("nb,nbu->nu", Jb[:n], Tn)
-    Jp[n:] = Js[n:] - np.einsum("nb,nbu->nu", Jb[n:], Tn)
+    for a in range(0, n, COVARIANCE_CHUNK):  # T per point, a chunk at a time (memory)
+        b = min(a + COVARIANCE_CHUNK, n)
+        Tn = T[block[a:b]]  # (chunk, m, p)
+        Jp[a:b] = Js[a:b] - np.einsum("nb,nbu->nu", Jb[a:b], Tn)
+        Jp[n + a:n + b] = Js[n + a:n + b] - np.einsum("nb,nbu->nu", Jb[n + a:n + b], Tn)
     cov = covariance_from_jacobian(Jp, s2, list(names), warnings)
     with np.errstate(invalid="ignore"):
         Sinv = cov / s2 if s2 > 0 else np.full_like(cov, np.inf)
