@@ -66,15 +66,21 @@ def flag_test(image, flagged, n_images: int):
     image, flagged = np.asarray(image), np.asarray(flagged, dtype=bool)
     n = np.bincount(image, minlength=n_images)
     f = np.bincount(image[flagged], minlength=n_images)
-    p = hypergeom.sf(f - 1, len(flagged), int(flagged.sum()), n)
-    return n, f, np.where(f > 0, p, 1.0)
+    p = np.ones(n_images)
+    some = np.flatnonzero(f > 0)  # (only these: the tail of 10,000 images took 0.4 s)
+    p[some] = hypergeom.sf(f[some] - 1, len(flagged), int(flagged.sum()), n[some])
+    return n, f, p
 
 
 def inconsistent_images(result: CalibrationResult) -> np.ndarray:
     """Indices of the images check 1 finds inconsistent (module docstring)."""
     m = result.data
-    n, f, p = flag_test(m.image, result.flagged, m.n_images)
-    return np.flatnonzero((2 * f > n) & (p * m.n_images < IMAGE_FALSE_ALARM))
+    return _inconsistent(*flag_test(m.image, result.flagged, m.n_images))
+
+
+def _inconsistent(n, f, p) -> np.ndarray:
+    # Check 1 of flag_test's numbers.
+    return np.flatnonzero((2 * f > n) & (p * len(n) < IMAGE_FALSE_ALARM))
 
 
 def mirrored_images(result: CalibrationResult, resolution: tuple[int, int]
@@ -111,7 +117,7 @@ def judge_images(result: CalibrationResult, resolution: tuple[int, int]) -> Cali
     names = m.names
     causes = []
     n, f, p = flag_test(m.image, result.flagged, m.n_images)
-    bad = inconsistent_images(result)
+    bad = _inconsistent(n, f, p)
     mirrored, factor = mirrored_images(result, resolution)
     med = float(np.median(result.details.image_rms_px[np.setdiff1d(np.arange(m.n_images), bad)])) \
         if len(bad) < m.n_images else math.nan
