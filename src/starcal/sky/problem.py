@@ -314,7 +314,8 @@ class SkyProblem:
                 Js *= rows
                 Jb *= rows
             cov, sd = block_covariance(r, Js, Jb, self._img, self.n_images, s2,
-                                       self.free_names[:self.n_calibration], warnings)
+                                       self.free_names[:self.n_calibration], warnings,
+                                       overwrite=True)
             nuisance = sd.reshape(-1)
         else:
             cov, nuisance = dense_covariance_at(self, x, s2, self.n_calibration, warnings,

@@ -41,11 +41,14 @@ def dense_covariance(J: Array, s2: float, names, n_params: int,
     return full[:n_params, :n_params], np.sqrt(np.diag(full)[n_params:])
 
 
-def covariance_from_jacobian(J: Array, s2: float, names, warnings: list[str]) -> Array:
+def covariance_from_jacobian(J: Array, s2: float, names, warnings: list[str], *,
+                             overwrite: bool = False) -> Array:
     """``s² (JᵀJ)⁻¹`` by the SVD of the column-scaled Jacobian ``J`` (m, P).
 
     Directions the data do not determine (singular values below 1e-12 of the largest, on
     unit-norm columns) get infinite variance, and one line each is appended to ``warnings``.
+    ``overwrite``: ``J`` (float64, C-contiguous) may be scaled in place (a caller's scratch:
+    one copy fewer of a 2 million × p Jacobian).
     """
     if not (np.isfinite(J).all() and np.isfinite(s2)):
         warnings.append("the Jacobian or the residuals are not finite at the answer (stars "
@@ -58,7 +61,12 @@ def covariance_from_jacobian(J: Array, s2: float, names, warnings: list[str]) ->
     norms = np.sqrt(np.einsum("ij,ij->j", J, J))
     zero = norms == 0
     norms[zero] = 1.0
-    U, S, Vt = np.linalg.svd(J / norms, full_matrices=False)
+    if overwrite:
+        J /= norms
+    else:
+        J = J / norms
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    del U, J  # (only S and Vt are read)
     tiny = S <= 1e-12 * S[0] if S.size else S
     tiny = tiny | np.any(np.abs(Vt[:, zero]) > 0.5, axis=1) if zero.any() else tiny
     with np.errstate(divide="ignore"):

@@ -127,7 +127,8 @@ class BlockNormalEquations:
 
 def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n_blocks: int,
                      s2: float, names, warnings: list[str],
-                     keep: NDArray[np.bool_] | None = None) -> tuple[Array, Array]:
+                     keep: NDArray[np.bool_] | None = None, *,
+                     overwrite: bool = False) -> tuple[Array, Array]:
     """``s² (JᵀJ)⁻¹`` of a block problem from the reduced system (module docstring).
 
     Parameters
@@ -146,6 +147,9 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
         Appended to.
     keep : ndarray of bool, shape (N,), optional
         The points that count (a robust fit's unflagged points); default all.
+    overwrite : bool
+        ``Js`` (float64, C-contiguous) may be overwritten by the projected Jacobian (the
+        caller's new arrays: at 100,000 images each copy is 128 MB); the same numbers.
 
     Returns
     -------
@@ -165,6 +169,7 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
     if keep is not None:
         rows = np.concatenate([keep, keep]).astype(float)[:, None]
         Js, Jb = Js * rows, Jb * rows
+        overwrite = True  # (Js is this function's own copy now)
     A = np.empty((p, p))
     B = np.empty((K, p, m))
     D = np.empty((K, m, m))
@@ -185,13 +190,16 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
                         "their attitude: its stderr is infinite")
     T = np.einsum("kab,kub->kau", Dinv, B)  # D_k⁻¹ B_kᵀ, (K, m, p)
     n = len(block)
-    Jp = np.empty_like(Js)
+    own = overwrite and Js.dtype == np.float64 and Js.flags.c_contiguous
+    Jp = Js if own else np.empty_like(Js)
     for a in range(0, n, COVARIANCE_CHUNK):  # T per point, a chunk at a time (memory)
         b = min(a + COVARIANCE_CHUNK, n)
         Tn = T[block[a:b]]  # (chunk, m, p)
         Jp[a:b] = Js[a:b] - np.einsum("nb,nbu->nu", Jb[a:b], Tn)
         Jp[n + a:n + b] = Js[n + a:n + b] - np.einsum("nb,nbu->nu", Jb[n + a:n + b], Tn)
-    cov = covariance_from_jacobian(Jp, s2, list(names), warnings)
+    # Jp is this function's own (or the caller's to overwrite): scaled in place.
+    cov = covariance_from_jacobian(Jp, s2, list(names), warnings,
+                                   overwrite=Jp.dtype == np.float64)
     with np.errstate(invalid="ignore"):
         Sinv = cov / s2 if s2 > 0 else np.full_like(cov, np.inf)
     if np.isfinite(Sinv).all():
