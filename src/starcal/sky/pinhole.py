@@ -7,6 +7,7 @@ Below :mod:`.init` (the start), :mod:`.problem` (its mirrored-image hint), :mod:
 
 from __future__ import annotations
 
+import hashlib
 import math
 
 import numpy as np
@@ -83,8 +84,26 @@ def focal_from_pairs(matches: SkyMatches, centre: tuple[float, float],
         ``f`` minimising the squared differences between the pairs' catalogue angles and their
         angles through the model centred at ``centre``.
     """
-    directions = pinhole_directions if directions is None else directions
     s = matches.directions
+    if directions is None:
+        # The same stars twice in one command (the views check in the catalogue's frame, then
+        # the start where no apparent places moved them): the answer of the first, by content.
+        key = (hashlib.sha1(np.ascontiguousarray(s).tobytes() + np.ascontiguousarray(
+            matches.xy).tobytes() + np.ascontiguousarray(matches.image).tobytes()).digest(),
+            tuple(map(float, centre)))
+        if _LAST_PAIRS and _LAST_PAIRS[0] == key:
+            return _LAST_PAIRS[1]
+        f = _focal_from_pairs(matches, s, centre, pinhole_directions)
+        _LAST_PAIRS[:] = [key, f]
+        return f
+    return _focal_from_pairs(matches, s, centre, directions)
+
+
+#: The last pinhole answer of :func:`focal_from_pairs`: [key, f].
+_LAST_PAIRS: list = []
+
+
+def _focal_from_pairs(matches: SkyMatches, s, centre, directions) -> float:
     I, J = _image_pairs(matches)
     if I.size > MAX_PAIRS:
         pick = np.sort(np.random.default_rng(0).choice(I.size, MAX_PAIRS, replace=False))
