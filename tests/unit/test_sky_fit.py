@@ -179,3 +179,21 @@ def test_warm_started_cross_validation_equals_the_cold_refits(n_images, stars, l
     assert np.abs(warm.residuals - cold.residuals).max() < 1e-5
     assert warm.rms_px == pytest.approx(cold.rms_px, rel=1e-7)
     assert warm.rms_inliers_px == pytest.approx(cold.rms_inliers_px, rel=1e-7)
+
+
+def test_warm_started_cross_validation_by_stars_equals_the_cold_refits():
+    # One all-sky frame (k-fold by stars): the same warm start of each training fit's robust
+    # refinement (measured 7e-9 px from the cold refits).
+    res = (1392, 1040)
+    sim = simulate_sky(1, 120, SIGMA, seed=3, camera_model="kannala-brandt", fov_deg=150,
+                       mismatch_fraction=0.03, resolution=res)
+    free = model_free(["k1", "k2"], camera_model="kannala-brandt")
+    st = initialise(sim.matches, res, seed=1, camera_model="kannala-brandt")
+    fit = fit_sky(sim.matches, res, free, start=st, loss="cauchy", seed=1,
+                  camera_model="kannala-brandt")
+    kw = dict(loss="cauchy", seed=1, camera_model="kannala-brandt", inliers=~fit.flagged)
+    cold = cross_validate_images(sim.matches, res, free, st, **kw)
+    warm = cross_validate_images(sim.matches, res, free, st, warm=fit, **kw)
+    assert cold.scheme == warm.scheme == "k-fold by stars" and warm.converged
+    assert np.abs(warm.residuals - cold.residuals).max() < 1e-5
+    assert warm.rms_px == pytest.approx(cold.rms_px, rel=1e-7)
