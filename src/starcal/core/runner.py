@@ -118,10 +118,10 @@ def run(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None
         warnings=warnings)
 
 
-def solve_only(problem: CalibrationProblem, method: str = "lm", *, x0: ArrayLike | None = None,
-          seed: int | None = None, options: Mapping[str, Any] | None = None,
-          loss: str = "linear", loss_scale: float | None = None,
-          refine_x0: ArrayLike | None = None):
+def solve_only(problem: CalibrationProblem, method: str = "lm", *,
+               x0: ArrayLike | None = None, seed: int | None = None,
+               options: Mapping[str, Any] | None = None, loss: str = "linear",
+               loss_scale: float | None = None, refine_x0: ArrayLike | None = None):
     """The solve of :func:`run` alone, for fits whose answer alone is used (the training fits
     of cross-validation): the same checks, method and robust loss, but no result (no
     residual figures, angles, outliers, covariance or diagnosis, which cost as much as the
