@@ -182,9 +182,12 @@ class RobustProblem:
         images needs no dense Jacobian either.
         """
         r, Js, Jb = self.problem.residuals_and_blocks(x)
-        return self._transform_rows(r, Js, Jb)
+        # A problem whose blocks are new arrays at every call (``fresh_blocks``) has them
+        # mapped in place: a second copy took 224 MB at 100,000 images x 20 stars.
+        return self._transform_rows(r, Js, Jb,
+                                    in_place=getattr(self.problem, "fresh_blocks", False))
 
-    def _transform_rows(self, r: Array, *Js: Array):
+    def _transform_rows(self, r: Array, *Js: Array, in_place: bool = False):
         # r̃ and each Jacobian column block ``J`` (2N, q) mapped point by point.
         n = self._n
         rx, ry = r[:n], r[n:]
@@ -196,8 +199,9 @@ class RobustProblem:
         h = 2 * dg / s2
         out = [np.concatenate([g * rx, g * ry])]
         for J in Js:
-            Jt = np.empty_like(J)
-            _transform_jacobian(np.ascontiguousarray(J), r, g, h, Jt)
+            J = np.ascontiguousarray(J)
+            Jt = J if in_place else np.empty_like(J)
+            _transform_jacobian(J, r, g, h, Jt)  # (reads a point's rows before writing them)
             out.append(Jt)
         return tuple(out)
 
@@ -311,7 +315,7 @@ def check_loss_scale(loss: str, loss_scale: float | None) -> None:
 
 def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
                  loss_scale: float | None, rng=None,
-                 options: Mapping[str, Any] | None = None):
+                 options: Mapping[str, Any] | None = None, refine_x0: Array | None = None):
     """Minimise the robust objective of ``problem`` with ``solver``.
 
     A preliminary least-squares fit with ``solver`` (converged or not; plain LM's answer where
@@ -327,6 +331,11 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     four refinements): the least-squares start is pulled by the very outliers the loss is for,
     and its residuals' σ can be several times the noise.  A given ``loss_scale`` is in px for
     a point of median weight.
+
+    ``refine_x0`` starts the first refinement there instead of at the least-squares answer (the
+    scale still comes from that answer): a start already near the robust optimum, such as the
+    full fit's answer for a training fit of cross-validation, which then needs fewer LM
+    iterations to the same optimum.
 
     Returns
     -------
@@ -364,6 +373,8 @@ def solve_robust(problem, solver: Callable, x0: Array, *, loss: str,
     # method: global methods ignore x0 and would restart from random whales.
     lm_opts = opts if solver is lm.solve else {}
     stages = [first] + ([pre] if pre is not first else [])
+    if refine_x0 is not None:
+        x0 = np.asarray(refine_x0, dtype=float)
     for _ in range(4):
         rp = RobustProblem(problem, loss, scale)
         ref = lm.solve(rp, x0, **lm_opts)

@@ -47,6 +47,11 @@ from .covariance import covariance_from_jacobian
 Array = NDArray[np.float64]
 
 
+#: Points of the projected Jacobian formed at a time by :func:`block_covariance` (each point's
+#: ``D_k⁻¹ B_kᵀ`` of all 2 million stars at once took 190 MB).
+COVARIANCE_CHUNK = 1 << 16
+
+
 class BlockNormalEquations:
     """``JᵀJ`` and ``Jᵀr`` of a block problem, Marquardt-scaled, and the damped step.
 
@@ -77,6 +82,8 @@ class BlockNormalEquations:
 
     def evaluate(self, x: Array) -> Array:
         """Residuals (2N,) at ``x``, keeping the Jacobian blocks for :meth:`scaled`."""
+        # The previous blocks let go first: two sets at once were 0.5 GB at 100,000 images.
+        self.Js = self.Jb = None
         self.r, self.Js, self.Jb = self.problem.residuals_and_blocks(x)
         return self.r
 
@@ -120,7 +127,8 @@ class BlockNormalEquations:
 
 def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n_blocks: int,
                      s2: float, names, warnings: list[str],
-                     keep: NDArray[np.bool_] | None = None) -> tuple[Array, Array]:
+                     keep: NDArray[np.bool_] | None = None, *,
+                     overwrite: bool = False) -> tuple[Array, Array]:
     """``s² (JᵀJ)⁻¹`` of a block problem from the reduced system (module docstring).
 
     Parameters
@@ -139,6 +147,9 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
         Appended to.
     keep : ndarray of bool, shape (N,), optional
         The points that count (a robust fit's unflagged points); default all.
+    overwrite : bool
+        ``Js`` (float64, C-contiguous) may be overwritten by the projected Jacobian (the
+        caller's new arrays: at 100,000 images each copy is 128 MB); the same numbers.
 
     Returns
     -------
@@ -158,22 +169,27 @@ def block_covariance(r: Array, Js: Array, Jb: Array, block: NDArray[np.int64], n
     if keep is not None:
         rows = np.concatenate([keep, keep]).astype(float)[:, None]
         Js, Jb = Js * rows, Jb * rows
-    Jp, Dinv, T, singular = projected_jacobian(Js, Jb, block, K)
+        overwrite = True  # (Js is this function's own copy now)
+    Jp, Dinv, T, singular = projected_jacobian(Js, Jb, block, K, overwrite=overwrite)
     if singular.any():
         warnings.append(f"{int(singular.sum())} image(s) have too few usable stars to fix "
                         "their attitude: its stderr is infinite")
-    cov = covariance_from_jacobian(Jp, s2, list(names), warnings)
+    # Jp is this function's own (or the caller's to overwrite): scaled in place.
+    cov = covariance_from_jacobian(Jp, s2, list(names), warnings,
+                                   overwrite=Jp.dtype == np.float64)
     return cov, block_stderr(Dinv, T, cov, s2, singular)
 
 
-def projected_jacobian(Js: Array, Jb: Array, block: NDArray[np.int64], n_blocks: int
+def projected_jacobian(Js: Array, Jb: Array, block: NDArray[np.int64], n_blocks: int, *,
+                       overwrite: bool = False
                        ) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
     """The projected shared Jacobian ``J̃_s = Js − Jb D_k⁻¹ B_kᵀ`` (2N, p) of
     :func:`block_covariance`, with ``D_k⁻¹`` (K, m, m; a pseudo-inverse where the block is
     singular), ``T_k = D_k⁻¹ B_kᵀ`` (K, m, p) and which blocks are singular (K,).
 
     Each block's rows project on their own, so a subset of the blocks (a partition of a
-    distributed fit) gives its own rows of ``J̃_s``.
+    distributed fit) gives its own rows of ``J̃_s``.  With ``overwrite`` (and ``Js`` float64,
+    C-contiguous) ``J̃_s`` is written over ``Js``.
     """
     p, m = Js.shape[1], Jb.shape[1]
     K = n_blocks
@@ -195,10 +211,13 @@ def projected_jacobian(Js: Array, Jb: Array, block: NDArray[np.int64], n_blocks:
         Dinv[singular] = np.linalg.pinv(D[singular])
     T = np.einsum("kab,kub->kau", Dinv, B)  # D_k⁻¹ B_kᵀ, (K, m, p)
     n = len(block)
-    Tn = T[block]  # (N, m, p)
-    Jp = np.empty_like(Js)
-    Jp[:n] = Js[:n] - np.einsum("nb,nbu->nu", Jb[:n], Tn)
-    Jp[n:] = Js[n:] - np.einsum("nb,nbu->nu", Jb[n:], Tn)
+    own = overwrite and Js.dtype == np.float64 and Js.flags.c_contiguous
+    Jp = Js if own else np.empty_like(Js)
+    for a in range(0, n, COVARIANCE_CHUNK):  # T per point, a chunk at a time (memory)
+        b = min(a + COVARIANCE_CHUNK, n)
+        Tn = T[block[a:b]]  # (chunk, m, p)
+        Jp[a:b] = Js[a:b] - np.einsum("nb,nbu->nu", Jb[a:b], Tn)
+        Jp[n + a:n + b] = Js[n + a:n + b] - np.einsum("nb,nbu->nu", Jb[n + a:n + b], Tn)
     return Jp, Dinv, T, singular
 
 
