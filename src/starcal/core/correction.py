@@ -333,7 +333,8 @@ class Chosen:
         parts = []
         if self.correction.spline is not None:
             nx, ny = self.correction.spline.grid
-            parts.append(f"spline {nx}x{ny}, RMS {self.correction.spline.rms_px():.4f} px, "
+            parts.append(f"spline {nx}x{ny}, the surface's RMS "
+                         f"{self.correction.spline.rms_px():.4f} px, "
                          f"lambda {info.get('smoothing') or math.nan:.3g}, "
                          f"{info.get('effective_parameters', math.nan):.1f} effective "
                          "coefficients")
