@@ -35,17 +35,27 @@ from .data import LabData
 LabCorrection = Chosen
 
 
-def _refit(data: LabData, start: CalibrationResult, weights) -> CalibrationResult:
+def _refit(data: LabData, start: CalibrationResult, weights, *, full: bool = True
+           ) -> CalibrationResult:
+    # ``full=False``: a training fit of the cross-validation, whose answer alone is used: the
+    # same solve, without the diagnosis and the covariance (as the sky's training fits).
+    loss_scale = start.loss_scale if start.loss != "linear" else None
+    if not full:
+        from ..core.runner import run
+
+        problem = lab_problem(data, start.parameters, weights, sensor=start.sensor)
+        return run(problem, "lm", seed=start.seed, loss=start.loss, loss_scale=loss_scale,
+                   check=False, uncertainties=False)
     from .fit import calibrate
 
     return calibrate(data, "lm", sensor=start.sensor, parameters=start.parameters,
-                     seed=start.seed, weights=weights, loss=start.loss,
-                     loss_scale=start.loss_scale if start.loss != "linear" else None)
+                     seed=start.seed, weights=weights, loss=start.loss, loss_scale=loss_scale)
 
 
 def fit_lab_correction(data: LabData, base: CalibrationResult, spec: CorrectionSpec,
-                       grid: tuple[int, int]):
-    """Steps 1-2 on ``data`` from the camera fit ``base``: ``(refit, CorrectionFit)``."""
+                       grid: tuple[int, int], *, full: bool = True):
+    """Steps 1-2 on ``data`` from the camera fit ``base``: ``(refit, CorrectionFit)``
+    (``full=False``: the refit of a training fold, its answer alone)."""
     prob = lab_problem(data, base.parameters, base.weights, sensor=base.sensor)
     _, J = prob.residuals_and_jacobian(base.x)
     p_hat = prob.predict(base.parameters.unpack(base.x)).T
@@ -53,7 +63,8 @@ def fit_lab_correction(data: LabData, base: CalibrationResult, spec: CorrectionS
                         spline_grid=grid if spec.spline else None, s_curve=spec.s_curve,
                         weights=base.weights)
     m = cf.correction.inverse(data.xy)
-    return _refit(dataclasses.replace(data, x=m[:, 0], y=m[:, 1]), base, base.weights), cf
+    return _refit(dataclasses.replace(data, x=m[:, 0], y=m[:, 1]), base, base.weights,
+                  full=full), cf
 
 
 def lab_residuals(data: LabData, fit: CalibrationResult, correction: Correction | None):
@@ -89,10 +100,11 @@ def correct_lab(data: LabData, base: CalibrationResult, spec: CorrectionSpec, *,
     w = base.weights
 
     def fit_on(mask, fit, c):
-        return fit_lab_correction(data if mask is None else data.subset(mask), fit, c, grid)
+        return fit_lab_correction(data if mask is None else data.subset(mask), fit, c, grid,
+                                  full=mask is None)
 
     return choose(spec, base, grid, deal_folds(len(data), k, seed), f"{k}-fold", seed,
-                  train=lambda mask: _refit(data.subset(mask), base, w[mask]),
+                  train=lambda mask: _refit(data.subset(mask), base, w[mask], full=False),
                   fit_on=fit_on,
                   predict=lambda mask, fit, c: lab_residuals(data.subset(mask), fit, c))
 
