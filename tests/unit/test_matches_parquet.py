@@ -91,3 +91,30 @@ def test_cli_reads_parquet_and_simulate_sky_writes_it(tmp_path):
     assert main(["calibrate-sky", str(out), "--model", "q1", "--loss", "linear", "--seed", "1",
                  "-o", str(cal)]) == 0
     assert cal.exists()
+
+
+def test_simulate_sky_writes_parquet_and_truth_all_or_none(tmp_path, monkeypatch, capsys):
+    # A failure writing the truth (here the disk full at its rename) leaves no Parquet behind.
+    import errno
+    import os
+
+    from starcal.cli import main
+
+    real = os.replace
+
+    def full_for_json(src, dst):
+        if str(dst).endswith(".json"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", full_for_json)
+    code = main(["simulate-sky", "--images", "4", "--stars", "8", "--seed", "1",
+                 "-o", str(tmp_path / "m.parquet"), "--truth", str(tmp_path / "t.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "No space left" in err and len(err.strip().splitlines()) == 1
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setattr(os, "replace", real)
+    assert main(["simulate-sky", "--images", "4", "--stars", "8", "--seed", "1",
+                 "-o", str(tmp_path / "m.parquet"), "--truth", str(tmp_path / "t.json")]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.parquet", "t.json"]
+    assert read_matches_parquet(tmp_path / "m.parquet").n_images == 4

@@ -308,12 +308,17 @@ def write_stream(stream: TextIO, text: str) -> None:
         stream.flush()
 
 
-def write_all(texts: Mapping[str, str], stream: TextIO) -> None:
+def write_all(texts: Mapping[str, str], stream: TextIO,
+              writers: Mapping[str, Callable[[Path], None]] | None = None) -> None:
     """Write several outputs ({path: text}) all or none: every file's temporary is written before
     any is renamed into place, so that a failure (disk full, permissions) leaves none of them
-    behind; ``-`` goes to ``stream`` last, once the files are in place.
+    behind; ``-`` goes to ``stream`` last, once the files are in place.  ``writers``
+    ({path: write(temporary)}): binary outputs written by a function into their temporary,
+    in the same all-or-none.
     """
     with contextlib.ExitStack() as stack:
+        for path, write in (writers or {}).items():
+            write(stack.enter_context(atomic_path(path)))
         for path, text in texts.items():
             if not is_stdout(path):
                 stack.enter_context(atomic_path(path)).write_text(text, encoding="utf-8")

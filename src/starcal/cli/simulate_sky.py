@@ -259,12 +259,13 @@ def run(args) -> int:
                             key: sim.attitudes[k].tolist()}
                            for k, name in enumerate(m.names)]},
             camera_model=model.name).to_json()
-    with data_to_stdout(any(map(is_stdout, texts))) as out:
-        if parquet:  # by suffix: columnar, whole images per row group (the --dask partitions)
-            from ..io.matches_parquet import write_matches_parquet
+    writers = {}
+    if parquet:  # by suffix: columnar, whole images per row group (the --dask partitions)
+        from ..io.matches_parquet import write_matches_parquet
 
-            write_matches_parquet(m, args.output)
-        write_all(texts, out)
+        writers[args.output] = lambda tmp: write_matches_parquet(m, tmp, atomic=False)
+    with data_to_stdout(any(map(is_stdout, texts))) as out:
+        write_all(texts, out, writers)
         print(f"wrote {len(m)} stars in {args.images} images "
               + destinations(args.output, args.truth)
               + ("" if args.seed is not None else f" (seed {seed})"))

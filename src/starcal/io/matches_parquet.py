@@ -17,6 +17,7 @@ Needs pyarrow (``pip install 'starcal[parquet]'``).
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
 from typing import Iterable
@@ -273,7 +274,7 @@ def matches_table(m: SkyMatches):
 
 
 def write_matches_parquet(m: SkyMatches, path: str | os.PathLike, *,
-                          images_per_group: int = IMAGES_PER_GROUP) -> None:
+                          images_per_group: int = IMAGES_PER_GROUP, atomic: bool = True) -> None:
     """Write matches as one Parquet file, whole or not at all, each row group holding whole
     images (at most ``images_per_group``), the stars sorted by image.
 
@@ -284,6 +285,9 @@ def write_matches_parquet(m: SkyMatches, path: str | os.PathLike, *,
         The ``.parquet`` file (replaced atomically: :func:`~starcal.io.atomic.atomic_path`).
     images_per_group : int
         Images per row group: a partition of the distributed fit.
+    atomic : bool
+        False: write ``path`` itself (a temporary that the caller renames into place with its
+        other outputs, all or none).
     """
     _, pq = _pyarrow()
     from .atomic import atomic_path
@@ -293,7 +297,7 @@ def write_matches_parquet(m: SkyMatches, path: str | os.PathLike, *,
     bounds = np.searchsorted(sorted_m.image, np.arange(0, m.n_images + images_per_group,
                                                        images_per_group))
     table = matches_table(sorted_m)
-    with atomic_path(path, SUFFIX) as tmp:
+    with (atomic_path(path, SUFFIX) if atomic else contextlib.nullcontext(path)) as tmp:
         with pq.ParquetWriter(tmp, table.schema) as w:
             for a, b in zip(bounds[:-1], bounds[1:]):
                 if b > a:
