@@ -39,4 +39,11 @@ def angles_between(U: ArrayLike, V: ArrayLike) -> np.ndarray:
     """
     U = np.asarray(U, dtype=float)
     V = np.asarray(V, dtype=float)
-    return np.arctan2(np.linalg.norm(np.cross(U, V), axis=-1), np.sum(U * V, axis=-1))
+    # np.cross and np.linalg.norm's own operations, in their order, without their axis
+    # handling (which took most of the time at a few hundred points).
+    u0, u1, u2 = U[..., 0], U[..., 1], U[..., 2]
+    v0, v1, v2 = V[..., 0], V[..., 1], V[..., 2]
+    c0 = u1 * v2 - u2 * v1
+    c1 = u2 * v0 - u0 * v2
+    c2 = u0 * v1 - u1 * v0
+    return np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), u0 * v0 + u1 * v1 + u2 * v2)

@@ -137,6 +137,21 @@ def test_neighbours_stay_within_their_group():
     np.testing.assert_array_equal(hybrid.nearest_neighbours(xy), [2, 3, 0, 1, 3])
 
 
+def test_compared_pairs_find_the_neighbours_the_tree_finds(monkeypatch):
+    # Up to BRUTE_FORCE_MAX points every pair is compared; the same neighbours as the k-d
+    # tree's, with and without groups (random positions: no two equally near).
+    rng = np.random.default_rng(3)
+    for n, k in [(2, 1), (5, 2), (197, 1), (600, 30), (1500, 75)]:
+        xy = rng.uniform(0.0, 1024.0, (n, 2))
+        groups = rng.integers(0, k, n)
+        compared = [hybrid.nearest_neighbours(xy), hybrid.nearest_neighbours(xy, groups)]
+        monkeypatch.setattr(hybrid, "BRUTE_FORCE_MAX", 0)
+        tree = [hybrid.nearest_neighbours(xy), hybrid.nearest_neighbours(xy, groups)]
+        monkeypatch.undo()
+        for a, b in zip(compared, tree):
+            np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.parametrize("bad", [{"probes": 0}, {"max_rounds": 0}, {"noise_px": -1.0}])
 def test_bad_options(problem, bad):
     with pytest.raises(InputError, match="woa-lm option"):

@@ -137,7 +137,7 @@ class CameraLabProblem:
     extra_names: tuple[str, ...] = ()
 
     def __init__(self, data: LabData, parameters: Parameters, weights: ArrayLike | None = None,
-                 *, sensor: Sensor | None = None):
+                 *, sensor: Sensor | None = None, rotations: Array | None = None):
         model = get_camera_model(parameters.camera_model)
         if tuple(parameters.names) != model.names + EXTRINSIC:
             raise ValueError(f"a lab {model.name} problem takes the parameters "
@@ -158,7 +158,9 @@ class CameraLabProblem:
         self.scales = self.upper - self.lower
         self.weights = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
         self.positions = data.xy
-        self.R_rot = turntable.turntable_rotation(data.theta1, data.theta2)  # fixed: once
+        # Fixed: once (or as the data checks computed them, ``rotations``, shape (N, 3, 3)).
+        self.R_rot = (turntable.turntable_rotation(data.theta1, data.theta2) if rotations is None
+                      else rotations)
         self._obs = np.stack([data.x, data.y])  # (2, N)
         self._m = model.n_params
         self._beam_fixed = not (set(BEAM) & set(self.free_names))
@@ -283,12 +285,13 @@ class CameraLabProblem:
 
 
 def lab_problem(data: LabData, parameters: Parameters, weights: ArrayLike | None = None, *,
-                sensor: Sensor | None = None):
+                sensor: Sensor | None = None, rotations: Array | None = None):
     """The lab problem of ``parameters``' camera model: :class:`LabProblem` for Brown (the
     lab's own mm parameters, :data:`~starcal.model.parameters.PARAMETER_NAMES`),
-    :class:`CameraLabProblem` for the others."""
+    :class:`CameraLabProblem` for the others.  ``rotations``: the turntable rotations of
+    ``data`` (N, 3, 3) where already computed (:func:`~starcal.lab.fit.check_lab_data`)."""
     cls = LabProblem if parameters.camera_model == "brown" else CameraLabProblem
-    return cls(data, parameters, weights, sensor=sensor)
+    return cls(data, parameters, weights, sensor=sensor, rotations=rotations)
 
 
 __all__ = ["CameraLabProblem", "lab_camera_rows", "lab_problem", "sensor_directions"]

@@ -103,9 +103,9 @@ def calibrate(data: LabData, method: str = "woa-lm", *, sensor: Sensor | None = 
                          f"it takes {', '.join(model.methods)}")
     if free is not None:
         params = params.with_free(free)
-    check_lab_data(data, sensor, params)
+    rotations = check_lab_data(data, sensor, params)
     weights, weight_source = default_weights(data, weights)
-    problem = lab_problem(data, params, weights, sensor=sensor)
+    problem = lab_problem(data, params, weights, sensor=sensor, rotations=rotations)
     return run(problem, method, seed=seed, options=options, loss=loss, loss_scale=loss_scale,
                weight_source=weight_source, noise=stated_noise(data, noise_px))
 
@@ -136,7 +136,7 @@ def stated_noise(data: LabData, noise_px: float | None) -> StatedNoise | None:
 
 
 def check_lab_data(data: LabData, sensor: Sensor, params: Parameters, *,
-                   n_free: int | None = None) -> None:
+                   n_free: int | None = None) -> np.ndarray:
     """Raise :class:`InputError` for data no calibration can use.
 
     Checks, in order: enough points for the free parameters; finite values; angles within
@@ -146,6 +146,13 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters, *,
     positions; a layout that is not a single line.  ``n_free`` overrides the parameters'
     count for the first check (0: skip it; a session of a joint fit, whose equations are
     counted over all sessions).
+
+    Returns
+    -------
+    ndarray, shape (N, 3, 3)
+        The turntable rotations of the positions (:func:`starcal.model.turntable.
+        turntable_rotation`), computed for the check behind the sensor: the problem reuses
+        them (``lab_problem(..., rotations=...)``).
     """
     n = params.n_free if n_free is None else n_free
     if n_free is None or n:  # (no parameter free at all is refused here too)
@@ -184,6 +191,7 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters, *,
     if not spread_in_two_dimensions(data.xy):
         raise InputError(f"{data.source}: all centroids lie on one line (or one point); "
                          "a calibration needs positions spread over the detector in both axes")
+    return R_rot
 
 
 __all__ = ["calibrate", "check_lab_data", "lab_parameters", "stated_noise"]

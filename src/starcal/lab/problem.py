@@ -58,7 +58,7 @@ class LabProblem:
     focal_plane_brown = True
 
     def __init__(self, data: LabData, parameters: Parameters, weights: ArrayLike | None = None,
-                 *, sensor: Sensor | None = None):
+                 *, sensor: Sensor | None = None, rotations: Array | None = None):
         self.data = data
         self.parameters = parameters
         if sensor is None:
@@ -74,7 +74,9 @@ class LabProblem:
         self.scales = self.upper - self.lower
         self.weights = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
         self.positions = data.xy
-        self.R_rot = turntable.turntable_rotation(data.theta1, data.theta2)  # fixed: once
+        # Fixed: once (or as the data checks computed them, ``rotations``, shape (N, 3, 3)).
+        self.R_rot = (turntable.turntable_rotation(data.theta1, data.theta2) if rotations is None
+                      else rotations)
         self._obs = np.stack([data.x, data.y])  # (2, N)
         self._beam_fixed = not ({"alpha", "beta"} & set(self.free_names))
         if self._beam_fixed:

@@ -51,6 +51,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
@@ -356,13 +357,18 @@ def nearest_neighbours(positions: ArrayLike, groups: ArrayLike | None = None) ->
         Points that share a systematic error beyond their position (the stars of one image);
         neighbours are taken within a group only.
     """
-    from scipy.spatial import cKDTree
-
     xy = np.asarray(positions, dtype=float)
     n = len(xy)
     if n < 2:
         return np.full(n, -1, dtype=np.int64)
     g = np.zeros(n) if groups is None else np.asarray(groups, dtype=float)
+    if n <= BRUTE_FORCE_MAX:
+        # A lab's few hundred points: every pair, compiled, in a tenth of building a tree.
+        nn = np.empty(n, dtype=np.int64)
+        _nearest_brute(np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1]), g, nn)
+        return nn
+    from scipy.spatial import cKDTree
+
     # One tree over (x, y, group × a distance no detector reaches): neighbours never cross
     # groups unless a point is alone in its group, which the check below catches.
     span = float(np.ptp(xy, axis=0).max()) + 1.0
@@ -370,3 +376,34 @@ def nearest_neighbours(positions: ArrayLike, groups: ArrayLike | None = None) ->
     nn = cKDTree(pts).query(pts, k=2)[1][:, 1].astype(np.int64)
     nn[g[nn] != g] = -1
     return nn
+
+
+#: Up to this many points :func:`nearest_neighbours` compares every pair (N² / 2 distances:
+#: 2 ms at 2,000, where the k-d tree takes about as long); beyond it, a k-d tree.
+BRUTE_FORCE_MAX = 2000
+
+
+@njit(cache=True)
+def _nearest_brute(x, y, g, out):
+    """Each point's nearest other point of its group (−1 for none) by comparing every pair.
+
+    The squared distance ``dx² + dy²`` is the k-d tree's (whose group coordinate adds an exact
+    0 within a group); of equally near neighbours the first in order is taken.
+    """
+    n = x.shape[0]
+    best = np.full(n, np.inf)
+    out[:] = -1
+    for i in range(n):
+        xi, yi, gi = x[i], y[i], g[i]
+        for j in range(i + 1, n):
+            if g[j] != gi:
+                continue
+            dx = xi - x[j]
+            dy = yi - y[j]
+            d = dx * dx + dy * dy
+            if d < best[i]:
+                best[i] = d
+                out[i] = j
+            if d < best[j]:
+                best[j] = d
+                out[j] = i
