@@ -59,6 +59,33 @@ def test_vectorised_equals_plain(lab, variant):
     assert a.nfev == b.nfev == 30 * 25 + 1
 
 
+class StepByStep:
+    """A lab problem behind a wrapper that forwards its attributes (as the robust loss's
+    does): :func:`woa.solve` does not take the lab kernel's inputs from it, and steps the swarm."""
+
+    def __init__(self, problem):
+        self._problem = problem
+
+    def __getattr__(self, name):
+        return getattr(self._problem, name)
+
+
+@pytest.mark.parametrize("variant", VARIANTS, ids=lambda v: ",".join(map(str, v.values())) or "default")
+def test_compiled_loop_equals_the_swarms_steps(lab, variant, monkeypatch):
+    # The whole loop compiled over the lab kernel, its random numbers drawn at once: the same
+    # stream and arithmetic as Swarm.step, so the same trajectory to the bit.
+    steps = []
+    step = woa.Swarm.step
+    monkeypatch.setattr(woa.Swarm, "step", lambda sw: (steps.append(1), step(sw)))
+    a = woa.solve(lab, None, rng=4, max_iter=40, **variant)
+    assert not steps
+    b = woa.solve(StepByStep(lab), None, rng=4, max_iter=40, **variant)
+    assert len(steps) == 40
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.info.history, b.info.history)
+    assert a.cost == b.cost and a.nfev == b.nfev and a.nit == b.nit == 40
+
+
 def test_one_batched_call_per_iteration():
     q = Quadratic([1.0, -2.0, 0.5], [-5] * 3, [5] * 3)
     r = woa.solve(q, None, rng=0, n_whales=12, max_iter=17)

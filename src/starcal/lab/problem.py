@@ -190,6 +190,20 @@ class LabProblem:
         _kernels.lab_residuals_batch(full, self._wc, self._obs, self.weights, out)
         return out
 
+    def compiled_batch_inputs(self) -> tuple | None:
+        """What a solver's compiled loop needs to evaluate populations itself, or None.
+
+        ``(values (14,), free indices (P,), beam in the moving frame (3, N), observed px
+        (2, N), weights (N,))``: the arguments of
+        :func:`starcal.model._kernels.lab_residuals_batch` around full vectors made from the
+        free ones (:func:`starcal.solvers.woa.solve` runs its whole loop compiled on them).
+        None where α or β is free (the beam then moves; :meth:`residuals_batch` is NumPy).
+        """
+        if not self._beam_fixed:
+            return None
+        return (np.asarray(self.parameters.values, dtype=float), self._free.astype(np.int64),
+                self._wc, np.ascontiguousarray(self._obs), np.ascontiguousarray(self.weights))
+
     # -- what the runner asks besides ---------------------------------------------------------
     def pixel_residuals(self, x: ArrayLike) -> Array:
         """Unweighted residuals ``x̂ − x`` in px, shape (N, 2)."""

@@ -50,6 +50,7 @@ from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputError
+from ..model._kernels import lab_residuals_batch
 from .problem import LeastSquaresProblem
 from .result import STATUS, SolverResult
 
@@ -229,9 +230,40 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
     swarm = Swarm(problem, rng, n_whales=n_whales, max_iter=max_iter, b=b,
                   coefficients=coefficients, spiral=spiral, random_whale=random_whale,
                   normalize=normalize, init=init)
-    for _ in range(swarm.T):
-        swarm.step()
+    # Looked up on the class: a wrapper that forwards attributes to a lab problem (the robust
+    # loss's) has residuals of its own, which the lab kernel's are not.
+    inputs = getattr(type(problem), "compiled_batch_inputs", None)
+    inputs = inputs(problem) if inputs is not None else None
+    if inputs is not None:
+        _run_compiled(swarm, inputs)
+    else:
+        for _ in range(swarm.T):
+            swarm.step()
     return _result(problem, swarm)
+
+
+def _run_compiled(swarm: Swarm, inputs: tuple) -> None:
+    """All ``swarm.T`` iterations of :func:`solve` in one compiled loop (:func:`_iterate`).
+
+    ``inputs`` are the lab model kernel's (``problem.compiled_batch_inputs()``, see
+    :meth:`starcal.lab.problem.LabProblem.compiled_batch_inputs`).  The random numbers are
+    drawn at once, ``(T, M, K)``: the same stream, in the same order, as T draws of ``(M, K)``,
+    so the same whales, leader and history for a seed as the step-by-step loop.
+    """
+    values, free, wc, obs, weights = inputs
+    D = swarm.rng.random((swarm.T, swarm.M, swarm._K))
+    history = np.empty(swarm.T)
+    U = np.array(swarm.U, dtype=float, order="C")
+    best_u = np.array(swarm.best_u, dtype=float)
+    best = _iterate(U, best_u, float(swarm.best_fitness), D, swarm.b,
+                    swarm.coefficients == "vector", swarm.spiral == "shrinking",
+                    swarm.random_whale == "per-dimension", swarm.box_lo, swarm.box_hi,
+                    swarm._lo, swarm._span, values, free, wc, obs, weights, history)
+    swarm.U, swarm.best_u, swarm.best_fitness = U, best_u, float(best)
+    swarm.fitness = np.full(swarm.M, np.nan)  # (of positions since moved; not read after)
+    swarm.t += swarm.T
+    swarm.nfev += swarm.T * swarm.M
+    swarm.history.extend(history.tolist())
 
 
 def solve_plain(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None,
@@ -347,6 +379,40 @@ def _move(U, star, D, a, a2, b, vector, shrinking, per_dim, lo, hi, out):
                     ref = star[j]
                 v = ref - A * abs(C * ref - U[i, j])
             out[i, j] = min(max(v, lo[j]), hi[j])
+
+
+@njit(cache=True)
+def _iterate(U, best_u, best_fit, D, b, vector, shrinking, per_dim, box_lo, box_hi, lo, span,
+             values, free, wc, obs, weights, history):
+    # Swarm.step T times over the lab kernel: evaluate (free vectors lo + U span into the
+    # full vectors, the batch residuals, their sums of squares, the leader), then move, with
+    # the same arithmetic in the same order.  U and best_u are updated in place (U's rows
+    # alternate with a second buffer); returns the best sum of squares.
+    T, M = D.shape[0], U.shape[0]
+    P = U.shape[1]
+    F = np.empty((M, values.size))
+    for i in range(M):
+        F[i, :] = values
+    R = np.empty((M, 2 * wc.shape[1]))
+    cur = U.copy()
+    new = np.empty_like(U)
+    for t in range(T):
+        for i in range(M):
+            for j in range(P):
+                F[i, free[j]] = lo[j] + cur[i, j] * span[j]
+        lab_residuals_batch(F, wc, obs, weights, R)
+        fit = _sum_squares(R)
+        k = np.argmin(fit)
+        if fit[k] < best_fit:
+            best_fit = fit[k]
+            best_u[:] = cur[k]
+        history[t] = best_fit
+        frac = t / T
+        _move(cur, best_u, D[t], 2.0 - 2.0 * frac, -1.0 - frac, b, vector, shrinking, per_dim,
+              box_lo, box_hi, new)
+        cur, new = new, cur
+    U[:, :] = cur
+    return best_fit
 
 
 @dataclass(frozen=True)
