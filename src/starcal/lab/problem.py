@@ -84,6 +84,7 @@ class LabProblem:
             vs = turntable.beam_direction(v[INDEX["alpha"]], v[INDEX["beta"]])
             self._wc = np.ascontiguousarray((self.R_rot @ vs).T)  # beam in the moving frame
         self._no_dwc = np.zeros((2, 3, n))
+        self._last_frame: tuple[bytes, Array] | None = None
         self._free = np.flatnonzero(parameters.free)
         # Where each free column comes from: (0, index in INTRINSIC) or (1, index in EXTRINSIC).
         self._columns = [(0, INTRINSIC.index(n)) if n in INTRINSIC else (1, EXTRINSIC.index(n))
@@ -101,9 +102,18 @@ class LabProblem:
     def sensor_frame(self, full: ArrayLike) -> Array:
         """The beam in the sensor frame ``(3, N)`` (unit vectors) for one full vector (14,)."""
         full = np.asarray(full, dtype=float)
+        # The runner asks twice at the answer (the outlier flags' residuals, the angular
+        # errors): the last one is kept, by value (read-only, so no caller can change it).
+        key = full.tobytes()
+        last = self._last_frame
+        if last is not None and last[0] == key:
+            return last[1]
         phi1, phi2, phi3, alpha, beta = (float(full[i]) for i in _EXTR)
         wc = self._wc if self._beam_fixed else self._moving_frame_beam(alpha, beta)[0]
-        return turntable.installation_rotation(phi1, phi2, phi3) @ wc
+        V = turntable.installation_rotation(phi1, phi2, phi3) @ wc
+        V.flags.writeable = False
+        self._last_frame = (key, V)
+        return V
 
     def predict(self, full: ArrayLike) -> Array:
         """Model pixels ``(2, N)`` for one full vector (14,), ``(M, 2, N)`` for a stack (M, 14).
@@ -251,6 +261,17 @@ def axes_hint(problem, rms_px: float) -> tuple[str, ...]:
     LM from the start on the centroids with an axis flipped or x and y swapped: ten times
     better means the axes, not the model, are wrong.
     """
+    best = _axes_tries(problem)
+    if best is not None and best[1] * 10 < rms_px:
+        return (f"the centroids look mirrored: with {best[0]} they fit {rms_px / best[1]:.0f} "
+                "times better (a mirror and a rotation are one, and the installation angle "
+                "takes the rotation); check the axes: x the column, y the row from the top, "
+                "not swapped",)
+    return ()
+
+
+def _axes_tries(problem) -> tuple[str, float] | None:
+    """The best of LM from the start on the centroids mirrored or swapped: (what, RMS px)."""
     from ..solvers import lm
 
     w, h = problem.sensor.resolution_px
@@ -259,18 +280,14 @@ def axes_hint(problem, rms_px: float) -> tuple[str, ...]:
              "x flipped": ((w - 1) - d.x, d.y), "x and y swapped": (d.y, d.x)}
     best = None
     for what, (x, y) in tries.items():
+        # (The same turntable angles: the same rotations.)
         p = type(problem)(dataclasses.replace(d, x=x, y=y), problem.parameters,
-                          problem.weights, sensor=problem.sensor)
+                          problem.weights, sensor=problem.sensor, rotations=problem.R_rot)
         r = lm.solve(p, p.x0())
         val = math.sqrt(2 * r.cost / p.n_points) if np.isfinite(r.cost) else math.inf
         if best is None or val < best[1]:
             best = (what, val)
-    if best is not None and best[1] * 10 < rms_px:
-        return (f"the centroids look mirrored: with {best[0]} they fit {rms_px / best[1]:.0f} "
-                "times better (a mirror and a rotation are one, and the installation angle "
-                "takes the rotation); check the axes: x the column, y the row from the top, "
-                "not swapped",)
-    return ()
+    return best
 
 
 def angular_spread(V: Array) -> float:
