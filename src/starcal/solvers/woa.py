@@ -139,6 +139,15 @@ class Swarm:
         self.history: list[float] = []
         kc = self.P if coefficients == "vector" else 1
         self._K = 2 * kc + 2 + (self.P if random_whale == "per-dimension" else 1)
+        # Looked up on the class: a wrapper that forwards attributes to a lab problem (the
+        # robust loss's) has residuals of its own, which the lab kernel's are not.
+        inputs = getattr(type(problem), "compiled_batch_inputs", None)
+        self._compiled = inputs(problem) if inputs is not None else None
+        if self._compiled is not None:
+            values = self._compiled[0]
+            self._F = np.empty((self.M, values.size))
+            self._F[:] = values
+            self._R = np.empty((self.M, problem.n_residuals))
 
     # -- coordinates ------------------------------------------------------------------------
     def to_free(self, U: ArrayLike) -> Array:
@@ -157,8 +166,12 @@ class Swarm:
     # -- one iteration ----------------------------------------------------------------------
     def evaluate(self) -> None:
         """Fitness of the whole population in one batched model call; update the leader."""
-        R = self.problem.residuals_batch(self.to_free(self.U))
-        fit = _sum_squares(R)
+        if self._compiled is not None:
+            _, free, wc, obs, weights = self._compiled
+            fit = _evaluate_lab(self.U, self._lo, self._span, free, wc, obs, weights, self._F,
+                                self._R)
+        else:
+            fit = _sum_squares(self.problem.residuals_batch(self.to_free(self.U)))
         self.fitness = fit
         self.nfev += self.M
         k = int(np.argmin(fit))
@@ -230,12 +243,8 @@ def solve(problem: LeastSquaresProblem, x0: ArrayLike | None = None, *, rng=None
     swarm = Swarm(problem, rng, n_whales=n_whales, max_iter=max_iter, b=b,
                   coefficients=coefficients, spiral=spiral, random_whale=random_whale,
                   normalize=normalize, init=init)
-    # Looked up on the class: a wrapper that forwards attributes to a lab problem (the robust
-    # loss's) has residuals of its own, which the lab kernel's are not.
-    inputs = getattr(type(problem), "compiled_batch_inputs", None)
-    inputs = inputs(problem) if inputs is not None else None
-    if inputs is not None:
-        _run_compiled(swarm, inputs)
+    if swarm._compiled is not None:
+        _run_compiled(swarm, swarm._compiled)
     else:
         for _ in range(swarm.T):
             swarm.step()
@@ -382,6 +391,18 @@ def _move(U, star, D, a, a2, b, vector, shrinking, per_dim, lo, hi, out):
 
 
 @njit(cache=True)
+def _evaluate_lab(U, lo, span, free, wc, obs, weights, F, R):
+    # Swarm.evaluate's sums of squares over the lab kernel: the free vectors lo + U span into
+    # the full vectors F (their fixed values already there), the residuals into R.
+    M, P = U.shape
+    for i in range(M):
+        for j in range(P):
+            F[i, free[j]] = lo[j] + U[i, j] * span[j]
+    lab_residuals_batch(F, wc, obs, weights, R)
+    return _sum_squares(R)
+
+
+@njit(cache=True)
 def _iterate(U, best_u, best_fit, D, b, vector, shrinking, per_dim, box_lo, box_hi, lo, span,
              values, free, wc, obs, weights, history):
     # Swarm.step T times over the lab kernel: evaluate (free vectors lo + U span into the
@@ -389,7 +410,6 @@ def _iterate(U, best_u, best_fit, D, b, vector, shrinking, per_dim, box_lo, box_
     # the same arithmetic in the same order.  U and best_u are updated in place (U's rows
     # alternate with a second buffer); returns the best sum of squares.
     T, M = D.shape[0], U.shape[0]
-    P = U.shape[1]
     F = np.empty((M, values.size))
     for i in range(M):
         F[i, :] = values
@@ -397,11 +417,7 @@ def _iterate(U, best_u, best_fit, D, b, vector, shrinking, per_dim, box_lo, box_
     cur = U.copy()
     new = np.empty_like(U)
     for t in range(T):
-        for i in range(M):
-            for j in range(P):
-                F[i, free[j]] = lo[j] + cur[i, j] * span[j]
-        lab_residuals_batch(F, wc, obs, weights, R)
-        fit = _sum_squares(R)
+        fit = _evaluate_lab(cur, lo, span, free, wc, obs, weights, F, R)
         k = np.argmin(fit)
         if fit[k] < best_fit:
             best_fit = fit[k]
