@@ -184,3 +184,26 @@ def test_woa_lm_accepted_but_the_diagnosis_failed_is_said_without_contradiction(
     assert f"over all {len(r.flagged)} points, the {k} flagged as outliers included" in r.message
     assert (f"but the diagnosis over the {len(r.flagged) - k} points not flagged fails: the "
             "residuals are systematic") in r.message
+
+
+def test_spread_in_two_dimensions_is_the_singular_value_test():
+    # The scatter matrix's eigenvalues in closed form decide as the SVD's s_min > 1e-3 s_max:
+    # planes, lines (any direction), single points, ratios either side of the threshold.
+    from starcal.core.checks import spread_in_two_dimensions
+
+    def by_svd(xy):
+        c = xy - xy.mean(axis=0)
+        s = np.linalg.svd(c, compute_uv=False)
+        return bool(s.size == 2 and s[0] > 0 and s[-1] > 1e-3 * s[0])
+
+    rng = np.random.default_rng(5)
+    cases = [np.zeros((1, 2)), np.ones((7, 2)) * 3.0]
+    for ratio in (1.0, 1e-2, 2e-3, 5e-4, 1e-5, 0.0):
+        for _ in range(5):
+            t = rng.normal(size=(50, 2)) * [100.0, 100.0 * ratio]
+            a = rng.uniform(0, np.pi)
+            rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+            cases.append(t @ rot.T + rng.uniform(0, 1000, 2))
+    for xy in cases:
+        assert spread_in_two_dimensions(xy) == by_svd(xy)
+    assert spread_in_two_dimensions(cases[2]) and not spread_in_two_dimensions(cases[-1])

@@ -240,11 +240,23 @@ def check_on_detector(x, y, sensor: Sensor, row_label: Callable[[int], str], who
 
 
 def spread_in_two_dimensions(xy: Array) -> bool:
-    """Whether points ``xy`` (N, 2) span a plane, not a line or a point."""
+    """Whether points ``xy`` (N, 2) span a plane, not a line or a point.
+
+    The singular values of the centred points are the square roots of their scatter matrix's
+    eigenvalues, so ``s_min > 1e-3 s_max`` is ``λ_min > 1e-6 λ_max`` (the 2 × 2 eigenvalues in
+    closed form: a tenth of an SVD's time; the sky's check per image is the same,
+    :func:`starcal.sky.fit.spread_per_image`).
+    """
     c = np.asarray(xy, dtype=float)
+    if c.ndim != 2 or c.shape[1] != 2 or len(c) < 2:
+        return False
     c = c - c.mean(axis=0)
-    s = np.linalg.svd(c, compute_uv=False)
-    return bool(s.size == 2 and s[0] > 0 and s[-1] > 1e-3 * s[0])
+    dx, dy = c[:, 0], c[:, 1]
+    sxx, syy, sxy = float(dx @ dx), float(dy @ dy), float(dx @ dy)
+    half_tr = 0.5 * (sxx + syy)
+    disc = math.sqrt(max(0.25 * (sxx - syy) ** 2 + sxy * sxy, 0.0))
+    lmax, lmin = half_tr + disc, half_tr - disc
+    return bool(lmax > 0 and lmin > 1e-6 * lmax)
 
 
 def check_sigma(data: Any) -> None:

@@ -171,9 +171,10 @@ def check_lab_data(data: LabData, sensor: Sensor, params: Parameters, *,
             raise InputError(f"{data.row_label(int(bad[0]))}: n_frames must be >= 1")
     check_on_detector(data.x, data.y, sensor, data.row_label)
     R_rot = turntable.turntable_rotation(data.theta1, data.theta2)
-    V = turntable.beam_in_sensor(R_rot, params["phi1"], params["phi2"], params["phi3"],
-                                 params["alpha"], params["beta"])
-    behind = np.flatnonzero(V[:, 2] <= math.cos(math.radians(89.0)))
+    # The beam's boresight component only (turntable.beam_in_sensor's third column).
+    w = R_rot @ turntable.beam_direction(params["alpha"], params["beta"])  # moving frame
+    Vz = w @ turntable.installation_rotation(params["phi1"], params["phi2"], params["phi3"])[2]
+    behind = np.flatnonzero(Vz <= math.cos(math.radians(89.0)))
     if behind.size:
         i = int(behind[0])
         raise InputError(f"{data.row_label(i)}: turntable angles ({math.degrees(data.theta1[i]):g}, "
