@@ -25,8 +25,9 @@ import numpy as np
 
 from ..errors import InputError
 from ..sky.data import SkyMatches
-from .matches_csv import BLANK_OK, OPTIONAL, PAIRED, REQUIRED, TEXT_COLUMNS, _matches, \
-    first_bad_value
+from ..sky.duplicates import check_duplicates_sorted
+from .matches_csv import BLANK_OK, OPTIONAL, PAIRED, REQUIRED, TEXT_COLUMNS, \
+    _check_sigma_spread, _common_size, _image_times, first_bad_value
 
 SUFFIX = ".parquet"
 #: Images per row group that :func:`write_matches_parquet` writes by default (20 stars each:
@@ -139,7 +140,9 @@ def _numbers(col, c: str, path: Path, first_row: int) -> np.ndarray:
     return np.asarray(col.to_numpy(zero_copy_only=False), dtype=float)
 
 
-def _texts(col, c: str, path: Path, first_row: int) -> list[str]:
+def _text_column(col, c: str, path: Path, first_row: int):
+    # A text column as an arrow large_string array (whole numbers as their decimal text for
+    # ``image``); a null refused, naming its row.
     pa, _ = _pyarrow()
     t = col.type
     if pa.types.is_dictionary(t):
@@ -152,13 +155,19 @@ def _texts(col, c: str, path: Path, first_row: int) -> list[str]:
     if col.null_count:
         i = int(np.flatnonzero(np.asarray(col.is_null()))[0])
         raise InputError(f"{path}, row {first_row + i}: {c} is empty")
-    return col.to_pylist()
+    return col.cast(pa.large_string())
+
+
+def _texts(col, c: str, path: Path, first_row: int) -> list[str]:
+    return _text_column(col, c, path, first_row).to_pylist()
 
 
 def _read(pieces: list[tuple[Path, object, int]], source: str) -> SkyMatches:
     # pieces: (file, arrow table, its first row's number in the file); one SkyMatches, checked.
+    import pyarrow.compute as pc
+
+    pa, _ = _pyarrow()
     values: dict[str, list[np.ndarray]] = {}
-    names: dict[str, int] = {}
     image, rows, where_file, times = [], [], [], []
     cols_seen = None
     for path, table, first_row in pieces:
@@ -173,11 +182,11 @@ def _read(pieces: list[tuple[Path, object, int]], source: str) -> SkyMatches:
         bad = first_bad_value(part)
         if bad is not None:
             raise InputError(f"{path}, row {first_row + bad[0]}: {bad[1]}")
-        img = _texts(table.column("image").combine_chunks(), "image", path, first_row)
-        if "" in img:
-            raise InputError(f"{path}, row {first_row + img.index('')}: empty image name")
-        image.append(np.fromiter(map(names.setdefault, img, iter(lambda: len(names), None)),
-                                 dtype=np.int64, count=n))
+        img = _text_column(table.column("image").combine_chunks(), "image", path, first_row)
+        empty = pc.index(img, pa.scalar("", pa.large_string())).as_py()
+        if empty >= 0:
+            raise InputError(f"{path}, row {first_row + empty}: empty image name")
+        image.append(img)
         if "time_utc" in cols:
             times += _texts(table.column("time_utc").combine_chunks(), "time_utc", path,
                             first_row)
@@ -186,20 +195,41 @@ def _read(pieces: list[tuple[Path, object, int]], source: str) -> SkyMatches:
         rows.append(np.arange(first_row, first_row + n, dtype=np.int64))
         where_file.append(np.full(n, len(where_file), dtype=np.int64))
     vals = {c: np.concatenate(v) for c, v in values.items()}
-    img = np.concatenate(image)
+    # The names numbered in order of first appearance (arrow's dictionary encoding numbers
+    # them so), as the CSV reader's dict does, without a Python loop over the rows.
+    codes = pa.chunked_array(image, pa.large_string()).combine_chunks().dictionary_encode()
+    img = np.asarray(codes.indices, dtype=np.int64)
+    names = tuple(codes.dictionary.to_pylist())
     row = np.concatenate(rows)
     fidx = np.concatenate(where_file)
     paths = [str(p) for p, _, _ in pieces]
     # Each image's file, for messages (SkyMatches.row_label): the file of its first row.
     first = np.full(len(names), -1, dtype=np.int64)
     first[img[::-1]] = np.arange(len(img))[::-1]
-    files = tuple(paths[fidx[i]] for i in first)
+    files = tuple(paths[i] for i in fidx[first])
 
     def where(i: int) -> str:
         return f"{paths[fidx[i]]}, row {row[i]}"
 
-    return _matches(vals, row, img, names, times if cols_seen and "time_utc" in cols_seen
-                    else None, source, where=where, files=files)
+    return _checked(vals, row, img, names, times if cols_seen and "time_utc" in cols_seen
+                    else None, source, where, files)
+
+
+def _checked(values, rows, image, names: tuple[str, ...], times, source: str, where,
+             files) -> SkyMatches:
+    # matches_csv._matches's checks and SkyMatches, with the duplicates found by sorting
+    # (:mod:`starcal.sky.duplicates`: the same pairs and message as its k-d trees, a third of their time).
+    if "sigma_px" in values:
+        _check_sigma_spread(values["sigma_px"], where)
+    resolution = _common_size(values, image, list(names), where)
+    image_times = (_image_times(times, image, list(names), where)
+                   if times is not None else None)
+    m = SkyMatches(image, names, values["x_px"], values["y_px"],
+                   np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
+                   values.get("mag"), resolution, source, rows, sigma=values.get("sigma_px"),
+                   time_utc=image_times, files=files)
+    check_duplicates_sorted(m)
+    return m
 
 
 def read_matches_parquet(paths: str | os.PathLike | Iterable[str | os.PathLike]
