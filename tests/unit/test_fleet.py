@@ -54,6 +54,23 @@ def test_same_answer_as_one_process(data, client):
     fit.release()
 
 
+def test_the_partition_cache_does_not_change_the_answer(data, client, monkeypatch):
+    from starcal.workflows.partition_cache import CACHE, ENV
+
+    hits = CACHE.hits
+    cached = fit_fleet([data], FREE, client=client, seed=1)
+    assert CACHE.hits > hits  # the in-process workers share this process's cache
+    cached.release()
+    monkeypatch.setenv(ENV, "0")
+    CACHE.clear()
+    hits = CACHE.hits
+    read = fit_fleet([data], FREE, client=client, seed=1)
+    assert CACHE.hits == hits and CACHE.used_bytes == 0
+    np.testing.assert_array_equal(read.x, cached.x)
+    assert read.cost == cached.cost and read.stderr == cached.stderr
+    read.release()
+
+
 def test_an_image_in_two_row_groups_is_refused(tmp_path, client):
     sim = simulate_sky(20, 10, 0.1, resolution=RES, seed=2)
     m = replace(sim.matches, resolution_px=RES)

@@ -6,8 +6,10 @@ The sky fit's Levenberg-Marquardt step is solved by the Schur complement
 p × p system.  Here every partition (a row group of the Parquet matches,
 :func:`starcal.io.matches_parquet.partitions`; whole images each) is one Dask task per step:
 
-- *on the workers*, per partition: read the rows from Parquet (again at every evaluation:
-  memory is a partition's, not the data set's), the residuals and Jacobian blocks of
+- *on the workers*, per partition: read the rows from Parquet (kept decoded, as the
+  partition's problem, where the worker's cache budget holds it, else read again at every
+  evaluation: memory is bounded by the budget and a partition, not by the data set;
+  :mod:`starcal.workflows.partition_cache`), the residuals and Jacobian blocks of
   :class:`SkyProblem`, the blocks' sums (:func:`~starcal.solvers.schur._accumulate`), the
   partition's part of the reduced system (:func:`~starcal.solvers.schur.schur_reduce`), the
   back-substituted attitude steps (:func:`~starcal.solvers.schur.schur_back`) and, at the
@@ -46,6 +48,8 @@ from __future__ import annotations
 import hashlib
 import math
 import time
+import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
@@ -94,12 +98,16 @@ class Part:
     info : dict or None
         The start's figures (:func:`open_part`), then the covariance's pieces
         (:func:`covariance_part`).
+    fit_id : str
+        The fit's own token: the key of its partitions in the workers' caches
+        (:mod:`starcal.workflows.partition_cache`).
     """
 
     where: tuple[str, int, int]
     R0: Array
     w: Array
     d: Array
+    fit_id: str = ""
     B: Array | None = None
     D: Array | None = None
     g: Array | None = None
@@ -108,25 +116,36 @@ class Part:
     info: dict | None = None
 
 
+@contextmanager
 def _problem(part: Part, spec: FleetSpec, x_s: Array):
-    from ..core.checks import default_weights
-    from ..io.matches_parquet import read_partition
-    from ..sky.fit import sky_sensor
-    from ..sky.problem import SkyProblem
+    # The partition's SkyProblem and free vector: from this worker's cache where it is there,
+    # else read from Parquet again (only the columns the fit needs); kept after use where the
+    # cache's budget holds it (:mod:`.partition_cache`).
+    from .partition_cache import CACHE
 
-    m = read_partition(*part.where, check=False)
-    w, _ = default_weights(m, None)
-    prob = SkyProblem(m, spec.parameters(), part.R0, w,
-                      sensor=sky_sensor(spec.resolution, spec.f))
-    return prob, np.concatenate([x_s, part.w.reshape(-1)])
+    key = (part.where, spec)
+    prob = CACHE.take(key, part.fit_id) if part.fit_id else None
+    if prob is None:
+        from ..core.checks import default_weights
+        from ..io.matches_parquet import read_partition
+        from ..sky.fit import sky_sensor
+        from ..sky.problem import SkyProblem
+
+        m = read_partition(*part.where, check=False)
+        w, _ = default_weights(m, None)
+        prob = SkyProblem(m, spec.parameters(), part.R0, w,
+                          sensor=sky_sensor(spec.resolution, spec.f))
+    yield prob, np.concatenate([x_s, part.w.reshape(-1)])
+    if part.fit_id:
+        CACHE.give(key, part.fit_id, prob)
 
 
 def _evaluate(part: Part, spec: FleetSpec, x_s: Array):
     # The residuals and blocks at (x_s, part.w): the partition's A, gradient and Σ r².
     from ..solvers.schur import _accumulate
 
-    prob, x = _problem(part, spec, x_s)
-    r, Js, Jb = prob.residuals_and_blocks(x)
+    with _problem(part, spec, x_s) as (prob, x):
+        r, Js, Jb = prob.residuals_and_blocks(x)
     p, K = Js.shape[1], prob.n_images
     A, B, D, g = np.empty((p, p)), np.empty((K, p, 3)), np.empty((K, 3, 3)), np.empty(p + 3 * K)
     _accumulate(r, np.ascontiguousarray(Js), np.ascontiguousarray(Jb), prob._img, A, B, D, g)
@@ -134,7 +153,7 @@ def _evaluate(part: Part, spec: FleetSpec, x_s: Array):
     return out, (float(np.sum(r * r)), A, g[:p].copy())
 
 
-def open_part(where, spec: FleetSpec, n_intrinsic: int, fov_deg, seed):
+def open_part(where, spec: FleetSpec, n_intrinsic: int, fov_deg, seed, fit_id: str = ""):
     """Task: read a partition with every check, its pinhole start; a :class:`Part` whose
     ``info`` holds its figures (stars, names' hashes, per-image f, image size, notes)."""
     from ..io.matches_parquet import read_partition
@@ -153,7 +172,8 @@ def open_part(where, spec: FleetSpec, n_intrinsic: int, fov_deg, seed):
     info = dict(n_stars=len(m), n_images=K, hashes=hashes, f_images=start.f_images,
                 resolution=m.resolution_px, notes=list(start.notes)[:3],
                 n_notes=len(start.notes), first_name=m.names[0], weighted=m.sigma is not None)
-    return Part(tuple(where), start.R0, np.zeros((K, 3)), np.zeros((K, 3)), info=info)
+    return Part(tuple(where), start.R0, np.zeros((K, 3)), np.zeros((K, 3)), info=info,
+                fit_id=fit_id)
 
 
 def part_info(part: Part) -> dict:
@@ -249,14 +269,14 @@ def covariance_part(part: Part, spec: FleetSpec, x_s: Array):
     ``info``) for the attitudes' stderr."""
     from ..solvers.schur import projected_jacobian
 
-    prob, x = _problem(part, spec, x_s)
-    r, Js, Jb = prob.residuals_and_blocks(x)
-    finite = bool(np.isfinite(r).all() and np.isfinite(Js).all() and np.isfinite(Jb).all())
-    if not finite:
-        return part, (None, float(np.sum(r * r)), math.inf, prob.n_points, 0, False)
+    with _problem(part, spec, x_s) as (prob, x):
+        r, Js, Jb = prob.residuals_and_blocks(x)
+        finite = bool(np.isfinite(r).all() and np.isfinite(Js).all() and np.isfinite(Jb).all())
+        if not finite:
+            return part, (None, float(np.sum(r * r)), math.inf, prob.n_points, 0, False)
+        px = prob.pixel_residuals(x)
     Jp, Dinv, T, singular = projected_jacobian(Js, Jb, prob._img, prob.n_images)
     R = np.linalg.qr(Jp, mode="r")
-    px = prob.pixel_residuals(x)
     return (replace(part, info=dict(Dinv=Dinv, T=T, singular=singular)),
             (R, float(np.sum(r * r)), float(np.sum(px * px)), prob.n_points,
              int(singular.sum()), True))
@@ -464,7 +484,7 @@ def _fit(client, where, free, resolution, fov_deg, seed, camera_model, ftol, xto
     seed = resolve_seed(seed)
     spec0 = FleetSpec(resolution, free, 0.0, camera_model)
     parts = client.map(open_part, where, spec=spec0, n_intrinsic=len(free), fov_deg=fov_deg,
-                       seed=seed, pure=False)
+                       seed=seed, fit_id=uuid.uuid4().hex, pure=False)
     infos = _gather(client, client.map(part_info, parts, pure=False), "reading the partitions")
     hashes = np.concatenate([i["hashes"] for i in infos])
     if np.unique(hashes).size != hashes.size:
