@@ -53,6 +53,13 @@ def _peak_mb(pid: int) -> float:
     return float("nan")
 
 
+def _cpu_s(pid: int) -> float:
+    # user + system CPU time of a process, s (less sensitive than wall time to the machine's
+    # other load).
+    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -63,7 +70,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--images", type=int, default=1_000_000)
     ap.add_argument("--stars", type=int, default=20)
-    ap.add_argument("--subset", type=int, default=100_000)
+    ap.add_argument("--subset", type=int, default=100_000,
+                    help="images fitted both ways (0: none)")
     ap.add_argument("--group", type=int, default=CHUNK,
                     help="images per row group: a partition of the distributed fit")
     ap.add_argument("--data", default=None, help="folder to keep the Parquet files in")
@@ -100,9 +108,19 @@ def main() -> None:
 
         client = Client(address, timeout=30)
         client.wait_for_workers(2, timeout=60)
+        workers = [p.pid for k, p in procs.items() if k.startswith("worker")]
+        cpu = {"before": [_cpu_s(w) for w in workers]}
+
+        def progress(line: str) -> None:
+            print("  " + line)
+            if line.startswith("start"):
+                cpu["start"] = [_cpu_s(w) for w in workers]
+
         t = time.perf_counter()
-        fit = fit_fleet([data], free, client=client, seed=1, progress=lambda s: print("  " + s))
+        fit = fit_fleet([data], free, client=client, seed=1, progress=progress)
         wall = time.perf_counter() - t
+        cpu["end"] = [_cpu_s(w) for w in workers]
+        load = os.getloadavg()
         peaks = {k: _peak_mb(p.pid) for k, p in procs.items()}
         peaks["client"] = _peak_mb(os.getpid())
         print(f"\n{fit.n_images} images, {fit.n_stars} stars: {fit.message}, {fit.nit} iterations, "
@@ -111,7 +129,14 @@ def main() -> None:
         for n in free:
             print(f"  {n:<4} {fit.parameters[n]:.10g} ± {fit.stderr[n]:.3g}")
         print("peak memory (VmHWM), MB: " + ", ".join(f"{k} {v:.0f}" for k, v in peaks.items()))
+        c0, c1, c2 = (np.array(cpu[k]) for k in ("before", "start", "end"))
+        print(f"workers' CPU time, s (summed over both): start {np.sum(c1 - c0):.1f}, solve and "
+              f"covariance {np.sum(c2 - c1):.1f}; load average at the end "
+              f"{load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f}")
         fit.release()
+        if args.subset <= 0:
+            client.close()
+            return
         # The subset fitted both ways, from the same start.
         sub = sorted(data.glob("*.parquet"))[: max(1, args.subset // CHUNK)]
         t = time.perf_counter()

@@ -45,8 +45,8 @@ def budget_bytes() -> float:
 
 
 def nbytes(obj: Any) -> int:
-    """The arrays an object holds, bytes: its attributes', their attributes' and tuples' (two
-    levels: a problem, its matches and its scratch)."""
+    """The arrays an object holds, bytes: its attributes', their attributes' and short tuples'
+    (a problem, its matches and its scratch)."""
     seen: set[int] = set()
 
     def size(o, depth: int) -> int:
@@ -58,7 +58,8 @@ def nbytes(obj: Any) -> int:
         if depth == 0:
             return 0
         if isinstance(o, (tuple, list)):
-            return sum(size(v, depth - 1) for v in o)
+            # short ones only (scratch arrays): not the per-image names (10⁵ strings: 0.5 s)
+            return sum(size(v, depth - 1) for v in o) if len(o) <= 16 else 0
         d = getattr(o, "__dict__", None)
         return sum(size(v, depth - 1) for v in d.values()) if d else 0
 
