@@ -7,7 +7,8 @@ optionally the profile of the whole start (:func:`starcal.workflows.fleet.open_p
 
 Pieces: the duplicate check (k-d trees, :func:`starcal.sky.data.check_duplicates`, against
 sorting, :func:`starcal.sky.duplicates.check_duplicates_sorted`); the names' numbers (a Python
-dict over the rows against arrow's dictionary encoding); every image's pinhole start
+dict over the rows against arrow's dictionary encoding); the images' times (each row parsed
+against each distinct text); every image's pinhole start
 (:func:`starcal.sky.init.initialise` against :func:`starcal.sky.pinhole_batch.pinhole_start`);
 the whole start task; one evaluation of the fit re-reading the partition against one from the
 worker's cache (:mod:`starcal.workflows.partition_cache`).
@@ -87,6 +88,23 @@ def main() -> None:
 
     rows.append(("names' numbers", _median_s(by_dict, args.repeat),
                  _median_s(by_arrow, args.repeat)))
+    # one time per image, on each of its rows: the CSV reader's loop against one parse per text
+    import pyarrow as pa
+
+    from starcal.io.matches_csv import _image_times
+    from starcal.io.matches_parquet import _times_per_image
+
+    texts = [f"2021-03-{1 + k % 28:02d}T{k % 24:02d}:{k % 60:02d}:{k % 59:02d}Z"
+             for k in range(m.n_images)]
+    cells = [texts[k] for k in m.image]
+    first = np.searchsorted(m.image, np.arange(m.n_images))  # rows sorted by image
+    label = lambda i: f"file, row {i + 1}"  # noqa: E731
+    arrow = pa.array(cells, pa.large_string())
+    rows.append(("times per image",
+                 _median_s(lambda: _image_times(cells, m.image, list(m.names), label),
+                           args.repeat),
+                 _median_s(lambda: _times_per_image(arrow, m.image, first, m.names, label),
+                           args.repeat)))
     rows.append(("pinhole start", _median_s(lambda: initialise(m, RES, seed=1), args.repeat),
                  _median_s(lambda: pinhole_start(m, RES, seed=1), args.repeat)))
     part = open_part(where, spec0, len(free), None, 1, fit_id="bench")

@@ -91,3 +91,30 @@ def test_cli_reads_parquet_and_simulate_sky_writes_it(tmp_path):
     assert main(["calibrate-sky", str(out), "--model", "q1", "--loss", "linear", "--seed", "1",
                  "-o", str(cal)]) == 0
     assert cal.exists()
+
+
+def test_times_as_the_csv_reader_takes_them(matches, tmp_path):
+    from starcal.io.matches_csv import _image_times
+
+    K = matches.n_images
+    times = tuple(f"2021-03-{1 + k % 28:02d}T20:47:{k % 60:02d}.000000" for k in range(K))
+    m = replace(matches, time_utc=times)
+    write_matches_parquet(m, tmp_path / "t.parquet", images_per_group=7)
+    assert read_matches_parquet(tmp_path / "t.parquet").time_utc == times
+    t = pq.read_table(tmp_path / "t.parquet")
+    cells = t.column("time_utc").to_pylist()
+    cells[3] = cells[3].replace("Z", "+00:00")  # the same time written otherwise: the same
+    pq.write_table(t.set_column(t.schema.get_field_index("time_utc"), "time_utc",
+                                pa.array(cells)), tmp_path / "t.parquet")
+    assert read_matches_parquet(tmp_path / "t.parquet").time_utc == times
+    for bad in ("2021-03-09T20:47:59Z", "", "2021-13-01T00:00:00"):  # differs; none; no date
+        c = list(cells)
+        c[12] = bad
+        pq.write_table(t.set_column(t.schema.get_field_index("time_utc"), "time_utc",
+                                    pa.array(c)), tmp_path / "t.parquet")
+        with pytest.raises(InputError) as want:
+            _image_times(c, m.image, list(m.names),
+                         lambda i: f"{tmp_path / 't.parquet'}, row {i + 1}")
+        with pytest.raises(InputError) as got:
+            read_matches_parquet(tmp_path / "t.parquet")
+        assert str(got.value) == str(want.value)

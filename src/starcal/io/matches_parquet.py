@@ -158,10 +158,6 @@ def _text_column(col, c: str, path: Path, first_row: int):
     return col.cast(pa.large_string())
 
 
-def _texts(col, c: str, path: Path, first_row: int) -> list[str]:
-    return _text_column(col, c, path, first_row).to_pylist()
-
-
 def _read(pieces: list[tuple[Path, object, int]], source: str) -> SkyMatches:
     # pieces: (file, arrow table, its first row's number in the file); one SkyMatches, checked.
     import pyarrow.compute as pc
@@ -188,8 +184,8 @@ def _read(pieces: list[tuple[Path, object, int]], source: str) -> SkyMatches:
             raise InputError(f"{path}, row {first_row + empty}: empty image name")
         image.append(img)
         if "time_utc" in cols:
-            times += _texts(table.column("time_utc").combine_chunks(), "time_utc", path,
-                            first_row)
+            times.append(_text_column(table.column("time_utc").combine_chunks(), "time_utc",
+                                      path, first_row))
         for c, v in part.items():
             values.setdefault(c, []).append(v)
         rows.append(np.arange(first_row, first_row + n, dtype=np.int64))
@@ -211,18 +207,41 @@ def _read(pieces: list[tuple[Path, object, int]], source: str) -> SkyMatches:
     def where(i: int) -> str:
         return f"{paths[fidx[i]]}, row {row[i]}"
 
-    return _checked(vals, row, img, names, times if cols_seen and "time_utc" in cols_seen
-                    else None, source, where, files)
+    times = (pa.chunked_array(times, pa.large_string()).combine_chunks()
+             if cols_seen and "time_utc" in cols_seen else None)
+    return _checked(vals, row, img, first, names, times, source, where, files)
 
 
-def _checked(values, rows, image, names: tuple[str, ...], times, source: str, where,
+def _times_per_image(cells, image: np.ndarray, first: np.ndarray, names: tuple[str, ...],
+                     where) -> tuple[str, ...]:
+    # matches_csv._image_times (one time per image, the same on each of its rows, after
+    # normalising) with each distinct text parsed once, not each row; any problem (an empty
+    # or bad cell, two times for one image): that loop itself, for its message.
+    from ..sky.data import parse_time_utc
+
+    codes = cells.dictionary_encode()
+    texts = codes.dictionary.to_pylist()
+    try:
+        normal = [parse_time_utc(t, "") if t else None for t in texts]
+    except InputError:
+        normal = None
+    if normal is not None and None not in normal:
+        ids = {t: i for i, t in enumerate(dict.fromkeys(normal))}
+        row_id = np.array([ids[t] for t in normal], dtype=np.int64)[np.asarray(codes.indices)]
+        if np.array_equal(row_id, row_id[first][image]):
+            return tuple(normal[j] for j in np.asarray(codes.indices)[first])
+    return _image_times(cells.to_pylist(), image, list(names), where)
+
+
+def _checked(values, rows, image, first, names: tuple[str, ...], times, source: str, where,
              files) -> SkyMatches:
     # matches_csv._matches's checks and SkyMatches, with the duplicates found by sorting
-    # (:mod:`starcal.sky.duplicates`: the same pairs and message as its k-d trees, a third of their time).
+    # (:mod:`starcal.sky.duplicates`: the k-d trees' pairs and message, a third of the time)
+    # and the times parsed once per distinct text.
     if "sigma_px" in values:
         _check_sigma_spread(values["sigma_px"], where)
     resolution = _common_size(values, image, list(names), where)
-    image_times = (_image_times(times, image, list(names), where)
+    image_times = (_times_per_image(times, image, first, names, where)
                    if times is not None else None)
     m = SkyMatches(image, names, values["x_px"], values["y_px"],
                    np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
