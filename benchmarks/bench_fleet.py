@@ -1,7 +1,8 @@
 """Fleet scale: 10⁶ images × 20 stars from Parquet, fitted through a real ``dask scheduler`` and
 two ``dask worker`` processes on localhost (started here as subprocesses, torn down at the end).
 
-Prints the wall time of each stage, the peak memory (VmHWM) of the scheduler, each worker and
+Prints the wall time of each stage, the workers' CPU time in the start and after it, the load
+average, the peak memory (VmHWM) of the scheduler, each worker and
 this client, and the answer beside the one-process fit of a 10⁵-image subset fitted both ways
 (one process cannot hold 10⁶ images × 20 stars in the block path's arrays on this machine's
 share) from the same start: the largest relative difference of the intrinsics and their stderr.
