@@ -5,8 +5,8 @@ optionally the profile of the whole start (:func:`starcal.workflows.fleet.open_p
     PYTHONPATH=src python benchmarks/bench_fleet_start.py [--images 50000] [--stars 20]
         [--repeat 3] [--profile]
 
-Pieces: the duplicate check (k-d trees, :func:`starcal.sky.data.check_duplicates`, against
-sorting, :func:`starcal.sky.duplicates.check_duplicates_sorted`); the names' numbers (a Python
+Pieces: the duplicate check (k-d trees, as it was, against sorting,
+:func:`starcal.sky.data.check_duplicates`); the names' numbers (a Python
 dict over the rows against arrow's dictionary encoding); the images' times (each row parsed
 against each distinct text); every image's pinhole start
 (:func:`starcal.sky.init.initialise` against :func:`starcal.sky.pinhole_batch.pinhole_start`);
@@ -39,6 +39,20 @@ def _median_s(fn, repeat: int) -> float:
     return float(np.median(times))
 
 
+def _k_d_trees(m):
+    # The duplicate check as it was (one k-d tree per kind), for the "before" column.
+    import math
+
+    from scipy.spatial import cKDTree
+
+    from starcal.sky.data import DUPLICATE_PIXEL_PX, DUPLICATE_SKY_DEG
+
+    for pts, tol in ((m.catalogue_directions, math.radians(DUPLICATE_SKY_DEG)),
+                     (m.xy, DUPLICATE_PIXEL_PX)):
+        cKDTree(np.column_stack([pts, m.image * (4.0 * tol)])).query_pairs(
+            tol, output_type="ndarray")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--images", type=int, default=50_000)
@@ -50,7 +64,6 @@ def main() -> None:
 
     from starcal.io.matches_parquet import partitions, read_partition, write_matches_parquet
     from starcal.sky.data import check_duplicates
-    from starcal.sky.duplicates import check_duplicates_sorted
     from starcal.sky.init import initialise
     from starcal.sky.pinhole_batch import pinhole_start
     from starcal.sky.simulate import simulate_sky
@@ -72,8 +85,8 @@ def main() -> None:
           f"of {args.repeat}, s")
 
     rows = []
-    rows.append(("duplicate check", _median_s(lambda: check_duplicates(m), args.repeat),
-                 _median_s(lambda: check_duplicates_sorted(m), args.repeat)))
+    rows.append(("duplicate check", _median_s(lambda: _k_d_trees(m), args.repeat),
+                 _median_s(lambda: check_duplicates(m), args.repeat)))
     col = pq.read_table(path, columns=["image"]).column("image").combine_chunks()
 
     def by_dict():

@@ -131,16 +131,18 @@ def _first_appearance(first_row: NDArray[np.int64]) -> NDArray[np.int64]:
 
 
 def _matches(values: dict[str, Array], lines: NDArray[np.int64], image: NDArray[np.int64],
-             names: dict[str, int], times: list[str] | None, source: str, *,
-             where=None, files: tuple[str, ...] | None = None) -> SkyMatches:
+             names: dict[str, int] | tuple[str, ...], times: list[str] | None, source: str, *,
+             where=None, files: tuple[str, ...] | None = None,
+             image_times: tuple[str, ...] | None = None) -> SkyMatches:
     # The checks on whole columns and the SkyMatches, for both readers (and the Parquet one,
-    # whose ``where(i)`` names a file's row and ``files`` each image's file).
+    # whose ``where(i)`` names a file's row, ``files`` each image's file, and which gives
+    # ``image_times``, one per image, already checked, in place of the rows' ``times``).
     where = where or (lambda i: f"{source}, line {lines[i]}")
     if "sigma_px" in values:
         _check_sigma_spread(values["sigma_px"], where)
     resolution = _common_size(values, image, list(names), where)
-    image_times = (_image_times(times, image, list(names), where)
-                   if times is not None else None)
+    if times is not None:
+        image_times = _image_times(times, image, list(names), where)
     m = SkyMatches(image, tuple(names), values["x_px"], values["y_px"],
                    np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
                    values.get("mag"), resolution, source, lines, sigma=values.get("sigma_px"),

@@ -26,9 +26,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..sky.data import SkyMatches
-from ..sky.duplicates import check_duplicates_sorted
-from .matches_csv import BLANK_OK, OPTIONAL, PAIRED, REQUIRED, TEXT_COLUMNS, \
-    _check_sigma_spread, _common_size, _image_times, first_bad_value
+from .matches_csv import BLANK_OK, OPTIONAL, PAIRED, REQUIRED, TEXT_COLUMNS, _image_times, \
+    _matches, first_bad_value
 
 SUFFIX = ".parquet"
 #: Images per row group that :func:`write_matches_parquet` writes by default (20 stars each:
@@ -210,7 +209,10 @@ def _read(pieces: list[tuple[Path, object, int]], source: str) -> SkyMatches:
 
     times = (pa.chunked_array(times, pa.large_string()).combine_chunks()
              if cols_seen and "time_utc" in cols_seen else None)
-    return _checked(vals, row, img, first, names, times, source, where, files)
+    # The CSV readers' checks and SkyMatches, the images' times parsed once per distinct text.
+    return _matches(vals, row, img, names, None, source, where=where, files=files,
+                    image_times=None if times is None
+                    else _times_per_image(times, img, first, names, where))
 
 
 def _times_per_image(cells, image: np.ndarray, first: np.ndarray, names: tuple[str, ...],
@@ -232,24 +234,6 @@ def _times_per_image(cells, image: np.ndarray, first: np.ndarray, names: tuple[s
         if np.array_equal(row_id, row_id[first][image]):
             return tuple(normal[j] for j in np.asarray(codes.indices)[first])
     return _image_times(cells.to_pylist(), image, list(names), where)
-
-
-def _checked(values, rows, image, first, names: tuple[str, ...], times, source: str, where,
-             files) -> SkyMatches:
-    # matches_csv._matches's checks and SkyMatches, with the duplicates found by sorting
-    # (:mod:`starcal.sky.duplicates`: the k-d trees' pairs and message, a third of the time)
-    # and the times parsed once per distinct text.
-    if "sigma_px" in values:
-        _check_sigma_spread(values["sigma_px"], where)
-    resolution = _common_size(values, image, list(names), where)
-    image_times = (_times_per_image(times, image, first, names, where)
-                   if times is not None else None)
-    m = SkyMatches(image, names, values["x_px"], values["y_px"],
-                   np.radians(values["ra_deg"]), np.radians(values["dec_deg"]),
-                   values.get("mag"), resolution, source, rows, sigma=values.get("sigma_px"),
-                   time_utc=image_times, files=files)
-    check_duplicates_sorted(m)
-    return m
 
 
 def read_matches_parquet(paths: str | os.PathLike | Iterable[str | os.PathLike]

@@ -315,29 +315,68 @@ def vector_to_radec(v: ArrayLike) -> tuple[Array, Array]:
 def check_duplicates(m: SkyMatches) -> None:
     """Raise :class:`InputError` where one image lists the same star or centroid twice.
 
-    One k-d tree per kind over all stars (the image index as an extra coordinate keeps images
-    apart): O(N log N), where comparing every pair of each image in a loop over images was
-    O(K N).  The first duplicate in file order of the first such image is named.
+    The pairs of :func:`close_pairs` (by sorting: 10⁶ stars, 20 per image, 0.66 s where one
+    k-d tree per kind took 2.2 s), in catalogue directions (chord ~ angle for tiny
+    separations) and in pixels; the first duplicate in file order of the first such image is
+    named.
     """
-    from scipy.spatial import cKDTree
-
     if len(m) < 2:
         return
     found = []  # (image, kind, i, j)
-    # Chord length ~ angle for tiny separations.
     for kind, (pts, tol) in enumerate(((m.catalogue_directions, math.radians(DUPLICATE_SKY_DEG)),
                                        (m.xy, DUPLICATE_PIXEL_PX))):
-        # Images 4 tolerances apart along the extra axis never pair up.
-        aug = np.column_stack([pts, m.image * (4.0 * tol)])
-        pairs = cKDTree(aug).query_pairs(tol, output_type="ndarray")
+        pairs = close_pairs(pts, m.image, tol)
         if len(pairs):
-            pairs = np.sort(pairs, axis=1)
-            i, j = pairs[:, 0], pairs[:, 1]
-            close = (m.image[i] == m.image[j]) & (np.linalg.norm(pts[i] - pts[j], axis=1) < tol)
-            for a, b in pairs[close]:
-                found.append((int(m.image[a]), kind, int(a), int(b)))
+            # The first image's first pair: the min over (image, kind, i, j).
+            k = m.image[pairs[:, 0]]
+            best = np.lexsort((pairs[:, 1], pairs[:, 0], k))[0]
+            found.append((int(k[best]), kind, int(pairs[best, 0]), int(pairs[best, 1])))
     if found:
         k, kind, i, j = min(found)
         what = ("catalogue star (same RA/Dec)", "centroid (same x/y)")[kind]
         raise InputError(f"{m.row_label(j)}: the same {what} as {m.row_label(i)}, in image "
                          f"{m.names[k]!r}; each star may be matched once per image")
+
+
+def close_pairs(pts: Array, image: NDArray[np.int64], tol: float) -> NDArray[np.int64]:
+    """Every pair (i, j), i < j, of points of one image closer than ``tol`` (Euclidean).
+
+    The points sorted by image, then by their first coordinate: a point can only be within
+    ``tol`` of the next ones in that order whose first coordinate is within ``tol`` of its own,
+    so pass ``s`` compares every point with the ``s``-th next one and drops those whose
+    ``s``-th next is already too far (or in another image); real matches need one or two
+    passes.
+
+    Parameters
+    ----------
+    pts : ndarray, shape (N, d)
+        Points (finite).
+    image : ndarray, shape (N,)
+        Each point's image.
+    tol : float
+        Distance, in the points' unit.
+
+    Returns
+    -------
+    ndarray, shape (M, 2)
+        Row indices, each row sorted; in no particular order.
+    """
+    n = len(pts)
+    order = np.lexsort((pts[:, 0], image))
+    img, x0 = image[order], pts[order, 0]
+    found = []
+    i = np.arange(n - 1)
+    s = 1
+    while i.size:
+        j = i + s
+        i, j = i[j < n], j[j < n]
+        near = (img[j] == img[i]) & (x0[j] - x0[i] < tol)
+        i, j = i[near], j[near]
+        a, b = order[i], order[j]
+        close = np.linalg.norm(pts[a] - pts[b], axis=1) < tol
+        if close.any():
+            found.append(np.column_stack([a[close], b[close]]))
+        s += 1
+    if not found:
+        return np.empty((0, 2), dtype=np.int64)
+    return np.sort(np.concatenate(found), axis=1)
