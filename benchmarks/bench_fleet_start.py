@@ -9,7 +9,7 @@ Pieces: the duplicate check (k-d trees, as it was, against sorting,
 :func:`starcal.sky.data.check_duplicates`); the names' numbers (a Python
 dict over the rows against arrow's dictionary encoding); the images' times (each row parsed
 against each distinct text); every image's pinhole start
-(:func:`starcal.sky.init.initialise` against :func:`starcal.sky.pinhole_batch.pinhole_start`);
+(:func:`starcal.sky.init.initialise`, now only: its NumPy rows are gone);
 the whole start task; one evaluation of the fit re-reading the partition against one from the
 worker's cache (:mod:`starcal.workflows.partition_cache`).
 """
@@ -65,7 +65,6 @@ def main() -> None:
     from starcal.io.matches_parquet import partitions, read_partition, write_matches_parquet
     from starcal.sky.data import check_duplicates
     from starcal.sky.init import initialise
-    from starcal.sky.pinhole_batch import pinhole_start
     from starcal.sky.simulate import simulate_sky
     from starcal.workflows.fleet import FleetSpec, _evaluate, open_part
     from starcal.workflows.partition_cache import CACHE
@@ -118,8 +117,6 @@ def main() -> None:
                            args.repeat),
                  _median_s(lambda: _times_per_image(arrow, m.image, first, m.names, label),
                            args.repeat)))
-    rows.append(("pinhole start", _median_s(lambda: initialise(m, RES, seed=1), args.repeat),
-                 _median_s(lambda: pinhole_start(m, RES, seed=1), args.repeat)))
     part = open_part(where, spec0, len(free), None, 1, fit_id="bench")
     spec = FleetSpec(RES, free, float(np.median(part.info["f_images"])), "brown")
     x = spec.parameters().pack()
@@ -130,6 +127,9 @@ def main() -> None:
     print(f"{'':<18} {'before':>8} {'now':>8} {'ratio':>6}")
     for name, a, b in rows:
         print(f"{name:<18} {a:8.3f} {b:8.3f} {a / b:6.1f}")
+    # (The pinhole start's NumPy rows are gone, replaced by the compiled pass: "now" only.)
+    print(f"{'pinhole start':<18} {'':>8} "
+          f"{_median_s(lambda: initialise(m, RES, seed=1), args.repeat):8.3f}")
     t = _median_s(lambda: open_part(where, spec0, len(free), None, 1), args.repeat)
     print(f"the start task (open_part, now): {t:.3f} s; the cached problem "
           f"{CACHE.used_bytes / 1e6:.0f} MB")

@@ -162,3 +162,65 @@ def unit_rows(v):
 
 
 __all__ = ["attitudes", "sensor_directions", "sky_rows", "unit_rows"]
+
+
+@njit(cache=True)
+def pinhole_rows(R, Jl, s, img, f, c, obs, want_jac, r, Jb):
+    """Residuals (and blocks) of :class:`starcal.sky.init.PinholeImages`, one pass.
+
+    Parameters
+    ----------
+    R, Jl : ndarray, shape (K, 3, 3)
+        Attitudes ``Exp(w_k) R0_k`` and left Jacobians ``J_l(w_k)``.
+    s : ndarray, shape (N, 3)
+        Catalogue unit vectors.
+    img : ndarray of int, shape (N,)
+    f : ndarray, shape (K,)
+        Per-image focal lengths, px.
+    c : ndarray, shape (2,)
+        Principal point, px.
+    obs : ndarray, shape (2N,)
+        Observed x then y, px.
+    want_jac : bool
+    r : ndarray, shape (2N,)
+        Out: ``x̂ − x`` then ``ŷ − y``, px; NaN behind the sensor.
+    Jb : ndarray, shape (2N, 4)
+        Out (``want_jac``): d/d(f_k, w_k) of each row; zero where the row is not finite.
+    """
+    n_pts = s.shape[0]
+    for n in range(n_pts):
+        k = img[n]
+        V1 = R[k, 0, 0] * s[n, 0] + R[k, 0, 1] * s[n, 1] + R[k, 0, 2] * s[n, 2]
+        V2 = R[k, 1, 0] * s[n, 0] + R[k, 1, 1] * s[n, 1] + R[k, 1, 2] * s[n, 2]
+        V3 = R[k, 2, 0] * s[n, 0] + R[k, 2, 1] * s[n, 1] + R[k, 2, 2] * s[n, 2]
+        ix = n
+        iy = n_pts + n
+        if not V3 > 0:  # behind the sensor: no pixel
+            r[ix] = np.nan
+            r[iy] = np.nan
+            if want_jac:
+                for j in range(4):
+                    Jb[ix, j] = 0.0
+                    Jb[iy, j] = 0.0
+            continue
+        a = V1 / V3
+        b = V2 / V3
+        fk = f[k]
+        r[ix] = (c[0] + fk * a) - obs[ix]
+        r[iy] = (c[1] + fk * b) - obs[iy]
+        if not want_jac:
+            continue
+        Jb[ix, 0] = a
+        Jb[iy, 0] = b
+        # d(x, y)/dV = (f/V3) [[1, 0, −a], [0, 1, −b]]; dV/dw = −[V]× J_l(w).
+        F = fk / V3
+        for j in range(3):
+            m0 = V3 * Jl[k, 1, j] - V2 * Jl[k, 2, j]
+            m1 = -V3 * Jl[k, 0, j] + V1 * Jl[k, 2, j]
+            m2 = V2 * Jl[k, 0, j] - V1 * Jl[k, 1, j]
+            Jb[ix, 1 + j] = F * (m0 - a * m2)
+            Jb[iy, 1 + j] = F * (m1 - b * m2)
+        for i in (ix, iy):
+            if not np.isfinite(r[i]):
+                for j in range(4):
+                    Jb[i, j] = 0.0

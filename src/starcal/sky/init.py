@@ -33,12 +33,12 @@ from ..errors import InputError
 from ..metrics import rms
 from ..model.cameras import get_camera_model
 from ..model.parameters import Parameters
-from ..model.rotations import batched_kabsch, kabsch, left_jacobian, rotation_from_vector
+from ..model.rotations import batched_kabsch, kabsch, rotation_from_vector
 from ..model.sensor import Sensor
 from ..solvers import METHODS, lm
 from .data import SkyMatches
 from .pinhole import MAX_PAIRS, focal_from_fov, focal_from_pairs, pinhole_directions
-from ._kernels import attitudes
+from ._kernels import attitudes, pinhole_rows
 from .problem import ATTITUDE_BOUND_RAD, SkyProblem
 
 Array = NDArray[np.float64]
@@ -252,9 +252,9 @@ class PinholeImages:
         K, n = matches.n_images, len(matches)
         self.n_images, self.n_points = K, n
         self.n_free, self.n_residuals = 4 * K, 2 * n
-        self._s = matches.directions
-        self._img = np.asarray(matches.image, dtype=np.int64)
-        self._obs = np.concatenate([matches.x, matches.y])
+        self._s = np.ascontiguousarray(matches.directions, dtype=float)
+        self._img = np.ascontiguousarray(matches.image, dtype=np.int64)
+        self._obs = np.concatenate([matches.x, matches.y]).astype(float)
         self._c = np.asarray(centre, dtype=float)
         self.R0 = np.ascontiguousarray(R0, dtype=float)
         b = ATTITUDE_BOUND_RAD
@@ -266,40 +266,25 @@ class PinholeImages:
     def x0(self) -> Array:
         return np.tile([self.f_guess, 0.0, 0.0, 0.0], self.n_images)
 
-    def _model(self, x):
+    def _rows(self, x, want_jac: bool):
+        # One compiled pass (:func:`._kernels.pinhole_rows`): at 10⁶ stars NumPy's took 0.4 s
+        # an evaluation, 3.1 s of a 50,000-image pinhole start.
         X = np.asarray(x, dtype=float).reshape(-1, 4)
-        f, w = X[:, 0], np.ascontiguousarray(X[:, 1:])
-        R = np.empty((self.n_images, 3, 3))
-        attitudes(w, self.R0, R, R, False)
-        V = np.einsum("nij,nj->ni", R[self._img], self._s)
-        V[~(V[:, 2] > 0)] = np.nan  # behind the sensor: no pixel
-        ab = V[:, :2] / V[:, 2:3]
-        fk = f[self._img]
-        r = np.concatenate([self._c[0] + fk * ab[:, 0], self._c[1] + fk * ab[:, 1]]) - self._obs
-        return r, V, ab, fk, w
+        f, w = np.ascontiguousarray(X[:, 0]), np.ascontiguousarray(X[:, 1:])
+        K, n = self.n_images, self.n_points
+        R, Jl = np.empty((K, 3, 3)), np.empty((K, 3, 3))
+        attitudes(w, self.R0, R, Jl, want_jac)
+        r = np.empty(2 * n)
+        Jb = np.empty((2 * n, 4)) if want_jac else np.empty((0, 4))
+        pinhole_rows(R, Jl, self._s, self._img, f, self._c, self._obs, want_jac, r, Jb)
+        return inf_where_nan(r), Jb
 
     def residuals(self, x) -> Array:
-        return inf_where_nan(self._model(x)[0])
+        return self._rows(x, False)[0]
 
     def residuals_and_blocks(self, x):
-        r, V, ab, fk, w = self._model(x)
-        n = self.n_points
-        img = self._img
-        Jb = np.zeros((2 * n, 4))
-        Jb[:n, 0], Jb[n:, 0] = ab[:, 0], ab[:, 1]
-        # d(x, y)/dV = (f/V3) [[1, 0, −a], [0, 1, −b]]; dV/dw = −[V]× J_l(w).
-        Jl = left_jacobian(w)[img]
-        M = np.empty((n, 3, 3))
-        V1, V2, V3 = V[:, 0:1], V[:, 1:2], V[:, 2:3]
-        M[:, 0] = V3 * Jl[:, 1] - V2 * Jl[:, 2]
-        M[:, 1] = -V3 * Jl[:, 0] + V1 * Jl[:, 2]
-        M[:, 2] = V2 * Jl[:, 0] - V1 * Jl[:, 1]
-        F = (fk / V[:, 2])[:, None]
-        Jb[:n, 1:] = F * (M[:, 0] - ab[:, 0:1] * M[:, 2])
-        Jb[n:, 1:] = F * (M[:, 1] - ab[:, 1:2] * M[:, 2])
-        bad = ~np.isfinite(r)
-        Jb[bad] = 0.0
-        return inf_where_nan(r), np.zeros((2 * n, 0)), Jb
+        r, Jb = self._rows(x, True)
+        return r, np.zeros((2 * self.n_points, 0)), Jb
 
     def residuals_and_jacobian(self, x):  # (small problems only: tests)
         r, Js, Jb = self.residuals_and_blocks(x)

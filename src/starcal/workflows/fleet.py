@@ -35,8 +35,7 @@ cross-validation (the terms are named: ``--model TERMS``), the runner's diagnosi
 the robust refit), apparent places and refraction, other camera models than Brown's pinhole
 start, and the per-image table (the attitudes stay on the workers; :meth:`FleetFit.attitudes`
 gathers them where they are few).  The start is per partition: each partition's images'
-pinhole fits (:func:`starcal.sky.init.initialise`, compiled:
-:func:`starcal.sky.pinhole_batch.pinhole_start`; its star-pair focal length from the
+pinhole fits (:func:`starcal.sky.init.initialise`; its star-pair focal length from the
 partition's own pairs), the joint f the median of every image's (gathered: one number per
 image).  The data checks are each partition's (:func:`starcal.sky.fit.check_sky_data`; the
 σ-spread check within a partition), with an image in two partitions and partitions of
@@ -158,14 +157,14 @@ def open_part(where, spec: FleetSpec, n_intrinsic: int, fov_deg, seed, fit_id: s
     ``info`` holds its figures (stars, names' hashes, per-image f, image size, notes)."""
     from ..io.matches_parquet import read_partition
     from ..sky.fit import check_sky_data
-    from ..sky.pinhole_batch import pinhole_start
+    from ..sky.init import initialise
 
     m = read_partition(*where)
     if m.resolution_px is None and spec.resolution is None:
         raise InputError(f"{where[0]}: the file gives no image size; pass --resolution WxH")
     res = spec.resolution or m.resolution_px
     check_sky_data(m, res, n_intrinsic)
-    start = pinhole_start(m, res, fov_deg, seed=seed)  # initialise's, compiled (Brown only)
+    start = initialise(m, res, fov_deg, seed=seed, camera_model="brown")
     hashes = np.array([int.from_bytes(hashlib.blake2b(n.encode(), digest_size=8).digest(),
                                       "little") for n in m.names], dtype=np.uint64)
     K = m.n_images
