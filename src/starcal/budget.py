@@ -500,7 +500,8 @@ def _rms(a: Array, axis: int = 0) -> Array:
 
 
 def _knowledge(cal, p: Pointings, L: Array) -> BudgetClass:
-    from .core.pointing import marginal_covariance, operators
+    from .core.pointing import (correction_note, correction_operators, marginal_covariance,
+                                operators)
 
     try:
         cov, names = cal.covariance()
@@ -522,11 +523,28 @@ def _knowledge(cal, p: Pointings, L: Array) -> BudgetClass:
     var = np.einsum("kip,pq,kiq->ki", M, C, M)
     Ma = _per_pointing(L @ G, p.pointing, K)
     var_abs = np.einsum("kip,pq,kiq->ki", Ma, C, Ma)
+    corr = getattr(cal, "correction", None)
+    extra = {}
+    if corr is not None:
+        # The correction's own coefficients on top, independent of the camera's to first
+        # order (the surface is fitted orthogonal to the camera's Jacobian): ω = Mc z, z ~ (0, I)
+        # (core.pointing.correction_operators at the stars' measured pixels).
+        extra["correction_uncertainty"] = correction_note(corr)
+        if corr.covariance_factor is not None:
+            try:
+                Gc, Gcr, _ = correction_operators(p.xy[:, 0], p.xy[:, 1], intr, corr,
+                                                  cal.sensor.resolution_px)
+            except ValueError as e:
+                return BudgetClass.missing(str(e))
+            Mc = _per_pointing(L @ Gcr, p.pointing, K)
+            var = var + np.einsum("kip,kip->ki", Mc, Mc)
+            Mca = _per_pointing(L @ Gc, p.pointing, K)
+            var_abs = var_abs + np.einsum("kip,kip->ki", Mca, Mca)
     return BudgetClass.of(np.sqrt(np.mean(var, axis=0)), parameters=list(kept),
                           absolute_arcsec=[float(v) for v in
                                            np.sqrt(np.mean(var_abs, axis=0)) * ARCSEC_PER_RAD],
                           note="rotation-free: a common rotation of every direction is an "
-                               "alignment error (bias); absolute_arcsec keeps it")
+                               "alignment error (bias); absolute_arcsec keeps it", **extra)
 
 
 def _model_parameters(cal):

@@ -7,6 +7,7 @@ The file format ``starcal.calibration/1`` (MODEL.md §8) is read and written by
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -14,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .core.pointing import PointingMap, covariance_from_file, pointing_sigma
+from .core.pointing import PointingMap, correction_note, covariance_from_file, pointing_sigma
 from .core.checks import pixel_arrays
 from .errors import ConvergenceError, InputError, InputTypeError
 from .io import calibration_json
@@ -298,7 +299,11 @@ class Calibration:
         -------
         ndarray, shape (...)
             arcsec; NaN where the undistortion does not converge, inf where the file's
-            covariance is undetermined (a null stderr).
+            covariance is undetermined (a null stderr).  With a correction (:attr:`correction`)
+            the pixels are measured pixels and its coefficients' own uncertainty is included
+            where the file holds their covariance; an older file without it gives the camera's
+            part alone, with a warning that the correction's is unknown
+            (:attr:`correction_uncertainty`).
 
         Raises
         ------
@@ -315,15 +320,28 @@ class Calibration:
             model, theta = self.camera()
             intrinsics = Parameters.for_camera(model, dict(zip(model.names, theta)),
                                                {n: (-np.inf, np.inf) for n in model.names}, ())
-        # The camera's uncertainty at the star's ideal pixel; the correction's own coefficients'
-        # uncertainty is not in the file's covariance and not included.
-        if self.correction is not None:
-            x, y = self.ideal_pixels(*pixel_arrays(x, y, "pointing_uncertainty(x, y)"))
+        # The camera's uncertainty at the star's ideal pixel, and the correction's own
+        # coefficients' on top (independent to first order; core.pointing), where the file
+        # holds their covariance.
+        corr = self.correction
+        if corr is not None:
+            x, y = pixel_arrays(x, y, "pointing_uncertainty(x, y)")
+            if corr.covariance_factor is None:
+                warnings.warn(f"{self.source}: the correction's own uncertainty is "
+                              f"{correction_note(corr)}", stacklevel=2)
         try:
             return pointing_sigma(x, y, intrinsics, cov, names,
-                                  self.sensor.resolution_px, relative=relative)
+                                  self.sensor.resolution_px, relative=relative,
+                                  correction=corr)
         except ValueError as e:
             raise InputError(f"{self.source}: {e}") from None
+
+    @property
+    def correction_uncertainty(self) -> str:
+        """Whether :meth:`pointing_uncertainty` includes the correction's own uncertainty:
+        ``""`` (no correction), ``"included"`` or why not
+        (:func:`starcal.core.pointing.correction_note`)."""
+        return correction_note(self.correction)
 
     @property
     def pointing_map(self) -> PointingMap | None:
@@ -333,8 +351,13 @@ class Calibration:
             return None
         arr = lambda k: np.array([[np.nan if t is None else t for t in row]  # noqa: E731
                                   for row in v[k]], dtype=float)
+        note = v.get("correction")
+        if not isinstance(note, str):  # a map written before it said: the file's correction
+            note = "" if self.correction is None else (
+                "not included: the map was written before the correction's uncertainty was "
+                "kept")
         return PointingMap(np.asarray(v["x_px"], dtype=float), np.asarray(v["y_px"], dtype=float),
-                           arr("absolute_arcsec"), arr("relative_arcsec"))
+                           arr("absolute_arcsec"), arr("relative_arcsec"), note)
 
     # -- the error budget (starcal.budget) ---------------------------------------------------
     def budget(self, data=None, **options):

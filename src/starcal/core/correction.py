@@ -197,9 +197,29 @@ def fit_correction(p_hat: Array, r: Array, J: Array, resolution: tuple[int, int]
         d = np.diag(cov_unit)[2 * k:2 * k + 2] * s2
         sc_se = (float(math.sqrt(max(d[0], 0.0))), float(math.sqrt(max(d[1], 0.0))))
     kind = "+".join(x for x, on in (("spline", spline is not None), ("s-curve", s_curve)) if on)
-    corr = Correction(kind, spline, sc)
+    corr = Correction(kind, spline, sc, covariance_factor=covariance_factor(cov_unit * s2)
+                      if s2 == s2 else None)
     return CorrectionFit(corr, float(lam), float(edf), float(math.sqrt(s2)) if s2 == s2
                          else math.nan, sc_se)
+
+
+#: The share of the coefficients' total variance a stored covariance factor may leave out
+#: (its smallest eigenvalues: directions the penalty has shrunk to nothing).
+FACTOR_DROP = 1e-4
+
+
+def covariance_factor(cov: Array, drop: float = FACTOR_DROP) -> Array:
+    """``F`` (K, r) with ``F Fᵀ`` the covariance ``cov`` (K, K) but for its smallest
+    eigenvalues, which together hold at most ``drop`` of its trace (the file's compact form).
+    """
+    cov = 0.5 * (cov + cov.T)
+    lam, U = np.linalg.eigh(cov)
+    lam = np.maximum(lam, 0.0)
+    total = float(lam.sum())
+    if total <= 0:
+        return np.zeros((len(cov), 0))
+    r = int(np.sum(np.cumsum(lam) > drop * total))  # eigh's order: ascending
+    return U[:, len(lam) - r:] * np.sqrt(lam[len(lam) - r:])
 
 
 def _orthonormal(J: Array) -> Array:
@@ -470,5 +490,5 @@ def deal_folds(n: int, k: int, seed: int | None) -> NDArray[np.int64]:
 
 
 __all__ = ["Chosen", "CorrectionFit", "CorrectionSpec", "FOLDS", "RULE", "Z_THRESHOLD", "choose",
-           "deal_folds", "default_grid", "fit_correction", "improvement_test",
+           "covariance_factor", "deal_folds", "default_grid", "fit_correction", "improvement_test",
            "parse_correction", "report_section", "roughness", "shift_in_stderr"]

@@ -191,41 +191,50 @@ def direction_jacobian(x: ArrayLike, y: ArrayLike, intrinsics,
     ok : ndarray of bool, shape (M,)
         Where the undistortion converged (elsewhere ``V`` and ``G`` are NaN).
     """
+    V, A, B, ok = _projection_jacobians(x, y, intrinsics, names)
+    if B.shape[-1] == 0:
+        return V, np.zeros((len(V), 3, 0)), ok
+    G = -pixel_inverse(A) @ B
+    G[~ok] = np.nan
+    return V, G, ok
+
+
+def pixel_inverse(A: Array) -> Array:
+    """``A⁺ = Aᵀ (A Aᵀ)⁻¹`` (M, 3, 2) of ``A = ∂p/∂V`` (M, 2, 3): the direction's change
+    ``δV = A⁺ δp`` (⟂ V, rad per px) of a change ``δp`` of the pixel, at fixed intrinsics."""
+    At = np.swapaxes(A, -1, -2)
+    return At @ np.linalg.inv(A @ At)
+
+
+def pixel_direction_jacobian(x: ArrayLike, y: ArrayLike, intrinsics
+                             ) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """Unit directions (M, 3) of pixels (M,) and ``∂V/∂(x, y)`` (M, 3, 2), rad per px, at
+    fixed intrinsics (as :func:`direction_jacobian`; NaN where the undistortion fails)."""
+    V, A, _, ok = _projection_jacobians(x, y, intrinsics, ())
+    Gp = pixel_inverse(A)
+    Gp[~ok] = np.nan
+    return V, Gp, ok
+
+
+def _projection_jacobians(x, y, intrinsics, names):
+    # Directions V of pixels and the projection's ∂p/∂V (M, 2, 3), ∂p/∂θ (M, 2, P) there.
     x = np.atleast_1d(np.asarray(x, dtype=float)).ravel()
     y = np.atleast_1d(np.asarray(y, dtype=float)).ravel()
     if isinstance(intrinsics, Parameters):
         if intrinsics.camera_model != "brown":
-            return _model_direction_jacobian(x, y, *intrinsics.camera(), names)
+            model, theta = intrinsics.camera()
+            V, ok = model.unproject(np.column_stack([x, y]), theta)
+            V = np.where(ok[:, None], V, np.nan)
+            _, A, D = model.project_with_jacobian(np.where(ok[:, None], V, [0.0, 0.0, 1.0]),
+                                                  theta)
+            return V, A, D[..., [model.names.index(n) for n in names]], ok
         intrinsics = intrinsics.intrinsics()
     vals = [float(v) for v in intrinsics]
     un = camera.unproject(x, y, *vals)
     ok = np.asarray(un.converged, dtype=bool)
     V = np.where(ok[:, None], un.V, np.nan)
-    cols = [INTRINSIC.index(n) for n in names]
-    if not cols:
-        return V, np.zeros((len(x), 3, 0)), ok
     pr = camera.project_with_jacobian(np.where(ok[:, None], V, [0.0, 0.0, 1.0]), *vals)
-    A = pr.d_dV  # (M, 2, 3)
-    B = pr.d_dintrinsics[..., cols]  # (M, 2, P)
-    At = np.swapaxes(A, -1, -2)
-    G = -At @ np.linalg.solve(A @ At, B)
-    G[~ok] = np.nan
-    return V, G, ok
-
-
-def _model_direction_jacobian(x, y, model, theta, names):
-    # direction_jacobian through a camera model record (pixel units).
-    V, ok = model.unproject(np.column_stack([x, y]), theta)
-    V = np.where(ok[:, None], V, np.nan)
-    cols = [model.names.index(n) for n in names]
-    if not cols:
-        return V, np.zeros((len(x), 3, 0)), ok
-    _, A, D = model.project_with_jacobian(np.where(ok[:, None], V, [0.0, 0.0, 1.0]), theta)
-    B = D[..., cols]
-    At = np.swapaxes(A, -1, -2)
-    G = -At @ np.linalg.solve(A @ At, B)
-    G[~ok] = np.nan
-    return V, G, ok
+    return V, pr.d_dV, pr.d_dintrinsics[..., [INTRINSIC.index(n) for n in names]], ok
 
 
 def remove_rotation(V: ArrayLike, G: ArrayLike, V_align: ArrayLike,
@@ -326,9 +335,98 @@ def _sees_a_circle(intrinsics) -> bool:
     return intrinsics.camera()[0].max_field_rad > math.pi / 2
 
 
+def correction_operators(x: ArrayLike, y: ArrayLike, intrinsics, correction,
+                         resolution: tuple[int, int], n_align: int = ALIGNMENT_CELLS
+                         ) -> tuple[Array, Array, NDArray[np.bool_]]:
+    """The correction's own uncertainty carried to direction: absolute and rotation-free.
+
+    The ideal pixel of a measured pixel ``m`` moves by ``δp = D(m) δc`` with the correction's
+    coefficients (:meth:`~starcal.model.correction.Correction.coefficient_jacobian`: the
+    surface's basis row ``B(p)`` for x and y and the S-curve's columns); its direction by
+    ``∂V/∂p δp`` (:func:`pixel_direction_jacobian`, the camera model's at the ideal pixel).
+    With ``δc = F z``, ``z ~ (0, I)`` (``F`` the correction's ``covariance_factor``) the
+    operators act on ``z``: :func:`angle_sigma` with ``C = I`` is the 1σ angle, the
+    pixel displacement's covariance ``D F Fᵀ Dᵀ`` (2 x 2) carried to direction.  The relative
+    operator takes out the best single rotation over the alignment points as the camera's.
+
+    Parameters
+    ----------
+    x, y : array_like, shape (M,)
+        Measured pixels, px.
+    intrinsics
+        As :func:`direction_jacobian`.
+    correction : Correction
+        With a ``covariance_factor`` (K, r).
+    resolution : (int, int)
+    n_align : int
+
+    Returns
+    -------
+    G, G_rel : ndarray, shape (M, 3, r)
+        rad per unit of ``z``.
+    ok : ndarray of bool, shape (M,)
+
+    Raises
+    ------
+    ValueError
+        The correction has no covariance; the undistortion fails at an alignment point.
+    """
+    F = correction.covariance_factor
+    if F is None:
+        raise ValueError("the correction's coefficient covariance is not known")
+
+    def at(m):
+        p = correction.inverse(m)
+        V, Gp, ok = pixel_direction_jacobian(p[:, 0], p[:, 1], intrinsics)
+        return V, Gp @ (correction.coefficient_jacobian(m) @ F), ok
+
+    m = np.column_stack([np.atleast_1d(np.asarray(x, dtype=float)).ravel(),
+                         np.atleast_1d(np.asarray(y, dtype=float)).ravel()])
+    V, G, ok = at(m)
+    Va, Ga, ok_a = at(np.column_stack(alignment_points(resolution, n_align)))
+    if not ok_a.all():
+        if not (_sees_a_circle(intrinsics) and ok_a.sum() >= 3):
+            raise ValueError("the distortion model cannot be inverted over the whole detector")
+        Va, Ga = Va[ok_a], Ga[ok_a]
+    return G, remove_rotation(V, G, Va, Ga), ok
+
+
+def _sigmas(x, y, intrinsics, C, kept, resolution, n_align, correction):
+    # The 1σ angles (rad), absolute and relative, at measured pixels (M,), and where they are
+    # defined: the camera's at the ideal pixel, where it acts, and the correction's own on top.
+    # The two add in variance: the surface is fitted orthogonal over the data to the camera's
+    # Jacobian, so its coefficients are uncorrelated with the camera's parameters to first
+    # order.  A correction without a covariance adds nothing (the caller says so).
+    xi, yi = x, y
+    if correction is not None:
+        p = correction.inverse(np.column_stack([x, y]))
+        xi, yi = p[:, 0], p[:, 1]
+    G, Gr, ok = operators(xi, yi, intrinsics, kept, resolution, n_align)
+    a, r = angle_sigma(G, C), angle_sigma(Gr, C)
+    if correction is not None and correction.covariance_factor is not None:
+        Gc, Gcr, ok_c = correction_operators(x, y, intrinsics, correction, resolution, n_align)
+        eye = np.eye(Gc.shape[-1])
+        a = np.hypot(a, angle_sigma(Gc, eye))
+        r = np.hypot(r, angle_sigma(Gcr, eye))
+        ok = ok & ok_c
+    return a, r, ok
+
+
+def correction_note(correction) -> str:
+    """What a pointing figure says of a correction: ``""`` (none), ``"included"`` or why
+    not."""
+    if correction is None:
+        return ""
+    if correction.covariance_factor is None:
+        return ("not included: the file holds no covariance of the correction's coefficients "
+                "(written before it was kept), so its own uncertainty is unknown")
+    return "included"
+
+
 def pointing_sigma(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
                    covariance: ArrayLike, names: Sequence[str], resolution: tuple[int, int],
-                   *, relative: bool = True, n_align: int = ALIGNMENT_CELLS) -> Array:
+                   *, relative: bool = True, n_align: int = ALIGNMENT_CELLS,
+                   correction=None) -> Array:
     """The 1σ angle (arcsec) between the true and the calibrated direction at pixels.
 
     Parameters
@@ -347,6 +445,10 @@ def pointing_sigma(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
         sensor frame (False).
     n_align : int
         Alignment cells along the longer side.
+    correction : Correction, optional
+        On top of the camera model: ``x, y`` are measured pixels, and the correction's own
+        coefficient uncertainty is added where it has a ``covariance_factor``
+        (:func:`correction_operators`).
 
     Returns
     -------
@@ -357,8 +459,8 @@ def pointing_sigma(x: ArrayLike, y: ArrayLike, intrinsics: Sequence[float],
     shape = np.broadcast(np.asarray(x), np.asarray(y)).shape
     xb, yb = (np.broadcast_to(np.asarray(a, dtype=float), shape).ravel() for a in (x, y))
     C, kept = marginal_covariance(covariance, names)
-    G, Gr, ok = operators(xb, yb, intrinsics, kept, resolution, n_align)
-    s = angle_sigma(Gr if relative else G, C) * ARCSEC_PER_RAD
+    a, r, ok = _sigmas(xb, yb, intrinsics, C, kept, resolution, n_align, correction)
+    s = (r if relative else a) * ARCSEC_PER_RAD
     return np.where(ok, s, np.nan).reshape(shape)
 
 
@@ -376,12 +478,16 @@ class PointingMap:
         ``y_px``).
     relative_arcsec : ndarray, shape (ny, nx)
         The same after the rotation that best aligns them over the detector.
+    correction : str
+        Whether a correction's own uncertainty is in it (:func:`correction_note`; ``""``
+        without a correction).
     """
 
     x_px: Array
     y_px: Array
     absolute_arcsec: Array
     relative_arcsec: Array
+    correction: str = ""
 
     @property
     def finite(self) -> bool:
@@ -414,9 +520,11 @@ class PointingMap:
         worst, wx, wy = self.worst_relative()
         lo, hi = self.absolute_range()
         absolute = f"{lo:.4g}" if f"{lo:.4g}" == f"{hi:.4g}" else f"{lo:.4g}-{hi:.4g}"
+        corr = (f"; the correction's own uncertainty {self.correction}" if self.correction
+                else "")
         return (f"pointing uncertainty (1σ): between stars (relative) median "
                 f"{self.median_relative():.3g} arcsec, worst {worst:.3g} arcsec at pixel "
-                f"({wx:.0f}, {wy:.0f}); absolute (sensor frame) {absolute} arcsec")
+                f"({wx:.0f}, {wy:.0f}); absolute (sensor frame) {absolute} arcsec{corr}")
 
     def to_json(self, digits: int = 6) -> dict[str, Any]:
         """The calibration JSON's ``pointing_uncertainty`` object: plain lists, values to
@@ -424,7 +532,8 @@ class PointingMap:
         return {"x_px": _plain(self.x_px, 10), "y_px": _plain(self.y_px, 10),
                 "absolute_arcsec": _plain(self.absolute_arcsec, digits),
                 "relative_arcsec": _plain(self.relative_arcsec, digits),
-                "alignment": ALIGNMENT_TEXT}
+                "alignment": ALIGNMENT_TEXT,
+                **({"correction": self.correction} if self.correction else {})}
 
 
 def _plain(a: ArrayLike, digits: int) -> list:
@@ -436,7 +545,7 @@ def _plain(a: ArrayLike, digits: int) -> list:
 
 def pointing_map(intrinsics: Sequence[float], covariance: ArrayLike, names: Sequence[str],
                  resolution: tuple[int, int], *, n_long: int = GRID_NODES,
-                 n_align: int = ALIGNMENT_CELLS) -> PointingMap:
+                 n_align: int = ALIGNMENT_CELLS, correction=None) -> PointingMap:
     """Absolute and relative maps on :func:`map_grid` of the detector.
 
     Parameters
@@ -450,6 +559,8 @@ def pointing_map(intrinsics: Sequence[float], covariance: ArrayLike, names: Sequ
         Grid nodes along the longer side.
     n_align : int
         Alignment cells along the longer side.
+    correction : Correction, optional
+        As :func:`pointing_sigma` (the nodes are measured pixels).
 
     Returns
     -------
@@ -463,21 +574,23 @@ def pointing_map(intrinsics: Sequence[float], covariance: ArrayLike, names: Sequ
     xs, ys = map_grid(resolution, n_long)
     X, Y = np.meshgrid(xs, ys)
     C, kept = marginal_covariance(covariance, names)
-    G, Gr, ok = operators(X.ravel(), Y.ravel(), intrinsics, kept, resolution, n_align)
+    a, r, ok = _sigmas(X.ravel(), Y.ravel(), intrinsics, C, kept, resolution, n_align,
+                       correction)
     if not ok.all() and not _sees_a_circle(intrinsics):
         raise ValueError("the distortion model cannot be inverted over the whole detector")
-    a = angle_sigma(G, C) * ARCSEC_PER_RAD
-    r = angle_sigma(Gr, C) * ARCSEC_PER_RAD
+    a, r = a * ARCSEC_PER_RAD, r * ARCSEC_PER_RAD
     a[~ok] = r[~ok] = np.nan  # outside an all-sky image's circle: no direction
-    return PointingMap(xs, ys, a.reshape(X.shape), r.reshape(X.shape))
+    return PointingMap(xs, ys, a.reshape(X.shape), r.reshape(X.shape),
+                       correction_note(correction))
 
 
-def result_map(result, n_long: int = GRID_NODES) -> PointingMap:
-    """:func:`pointing_map` of a :class:`~starcal.core.result.CalibrationResult` (lab or sky)."""
+def result_map(result, n_long: int = GRID_NODES, correction=None) -> PointingMap:
+    """:func:`pointing_map` of a :class:`~starcal.core.result.CalibrationResult` (lab or sky),
+    with a correction on top (its own uncertainty added) where one is given."""
     p = result.parameters
     return pointing_map(p.intrinsics() if p.camera_model == "brown" else p, result.covariance,
                         result.free_names,
-                        result.sensor.resolution_px, n_long=n_long)
+                        result.sensor.resolution_px, n_long=n_long, correction=correction)
 
 
 @dataclass(frozen=True)
@@ -503,10 +616,10 @@ class PointingOutcome:
         return self.map.summary()
 
 
-def result_pointing(result, n_long: int = GRID_NODES) -> PointingOutcome:
+def result_pointing(result, n_long: int = GRID_NODES, correction=None) -> PointingOutcome:
     """:func:`result_map`, with the reason instead of the exception where there is no map."""
     try:
-        return PointingOutcome(result_map(result, n_long))
+        return PointingOutcome(result_map(result, n_long, correction))
     except (ValueError, np.linalg.LinAlgError) as e:
         return PointingOutcome(None, str(e))
 
@@ -583,5 +696,6 @@ def _directions(intrinsics, x: ArrayLike, y: ArrayLike) -> Array:
 __all__ = ["ALIGNMENT_CELLS", "ALIGNMENT_TEXT", "GRID_NODES", "PointingMap", "alignment_points",
            "angle_sigma", "angles_between", "covariance_from_file", "direction_jacobian",
            "intrinsic_columns", "map_grid", "marginal_covariance", "operators",
-           "pointing_errors", "pointing_map", "pointing_sigma", "remove_rotation",
+           "pointing_errors", "pointing_map", "correction_operators", "correction_note",
+           "pixel_direction_jacobian", "pixel_inverse", "pointing_sigma", "remove_rotation",
            "PointingOutcome", "result_map", "result_pointing"]

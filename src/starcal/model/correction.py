@@ -209,12 +209,17 @@ class Correction:
     info : dict
         What the file records beside the numbers (smoothing, effective degrees of freedom,
         the cross-validation without/with, why it was chosen), JSON-ready.
+    covariance_factor : ndarray, shape (K, r), or None
+        ``F`` with the coefficients' covariance ``F Fᵀ`` (px²), K = :attr:`n_coefficients`
+        in :meth:`coefficient_jacobian`'s order; None where it is not known (a file written
+        before it was kept).
     """
 
     kind: str
     spline: SplineSurface | None = None
     s_curve: SCurveCorrection | None = None
     info: dict[str, Any] | None = None
+    covariance_factor: Array | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -223,6 +228,51 @@ class Correction:
         if ("spline" in self.kind) != (self.spline is not None) or (
                 "s-curve" in self.kind) != (self.s_curve is not None):
             raise InputError(f"a {self.kind} correction needs exactly its parts")
+        if self.covariance_factor is not None:
+            F = np.asarray(self.covariance_factor, dtype=float)
+            if F.ndim != 2 or F.shape[0] != self.n_coefficients or not np.isfinite(F).all():
+                raise InputError(f"the coefficients' covariance factor must be finite, "
+                                 f"{self.n_coefficients} rows (one per coefficient), got "
+                                 f"shape {F.shape}")
+            object.__setattr__(self, "covariance_factor", F)
+
+    @property
+    def n_coefficients(self) -> int:
+        """K: the surface's 2·nx·ny (dx, then dy) and the S-curve's 2 (A_x, A_y)."""
+        k = 0 if self.spline is None else 2 * self.spline.grid[0] * self.spline.grid[1]
+        return k + (2 if self.s_curve is not None else 0)
+
+    def coefficient_jacobian(self, m: ArrayLike) -> Array:
+        """``∂p/∂c`` (M, 2, K), dimensionless: how the ideal pixel ``p = inverse(m)`` of
+        measured pixels ``m`` (M, 2) moves with the coefficients ``c`` (the surface's dx in
+        row-major (y, x) order, then its dy, then ``A_x, A_y``) at a fixed ``m``.
+
+        From ``m = q + A sin 2πq`` and ``q = p + s(p)``: ``δq = −sin 2πq / (1 + 2πA cos 2πq)
+        δA`` per axis, ``δp = (I + ∂s/∂p)⁻¹ (δq − B(p) δc_s)``.
+        """
+        m = np.asarray(m, dtype=float).reshape(-1, 2)
+        n = len(m)
+        cols = []
+        q = m if self.s_curve is None else self.s_curve.inverse(m)
+        p = self.inverse(m)
+        if self.spline is not None:
+            B = self.spline.basis(p)
+            k = B.shape[1]
+            Ds = np.zeros((n, 2, 2 * k))
+            Ds[:, 0, :k] = -B
+            Ds[:, 1, k:] = -B
+            cols.append(Ds)
+        if self.s_curve is not None:
+            A = np.asarray(self.s_curve.amplitude_px)
+            ph = 2 * np.pi * np.mod(q, 1.0)
+            Dq = np.zeros((n, 2, 2))
+            Dq[:, [0, 1], [0, 1]] = -np.sin(ph) / (1.0 + 2 * np.pi * A * np.cos(ph))
+            cols.append(Dq)
+        D = np.concatenate(cols, axis=-1)
+        if self.spline is not None:
+            g = self.spline.value_and_gradient(p)[1]
+            D = np.linalg.solve(np.eye(2) + g, D)
+        return D
 
     def forward(self, p: ArrayLike) -> Array:
         """The measured pixel (..., 2) of ideal pixels ``p`` (..., 2) of the camera model."""
@@ -268,6 +318,13 @@ class Correction:
         if self.s_curve is not None:
             out["s_curve"] = {"amplitude_px": list(self.s_curve.amplitude_px),
                               "model": "delta = A sin(2 pi phi) per axis, phi = q mod 1"}
+        if self.covariance_factor is not None:
+            F = self.covariance_factor
+            out["coefficient_covariance"] = {
+                "factor_px": [[float(f"{v:.4g}") for v in row] for row in F.tolist()],
+                "meaning": "covariance of the coefficients (px^2) = F F^T, F (K, r): rows the "
+                           "spline's dx (row-major y, x), its dy, then the S-curve's Ax, Ay",
+                "shape": list(F.shape)}
         out.update(self.info or {})
         return out
 
@@ -310,12 +367,22 @@ class Correction:
                 if not (isinstance(a, list) and len(a) == 2):
                     raise InputError("s_curve.amplitude_px must be [Ax, Ay]")
                 s_curve = SCurveCorrection((float(a[0]), float(a[1])))
+            F = None
+            cc = d.get("coefficient_covariance")
+            if cc is not None:  # older files have none: the surface's uncertainty is unknown
+                if not isinstance(cc, dict) or not isinstance(cc.get("factor_px"), list):
+                    raise InputError("coefficient_covariance must be an object with "
+                                     "factor_px, a list of rows")
+                F = np.asarray(cc["factor_px"], dtype=float)
+                if F.ndim == 1 and F.size == 0:
+                    F = F.reshape(0, 0)
+            info = {k: v for k, v in d.items()
+                    if k not in ("kind", "spline", "s_curve", "acts", "coefficient_covariance")}
+            return cls(kind, spline, s_curve, info, F)
         except InputError as e:
             raise InputError(f"{where}: {e}") from None
         except (TypeError, ValueError):
             raise InputError(f"{where}: numbers expected") from None
-        info = {k: v for k, v in d.items() if k not in ("kind", "spline", "s_curve", "acts")}
-        return cls(kind, spline, s_curve, info)
 
 
 #: Where the correction acts, as the file says it.

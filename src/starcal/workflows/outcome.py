@@ -45,8 +45,9 @@ class CalibrationOutcome:
     selection : Selection or None
         The model selection that chose it (``--model auto``, ``--camera-model auto``).
     pointing : PointingOutcome
-        The pointing-uncertainty map of ``result``, or why there is none; computed once for
-        the console, the JSON and the report.
+        The pointing-uncertainty map of ``result`` (and of the correction's own coefficients,
+        where there is one), or why there is none; computed once for the console, the JSON and
+        the report.
     floor : NoiseFloor or None
         The statistical floor at a stated noise (``--noise``).
     images : ImagesResult or None
@@ -68,8 +69,9 @@ class CalibrationOutcome:
     correction: Any = None
 
     def __post_init__(self) -> None:
-        if self.pointing is None:
-            object.__setattr__(self, "pointing", result_pointing(self.result))
+        if self.pointing is None:  # with the correction's own uncertainty where there is one
+            c = None if self.correction is None else self.correction.correction
+            object.__setattr__(self, "pointing", result_pointing(self.result, correction=c))
 
     @property
     def usable(self) -> bool:
