@@ -26,6 +26,10 @@ def warm_up() -> float:
     for name in CAMERA_MODELS:
         lab = simulate("paper", n_points=30, noise_px=0.04, seed=0, camera_model=name)
         calibrate(lab.data, "lm", sensor=lab.sensor, seed=0, camera_model=name)
+        if name == "brown":  # the command's default method and WOA alone: their compiled
+            # loops (over the lab model's kernel) and the diagnosis's neighbours
+            for method in ("woa-lm", "woa"):
+                calibrate(lab.data, method, sensor=lab.sensor, seed=0, camera_model=name)
         sky = simulate_sky(3, 15, 0.1, seed=0, camera_model=name,
                            fov_deg=None if name != "kannala-brandt" else 40.0)
         fit_sky(sky.matches, (1024, 768), model_free(camera_model=name), seed=0,
