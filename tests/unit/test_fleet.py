@@ -111,6 +111,11 @@ def test_cli_refuses_what_dask_does_not_do(data, tmp_path, capsys):
     assert main(["calibrate-sky", str(data), "--dask", "tcp://127.0.0.1:9", "--loss",
                  "linear", "-o", str(out)]) == 2
     assert "--dask fits one model" in capsys.readouterr().err
+    # (a correction was once dropped without a word: the file had none, exit 0)
+    assert main(["calibrate-sky", str(data), "--dask", "tcp://127.0.0.1:9", "--loss",
+                 "linear", "--model", "full", "--correction", "spline:4x4",
+                 "-o", str(out)]) == 2
+    assert "--correction does not go with --dask" in capsys.readouterr().err
     assert not out.exists()
 
 

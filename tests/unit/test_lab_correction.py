@@ -241,3 +241,23 @@ def test_the_budget_of_a_corrected_calibration_measures_what_the_correction_leav
     assert m.rms_px < 0.03 and m.rms_px < plain.residual_map.rms_px / 5
     assert corrected.to_json()["correction"]["kind"] == "spline"
     assert plain.to_json()["correction"] is None
+
+
+def test_a_fit_that_did_not_converge_gets_no_correction_and_stays_not_converged(tmp_path,
+                                                                                capsys):
+    # WOA alone stops far from the optimum here (RMS hundreds of px); a correction fitted to
+    # its residuals, with LM's refit, had reported "converged" and exit 0.
+    sim = simulate("paper", n_points=60, noise_px=SIGMA, seed=1)
+    base = calibrate(sim.data, "woa", seed=1, options={"n_whales": 5, "max_iter": 5})
+    assert not base.converged
+    lc = correct_lab(sim.data, base, parse_correction("spline:4x4"))
+    assert lc.result is base and lc.correction is None
+    assert "did not converge" in lc.selection["why"]
+
+
+def test_a_grid_beyond_the_data_is_refused_in_one_line():
+    sim = simulate("paper", n_points=60, noise_px=SIGMA, seed=1)
+    base = calibrate(sim.data, "lm", seed=0)
+    with pytest.raises(InputError, match=r"spline:64x64: 8192 coefficients for the \d+ "
+                                         r"equations"):
+        correct_lab(sim.data, base, parse_correction("spline:64x64"))

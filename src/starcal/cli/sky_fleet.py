@@ -24,7 +24,9 @@ def check_fleet_options(args) -> None:
                ("--site", getattr(args, "site", None)), ("--plot", args.plot),
                ("--report", args.report), ("--write-matches", args.write_matches),
                ("--thermal", args.thermal), ("--temperatures", args.temperatures),
-               ("--choose", args.choose), ("--loss-scale", args.loss_scale))
+               ("--choose", args.choose), ("--loss-scale", args.loss_scale),
+               ("--correction", args.correction is not None
+                and args.correction.kind != "none"))
     for opt, given in refused:
         if given:
             raise InputError(f"{opt} does not go with --dask yet (the distributed fit is the "

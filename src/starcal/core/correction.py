@@ -238,8 +238,8 @@ def _constrained_ridge(A: Array, y: Array, J: Array, R: Array, lam: float | None
     camera's optimum, so δ only takes from A what J expresses: a few unconstrained columns,
     the S-curve, are estimated as the camera fit would jointly).  λ by GCV where None.
 
-    Returns the coefficients (K,), λ, edf, RSS and the unit covariance ``(M+λQ)⁻¹ M
-    (M+λQ)⁻¹`` mapped back to c (K, K)."""
+    Returns the coefficients (K,), λ, edf, RSS and the unit covariance ``(M+λQ)⁻¹`` (the
+    penalised estimate's error, its smoothing bias included) mapped back to c (K, K)."""
     K = A.shape[1]
     N = np.eye(K)
     # An orthonormal basis of what the camera expresses: constraining against it (not J
@@ -292,7 +292,10 @@ def _constrained_ridge(A: Array, y: Array, J: Array, R: Array, lam: float | None
     g, edf, _ = shrink(lam)
     z = T @ (g * beta)
     res = y - AN @ z
-    cov_z = (T * g ** 2) @ T.T
+    # σ²(M + λQ)⁻¹ = T diag(g) Tᵀ: the smoothed estimate's scatter and its smoothing bias
+    # (the sandwich T diag(g²) Tᵀ, its scatter alone, fell short of the true error by up to
+    # 1.6× at the detector's corners in a 60-set Monte Carlo).
+    cov_z = (T * g) @ T.T
     return N @ z, float(lam), edf, float(res @ res), N @ cov_z @ N.T
 
 
@@ -417,6 +420,19 @@ def choose(spec: CorrectionSpec, base, grid: tuple[int, int], fold: NDArray[np.i
              else [CorrectionSpec(spec.kind, grid)])
     n = len(fold)
     k = int(fold.max()) + 1
+    common = {"rule": RULE, "folds": k, "seed": seed, "scheme": scheme}
+    if not base.converged:
+        # A correction fitted to a fit that stopped short would take up its residuals and
+        # make it look converged (its refit is LM's): the camera fit's own verdict stands.
+        sel = {"requested": spec.text, "chosen": None, "candidates": {},
+               "why": "not fitted: the camera fit did not converge (a correction would absorb "
+                      "its residuals)", **common}
+        return Chosen(base, None, sel)
+    equations = 2 * (n - int(np.bincount(fold).max())) - len(base.free_names)
+    if (spec.spline or spec.kind == "auto") and 2 * grid[0] * grid[1] > equations:
+        raise InputError(f"--correction spline:{grid[0]}x{grid[1]}: {2 * grid[0] * grid[1]} "
+                         f"coefficients for the {equations} equations a training fold leaves "
+                         "beside the camera; use a smaller grid")
     e0 = np.full((n, 2), np.nan)
     e1 = {c.kind: np.full((n, 2), np.nan) for c in cands}
 
@@ -435,7 +451,6 @@ def choose(spec: CorrectionSpec, base, grid: tuple[int, int], fold: NDArray[np.i
         for kind, r in r1.items():
             e1[kind][test] = r
     figures = {c.text: improvement_test(e0, e1[c.kind]) for c in cands}
-    common = {"rule": RULE, "folds": k, "seed": seed, "scheme": scheme}
     if spec.kind == "auto":
         on = [c for c in cands if figures[c.text]["significant"]]
         if not on:
