@@ -261,3 +261,17 @@ def test_a_grid_beyond_the_data_is_refused_in_one_line():
     with pytest.raises(InputError, match=r"spline:64x64: 8192 coefficients for the \d+ "
                                          r"equations"):
         correct_lab(sim.data, base, parse_correction("spline:64x64"))
+
+
+
+def test_diff_command_warns_that_the_corrections_noise_is_not_in_its_test(field_data, tmp_path,
+                                                                          capsys):
+    cal = _with_correction(field_data)
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    cal.save(a)
+    Calibration(cal.sensor, cal.parameters, cal.stderr, cal.fit,
+                {**cal.extra, "correction": None}, "plain.json").save(b)
+    capsys.readouterr()
+    assert main(["diff", str(a), str(b)]) == 4  # the surface itself differs
+    err = capsys.readouterr().err
+    assert f"{a} has a correction" in err and "not in the test" in err

@@ -89,6 +89,12 @@ def run(args) -> int:
     b = load_calibration(args.b, args.force, tb, "--temperatures")
     d = calibration_diff(a, b, n_long=args.grid, false_alarm=args.false_alarm)
     print(d.summary())
+    corrected = [p for p, c in ((args.a, a), (args.b, b)) if c.correction is not None]
+    if corrected:
+        # The corrections are in the directions compared, their own noise not yet in the test.
+        warn(f"{' and '.join(corrected)} {'has' if len(corrected) == 1 else 'have'} a "
+             "correction (--correction): its coefficients' uncertainty is not in the test, so "
+             "two calibrations of one camera can differ by their corrections' noise")
     if args.plot:
         from ..plots.diff import diff_map
         diff_map(args.plot, d, a.sensor.resolution_px)
