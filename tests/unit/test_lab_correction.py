@@ -275,3 +275,33 @@ def test_diff_command_warns_that_the_corrections_noise_is_not_in_its_test(field_
     assert main(["diff", str(a), str(b)]) == 4  # the surface itself differs
     err = capsys.readouterr().err
     assert f"{a} has a correction" in err and "not in the test" in err
+
+
+def test_auto_chooses_nothing_when_a_training_fit_did_not_converge():
+    from starcal.core.correction import choose, deal_folds
+
+    sim = simulate("paper", n_points=200, noise_px=SIGMA, seed=1, extra_distortion_rms_px=0.2)
+    base = calibrate(sim.data, "lm", seed=0)
+    grid = (4, 4)
+    real = {}
+
+    def train(mask):  # the second fold's training fit stops short (as a solver might)
+        import dataclasses
+
+        from starcal.lab.correction import _refit
+        r = _refit(sim.data.subset(mask), base, base.weights[mask], full=False)
+        real.setdefault("n", 0)
+        real["n"] += 1
+        return dataclasses.replace(r, success=False, status=0) if real["n"] == 2 else r
+
+    from starcal.lab.correction import fit_lab_correction, lab_residuals
+    fold = deal_folds(len(sim.data), 5, 0)
+    chosen = choose(parse_correction("auto"), base, grid, fold, "5-fold", 0, train=train,
+                    fit_on=lambda mask, fit, c: fit_lab_correction(
+                        sim.data if mask is None else sim.data.subset(mask), fit, c, grid,
+                        full=mask is None),
+                    predict=lambda mask, fit, c: lab_residuals(sim.data.subset(mask), fit, c))
+    assert chosen.correction is None and chosen.selection["training_not_converged"] == [1]
+    assert "did not converge" in chosen.selection["why"]
+    # without the stopped fold the same data choose the surface
+    assert correct_lab(sim.data, base, parse_correction("auto")).correction is not None

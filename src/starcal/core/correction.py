@@ -436,12 +436,18 @@ def choose(spec: CorrectionSpec, base, grid: tuple[int, int], fold: NDArray[np.i
     e0 = np.full((n, 2), np.nan)
     e1 = {c.kind: np.full((n, 2), np.nan) for c in cands}
 
+    stopped: set[int] = set()  # folds whose training fit (or its refit) did not converge
+
     def one_fold(j, specs):
         test = fold == j
         b = train(~test)
+        if not b.converged:
+            stopped.add(j)
         out = {}
         for c in specs:
             refit, cf = fit_on(~test, b, c)
+            if not refit.converged:
+                stopped.add(j)
             out[c.kind] = predict(test, refit, cf.correction)
         return test, predict(test, b, None), out
 
@@ -451,6 +457,15 @@ def choose(spec: CorrectionSpec, base, grid: tuple[int, int], fold: NDArray[np.i
         for kind, r in r1.items():
             e1[kind][test] = r
     figures = {c.text: improvement_test(e0, e1[c.kind]) for c in cands}
+    if stopped:
+        common["training_not_converged"] = sorted(stopped)
+    if spec.kind == "auto" and stopped:
+        # Held-out figures of fits that stopped short choose nothing.
+        sel = {"requested": "auto", "chosen": None, "candidates": figures,
+               "why": f"auto: the training fits of fold(s) "
+                      f"{', '.join(str(j + 1) for j in sorted(stopped))} did not converge, so "
+                      "the held-out figures cannot choose", **common}
+        return Chosen(base, None, sel)
     if spec.kind == "auto":
         on = [c for c in cands if figures[c.text]["significant"]]
         if not on:
@@ -463,6 +478,9 @@ def choose(spec: CorrectionSpec, base, grid: tuple[int, int], fold: NDArray[np.i
                + (" lower" if len(on) > 1 else " lowers") + " the held-out error significantly")
     else:
         chosen, why = cands[0], "requested"
+        if stopped:
+            why += (f" (the held-out figures include training fits that did not converge, "
+                    f"fold(s) {', '.join(str(j + 1) for j in sorted(stopped))})")
     if chosen.text not in figures:  # auto chose both: the combination's own figures
         e = np.full((n, 2), np.nan)
         for j in range(k):
