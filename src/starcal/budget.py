@@ -513,7 +513,7 @@ def _knowledge(cal, p: Pointings, L: Array) -> BudgetClass:
     if not np.isfinite(C).all():
         return BudgetClass.missing("the covariance of the intrinsics is not finite (an "
                                    "undetermined parameter)")
-    intr = cal.intrinsics() if cal.camera_model == "brown" else _model_parameters(cal)
+    intr = cal.pointing_intrinsics()
     try:
         G, Gr, ok = operators(p.xy[:, 0], p.xy[:, 1], intr, kept, cal.sensor.resolution_px)
     except ValueError as e:
@@ -545,14 +545,6 @@ def _knowledge(cal, p: Pointings, L: Array) -> BudgetClass:
                                            np.sqrt(np.mean(var_abs, axis=0)) * ARCSEC_PER_RAD],
                           note="rotation-free: a common rotation of every direction is an "
                                "alignment error (bias); absolute_arcsec keeps it", **extra)
-
-
-def _model_parameters(cal):
-    from .model.parameters import Parameters
-
-    model, theta = cal.camera()
-    return Parameters.for_camera(model, dict(zip(model.names, theta)),
-                                 {n: (-np.inf, np.inf) for n in model.names}, ())
 
 
 def _bias(cal) -> BudgetClass:

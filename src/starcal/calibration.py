@@ -280,6 +280,17 @@ class Calibration:
         cam = tuple(names[i] for i in keep)
         return covariance_from_file(sub, [self.stderr[n] for n in cam]), cam
 
+    def pointing_intrinsics(self):
+        """The camera as :mod:`starcal.core.pointing` takes it: Brown's nine intrinsics
+        (:meth:`intrinsics`), or another model's :class:`~starcal.model.parameters.Parameters`
+        (unbounded)."""
+        if self.camera_model == "brown":
+            return self._intrinsics()
+        from .model.parameters import Parameters
+        model, theta = self.camera()
+        return Parameters.for_camera(model, dict(zip(model.names, theta)),
+                                     {n: (-np.inf, np.inf) for n in model.names}, ())
+
     def pointing_uncertainty(self, x: ArrayLike, y: ArrayLike, relative: bool = True) -> Array:
         """The 1σ angle (arcsec) between the true and the calibrated direction of a star at
         pixel (x, y), from the covariance the file holds (delta method;
@@ -313,13 +324,7 @@ class Calibration:
         """
         self._at_one_temperature("pointing_uncertainty")
         cov, names = self.covariance()
-        if self.camera_model == "brown":
-            intrinsics = self._intrinsics()
-        else:
-            from .model.parameters import Parameters
-            model, theta = self.camera()
-            intrinsics = Parameters.for_camera(model, dict(zip(model.names, theta)),
-                                               {n: (-np.inf, np.inf) for n in model.names}, ())
+        intrinsics = self.pointing_intrinsics()
         # The camera's uncertainty at the star's ideal pixel, and the correction's own
         # coefficients' on top (independent to first order; core.pointing), where the file
         # holds their covariance.
